@@ -1,0 +1,42 @@
+# Two entry points, each bootstrapping .venv on a fresh machine:
+#   make run    the whole DAG on the embedded synthetic dataset (config/config.yaml)
+#   make test   the test suite
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+CONFIG ?= config/config.yaml
+CORES ?= $(shell nproc)
+# Without a GPU, take the CPU build of torch first (on this project's machines it lies on disk);
+# the project's own range then installs nothing more. With a GPU, pip picks the CUDA build.
+TORCH_CPU ?= torch==2.13.0
+HAS_GPU := $(shell command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1 && echo yes)
+
+export PATH := $(abspath $(BIN)):$(PATH)
+
+.PHONY: run test lint dry-run clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+ifneq ($(HAS_GPU),yes)
+	$(BIN)/python -m pip install --quiet "$(TORCH_CPU)"
+endif
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/snakemake --profile profiles/local --configfile $(CONFIG) --cores $(CORES)
+	$(BIN)/snakemake --profile profiles/local --configfile $(CONFIG) --cores 1 --report results/report.html
+	@echo "cvr: report written to results/report.html"
+
+test: $(STAMP)
+	$(BIN)/ruff check cvr tests bench
+	$(BIN)/python -m pytest
+
+dry-run: $(STAMP)
+	$(BIN)/snakemake --profile profiles/local --configfile $(CONFIG) -n
+
+clean:
+	rm -rf results .snakemake

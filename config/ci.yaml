@@ -1,0 +1,29 @@
+# A tiny variant for CI: every stage runs for real in seconds.
+dataset: ci
+results: results
+seed: 0
+
+synthetic:
+  enabled: true
+  shape: [24, 30, 36]       # not multiples of 8: exercises the padding
+  variables: 2
+  timesteps: 3
+  seed: 3
+  voxel_size_um: 3.0
+
+train:
+  batch_size: 8
+  max_steps: 30
+  max_minutes: 1.0
+  eval_every: 10
+  validation_slices: 16
+  checkpoint_every: 10
+
+metrics:
+  wavelets: [db1, db2, db3, dmey, bior2.4]
+  level: 2
+
+render:
+  timesteps: [0, -1]
+  variables: [0]
+  image_size: 64

@@ -1,0 +1,100 @@
+"""Load and validate the configuration against workflow/schemas/config.schema.yaml.
+
+Both the Snakefile and every `cvr` subcommand validate with the same schema and fill
+the same defaults, so a stage run by hand behaves as it does in the DAG.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import yaml
+
+from cvr.errors import CvrError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SCHEMA_PATH = REPO_ROOT / "workflow" / "schemas" / "config.schema.yaml"
+
+
+def _schema() -> dict:
+    with open(SCHEMA_PATH) as f:
+        return yaml.safe_load(f)
+
+
+def _with_defaults(validator_class):
+    validate_properties = validator_class.VALIDATORS["properties"]
+
+    def set_defaults(validator, properties, instance, schema):
+        if isinstance(instance, dict):
+            for name, sub in properties.items():
+                if "default" in sub and name not in instance:
+                    instance[name] = copy.deepcopy(sub["default"])
+        yield from validate_properties(validator, properties, instance, schema)
+
+    return jsonschema.validators.extend(validator_class, {"properties": set_defaults})
+
+
+_Validator = _with_defaults(jsonschema.Draft202012Validator)
+
+
+def _describe(error: jsonschema.ValidationError) -> str:
+    where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
+    if error.validator == "additionalProperties":
+        return f"{where}: {error.message}"
+    if error.validator == "type":
+        return f"config key {where} must be of type {error.validator_value}, got {error.instance!r}"
+    return f"config key {where}: {error.message}"
+
+
+def validate(config: dict, source: str = "config") -> dict:
+    """Validate ``config`` in place, filling defaults; return it.
+
+    Raises CvrError with one sentence naming the file and the first bad key.
+    """
+    if not isinstance(config, dict):
+        raise CvrError(f"{source}: the config must be a mapping of keys to values.")
+    validator = _Validator(_schema())
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        raise CvrError(f"{source}: {_describe(errors[0])}.")
+    return config
+
+
+def load(source: str | Path | dict | None) -> dict:
+    """Load a config from a YAML file, an inline JSON/YAML mapping, or a dict."""
+    if source is None:
+        return validate({}, "defaults")
+    if isinstance(source, dict):
+        return validate(copy.deepcopy(source), "config")
+    text = str(source)
+    if text.lstrip().startswith("{"):
+        try:
+            return validate(json.loads(text), "inline config")
+        except json.JSONDecodeError as e:
+            raise CvrError(f"inline config is not valid JSON: {e.msg}.") from None
+    path = Path(text)
+    if not path.is_file():
+        raise CvrError(f"{path}: config file not found.")
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f)
+    except yaml.YAMLError as e:
+        raise CvrError(f"{path}: not valid YAML ({str(e).splitlines()[0]}).") from None
+    return validate(data if data is not None else {}, str(path))
+
+
+def dataset_dir(config: dict) -> Path:
+    return Path(config["results"]) / config["dataset"]
+
+
+def input_glob(config: dict) -> str:
+    """The glob of the input timesteps: the synthetic folder, or the user's own."""
+    if config["synthetic"]["enabled"]:
+        return str(dataset_dir(config) / "input" / "t*.npy")
+    if not config["input"]["glob"]:
+        raise CvrError("config key input.glob is empty while synthetic.enabled is false.")
+    return config["input"]["glob"]

@@ -1,0 +1,252 @@
+"""The latent store: encode every slice (``cvr encode``), decode it back (``cvr decode``).
+
+``latent.zarr`` is a Zarr v3 group that holds everything decoding needs:
+
+- ``latent``: (T, K, Z, C, h, w) float32, the encoder's output for every z-slice of every
+  variable and timestep, h = (Y + pad_y) / f and w = (X + pad_x) / f, one chunk per (t, k);
+- ``decoder/<parameter>``: the decoder's weights, one array per tensor;
+- attrs: format version, model config, per-variable min and max (normalisation), the
+  original (T, K, Z, Y, X) shape and the padding, and the byte accounting.
+
+Decoding runs slice by slice and needs only this store.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+import zarr
+
+from cvr import __version__
+from cvr.device import resolve_device
+from cvr.errors import CvrError
+from cvr.ingest import open_raw
+from cvr.models import build_model
+from cvr.normalise import load_stats, ranges, to_unit
+from cvr.parallel import dask_workers, map_timesteps, torch_threads
+from cvr.slices import pad, padding
+from cvr.store import atomic_path, folder_bytes
+from cvr.train import load_model
+
+log = logging.getLogger("cvr")
+
+FORMAT_VERSION = 1
+LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
+
+
+@torch.no_grad()
+def _encode_volume(model, volume: np.ndarray, batch: int, device) -> np.ndarray:
+    """(Z, Yp, Xp) in [0, 1] to (Z, C, h, w) float32."""
+    out = []
+    for i in range(0, volume.shape[0], batch):
+        x = torch.from_numpy(np.ascontiguousarray(volume[i : i + batch, None])).to(device)
+        out.append(model.encode(x.contiguous(memory_format=torch.channels_last)).float().cpu())
+    return torch.cat(out).numpy()
+
+
+def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_bytes: int) -> dict:
+    """Sizes against the raw float32 volume, with and without the decoder's weights."""
+    raw_bytes = int(np.prod(shape)) * 4
+    latent_bytes = int(np.prod(latent_shape)) * 4
+    decoder_bytes = decoder_parameters * 4
+    return {
+        "raw_bytes": raw_bytes,
+        "latent_values": int(np.prod(latent_shape)),
+        "latent_bytes": latent_bytes,
+        "decoder_parameters": decoder_parameters,
+        "decoder_bytes": decoder_bytes,
+        "total_bytes": latent_bytes + decoder_bytes,
+        "ratio_without_decoder": raw_bytes / latent_bytes,
+        "ratio_with_decoder": raw_bytes / (latent_bytes + decoder_bytes),
+        "latent_stored_bytes": stored_latent_bytes,
+        "note": "latent_bytes counts float32 latents as the paper; latent_stored_bytes is "
+        "what the zstd-compressed chunks take on disk",
+    }
+
+
+def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
+    """Encode every slice of ``raw.zarr`` into ``out`` (latent.zarr); return the byte accounting."""
+    out = Path(out)
+    raw = open_raw(raw_path)
+    stats = load_stats(stats_path)
+    data = raw["data"]
+    t, k, z, y, x = data.shape
+    if len(stats["variables"]) != k:
+        raise CvrError(f"{stats_path}: has {len(stats['variables'])} variables, {raw_path} has {k}.")
+    device = resolve_device(config["train"]["device"])
+    model, saved = load_model(model_path, device)
+    model = model.to(memory_format=torch.channels_last)
+    f, c = model.downsample, model.latent_channels
+    py, px = padding(y, x, f)
+    h, w = (y + py) // f, (x + px) // f
+    vmin, span = ranges(stats)
+    workers = dask_workers(config, t)
+    torch.set_num_threads(torch_threads(workers))
+    batch = config["encode"]["batch_slices"]
+
+    with atomic_path(out) as tmp:
+        group = zarr.open_group(tmp, mode="w")
+        latent = group.create_array(
+            "latent",
+            shape=(t, k, z, c, h, w),
+            chunks=(1, 1, z, c, h, w),
+            dtype="float32",
+            dimension_names=LATENT_DIMENSIONS,
+        )
+
+        def encode_timestep(i: int) -> None:
+            volume = data[i]
+            for v in range(k):
+                unit = pad(to_unit(volume[v], vmin[v], span[v]), f)
+                latent[i, v] = _encode_volume(model, unit, batch, device)
+
+        map_timesteps(encode_timestep, range(t), config, desc="encode")
+        decoder = group.create_group("decoder")
+        n_params = 0
+        for name, tensor in model.decoder.state_dict().items():
+            arr = tensor.detach().cpu().float().numpy()
+            decoder.create_array(name, shape=arr.shape, dtype="float32", chunks=arr.shape)[...] = arr
+            n_params += arr.size
+        accounting = byte_accounting((t, k, z, y, x), latent.shape, n_params, folder_bytes(tmp / "latent"))
+        raw_attrs = raw.attrs.asdict()
+        group.attrs.update(
+            {
+                "format": "cvr-latent",
+                "format_version": FORMAT_VERSION,
+                "cvr_version": __version__,
+                "model": saved["model_config"],
+                "training": saved.get("summary", {}),
+                "variables": raw_attrs["variables"],
+                "timesteps": raw_attrs["timesteps"],
+                "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
+                "shape": [t, k, z, y, x],
+                "padding": {"y": [0, py], "x": [0, px]},
+                "slice_axis": "z",
+                "normalisation": {
+                    "min": [v["min"] for v in stats["variables"]],
+                    "max": [v["max"] for v in stats["variables"]],
+                    "span_used": [float(s) for s in span],
+                },
+                "bytes": accounting,
+            }
+        )
+    log.info(
+        "wrote %s: ratio %.2f:1 with the decoder's weights, %.2f:1 without",
+        out, accounting["ratio_with_decoder"], accounting["ratio_without_decoder"],
+    )  # fmt: skip
+    return accounting
+
+
+class LatentStore:
+    """Read access to latent.zarr: decode slices, volumes or timesteps on the fly."""
+
+    def __init__(self, path: str | Path, device: str = "auto"):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise CvrError(f"{self.path}: latent store not found; run `cvr encode` first.")
+        try:
+            self.group = zarr.open_group(self.path, mode="r")
+            attrs = self.group.attrs.asdict()
+            self.latent = self.group["latent"]
+        except (KeyError, FileNotFoundError, ValueError) as e:
+            raise CvrError(f"{self.path}: not a cvr latent store ({e}).") from None
+        if attrs.get("format") != "cvr-latent":
+            raise CvrError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
+        if attrs.get("format_version") != FORMAT_VERSION:
+            raise CvrError(
+                f"{self.path}: latent format version {attrs.get('format_version')} is not "
+                f"supported by cvr {__version__} (it reads version {FORMAT_VERSION})."
+            )
+        self.attrs = attrs
+        self.shape = tuple(attrs["shape"])
+        self.variables = list(attrs["variables"])
+        self.timesteps = list(attrs["timesteps"])
+        self.vmin = np.array(attrs["normalisation"]["min"], dtype=np.float32)
+        self.vmax = np.array(attrs["normalisation"]["max"], dtype=np.float32)
+        self.span = np.array(attrs["normalisation"]["span_used"], dtype=np.float32)
+        self.device = resolve_device(device)
+        model = build_model(**attrs["model"])
+        state = {name: torch.from_numpy(np.asarray(self.group["decoder"][name][...]))
+                 for name in model.decoder.state_dict()}  # fmt: skip
+        model.decoder.load_state_dict(state)
+        self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
+
+    @property
+    def bytes(self) -> dict:
+        return self.attrs["bytes"]
+
+    def variable_index(self, variable: int | str) -> int:
+        if isinstance(variable, int) or str(variable).lstrip("-").isdigit():
+            i = int(variable)
+            if not -len(self.variables) <= i < len(self.variables):
+                raise CvrError(f"{self.path}: variable index {i} is out of range.")
+            return i % len(self.variables)
+        if variable not in self.variables:
+            raise CvrError(f"{self.path}: no variable {variable!r}; it has {', '.join(self.variables)}.")
+        return self.variables.index(variable)
+
+    def timestep_index(self, t: int) -> int:
+        if not -self.shape[0] <= t < self.shape[0]:
+            raise CvrError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
+        return t % self.shape[0]
+
+    @torch.no_grad()
+    def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
+        """Slices ``z`` of variable k at timestep t as (n, Y, X) in [0, 1]."""
+        codes = np.asarray(self.latent[t, k][z])
+        lat = torch.from_numpy(np.ascontiguousarray(codes)).to(self.device)
+        rec = self.decoder(lat.contiguous(memory_format=torch.channels_last)).float()
+        _, _, _, y, x = self.shape
+        return rec[:, 0, :y, :x].cpu().numpy()
+
+    def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
+        """The (Z, Y, X) volume of variable k at timestep t, decoded ``batch`` slices at a time."""
+        t, k = self.timestep_index(t), self.variable_index(k)
+        _, _, z, y, x = self.shape
+        out = np.empty((z, y, x), dtype=np.float32)
+        for i in range(0, z, batch):
+            out[i : i + batch] = self.decode_slices(t, k, slice(i, min(z, i + batch)))
+        if units == "unit":
+            return out
+        if self.vmax[k] == self.vmin[k]:  # a constant variable comes back exactly
+            return np.full((z, y, x), self.vmin[k], dtype=np.float32)
+        return (out * self.span[k] + self.vmin[k]).astype(np.float32)
+
+    def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
+        """(K, Z, Y, X) of timestep t."""
+        return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
+
+
+def decode(path, out, timestep: int | None = None, device: str = "auto") -> Path:
+    """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to a Zarr store."""
+    store = LatentStore(path, device)
+    out = Path(out)
+    if out.suffix == ".npy":
+        if timestep is None:
+            raise CvrError(f"{out}: a .npy output holds one timestep; give --timestep or a .zarr output.")
+        t = store.timestep_index(timestep)
+        with atomic_path(out) as tmp, open(tmp, "wb") as f:
+            np.save(f, store.decode_timestep(t))
+        log.info("wrote %s: timestep %s decoded to (K, Z, Y, X) %s", out, store.timesteps[t], store.shape[1:])
+        return out
+    if out.suffix != ".zarr":
+        raise CvrError(f"{out}: output must end in .npy (one timestep) or .zarr.")
+    steps = range(store.shape[0]) if timestep is None else [store.timestep_index(timestep)]
+    with atomic_path(out) as tmp:
+        group = zarr.open_group(tmp, mode="w")
+        _, k, z, y, x = store.shape
+        data = group.create_array(
+            "data", shape=(len(steps), k, z, y, x), chunks=(1, 1, z, y, x), dtype="float32",
+            dimension_names=("time", "variable", "z", "y", "x"),
+        )  # fmt: skip
+        for j, t in enumerate(steps):
+            data[j] = store.decode_timestep(t)
+        group.attrs.update(
+            {"variables": store.variables, "timesteps": [store.timesteps[t] for t in steps],
+             "decoded_from": str(path), "cvr_version": __version__}
+        )  # fmt: skip
+    log.info("wrote %s: %d decoded timesteps", out, len(steps))
+    return out

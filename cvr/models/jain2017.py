@@ -1,0 +1,51 @@
+"""The paper's convolutional autoencoder, exactly as its Table 1.
+
+S. Jain, W. Griffin, A. Godil, J. W. Bullard, J. Terrill, A. Varshney,
+"Compressed Volume Rendering using Deep Learning", Table 1: all filters 3x3, stride 1,
+ReLU after every convolution but the latent (Convolutional^E, no activation) and the
+output (Convolutional^D, sigmoid). Three 2x2 max-pools and three 2x2 upsamplings, so the
+latent is 4 channels at 1/8 x 1/8 of the slice: 1/16 of the values. With biases the
+encoder has 99,036 parameters and the decoder 135,961.
+"""
+
+from __future__ import annotations
+
+from torch import nn
+
+from cvr.models.base import SliceAutoencoder
+from cvr.models.registry import register_model
+
+
+def _conv(cin: int, cout: int, activation: bool = True) -> list[nn.Module]:
+    layers: list[nn.Module] = [nn.Conv2d(cin, cout, kernel_size=3, stride=1, padding=1)]
+    if activation:
+        layers.append(nn.ReLU(inplace=True))
+    return layers
+
+
+@register_model("jain2017")
+class Jain2017(SliceAutoencoder):
+    latent_channels = 4
+    downsample = 8
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.encoder = nn.Sequential(
+            *_conv(1, 64), *_conv(64, 64),  # 1-2
+            nn.MaxPool2d(2),  # 3
+            *_conv(64, 64), *_conv(64, 32),  # 4-5
+            nn.MaxPool2d(2),  # 6
+            *_conv(32, 16), *_conv(16, 8),  # 7-8
+            nn.MaxPool2d(2),  # 9
+            *_conv(8, 4, activation=False),  # 10: E, the compressed slice
+        )  # fmt: skip
+        self.decoder = nn.Sequential(
+            *_conv(4, 8), *_conv(8, 16), *_conv(16, 32),  # 11-13
+            nn.Upsample(scale_factor=2, mode="nearest"),  # 14
+            *_conv(32, 64), *_conv(64, 64),  # 15-16
+            nn.Upsample(scale_factor=2, mode="nearest"),  # 17
+            *_conv(64, 64), *_conv(64, 64),  # 18-19
+            nn.Upsample(scale_factor=2, mode="nearest"),  # 20
+            *_conv(64, 1, activation=False),  # 21: D, the reconstructed slice
+            nn.Sigmoid(),
+        )  # fmt: skip

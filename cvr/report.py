@@ -1,0 +1,141 @@
+"""A self-contained HTML report of one dataset's results (``cvr report``).
+
+Reads what the stages wrote under ``results/{dataset}/`` and embeds every figure, so the
+file can be mailed or archived alone. ``snakemake --report`` gives the workflow's own
+report beside it, with a caption per figure.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import logging
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import zarr
+
+from cvr import __version__
+from cvr.errors import CvrError
+from cvr.store import atomic_path, read_json
+
+log = logging.getLogger("cvr")
+
+
+def read_training_log(path: str | Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def plot_training(log_csv: str | Path, out: str | Path) -> None:
+    """Validation PSNR and training loss against step, with wall time on a second axis."""
+    rows = read_training_log(log_csv)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
+    steps = [r["step"] for r in rows]
+    ax[0].plot(steps, [r["val_psnr"] for r in rows], marker="o", ms=3, color="black")
+    ax[0].set_xlabel("step")
+    ax[0].set_ylabel("validation PSNR (dB)")
+    ax[0].grid(alpha=0.3)
+    top = ax[0].secondary_xaxis(
+        "top",
+        functions=(
+            lambda s: s * (rows[-1]["elapsed_s"] / max(rows[-1]["step"], 1)),
+            lambda e: e / max(rows[-1]["elapsed_s"] / max(rows[-1]["step"], 1), 1e-9),
+        ),
+    )
+    top.set_xlabel("training time (s)")
+    ax[1].plot(steps, [r["train_loss"] for r in rows], marker="o", ms=3)
+    ax[1].set_xlabel("step")
+    ax[1].set_ylabel("training loss (BCE)")
+    ax[1].grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def _img(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return "inf"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}" if math.isfinite(v) else "inf"
+    return html.escape(str(v))
+
+
+def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
+    d = Path(dataset_dir)
+    summary = read_json(d / "metrics" / "summary.json", "metrics summary")
+    try:
+        attrs = zarr.open_group(d / "latent.zarr", mode="r").attrs.asdict()
+    except (FileNotFoundError, ValueError) as e:
+        raise CvrError(f"{d / 'latent.zarr'}: cannot be read ({e}).") from None
+    b = attrs["bytes"]
+    training = attrs.get("training", {})
+    t, k, z, y, x = attrs["shape"]
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'>",
+        f"<title>cvr report: {html.escape(d.name)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}"
+        "th{background:#f3f3f3}img{max-width:100%}figure{margin:1em 0}"
+        "figcaption{color:#555;font-size:90%}</style></head><body>",
+        f"<h1>cvr report: {html.escape(d.name)}</h1>",
+        f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(attrs['variables']))}) "
+        f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
+        f"model <code>{html.escape(attrs['model']['preset'])}</code>; cvr {__version__}.</p>",
+        "<h2>Size</h2><table>",
+        f"<tr><th>raw float32</th><td>{b['raw_bytes']:,} B</td></tr>",
+        f"<tr><th>latents (float32)</th><td>{b['latent_bytes']:,} B</td></tr>",
+        f"<tr><th>decoder weights</th><td>{b['decoder_bytes']:,} B ({b['decoder_parameters']:,} parameters)</td></tr>",
+        f"<tr><th>ratio with the decoder's weights</th><td>{b['ratio_with_decoder']:.2f}:1</td></tr>",
+        f"<tr><th>ratio without them</th><td>{b['ratio_without_decoder']:.2f}:1</td></tr>",
+        f"<tr><th>latent chunks on disk (zstd)</th><td>{b['latent_stored_bytes']:,} B</td></tr>",
+        "</table>",
+        "<h2>Quality at equal bytes</h2>",
+        "<p>PSNR = 10 log10(1/MSE) on data normalised to [0, 1] per variable (MAX = 1, as the "
+        "paper). Each wavelet is given the autoencoder's bytes per volume, values and "
+        "positions counted.</p><table><tr><th>method</th><th>bytes</th><th>ratio</th>"
+        "<th>mean PSNR (dB)</th><th>min PSNR (dB)</th><th>mean MSE</th><th>max abs error</th></tr>",
+    ]
+    for m in summary["methods"]:
+        parts.append(
+            f"<tr><th>{html.escape(m['label'])} ({html.escape(m['method'])})</th><td>{m['bytes']:,}</td>"
+            f"<td>{m['ratio']:.2f}</td><td>{_fmt(m['mean_psnr'], 2)}</td><td>{_fmt(m['min_psnr'], 2)}</td>"
+            f"<td>{m['mean_mse']:.3g}</td><td>{_fmt(m['max_abs_error'])}</td></tr>"
+        )
+    verdict = "beats" if summary["autoencoder_beats_every_wavelet"] else "does not beat"
+    parts.append(f"</table><p>Here the autoencoder <b>{verdict}</b> every wavelet in mean PSNR.</p>")
+    figures = [
+        (d / "metrics" / "psnr.png", "PSNR against timestep per variable, one line per method."),
+        (d / "comparison.png", "Volume renderings of an intermediate timestep from the original, "
+         "the best wavelet and the autoencoder at equal bytes, with the transfer function."),
+        (d / "model" / "training.png", "Training: validation PSNR and training loss against step. "
+         f"{training.get('steps', '?')} steps in {training.get('elapsed_s', '?')} s on "
+         f"{training.get('device', '?')} ({training.get('precision', '?')}); stopped by "
+         f"{training.get('stop_reason', '?')}."),
+    ]  # fmt: skip
+    for path, caption in figures:
+        if path.is_file():
+            parts.append(f"<figure>{_img(path, path.name)}<figcaption>{html.escape(caption)}</figcaption></figure>")
+    previews = sorted((d / "previews").glob("*.png"))
+    if previews:
+        parts.append("<h2>Previews from latent.zarr</h2><div>")
+        for p in previews:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
+                         f"<figcaption>{html.escape(p.stem)}</figcaption></figure>")  # fmt: skip
+        parts.append("</div>")
+    parts.append("</body></html>")
+    with atomic_path(out) as tmp:
+        tmp.write_text("\n".join(parts))
+    log.info("wrote %s", out)
+    return Path(out)

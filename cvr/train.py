@@ -1,0 +1,317 @@
+"""Train a slice autoencoder on every timestep and variable (``cvr train``).
+
+As the paper: binary cross-entropy between slice and reconstruction, ADADELTA with
+rho 0.95, slices sampled at random from all timesteps and variables, until the MSE of a
+fixed validation sample of slices stops decreasing (``train.patience`` evaluations
+without a new minimum). A step budget and a wall-time budget bound the run. The
+validation slices are drawn from the data itself: for a compressor the data to be
+compressed is the test set.
+
+``model/checkpoint.pt`` is written every ``checkpoint_every`` steps; a killed run resumes
+from it when the config is unchanged. ``model/model.pt`` holds the best weights.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from cvr.device import resolve_device, resolve_precision
+from cvr.errors import CvrError
+from cvr.ingest import open_raw
+from cvr.models import build_model
+from cvr.normalise import load_stats, ranges, to_unit
+from cvr.parallel import available_cores
+from cvr.slices import pad
+from cvr.store import atomic_path
+
+log = logging.getLogger("cvr")
+
+LOG_FIELDS = ["step", "elapsed_s", "train_loss", "val_mse", "val_psnr", "slices_per_s"]
+
+
+def psnr(mse: float, peak: float = 1.0) -> float:
+    return math.inf if mse <= 0 else 10.0 * math.log10(peak**2 / mse)
+
+
+class SliceSource:
+    """Normalised, padded z-slices of raw.zarr, sampled at random within a memory budget.
+
+    Holds a pool of whole (t, k) volumes in memory, as many as ``cache_mb`` allows; when
+    the pool is smaller than the dataset it swaps one volume for another every
+    ``rotate_every`` batches, so memory stays bounded whatever T is.
+    """
+
+    def __init__(self, raw, stats, multiple, cache_mb, rng, rotate_every=8):
+        self.data = raw["data"]
+        self.t, self.k, self.z, self.y, self.x = self.data.shape
+        self.vmin, self.span = ranges(stats)
+        self.multiple = multiple
+        self.rng = rng
+        self.rotate_every = rotate_every
+        n_volumes = self.t * self.k
+        volume_bytes = self.z * (self.y + multiple) * (self.x + multiple) * 4
+        self.pool_size = int(max(1, min(n_volumes, cache_mb * 2**20 // volume_bytes)))
+        self.pool_ids = [int(i) for i in rng.choice(n_volumes, self.pool_size, replace=False)]
+        self.pool = {i: self.load(i) for i in self.pool_ids}
+        self.batches = 0
+
+    def load(self, volume_id: int) -> np.ndarray:
+        t, k = divmod(volume_id, self.k)
+        return pad(to_unit(self.data[t, k], self.vmin[k], self.span[k]), self.multiple)
+
+    def batch(self, n: int) -> np.ndarray:
+        ids = self.rng.integers(0, self.pool_size, size=n)
+        zs = self.rng.integers(0, self.z, size=n)
+        out = np.stack([self.pool[self.pool_ids[i]][z] for i, z in zip(ids, zs, strict=True)])
+        self.batches += 1
+        if self.pool_size < self.t * self.k and self.batches % self.rotate_every == 0:
+            self._rotate()
+        return out[:, None]
+
+    def _rotate(self):
+        outside = sorted(set(range(self.t * self.k)) - set(self.pool_ids))
+        new = int(self.rng.choice(outside))
+        slot = int(self.rng.integers(0, self.pool_size))
+        del self.pool[self.pool_ids[slot]]
+        self.pool_ids[slot] = new
+        self.pool[new] = self.load(new)
+
+    def state(self) -> dict:
+        return {"pool_ids": list(self.pool_ids), "batches": self.batches}
+
+    def restore(self, state: dict) -> None:
+        self.pool_ids = list(state["pool_ids"])
+        self.pool = {i: self.load(i) for i in self.pool_ids}
+        self.batches = state["batches"]
+
+
+def validation_slices(raw, stats, multiple, n, seed) -> np.ndarray:
+    """A fixed random sample of (t, k, z) slices, read one volume at a time."""
+    data = raw["data"]
+    t, k, z, _, _ = data.shape
+    rng = np.random.default_rng([seed, 99])
+    picks = rng.integers(0, [t, k, z], size=(n, 3))
+    vmin, span = ranges(stats)
+    out = []
+    for tt, kk in sorted({(int(a), int(b)) for a, b, _ in picks}):
+        vol = pad(to_unit(data[tt, kk], vmin[kk], span[kk]), multiple)
+        out.extend(vol[zz] for a, b, zz in picks if a == tt and b == kk)
+    return np.stack(out)[:, None]
+
+
+@torch.no_grad()
+def evaluate(model, slices: np.ndarray, crop: tuple[int, int], device, batch: int = 32) -> float:
+    """MSE of the reconstruction over the unpadded part of the slices, in fp32."""
+    model.eval()
+    total, count = 0.0, 0
+    y, x = crop
+    for i in range(0, len(slices), batch):
+        xb = torch.from_numpy(slices[i : i + batch]).to(device).contiguous(
+            memory_format=torch.channels_last
+        )
+        rec = model(xb)
+        err = (rec[..., :y, :x].float() - xb[..., :y, :x]) ** 2
+        total += float(err.sum())
+        count += err.numel()
+    model.train()
+    return total / count
+
+
+def _fingerprint(config: dict, raw_shape, stats: dict) -> str:
+    """What a checkpoint must share with this run to be resumed (budgets may change)."""
+    train = {k: v for k, v in config["train"].items() if k not in ("max_steps", "max_minutes")}
+    key = json.dumps(
+        [config["model"], train, config["seed"], list(raw_shape), stats["variables"]],
+        sort_keys=True,
+    )
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _write_log(path: Path, rows: list[dict]) -> None:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def load_model(path: str | Path, device: torch.device | str = "cpu"):
+    """The trained model of ``model.pt``, in eval mode, on ``device``."""
+    path = Path(path)
+    if not path.is_file():
+        raise CvrError(f"{path}: trained model not found; run `cvr train` first.")
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a damaged file
+        raise CvrError(f"{path}: not a readable cvr model ({type(e).__name__}).") from None
+    model = build_model(**saved["model_config"])
+    model.load_state_dict(saved["state_dict"])
+    return model.to(device).eval(), saved
+
+
+def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: str | Path) -> dict:
+    """Train, resuming from ``out_dir/checkpoint.pt`` if present; return a summary."""
+    cfg = config["train"]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    raw = open_raw(raw_path)
+    stats = load_stats(stats_path)
+    torch.set_num_threads(available_cores())
+    device = resolve_device(cfg["device"])
+    amp_dtype = resolve_precision(cfg["precision"], device)
+    torch.manual_seed(config["seed"])
+    rng = np.random.default_rng([config["seed"], 1])
+
+    model = build_model(config["model"]["preset"]).to(device)
+    model = model.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adadelta(model.parameters(), lr=cfg["learning_rate"], rho=cfg["rho"])
+    source = SliceSource(raw, stats, model.downsample, cfg["cache_mb"], rng)
+    val = validation_slices(raw, stats, model.downsample, cfg["validation_slices"], config["seed"])
+    crop = (source.y, source.x)
+    fingerprint = _fingerprint(config, raw["data"].shape, stats)
+
+    step, elapsed, rows = 0, 0.0, []
+    best = {"val_mse": math.inf, "step": 0, "state_dict": copy.deepcopy(model.state_dict())}
+    stale, stop_reason = 0, None
+    ckpt_path = out_dir / "checkpoint.pt"
+    if ckpt_path.is_file():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if ckpt.get("fingerprint") == fingerprint:
+            model.load_state_dict(ckpt["model"])
+            optimizer.load_state_dict(ckpt["optimizer"])
+            source.rng.bit_generator.state = ckpt["rng"]
+            source.restore(ckpt["source"])
+            torch.set_rng_state(ckpt["torch_rng"])
+            step, elapsed, rows = ckpt["step"], ckpt["elapsed_s"], ckpt["rows"]
+            best, stale, stop_reason = ckpt["best"], ckpt["stale"], ckpt["stop_reason"]
+            log.info("resuming training from %s at step %d", ckpt_path, step)
+        else:
+            log.info("%s was made with another config; training afresh", ckpt_path)
+
+    log.info(
+        "training %s on %s (%s autocast), %d x %d slices of %d volumes, pool %d, batch %d",
+        config["model"]["preset"], device, str(amp_dtype).replace("torch.", ""),
+        source.y, source.x, source.t * source.k, source.pool_size, cfg["batch_size"],
+    )  # fmt: skip
+
+    def checkpoint():
+        _save_checkpoint(
+            ckpt_path,
+            {
+                "fingerprint": fingerprint,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "rng": source.rng.bit_generator.state,
+                "source": source.state(),
+                "torch_rng": torch.get_rng_state(),
+                "step": step,
+                "elapsed_s": elapsed,
+                "rows": rows,
+                "best": best,
+                "stale": stale,
+                "stop_reason": stop_reason,
+            },
+        )
+
+    budget_s = cfg["max_minutes"] * 60.0
+    losses: list[float] = []
+    bar = tqdm(total=cfg["max_steps"], initial=step, desc="train", unit="step")
+    mark, mark_step = time.perf_counter(), step
+    model.train()
+    while stop_reason is None:
+        if step >= cfg["max_steps"]:
+            stop_reason = "step budget"
+            break
+        if elapsed >= budget_s:
+            stop_reason = "wall-time budget"
+            break
+        t0 = time.perf_counter()
+        xb = torch.from_numpy(source.batch(cfg["batch_size"])).to(device)
+        xb = xb.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(device.type, dtype=amp_dtype, enabled=amp_dtype != torch.float32):
+            rec = model(xb)
+        # BCE in fp32 outside autocast (it is not autocast-safe on CUDA)
+        loss = F.binary_cross_entropy(rec[..., : crop[0], : crop[1]].float(), xb[..., : crop[0], : crop[1]])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss))
+        step += 1
+        elapsed += time.perf_counter() - t0
+        bar.update(1)
+        if step % cfg["eval_every"] == 0 or step >= cfg["max_steps"] or elapsed >= budget_s:
+            mse = evaluate(model, val, crop, device)
+            now = time.perf_counter()
+            rate = (step - mark_step) * cfg["batch_size"] / max(now - mark, 1e-9)
+            mark, mark_step = now, step
+            rows.append(
+                {
+                    "step": step,
+                    "elapsed_s": round(elapsed, 3),
+                    "train_loss": float(np.mean(losses)) if losses else math.nan,
+                    "val_mse": mse,
+                    "val_psnr": psnr(mse),
+                    "slices_per_s": round(rate, 2),
+                }
+            )
+            losses = []
+            bar.set_postfix(val_psnr=f"{psnr(mse):.2f}")
+            # "stops decreasing": no new minimum for `patience` evaluations in a row
+            if mse < best["val_mse"]:
+                best = {"val_mse": mse, "step": step, "state_dict": copy.deepcopy(model.state_dict())}
+                stale = 0
+            else:
+                stale += 1
+                if stale >= cfg["patience"]:
+                    stop_reason = "validation MSE stopped decreasing"
+            _write_log(out_dir / "train_log.csv", rows)
+        if step % cfg["checkpoint_every"] == 0:
+            checkpoint()
+    bar.close()
+    if not rows:  # resumed at the very end, or a budget of zero steps
+        mse = evaluate(model, val, crop, device)
+        rows.append({"step": step, "elapsed_s": round(elapsed, 3), "train_loss": math.nan,
+                     "val_mse": mse, "val_psnr": psnr(mse), "slices_per_s": 0.0})  # fmt: skip
+        if mse < best["val_mse"]:
+            best = {"val_mse": mse, "step": step, "state_dict": copy.deepcopy(model.state_dict())}
+    checkpoint()
+    _write_log(out_dir / "train_log.csv", rows)
+    summary = {
+        "preset": config["model"]["preset"],
+        "steps": step,
+        "elapsed_s": round(elapsed, 2),
+        "best_step": best["step"],
+        "val_mse": best["val_mse"],
+        "val_psnr": psnr(best["val_mse"]),
+        "stop_reason": stop_reason,
+        "device": str(device),
+        "precision": str(amp_dtype).replace("torch.", ""),
+        "batch_size": cfg["batch_size"],
+    }
+    state = {k: v.detach().cpu().contiguous() for k, v in best["state_dict"].items()}
+    from cvr.report import plot_training
+
+    plot_training(out_dir / "train_log.csv", out_dir / "training.png")
+    with atomic_path(out_dir / "model.pt") as tmp:
+        torch.save({"model_config": model.model_config(), "state_dict": state, "summary": summary}, tmp)
+    log.info(
+        "stopped after %d steps (%s); best validation PSNR %.2f dB at step %d; wrote %s",
+        step, stop_reason, summary["val_psnr"], best["step"], out_dir / "model.pt",
+    )  # fmt: skip
+    return summary

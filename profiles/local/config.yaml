@@ -1,0 +1,5 @@
+# snakemake --profile profiles/local
+printshellcmds: true
+show-failed-logs: true
+rerun-incomplete: true
+keep-going: false

@@ -1,0 +1,34 @@
+# Helpers shared by the rules. Each stage receives only the config sections it reads, so
+# changing, say, the render settings reruns render and report, not training.
+import glob
+import json
+
+from cvr.ingest import natural_key
+
+DATA = f"{config['results']}/{config['dataset']}"
+
+STAGE_SECTIONS = {
+    "synth": ["dataset", "results", "synthetic"],
+    "ingest": ["dataset", "results", "synthetic", "input", "dask"],
+    "normalise": ["dask"],
+    "train": ["seed", "model", "train"],
+    "encode": ["train", "encode", "dask"],
+    "metrics": ["train", "metrics", "dask"],
+    "render": ["train", "metrics", "render"],
+    "report": ["dataset", "results"],
+}
+
+
+def stage_config(stage):
+    """The JSON config a rule passes to `cvr <stage> --config`."""
+    return json.dumps({key: config[key] for key in STAGE_SECTIONS[stage]}, sort_keys=True)
+
+
+def ingest_input(wildcards):
+    if config["synthetic"]["enabled"]:
+        return [f"{DATA}/input"]
+    return sorted(glob.glob(config["input"]["glob"]), key=natural_key)
+
+
+def transfer_function():
+    return config["render"]["transfer_function"]

@@ -1,0 +1,23 @@
+rule synth:
+    output:
+        directory(f"{DATA}/input"),
+    params:
+        config=stage_config("synth"),
+    log:
+        f"{DATA}/logs/synth.log",
+    shell:
+        "cvr --log-file {log} synth --config {params.config:q} --out {output}"
+
+
+rule ingest:
+    input:
+        ingest_input,
+    output:
+        directory(f"{DATA}/raw.zarr"),
+    params:
+        config=stage_config("ingest"),
+    threads: workflow.cores
+    log:
+        f"{DATA}/logs/ingest.log",
+    shell:
+        "CVR_CORES={threads} cvr --log-file {log} ingest --config {params.config:q} --out {output}"

@@ -1,0 +1,26 @@
+rule metrics:
+    input:
+        raw=f"{DATA}/raw.zarr",
+        stats=f"{DATA}/stats.json",
+        latent=f"{DATA}/latent.zarr",
+    output:
+        table=report(
+            f"{DATA}/metrics/metrics.csv",
+            caption="../report/metrics_table.rst",
+            category="Metrics",
+        ),
+        summary=f"{DATA}/metrics/summary.json",
+        plot=report(
+            f"{DATA}/metrics/psnr.png",
+            caption="../report/psnr.rst",
+            category="Metrics",
+        ),
+    params:
+        config=stage_config("metrics"),
+        out=f"{DATA}/metrics",
+    threads: workflow.cores
+    log:
+        f"{DATA}/logs/metrics.log",
+    shell:
+        "CVR_CORES={threads} cvr --log-file {log} metrics --config {params.config:q} "
+        "--raw {input.raw} --stats {input.stats} --latent {input.latent} --out {params.out}"

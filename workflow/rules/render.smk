@@ -1,0 +1,28 @@
+rule render:
+    input:
+        raw=f"{DATA}/raw.zarr",
+        stats=f"{DATA}/stats.json",
+        latent=f"{DATA}/latent.zarr",
+        summary=f"{DATA}/metrics/summary.json",
+        transfer_function=transfer_function(),
+    output:
+        previews=report(
+            directory(f"{DATA}/previews"),
+            patterns=["{name}.png"],
+            caption="../report/previews.rst",
+            category="Rendering",
+        ),
+        comparison=report(
+            f"{DATA}/comparison.png",
+            caption="../report/comparison.rst",
+            category="Rendering",
+        ),
+    params:
+        config=stage_config("render"),
+    threads: workflow.cores
+    log:
+        f"{DATA}/logs/render.log",
+    shell:
+        "CVR_CORES={threads} cvr --log-file {log} render --config {params.config:q} "
+        "--latent {input.latent} --out {output.previews} --raw {input.raw} "
+        "--stats {input.stats} --summary {input.summary} --comparison {output.comparison}"

@@ -1,0 +1,15 @@
+rule report:
+    input:
+        f"{DATA}/metrics/summary.json",
+        f"{DATA}/metrics/psnr.png",
+        f"{DATA}/comparison.png",
+        f"{DATA}/previews",
+        f"{DATA}/model/training.png",
+    output:
+        f"{DATA}/report.html",
+    params:
+        config=stage_config("report"),
+    log:
+        f"{DATA}/logs/report.log",
+    shell:
+        "cvr --log-file {log} report --config {params.config:q} --out {output}"

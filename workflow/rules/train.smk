@@ -1,0 +1,21 @@
+rule train:
+    input:
+        raw=f"{DATA}/raw.zarr",
+        stats=f"{DATA}/stats.json",
+    output:
+        model=f"{DATA}/model/model.pt",
+        log_csv=f"{DATA}/model/train_log.csv",
+        curve=report(
+            f"{DATA}/model/training.png",
+            caption="../report/training.rst",
+            category="Training",
+        ),
+    params:
+        config=stage_config("train"),
+        out=f"{DATA}/model",
+    threads: workflow.cores
+    log:
+        f"{DATA}/logs/train.log",
+    shell:
+        "CVR_CORES={threads} cvr --log-file {log} train --config {params.config:q} "
+        "--raw {input.raw} --stats {input.stats} --out {params.out}"
