@@ -62,9 +62,7 @@ def inspect_inputs(files: list[Path]) -> tuple[tuple[int, int, int, int], np.dty
     """Check that every file holds one real-valued array of the same shape and dtype."""
     shape0, dtype0 = _header(files[0])
     if len(shape0) not in (3, 4):
-        raise CvrError(
-            f"{files[0]}: array has shape {shape0}; expected (K, Z, Y, X) or (Z, Y, X)."
-        )
+        raise CvrError(f"{files[0]}: array has shape {shape0}; expected (K, Z, Y, X) or (Z, Y, X).")
     if not (np.issubdtype(dtype0, np.floating) or np.issubdtype(dtype0, np.integer)):
         raise CvrError(f"{files[0]}: dtype {dtype0} is not a real number type.")
     for f in files[1:]:
@@ -84,9 +82,7 @@ def variable_names(config: dict, k: int) -> list[str]:
     if not names:
         return [f"var{i}" for i in range(k)]
     if len(names) != k:
-        raise CvrError(
-            f"config key input.variables names {len(names)} variables but the files hold {k}."
-        )
+        raise CvrError(f"config key input.variables names {len(names)} variables but the files hold {k}.")
     if len(set(names)) != len(names):
         raise CvrError("config key input.variables has a name twice.")
     return names

@@ -41,14 +41,27 @@ class _TqdmCallback(Callback):
             self._bar.update(1)
 
 
-def map_timesteps(
-    fn: Callable[[int], Any], timesteps: Sequence[int], config: dict, desc: str
-) -> list:
-    """Run ``fn(t)`` for every timestep with Dask and return the results in order."""
+def _captured(fn: Callable[[int], Any], t: int) -> tuple[bool, Any]:
+    try:
+        return True, fn(t)
+    except Exception as e:  # re-raised below, once every task has stopped
+        return False, e
+
+
+def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: dict, desc: str) -> list:
+    """Run ``fn(t)`` for every timestep with Dask and return the results in order.
+
+    Errors are held until every task has finished, so no task is still writing into a
+    temporary store while the caller removes it; then the first error (by timestep) is raised.
+    """
     workers = dask_workers(config, len(timesteps))
-    tasks = [dask.delayed(fn, pure=False)(t) for t in timesteps]
+    tasks = [dask.delayed(_captured, pure=False)(fn, t) for t in timesteps]
     scheduler = config["dask"]["scheduler"]
     with tqdm(total=len(tasks), desc=desc, unit="timestep") as bar:
         keys = {t.key for t in tasks}
         with _TqdmCallback(bar, keys):
-            return list(dask.compute(*tasks, scheduler=scheduler, num_workers=workers))
+            outcomes = dask.compute(*tasks, scheduler=scheduler, num_workers=workers)
+    for ok, value in outcomes:
+        if not ok:
+            raise value
+    return [value for _, value in outcomes]

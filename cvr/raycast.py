@@ -66,7 +66,7 @@ def trilinear(volume: np.ndarray, zyx: np.ndarray) -> np.ndarray:
             wy = frac[:, 1] if dy else 1 - frac[:, 1]
             for dx in (0, 1):
                 wx = frac[:, 2] if dx else 1 - frac[:, 2]
-                corner = np.minimum(base + [dz, dy, dx], shape - 1) @ strides
+                corner = np.minimum(base + np.array([dz, dy, dx]), shape - 1) @ strides
                 out += wz * wy * wx * flat[corner]
     return out
 

@@ -150,7 +150,9 @@ def park_particles(shape, volume_fraction, voxel_um, diameter_um, rng) -> Partic
     nearest[far] = 0
     log.info(
         "parked %d particles, solid fraction %.3f (target %.3f)",
-        len(centers), solid / np.prod(shape), volume_fraction,
+        len(centers),
+        solid / np.prod(shape),
+        volume_fraction,
     )
     return Particles(np.array(centers), np.array(radii), nearest, rho, local_r)
 
@@ -293,6 +295,9 @@ def write(cfg: dict, out_dir: str | Path) -> list[Path]:
     files = sorted(out_dir.glob("t*.npy"))
     log.info(
         "wrote %d timesteps of %s x %s (K x Z x Y x X) to %s",
-        len(files), series.k, series.shape, out_dir,
+        len(files),
+        series.k,
+        series.shape,
+        out_dir,
     )
     return files

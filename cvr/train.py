@@ -38,6 +38,7 @@ from cvr.store import atomic_path
 
 log = logging.getLogger("cvr")
 
+EARLY_STOP = "validation MSE stopped decreasing"
 LOG_FIELDS = ["step", "elapsed_s", "train_loss", "val_mse", "val_psnr", "slices_per_s"]
 
 
@@ -118,9 +119,7 @@ def evaluate(model, slices: np.ndarray, crop: tuple[int, int], device, batch: in
     total, count = 0.0, 0
     y, x = crop
     for i in range(0, len(slices), batch):
-        xb = torch.from_numpy(slices[i : i + batch]).to(device).contiguous(
-            memory_format=torch.channels_last
-        )
+        xb = torch.from_numpy(slices[i : i + batch]).to(device).contiguous(memory_format=torch.channels_last)
         rec = model(xb)
         err = (rec[..., :y, :x].float() - xb[..., :y, :x]) ** 2
         total += float(err.sum())
@@ -199,7 +198,9 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
             source.restore(ckpt["source"])
             torch.set_rng_state(ckpt["torch_rng"])
             step, elapsed, rows = ckpt["step"], ckpt["elapsed_s"], ckpt["rows"]
-            best, stale, stop_reason = ckpt["best"], ckpt["stale"], ckpt["stop_reason"]
+            best, stale = ckpt["best"], ckpt["stale"]
+            # a budget that ran out may have been raised since; an early stop stands
+            stop_reason = ckpt["stop_reason"] if ckpt["stop_reason"] == EARLY_STOP else None
             log.info("resuming training from %s at step %d", ckpt_path, step)
         else:
             log.info("%s was made with another config; training afresh", ckpt_path)
@@ -251,7 +252,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         step += 1
         elapsed += time.perf_counter() - t0
         bar.update(1)
@@ -279,7 +280,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
             else:
                 stale += 1
                 if stale >= cfg["patience"]:
-                    stop_reason = "validation MSE stopped decreasing"
+                    stop_reason = EARLY_STOP
             _write_log(out_dir / "train_log.csv", rows)
         if step % cfg["checkpoint_every"] == 0:
             checkpoint()

@@ -31,11 +31,7 @@ def _colour(value, where: str) -> list[float]:
             return [int(text[i : i + 2], 16) / 255.0 for i in (0, 2, 4)]
         except ValueError:
             raise CvrError(f"{where}: colour {value!r} is not #rrggbb.") from None
-    if (
-        isinstance(value, list)
-        and len(value) == 3
-        and all(isinstance(c, int | float) and 0 <= c <= 1 for c in value)
-    ):
+    if isinstance(value, list) and len(value) == 3 and all(isinstance(c, int | float) and 0 <= c <= 1 for c in value):
         return [float(c) for c in value]
     raise CvrError(f"{where}: colour must be [r, g, b] in 0-1 or #rrggbb, got {value!r}.")
 

@@ -6,6 +6,11 @@ ReLU after every convolution but the latent (Convolutional^E, no activation) and
 output (Convolutional^D, sigmoid). Three 2x2 max-pools and three 2x2 upsamplings, so the
 latent is 4 channels at 1/8 x 1/8 of the slice: 1/16 of the values. With biases the
 encoder has 99,036 parameters and the decoder 135,961.
+
+Weights start as Keras (the paper's framework) starts them: Glorot-uniform kernels and
+zero biases. PyTorch's own default init leaves this 15-convolution ReLU stack stuck at
+the mean for thousands of ADADELTA steps (measured: 9.9 dB after 1,000 steps against
+17 dB with Glorot init on the default synthetic dataset).
 """
 
 from __future__ import annotations
@@ -49,3 +54,7 @@ class Jain2017(SliceAutoencoder):
             *_conv(64, 1, activation=False),  # 21: D, the reconstructed slice
             nn.Sigmoid(),
         )  # fmt: skip
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.xavier_uniform_(module.weight)
+                nn.init.zeros_(module.bias)

@@ -2,10 +2,14 @@
 # changing, say, the render settings reruns render and report, not training.
 import glob
 import json
+import shlex
+import sys
 
 from cvr.ingest import natural_key
 
 DATA = f"{config['results']}/{config['dataset']}"
+# the interpreter that runs Snakemake has cvr installed, whether or not .venv/bin is on PATH
+CVR = f"{shlex.quote(sys.executable)} -m cvr"
 
 STAGE_SECTIONS = {
     "synth": ["dataset", "results", "synthetic"],

@@ -11,5 +11,5 @@ rule encode:
     log:
         f"{DATA}/logs/encode.log",
     shell:
-        "CVR_CORES={threads} cvr --log-file {log} encode --config {params.config:q} "
+        "CVR_CORES={threads} {CVR} --log-file {log} encode --config {params.config:q} "
         "--raw {input.raw} --stats {input.stats} --model {input.model} --out {output}"

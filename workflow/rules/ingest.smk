@@ -6,7 +6,7 @@ rule synth:
     log:
         f"{DATA}/logs/synth.log",
     shell:
-        "cvr --log-file {log} synth --config {params.config:q} --out {output}"
+        "{CVR} --log-file {log} synth --config {params.config:q} --out {output}"
 
 
 rule ingest:
@@ -20,4 +20,4 @@ rule ingest:
     log:
         f"{DATA}/logs/ingest.log",
     shell:
-        "CVR_CORES={threads} cvr --log-file {log} ingest --config {params.config:q} --out {output}"
+        "CVR_CORES={threads} {CVR} --log-file {log} ingest --config {params.config:q} --out {output}"

@@ -17,10 +17,9 @@ rule metrics:
         ),
     params:
         config=stage_config("metrics"),
-        out=f"{DATA}/metrics",
     threads: workflow.cores
     log:
         f"{DATA}/logs/metrics.log",
     shell:
-        "CVR_CORES={threads} cvr --log-file {log} metrics --config {params.config:q} "
-        "--raw {input.raw} --stats {input.stats} --latent {input.latent} --out {params.out}"
+        "CVR_CORES={threads} {CVR} --log-file {log} metrics --config {params.config:q} "
+        "--raw {input.raw} --stats {input.stats} --latent {input.latent} --out $(dirname {output.summary})"

@@ -9,5 +9,5 @@ rule normalise:
     log:
         f"{DATA}/logs/normalise.log",
     shell:
-        "CVR_CORES={threads} cvr --log-file {log} normalise --config {params.config:q} "
+        "CVR_CORES={threads} {CVR} --log-file {log} normalise --config {params.config:q} "
         "--raw {input} --out {output}"

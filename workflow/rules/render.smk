@@ -23,6 +23,6 @@ rule render:
     log:
         f"{DATA}/logs/render.log",
     shell:
-        "CVR_CORES={threads} cvr --log-file {log} render --config {params.config:q} "
+        "CVR_CORES={threads} {CVR} --log-file {log} render --config {params.config:q} "
         "--latent {input.latent} --out {output.previews} --raw {input.raw} "
         "--stats {input.stats} --summary {input.summary} --comparison {output.comparison}"

@@ -12,4 +12,4 @@ rule report:
     log:
         f"{DATA}/logs/report.log",
     shell:
-        "cvr --log-file {log} report --config {params.config:q} --out {output}"
+        "{CVR} --log-file {log} report --config {params.config:q} --out {output}"

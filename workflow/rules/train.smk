@@ -12,10 +12,9 @@ rule train:
         ),
     params:
         config=stage_config("train"),
-        out=f"{DATA}/model",
     threads: workflow.cores
     log:
         f"{DATA}/logs/train.log",
     shell:
-        "CVR_CORES={threads} cvr --log-file {log} train --config {params.config:q} "
-        "--raw {input.raw} --stats {input.stats} --out {params.out}"
+        "CVR_CORES={threads} {CVR} --log-file {log} train --config {params.config:q} "
+        "--raw {input.raw} --stats {input.stats} --out $(dirname {output.model})"

@@ -1,0 +1,50 @@
+"""Shared fixtures: a tiny config and a tiny pipeline run through the Python API."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from cvr import config as cvr_config
+
+# keep torch and BLAS from oversubscribing the CI machine's cores
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+
+def tiny_config(results: Path, **overrides) -> dict:
+    cfg = {
+        "dataset": "tiny",
+        "results": str(results),
+        "synthetic": {"shape": [16, 24, 32], "variables": 2, "timesteps": 3, "seed": 5,
+                      "voxel_size_um": 3.0},
+        "train": {"batch_size": 4, "max_steps": 12, "eval_every": 4, "validation_slices": 8,
+                  "checkpoint_every": 4, "precision": "fp32", "device": "cpu"},
+        "render": {"image_size": 48, "variables": [0], "timesteps": [0, -1]},
+        "dask": {"workers": 2},
+    }  # fmt: skip
+    for key, value in overrides.items():
+        cfg[key] = {**cfg.get(key, {}), **value} if isinstance(value, dict) else value
+    return cvr_config.load(cfg)
+
+
+@pytest.fixture(scope="session")
+def pipeline(tmp_path_factory):
+    """synth -> ingest -> normalise -> train -> encode, once for the whole session."""
+    from cvr import synth
+    from cvr.ingest import ingest
+    from cvr.latent import encode
+    from cvr.normalise import normalise
+    from cvr.train import train
+
+    root = tmp_path_factory.mktemp("pipeline")
+    cfg = tiny_config(root)
+    d = cvr_config.dataset_dir(cfg)
+    synth.write(cfg, d / "input")
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+    accounting = encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt",
+                        d / "latent.zarr")  # fmt: skip
+    return {"config": cfg, "dir": d, "train": summary, "bytes": accounting}

@@ -1,0 +1,71 @@
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from cvr import config as cvr_config
+from cvr.errors import CvrError
+
+
+def test_defaults_are_filled_in_nested_sections():
+    cfg = cvr_config.load({"train": {"max_steps": 5}})
+    assert cfg["train"]["max_steps"] == 5
+    assert cfg["train"]["rho"] == 0.95
+    assert cfg["synthetic"]["volume_fraction"] == 0.38
+    assert cfg["metrics"]["wavelets"] == ["db1", "db2", "db3", "dmey", "bior2.4"]
+
+
+def test_snakemake_and_the_cli_fill_the_same_defaults():
+    from snakemake.utils import validate
+
+    with open("config/config.yaml") as f:
+        raw = yaml.safe_load(f)
+    by_snakemake = dict(raw)
+    validate(by_snakemake, str(cvr_config.SCHEMA_PATH))
+    assert by_snakemake == cvr_config.load("config/config.yaml")
+
+
+@pytest.mark.parametrize(
+    ("config", "words"),
+    [
+        ({"train": {"max_steps": "many"}}, ["train.max_steps", "integer"]),
+        ({"train": {"rho": 1.5}}, ["train.rho"]),
+        ({"synthetic": {"variables": 40}}, ["synthetic.variables"]),
+        ({"trian": {}}, ["trian"]),
+        ({"render": {"image_size": 2.5}}, ["render.image_size"]),
+        ({"model": {"preset": "unet"}}, ["model.preset"]),
+    ],
+)
+def test_a_bad_key_is_named_in_one_sentence(config, words):
+    with pytest.raises(CvrError) as err:
+        cvr_config.load(config)
+    message = str(err.value)
+    assert all(w in message for w in words), message
+    assert "\n" not in message
+
+
+def test_missing_and_broken_config_files(tmp_path):
+    with pytest.raises(CvrError, match="not found"):
+        cvr_config.load(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: [unclosed\n")
+    with pytest.raises(CvrError, match="not valid YAML"):
+        cvr_config.load(bad)
+
+
+def test_cli_gives_one_sentence_and_status_2_without_traceback(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train:\n  batch_size: lots\n")
+    cases = [
+        ["ingest", "--config", str(bad)],
+        ["normalise", "--config", str(tmp_path / "missing.yaml")],
+        ["decode", str(tmp_path / "missing.zarr"), "--out", str(tmp_path / "x.npy")],
+        ["ingest", "--config", '{"synthetic": {"enabled": false}, "input": {"glob": "/nowhere/*.npy"}}'],
+    ]
+    for args in cases:
+        proc = subprocess.run([sys.executable, "-m", "cvr.cli", *args], capture_output=True, text=True)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert "Traceback" not in proc.stderr
+        lines = [line for line in proc.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith("cvr: error:"), proc.stderr

@@ -1,0 +1,57 @@
+import csv
+import json
+import math
+
+import numpy as np
+import zarr
+from PIL import Image
+
+from cvr.metrics import AUTOENCODER, compute_metrics
+from cvr.normalise import load_stats, ranges, to_unit
+from cvr.render import comparison, previews
+from cvr.report import write_report
+
+
+def test_metrics_render_and_report(pipeline):
+    cfg, d = pipeline["config"], pipeline["dir"]
+    summary = compute_metrics(cfg, d / "raw.zarr", d / "stats.json", d / "latent.zarr", d / "metrics")
+    with open(d / "metrics" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    methods = {r["method"] for r in rows}
+    assert methods == {AUTOENCODER, "db1", "db2", "db3", "dmey", "bior2.4"}
+    assert len(rows) == 3 * 2 * 6
+    budget = summary["budget_bytes_per_volume"]
+    n = 16 * 24 * 32
+    every_coefficient = 4 * n + (n + 7) // 8  # values + a bitmap of positions
+    for r in rows:
+        assert float(r["bytes"]) <= budget + 1
+        # a wavelet uses the whole budget unless it already keeps every coefficient
+        assert float(r["bytes"]) >= min(budget - 64, every_coefficient - 64) or r["method"] == AUTOENCODER
+        assert math.isclose(float(r["psnr"]), 10 * math.log10(1 / float(r["mse"])), rel_tol=1e-9)
+    # the autoencoder's row agrees with an independent decode
+    stats = load_stats(d / "stats.json")
+    vmin, span = ranges(stats)
+    raw = zarr.open_group(d / "raw.zarr", mode="r")["data"]
+    from cvr.latent import LatentStore
+
+    store = LatentStore(d / "latent.zarr", device="cpu")
+    truth = to_unit(raw[1, 0], vmin[0], span[0])
+    mine = to_unit(store.decode_volume(1, 0), vmin[0], span[0])
+    row = next(r for r in rows if r["method"] == AUTOENCODER and r["timestep"] == "1"
+               and r["variable"] == stats["variables"][0]["name"])  # fmt: skip
+    assert math.isclose(float(row["mse"]), float(np.mean((mine.astype(np.float64) - truth) ** 2)), rel_tol=1e-6)
+    assert json.loads((d / "metrics" / "summary.json").read_text())["best_wavelet"] in methods
+
+    written = previews(cfg, d / "latent.zarr", d / "previews")
+    assert [p.name for p in written] == ["t0000_C3S.png", "t0002_C3S.png"]
+    with Image.open(written[0]) as png:
+        image = np.asarray(png)
+    assert image.shape == (48, 48, 3)
+    assert image.std() > 1  # something was drawn
+    comparison(cfg, d / "raw.zarr", d / "stats.json", d / "latent.zarr",
+               d / "metrics" / "summary.json", d / "comparison.png")  # fmt: skip
+    with Image.open(d / "comparison.png") as png:
+        assert png.size[0] > 600
+    report = write_report(d, d / "report.html").read_text()
+    assert "Daubechies1" in report and "ratio without them" in report
+    assert report.count("<img") >= 5

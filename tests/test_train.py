@@ -1,0 +1,65 @@
+import csv
+
+import torch
+
+from cvr import synth
+from cvr.ingest import ingest
+from cvr.normalise import normalise
+from cvr.train import load_model, train
+from tests.conftest import tiny_config
+
+
+def prepared(tmp_path, **train_keys):
+    cfg = tiny_config(tmp_path, train=train_keys)
+    d = tmp_path / "tiny"
+    if not (d / "raw.zarr").exists():
+        synth.write(cfg, d / "input")
+        ingest(cfg, d / "raw.zarr")
+        normalise(cfg, d / "raw.zarr", d / "stats.json")
+    return cfg, d
+
+
+def weights(path):
+    model, _ = load_model(path)
+    return model.state_dict()
+
+
+def test_a_killed_training_resumes_where_it_was(tmp_path):
+    cfg, d = prepared(tmp_path / "a", max_steps=8, eval_every=4, checkpoint_every=4, patience=50)
+    whole = train(cfg, d / "raw.zarr", d / "stats.json", d / "whole")
+    # the same run stopped half way (as a kill after the checkpoint would), then resumed
+    half_cfg, _ = prepared(tmp_path / "a", max_steps=4, eval_every=4, checkpoint_every=4, patience=50)
+    train(half_cfg, d / "raw.zarr", d / "stats.json", d / "split")
+    (d / "split" / "model.pt").unlink()
+    resumed = train(cfg, d / "raw.zarr", d / "stats.json", d / "split")
+    assert whole["steps"] == resumed["steps"] == 8
+    a, b = weights(d / "whole" / "model.pt"), weights(d / "split" / "model.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with open(d / "split" / "train_log.csv") as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)] == [4, 8]
+
+
+def test_a_changed_config_does_not_resume(tmp_path):
+    cfg, d = prepared(tmp_path, max_steps=4, eval_every=4, checkpoint_every=4)
+    train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+    other, _ = prepared(tmp_path, max_steps=4, eval_every=4, checkpoint_every=4, batch_size=2)
+    summary = train(other, d / "raw.zarr", d / "stats.json", d / "model")
+    assert summary["steps"] == 4  # started afresh; a resume would have done nothing
+
+
+def test_training_stops_when_validation_mse_stops_decreasing(tmp_path):
+    # a learning rate too small to change the validation MSE: patience evaluations later it stops
+    cfg, d = prepared(tmp_path, max_steps=1000, eval_every=2, patience=3, learning_rate=1e-30)
+    summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+    assert summary["stop_reason"] == "validation MSE stopped decreasing"
+    assert summary["steps"] == 2 * (1 + 3)
+
+
+def test_step_budget_and_seeded_determinism(tmp_path):
+    cfg, d = prepared(tmp_path, max_steps=3, eval_every=3)
+    one = train(cfg, d / "raw.zarr", d / "stats.json", d / "one")
+    train(cfg, d / "raw.zarr", d / "stats.json", d / "two")
+    assert one["stop_reason"] == "step budget" and one["steps"] == 3
+    a, b = weights(d / "one" / "model.pt"), weights(d / "two" / "model.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (d / "one" / "training.png").stat().st_size > 1000

@@ -1,0 +1,42 @@
+"""The tiny DAG of config/ci.yaml: a dry run lists every stage, and a real run finishes."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STAGES = ["ingest", "normalise", "train", "encode", "metrics", "render", "report"]
+
+
+def snakemake(*args, cwd=ROOT):
+    exe = Path(sys.executable).with_name("snakemake")
+    return subprocess.run([str(exe), "--nolock", "--configfile", "config/ci.yaml", *args],
+                          cwd=cwd, capture_output=True, text=True)  # fmt: skip
+
+
+def test_dry_run_lists_all_seven_stages(tmp_path):
+    proc = snakemake("-n", "--config", f"results={tmp_path}")
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    for stage in [*STAGES, "synth"]:
+        assert re.search(rf"^{stage}\s+1$", proc.stdout, re.M), (stage, proc.stdout)
+
+
+@pytest.mark.slow
+def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
+    proc = snakemake("--cores", "2", "--config", f"results={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    d = tmp_path / "ci"
+    for path in ["raw.zarr", "stats.json", "model/model.pt", "latent.zarr", "metrics/metrics.csv",
+                 "metrics/summary.json", "metrics/psnr.png", "comparison.png", "report.html"]:  # fmt: skip
+        assert (d / path).exists(), path
+    assert sorted(p.name for p in (d / "previews").glob("*.png")) == ["t0000_C3S.png", "t0002_C3S.png"]
+    # nothing to do on a second run
+    again = snakemake("-n", "--config", f"results={tmp_path}")
+    assert "Nothing to be done" in again.stdout + again.stderr
+    report = tmp_path / "snakemake-report.html"
+    proc = snakemake("--cores", "1", "--report", str(report), "--config", f"results={tmp_path}")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert report.stat().st_size > 10_000
