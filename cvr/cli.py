@@ -1,4 +1,4 @@
-"""The ``cvr`` command: one subcommand per stage. The CLI only parses and calls.
+"""cvr: compressed volume rendering, one subcommand per stage of the pipeline.
 
 Every stage takes ``--config`` (a YAML file, or an inline JSON mapping as the Snakemake
 rules pass it) and paths that default to ``{results}/{dataset}/...`` from that config.
@@ -36,13 +36,24 @@ def _paths(cfg: dict) -> dict[str, Path]:
     }
 
 
+PATH_HELP = {
+    "out": "the output",
+    "raw": "raw.zarr",
+    "stats": "stats.json",
+    "model": "model.pt",
+    "latent": "latent.zarr",
+    "summary": "the metrics summary.json",
+    "comparison": "the comparison PNG",
+}
+
+
 def _stage(sub, name: str, help_text: str, *paths: str):
     p = sub.add_parser(name, help=help_text, description=help_text)
     p.add_argument("--config", default="config/config.yaml",
                    help="YAML config file or inline JSON mapping (default: %(default)s)")  # fmt: skip
     for path in paths:
         p.add_argument(f"--{path.replace('_', '-')}", dest=path, type=Path, default=None,
-                       help=f"path of the {path.replace('_', ' ')} (default: from the config)")  # fmt: skip
+                       help=f"path of {PATH_HELP[path]} (default: under {{results}}/{{dataset}}/ of the config)")  # fmt: skip
     return p
 
 

@@ -88,6 +88,13 @@ def variable_names(config: dict, k: int) -> list[str]:
     return names
 
 
+def spacing(config: dict) -> list[float]:
+    """Voxel size (z, y, x): the synthetic voxel edge, or input.spacing for the user's files."""
+    if config["synthetic"]["enabled"]:
+        return [float(config["synthetic"]["voxel_size_um"])] * 3
+    return [float(s) for s in config["input"]["spacing"]]
+
+
 def ingest(config: dict, out: str | Path) -> Path:
     """Read the timesteps named by the config into the Zarr store ``out``."""
     out = Path(out)
@@ -128,7 +135,7 @@ def ingest(config: dict, out: str | Path) -> Path:
                 "stage": "ingest",
                 "variables": names,
                 "timesteps": [f.stem for f in files],
-                "spacing": list(config["input"]["spacing"]),
+                "spacing": spacing(config),
                 "source_dtype": str(dtype),
                 "source_files": sources,
                 "reader": {"format": config["input"]["format"], "glob": input_glob(config)},

@@ -96,7 +96,8 @@ def render(
     colour = np.zeros((len(origins), 3))
     alpha = np.zeros(len(origins))
     active = np.flatnonzero(t_in <= t_out)
-    t = np.maximum(t_in, 0.0)
+    # samples on planes perpendicular to the view, shared by all rays: no entry-depth rings
+    t = np.ceil(np.maximum(t_in, 0.0) / delta) * delta
     volume = np.asarray(volume, dtype=np.float32)
     xyz_to_zyx = np.array([2, 1, 0])
     while active.size:

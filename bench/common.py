@@ -1,0 +1,59 @@
+"""Shared set-up of the benches: the default config's synthetic dataset, ingested once."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cvr import config as cvr_config  # noqa: E402
+from cvr import synth  # noqa: E402
+from cvr.ingest import ingest, open_raw  # noqa: E402
+from cvr.latent import LatentStore  # noqa: E402
+from cvr.normalise import load_stats, normalise, ranges, to_unit  # noqa: E402
+
+OUT = ROOT / "bench" / "out"
+
+
+def prepare(name: str, overrides: dict | None = None) -> tuple[dict, Path]:
+    """The default config (with overrides) and its dataset folder under bench/out/."""
+    cfg = cvr_config.load(ROOT / "config" / "config.yaml")
+    cfg["results"] = str(OUT)
+    cfg["dataset"] = name
+    for key, value in (overrides or {}).items():
+        cfg[key].update(value)
+    cfg = cvr_config.load(cfg)
+    d = cvr_config.dataset_dir(cfg)
+    if not (d / "stats.json").exists():
+        synth.write(cfg, d / "input")
+        ingest(cfg, d / "raw.zarr")
+        normalise(cfg, d / "raw.zarr", d / "stats.json")
+    return cfg, d
+
+
+def autoencoder_psnr(latent: Path, raw_path: Path, stats_path: Path) -> dict:
+    """Mean over (t, k) of the PSNR of the decoded volume, as `cvr metrics` computes it."""
+    store = LatentStore(latent, device="auto")
+    raw = open_raw(raw_path)["data"]
+    vmin, span = ranges(load_stats(stats_path))
+    values = []
+    for t in range(raw.shape[0]):
+        for k in range(raw.shape[1]):
+            truth = to_unit(raw[t, k], vmin[k], span[k]).astype(np.float64)
+            rec = to_unit(store.decode_volume(t, k), vmin[k], span[k])
+            values.append(10 * math.log10(1 / np.mean((rec - truth) ** 2)))
+    return {"mean_psnr": float(np.mean(values)), "min_psnr": float(np.min(values))}
+
+
+def write_json(name: str, data: dict) -> Path:
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / f"{name}.json"
+    path.write_text(json.dumps(data, indent=2) + "\n")
+    print(f"wrote {path}")
+    return path
