@@ -69,7 +69,9 @@ def main(argv=None) -> None:
     print(f"power-law field, 8 x 3 x 64^3, {summary['steps']} training steps in {summary['elapsed_s']:.0f} s")
     print(f"{'method':>18} {'bytes':>9} {'ratio':>7} {'mean PSNR':>10} {'max error':>10}")
     for m in metrics["methods"]:
-        print(f"{m['label']:>18} {m['bytes']:>9} {m['ratio']:>7.2f} {m['mean_psnr']:>10.2f} {m['max_abs_error']:>10.3f}")
+        print(
+            f"{m['label']:>18} {m['bytes']:>9} {m['ratio']:>7.2f} {m['mean_psnr']:>10.2f} {m['max_abs_error']:>10.3f}"
+        )
     write_json("second_field", {"training": summary, "methods": metrics["methods"]})
 
 

@@ -52,8 +52,8 @@ def _stage(sub, name: str, help_text: str, *paths: str):
     p.add_argument("--config", default="config/config.yaml",
                    help="YAML config file or inline JSON mapping (default: %(default)s)")  # fmt: skip
     for path in paths:
-        p.add_argument(f"--{path.replace('_', '-')}", dest=path, type=Path, default=None,
-                       help=f"path of {PATH_HELP[path]} (default: under {{results}}/{{dataset}}/ of the config)")  # fmt: skip
+        where = f"path of {PATH_HELP[path]} (default: under {{results}}/{{dataset}}/ of the config)"
+        p.add_argument(f"--{path.replace('_', '-')}", dest=path, type=Path, default=None, help=where)
     return p
 
 
