@@ -12,13 +12,16 @@ writes bench/out/train_budget.json.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import subprocess
+import sys
 
 from common import autoencoder_psnr, prepare, write_json
 
 from cvr.latent import encode
 from cvr.metrics import compute_metrics
-from cvr.train import train
+from cvr.train import load_model
 
 
 def main(argv=None) -> None:
@@ -34,7 +37,11 @@ def main(argv=None) -> None:
     for milestone in args.milestones:
         cfg["train"]["max_steps"] = milestone
         cfg["train"]["max_minutes"] = args.minutes
-        summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+        # each segment in its own process, as the DAG runs it (and resuming from the checkpoint)
+        command = [sys.executable, "-m", "cvr", "train", "--config", json.dumps(cfg), "--raw", str(d / "raw.zarr"),
+                   "--stats", str(d / "stats.json"), "--out", str(d / "model")]  # fmt: skip
+        subprocess.run(command, check=True, stderr=subprocess.DEVNULL)
+        summary = load_model(d / "model" / "model.pt")[1]["summary"]
         encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", d / "latent.zarr")
         if wavelets is None:
             metrics = compute_metrics(cfg, d / "raw.zarr", d / "stats.json", d / "latent.zarr", d / "metrics")

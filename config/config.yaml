@@ -27,10 +27,10 @@ model:
 
 train:
   batch_size: 16
-  max_steps: 4000
-  max_minutes: 4.0
-  eval_every: 100
-  patience: 8
+  max_steps: 10000           # about 7.5 minutes on 2 CPU cores in bf16; see bench/train_budget.py
+  max_minutes: 9.0           # a safety net: the step budget is the one that is reproducible
+  eval_every: 250
+  patience: 10               # evaluations without a new minimum of validation MSE
   precision: auto
   device: auto
 

@@ -108,8 +108,8 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
         ("CNN autoencoder", auto, error_metrics(original, auto)),
     ]
     ratio = original.nbytes / len(blob)
-    fig = plt.figure(figsize=(12, 5.6))
-    grid = fig.add_gridspec(2, 3, height_ratios=[4, 1], hspace=0.35)
+    fig = plt.figure(figsize=(12, 5.0))
+    grid = fig.add_gridspec(2, 3, height_ratios=[5, 1], hspace=0.12)
     for i, (title, vol, m) in enumerate(tqdm(panels, desc="comparison", unit="image")):
         ax = fig.add_subplot(grid[0, i])
         ax.imshow(_render(vol, tf, config, spacing))

@@ -19,6 +19,24 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale(path: Path) -> None:
+    """Temporary siblings left by a killed writer (their process is gone)."""
+    for tmp in path.parent.glob(f".{path.name}.tmp-*"):
+        pid = tmp.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not _alive(int(pid)):
+            _remove(tmp)
+
+
 def _check_parent(path: Path) -> None:
     parent = path.parent
     try:
@@ -39,6 +57,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     _check_parent(path)
     tmp = _tmp_name(path)
+    _remove_stale(path)
     _remove(tmp)
     try:
         yield tmp

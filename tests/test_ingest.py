@@ -111,3 +111,18 @@ def test_normalise_matches_numpy_and_handles_a_constant_variable(tmp_path):
     assert np.array_equal(from_unit(unit, vmin[1], span[1]), every[:, 1])
     unit0 = to_unit(every[:, 0], vmin[0], span[0])
     assert unit0.min() == 0 and unit0.max() == pytest.approx(1)
+
+
+def test_a_killed_writers_temporary_output_is_cleaned_up(tmp_path):
+    import subprocess
+
+    from cvr.store import atomic_path
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = tmp_path / f".out.json.tmp-{dead.pid}"
+    stale.write_text("half")
+    with atomic_path(tmp_path / "out.json") as tmp:
+        tmp.write_text("{}")
+    assert not stale.exists()
+    assert (tmp_path / "out.json").read_text() == "{}"

@@ -94,13 +94,13 @@ properties:
     default: {}
     properties:
       batch_size: {type: integer, minimum: 1, maximum: 4096, default: 16}
-      max_steps: {type: integer, minimum: 1, default: 4000}
-      max_minutes: {type: number, exclusiveMinimum: 0, default: 4.0}
-      eval_every: {type: integer, minimum: 1, default: 100}
+      max_steps: {type: integer, minimum: 1, default: 10000}
+      max_minutes: {type: number, exclusiveMinimum: 0, default: 9.0}
+      eval_every: {type: integer, minimum: 1, default: 250}
       patience:
         type: integer
         minimum: 1
-        default: 8
+        default: 10
         description: evaluations without a lower validation MSE before training stops
       validation_slices: {type: integer, minimum: 1, default: 128}
       checkpoint_every: {type: integer, minimum: 1, default: 200}
