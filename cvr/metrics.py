@@ -64,6 +64,10 @@ def _summarise(rows: list[dict], method: str, raw_bytes: int) -> dict:
         "min_psnr": float(finite.min()) if finite.size else None,
         "psnr_of_mean_mse": None if mean_mse == 0 else 10 * math.log10(1.0 / mean_mse),
         "max_abs_error": float(max(r["max_abs_error"] for r in mine)),
+        "mean_psnr_per_variable": {
+            var: float(np.mean([r["psnr"] for r in mine if r["variable"] == var]))
+            for var in dict.fromkeys(r["variable"] for r in mine)
+        },
     }
 
 

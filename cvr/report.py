@@ -113,6 +113,13 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
             f"<td>{m['ratio']:.2f}</td><td>{_fmt(m['mean_psnr'], 2)}</td><td>{_fmt(m['min_psnr'], 2)}</td>"
             f"<td>{m['mean_mse']:.3g}</td><td>{_fmt(m['max_abs_error'])}</td></tr>"
         )
+    variables = list(summary["methods"][0]["mean_psnr_per_variable"])
+    parts.append("</table><h3>Mean PSNR (dB) per variable</h3><table><tr><th>method</th>")
+    parts.extend(f"<th>{html.escape(v)}</th>" for v in variables)
+    parts.append("</tr>")
+    for m in summary["methods"]:
+        cells = "".join(f"<td>{_fmt(m['mean_psnr_per_variable'][v], 2)}</td>" for v in variables)
+        parts.append(f"<tr><th>{html.escape(m['label'])}</th>{cells}</tr>")
     verdict = "beats" if summary["autoencoder_beats_every_wavelet"] else "does not beat"
     parts.append(f"</table><p>Here the autoencoder <b>{verdict}</b> every wavelet in mean PSNR.</p>")
     figures = [

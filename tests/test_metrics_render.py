@@ -3,6 +3,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 import zarr
 from PIL import Image
 
@@ -40,7 +41,11 @@ def test_metrics_render_and_report(pipeline):
     row = next(r for r in rows if r["method"] == AUTOENCODER and r["timestep"] == "1"
                and r["variable"] == stats["variables"][0]["name"])  # fmt: skip
     assert math.isclose(float(row["mse"]), float(np.mean((mine.astype(np.float64) - truth) ** 2)), rel_tol=1e-6)
-    assert json.loads((d / "metrics" / "summary.json").read_text())["best_wavelet"] in methods
+    saved = json.loads((d / "metrics" / "summary.json").read_text())
+    assert saved["best_wavelet"] in methods
+    for m in saved["methods"]:
+        per_variable = [float(r["psnr"]) for r in rows if r["method"] == m["method"]]
+        assert np.mean(list(m["mean_psnr_per_variable"].values())) == pytest.approx(np.mean(per_variable))
 
     written = previews(cfg, d / "latent.zarr", d / "previews")
     assert [p.name for p in written] == ["t0000_C3S.png", "t0002_C3S.png"]
@@ -53,5 +58,5 @@ def test_metrics_render_and_report(pipeline):
     with Image.open(d / "comparison.png") as png:
         assert png.size[0] > 600
     report = write_report(d, d / "report.html").read_text()
-    assert "Daubechies1" in report and "ratio without them" in report
+    assert "Daubechies1" in report and "ratio without them" in report and "per variable" in report
     assert report.count("<img") >= 5
