@@ -1,5 +1,10 @@
 # cvr: compressed volume rendering. The stages are in workflow/rules/, one file each.
+import sys
+
 from snakemake.utils import min_version, validate
+
+from cvr.config import validate as cvr_validate
+from cvr.errors import CvrError
 
 min_version("9.0")
 
@@ -10,6 +15,10 @@ configfile: "config/config.yaml"
 report: "workflow/report/workflow.rst"
 
 
+try:  # one sentence naming the file and key, as the cvr command gives
+    cvr_validate(config, " + ".join(str(f) for f in workflow.configfiles) or "config")
+except CvrError as e:
+    sys.exit(f"cvr: error: {e}")
 validate(config, "workflow/schemas/config.schema.yaml")
 
 

@@ -40,3 +40,14 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
     proc = snakemake("--cores", "1", "--report", str(report), "--config", f"results={tmp_path}")
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert report.stat().st_size > 10_000
+
+
+def test_a_bad_config_stops_snakemake_with_one_sentence(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train:\n  batch_size: lots\n")
+    exe = Path(sys.executable).with_name("snakemake")
+    proc = subprocess.run([str(exe), "-n", "--configfile", str(bad)], cwd=ROOT, capture_output=True, text=True)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    assert "cvr: error:" in output and "train.batch_size must be of type integer" in output
+    assert "Traceback" not in output
