@@ -65,7 +65,7 @@ class SliceSource:
         volume_bytes = self.z * (self.y + multiple) * (self.x + multiple) * 4
         self.pool_size = int(max(1, min(n_volumes, cache_mb * 2**20 // volume_bytes)))
         self.pool_ids = [int(i) for i in rng.choice(n_volumes, self.pool_size, replace=False)]
-        self.pool = {i: self.load(i) for i in self.pool_ids}
+        self.pool: dict[int, np.ndarray] = {}  # filled at the first batch (after a restore, if any)
         self.batches = 0
 
     def load(self, volume_id: int) -> np.ndarray:
@@ -73,6 +73,8 @@ class SliceSource:
         return pad(to_unit(self.data[t, k], self.vmin[k], self.span[k]), self.multiple)
 
     def batch(self, n: int) -> np.ndarray:
+        if not self.pool:
+            self.pool = {i: self.load(i) for i in self.pool_ids}
         ids = self.rng.integers(0, self.pool_size, size=n)
         zs = self.rng.integers(0, self.z, size=n)
         out = np.stack([self.pool[self.pool_ids[i]][z] for i, z in zip(ids, zs, strict=True)])
@@ -94,7 +96,7 @@ class SliceSource:
 
     def restore(self, state: dict) -> None:
         self.pool_ids = list(state["pool_ids"])
-        self.pool = {i: self.load(i) for i in self.pool_ids}
+        self.pool = {}
         self.batches = state["batches"]
 
 
@@ -150,6 +152,16 @@ def _save_checkpoint(path: Path, state: dict) -> None:
         torch.save(state, tmp)
 
 
+def _read_checkpoint(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # a damaged checkpoint costs the progress, not the run
+        log.warning("%s is unreadable (%s); training afresh", path, type(e).__name__)
+        return None
+
+
 def load_model(path: str | Path, device: torch.device | str = "cpu"):
     """The trained model of ``model.pt``, in eval mode, on ``device``."""
     path = Path(path)
@@ -189,8 +201,8 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     best = {"val_mse": math.inf, "step": 0, "state_dict": copy.deepcopy(model.state_dict())}
     stale, stop_reason = 0, None
     ckpt_path = out_dir / "checkpoint.pt"
-    if ckpt_path.is_file():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    ckpt = _read_checkpoint(ckpt_path)
+    if ckpt is not None:
         if ckpt.get("fingerprint") == fingerprint:
             model.load_state_dict(ckpt["model"])
             optimizer.load_state_dict(ckpt["optimizer"])
@@ -231,7 +243,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         )
 
     budget_s = cfg["max_minutes"] * 60.0
-    losses: list[float] = []
+    loss_sum, loss_count = torch.zeros((), device=device), 0
     bar = tqdm(total=cfg["max_steps"], initial=step, desc="train", unit="step")
     mark, mark_step = time.perf_counter(), step
     model.train()
@@ -252,7 +264,8 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        losses.append(float(loss.detach()))
+        loss_sum += loss.detach()  # no per-step host sync on a GPU
+        loss_count += 1
         step += 1
         elapsed += time.perf_counter() - t0
         bar.update(1)
@@ -265,13 +278,13 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
                 {
                     "step": step,
                     "elapsed_s": round(elapsed, 3),
-                    "train_loss": float(np.mean(losses)) if losses else math.nan,
+                    "train_loss": float(loss_sum) / loss_count if loss_count else math.nan,
                     "val_mse": mse,
                     "val_psnr": psnr(mse),
                     "slices_per_s": round(rate, 2),
                 }
             )
-            losses = []
+            loss_sum, loss_count = torch.zeros((), device=device), 0
             bar.set_postfix(val_psnr=f"{psnr(mse):.2f}")
             # "stops decreasing": no new minimum for `patience` evaluations in a row
             if mse < best["val_mse"]:

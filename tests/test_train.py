@@ -91,3 +91,11 @@ def test_sigkill_during_training_then_rerun_gives_the_uninterrupted_weights(tmp_
     assert "resuming training" in done.stderr
     a, b = weights(d / "whole" / "model.pt"), weights(d / "killed" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_damaged_checkpoint_means_training_afresh(tmp_path):
+    cfg, d = prepared(tmp_path, max_steps=4, eval_every=4)
+    (d / "model").mkdir(parents=True)
+    (d / "model" / "checkpoint.pt").write_bytes(b"\x00 not a checkpoint")
+    summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+    assert summary["steps"] == 4
