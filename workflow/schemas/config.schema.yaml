@@ -167,7 +167,7 @@ properties:
       image_size: {type: integer, minimum: 16, maximum: 4096, default: 384}
       azimuth: {type: number, default: 35.0}
       elevation: {type: number, minimum: -90, maximum: 90, default: 25.0}
-      step: {type: number, exclusiveMinimum: 0, maximum: 4, default: 0.5, description: ray step in voxels}
+      step: {type: number, exclusiveMinimum: 0, maximum: 4, default: 0.25, description: ray step in voxels (0.5 shows wood-grain rings on sharp surfaces)}
       background: 
         type: array
         items: {type: number, minimum: 0, maximum: 1}
