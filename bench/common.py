@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -16,6 +15,7 @@ from cvr import config as cvr_config  # noqa: E402
 from cvr import synth  # noqa: E402
 from cvr.ingest import ingest, open_raw  # noqa: E402
 from cvr.latent import LatentStore  # noqa: E402
+from cvr.metrics import error_metrics  # noqa: E402
 from cvr.normalise import load_stats, normalise, ranges, to_unit  # noqa: E402
 
 OUT = ROOT / "bench" / "out"
@@ -45,9 +45,9 @@ def autoencoder_psnr(latent: Path, raw_path: Path, stats_path: Path) -> dict:
     values = []
     for t in range(raw.shape[0]):
         for k in range(raw.shape[1]):
-            truth = to_unit(raw[t, k], vmin[k], span[k]).astype(np.float64)
+            truth = to_unit(raw[t, k], vmin[k], span[k])
             rec = to_unit(store.decode_volume(t, k), vmin[k], span[k])
-            values.append(10 * math.log10(1 / np.mean((rec - truth) ** 2)))
+            values.append(error_metrics(truth, rec)["psnr"])
     return {"mean_psnr": float(np.mean(values)), "min_psnr": float(np.min(values))}
 
 

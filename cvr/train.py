@@ -33,6 +33,7 @@ from cvr.ingest import open_raw
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import available_cores
+from cvr.report import plot_training
 from cvr.slices import pad
 from cvr.store import atomic_path
 
@@ -246,6 +247,32 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     loss_sum, loss_count = torch.zeros((), device=device), 0
     bar = tqdm(total=cfg["max_steps"], initial=step, desc="train", unit="step")
     mark, mark_step = time.perf_counter(), step
+
+    def record() -> bool:
+        """Evaluate, log a row, keep the best weights; True when the MSE is a new minimum."""
+        nonlocal best, mark, mark_step, loss_sum, loss_count
+        mse = evaluate(model, val, crop, device)
+        now = time.perf_counter()
+        rate = (step - mark_step) * cfg["batch_size"] / max(now - mark, 1e-9)
+        mark, mark_step = now, step
+        rows.append(
+            {
+                "step": step,
+                "elapsed_s": round(elapsed, 3),
+                "train_loss": float(loss_sum) / loss_count if loss_count else math.nan,
+                "val_mse": mse,
+                "val_psnr": psnr(mse),
+                "slices_per_s": round(rate, 2),
+            }
+        )
+        loss_sum, loss_count = torch.zeros((), device=device), 0
+        bar.set_postfix(val_psnr=f"{psnr(mse):.2f}")
+        _write_log(out_dir / "train_log.csv", rows)
+        if mse < best["val_mse"]:
+            best = {"val_mse": mse, "step": step, "state_dict": copy.deepcopy(model.state_dict())}
+            return True
+        return False
+
     model.train()
     while stop_reason is None:
         if step >= cfg["max_steps"]:
@@ -270,42 +297,20 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         elapsed += time.perf_counter() - t0
         bar.update(1)
         if step % cfg["eval_every"] == 0 or step >= cfg["max_steps"] or elapsed >= budget_s:
-            mse = evaluate(model, val, crop, device)
-            now = time.perf_counter()
-            rate = (step - mark_step) * cfg["batch_size"] / max(now - mark, 1e-9)
-            mark, mark_step = now, step
-            rows.append(
-                {
-                    "step": step,
-                    "elapsed_s": round(elapsed, 3),
-                    "train_loss": float(loss_sum) / loss_count if loss_count else math.nan,
-                    "val_mse": mse,
-                    "val_psnr": psnr(mse),
-                    "slices_per_s": round(rate, 2),
-                }
-            )
-            loss_sum, loss_count = torch.zeros((), device=device), 0
-            bar.set_postfix(val_psnr=f"{psnr(mse):.2f}")
             # "stops decreasing": no new minimum for `patience` evaluations in a row
-            if mse < best["val_mse"]:
-                best = {"val_mse": mse, "step": step, "state_dict": copy.deepcopy(model.state_dict())}
+            if record():
                 stale = 0
             else:
                 stale += 1
                 if stale >= cfg["patience"]:
                     stop_reason = EARLY_STOP
-            _write_log(out_dir / "train_log.csv", rows)
         if step % cfg["checkpoint_every"] == 0:
             checkpoint()
-    bar.close()
     if not rows:  # resumed at the very end, or a budget of zero steps
-        mse = evaluate(model, val, crop, device)
-        rows.append({"step": step, "elapsed_s": round(elapsed, 3), "train_loss": math.nan,
-                     "val_mse": mse, "val_psnr": psnr(mse), "slices_per_s": 0.0})  # fmt: skip
-        if mse < best["val_mse"]:
-            best = {"val_mse": mse, "step": step, "state_dict": copy.deepcopy(model.state_dict())}
+        record()
+    bar.close()
     checkpoint()
-    _write_log(out_dir / "train_log.csv", rows)
+    _write_log(out_dir / "train_log.csv", rows)  # the DAG may have removed it after a kill
     summary = {
         "preset": config["model"]["preset"],
         "steps": step,
@@ -319,8 +324,6 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         "batch_size": cfg["batch_size"],
     }
     state = {k: v.detach().cpu().contiguous() for k, v in best["state_dict"].items()}
-    from cvr.report import plot_training
-
     plot_training(out_dir / "train_log.csv", out_dir / "training.png")
     with atomic_path(out_dir / "model.pt") as tmp:
         torch.save({"model_config": model.model_config(), "state_dict": state, "summary": summary}, tmp)
