@@ -88,12 +88,3 @@ def load(source: str | Path | dict | None) -> dict:
 
 def dataset_dir(config: dict) -> Path:
     return Path(config["results"]) / config["dataset"]
-
-
-def input_glob(config: dict) -> str:
-    """The glob of the input timesteps: the synthetic folder, or the user's own."""
-    if config["synthetic"]["enabled"]:
-        return str(dataset_dir(config) / "input" / "t*.npy")
-    if not config["input"]["glob"]:
-        raise CvrError("config key input.glob is empty while synthetic.enabled is false.")
-    return config["input"]["glob"]

@@ -14,7 +14,7 @@ import dask
 import dask.array as da
 import numpy as np
 
-from cvr.ingest import open_raw
+from cvr.ingest import MASK_CODES, open_raw
 from cvr.parallel import dask_workers
 from cvr.store import read_json, write_json
 
@@ -22,21 +22,35 @@ log = logging.getLogger("cvr")
 
 
 def compute_stats(config: dict, raw: str | Path) -> dict:
+    """Per-variable min, max, mean, std (float64 sums) and NaN/Inf counts, in one pass over the store.
+
+    Ingest refuses NaN and Inf or replaces them (``input.nonfinite: fill``) and marks them in
+    the ``mask`` array; the counts come from that mask, and from the data itself for a store
+    written otherwise. The statistics are of the stored values, fill values included, because
+    those are what is normalised and compressed.
+    """
     group = open_raw(raw)
-    arr = da.from_zarr(group["data"])  # chunks: one (t, k) volume
+    arr = da.from_zarr(group["data"])
     axes = (0, 2, 3, 4)
     finite = da.isfinite(arr)
-    results = dask.compute(
-        da.nanmin(da.where(finite, arr, np.nan), axis=axes),
-        da.nanmax(da.where(finite, arr, np.nan), axis=axes),
-        da.nanmean(da.where(finite, arr, np.nan), axis=axes),
-        da.nanstd(da.where(finite, arr, np.nan), axis=axes),
+    clean = da.where(finite, arr, np.nan).astype(np.float64)
+    parts = [
+        da.nanmin(clean, axis=axes),
+        da.nanmax(clean, axis=axes),
+        da.nanmean(clean, axis=axes),
+        da.nanstd(clean, axis=axes),
         da.isnan(arr).sum(axis=axes),
         da.isinf(arr).sum(axis=axes),
-        scheduler=config["dask"]["scheduler"],
-        num_workers=dask_workers(config, arr.shape[0]),
-    )
-    vmin, vmax, mean, std, nans, infs = results
+    ]
+    if "mask" in group:
+        mask = da.from_zarr(group["mask"])
+        parts += [(mask == MASK_CODES["nan"]).sum(axis=axes),
+                  ((mask == MASK_CODES["posinf"]) | (mask == MASK_CODES["neginf"])).sum(axis=axes)]  # fmt: skip
+    results = dask.compute(*parts, scheduler=config["dask"]["scheduler"],
+                           num_workers=dask_workers(config, arr.shape[0]))  # fmt: skip
+    vmin, vmax, mean, std, nans, infs = results[:6]
+    if len(results) > 6:
+        nans, infs = nans + results[6], infs + results[7]
     names = group.attrs["variables"]
     return {
         "source": str(raw),

@@ -1,24 +1,41 @@
+"""Ingest from every format cvr reads, value for value, and every bad input refused by name."""
+
+import hashlib
 import json
+import subprocess
+import sys
+import warnings
 
 import numpy as np
 import pytest
 import zarr
 
 from cvr.errors import CvrError
-from cvr.ingest import ingest, natural_key
+from cvr.ingest import ingest, natural_key, plan
 from cvr.normalise import from_unit, normalise, ranges, to_unit
 from tests.conftest import tiny_config
 
-
-def user_config(tmp_path, pattern, **input_keys):
-    return tiny_config(tmp_path, synthetic={"enabled": False},
-                       input={"glob": str(pattern), **input_keys})  # fmt: skip
+RNG = np.random.default_rng(0)
 
 
-def write_steps(folder, arrays, names=None):
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, a in enumerate(arrays):
-        np.save(folder / (names[i] if names else f"step{i}.npy"), a)
+def user_config(tmp_path, ingest_keys=None, **input_keys):
+    extra = {"ingest": ingest_keys} if ingest_keys else {}
+    return tiny_config(tmp_path, synthetic={"enabled": False}, input=input_keys, **extra)
+
+
+def volumes(t=3, k=2, shape=(5, 6, 7), dtype=np.float32):
+    """(T, K, Z, Y, X) values with a full float32 mantissa, so any rounding would show."""
+    return RNG.normal(size=(t, k, *shape)).astype(dtype)
+
+
+def stored(out):
+    group = zarr.open_group(out, mode="r")
+    return group, group["data"][:]
+
+
+def assert_no_store(tmp_path, name="raw.zarr"):
+    assert not (tmp_path / name).exists()
+    assert not list(tmp_path.glob(f".{name}.tmp-*"))
 
 
 def test_natural_sort():
@@ -26,84 +43,389 @@ def test_natural_sort():
     assert sorted(files, key=natural_key) == ["t1.npy", "t2.npy", "t10.npy"]
 
 
-def test_round_trip_is_bit_exact_and_naturally_ordered(tmp_path):
-    rng = np.random.default_rng(0)
-    arrays = [rng.normal(size=(2, 5, 6, 7)).astype(np.float32) for _ in range(11)]
-    write_steps(tmp_path / "in", arrays, [f"t{i}.npy" for i in range(11)])
-    cfg = user_config(tmp_path, tmp_path / "in" / "t*.npy", variables=["u", "v"])
-    out = ingest(cfg, tmp_path / "raw.zarr")
-    group = zarr.open_group(out, mode="r")
-    data = group["data"]
-    assert data.shape == (11, 2, 5, 6, 7)
-    assert data.metadata.dimension_names == ("time", "variable", "z", "y", "x")
-    for i, a in enumerate(arrays):
-        assert np.array_equal(data[i], a)
+# ---------------------------------------------------------------- formats, value for value
+
+
+def test_npy_round_trip_is_bit_exact_naturally_ordered_with_provenance(tmp_path):
+    data = volumes(t=11)
+    (tmp_path / "in").mkdir()
+    for i in range(11):
+        np.save(tmp_path / "in" / f"t{i}.npy", data[i])
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "t*.npy"), rename={"var0": "u", "var1": "v"})
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert values.dtype == np.float32
+    assert np.array_equal(values, data)
+    assert group["data"].metadata.dimension_names == ("time", "variable", "z", "y", "x")
     attrs = group.attrs.asdict()
     assert attrs["variables"] == ["u", "v"]
+    assert attrs["source_variables"] == ["var0", "var1"]
     assert attrs["timesteps"] == [f"t{i}" for i in range(11)]
-    assert len(attrs["source_files"][0]["sha256"]) == 64
+    first = tmp_path / "in" / "t0.npy"
+    source = attrs["source_files"][0]
+    assert source["file"] == str(first.resolve())
+    assert source["bytes"] == first.stat().st_size
+    assert source["sha256"] == hashlib.sha256(first.read_bytes()).hexdigest()
+    assert attrs["reader"]["format"] == "npy" and attrs["reader"]["axis_order"] == "vzyx"
+    assert attrs["cvr_version"]
 
 
 def test_three_dimensional_files_are_one_variable(tmp_path):
-    write_steps(tmp_path / "in", [np.ones((4, 4, 4), np.float32)] * 2)
-    cfg = user_config(tmp_path, tmp_path / "in" / "*.npy")
-    group = zarr.open_group(ingest(cfg, tmp_path / "raw.zarr"), mode="r")
-    assert group["data"].shape == (2, 1, 4, 4, 4)
+    (tmp_path / "in").mkdir()
+    for i in range(2):
+        np.save(tmp_path / "in" / f"s{i}.npy", np.full((4, 4, 4), i, np.float32))
+    group, values = stored(ingest(user_config(tmp_path, glob=str(tmp_path / "in" / "*.npy")), tmp_path / "raw.zarr"))
+    assert values.shape == (2, 1, 4, 4, 4)
     assert group.attrs["variables"] == ["var0"]
 
 
-@pytest.mark.parametrize(
-    ("arrays", "message"),
-    [
-        ([np.ones((2, 4, 4, 4)), np.ones((2, 4, 4, 5))], "shape"),
-        ([np.ones((4, 4, 4), np.float32), np.ones((4, 4, 4), np.float64)], "dtype"),
-        ([np.ones((4, 4, 4)), np.full((4, 4, 4), np.nan)], "NaN or Inf"),
-        ([np.ones((4, 4)), np.ones((4, 4))], "expected"),
-    ],
-)
-def test_bad_input_is_refused_and_leaves_no_store(tmp_path, arrays, message):
-    write_steps(tmp_path / "in", arrays)
-    cfg = user_config(tmp_path, tmp_path / "in" / "*.npy")
-    with pytest.raises(CvrError, match=message) as err:
-        ingest(cfg, tmp_path / "raw.zarr")
-    assert "step" in str(err.value)  # names the file
-    assert not (tmp_path / "raw.zarr").exists()
-    assert not list(tmp_path.glob(".raw.zarr*"))
-
-
-def test_empty_glob_and_unreadable_file(tmp_path):
-    cfg = user_config(tmp_path, tmp_path / "none" / "*.npy")
-    with pytest.raises(CvrError, match="no input files"):
-        ingest(cfg, tmp_path / "raw.zarr")
+def test_npz_variables_are_selected_in_order_and_renamed(tmp_path):
+    data = volumes(t=2, k=3)
     (tmp_path / "in").mkdir()
-    (tmp_path / "in" / "t0.npy").write_bytes(b"not numpy")
-    cfg = user_config(tmp_path, tmp_path / "in" / "*.npy")
-    with pytest.raises(CvrError, match=r"t0\.npy: not a readable"):
-        ingest(cfg, tmp_path / "raw.zarr")
+    for i in range(2):
+        np.savez(tmp_path / "in" / f"t{i}.npz", rho=data[i, 0], p=data[i, 1], T=data[i, 2], x=np.arange(7.0))
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "t*.npz"), variables=["T", "rho"], rename={"T": "temp"})
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert group.attrs["variables"] == ["temp", "rho"]
+    assert np.array_equal(values, data[:, [2, 0]])
 
 
-def test_variable_names_must_match_the_files(tmp_path):
-    write_steps(tmp_path / "in", [np.ones((2, 4, 4, 4), np.float32)])
-    cfg = user_config(tmp_path, tmp_path / "in" / "*.npy", variables=["a", "b", "c"])
-    with pytest.raises(CvrError, match="3 variables"):
+def test_raw_all_variables_in_one_file_in_x_fastest_fortran_order(tmp_path):
+    data = volumes(t=3, k=2, shape=(5, 6, 7))
+    (tmp_path / "in").mkdir()
+    for i in range(3):  # a Fortran code writes a(x, y, z, v) with x fastest: C order (v, z, y, x)
+        data[i].tofile(tmp_path / "in" / f"out_{i}.f32")
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "out_*.f32"),
+                      raw={"dtype": "float32", "shape": [2, 5, 6, 7]}, axis_order="vzyx")  # fmt: skip
+    _, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert np.array_equal(values, data)
+
+
+def test_raw_axis_order_xyz_is_transposed_to_zyx(tmp_path):
+    data = volumes(t=2, k=1, shape=(5, 6, 7))
+    (tmp_path / "in").mkdir()
+    for i in range(2):  # stored a[x, y, z] in C order
+        np.ascontiguousarray(data[i, 0].transpose(2, 1, 0)).tofile(tmp_path / "in" / f"f{i}.dat")
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "f*.dat"), raw={"shape": [7, 6, 5]}, axis_order="xyz")
+    _, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert np.array_equal(values, data)
+
+
+def test_raw_one_file_per_variable_big_endian_integers(tmp_path):
+    """SDRBench style: {variable}f{t}.bin, here big-endian int16."""
+    data = RNG.integers(-30000, 30000, size=(3, 2, 4, 5, 6)).astype(">i2")
+    (tmp_path / "in").mkdir()
+    for i in range(3):
+        for k, name in enumerate(["U", "V"]):
+            data[i, k].tofile(tmp_path / "in" / f"{name}f{i + 1}.bin")
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "{variable}f*.bin"), variables=["V", "U"],
+                      raw={"dtype": "int16", "byte_order": "big", "shape": [4, 5, 6]})  # fmt: skip
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert group.attrs["variables"] == ["V", "U"]
+    assert group.attrs["timesteps"] == ["Vf1", "Vf2", "Vf3"]
+    assert np.array_equal(values, data[:, [1, 0]].astype(np.float32))
+    assert group.attrs["source_dtype"] == {"V": "int16", "U": "int16"}
+    assert len(group.attrs["source_files"]) == 6
+
+
+def test_float64_input_is_rounded_and_the_rounding_counted(tmp_path):
+    data = RNG.normal(size=(2, 1, 4, 4, 4))
+    data[0, 0, 0, 0, 0] = 0.5  # exactly representable
+    (tmp_path / "in").mkdir()
+    for i in range(2):
+        data[i].tofile(tmp_path / "in" / f"t{i}.f64")
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "t*.f64"), raw={"dtype": "float64", "shape": [1, 4, 4, 4]})
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert np.array_equal(values, data.astype(np.float32))
+    assert group.attrs["nonfinite_and_rounded"]["var0"]["rounded"] == data.size - 1
+
+
+def test_hdf5_timesteps_as_files_with_a_dataset_per_variable(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    data = volumes(t=3, k=2)
+    (tmp_path / "in").mkdir()
+    for i in range(3):
+        with h5py.File(tmp_path / "in" / f"plt{i:05d}.h5", "w") as f:
+            f["fields/density"] = data[i, 0]
+            f["fields/pressure"] = data[i, 1]
+            f["time"] = np.array([i * 0.1])
+            f["grid/x"] = np.arange(7.0)
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "plt*.h5"), dataset="fields/{variable}")
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert group.attrs["variables"] == ["density", "pressure"]
+    assert np.array_equal(values, data)
+
+
+def test_hdf5_timesteps_as_datasets_in_one_file(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    data = volumes(t=12, k=2)
+    with h5py.File(tmp_path / "run.h5", "w") as f:
+        for i in range(12):
+            f[f"step{i}/u"] = data[i, 0]
+            f[f"step{i}/w"] = data[i, 1]
+    cfg = user_config(tmp_path, files=[str(tmp_path / "run.h5")], dataset="step{timestep}/{variable}")
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert group.attrs["timesteps"] == [str(i) for i in range(12)]  # naturally sorted: 2 before 10
+    assert np.array_equal(values, data)
+
+
+def test_hdf5_one_dataset_with_a_time_axis_chunked_and_compressed(tmp_path):
+    h5py = pytest.importorskip("h5py")
+    data = volumes(t=4, k=1)
+    with h5py.File(tmp_path / "series.hdf5", "w") as f:
+        f.create_dataset("temperature", data=data[:, 0], chunks=(1, 5, 6, 7), compression="gzip")
+    cfg = user_config(tmp_path, files=[str(tmp_path / "series.hdf5")])
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert group.attrs["reader"]["axis_order"] == "tzyx"
+    assert group.attrs["variables"] == ["temperature"]
+    assert np.array_equal(values, data)
+
+
+def test_netcdf_through_xarray_one_file_with_a_time_dimension(tmp_path):
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("netCDF4")
+    data = volumes(t=3, k=2)
+    dims = ("time", "z", "y", "x")
+    ds = xr.Dataset({"theta": (dims, data[:, 0]), "qv": (dims, data[:, 1])},
+                    coords={"time": [0.0, 1.0, 2.0], "x": np.arange(7.0)})  # fmt: skip
+    ds.to_netcdf(tmp_path / "cm1out.nc", engine="netcdf4")
+    cfg = user_config(tmp_path, files=[str(tmp_path / "cm1out.nc")])
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert group.attrs["variables"] == ["theta", "qv"]
+    assert np.array_equal(values, data)
+
+
+def test_netcdf_timesteps_as_files(tmp_path):
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("netCDF4")
+    data = volumes(t=3, k=1)
+    (tmp_path / "in").mkdir()
+    for i in range(3):
+        xr.Dataset({"vort": (("z", "y", "x"), data[i, 0])}).to_netcdf(tmp_path / "in" / f"o{i}.nc")
+    _, values = stored(ingest(user_config(tmp_path, glob=str(tmp_path / "in" / "o*.nc")), tmp_path / "raw.zarr"))
+    assert np.array_equal(values, data)
+
+
+def test_an_existing_zarr_array_and_a_zarr_group(tmp_path):
+    data = volumes(t=3, k=2)
+    arr = zarr.create_array(tmp_path / "sim.zarr", shape=data.shape, chunks=(1, 1, 5, 6, 7), dtype="float32")
+    arr[:] = data
+    cfg = user_config(tmp_path, files=[str(tmp_path / "sim.zarr")])
+    _, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert np.array_equal(values, data)
+    g = zarr.open_group(tmp_path / "g.zarr", mode="w")
+    for k, name in enumerate(["a", "b"]):
+        g.create_array(name, shape=data[:, k].shape, dtype="float32")[:] = data[:, k]
+    cfg = user_config(tmp_path, files=[str(tmp_path / "g.zarr")], variables=["b"])
+    group, values = stored(ingest(cfg, tmp_path / "raw2.zarr"))
+    assert group.attrs["variables"] == ["b"]
+    assert np.array_equal(values, data[:, [1]])
+    assert len(group.attrs["source_files"][0]["sha256"]) == 64
+
+
+def test_xarray_open_zarr_shows_named_dimensions(tmp_path):
+    xr = pytest.importorskip("xarray")
+    (tmp_path / "in").mkdir()
+    np.save(tmp_path / "in" / "t0.npy", volumes(t=1)[0])
+    out = ingest(user_config(tmp_path, glob=str(tmp_path / "in" / "*.npy")), tmp_path / "raw.zarr")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds = xr.open_zarr(out)
+    assert ds["data"].dims == ("time", "variable", "z", "y", "x")
+
+
+@pytest.mark.parametrize(("chunks", "shard"), [([2, 0, 0, 0], 0), ([1, 2, 0, 0], 0), ([1, 2, 0, 0], 2),
+                                               ([1, 0, 0, 0], 4)])  # fmt: skip
+def test_chunking_and_shards_keep_every_value(tmp_path, chunks, shard):
+    data = volumes(t=5, k=2)
+    (tmp_path / "in").mkdir()
+    for i in range(5):
+        np.save(tmp_path / "in" / f"t{i}.npy", data[i])
+    cfg = user_config(tmp_path, {"chunks": chunks, "shard_timesteps": shard}, glob=str(tmp_path / "in" / "*.npy"))
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    assert np.array_equal(values, data)
+    array = group["data"]
+    assert array.chunks[0] == chunks[0] and array.chunks[1] == 1
+    if shard:
+        assert array.shards[0] == min(shard, 5) and array.shards[1] == 2
+    else:
+        assert array.shards is None
+
+
+# ---------------------------------------------------------------- non-finite values
+
+
+def test_nan_and_inf_are_refused_with_counts(tmp_path):
+    data = volumes(t=2, k=2)
+    data[1, 1, 0, 0, :3] = np.nan
+    data[1, 1, 1, 1, 1] = np.inf
+    (tmp_path / "in").mkdir()
+    for i in range(2):
+        np.save(tmp_path / "in" / f"step{i}.npy", data[i])
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "*.npy"), rename={"var1": "salt"})
+    with pytest.raises(CvrError) as err:
         ingest(cfg, tmp_path / "raw.zarr")
+    msg = str(err.value)
+    assert "step1.npy" in msg and "salt" in msg and "timestep step1" in msg
+    assert "3 NaN, 1 +Inf and 0 -Inf" in msg
+    assert_no_store(tmp_path)
+
+
+def test_fill_policy_stores_the_fill_value_and_a_mask_that_normalise_counts(tmp_path):
+    data = volumes(t=2, k=2)
+    data[0, 0, 0, 0, 0] = np.nan
+    data[1, 1, 2, 2, 2] = -np.inf
+    data[1, 1, 2, 2, 3] = np.inf
+    (tmp_path / "in").mkdir()
+    for i in range(2):
+        np.save(tmp_path / "in" / f"t{i}.npy", data[i])
+    cfg = user_config(tmp_path, glob=str(tmp_path / "in" / "*.npy"), nonfinite="fill", fill_value=0.25)
+    group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    finite = np.isfinite(data)
+    assert np.array_equal(values[finite], data[finite])
+    assert np.all(values[~finite] == np.float32(0.25))
+    mask = group["mask"][:]
+    assert mask[0, 0, 0, 0, 0] == 1 and mask[1, 1, 2, 2, 2] == 3 and mask[1, 1, 2, 2, 3] == 2
+    assert np.count_nonzero(mask) == 3
+    assert group.attrs["nonfinite_and_rounded"]["var1"] == {"nan": 0, "posinf": 1, "neginf": 1, "rounded": 0}
+    stats = normalise(cfg, tmp_path / "raw.zarr", tmp_path / "stats.json")
+    v0, v1 = stats["variables"]
+    assert (v0["nan"], v0["inf"], v1["nan"], v1["inf"]) == (1, 0, 0, 2)
+
+
+def test_values_beyond_float32_are_refused(tmp_path):
+    data = np.ones((1, 4, 4, 4))
+    data[0, 1, 1, 1] = 1e300
+    (tmp_path / "in").mkdir()
+    np.save(tmp_path / "in" / "t0.npy", data)
+    with pytest.raises(CvrError, match=r"t0\.npy: variable var0 at timestep t0 has 1 values beyond the float32"):
+        ingest(user_config(tmp_path, glob=str(tmp_path / "in" / "*.npy")), tmp_path / "raw.zarr")
+    assert_no_store(tmp_path)
+
+
+# ---------------------------------------------------------------- bad input
+
+
+def _npy_steps(tmp_path, arrays):
+    (tmp_path / "in").mkdir(exist_ok=True)
+    for i, a in enumerate(arrays):
+        np.save(tmp_path / "in" / f"step{i}.npy", a)
+    return {"glob": str(tmp_path / "in" / "*.npy")}
+
+
+def _raw_wrong_size(tmp_path):
+    (tmp_path / "in").mkdir()
+    np.ones((4, 4, 4), np.float32).tofile(tmp_path / "in" / "step0.f32")
+    np.ones((4, 4, 3), np.float32).tofile(tmp_path / "in" / "step1.f32")
+    return {"glob": str(tmp_path / "in" / "*.f32"), "raw": {"shape": [4, 4, 4]}}
+
+
+def _corrupt(tmp_path, name):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / name).write_bytes(b"this is not what the name says " * 10)
+    return {"glob": str(tmp_path / "in" / name)}
+
+
+def _empty_file(tmp_path):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "step0.npy").write_bytes(b"")
+    return {"glob": str(tmp_path / "in" / "*.npy")}
+
+
+def _unknown(tmp_path):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "step0.vtk").write_text("# vtk DataFile Version 3.0")
+    return {"glob": str(tmp_path / "in" / "*.vtk")}
+
+
+def _corrupt_zarr(tmp_path):
+    (tmp_path / "in").mkdir()
+    a = zarr.create_array(tmp_path / "in" / "step0.zarr", shape=(4, 4, 4), chunks=(2, 4, 4), dtype="float32")
+    a[:] = 1.0
+    chunk = next(p for p in (tmp_path / "in" / "step0.zarr").rglob("*") if p.is_file() and p.name == "0")
+    chunk.write_bytes(b"garbage" * 3)
+    return {"glob": str(tmp_path / "in" / "*.zarr")}
+
+
+def _per_variable_counts(tmp_path):
+    (tmp_path / "in").mkdir()
+    for name, n in (("U", 3), ("V", 2)):
+        for i in range(n):
+            np.save(tmp_path / "in" / f"{name}_step{i}.npy", np.ones((4, 4, 4), np.float32))
+    return {"glob": str(tmp_path / "in" / "{variable}_step*.npy"), "variables": ["U", "V"]}
+
+
+BAD = {
+    "glob matches nothing": (lambda p: {"glob": str(p / "none" / "*.npy")}, r"none/\*\.npy: no input files match"),
+    "no glob nor files": (lambda p: {}, "input.glob and input.files are both empty"),
+    "listed file missing": (lambda p: {"files": [str(p / "step9.npy")]}, r"step9\.npy: input file not found"),
+    "empty file": (_empty_file, r"step0\.npy: the file is empty"),
+    "shapes differ": (lambda p: _npy_steps(p, [np.ones((2, 4, 4, 4)), np.ones((2, 4, 4, 5))]),
+                      r"step1\.npy: variable var0 at timestep step1 has \(z, y, x\) shape \(4, 4, 5\)"),
+    "dtypes differ": (lambda p: _npy_steps(p, [np.ones((4, 4, 4), np.float32), np.ones((4, 4, 4))]),
+                      r"step1\.npy: variable var0 at timestep step1 has dtype float64, but float32"),
+    "too few axes": (lambda p: _npy_steps(p, [np.ones((4, 4))]), r"step0\.npy: the array has 2 axes"),
+    "complex values": (lambda p: _npy_steps(p, [np.ones((4, 4, 4), np.complex64)]), "not a real number type"),
+    "raw size": (_raw_wrong_size, r"step1\.f32: holds 192 bytes but shape 4x4x4 of float32"),
+    "corrupt npy": (lambda p: _corrupt(p, "step0.npy"), r"step0\.npy: not a readable NumPy file"),
+    "corrupt hdf5": (lambda p: _corrupt(p, "step0.h5"), r"step0\.h5: not a readable HDF5 file"),
+    "corrupt netcdf": (lambda p: _corrupt(p, "step0.nc"), r"step0\.nc: not a readable NetCDF file"),
+    "corrupt zarr chunk": (_corrupt_zarr, r"step0\.zarr: cannot read the array"),
+    "unknown format": (_unknown, r"step0\.vtk: cannot tell the format"),
+    "missing variable": (lambda p: {**_npy_steps(p, [np.ones((2, 4, 4, 4))]), "variables": ["var0", "rho"]},
+                         r"step0\.npy: has no variable 'rho'"),
+    "timesteps differ per variable": (_per_variable_counts, "variable V has 2 timesteps in its files, but variable U"),
+    "axis order too short": (lambda p: {**_npy_steps(p, [np.ones((2, 4, 4, 4))]), "axis_order": "zyx"},
+                             r"step0\.npy: the array has 4 axes but input.axis_order 'zyx' names 3"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_is_refused_by_name_and_leaves_no_store(tmp_path, case):
+    make, message = BAD[case]
+    cfg = user_config(tmp_path, **make(tmp_path))
+    with pytest.raises(CvrError, match=message):
+        ingest(cfg, tmp_path / "raw.zarr")
+    assert_no_store(tmp_path)
+
+
+def test_cli_prints_one_sentence_exits_2_and_leaves_nothing(tmp_path):
+    (tmp_path / "in").mkdir()
+    np.ones((4, 4, 4), np.float32).tofile(tmp_path / "in" / "a.f32")
+    cfg = {"results": str(tmp_path), "dataset": "d", "synthetic": {"enabled": False},
+           "input": {"glob": str(tmp_path / "in" / "*.f32"), "raw": {"shape": [4, 4, 5]}}}  # fmt: skip
+    proc = subprocess.run([sys.executable, "-m", "cvr", "ingest", "--config", json.dumps(cfg)],
+                          capture_output=True, text=True, stdin=subprocess.DEVNULL)  # fmt: skip
+    assert proc.returncode == 2
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and "a.f32: holds 256 bytes but shape 4x4x5" in err[0]
+    assert "Traceback" not in proc.stderr
+    assert_no_store(tmp_path / "d")
+
+
+def test_plan_reads_headers_only(tmp_path):
+    """Shape and dtype checks come before any value is read: a bad last file is found at once."""
+    _npy_steps(tmp_path, [np.ones((4, 4, 4), np.float32)] * 3 + [np.ones((4, 4, 4), np.int32)])
+    with pytest.raises(CvrError, match=r"step3\.npy.*dtype int32"):
+        plan(user_config(tmp_path, glob=str(tmp_path / "in" / "*.npy")))
+
+
+# ---------------------------------------------------------------- normalise
 
 
 def test_normalise_matches_numpy_and_handles_a_constant_variable(tmp_path):
     rng = np.random.default_rng(1)
     arrays = [np.stack([rng.normal(3, 2, (4, 5, 6)), np.full((4, 5, 6), 7.5)]).astype(np.float32)
               for _ in range(3)]  # fmt: skip
-    write_steps(tmp_path / "in", arrays)
-    cfg = user_config(tmp_path, tmp_path / "in" / "*.npy")
+    cfg = user_config(tmp_path, **_npy_steps(tmp_path, arrays))
     ingest(cfg, tmp_path / "raw.zarr")
     stats = normalise(cfg, tmp_path / "raw.zarr", tmp_path / "stats.json")
     assert json.loads((tmp_path / "stats.json").read_text()) == stats
     every = np.stack(arrays)
     v0 = stats["variables"][0]
-    assert v0["min"] == pytest.approx(float(every[:, 0].min()))
-    assert v0["max"] == pytest.approx(float(every[:, 0].max()))
-    assert v0["mean"] == pytest.approx(float(every[:, 0].mean()), rel=1e-5)
-    assert v0["std"] == pytest.approx(float(every[:, 0].std()), rel=1e-5)
+    assert v0["min"] == float(every[:, 0].min())
+    assert v0["max"] == float(every[:, 0].max())
+    assert v0["mean"] == pytest.approx(float(every[:, 0].astype(np.float64).mean()), rel=1e-12)
+    assert v0["std"] == pytest.approx(float(every[:, 0].astype(np.float64).std()), rel=1e-12)
     assert v0["nan"] == 0 and v0["inf"] == 0
     vmin, span = ranges(stats)
     unit = to_unit(every[:, 1], vmin[1], span[1])
@@ -114,8 +436,6 @@ def test_normalise_matches_numpy_and_handles_a_constant_variable(tmp_path):
 
 
 def test_a_killed_writers_temporary_output_is_cleaned_up(tmp_path):
-    import subprocess
-
     from cvr.store import atomic_path
 
     dead = subprocess.Popen(["true"])

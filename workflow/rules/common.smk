@@ -1,11 +1,10 @@
 # Helpers shared by the rules. Each stage receives only the config sections it reads, so
 # changing, say, the render settings reruns render and report, not training.
-import glob
 import json
 import shlex
 import sys
 
-from cvr.ingest import natural_key
+from cvr.ingest import input_paths
 
 DATA = f"{config['results']}/{config['dataset']}"
 # the interpreter that runs Snakemake has cvr installed, whether or not .venv/bin is on PATH
@@ -13,7 +12,7 @@ CVR = f"{shlex.quote(sys.executable)} -m cvr"
 
 STAGE_SECTIONS = {
     "synth": ["dataset", "results", "synthetic"],
-    "ingest": ["dataset", "results", "synthetic", "input", "dask"],
+    "ingest": ["dataset", "results", "synthetic", "input", "ingest", "dask"],
     "normalise": ["dask"],
     "train": ["seed", "model", "train"],
     "encode": ["train", "encode", "dask"],
@@ -24,14 +23,19 @@ STAGE_SECTIONS = {
 
 
 def stage_config(stage):
-    """The JSON config a rule passes to `cvr <stage> --config`."""
-    return json.dumps({key: config[key] for key in STAGE_SECTIONS[stage]}, sort_keys=True)
+    """The JSON config a rule passes to `cvr <stage> --config`.
+
+    A function, so that Snakemake does not read the braces of values such as
+    input.dataset: "{variable}" as wildcards.
+    """
+    text = json.dumps({key: config[key] for key in STAGE_SECTIONS[stage]}, sort_keys=True)
+    return lambda wildcards: text
 
 
 def ingest_input(wildcards):
     if config["synthetic"]["enabled"]:
         return [f"{DATA}/input"]
-    return sorted(glob.glob(config["input"]["glob"]), key=natural_key)
+    return input_paths(config)
 
 
 def transfer_function():

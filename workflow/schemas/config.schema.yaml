@@ -25,23 +25,90 @@ properties:
     type: object
     additionalProperties: false
     default: {}
+    description: >
+      the user's own files (synthetic.enabled false). See the README, "Your own data",
+      for one example per format.
     properties:
       format:
         type: string
-        enum: [npy]
-        default: npy
-        description: one .npy file per timestep, each of shape (K, Z, Y, X) or (Z, Y, X)
+        enum: [auto, npy, raw, hdf5, netcdf, zarr]
+        default: auto
+        description: >
+          auto tells the format from the first file's extension (.npy/.npz, .f32/.f64/.raw/
+          .bin/.dat, .h5/.hdf5, .nc, .zarr)
       glob:
         type: string
         default: ""
         description: >
-          files of the timesteps, sorted naturally (t2 before t10); ignored when
-          synthetic.enabled is true (the synthetic files are written under the results)
+          files (or Zarr folders) of the timesteps, sorted naturally (t2 before t10). With
+          {variable} in it, each variable has its own files: the glob is taken once per name
+          in input.variables and the i-th file of each is timestep i.
+      files:
+        type: array
+        items: {type: string, minLength: 1}
+        default: []
+        description: the files in timestep order, instead of a glob
       variables:
         type: array
-        items: {type: string, pattern: "^[A-Za-z0-9_.+-]+$"}
+        items: {type: string, minLength: 1}
         default: []
-        description: names of the K variables; empty means var0, var1, ...
+        description: >
+          the variables to take, by their name in the files, in this order; empty takes all.
+          The variables of an unnamed array (a v axis) are called var0, var1, ...
+      rename:
+        type: object
+        additionalProperties: {type: string, pattern: "^[A-Za-z0-9_.+-]+$"}
+        default: {}
+        description: "new names for variables: {name in the files: name in cvr}"
+      dataset:
+        type: string
+        minLength: 1
+        default: "{variable}"
+        description: >
+          where a variable lives inside an HDF5, NetCDF, npz or Zarr-group file: {variable}
+          stands for its name, {timestep} (optional) for a timestep's label when one file
+          holds many timesteps as separate datasets (e.g. "step{timestep}/{variable}").
+          Without {variable}, the one named array holds every variable along a v axis.
+      axis_order:
+        type: string
+        pattern: "^(auto|[tvzyx]{3,5})$"
+        default: auto
+        description: >
+          the axes of each array as stored, slowest first (C order), from t (time), v
+          (variable), z, y, x; e.g. xyz for an array indexed a[x, y, z]. auto is zyx for 3
+          axes; with 4, vzyx when one array holds all variables and tzyx when each variable
+          is its own array; tvzyx for 5. cvr stores (time, variable, z, y, x) and slices along z.
+      raw:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: what a raw binary file does not say about itself
+        properties:
+          dtype:
+            type: string
+            enum: [float32, float64, float16, int8, int16, int32, int64, uint8, uint16, uint32, uint64]
+            default: float32
+          byte_order: {type: string, enum: [little, big], default: little}
+          shape:
+            type: array
+            items: {type: integer, minimum: 1}
+            default: []
+            description: the array in each file, in the order of input.axis_order
+          header_bytes: {type: integer, minimum: 0, default: 0, description: "bytes to skip at the start"}
+      nonfinite:
+        type: string
+        enum: [error, fill]
+        default: error
+        description: >
+          error refuses NaN and Inf, naming the file, variable and counts; fill stores
+          input.fill_value in their place and records where they were in a mask array
+          (0 finite, 1 NaN, 2 +Inf, 3 -Inf)
+      fill_value:
+        type: number
+        default: 0.0
+        description: >
+          the value stored for NaN and Inf under nonfinite fill; it is part of the data that is
+          normalised and compressed, so choose one inside the variable's range
       spacing:
         type: array
         items: {type: number, exclusiveMinimum: 0}
@@ -49,6 +116,29 @@ properties:
         maxItems: 3
         default: [1.0, 1.0, 1.0]
         description: voxel spacing (z, y, x)
+  ingest:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: layout of raw.zarr
+    properties:
+      chunks:
+        type: array
+        items: {type: integer, minimum: 0}
+        minItems: 4
+        maxItems: 4
+        default: [1, 0, 0, 0]
+        description: >
+          a chunk's extent in (time, z, y, x); 0 is the whole axis. A chunk always holds one
+          variable. The default is one (t, k) volume per chunk.
+      shard_timesteps:
+        type: integer
+        minimum: 0
+        default: 0
+        description: >
+          0 writes one file per chunk; n > 0 groups the chunks of n timesteps and every variable
+          into one shard file (fewer files on a parallel file system). n must be a multiple of
+          the time chunk. One writer writes each shard, so peak memory grows with n.
   synthetic:
     type: object
     additionalProperties: false
