@@ -15,12 +15,8 @@ synthetic:
   diameter_um: [0.125, 75.0, 22.0]   # min, max, mode (the paper's Datasets 2 and 3)
   noise: 0.01
 
-# For your own data: set synthetic.enabled to false and describe the files here.
-input:
-  format: npy
-  glob: ""
-  variables: []
-  spacing: [1.0, 1.0, 1.0]
+# For your own data: an overlay with synthetic.enabled false and an input section;
+# config/examples/ has one per format (npy, raw, hdf5, netcdf, zarr), see the README.
 
 model:
   preset: jain2017

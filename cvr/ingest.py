@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import zarr
+from zarr.codecs import BloscCodec
 
 from cvr import __version__, readers, synth
 from cvr.config import dataset_dir
@@ -452,7 +453,9 @@ def ingest(config: dict, out: str | Path) -> Path:
 
     with atomic_path(out) as tmp:
         group = zarr.open_group(tmp, mode="w")
+        # lossless: Blosc's byte shuffle then LZ4, faster than Zarr's default zstd and smaller on floats
         kwargs = {"shards": shards} if shards else {}
+        kwargs["compressors"] = BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
         data = group.create_array("data", shape=(t, k, z, y, x), chunks=chunks, dtype="float32",
                                   dimension_names=DIMENSIONS, **kwargs)  # fmt: skip
         mask = None
@@ -461,29 +464,22 @@ def ingest(config: dict, out: str | Path) -> Path:
                                       dimension_names=DIMENSIONS, **kwargs)  # fmt: skip
 
         def write_block(b: int) -> dict:
+            """Timesteps [t0, t1) of every variable: whole chunks (or shards), one Zarr write."""
             t0, t1 = b * block, min((b + 1) * block, t)
             counts = np.zeros((t1 - t0, k, 4), np.int64)
-            region = np.empty((t1 - t0, k if shards else 1, z, y, x), np.float32)
+            region = np.empty((t1 - t0, k, z, y, x), np.float32)
             region_mask = np.zeros(region.shape, np.uint8) if fill else None
-            for j in range(k):
-                slot = j if shards else 0
-                if fill and not shards:
-                    region_mask[:] = 0
-                for i in range(t0, t1):
+            for i in range(t0, t1):
+                for j in range(k):
                     e = p.entries[i][j]
                     vol, c = _convert(p, read_volume(p, e), p.names[j], p.labels[i], e.path, config)
-                    region[i - t0, slot] = vol
+                    region[i - t0, j] = vol
                     counts[i - t0, j] = [c["nan"], c["posinf"], c["neginf"], c["rounded"]]
                     if "mask" in c:
-                        region_mask[i - t0, slot] = c["mask"]
-                if not shards:
-                    data[t0:t1, j : j + 1] = region
-                    if fill:
-                        mask[t0:t1, j : j + 1] = region_mask
-            if shards:
-                data[t0:t1] = region
-                if fill:
-                    mask[t0:t1] = region_mask
+                        region_mask[i - t0, j] = c["mask"]
+            data[t0:t1] = region  # Zarr encodes and writes the chunks concurrently
+            if fill:
+                mask[t0:t1] = region_mask
             hashes = {str(f): _sha256(f) for f, blk in first_use.items() if blk == b}
             return {"counts": counts, "hashes": hashes}
 

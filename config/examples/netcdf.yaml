@@ -1,0 +1,12 @@
+# NetCDF, one file holding every timestep along a time dimension (CM1, WRF, MPAS-style
+# output), variables (time, z, y, x). scale_factor/add_offset are applied; _FillValue
+# becomes NaN, which nonfinite: fill stores as fill_value and records in a mask.
+dataset: supercell
+synthetic:
+  enabled: false
+input:
+  files: [data/supercell/cm1out.nc]
+  variables: [theta, qv]
+  axis_order: tzyx
+  nonfinite: fill
+  fill_value: 0.0

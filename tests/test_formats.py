@@ -1,0 +1,127 @@
+"""Each example config of config/examples (shown in the README) runs the whole DAG on a
+user's data of its format, and raw.zarr holds the source values exactly."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+import zarr
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = sorted(p.stem for p in (ROOT / "config" / "examples").glob("*.yaml"))
+SHAPE = (16, 16, 24)  # (Z, Y, X)
+T = 2
+
+
+def fields(k: int, seed: int = 0) -> np.ndarray:
+    """(T, K, Z, Y, X) smooth float32 fields with a little noise."""
+    rng = np.random.default_rng(seed)
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n) for n in SHAPE), indexing="ij")
+    out = np.empty((T, k, *SHAPE), np.float32)
+    for t in range(T):
+        for v in range(k):
+            phase = 0.3 * t + v
+            out[t, v] = np.sin(6 * x + phase) * np.cos(4 * y - phase) + z * (v + 1) + 0.05 * rng.normal(size=SHAPE)
+    return out
+
+
+def write_npy(root: Path, inp: dict) -> np.ndarray:
+    data = fields(2)
+    data[:, 1] = 101325.0  # a constant variable: must decode back exactly
+    folder = root / "data" / "my_run"
+    folder.mkdir(parents=True)
+    for t in range(T):
+        np.save(folder / f"step_{t + 1}.npy", data[t])
+    return data
+
+
+def write_raw(root: Path, inp: dict) -> np.ndarray:
+    data = fields(3)
+    folder = root / "data" / "hurricane"
+    folder.mkdir(parents=True)
+    for t in range(T):
+        for v, name in enumerate(inp["variables"]):
+            data[t, v].tofile(folder / f"{name}f{t + 1:02d}.bin.f32")
+    inp["raw"]["shape"] = list(SHAPE)
+    return data
+
+
+def write_hdf5(root: Path, inp: dict) -> np.ndarray:
+    import h5py
+
+    data = fields(3)
+    folder = root / "data" / "combustion"
+    folder.mkdir(parents=True)
+    for t in range(T):
+        with h5py.File(folder / f"plt{t:05d}.h5", "w") as f:
+            for v, name in enumerate(["temperature", "YH2", "YOH"]):
+                f[f"fields/{name}"] = data[t, v].transpose(2, 1, 0)  # indexed [x, y, z]
+    return data[:, [0, 2]]
+
+
+def write_netcdf(root: Path, inp: dict) -> np.ndarray:
+    import xarray as xr
+
+    data = fields(3)
+    data[1, 0, 0, 0, :4] = np.nan  # missing values: filled and masked
+    folder = root / "data" / "supercell"
+    folder.mkdir(parents=True)
+    dims = ("time", "z", "y", "x")
+    ds = xr.Dataset({name: (dims, data[:, v]) for v, name in enumerate(["theta", "qv", "prs"])},
+                    coords={"time": np.arange(T) * 60.0})  # fmt: skip
+    ds.to_netcdf(folder / "cm1out.nc")
+    out = data[:, :2].copy()
+    out[np.isnan(out)] = inp["fill_value"]
+    return out
+
+
+def write_zarr(root: Path, inp: dict) -> np.ndarray:
+    data = fields(2)
+    folder = root / "data" / "ocean"
+    folder.mkdir(parents=True)
+    zarr.create_array(folder / "fields.zarr", shape=data.shape, dtype="float32")[:] = data
+    return data
+
+
+WRITERS = {"npy": write_npy, "raw": write_raw, "hdf5": write_hdf5, "netcdf": write_netcdf, "zarr": write_zarr}
+
+
+def test_every_example_has_a_writer_and_is_in_the_readme():
+    assert sorted(WRITERS) == EXAMPLES
+    readme = (ROOT / "README.md").read_text()
+    for name in EXAMPLES:
+        text = (ROOT / "config" / "examples" / f"{name}.yaml").read_text()
+        assert text in readme, f"README does not show config/examples/{name}.yaml as it is"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_the_example_config_runs_the_whole_dag(tmp_path, name):
+    cfg = yaml.safe_load((ROOT / "config" / "examples" / f"{name}.yaml").read_text())
+    inp = cfg["input"]
+    expected = WRITERS[name](tmp_path, inp)
+    # the example's relative paths, under the test's folder
+    if inp.get("glob"):
+        inp["glob"] = str(tmp_path / inp["glob"])
+    inp["files"] = [str(tmp_path / f) for f in inp.get("files", [])]
+    cfg["results"] = str(tmp_path / "results")
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    exe = Path(sys.executable).with_name("snakemake")
+    proc = subprocess.run([str(exe), "--nolock", "--cores", "2", "--configfile", "config/ci.yaml",
+                           str(tmp_path / "config.yaml")], cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    d = tmp_path / "results" / cfg["dataset"]
+    assert (d / "report.html").exists()
+    raw = zarr.open_group(d / "raw.zarr", mode="r")
+    assert np.array_equal(raw["data"][:], expected)
+    assert raw.attrs["reader"]["format"] == name
+    if name == "npy":  # the constant variable comes back exactly from latent.zarr alone
+        out = tmp_path / "decoded.npy"
+        subprocess.run([sys.executable, "-m", "cvr", "decode", str(d / "latent.zarr"), "--out", str(out),
+                        "--timestep", "1"], check=True, capture_output=True)  # fmt: skip
+        decoded = np.load(out)
+        assert np.array_equal(decoded[1], expected[1, 1])
+        assert raw.attrs["variables"] == ["density", "pressure"]
