@@ -251,6 +251,27 @@ def test_chunking_and_shards_keep_every_value(tmp_path, chunks, shard):
         assert array.shards is None
 
 
+@pytest.mark.parametrize("t", [1, 5, 8])
+@pytest.mark.parametrize(("chunks", "shard"), [([1, 0, 0, 0], 0), ([3, 0, 0, 0], 0), ([2, 5, 0, 0], 4),
+                                               ([1, 0, 0, 0], 3), ([0, 0, 0, 0], 0)])  # fmt: skip
+def test_each_writer_takes_whole_chunks_or_shards(t, chunks, shard):
+    """Writers' blocks of timesteps start on chunk (or shard) boundaries and never share one."""
+    from cvr.config import load
+    from cvr.ingest import _store_layout
+
+    cfg = load({"ingest": {"chunks": chunks, "shard_timesteps": shard}})
+    chunk, shards, block = _store_layout(cfg, t, 3, (16, 12, 10))
+    unit = shards[0] if shards else chunk[0]
+    assert block == unit
+    assert chunk[1] == 1
+    if shards:
+        assert shards[1] == 3 and all(s % c == 0 for s, c in zip(shards, chunk, strict=True))
+    starts = range(0, t, block)
+    owners = [i // unit for s in starts for i in range(s, min(s + block, t))]
+    assert owners == sorted(owners) and len(owners) == t
+    assert all(len({i // unit for i in range(s, min(s + block, t))}) == 1 for s in starts)
+
+
 # ---------------------------------------------------------------- non-finite values
 
 
