@@ -67,12 +67,19 @@ def build_parser() -> argparse.ArgumentParser:
     _stage(sub, "normalise", "per-variable min, max, mean, std of raw.zarr", "raw", "out")
     _stage(sub, "train", "train the autoencoder (resumes from its checkpoint)", "raw", "stats", "out")
     _stage(sub, "encode", "encode every slice into latent.zarr", "raw", "stats", "model", "out")
-    _stage(sub, "metrics", "MSE/PSNR of the autoencoder and the wavelets at equal bytes",
-           "raw", "stats", "latent", "out")  # fmt: skip
+    p = _stage(sub, "metrics", "errors of the autoencoder, SZ3, ZFP and the wavelets at equal bytes",
+               "raw", "stats", "latent", "out")  # fmt: skip
+    p.add_argument("--curve", action="store_true",
+                   help="the rate-distortion curve instead: every baseline at metrics.curve.ratios")  # fmt: skip
     p = _stage(sub, "render", "previews from latent.zarr and the original/wavelet/autoencoder "
                "comparison", "latent", "out", "raw", "stats", "summary", "comparison")  # fmt: skip
-    p.add_argument("--no-comparison", action="store_true", help="write the previews only")
-    _stage(sub, "report", "an HTML report of a dataset's results", "out")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--no-comparison", action="store_true", help="write the previews only")
+    which.add_argument("--comparison-only", action="store_true", help="write the comparison only")
+    p = _stage(sub, "report", "an HTML report of a dataset's results", "out")
+    p.add_argument("--recompute", action="store_true",
+                   help="first recompute the metrics, the curve and the comparison from the existing "
+                   "raw.zarr and latent.zarr (no training, no encoding); also done when they are missing")  # fmt: skip
     d = sub.add_parser("decode", help="decode latent.zarr back to .npy or Zarr in original units",
                        description="Decode latent.zarr; needs nothing but the store.")  # fmt: skip
     d.add_argument("latent", type=Path, help="the latent.zarr store")
@@ -117,20 +124,23 @@ def run(args: argparse.Namespace) -> None:
         encode(cfg, path("raw", "raw"), path("stats", "stats"), path("model", "model"),
                path("out", "latent"))  # fmt: skip
     elif args.command == "metrics":
-        from cvr.metrics import compute_metrics
+        from cvr.metrics import compute_curve, compute_metrics
 
-        compute_metrics(cfg, path("raw", "raw"), path("stats", "stats"), path("latent", "latent"),
-                        path("out", "metrics"))  # fmt: skip
+        stage = compute_curve if args.curve else compute_metrics
+        stage(cfg, path("raw", "raw"), path("stats", "stats"), path("latent", "latent"), path("out", "metrics"))
     elif args.command == "render":
         from cvr.render import comparison, previews
 
-        previews(cfg, path("latent", "latent"), path("out", "previews"))
+        if not args.comparison_only:
+            previews(cfg, path("latent", "latent"), path("out", "previews"))
         if not args.no_comparison:
             comparison(cfg, path("raw", "raw"), path("stats", "stats"), path("latent", "latent"),
                        path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
     elif args.command == "report":
-        from cvr.report import write_report
+        from cvr.report import regenerate, write_report
 
+        if args.recompute or not paths["summary"].exists():
+            regenerate(cfg, paths)
         write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
 
 

@@ -14,6 +14,7 @@ Decoding runs slice by slice and needs only this store.
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +104,9 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                 unit = pad(to_unit(volume[v], vmin[v], span[v]), f)
                 latent[i, v] = _encode_volume(model, unit, batch, device)
 
+        start = time.perf_counter()
         map_timesteps(encode_timestep, range(t), config, desc="encode")
+        encode_seconds = time.perf_counter() - start
         decoder = group.create_group("decoder")
         n_params = 0
         for name, tensor in model.decoder.state_dict().items():
@@ -131,6 +134,13 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                     "span_used": [float(s) for s in span],
                 },
                 "bytes": accounting,
+                "timing": {
+                    "encode_seconds": encode_seconds,
+                    "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
+                    "device": str(device),
+                    "dask_workers": workers,
+                    "note": "wall time of reading, normalising, encoding and writing every slice",
+                },
             }
         )
     log.info(

@@ -1,12 +1,21 @@
-"""Metrics: the autoencoder against the paper's wavelets at the same bytes (``cvr metrics``).
+"""Metrics: the autoencoder against SZ3, ZFP and the paper's wavelets at the same bytes (``cvr metrics``).
 
 Per timestep and variable, on data normalised to [0, 1] with the min and max of
-``stats.json``: MSE, PSNR = 10 log10(1 / MSE) (MAX = 1, as the paper) and the largest
-absolute error. Every wavelet gets, per (t, k) volume, the autoencoder's bytes per volume:
-its latents plus an equal share of the decoder's weights.
+``stats.json``:
 
-Writes ``metrics.csv`` (one row per timestep, variable and method), ``summary.json``
-(one entry per method) and ``psnr.png`` (PSNR against timestep).
+* MSE and PSNR = 10 log10(1 / MSE), MAX = 1 as the paper;
+* ``psnr_range`` = 20 log10(range) - 10 log10(MSE) with the volume's own value range, SZ's
+  definition (the same in original units, since the variable's span cancels);
+* NRMSE = sqrt(MSE) / range; the largest absolute error, normalised and in original units;
+* SSIM per z-slice (square window, data range 1), averaged over the slices;
+* bits per value, and compress and decompress throughput in Mvoxels/s.
+
+Every baseline gets, per (t, k) volume, the autoencoder's bytes per volume (its latents
+plus an equal share of the decoder's weights), matched by bisection on its own knob.
+Writes ``metrics.csv``, ``summary.json`` and ``psnr.png``.
+
+``cvr metrics --curve`` scores every baseline at a series of ratios on a few timesteps and
+writes ``rate_distortion.csv``, ``rate_distortion.json`` and ``rate_distortion.png``.
 """
 
 from __future__ import annotations
@@ -14,6 +23,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import time
 from pathlib import Path
 
 import matplotlib
@@ -23,8 +33,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from cvr.codecs import WaveletCodec
-from cvr.codecs.wavelet import PAPER_WAVELETS
+from cvr.codecs import PAPER_WAVELETS, WaveletCodec, build_baselines
 from cvr.ingest import open_raw
 from cvr.latent import LatentStore
 from cvr.normalise import load_stats, ranges, to_unit
@@ -33,89 +42,212 @@ from cvr.store import atomic_path, write_json
 
 log = logging.getLogger("cvr")
 
-FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "mse", "psnr", "max_abs_error"]
+FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "bits_per_value", "mse", "psnr", "psnr_range",
+          "nrmse", "max_abs_error", "max_abs_error_original", "ssim", "compress_mvox_s",
+          "decompress_mvox_s"]  # fmt: skip
 AUTOENCODER = "autoencoder"
+AE_LABEL = "CNN autoencoder"
 
 
-def error_metrics(reference: np.ndarray, reconstruction: np.ndarray) -> dict:
-    diff = reconstruction.astype(np.float64) - reference.astype(np.float64)
+def _box_sum(a: np.ndarray, w: int) -> np.ndarray:
+    """Sums over every w x w window of the last two axes ('valid' windows only)."""
+    c = np.cumsum(np.cumsum(a, axis=-2), axis=-1)
+    c = np.pad(c, [(0, 0)] * (a.ndim - 2) + [(1, 0), (1, 0)])
+    return c[..., w:, w:] - c[..., :-w, w:] - c[..., w:, :-w] + c[..., :-w, :-w]
+
+
+def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, data_range: float = 1.0) -> float:
+    """Mean SSIM of the z-slices (Wang et al. 2004, as scikit-image: uniform window, sample covariance).
+
+    Each (Y, X) slice is scored over every full ``window`` x ``window`` window and the
+    slices' means are averaged. Slices smaller than the window use the largest odd window
+    that fits.
+    """
+    a = np.asarray(reference, dtype=np.float64)
+    b = np.asarray(reconstruction, dtype=np.float64)
+    if a.ndim == 2:
+        a, b = a[None], b[None]
+    w = min(window, a.shape[-2], a.shape[-1])
+    w -= 1 - w % 2
+    n = w * w
+    mean_a, mean_b = _box_sum(a, w) / n, _box_sum(b, w) / n
+    cov = n / (n - 1) if n > 1 else 1.0
+    var_a = cov * (_box_sum(a * a, w) / n - mean_a**2)
+    var_b = cov * (_box_sum(b * b, w) / n - mean_b**2)
+    cov_ab = cov * (_box_sum(a * b, w) / n - mean_a * mean_b)
+    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
+    s = ((2 * mean_a * mean_b + c1) * (2 * cov_ab + c2)) / ((mean_a**2 + mean_b**2 + c1) * (var_a + var_b + c2))
+    return float(s.mean(axis=(-2, -1)).mean())
+
+
+def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float = 1.0,
+                  ssim_window: int | None = None) -> dict:  # fmt: skip
+    """Errors of ``reconstruction`` against ``reference``, both normalised to [0, 1].
+
+    ``span`` (the variable's max - min) gives the largest error in original units.
+    """
+    ref = reference.astype(np.float64)
+    diff = reconstruction.astype(np.float64) - ref
     mse = float(np.mean(diff**2))
-    return {
+    value_range = float(ref.max() - ref.min())
+    max_abs = float(np.max(np.abs(diff)))
+    out = {
         "mse": mse,
         "psnr": math.inf if mse == 0 else 10 * math.log10(1.0 / mse),
-        "max_abs_error": float(np.max(np.abs(diff))),
+        "psnr_range": None if value_range == 0 else (math.inf if mse == 0 else
+                                                     20 * math.log10(value_range) - 10 * math.log10(mse)),
+        "nrmse": None if value_range == 0 else math.sqrt(mse) / value_range,
+        "max_abs_error": max_abs,
+        "max_abs_error_original": max_abs * float(span),
+    }  # fmt: skip
+    if ssim_window:
+        out["ssim"] = ssim(ref, reconstruction, ssim_window)
+    return out
+
+
+def _timed(fn, *args):
+    start = time.perf_counter()
+    result = fn(*args)
+    return result, time.perf_counter() - start
+
+
+def score_codec(codec, ref: np.ndarray, budget: int, span: float, ssim_window: int | None) -> dict:
+    """Compress ``ref`` to ``budget`` bytes, decompress, and measure everything.
+
+    Compress throughput is of one encode at the knob that matched the bytes (what a user
+    who knows the knob pays); ``match_seconds`` is the whole search.
+    """
+    blob, t_match = _timed(codec.compress, ref, budget)
+    t_compress = codec.encode_seconds or t_match
+    rec, t_decompress = _timed(codec.decompress, blob)
+    nbytes = codec.counted_bytes(blob)
+    vox = ref.size
+    return {
+        "method": codec.name,
+        "bytes": nbytes,
+        "stored_bytes": len(blob),
+        "bits_per_value": 8 * nbytes / vox,
+        "compress_mvox_s": vox / t_compress / 1e6,
+        "decompress_mvox_s": vox / t_decompress / 1e6,
+        "match_seconds": t_match,
+        **error_metrics(ref, rec, span, ssim_window),
     }
 
 
-def _summarise(rows: list[dict], method: str, raw_bytes: int) -> dict:
+def _label(method: str, labels: dict) -> str:
+    return labels.get(method, method)
+
+
+def _mean(values) -> float | None:
+    v = np.array([x for x in values if x is not None], dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else None
+
+
+def _summarise(rows: list[dict], method: str, raw_bytes: int, labels: dict, voxels: int) -> dict:
     mine = [r for r in rows if r["method"] == method]
     mse = np.array([r["mse"] for r in mine])
-    psnr = np.array([r["psnr"] for r in mine])
-    total = int(sum(r["bytes"] for r in mine))
-    finite = psnr[np.isfinite(psnr)]
+    total = round(sum(r["bytes"] for r in mine))
+    finite = [r["psnr"] for r in mine if math.isfinite(r["psnr"])]
     mean_mse = float(mse.mean())
+    seconds_c = [voxels / (r["compress_mvox_s"] * 1e6) for r in mine if r.get("compress_mvox_s")]
+    seconds_d = [voxels / (r["decompress_mvox_s"] * 1e6) for r in mine if r.get("decompress_mvox_s")]
     return {
         "method": method,
-        "label": PAPER_WAVELETS.get(method, "CNN autoencoder" if method == AUTOENCODER else method),
+        "label": _label(method, labels),
         "bytes": total,
         "ratio": raw_bytes / total,
+        "bits_per_value": 8 * total / (raw_bytes / 4),
         "mean_mse": mean_mse,
-        "mean_psnr": float(finite.mean()) if finite.size else None,
-        "min_psnr": float(finite.min()) if finite.size else None,
+        "mean_psnr": float(np.mean(finite)) if finite else None,
+        "min_psnr": float(np.min(finite)) if finite else None,
         "psnr_of_mean_mse": None if mean_mse == 0 else 10 * math.log10(1.0 / mean_mse),
+        "mean_psnr_range": _mean(r["psnr_range"] for r in mine),
+        "mean_nrmse": _mean(r["nrmse"] for r in mine),
         "max_abs_error": float(max(r["max_abs_error"] for r in mine)),
+        "max_abs_error_original": float(max(r["max_abs_error_original"] for r in mine)),
+        "mean_ssim": _mean(r.get("ssim") for r in mine),
+        "compress_mvox_s": voxels * len(seconds_c) / sum(seconds_c) / 1e6 if seconds_c else None,
+        "decompress_mvox_s": voxels * len(seconds_d) / sum(seconds_d) / 1e6 if seconds_d else None,
         "mean_psnr_per_variable": {
-            var: float(np.mean([r["psnr"] for r in mine if r["variable"] == var]))
+            var: _mean(r["psnr"] for r in mine if r["variable"] == var)
             for var in dict.fromkeys(r["variable"] for r in mine)
         },
     }
 
 
+class _Inputs:
+    """What both the table and the curve read: the raw store, normalisation, latent store."""
+
+    def __init__(self, config: dict, raw_path, stats_path, latent_path):
+        self.raw = open_raw(raw_path)
+        self.data = self.raw["data"]
+        self.t, self.k, z, y, x = self.data.shape
+        self.voxels = z * y * x
+        self.vmin, self.span = ranges(load_stats(stats_path))
+        self.store = LatentStore(latent_path, device=config["train"]["device"])
+        self.names = list(self.raw.attrs["variables"])
+        torch.set_num_threads(torch_threads(dask_workers(config, self.t)))
+
+    def unit(self, volume: np.ndarray, v: int) -> np.ndarray:
+        return to_unit(volume, self.vmin[v], self.span[v])
+
+
 def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) -> dict:
     out_dir = Path(out_dir)
-    raw = open_raw(raw_path)
-    data = raw["data"]
-    t, k, z, y, x = data.shape
-    stats = load_stats(stats_path)
-    vmin, span = ranges(stats)
-    store = LatentStore(latent_path, device=config["train"]["device"])
-    accounting = store.bytes
-    budget = accounting["total_bytes"] // (t * k)
-    volume_raw_bytes = z * y * x * 4
-    codecs = [WaveletCodec(w, config["metrics"]["level"]) for w in config["metrics"]["wavelets"]]
-    torch.set_num_threads(torch_threads(dask_workers(config, t)))
-    names = raw.attrs["variables"]
+    mcfg = config["metrics"]
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    t, k, voxels = inp.t, inp.k, inp.voxels
+    accounting = inp.store.bytes
+    ae_bytes = accounting["total_bytes"] / (t * k)
+    budget = int(accounting["total_bytes"] // (t * k))
+    window = mcfg["ssim_window"]
+    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg)}}
+    encode_mvox = inp.store.attrs.get("timing", {}).get("encode_mvox_s")
 
     def one_timestep(i: int) -> list[dict]:
+        codecs = build_baselines(mcfg)  # per task: codecs keep no state, but do not share them
         rows = []
-        volume = data[i]
+        volume = inp.data[i]
         for v in range(k):
-            ref = to_unit(volume[v], vmin[v], span[v])
-            decoded = to_unit(store.decode_volume(i, v, "original"), vmin[v], span[v])
-            rows.append({"timestep": i, "variable": names[v], "method": AUTOENCODER,
-                         "bytes": accounting["total_bytes"] / (t * k),
-                         **error_metrics(ref, decoded)})  # fmt: skip
-            for codec in codecs:
-                blob = codec.compress(ref, budget)
-                rows.append({"timestep": i, "variable": names[v], "method": codec.name,
-                             "bytes": len(blob),
-                             **error_metrics(ref, codec.decompress(blob))})  # fmt: skip
-        for r in rows:
-            r["ratio"] = volume_raw_bytes / r["bytes"]
+            ref = inp.unit(volume[v], v)
+            decoded, seconds = _timed(inp.store.decode_volume, i, v, "original")
+            ae = {"method": AUTOENCODER, "bytes": ae_bytes, "stored_bytes": ae_bytes,
+                  "bits_per_value": 8 * ae_bytes / voxels, "compress_mvox_s": encode_mvox,
+                  "decompress_mvox_s": voxels / seconds / 1e6,
+                  **error_metrics(ref, inp.unit(decoded, v), inp.span[v], window)}  # fmt: skip
+            rows.append(ae)
+            rows += [score_codec(c, ref, budget, inp.span[v], window) for c in codecs]
+            for r in rows[-(len(codecs) + 1) :]:
+                r.update(timestep=i, variable=inp.names[v], ratio=voxels * 4 / r["bytes"])
         return rows
 
     rows = [r for part in map_timesteps(one_timestep, range(t), config, desc="metrics") for r in part]
-    methods = [AUTOENCODER, *[c.name for c in codecs]]
+    methods = list(dict.fromkeys(r["method"] for r in rows))
     summary = {
         "budget_bytes_per_volume": budget,
         "bytes": accounting,
-        "methods": [_summarise(rows, m, accounting["raw_bytes"]) for m in methods],
+        "definitions": {
+            "psnr": "10 log10(1 / MSE) on data normalised to [0, 1] per variable (MAX = 1, the paper's)",
+            "psnr_range": "20 log10(range) - 10 log10(MSE), range of the volume itself (SZ's definition)",
+            "ratio": "raw float32 bytes / counted bytes",
+            "paper_rows": "wavelet rows named <wavelet>-paper count coefficient values only, as the paper's "
+            "'7 % of coefficients kept'; every other row counts every byte needed to decode",
+            "compress_mvox_s": "baselines: one encode at the knob that matched the bytes (the search "
+            "excluded); autoencoder: the encode stage's wall time over all voxels",
+        },
+        "methods": [_summarise(rows, m, accounting["raw_bytes"], labels, voxels) for m in methods],
     }
-    wavelets = [s for s in summary["methods"] if s["method"] != AUTOENCODER]
+    real = [s for s in summary["methods"] if s["method"] != AUTOENCODER and not s["method"].endswith("-paper")]
+    wavelets = [s for s in real if s["method"] in mcfg["wavelets"]]
     summary["best_wavelet"] = max(wavelets, key=lambda s: s["mean_psnr"] or -math.inf)["method"]
+    summary["best_baseline"] = max(real, key=lambda s: s["mean_psnr"] or -math.inf)["method"]
     ae = summary["methods"][0]
     summary["autoencoder_beats_every_wavelet"] = all(
         (ae["mean_psnr"] or -math.inf) > (s["mean_psnr"] or -math.inf) for s in wavelets
+    )
+    summary["autoencoder_beats_every_baseline"] = all(
+        (ae["mean_psnr"] or -math.inf) > (s["mean_psnr"] or -math.inf) for s in real
     )
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -123,11 +255,80 @@ def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) ->
         writer = csv.DictWriter(f, fieldnames=FIELDS)
         writer.writeheader()
         for r in rows:
-            writer.writerow({key: r[key] for key in FIELDS})
+            writer.writerow({key: r.get(key) for key in FIELDS})
     write_json(out_dir / "summary.json", _json_safe(summary))
-    plot_psnr(rows, methods, names, out_dir / "psnr.png")
+    plot_psnr(rows, [m for m in methods if not m.endswith("-paper")], inp.names, labels, out_dir / "psnr.png")
     log.info("wrote %s: metrics.csv, summary.json, psnr.png", out_dir)
     return summary
+
+
+def curve_timesteps(config: dict, t: int) -> list[int]:
+    chosen = config["metrics"]["curve"]["timesteps"] or [0, t // 2, t - 1]
+    return sorted({i % t for i in chosen if -t <= i < t})
+
+
+def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summary_path=None) -> dict:
+    """PSNR against compression ratio for every baseline, and the autoencoder's point(s)."""
+    out_dir = Path(out_dir)
+    mcfg = config["metrics"]
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    ratios = sorted(float(r) for r in mcfg["curve"]["ratios"])
+    steps = curve_timesteps(config, inp.t)
+    window = mcfg["ssim_window"]
+    raw_volume_bytes = inp.voxels * 4
+
+    def one_timestep(i: int) -> list[dict]:
+        codecs = build_baselines(mcfg, paper_rows=False)
+        rows = []
+        volume = inp.data[i]
+        for v in range(inp.k):
+            ref = inp.unit(volume[v], v)
+            decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
+            ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
+            rows.append({"target_ratio": raw_volume_bytes / ae_bytes, "method": AUTOENCODER, "bytes": ae_bytes,
+                         **error_metrics(ref, decoded, inp.span[v], window)})  # fmt: skip
+            for target in ratios:
+                budget = int(raw_volume_bytes / target)
+                rows += [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window)} for c in codecs]
+            for r in rows:
+                r.setdefault("timestep", i)
+                r.setdefault("variable", inp.names[v])
+                r["ratio"] = raw_volume_bytes / r["bytes"]
+        return rows
+
+    rows = [r for part in map_timesteps(one_timestep, steps, config, desc="curve") for r in part]
+    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg, paper_rows=False)}}
+    points = []
+    for method in dict.fromkeys(r["method"] for r in rows):
+        for target in dict.fromkeys(r["target_ratio"] for r in rows if r["method"] == method):
+            mine = [r for r in rows if r["method"] == method and r["target_ratio"] == target]
+            total = sum(r["bytes"] for r in mine)
+            points.append({
+                "method": method, "label": labels.get(method, method), "target_ratio": target,
+                "ratio": raw_volume_bytes * len(mine) / total, "mean_psnr": _mean(r["psnr"] for r in mine),
+                "mean_ssim": _mean(r.get("ssim") for r in mine),
+                "max_abs_error": max(r["max_abs_error"] for r in mine),
+            })  # fmt: skip
+    result = {
+        "timesteps": steps,
+        "ratios": ratios,
+        "points": points,
+        "autoencoder_note": "one rate: the store holds float32 latents of one model; more points come "
+        "with rate control (quantized latents)",
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    keys = ["timestep", "variable", "method", "target_ratio", "bytes", "ratio", "psnr", "psnr_range", "ssim",
+            "max_abs_error"]  # fmt: skip
+    with atomic_path(out_dir / "rate_distortion.csv") as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({key: r.get(key) for key in keys})
+    write_json(out_dir / "rate_distortion.json", _json_safe(result))
+    plot_curve(result, out_dir / "rate_distortion.png")
+    log.info("wrote %s: rate_distortion.csv, .json, .png (%d timesteps x %d ratios)",
+             out_dir, len(steps), len(ratios))  # fmt: skip
+    return result
 
 
 def _json_safe(obj):
@@ -135,12 +336,22 @@ def _json_safe(obj):
         return None
     if isinstance(obj, dict):
         return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list):
+    if isinstance(obj, list | tuple):
         return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _json_safe(obj.item())
     return obj
 
 
-def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], path: Path) -> None:
+def _style(method: str) -> dict:
+    if method == AUTOENCODER:
+        return {"lw": 2.5, "color": "black"}
+    if method in ("sz3", "zfp"):
+        return {"lw": 1.8, "ls": "--"}
+    return {"lw": 1.1}
+
+
+def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels: dict, path: Path) -> None:
     """PSNR against timestep, one panel per variable (at most 8), one line per method."""
     shown = variables[:8]
     cols = min(4, len(shown))
@@ -149,18 +360,44 @@ def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], path: 
     for ax, var in zip(axes.flat, shown, strict=False):
         for m in methods:
             pts = sorted((r["timestep"], r["psnr"]) for r in rows if r["variable"] == var and r["method"] == m)
-            label = PAPER_WAVELETS.get(m, "CNN autoencoder" if m == AUTOENCODER else m)
-            style = {"lw": 2.5, "color": "black"} if m == AUTOENCODER else {"lw": 1.2}
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=3, label=label, **style)
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=3, label=_label(m, labels), **_style(m))
         ax.set_title(var)
         ax.set_xlabel("timestep")
         ax.set_ylabel("PSNR (dB)")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(shown) :]:
         ax.axis("off")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(methods), fontsize=8)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(len(methods), 4), fontsize=8)
+    fig.tight_layout(rect=(0, 0.06 * math.ceil(len(methods) / 4), 1, 1))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
+
+
+def plot_curve(result: dict, path: Path) -> None:
+    """Mean PSNR against compression ratio (log axis), one line per method."""
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    methods = list(dict.fromkeys(p["method"] for p in result["points"]))
+    for m in methods:
+        pts = sorted((p["ratio"], p["mean_psnr"]) for p in result["points"] if p["method"] == m)
+        label = next(p["label"] for p in result["points"] if p["method"] == m)
+        if m == AUTOENCODER:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="*", ms=16, ls="none", color="black",
+                    label=f"{label} (one rate)")  # fmt: skip
+        else:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=4, label=label, **_style(m))
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("compression ratio (raw float32 bytes / bytes)")
+    ax.set_ylabel("mean PSNR (dB), MAX = 1")
+    ax.set_title(f"Rate-distortion on timesteps {', '.join(map(str, result['timesteps']))}")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+__all__ = ["AUTOENCODER", "PAPER_WAVELETS", "WaveletCodec", "compute_curve", "compute_metrics", "error_metrics",
+           "score_codec", "ssim"]  # fmt: skip

@@ -72,6 +72,91 @@ def _fmt(v, digits=3):
     return html.escape(str(v))
 
 
+def _row(m: dict) -> str:
+    tput = "" if m.get("compress_mvox_s") is None else f"{m['compress_mvox_s']:.1f}"
+    dput = "" if m.get("decompress_mvox_s") is None else f"{m['decompress_mvox_s']:.1f}"
+    ssim = "" if m.get("mean_ssim") is None else f"{m['mean_ssim']:.4f}"
+    return (f"<tr><th>{html.escape(m['label'])} <small>({html.escape(m['method'])})</small></th>"
+            f"<td>{m['bytes']:,}</td><td>{m['ratio']:.2f}</td><td>{m.get('bits_per_value', 0):.3f}</td>"
+            f"<td>{_fmt(m['mean_psnr'], 2)}</td><td>{_fmt(m['min_psnr'], 2)}</td>"
+            f"<td>{_fmt(m.get('mean_psnr_range'), 2)}</td><td>{ssim}</td><td>{_fmt(m['max_abs_error'])}</td>"
+            f"<td>{m.get('max_abs_error_original', 0):.4g}</td><td>{tput}</td><td>{dput}</td></tr>")  # fmt: skip
+
+
+_HEAD = ("<tr><th>method</th><th>bytes</th><th>ratio</th><th>bits/value</th><th>mean PSNR (dB)</th>"
+         "<th>min PSNR (dB)</th><th>mean PSNR, range (dB)</th><th>mean SSIM</th><th>max abs error</th>"
+         "<th>max abs error, original units</th><th>compress Mvox/s</th><th>decompress Mvox/s</th></tr>")  # fmt: skip
+
+
+def _quality_tables(summary: dict) -> list[str]:
+    methods = summary["methods"]
+    real = [m for m in methods if not m["method"].endswith("-paper")]
+    paper = [m for m in methods if m["method"].endswith("-paper")]
+    parts = [
+        "<h2>Quality at equal bytes</h2>",
+        "<p>Every method is given the autoencoder's bytes per volume and counts everything it needs to "
+        "decode: SZ3's and ZFP's streams, the wavelets' coefficient values and positions, the autoencoder's "
+        "float32 latents and its share of the decoder's weights. PSNR = 10 log10(1/MSE) on data normalised to "
+        "[0, 1] per variable (MAX = 1, the paper's); the range PSNR uses each volume's own value range (SZ's "
+        "definition). Compress throughput is one encode at the knob that met the bytes (the autoencoder's: "
+        "its encode stage).</p><table>", _HEAD,
+    ]  # fmt: skip
+    parts += [_row(m) for m in real]
+    parts.append("</table>")
+    if paper:
+        parts += [
+            "<h3>The paper's count of the wavelets' bytes</h3><p>The paper's Table 3 keeps \"7 % of "
+            "coefficients\": it counts the kept values only, the positions free. These rows are scored that "
+            "way, at the same count as the autoencoder; no real file could be this small.</p><table>", _HEAD,
+        ]  # fmt: skip
+        parts += [_row(m) for m in paper]
+        parts.append("</table>")
+    variables = list(methods[0]["mean_psnr_per_variable"])
+    parts.append("<h3>Mean PSNR (dB) per variable</h3><table><tr><th>method</th>")
+    parts.extend(f"<th>{html.escape(v)}</th>" for v in variables)
+    parts.append("</tr>")
+    for m in real:
+        cells = "".join(f"<td>{_fmt(m['mean_psnr_per_variable'][v], 2)}</td>" for v in variables)
+        parts.append(f"<tr><th>{html.escape(m['label'])}</th>{cells}</tr>")
+    verdict = "beats" if summary["autoencoder_beats_every_wavelet"] else "does not beat"
+    best = next(m for m in real if m["method"] == summary.get("best_baseline", summary["best_wavelet"]))
+    parts.append(f"</table><p>Here the autoencoder <b>{verdict}</b> every wavelet in mean PSNR; the best "
+                 f"baseline is {html.escape(best['label'])} at {_fmt(best['mean_psnr'], 2)} dB.</p>")  # fmt: skip
+    return parts
+
+
+def _curve_table(curve: dict) -> list[str]:
+    ratios = curve["ratios"]
+    parts = [f"<h3>Rate-distortion: mean PSNR (dB) at each ratio, timesteps "
+             f"{', '.join(map(str, curve['timesteps']))}</h3><table><tr><th>method</th>"]  # fmt: skip
+    parts.extend(f"<th>{r:g}:1</th>" for r in ratios)
+    parts.append("</tr>")
+    for method in dict.fromkeys(p["method"] for p in curve["points"]):
+        pts = {p["target_ratio"]: p for p in curve["points"] if p["method"] == method}
+        label = next(iter(pts.values()))["label"]
+        if len(pts) == 1 and next(iter(pts)) not in ratios:
+            p = next(iter(pts.values()))
+            cells = f"<td colspan='{len(ratios)}'>{_fmt(p['mean_psnr'], 2)} dB at {p['ratio']:.2f}:1 " \
+                    f"({html.escape(curve['autoencoder_note'])})</td>"  # fmt: skip
+        else:
+            cells = "".join(f"<td>{_fmt(pts[r]['mean_psnr'], 2) if r in pts else ''}"
+                            f"<br><small>{pts[r]['ratio']:.1f}:1</small></td>" for r in ratios)  # fmt: skip
+        parts.append(f"<tr><th>{html.escape(label)}</th>{cells}</tr>")
+    parts.append("</table>")
+    return parts
+
+
+def regenerate(config: dict, paths: dict) -> None:
+    """Metrics, the rate-distortion curve and the comparison again, from the stores on disk."""
+    from cvr.metrics import compute_curve, compute_metrics
+    from cvr.render import comparison
+
+    args = (config, paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
+    compute_metrics(*args)
+    compute_curve(*args)
+    comparison(config, paths["raw"], paths["stats"], paths["latent"], paths["summary"], paths["comparison"])
+
+
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     d = Path(dataset_dir)
     summary = read_json(d / "metrics" / "summary.json", "metrics summary")
@@ -101,29 +186,16 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         f"<tr><th>ratio without them</th><td>{b['ratio_without_decoder']:.2f}:1</td></tr>",
         f"<tr><th>latent chunks on disk (zstd)</th><td>{b['latent_stored_bytes']:,} B</td></tr>",
         "</table>",
-        "<h2>Quality at equal bytes</h2>",
-        "<p>PSNR = 10 log10(1/MSE) on data normalised to [0, 1] per variable (MAX = 1, as the "
-        "paper). Each wavelet is given the autoencoder's bytes per volume, values and "
-        "positions counted.</p><table><tr><th>method</th><th>bytes</th><th>ratio</th>"
-        "<th>mean PSNR (dB)</th><th>min PSNR (dB)</th><th>mean MSE</th><th>max abs error</th></tr>",
     ]
-    for m in summary["methods"]:
-        parts.append(
-            f"<tr><th>{html.escape(m['label'])} ({html.escape(m['method'])})</th><td>{m['bytes']:,}</td>"
-            f"<td>{m['ratio']:.2f}</td><td>{_fmt(m['mean_psnr'], 2)}</td><td>{_fmt(m['min_psnr'], 2)}</td>"
-            f"<td>{m['mean_mse']:.3g}</td><td>{_fmt(m['max_abs_error'])}</td></tr>"
-        )
-    variables = list(summary["methods"][0]["mean_psnr_per_variable"])
-    parts.append("</table><h3>Mean PSNR (dB) per variable</h3><table><tr><th>method</th>")
-    parts.extend(f"<th>{html.escape(v)}</th>" for v in variables)
-    parts.append("</tr>")
-    for m in summary["methods"]:
-        cells = "".join(f"<td>{_fmt(m['mean_psnr_per_variable'][v], 2)}</td>" for v in variables)
-        parts.append(f"<tr><th>{html.escape(m['label'])}</th>{cells}</tr>")
-    verdict = "beats" if summary["autoencoder_beats_every_wavelet"] else "does not beat"
-    parts.append(f"</table><p>Here the autoencoder <b>{verdict}</b> every wavelet in mean PSNR.</p>")
+    parts += _quality_tables(summary)
+    curve_path = d / "metrics" / "rate_distortion.json"
+    curve = read_json(curve_path, "rate-distortion points") if curve_path.is_file() else None
+    if curve:
+        parts += _curve_table(curve)
     figures = [
         (d / "metrics" / "psnr.png", "PSNR against timestep per variable, one line per method."),
+        (d / "metrics" / "rate_distortion.png", "Rate-distortion: mean PSNR against compression ratio for "
+         "every baseline; the autoencoder is one point (one rate until rate control)."),
         (d / "comparison.png", "Volume renderings of an intermediate timestep from the original, "
          "the best wavelet and the autoencoder at equal bytes, with the transfer function."),
         (d / "model" / "training.png", "Training: validation PSNR and training loss against step. "

@@ -7,7 +7,7 @@ import pytest
 import zarr
 from PIL import Image
 
-from cvr.metrics import AUTOENCODER, compute_metrics
+from cvr.metrics import AUTOENCODER, compute_curve, compute_metrics
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.render import comparison, previews
 from cvr.report import write_report
@@ -19,16 +19,26 @@ def test_metrics_render_and_report(pipeline):
     with open(d / "metrics" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     methods = {r["method"] for r in rows}
-    assert methods == {AUTOENCODER, "db1", "db2", "db3", "dmey", "bior2.4"}
-    assert len(rows) == 3 * 2 * 6
+    wavelets = ["db1", "db2", "db3", "dmey", "bior2.4"]
+    assert methods == {AUTOENCODER, "sz3", "zfp", *wavelets, *[f"{w}-paper" for w in wavelets]}
+    assert len(rows) == 3 * 2 * 13
     budget = summary["budget_bytes_per_volume"]
     n = 16 * 24 * 32
     every_coefficient = 4 * n + (n + 7) // 8  # values + a bitmap of positions
     for r in rows:
         assert float(r["bytes"]) <= budget + 1
-        # a wavelet uses the whole budget unless it already keeps every coefficient
-        assert float(r["bytes"]) >= min(budget - 64, every_coefficient - 64) or r["method"] == AUTOENCODER
-        assert math.isclose(float(r["psnr"]), 10 * math.log10(1 / float(r["mse"])), rel_tol=1e-9)
+        if r["method"] in ("sz3", "zfp"):  # bisection fills the budget, unless near-lossless needs less
+            assert float(r["bytes"]) >= 0.95 * budget or float(r["psnr"]) > 100, r
+        elif r["method"].endswith("-paper"):  # values only: 4 bytes per kept coefficient
+            assert float(r["bytes"]) == 4 * min(budget // 4, n)
+        elif r["method"] != AUTOENCODER:  # a wavelet fills the budget unless it keeps every coefficient
+            assert float(r["bytes"]) >= min(budget - 64, every_coefficient - 64)
+        if float(r["mse"]) == 0:  # lossless at this budget
+            assert float(r["psnr"]) == math.inf
+        else:
+            assert math.isclose(float(r["psnr"]), 10 * math.log10(1 / float(r["mse"])), rel_tol=1e-9)
+        assert 0 < float(r["ssim"]) <= 1 and float(r["decompress_mvox_s"]) > 0
+        assert math.isclose(float(r["bits_per_value"]), 8 * float(r["bytes"]) / n, rel_tol=1e-9)
     # the autoencoder's row agrees with an independent decode
     stats = load_stats(d / "stats.json")
     vmin, span = ranges(stats)
@@ -42,9 +52,11 @@ def test_metrics_render_and_report(pipeline):
                and r["variable"] == stats["variables"][0]["name"])  # fmt: skip
     assert math.isclose(float(row["mse"]), float(np.mean((mine.astype(np.float64) - truth) ** 2)), rel_tol=1e-6)
     saved = json.loads((d / "metrics" / "summary.json").read_text())
-    assert saved["best_wavelet"] in methods
+    assert saved["best_wavelet"] in wavelets and saved["best_baseline"] in ["sz3", "zfp", *wavelets]
     for m in saved["methods"]:
         per_variable = [float(r["psnr"]) for r in rows if r["method"] == m["method"]]
+        if not all(map(math.isfinite, per_variable)):
+            continue  # lossless at this tiny size; the means leave infinities out
         assert np.mean(list(m["mean_psnr_per_variable"].values())) == pytest.approx(np.mean(per_variable))
 
     written = previews(cfg, d / "latent.zarr", d / "previews")
@@ -57,6 +69,18 @@ def test_metrics_render_and_report(pipeline):
                d / "metrics" / "summary.json", d / "comparison.png")  # fmt: skip
     with Image.open(d / "comparison.png") as png:
         assert png.size[0] > 600
+    curve = compute_curve(cfg, d / "raw.zarr", d / "stats.json", d / "latent.zarr", d / "metrics")
+    assert curve["timesteps"] == [0, 1, 2]
+    for method in ["sz3", "zfp", *wavelets]:
+        pts = sorted((p["target_ratio"], p["ratio"], p["mean_psnr"]) for p in curve["points"] if p["method"] == method)
+        assert [p[0] for p in pts] == [8, 16, 32, 64, 128, 256]
+        # the target is met where the volume (12,288 voxels) is not too small for the codec's own overhead
+        assert all(p[1] >= 0.95 * p[0] for p in pts if p[0] <= 32)
+        assert [p[1] for p in pts] == sorted(p[1] for p in pts)
+        assert pts[0][2] > pts[-1][2]  # fewer bytes, lower PSNR
+    assert [p["method"] for p in curve["points"]].count(AUTOENCODER) == 1
+    assert (d / "metrics" / "rate_distortion.png").stat().st_size > 10_000
     report = write_report(d, d / "report.html").read_text()
     assert "Daubechies1" in report and "ratio without them" in report and "per variable" in report
-    assert report.count("<img") >= 5
+    assert "SZ3" in report and "ZFP" in report and "paper's count" in report and "Rate-distortion" in report
+    assert report.count("<img") >= 6

@@ -8,16 +8,21 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ["ingest", "normalise", "train", "encode", "metrics", "render", "report"]
+STAGES = ["ingest", "normalise", "train", "encode", "metrics", "curve", "render", "comparison", "report"]
 
 
-def snakemake(*args, cwd=ROOT):
+def snakemake(*args, cwd=ROOT, overlays=()):
     exe = Path(sys.executable).with_name("snakemake")
-    return subprocess.run([str(exe), "--nolock", "--configfile", "config/ci.yaml", *args],
+    return subprocess.run([str(exe), "--nolock", "--configfile", "config/ci.yaml", *map(str, overlays), *args],
                           cwd=cwd, capture_output=True, text=True)  # fmt: skip
 
 
-def test_dry_run_lists_all_seven_stages(tmp_path):
+def jobs(output: str) -> dict[str, int]:
+    """The job counts of a dry run's table."""
+    return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+)\s+(\d+)$", output, re.M) if m[1] != "total"}
+
+
+def test_dry_run_lists_every_stage(tmp_path):
     proc = snakemake("-n", "--config", f"results={tmp_path}")
     assert proc.returncode == 0, proc.stderr + proc.stdout
     for stage in [*STAGES, "synth"]:
@@ -36,6 +41,22 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
     # nothing to do on a second run
     again = snakemake("-n", "--config", f"results={tmp_path}")
     assert "Nothing to be done" in again.stdout + again.stderr
+    # a metrics setting reruns the metrics and what shows them, never training or encoding
+    overlay = tmp_path / "metrics_level.yaml"
+    overlay.write_text("metrics:\n  level: 1\n")
+    changed = snakemake("-n", "--config", f"results={tmp_path}", overlays=[overlay])
+    assert changed.returncode == 0, changed.stderr
+    assert jobs(changed.stdout) == {"metrics": 1, "curve": 1, "comparison": 1, "report": 1, "all": 1}
+    # so does the report command by itself, from the stores on disk
+    before = {p: (d / p).stat().st_mtime_ns for p in ["raw.zarr", "latent.zarr", "model/model.pt"]}
+    cfg = tmp_path / "regen.yaml"
+    cfg.write_text((ROOT / "config" / "ci.yaml").read_text() + f"\nresults: {tmp_path}\n")
+    summary_before = (d / "metrics" / "summary.json").stat().st_mtime_ns
+    regen = subprocess.run([sys.executable, "-m", "cvr", "report", "--recompute", "--config", str(cfg)],
+                           cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    assert regen.returncode == 0, regen.stderr[-3000:]
+    assert (d / "metrics" / "summary.json").stat().st_mtime_ns > summary_before
+    assert before == {p: (d / p).stat().st_mtime_ns for p in before}
     report = tmp_path / "snakemake-report.html"
     proc = snakemake("--cores", "1", "--report", str(report), "--config", f"results={tmp_path}")
     assert proc.returncode == 0, proc.stderr[-4000:]

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 import warnings
 
 import numpy as np
@@ -40,12 +41,23 @@ def _position_bytes(n_kept: int, n_total: int) -> int:
 
 
 class WaveletCodec(Codec):
-    def __init__(self, wavelet: str, level: int = 3):
+    """Keep the largest coefficients that fit the budget.
+
+    With ``count_positions=False`` the paper's own reading of its Table 3: the budget buys
+    coefficient values only (4 bytes each, "7 % of coefficients kept"), the positions are
+    free. The blob still holds them, so it decodes; ``counted_bytes`` is what the paper
+    counts. Such rows are labelled so, and are not a codec anyone could ship.
+    """
+
+    def __init__(self, wavelet: str, level: int = 3, count_positions: bool = True):
         if wavelet not in pywt.wavelist(kind="discrete"):
             raise CvrError(f"unknown discrete wavelet {wavelet!r} (see pywt.wavelist()).")
         self.wavelet = wavelet
         self.level = level
-        self.name = wavelet
+        self.count_positions = count_positions
+        self.name = wavelet if count_positions else f"{wavelet}-paper"
+        label = PAPER_WAVELETS.get(wavelet, wavelet)
+        self.label = label if count_positions else f"{label}, paper's count (values only, positions free)"
 
     def _header(self, shape, n_kept, bitmap: bool) -> bytes:
         meta = json.dumps(
@@ -65,6 +77,8 @@ class WaveletCodec(Codec):
 
     def kept_for_budget(self, shape, n_total: int, budget_bytes: int) -> int:
         """The largest number of coefficients whose encoding fits ``budget_bytes``."""
+        if not self.count_positions:
+            return min(n_total, budget_bytes // 4)
         header = len(self._header(shape, n_total, True))
         lo, hi = 0, n_total
         while lo < hi:  # bisection on the kept count: size grows with it
@@ -76,6 +90,12 @@ class WaveletCodec(Codec):
         return lo
 
     def compress(self, volume: np.ndarray, budget_bytes: int) -> bytes:
+        start = time.perf_counter()
+        blob = self._compress(volume, budget_bytes)
+        self.encode_seconds = time.perf_counter() - start
+        return blob
+
+    def _compress(self, volume: np.ndarray, budget_bytes: int) -> bytes:
         flat, _, _ = self._transform(volume)
         n_total = flat.size
         n_kept = self.kept_for_budget(volume.shape, n_total, budget_bytes)
@@ -90,6 +110,12 @@ class WaveletCodec(Codec):
         else:
             where = positions.astype("<u4").tobytes()
         return self._header(volume.shape, n_kept, bitmap) + where + values.tobytes()
+
+    def counted_bytes(self, blob: bytes) -> int:
+        if self.count_positions:
+            return len(blob)
+        (size,) = struct.unpack_from("<H", blob, 0)
+        return 4 * json.loads(blob[2 : 2 + size])["n"]
 
     def decompress(self, blob: bytes) -> np.ndarray:
         (size,) = struct.unpack_from("<H", blob, 0)

@@ -17,7 +17,8 @@ STAGE_SECTIONS = {
     "train": ["seed", "model", "train"],
     "encode": ["train", "encode", "dask"],
     "metrics": ["train", "metrics", "dask"],
-    "render": ["train", "metrics", "render"],
+    "render": ["train", "render"],
+    "comparison": ["train", "metrics", "render"],
     "report": ["dataset", "results"],
 }
 

@@ -1,9 +1,6 @@
 rule render:
     input:
-        raw=f"{DATA}/raw.zarr",
-        stats=f"{DATA}/stats.json",
         latent=f"{DATA}/latent.zarr",
-        summary=f"{DATA}/metrics/summary.json",
         transfer_function=transfer_function(),
     output:
         previews=report(
@@ -12,17 +9,35 @@ rule render:
             caption="../report/previews.rst",
             category="Rendering",
         ),
-        comparison=report(
-            f"{DATA}/comparison.png",
-            caption="../report/comparison.rst",
-            category="Rendering",
-        ),
     params:
         config=stage_config("render"),
     threads: workflow.cores
     log:
         f"{DATA}/logs/render.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} render --config {params.config:q} "
-        "--latent {input.latent} --out {output.previews} --raw {input.raw} "
-        "--stats {input.stats} --summary {input.summary} --comparison {output.comparison}"
+        "CVR_CORES={threads} {CVR} --log-file {log} render --no-comparison --config {params.config:q} "
+        "--latent {input.latent} --out {output.previews}"
+
+
+# the paper's Fig. 6: it shows the best wavelet, so it follows the metrics, not the previews
+rule comparison:
+    input:
+        raw=f"{DATA}/raw.zarr",
+        stats=f"{DATA}/stats.json",
+        latent=f"{DATA}/latent.zarr",
+        summary=f"{DATA}/metrics/summary.json",
+        transfer_function=transfer_function(),
+    output:
+        comparison=report(
+            f"{DATA}/comparison.png",
+            caption="../report/comparison.rst",
+            category="Rendering",
+        ),
+    params:
+        config=stage_config("comparison"),
+    log:
+        f"{DATA}/logs/comparison.log",
+    shell:
+        "{CVR} --log-file {log} render --comparison-only --config {params.config:q} "
+        "--latent {input.latent} --raw {input.raw} --stats {input.stats} --summary {input.summary} "
+        "--comparison {output.comparison}"

@@ -2,6 +2,8 @@ rule report:
     input:
         f"{DATA}/metrics/summary.json",
         f"{DATA}/metrics/psnr.png",
+        f"{DATA}/metrics/rate_distortion.json",
+        f"{DATA}/metrics/rate_distortion.png",
         f"{DATA}/comparison.png",
         f"{DATA}/previews",
         f"{DATA}/model/training.png",

@@ -233,6 +233,42 @@ properties:
         minimum: 1
         maximum: 8
         default: 3
+        description: levels of the 3D wavelet transform
+      baselines:
+        type: array
+        items: {type: string, enum: [sz3, zfp]}
+        uniqueItems: true
+        default: [sz3, zfp]
+        description: error-bounded compressors compared beside the wavelets, each matched to the autoencoder's bytes
+      paper_wavelet_rows:
+        type: boolean
+        default: true
+        description: >
+          also score each wavelet as the paper counts its bytes (coefficient values only,
+          positions free), in rows labelled so
+      ssim_window:
+        type: integer
+        minimum: 3
+        maximum: 15
+        default: 7
+        description: side of the square window of SSIM (per z-slice, then averaged); odd
+      curve:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the rate-distortion curve of `cvr metrics --curve`
+        properties:
+          ratios:
+            type: array
+            items: {type: number, minimum: 1}
+            minItems: 2
+            default: [8, 16, 32, 64, 128, 256]
+            description: compression ratios (raw float32 bytes / bytes) at which every baseline is scored
+          timesteps:
+            type: array
+            items: {type: integer}
+            default: []
+            description: timestep indices scored (negative from the end); empty is the first, middle and last
   render:
     type: object
     additionalProperties: false

@@ -1,0 +1,124 @@
+"""SZ3, ZFP and the wavelets behind one interface: bytes matched, errors measured right."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cvr.codecs import SZ3Codec, WaveletCodec, ZFPCodec, build_baselines
+from cvr.config import load
+from cvr.metrics import error_metrics, score_codec, ssim
+
+SHAPE = (32, 40, 48)
+
+
+def analytic_volume() -> np.ndarray:
+    """A smooth wave, a sharp-edged ball and a ramp, in [0, 1]."""
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n) for n in SHAPE), indexing="ij")
+    ball = ((x - 0.4) ** 2 + (y - 0.5) ** 2 + (z - 0.6) ** 2 < 0.08).astype(np.float64)
+    v = 0.35 + 0.25 * np.sin(7 * x) * np.cos(5 * y) + 0.3 * ball + 0.1 * z
+    return v.astype(np.float32)
+
+
+CODECS = [SZ3Codec(), ZFPCodec(), *[WaveletCodec(w, 3) for w in ["db1", "db2", "db3", "dmey", "bior2.4"]]]
+
+
+@pytest.mark.parametrize("ratio", [16, 64])
+@pytest.mark.parametrize("codec", CODECS, ids=lambda c: c.name)
+def test_each_baseline_meets_the_bytes_and_its_psnr_is_what_numpy_says(codec, ratio):
+    vol = analytic_volume()
+    target = vol.nbytes // ratio
+    blob = codec.compress(vol, target)
+    assert 0.95 * target <= len(blob) <= target  # within 5 %, never over
+    assert codec.counted_bytes(blob) == len(blob)
+    rec = codec.decompress(blob)
+    assert rec.shape == vol.shape and rec.dtype == np.float32
+    mse = np.mean((rec.astype(np.float64) - vol.astype(np.float64)) ** 2)
+    expected_psnr = 10 * np.log10(1.0 / mse)  # MAX = 1
+    scored = score_codec(codec, vol, target, span=1.0, ssim_window=7)
+    assert scored["psnr"] == pytest.approx(expected_psnr, rel=1e-9)
+    assert scored["bytes"] == len(blob)
+    assert 15 < expected_psnr < 150  # lossy, and not nonsense
+    if ratio == 16:
+        assert expected_psnr > 25
+
+
+def test_sz3_and_zfp_keep_their_error_bound():
+    vol = analytic_volume()
+    for bound in (1e-2, 1e-3):
+        rec = SZ3Codec().decompress(SZ3Codec().encode(vol, bound))
+        assert np.abs(rec - vol).max() <= bound * (1 + 1e-6)
+    zfp = ZFPCodec()
+    rec = zfp.decompress(zfp.encode(vol, -7))  # tolerance 2**-7
+    assert np.abs(rec - vol).max() <= 2**-7
+
+
+def test_zfp_mixes_two_tolerances_to_fill_the_budget():
+    vol = analytic_volume()
+    zfp = ZFPCodec()
+    coarse, fine = len(zfp.encode(vol, -6)), len(zfp.encode(vol, -7))
+    target = (coarse + fine) // 2
+    blob = zfp.compress(vol, target)
+    assert coarse < len(blob) <= target
+    assert np.abs(zfp.decompress(blob) - vol).max() <= 2**-6
+
+
+def test_the_papers_wavelet_count_leaves_positions_out():
+    vol = analytic_volume()
+    target = vol.nbytes // 16
+    paper = WaveletCodec("bior2.4", 3, count_positions=False)
+    blob = paper.compress(vol, target)
+    kept = target // 4
+    assert paper.counted_bytes(blob) == 4 * kept  # values only: "6.25 % of coefficients"
+    assert len(blob) > target  # the real file holds the positions too
+    real = WaveletCodec("bior2.4", 3)
+    assert error_metrics(vol, paper.decompress(blob))["psnr"] > error_metrics(vol, real.decompress(
+        real.compress(vol, target)))["psnr"]  # fmt: skip
+
+
+def test_metrics_definitions():
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(0.2, 0.7, size=(4, 16, 16)).astype(np.float32)
+    rec = (ref + rng.normal(0, 0.01, ref.shape)).astype(np.float32)
+    m = error_metrics(ref, rec, span=250.0, ssim_window=7)
+    mse = np.mean((rec.astype(np.float64) - ref) ** 2)
+    value_range = float(ref.max() - ref.min())
+    assert m["psnr_range"] == pytest.approx(20 * math.log10(value_range) - 10 * math.log10(mse))
+    # SZ's PSNR in original units is the same number: the span cancels
+    orig_ref, orig_rec = ref.astype(np.float64) * 250 + 3, rec.astype(np.float64) * 250 + 3
+    orig_mse = np.mean((orig_rec - orig_ref) ** 2)
+    assert m["psnr_range"] == pytest.approx(20 * math.log10(orig_ref.max() - orig_ref.min())
+                                            - 10 * math.log10(orig_mse))  # fmt: skip
+    assert m["nrmse"] == pytest.approx(math.sqrt(mse) / value_range)
+    assert m["max_abs_error_original"] == pytest.approx(250 * np.abs(rec.astype(np.float64) - ref).max())
+
+
+def _ssim_by_loops(a, b, w=7):
+    """SSIM of one 2D image, window by window, the textbook way."""
+    c1, c2 = 0.01**2, 0.03**2
+    values = []
+    for i in range(a.shape[0] - w + 1):
+        for j in range(a.shape[1] - w + 1):
+            x, y = a[i : i + w, j : j + w].ravel(), b[i : i + w, j : j + w].ravel()
+            mx, my = x.mean(), y.mean()
+            vx, vy = x.var(ddof=1), y.var(ddof=1)
+            cxy = ((x - mx) * (y - my)).sum() / (x.size - 1)
+            values.append(((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx**2 + my**2 + c1) * (vx + vy + c2)))
+    return np.mean(values)
+
+
+def test_ssim_matches_a_window_by_window_computation():
+    rng = np.random.default_rng(1)
+    a = rng.uniform(size=(3, 12, 15))
+    b = np.clip(a + rng.normal(0, 0.1, a.shape), 0, 1)
+    expected = np.mean([_ssim_by_loops(a[s], b[s]) for s in range(3)])
+    assert ssim(a, b) == pytest.approx(expected, rel=1e-10)
+    assert ssim(a, a) == pytest.approx(1.0)
+
+
+def test_the_config_names_the_baselines():
+    cfg = load({"metrics": {"baselines": ["zfp"], "wavelets": ["db2"], "paper_wavelet_rows": False}})
+    assert [c.name for c in build_baselines(cfg["metrics"])] == ["zfp", "db2"]
+    default = load({})
+    names = [c.name for c in build_baselines(default["metrics"])]
+    assert names[:2] == ["sz3", "zfp"] and "bior2.4-paper" in names
