@@ -20,8 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import zarr
+from zarr.codecs import ZstdCodec
 
 from cvr import __version__
+from cvr import quantize as quantize_mod
 from cvr.device import resolve_device
 from cvr.errors import CvrError
 from cvr.ingest import open_raw
@@ -29,12 +31,13 @@ from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import dask_workers, map_timesteps, torch_threads
 from cvr.slices import pad, padding
-from cvr.store import atomic_path, folder_bytes
+from cvr.store import atomic_path
 from cvr.train import load_model
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1: float32 latents only
 LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
 
 
@@ -48,24 +51,55 @@ def _encode_volume(model, volume: np.ndarray, batch: int, device) -> np.ndarray:
     return torch.cat(out).numpy()
 
 
-def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_bytes: int) -> dict:
-    """Sizes against the raw float32 volume, with and without the decoder's weights."""
+def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_bytes: int,
+                    quantized: bool = False) -> dict:  # fmt: skip
+    """Sizes against the raw float32 volume, with and without the decoder's weights.
+
+    Float32 latents count 4 bytes a value, as the paper; quantized latents count the bytes
+    their zstd-coded chunks take in the store.
+    """
     raw_bytes = int(np.prod(shape)) * 4
-    latent_bytes = int(np.prod(latent_shape)) * 4
+    float32_bytes = int(np.prod(latent_shape)) * 4
+    latent_bytes = stored_latent_bytes if quantized else float32_bytes
     decoder_bytes = decoder_parameters * 4
     return {
         "raw_bytes": raw_bytes,
         "latent_values": int(np.prod(latent_shape)),
+        "latent_format": "quantized" if quantized else "float32",
         "latent_bytes": latent_bytes,
+        "float32_latent_bytes": float32_bytes,
         "decoder_parameters": decoder_parameters,
         "decoder_bytes": decoder_bytes,
         "total_bytes": latent_bytes + decoder_bytes,
         "ratio_without_decoder": raw_bytes / latent_bytes,
         "ratio_with_decoder": raw_bytes / (latent_bytes + decoder_bytes),
         "latent_stored_bytes": stored_latent_bytes,
-        "note": "latent_bytes counts float32 latents as the paper; latent_stored_bytes is "
-        "what the zstd-compressed chunks take on disk",
+        "note": "quantized: latent_bytes are the zstd-coded chunks on disk; float32: 4 bytes a value, as "
+        "the paper (latent_stored_bytes is then what zstd makes of them)",
     }
+
+
+def _chunk_bytes(array_dir: Path) -> int:
+    """Bytes of an array's chunk files (its zarr.json left out)."""
+    return sum(p.stat().st_size for p in array_dir.rglob("*") if p.is_file() and p.name != "zarr.json")
+
+
+def _sample(config: dict, model, data, vmin, span, f: int, batch: int, device) -> quantize_mod.Sample:
+    """Whole (t, k) volumes spread over the dataset, and slices of them, for rate control."""
+    t, k, z = data.shape[:3]
+    n_total = t * k
+    pairs = [(i // k, i % k) for i in np.linspace(0, n_total - 1, min(12, n_total)).round().astype(int)]
+    pairs = list(dict.fromkeys(pairs))
+    per_volume = max(1, config["encode"]["sample_slices"] // len(pairs))
+    vols, slice_lat, truth = [], [], []
+    for ti, ki in pairs:
+        unit = to_unit(data[ti, ki], vmin[ki], span[ki])
+        lat = _encode_volume(model, pad(unit, f), batch, device)
+        idx = np.unique(np.linspace(0, z - 1, min(per_volume, z)).round().astype(int))
+        vols.append(lat)
+        slice_lat.append(lat[idx])
+        truth.append(unit[idx].astype(np.float64))
+    return quantize_mod.Sample(vols, slice_lat, truth, n_total)
 
 
 def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
@@ -88,32 +122,55 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     torch.set_num_threads(torch_threads(workers))
     batch = config["encode"]["batch_slices"]
 
-    with atomic_path(out) as tmp:
+    quantized = config["encode"]["latent"] == "quantized"
+    n_params = sum(p.numel() for p in model.decoder.parameters())
+    rate = None
+    if quantized:
+        sample = _sample(config, model, data, vmin, span, f, batch, device)
+        rc = quantize_mod.RateControl(sample, model.decoder.eval(), device, y, x, config["encode"]["zstd_level"])
+        rate = quantize_mod.choose_step(config["encode"], rc, t * k * z * y * x * 4, 4 * n_params)
+        log.info("encode: quantization step %.4g x channel std (%s), sample PSNR %.2f dB (float32 %.2f), "
+                 "estimated ratio %.2f:1", rate["relative_step"], rate["mode"], rate["sample_psnr"],
+                 rate["sample_psnr_float32"], rate["estimated_ratio"])  # fmt: skip
+
+    def write(tmp: Path, dtype: np.dtype | None) -> zarr.Array:
         group = zarr.open_group(tmp, mode="w")
-        latent = group.create_array(
-            "latent",
-            shape=(t, k, z, c, h, w),
-            chunks=(1, 1, z, c, h, w),
-            dtype="float32",
-            dimension_names=LATENT_DIMENSIONS,
-        )
+        kwargs = {"compressors": ZstdCodec(level=config["encode"]["zstd_level"])} if dtype is not None else {}
+        latent = group.create_array("latent", shape=(t, k, z, c, h, w), chunks=(1, 1, z, c, h, w),
+                                    dtype=dtype or "float32", dimension_names=LATENT_DIMENSIONS,
+                                    **kwargs)  # fmt: skip
+        steps = np.array(rate["steps"], dtype=np.float32) if dtype is not None else None
 
         def encode_timestep(i: int) -> None:
             volume = data[i]
             for v in range(k):
-                unit = pad(to_unit(volume[v], vmin[v], span[v]), f)
-                latent[i, v] = _encode_volume(model, unit, batch, device)
+                codes = _encode_volume(model, pad(to_unit(volume[v], vmin[v], span[v]), f), batch, device)
+                latent[i, v] = codes if steps is None else quantize_mod.quantize(codes, steps, dtype)
 
-        start = time.perf_counter()
         map_timesteps(encode_timestep, range(t), config, desc="encode")
+        return latent
+
+    with atomic_path(out) as tmp:
+        start = time.perf_counter()
+        dtype = np.dtype(rate["dtype"]) if quantized else None
+        try:
+            latent = write(tmp, dtype)
+        except OverflowError as e:  # the sample did not see the largest latents: one size up
+            wider = np.dtype(np.int16) if dtype == np.int8 else np.dtype(np.int32)
+            log.info("encode: %s; writing again as %s", e, wider)
+            rate["dtype"] = wider.name
+            latent = write(tmp, wider)
         encode_seconds = time.perf_counter() - start
+        group = zarr.open_group(tmp, mode="r+")
         decoder = group.create_group("decoder")
-        n_params = 0
         for name, tensor in model.decoder.state_dict().items():
             arr = tensor.detach().cpu().float().numpy()
             decoder.create_array(name, shape=arr.shape, dtype="float32", chunks=arr.shape)[...] = arr
-            n_params += arr.size
-        accounting = byte_accounting((t, k, z, y, x), latent.shape, n_params, folder_bytes(tmp / "latent"))
+        accounting = byte_accounting((t, k, z, y, x), latent.shape, n_params, _chunk_bytes(tmp / "latent"),
+                                     quantized)  # fmt: skip
+        if rate is not None:
+            rate["achieved_ratio"] = accounting["ratio_with_decoder"]
+            rate["achieved_latent_bytes"] = accounting["latent_bytes"]
         raw_attrs = raw.attrs.asdict()
         group.attrs.update(
             {
@@ -134,6 +191,7 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                     "span_used": [float(s) for s in span],
                 },
                 "bytes": accounting,
+                "quantization": rate,
                 "timing": {
                     "encode_seconds": encode_seconds,
                     "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
@@ -165,10 +223,10 @@ class LatentStore:
             raise CvrError(f"{self.path}: not a cvr latent store ({e}).") from None
         if attrs.get("format") != "cvr-latent":
             raise CvrError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
-        if attrs.get("format_version") != FORMAT_VERSION:
+        if attrs.get("format_version") not in READABLE_VERSIONS:
             raise CvrError(
                 f"{self.path}: latent format version {attrs.get('format_version')} is not "
-                f"supported by cvr {__version__} (it reads version {FORMAT_VERSION})."
+                f"supported by cvr {__version__} (it reads versions {', '.join(map(str, READABLE_VERSIONS))})."
             )
         self.attrs = attrs
         self.shape = tuple(attrs["shape"])
@@ -177,6 +235,8 @@ class LatentStore:
         self.vmin = np.array(attrs["normalisation"]["min"], dtype=np.float32)
         self.vmax = np.array(attrs["normalisation"]["max"], dtype=np.float32)
         self.span = np.array(attrs["normalisation"]["span_used"], dtype=np.float32)
+        q = attrs.get("quantization")
+        self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
         self.device = resolve_device(device)
         model = build_model(**attrs["model"])
         state = {name: torch.from_numpy(np.asarray(self.group["decoder"][name][...]))
@@ -207,6 +267,8 @@ class LatentStore:
     def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
         """Slices ``z`` of variable k at timestep t as (n, Y, X) in [0, 1]."""
         codes = np.asarray(self.latent[t, k][z])
+        if self.steps is not None:
+            codes = quantize_mod.dequantize(codes, self.steps)
         lat = torch.from_numpy(np.ascontiguousarray(codes)).to(self.device)
         rec = self.decoder(lat.contiguous(memory_format=torch.channels_last)).float()
         _, _, _, y, x = self.shape

@@ -32,7 +32,7 @@ def test_store_holds_latents_decoder_and_accounting(pipeline):
     assert b["ratio_without_decoder"] == 16.0
     assert b["decoder_parameters"] == 135_961
     assert b["ratio_with_decoder"] == pytest.approx(t * k * z * y * x * 4 / (b["latent_bytes"] + 4 * 135_961))
-    assert store.attrs["format_version"] == 1
+    assert store.attrs["format_version"] == 2
     assert store.attrs["shape"] == [t, k, z, y, x]
 
 
@@ -86,3 +86,85 @@ def test_unknown_format_version_is_refused(pipeline, tmp_path):
     group.attrs["format_version"] = 99
     with pytest.raises(CvrError, match="format version 99"):
         LatentStore(copy)
+
+
+def _encode(pipeline, out, **encode_keys):
+    from cvr.config import load
+    from cvr.latent import encode
+
+    d = pipeline["dir"]
+    cfg = load({**pipeline["config"], "encode": {**pipeline["config"]["encode"], "latent": "quantized",
+                                                 **encode_keys}})  # fmt: skip
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", out)
+    return LatentStore(out, device="cpu")
+
+
+def _mean_psnr(store, pipeline):
+    stats = load_stats(pipeline["dir"] / "stats.json")
+    raw = zarr.open_group(pipeline["dir"] / "raw.zarr", mode="r")["data"]
+    vmin, span = ranges(stats)
+    values = []
+    for t in range(3):
+        for k in range(2):
+            ref = to_unit(raw[t, k], vmin[k], span[k]).astype(np.float64)
+            rec = store.decode_volume(t, k, "unit")
+            values.append(10 * np.log10(1 / np.mean((rec - ref) ** 2)))
+    return float(np.mean(values))
+
+
+def test_quantized_latents_are_integers_far_smaller_at_nearly_the_same_psnr(pipeline, tmp_path):
+    quantized = _encode(pipeline, tmp_path / "q.zarr")
+    floats = LatentStore(pipeline["dir"] / "latent.zarr", device="cpu")
+    assert np.issubdtype(quantized.latent.dtype, np.integer)
+    b = quantized.bytes
+    chunk_files = [p for p in (tmp_path / "q.zarr" / "latent").rglob("*") if p.is_file() and p.name != "zarr.json"]
+    assert b["latent_bytes"] == sum(p.stat().st_size for p in chunk_files)  # what the store holds
+    assert b["latent_format"] == "quantized"
+    assert b["float32_latent_bytes"] >= 3 * b["latent_bytes"]
+    assert _mean_psnr(quantized, pipeline) >= _mean_psnr(floats, pipeline) - 0.3
+    q = quantized.attrs["quantization"]
+    assert q["mode"] == "max_psnr_loss" and q["achieved_ratio"] == pytest.approx(b["ratio_with_decoder"])
+    # decoding multiplies the integers back by the per-channel steps
+    codes = np.asarray(quantized.latent[1, 0][:2]).astype(np.float32) * np.array(q["steps"])[None, :, None, None]
+    with torch.no_grad():
+        direct = quantized.decoder(torch.from_numpy(codes.astype(np.float32))).numpy()[:, 0, :24, :32]
+    assert np.allclose(quantized.decode_slices(1, 0, slice(0, 2)), direct, atol=1e-6)
+
+
+def test_rate_control_meets_a_target_ratio_and_a_target_psnr(pipeline, tmp_path):
+    from cvr.config import load
+    from cvr.latent import _sample
+    from cvr.quantize import S_MAX, RateControl, choose_step
+
+    d = pipeline["dir"]
+    model, _ = load_model(d / "model" / "model.pt")
+    raw = zarr.open_group(d / "raw.zarr", mode="r")["data"]
+    vmin, span = ranges(load_stats(d / "stats.json"))
+    cfg = load({**pipeline["config"], "encode": {"latent": "quantized"}})
+    sample = _sample(cfg, model, raw, vmin, span, 8, 32, "cpu")
+    # the tiny dataset's decoder outweighs its data; rate control is asked as if there were 100x more volumes
+    sample.n_volumes_total *= 100
+    rc = RateControl(sample, model.decoder.eval(), "cpu", 24, 32, 19)
+    raw_bytes, decoder_bytes = 100 * 3 * 2 * 16 * 24 * 32 * 4, 4 * 135_961
+    for target in (30.0, 45.0):  # the decoder alone caps it at 54:1
+        chosen = choose_step({**cfg["encode"], "target_ratio": target}, rc, raw_bytes, decoder_bytes)
+        assert chosen["estimated_ratio"] >= target
+        finer = rc.measure(chosen["relative_step"] * 0.9)[0]  # a finer step would not fit
+        assert raw_bytes / (finer + decoder_bytes) < target * 1.02
+    floats = rc.float32_psnr()
+    chosen = choose_step({**cfg["encode"], "target_psnr": floats - 1.0}, rc, raw_bytes, decoder_bytes)
+    assert chosen["sample_psnr"] >= floats - 1.0
+    if chosen["relative_step"] < S_MAX:  # as coarse as the target allows (a 12-step model may allow any)
+        assert rc.measure(chosen["relative_step"] * 1.2)[1] < floats - 0.95
+    # the store's bytes are those the estimate promised when every volume is in the sample
+    store = _encode(pipeline, tmp_path / "s.zarr", step=0.3)
+    q = store.attrs["quantization"]
+    assert q["achieved_latent_bytes"] == pytest.approx(q["estimated_latent_bytes"], rel=0.02)
+    coarse = _encode(pipeline, tmp_path / "c.zarr", step=1.0)
+    assert coarse.bytes["latent_bytes"] < store.bytes["latent_bytes"]
+
+
+def test_two_rate_targets_are_refused(pipeline, tmp_path):
+    with pytest.raises(CvrError, match=r"encode\.step and encode\.target_ratio"):
+        _encode(pipeline, tmp_path / "x.zarr", step=0.1, target_ratio=20)
+    assert not (tmp_path / "x.zarr").exists()

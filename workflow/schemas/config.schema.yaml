@@ -218,6 +218,43 @@ properties:
     default: {}
     properties:
       batch_slices: {type: integer, minimum: 1, default: 32}
+      latent:
+        type: string
+        enum: [quantized, float32]
+        default: quantized
+        description: >
+          quantized: each latent channel rounded to a step (a fraction of the channel's
+          standard deviation), stored as the smallest integer type that holds it and
+          zstd-coded; float32: the paper's raw latents
+      step:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        default: null
+        description: >
+          quantization step as a fraction of each channel's standard deviation; null lets
+          rate control choose it (target_ratio, target_psnr, else max_psnr_loss)
+      target_ratio:
+        type: [number, "null"]
+        exclusiveMinimum: 1
+        default: null
+        description: compression ratio to reach, raw float32 bytes / (stored latents + decoder weights)
+      target_psnr:
+        type: [number, "null"]
+        default: null
+        description: mean PSNR (dB, MAX = 1) to keep, measured on a sample of slices
+      max_psnr_loss:
+        type: number
+        minimum: 0
+        default: 0.1
+        description: >
+          without step or a target: the largest step whose sample PSNR is at most this
+          many dB below the float32 latents'
+      sample_slices:
+        type: integer
+        minimum: 8
+        default: 256
+        description: slices (spread over timesteps and variables) on which rate control measures PSNR
+      zstd_level: {type: integer, minimum: 1, maximum: 22, default: 19}
   metrics:
     type: object
     additionalProperties: false
