@@ -22,7 +22,7 @@ import torch
 import zarr
 from zarr.codecs import ZstdCodec
 
-from cvr import __version__
+from cvr import __version__, error_bound
 from cvr import quantize as quantize_mod
 from cvr.device import resolve_device
 from cvr.errors import CvrError
@@ -79,6 +79,28 @@ def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_
     }
 
 
+@torch.no_grad()
+def predict_slices(decoder, latents: np.ndarray, device, y: int, x: int) -> np.ndarray:
+    """(n, C, h, w) float32 latents to (n, Y, X) in [0, 1]: what decoding computes."""
+    lat = torch.from_numpy(np.ascontiguousarray(latents, dtype=np.float32)).to(device)
+    rec = decoder(lat.contiguous(memory_format=torch.channels_last)).float()
+    return rec[:, 0, :y, :x].cpu().numpy()
+
+
+def predict_volume(decoder, latents: np.ndarray, device, y: int, x: int, batch: int = 16) -> np.ndarray:
+    out = np.empty((latents.shape[0], y, x), dtype=np.float32)
+    for i in range(0, latents.shape[0], batch):
+        out[i : i + batch] = predict_slices(decoder, latents[i : i + batch], device, y, x)
+    return out
+
+
+def unit_to_original(unit: np.ndarray, vmin: np.float32, vmax: np.float32, span: np.float32) -> np.ndarray:
+    """[0, 1] to original units in float32; a constant variable comes back exactly."""
+    if vmax == vmin:
+        return np.full(unit.shape, vmin, dtype=np.float32)
+    return (unit * span + vmin).astype(np.float32)
+
+
 def _chunk_bytes(array_dir: Path) -> int:
     """Bytes of an array's chunk files (its zarr.json left out)."""
     return sum(p.stat().st_size for p in array_dir.rglob("*") if p.is_file() and p.name != "zarr.json")
@@ -133,23 +155,50 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                  "estimated ratio %.2f:1", rate["relative_step"], rate["mode"], rate["sample_psnr"],
                  rate["sample_psnr_float32"], rate["estimated_ratio"])  # fmt: skip
 
+    vmax = np.array([v["max"] for v in stats["variables"]], dtype=np.float32)
+    bound = error_bound.bounds(config["encode"], np.array([v["min"] for v in stats["variables"]]), vmax)
+    zstd = ZstdCodec(level=config["encode"]["zstd_level"])
+
     def write(tmp: Path, dtype: np.dtype | None) -> zarr.Array:
         group = zarr.open_group(tmp, mode="w")
+        residual = outliers = None
+        if bound is not None:
+            residual = group.create_array("residual", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x),
+                                          dtype="int16", compressors=zstd,
+                                          dimension_names=("time", "variable", "z", "y", "x"))  # fmt: skip
+            outliers = group.create_group("outliers")
         kwargs = {"compressors": ZstdCodec(level=config["encode"]["zstd_level"])} if dtype is not None else {}
         latent = group.create_array("latent", shape=(t, k, z, c, h, w), chunks=(1, 1, z, c, h, w),
                                     dtype=dtype or "float32", dimension_names=LATENT_DIMENSIONS,
                                     **kwargs)  # fmt: skip
         steps = np.array(rate["steps"], dtype=np.float32) if dtype is not None else None
 
-        def encode_timestep(i: int) -> None:
+        def encode_timestep(i: int) -> int:
             volume = data[i]
+            marked = 0
             for v in range(k):
                 codes = _encode_volume(model, pad(to_unit(volume[v], vmin[v], span[v]), f), batch, device)
-                latent[i, v] = codes if steps is None else quantize_mod.quantize(codes, steps, dtype)
+                if steps is not None:
+                    codes = quantize_mod.quantize(codes, steps, dtype)
+                latent[i, v] = codes
+                if bound is not None:  # predict exactly as decoding will, then bound the residual
+                    floats = codes if steps is None else quantize_mod.dequantize(codes, steps)
+                    pred = unit_to_original(predict_volume(model.decoder, floats, device, y, x),
+                                            vmin[v], vmax[v], span[v])  # fmt: skip
+                    res, exact = error_bound.encode_residual(volume[v], pred, float(bound[v]))
+                    residual[i, v] = res
+                    if exact.size:
+                        outliers.create_array(f"{i}_{v}", shape=exact.shape, dtype="float32",
+                                              compressors=zstd)[...] = exact  # fmt: skip
+                    marked += int(exact.size)
+            return marked
 
-        map_timesteps(encode_timestep, range(t), config, desc="encode")
+        counts = map_timesteps(encode_timestep, range(t), config, desc="encode")
+        if bound is not None:
+            rate_info["outliers"] = int(sum(counts))
         return latent
 
+    rate_info: dict = {}
     with atomic_path(out) as tmp:
         start = time.perf_counter()
         dtype = np.dtype(rate["dtype"]) if quantized else None
@@ -168,6 +217,12 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
             decoder.create_array(name, shape=arr.shape, dtype="float32", chunks=arr.shape)[...] = arr
         accounting = byte_accounting((t, k, z, y, x), latent.shape, n_params, _chunk_bytes(tmp / "latent"),
                                      quantized)  # fmt: skip
+        if bound is not None:
+            extra = _chunk_bytes(tmp / "residual") + _chunk_bytes(tmp / "outliers")
+            accounting["residual_bytes"] = extra
+            accounting["total_bytes"] += extra
+            accounting["ratio_with_decoder"] = accounting["raw_bytes"] / accounting["total_bytes"]
+            accounting["ratio_without_decoder"] = accounting["raw_bytes"] / (accounting["latent_bytes"] + extra)
         if rate is not None:
             rate["achieved_ratio"] = accounting["ratio_with_decoder"]
             rate["achieved_latent_bytes"] = accounting["latent_bytes"]
@@ -192,6 +247,15 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                 },
                 "bytes": accounting,
                 "quantization": rate,
+                "error_bound": None if bound is None else {
+                    "mode": config["encode"]["error_bound"],
+                    "max_abs_error": config["encode"]["max_abs_error"],
+                    "per_variable": [float(b) for b in bound],
+                    "margin": error_bound.MARGIN,
+                    "outliers": rate_info["outliers"],
+                    "verified": True,
+                    "note": "every value was checked within max_abs_error x (1 - margin) before writing",
+                },
                 "timing": {
                     "encode_seconds": encode_seconds,
                     "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
@@ -237,6 +301,8 @@ class LatentStore:
         self.span = np.array(attrs["normalisation"]["span_used"], dtype=np.float32)
         q = attrs.get("quantization")
         self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
+        eb = attrs.get("error_bound")
+        self.bounds = None if not eb else np.array(eb["per_variable"], dtype=np.float64)
         self.device = resolve_device(device)
         model = build_model(**attrs["model"])
         state = {name: torch.from_numpy(np.asarray(self.group["decoder"][name][...]))
@@ -263,29 +329,45 @@ class LatentStore:
             raise CvrError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
         return t % self.shape[0]
 
-    @torch.no_grad()
+    def _latents(self, t: int, k: int, z) -> np.ndarray:
+        codes = np.asarray(self.latent[t, k][z])
+        return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
+
+    def _correct(self, t: int, k: int, z: slice | list | np.ndarray, prediction: np.ndarray) -> np.ndarray:
+        """Error-bounded stores: the prediction (original units) plus the quantized residual."""
+        codes_all = np.asarray(self.group["residual"][t, k])
+        exact_all = np.zeros(0, np.float32)
+        if f"{t}_{k}" in self.group["outliers"]:
+            exact_all = np.asarray(self.group["outliers"][f"{t}_{k}"][...])
+        # the exact values are in C order over the volume; keep those of the slices asked for
+        marked = np.zeros(codes_all.shape, dtype=np.int64)
+        marked[codes_all == error_bound.ESCAPE] = np.arange(exact_all.size)
+        codes, where = codes_all[z], marked[z]
+        return error_bound.reconstruct(prediction, codes, error_bound.step_of(float(self.bounds[k])),
+                                       exact_all[where[codes == error_bound.ESCAPE]])  # fmt: skip
+
     def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
         """Slices ``z`` of variable k at timestep t as (n, Y, X) in [0, 1]."""
-        codes = np.asarray(self.latent[t, k][z])
-        if self.steps is not None:
-            codes = quantize_mod.dequantize(codes, self.steps)
-        lat = torch.from_numpy(np.ascontiguousarray(codes)).to(self.device)
-        rec = self.decoder(lat.contiguous(memory_format=torch.channels_last)).float()
         _, _, _, y, x = self.shape
-        return rec[:, 0, :y, :x].cpu().numpy()
+        unit = predict_slices(self.decoder, self._latents(t, k, z), self.device, y, x)
+        if self.bounds is None:
+            return unit
+        orig = self._correct(t, k, z, unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k]))
+        return to_unit(orig, self.vmin[k], self.span[k])
 
     def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
         """The (Z, Y, X) volume of variable k at timestep t, decoded ``batch`` slices at a time."""
         t, k = self.timestep_index(t), self.variable_index(k)
-        _, _, z, y, x = self.shape
-        out = np.empty((z, y, x), dtype=np.float32)
-        for i in range(0, z, batch):
-            out[i : i + batch] = self.decode_slices(t, k, slice(i, min(z, i + batch)))
-        if units == "unit":
-            return out
-        if self.vmax[k] == self.vmin[k]:  # a constant variable comes back exactly
-            return np.full((z, y, x), self.vmin[k], dtype=np.float32)
-        return (out * self.span[k] + self.vmin[k]).astype(np.float32)
+        y, x = self.shape[3:]
+        unit = predict_volume(self.decoder, self._latents(t, k, slice(None)), self.device, y, x, batch)
+        if self.bounds is None and units == "unit":
+            return unit
+        orig = unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k])
+        if self.bounds is not None:
+            orig = self._correct(t, k, slice(None), orig)
+            if units == "unit":
+                return to_unit(orig, self.vmin[k], self.span[k])
+        return orig
 
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
         """(K, Z, Y, X) of timestep t."""

@@ -255,6 +255,21 @@ properties:
         default: 256
         description: slices (spread over timesteps and variables) on which rate control measures PSNR
       zstd_level: {type: integer, minimum: 1, maximum: 22, default: 19}
+      max_abs_error:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        default: null
+        description: >
+          error-bounded mode: every decoded value is within this of the original. The
+          autoencoder's reconstruction predicts, the residual is quantized against the bound
+          (SZ-style) and zstd-coded, and values it cannot bound are stored exactly
+      error_bound:
+        type: string
+        enum: [absolute, relative]
+        default: absolute
+        description: >
+          absolute: max_abs_error is in each variable's original units; relative: a fraction
+          of each variable's value range (max - min over all timesteps)
   metrics:
     type: object
     additionalProperties: false
