@@ -57,7 +57,7 @@ def main(argv=None) -> None:
     cfg = cvr_config.load(ROOT / "config" / "config.yaml")
     cfg.update({"results": str(OUT), "dataset": "powerlaw"})
     cfg["synthetic"]["enabled"] = False
-    cfg["input"].update({"glob": str(folder / "step*.npy"), "variables": ["u", "v", "w"]})
+    cfg["input"].update({"glob": str(folder / "step*.npy"), "rename": {"var0": "u", "var1": "v", "var2": "w"}})
     cfg["train"].update({"max_minutes": args.minutes, "max_steps": args.steps})
     cfg = cvr_config.load(cfg)
     d = cvr_config.dataset_dir(cfg)

@@ -96,10 +96,10 @@ def _quality_tables(summary: dict) -> list[str]:
         "<h2>Quality at equal bytes</h2>",
         "<p>Every method is given the autoencoder's bytes per volume and counts everything it needs to "
         "decode: SZ3's and ZFP's streams, the wavelets' coefficient values and positions, the autoencoder's "
-        "float32 latents and its share of the decoder's weights. PSNR = 10 log10(1/MSE) on data normalised to "
-        "[0, 1] per variable (MAX = 1, the paper's); the range PSNR uses each volume's own value range (SZ's "
-        "definition). Compress throughput is one encode at the knob that met the bytes (the autoencoder's: "
-        "its encode stage).</p><table>", _HEAD,
+        "stored latents (and residuals, when error-bounded) and its share of the decoder's weights. "
+        "PSNR = 10 log10(1/MSE) on data normalised to [0, 1] per variable (MAX = 1, the paper's); the range "
+        "PSNR uses each volume's own value range (SZ's definition). Compress throughput is one encode at the "
+        "knob that met the bytes (the autoencoder's: its encode stage).</p><table>", _HEAD,
     ]  # fmt: skip
     parts += [_row(m) for m in real]
     parts.append("</table>")
@@ -180,11 +180,17 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         f"model <code>{html.escape(attrs['model']['preset'])}</code>; cvr {__version__}.</p>",
         "<h2>Size</h2><table>",
         f"<tr><th>raw float32</th><td>{b['raw_bytes']:,} B</td></tr>",
-        f"<tr><th>latents (float32)</th><td>{b['latent_bytes']:,} B</td></tr>",
+        f"<tr><th>latents ({html.escape(b.get('latent_format', 'float32'))})</th><td>{b['latent_bytes']:,} B"
+        + (f" (float32 would be {b['float32_latent_bytes']:,} B)" if b.get("latent_format") == "quantized" else "")
+        + "</td></tr>",
+        *([f"<tr><th>residuals and exact values (error bound "
+           f"{attrs['error_bound']['max_abs_error']:g}, {attrs['error_bound']['mode']})</th>"
+           f"<td>{b['residual_bytes']:,} B</td></tr>"] if attrs.get("error_bound") else []),
         f"<tr><th>decoder weights</th><td>{b['decoder_bytes']:,} B ({b['decoder_parameters']:,} parameters)</td></tr>",
         f"<tr><th>ratio with the decoder's weights</th><td>{b['ratio_with_decoder']:.2f}:1</td></tr>",
         f"<tr><th>ratio without them</th><td>{b['ratio_without_decoder']:.2f}:1</td></tr>",
-        f"<tr><th>latent chunks on disk (zstd)</th><td>{b['latent_stored_bytes']:,} B</td></tr>",
+        *([f"<tr><th>quantization</th><td>step {q['relative_step']:.3g} x channel std, {q['dtype']}, "
+           f"chosen by {q['mode']}</td></tr>"] if (q := attrs.get("quantization")) else []),
         "</table>",
     ]
     parts += _quality_tables(summary)

@@ -48,3 +48,29 @@ def test_registry_names_the_known_presets_on_a_typo():
     assert "jain2017" in MODELS
     with pytest.raises(CvrError, match="jain2017"):
         build_model("jain2018")
+
+
+@pytest.mark.parametrize("preset", ["shuffle", "block8"])
+def test_fast_presets_share_the_papers_latent_and_decode_with_less_work(preset):
+    fast, paper = build_model(preset).eval(), build_model("jain2017").eval()
+    x = torch.rand(2, 1, 40, 64)
+    with torch.no_grad():
+        z = fast.encode(x)
+        y = fast.decode(z)
+    assert z.shape == paper.encode(x).shape  # same latent, so the same latent bytes
+    assert y.shape == x.shape and float(y.min()) > 0 and float(y.max()) < 1
+    assert fast.model_config() == {"preset": preset}
+
+    def full_resolution_macs(decoder) -> int:
+        """Multiply-adds of the decoder's convolutions, per output pixel."""
+        macs, scale = 0, 1 / 64  # the latent is at 1/8 x 1/8
+        for m in decoder:
+            if isinstance(m, torch.nn.Conv2d):
+                macs += m.in_channels * m.out_channels * m.kernel_size[0] * m.kernel_size[1] * scale
+            elif isinstance(m, torch.nn.Upsample):
+                scale *= 4
+            elif isinstance(m, torch.nn.PixelShuffle):
+                scale *= m.upscale_factor**2
+        return macs
+
+    assert full_resolution_macs(fast.decoder) * 4 < full_resolution_macs(paper.decoder)  # 22,559 per pixel

@@ -176,7 +176,7 @@ properties:
     properties:
       preset:
         type: string
-        enum: [jain2017]
+        enum: [jain2017, shuffle, block8]
         default: jain2017
   train:
     type: object

@@ -1,0 +1,86 @@
+"""Decode throughput of every model preset next to SZ3's and ZFP's decompression, same data.
+
+Decodes the latents of one (Z, Y, X) volume of the synthetic dataset slice by slice, as
+`latent.zarr` is decoded, with each preset's decoder (its weights do not change its
+speed), in fp32 and bf16 autocast, channels-last, at the given torch threads; and times
+SZ3 and ZFP decompressing the same volume at the same ratio (16:1, the float32 latents').
+Best of --repeats.
+
+    .venv/bin/python bench/decode_speed.py
+    .venv/bin/python bench/decode_speed.py --edge 128 --threads 1 2
+
+Prints a table and writes bench/out/decode_speed.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from common import prepare, write_json
+
+from cvr.codecs import SZ3Codec, ZFPCodec
+from cvr.ingest import open_raw
+from cvr.latent import predict_volume
+from cvr.models import MODELS, build_model
+from cvr.normalise import load_stats, ranges, to_unit
+from cvr.slices import pad
+
+
+def best_of(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    _, d = prepare("baselines")
+    raw = open_raw(d / "raw.zarr")["data"]
+    vmin, span = ranges(load_stats(d / "stats.json"))
+    vol = to_unit(raw[raw.shape[0] // 2, 0], vmin[0], span[0])
+    z, y, x = vol.shape
+    voxels = vol.size
+    results = {"shape": [z, y, x], "presets": {}, "baselines": {}}
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for preset in sorted(MODELS):
+            model = build_model(preset).eval().to(memory_format=torch.channels_last)
+            with torch.no_grad():
+                lat = model.encode(torch.from_numpy(pad(vol, model.downsample)[:, None]).contiguous(
+                    memory_format=torch.channels_last)).numpy()  # fmt: skip
+            for precision in ("fp32", "bf16"):
+                def run(model=model, lat=lat, precision=precision):
+                    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+                        return predict_volume(model.decoder, lat, "cpu", y, x)
+
+                seconds = best_of(run, args.repeats)
+                results["presets"].setdefault(preset, {})[f"{precision}_{threads}t"] = voxels / seconds / 1e6
+    budget = voxels * 4 // 16
+    for codec in (SZ3Codec(), ZFPCodec()):
+        blob = codec.compress(vol, budget)
+        seconds = best_of(lambda c=codec, b=blob: c.decompress(b), args.repeats)
+        results["baselines"][codec.name] = {"ratio": voxels * 4 / len(blob),
+                                            "decompress_mvox_s": voxels / seconds / 1e6}
+    cols = [f"{p}_{t}t" for t in args.threads for p in ("fp32", "bf16")]
+    print(f"decode Mvoxels/s of one {z}x{y}x{x} volume, slice by slice (best of {args.repeats})")
+    print(f"{'preset':<10}" + "".join(f"{c:>11}" for c in cols) + "   x jain2017 (fp32, same threads)")
+    ref = results["presets"]["jain2017"]
+    for preset, r in results["presets"].items():
+        speedup = r[f"fp32_{args.threads[-1]}t"] / ref[f"fp32_{args.threads[-1]}t"]
+        print(f"{preset:<10}" + "".join(f"{r[c]:>11.1f}" for c in cols) + f"   {speedup:.1f}x")
+    for name, r in results["baselines"].items():
+        print(f"{name.upper():<10} decompress {r['decompress_mvox_s']:.1f} Mvox/s at {r['ratio']:.1f}:1 (one thread)")
+    write_json("decode_speed", results)
+
+
+if __name__ == "__main__":
+    main()
