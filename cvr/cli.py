@@ -86,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=Path, required=True, help="a .npy (one timestep) or .zarr file")
     d.add_argument("--timestep", type=int, default=None, help="index of one timestep (default: all)")
     d.add_argument("--device", default="auto", help="auto, cpu or cuda (default: %(default)s)")
+    d.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"],
+                   help="decoder arithmetic; auto: bf16 where the device has fast bf16 (default: %(default)s)")
     return parser
 
 
@@ -93,7 +95,7 @@ def run(args: argparse.Namespace) -> None:
     if args.command == "decode":
         from cvr.latent import decode
 
-        decode(args.latent, args.out, args.timestep, args.device)
+        decode(args.latent, args.out, args.timestep, args.device, args.precision)
         return
     cfg = cvr_config.load(args.config)
     paths = _paths(cfg)

@@ -24,7 +24,7 @@ from zarr.codecs import ZstdCodec
 
 from cvr import __version__, error_bound
 from cvr import quantize as quantize_mod
-from cvr.device import resolve_device
+from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.ingest import open_raw
 from cvr.models import build_model
@@ -275,7 +275,13 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
 class LatentStore:
     """Read access to latent.zarr: decode slices, volumes or timesteps on the fly."""
 
-    def __init__(self, path: str | Path, device: str = "auto"):
+    def __init__(self, path: str | Path, device: str = "auto", precision: str = "fp32"):
+        """``precision``: fp32 (default), bf16, or auto (bf16 where the device has fast bf16).
+
+        bf16 decodes the paper's model about 4x faster on a CPU with AMX and cost 0.004 dB
+        on the default run; an error-bounded store always decodes in fp32, the precision
+        its residuals were computed against.
+        """
         self.path = Path(path)
         if not self.path.exists():
             raise CvrError(f"{self.path}: latent store not found; run `cvr encode` first.")
@@ -304,6 +310,7 @@ class LatentStore:
         eb = attrs.get("error_bound")
         self.bounds = None if not eb else np.array(eb["per_variable"], dtype=np.float64)
         self.device = resolve_device(device)
+        self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
         model = build_model(**attrs["model"])
         state = {name: torch.from_numpy(np.asarray(self.group["decoder"][name][...]))
                  for name in model.decoder.state_dict()}  # fmt: skip
@@ -329,6 +336,9 @@ class LatentStore:
             raise CvrError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
         return t % self.shape[0]
 
+    def _precision(self):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast == torch.bfloat16)
+
     def _latents(self, t: int, k: int, z) -> np.ndarray:
         codes = np.asarray(self.latent[t, k][z])
         return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
@@ -349,7 +359,8 @@ class LatentStore:
     def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
         """Slices ``z`` of variable k at timestep t as (n, Y, X) in [0, 1]."""
         _, _, _, y, x = self.shape
-        unit = predict_slices(self.decoder, self._latents(t, k, z), self.device, y, x)
+        with self._precision():
+            unit = predict_slices(self.decoder, self._latents(t, k, z), self.device, y, x)
         if self.bounds is None:
             return unit
         orig = self._correct(t, k, z, unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k]))
@@ -359,7 +370,8 @@ class LatentStore:
         """The (Z, Y, X) volume of variable k at timestep t, decoded ``batch`` slices at a time."""
         t, k = self.timestep_index(t), self.variable_index(k)
         y, x = self.shape[3:]
-        unit = predict_volume(self.decoder, self._latents(t, k, slice(None)), self.device, y, x, batch)
+        with self._precision():
+            unit = predict_volume(self.decoder, self._latents(t, k, slice(None)), self.device, y, x, batch)
         if self.bounds is None and units == "unit":
             return unit
         orig = unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k])
@@ -374,9 +386,9 @@ class LatentStore:
         return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
 
 
-def decode(path, out, timestep: int | None = None, device: str = "auto") -> Path:
+def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str = "fp32") -> Path:
     """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to a Zarr store."""
-    store = LatentStore(path, device)
+    store = LatentStore(path, device, precision)
     out = Path(out)
     if out.suffix == ".npy":
         if timestep is None:

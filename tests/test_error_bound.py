@@ -82,3 +82,14 @@ def test_the_residual_quantizer_on_sharp_edges(bound):
     out = error_bound.reconstruct(prediction, codes, error_bound.step_of(bound), exact)
     assert np.abs(out.astype(np.float64) - x).max() <= bound
     assert (codes == error_bound.ESCAPE).sum() == exact.size >= x[0].size * (bound < 1e5)
+
+
+def test_an_error_bounded_store_decodes_in_fp32_whatever_is_asked(pipeline, tmp_path):
+    import torch
+
+    _encode(pipeline, tmp_path / "eb.zarr", max_abs_error=1e-3, error_bound="relative")
+    store = LatentStore(tmp_path / "eb.zarr", device="cpu", precision="bf16")
+    assert store.autocast == torch.float32
+    raw = zarr.open_group(pipeline["dir"] / "raw.zarr", mode="r")["data"]
+    spans = [v["max"] - v["min"] for v in load_stats(pipeline["dir"] / "stats.json")["variables"]]
+    assert np.abs(store.decode_volume(0, 1).astype(np.float64) - raw[0, 1]).max() <= 1e-3 * spans[1]

@@ -168,3 +168,11 @@ def test_two_rate_targets_are_refused(pipeline, tmp_path):
     with pytest.raises(CvrError, match=r"encode\.step and encode\.target_ratio"):
         _encode(pipeline, tmp_path / "x.zarr", step=0.1, target_ratio=20)
     assert not (tmp_path / "x.zarr").exists()
+
+
+def test_bf16_decoding_is_close_to_fp32(pipeline):
+    fp32 = LatentStore(pipeline["dir"] / "latent.zarr", device="cpu")
+    bf16 = LatentStore(pipeline["dir"] / "latent.zarr", device="cpu", precision="bf16")
+    a, b = fp32.decode_volume(1, 0, "unit"), bf16.decode_volume(1, 0, "unit")
+    assert not np.array_equal(a, b)  # it did run in bf16
+    assert np.abs(a - b).max() < 0.02
