@@ -52,7 +52,7 @@ def _encode_volume(model, volume: np.ndarray, batch: int, device) -> np.ndarray:
 
 
 def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_bytes: int,
-                    quantized: bool = False) -> dict:  # fmt: skip
+                    quantized: bool = False, weight_bytes: int = 4) -> dict:  # fmt: skip
     """Sizes against the raw float32 volume, with and without the decoder's weights.
 
     Float32 latents count 4 bytes a value, as the paper; quantized latents count the bytes
@@ -61,7 +61,7 @@ def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_
     raw_bytes = int(np.prod(shape)) * 4
     float32_bytes = int(np.prod(latent_shape)) * 4
     latent_bytes = stored_latent_bytes if quantized else float32_bytes
-    decoder_bytes = decoder_parameters * 4
+    decoder_bytes = decoder_parameters * weight_bytes
     return {
         "raw_bytes": raw_bytes,
         "latent_values": int(np.prod(latent_shape)),
@@ -146,11 +146,16 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
 
     quantized = config["encode"]["latent"] == "quantized"
     n_params = sum(p.numel() for p in model.decoder.parameters())
+    weight_dtype = np.dtype(config["encode"]["decoder_dtype"])
+    if weight_dtype == np.float16:  # round once, so that everything below predicts with the stored weights
+        with torch.no_grad():
+            for tensor in model.decoder.state_dict().values():
+                tensor.copy_(tensor.half().float())
     rate = None
     if quantized:
         sample = _sample(config, model, data, vmin, span, f, batch, device)
         rc = quantize_mod.RateControl(sample, model.decoder.eval(), device, y, x, config["encode"]["zstd_level"])
-        rate = quantize_mod.choose_step(config["encode"], rc, t * k * z * y * x * 4, 4 * n_params)
+        rate = quantize_mod.choose_step(config["encode"], rc, t * k * z * y * x * 4, weight_dtype.itemsize * n_params)
         log.info("encode: quantization step %.4g x channel std (%s), sample PSNR %.2f dB (float32 %.2f), "
                  "estimated ratio %.2f:1", rate["relative_step"], rate["mode"], rate["sample_psnr"],
                  rate["sample_psnr_float32"], rate["estimated_ratio"])  # fmt: skip
@@ -213,10 +218,10 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
         group = zarr.open_group(tmp, mode="r+")
         decoder = group.create_group("decoder")
         for name, tensor in model.decoder.state_dict().items():
-            arr = tensor.detach().cpu().float().numpy()
-            decoder.create_array(name, shape=arr.shape, dtype="float32", chunks=arr.shape)[...] = arr
+            arr = tensor.detach().cpu().float().numpy().astype(weight_dtype)
+            decoder.create_array(name, shape=arr.shape, dtype=weight_dtype, chunks=arr.shape)[...] = arr
         accounting = byte_accounting((t, k, z, y, x), latent.shape, n_params, _chunk_bytes(tmp / "latent"),
-                                     quantized)  # fmt: skip
+                                     quantized, weight_dtype.itemsize)  # fmt: skip
         if bound is not None:
             extra = _chunk_bytes(tmp / "residual") + _chunk_bytes(tmp / "outliers")
             accounting["residual_bytes"] = extra
@@ -312,7 +317,7 @@ class LatentStore:
         self.device = resolve_device(device)
         self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
         model = build_model(**attrs["model"])
-        state = {name: torch.from_numpy(np.asarray(self.group["decoder"][name][...]))
+        state = {name: torch.from_numpy(np.asarray(self.group["decoder"][name][...], dtype=np.float32))
                  for name in model.decoder.state_dict()}  # fmt: skip
         model.decoder.load_state_dict(state)
         self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)

@@ -93,3 +93,12 @@ def test_an_error_bounded_store_decodes_in_fp32_whatever_is_asked(pipeline, tmp_
     raw = zarr.open_group(pipeline["dir"] / "raw.zarr", mode="r")["data"]
     spans = [v["max"] - v["min"] for v in load_stats(pipeline["dir"] / "stats.json")["variables"]]
     assert np.abs(store.decode_volume(0, 1).astype(np.float64) - raw[0, 1]).max() <= 1e-3 * spans[1]
+
+
+def test_the_bound_holds_with_float16_decoder_weights(pipeline, tmp_path):
+    raw = zarr.open_group(pipeline["dir"] / "raw.zarr", mode="r")["data"][:]
+    store = _encode(pipeline, tmp_path / "eb16.zarr", max_abs_error=1e-3, error_bound="relative",
+                    decoder_dtype="float16")  # fmt: skip
+    spans = np.array([v["max"] - v["min"] for v in load_stats(pipeline["dir"] / "stats.json")["variables"]])
+    assert _worst(store, raw, 1e-3 * spans) <= 1.0
+    assert store.attrs["error_bound"]["outliers"] < raw.size // 100  # the prediction is the stored one

@@ -255,6 +255,13 @@ properties:
         default: 256
         description: slices (spread over timesteps and variables) on which rate control measures PSNR
       zstd_level: {type: integer, minimum: 1, maximum: 22, default: 19}
+      decoder_dtype:
+        type: string
+        enum: [float32, float16]
+        default: float32
+        description: >
+          how the decoder's weights are stored; float16 halves their bytes (the weights are
+          rounded before anything is encoded, so predictions and error bounds use them as stored)
       max_abs_error:
         type: [number, "null"]
         exclusiveMinimum: 0
