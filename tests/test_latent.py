@@ -180,7 +180,7 @@ def test_bf16_decoding_is_close_to_fp32(pipeline):
 
 def test_float16_decoder_weights_halve_their_bytes(pipeline, tmp_path):
     half = _encode(pipeline, tmp_path / "h.zarr", decoder_dtype="float16", step=0.1)
-    full = _encode(pipeline, tmp_path / "f.zarr", step=0.1)
+    full = _encode(pipeline, tmp_path / "f.zarr", step=0.1, decoder_dtype="float32")
     assert half.bytes["decoder_bytes"] * 2 == full.bytes["decoder_bytes"] == 4 * 135_961
     assert zarr.open_group(tmp_path / "h.zarr", mode="r")["decoder"]["0.weight"].dtype == np.float16
     assert np.abs(half.decode_volume(0, 0, "unit") - full.decode_volume(0, 0, "unit")).max() < 0.02
