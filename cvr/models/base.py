@@ -31,3 +31,11 @@ class SliceAutoencoder(nn.Module):
     def model_config(self) -> dict:
         """Plain JSON that rebuilds this model with ``build_model``."""
         return {"preset": self.preset}
+
+
+def glorot_init(module: nn.Module) -> None:
+    """Keras's initialisation (the paper's framework): Glorot-uniform kernels, zero biases."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.xavier_uniform_(m.weight)
+            nn.init.zeros_(m.bias)

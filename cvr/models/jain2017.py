@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from cvr.models.base import SliceAutoencoder
+from cvr.models.base import SliceAutoencoder, glorot_init
 from cvr.models.registry import register_model
 
 
@@ -54,7 +54,4 @@ class Jain2017(SliceAutoencoder):
             *_conv(64, 1, activation=False),  # 21: D, the reconstructed slice
             nn.Sigmoid(),
         )  # fmt: skip
-        for module in self.modules():
-            if isinstance(module, nn.Conv2d):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
+        glorot_init(self)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from cvr.models.base import SliceAutoencoder
+from cvr.models.base import SliceAutoencoder, glorot_init
 from cvr.models.jain2017 import Jain2017, _conv
 from cvr.models.registry import register_model
 
@@ -45,10 +45,7 @@ class Shuffle(SliceAutoencoder):
             nn.Conv2d(16, 4, kernel_size=3, padding=1), nn.PixelShuffle(2),  # 1
             nn.Sigmoid(),
         )  # fmt: skip
-        for module in self.decoder.modules():
-            if isinstance(module, nn.Conv2d):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
+        glorot_init(self.decoder)
 
 
 @register_model("block8")
@@ -64,7 +61,4 @@ class Block8(SliceAutoencoder):
             nn.Conv2d(64, 64, kernel_size=3, padding=1), nn.PixelShuffle(8),  # each pixel: an 8 x 8 block
             nn.Sigmoid(),
         )  # fmt: skip
-        for module in self.decoder.modules():
-            if isinstance(module, nn.Conv2d):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
+        glorot_init(self.decoder)
