@@ -313,8 +313,8 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
         "timesteps": steps,
         "ratios": ratios,
         "points": points,
-        "autoencoder_note": "one rate: the store holds float32 latents of one model; more points come "
-        "with rate control (quantized latents)",
+        "autoencoder_note": "one rate: the store holds one encoding; encode at other encode.target_ratio "
+        "values (bench/rate_distortion.py does) for more points",
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     keys = ["timestep", "variable", "method", "target_ratio", "bytes", "ratio", "psnr", "psnr_range", "ssim",

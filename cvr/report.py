@@ -201,7 +201,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     figures = [
         (d / "metrics" / "psnr.png", "PSNR against timestep per variable, one line per method."),
         (d / "metrics" / "rate_distortion.png", "Rate-distortion: mean PSNR against compression ratio for "
-         "every baseline; the autoencoder is one point (one rate until rate control)."),
+         "every baseline; the autoencoder is the one point its store holds."),
         (d / "comparison.png", "Volume renderings of an intermediate timestep from the original, "
          "the best wavelet and the autoencoder at equal bytes, with the transfer function."),
         (d / "model" / "training.png", "Training: validation PSNR and training loss against step. "
