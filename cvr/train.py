@@ -191,6 +191,13 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     rng = np.random.default_rng([config["seed"], 1])
 
     model = build_model(config["model"]["preset"]).to(device)
+    if cfg["init_from"]:  # fine-tune: start from a trained model of the same preset
+        start, saved = load_model(cfg["init_from"])
+        if saved["model_config"] != model.model_config():
+            raise CvrError(f"{cfg['init_from']}: is a {saved['model_config']['preset']} model, "
+                           f"but model.preset is {config['model']['preset']}.")  # fmt: skip
+        model.load_state_dict(start.state_dict())
+        log.info("starting from the weights of %s", cfg["init_from"])
     model = model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adadelta(model.parameters(), lr=cfg["learning_rate"], rho=cfg["rho"])
     source = SliceSource(raw, stats, model.downsample, cfg["cache_mb"], rng)

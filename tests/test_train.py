@@ -1,8 +1,10 @@
 import csv
 
+import pytest
 import torch
 
 from cvr import synth
+from cvr.errors import CvrError
 from cvr.ingest import ingest
 from cvr.normalise import normalise
 from cvr.train import load_model, train
@@ -99,3 +101,27 @@ def test_a_damaged_checkpoint_means_training_afresh(tmp_path):
     (d / "model" / "checkpoint.pt").write_bytes(b"\x00 not a checkpoint")
     summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
     assert summary["steps"] == 4
+
+
+def test_fine_tuning_starts_from_the_given_model(pipeline, tmp_path):
+    from cvr.config import load
+    from cvr.train import load_model, train
+
+    d = pipeline["dir"]
+    start, _ = load_model(d / "model" / "model.pt")
+    # another seed, so that a fresh start would begin from other random weights
+    cfg = load({**pipeline["config"], "seed": 1, "train": {**pipeline["config"]["train"], "max_steps": 1,
+                                                           "init_from": str(d / "model" / "model.pt")}})  # fmt: skip
+    train(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "tuned")
+    tuned, _ = load_model(tmp_path / "tuned" / "model.pt")
+    # one ADADELTA step from the trained weights stays near them; a fresh start is far away
+    fresh_cfg = load({**pipeline["config"], "seed": 1, "train": {**pipeline["config"]["train"], "max_steps": 1}})
+    train(fresh_cfg, d / "raw.zarr", d / "stats.json", tmp_path / "fresh")
+    fresh, _ = load_model(tmp_path / "fresh" / "model.pt")
+    w = "decoder.0.weight"
+    near = (tuned.state_dict()[w] - start.state_dict()[w]).abs().max()
+    far = (fresh.state_dict()[w] - start.state_dict()[w]).abs().max()
+    assert near < far / 5
+    wrong = load({**cfg, "model": {"preset": "shuffle"}})
+    with pytest.raises(CvrError, match=r"is a jain2017 model, but model\.preset is shuffle"):
+        train(wrong, d / "raw.zarr", d / "stats.json", tmp_path / "wrong")

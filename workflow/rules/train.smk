@@ -2,6 +2,7 @@ rule train:
     input:
         raw=f"{DATA}/raw.zarr",
         stats=f"{DATA}/stats.json",
+        start=[config["train"]["init_from"]] if config["train"]["init_from"] else [],
     output:
         model=f"{DATA}/model/model.pt",
         log_csv=f"{DATA}/model/train_log.csv",

@@ -207,6 +207,12 @@ properties:
         type: string
         pattern: "^(auto|cpu|cuda(:[0-9]+)?)$"
         default: auto
+      init_from:
+        type: [string, "null"]
+        default: null
+        description: >
+          a trained model.pt of the same preset to start from (fine-tuning on new timesteps);
+          null trains from Keras-style random weights
       cache_mb:
         type: integer
         minimum: 1
