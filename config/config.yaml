@@ -19,20 +19,28 @@ synthetic:
 # config/examples/ has one per format (npy, raw, hdf5, netcdf, zarr), see the README.
 
 model:
-  preset: jain2017
+  preset: jain2017           # the paper's Table 1; shuffle and block8 decode faster
 
 train:
   batch_size: 16
-  max_steps: 10000           # about 7.5 minutes on 2 CPU cores in bf16; see bench/train_budget.py
+  max_steps: 10000           # about 8.5 minutes on 2 CPU cores in bf16; see bench/train_budget.py
   max_minutes: 9.0           # a safety net: the step budget is the one that is reproducible
   eval_every: 250
   patience: 10               # evaluations without a new minimum of validation MSE
   precision: auto
   device: auto
 
+encode:
+  latent: quantized          # float32: the paper's store
+  max_psnr_loss: 0.1         # rate control's default; or set step, target_ratio or target_psnr
+  decoder_dtype: float16
+  max_abs_error: null        # a number turns on error-bounded mode (see error_bound)
+
 metrics:
+  baselines: [sz3, zfp]
   wavelets: [db1, db2, db3, dmey, bior2.4]
   level: 3
+  paper_wavelet_rows: true   # the wavelets again, bytes counted as the paper counts them
 
 render:
   timesteps: [0, -1]
