@@ -394,7 +394,7 @@ def _store_layout(config: dict, t: int, k: int, shape: tuple[int, int, int]) -> 
     return (ct, 1, cz, cy, cx), shards, st
 
 
-def _convert(p: Plan, raw: np.ndarray, name: str, label: str, path: Path, config: dict) -> tuple[np.ndarray, dict]:
+def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> tuple[np.ndarray, dict]:
     """To float32, with the nonfinite policy applied; the counts of what was found."""
     with np.errstate(over="ignore", invalid="ignore"):  # overflow is counted and refused below
         vol = raw.astype(np.float32, copy=False)
@@ -415,7 +415,7 @@ def _convert(p: Plan, raw: np.ndarray, name: str, label: str, path: Path, config
         big = float(np.max(np.abs(raw[np.isfinite(raw)])))
         raise CvrError(f"{path}: variable {name} at timestep {label} has {overflow} values beyond the float32 "
                        f"range (largest magnitude {big:.6g}); rescale the data before ingest.")  # fmt: skip
-    if config_policy(config) == "error":
+    if inp["nonfinite"] == "error":
         raise CvrError(
             f"{path}: variable {name} at timestep {label} has {counts['nan']} NaN, {counts['posinf']} +Inf and "
             f"{counts['neginf']} -Inf values; clean the data or set input.nonfinite: fill."
@@ -424,22 +424,19 @@ def _convert(p: Plan, raw: np.ndarray, name: str, label: str, path: Path, config
     mask[nan] = MASK_CODES["nan"]
     mask[pos] = MASK_CODES["posinf"]
     mask[neg] = MASK_CODES["neginf"]
-    vol = np.where(finite, vol, np.float32(config["input"]["fill_value"]))
+    vol = np.where(finite, vol, np.float32(inp["fill_value"]))
     counts["mask"] = mask
     return vol, counts
-
-
-def config_policy(config: dict) -> str:
-    return "error" if config["synthetic"]["enabled"] else config["input"]["nonfinite"]
 
 
 def ingest(config: dict, out: str | Path) -> Path:
     """Read the timesteps named by the config into the Zarr store ``out``."""
     out = Path(out)
-    p = plan(config)
+    inp = input_section(config)
+    p = _Planner(inp).plan()
     t, k, (z, y, x) = p.t, p.k, p.shape
     chunks, shards, block = _store_layout(config, t, k, p.shape)
-    fill = config_policy(config) == "fill"
+    fill = inp["nonfinite"] == "fill"
     for name, dtype in zip(p.names, p.dtypes, strict=True):
         if dtype.name != "float32":
             log.warning("variable %s is %s in the files; the store holds float32 (values rounded are counted "
@@ -472,7 +469,7 @@ def ingest(config: dict, out: str | Path) -> Path:
             for i in range(t0, t1):
                 for j in range(k):
                     e = p.entries[i][j]
-                    vol, c = _convert(p, read_volume(p, e), p.names[j], p.labels[i], e.path, config)
+                    vol, c = _convert(read_volume(p, e), p.names[j], p.labels[i], e.path, inp)
                     region[i - t0, j] = vol
                     counts[i - t0, j] = [c["nan"], c["posinf"], c["neginf"], c["rounded"]]
                     if "mask" in c:
@@ -502,11 +499,11 @@ def ingest(config: dict, out: str | Path) -> Path:
                 "reader": {
                     "format": p.fmt,
                     "axis_order": p.axis_order,
-                    **{key: input_section(config)[key] for key in ("glob", "files", "dataset", "variables", "rename")},
+                    **{key: inp[key] for key in ("glob", "files", "dataset", "variables", "rename")},
                     **p.reader.provenance(),
                 },
-                "nonfinite_policy": config_policy(config),
-                "fill_value": float(config["input"]["fill_value"]) if fill else None,
+                "nonfinite_policy": inp["nonfinite"],
+                "fill_value": float(inp["fill_value"]) if fill else None,
                 "nonfinite_and_rounded": {
                     n: dict(zip(("nan", "posinf", "neginf", "rounded"), map(int, counts[j]), strict=True))
                     for j, n in enumerate(p.names)

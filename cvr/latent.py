@@ -30,7 +30,7 @@ from cvr.ingest import open_raw
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import dask_workers, map_timesteps, torch_threads
-from cvr.slices import pad, padding
+from cvr.slices import pad, padding, predict_slices, predict_volume
 from cvr.store import atomic_path
 from cvr.train import load_model
 
@@ -77,21 +77,6 @@ def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_
         "note": "quantized: latent_bytes are the zstd-coded chunks on disk; float32: 4 bytes a value, as "
         "the paper (latent_stored_bytes is then what zstd makes of them)",
     }
-
-
-@torch.no_grad()
-def predict_slices(decoder, latents: np.ndarray, device, y: int, x: int) -> np.ndarray:
-    """(n, C, h, w) float32 latents to (n, Y, X) in [0, 1]: what decoding computes."""
-    lat = torch.from_numpy(np.ascontiguousarray(latents, dtype=np.float32)).to(device)
-    rec = decoder(lat.contiguous(memory_format=torch.channels_last)).float()
-    return rec[:, 0, :y, :x].cpu().numpy()
-
-
-def predict_volume(decoder, latents: np.ndarray, device, y: int, x: int, batch: int = 16) -> np.ndarray:
-    out = np.empty((latents.shape[0], y, x), dtype=np.float32)
-    for i in range(0, latents.shape[0], batch):
-        out[i : i + batch] = predict_slices(decoder, latents[i : i + batch], device, y, x)
-    return out
 
 
 def unit_to_original(unit: np.ndarray, vmin: np.float32, vmax: np.float32, span: np.float32) -> np.ndarray:
@@ -153,6 +138,7 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                 tensor.copy_(tensor.half().float())
     rate = None
     if quantized:
+        quantize_mod.rate_mode(config["encode"])  # a config error before any encoding
         sample = _sample(config, model, data, vmin, span, f, batch, device)
         rc = quantize_mod.RateControl(sample, model.decoder.eval(), device, y, x, config["encode"]["zstd_level"])
         rate = quantize_mod.choose_step(config["encode"], rc, t * k * z * y * x * 4, weight_dtype.itemsize * n_params)
@@ -164,7 +150,8 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     bound = error_bound.bounds(config["encode"], np.array([v["min"] for v in stats["variables"]]), vmax)
     zstd = ZstdCodec(level=config["encode"]["zstd_level"])
 
-    def write(tmp: Path, dtype: np.dtype | None) -> zarr.Array:
+    def write(tmp: Path, dtype: np.dtype | None) -> tuple[zarr.Array, int]:
+        """The latents (and residuals) of every slice; returns the latent array and the exact values kept."""
         group = zarr.open_group(tmp, mode="w")
         residual = outliers = None
         if bound is not None:
@@ -172,7 +159,7 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                                           dtype="int16", compressors=zstd,
                                           dimension_names=("time", "variable", "z", "y", "x"))  # fmt: skip
             outliers = group.create_group("outliers")
-        kwargs = {"compressors": ZstdCodec(level=config["encode"]["zstd_level"])} if dtype is not None else {}
+        kwargs = {"compressors": zstd} if dtype is not None else {}
         latent = group.create_array("latent", shape=(t, k, z, c, h, w), chunks=(1, 1, z, c, h, w),
                                     dtype=dtype or "float32", dimension_names=LATENT_DIMENSIONS,
                                     **kwargs)  # fmt: skip
@@ -198,22 +185,18 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                     marked += int(exact.size)
             return marked
 
-        counts = map_timesteps(encode_timestep, range(t), config, desc="encode")
-        if bound is not None:
-            rate_info["outliers"] = int(sum(counts))
-        return latent
+        return latent, int(sum(map_timesteps(encode_timestep, range(t), config, desc="encode")))
 
-    rate_info: dict = {}
     with atomic_path(out) as tmp:
         start = time.perf_counter()
         dtype = np.dtype(rate["dtype"]) if quantized else None
         try:
-            latent = write(tmp, dtype)
+            latent, n_exact = write(tmp, dtype)
         except OverflowError as e:  # the sample did not see the largest latents: one size up
             wider = np.dtype(np.int16) if dtype == np.int8 else np.dtype(np.int32)
             log.info("encode: %s; writing again as %s", e, wider)
             rate["dtype"] = wider.name
-            latent = write(tmp, wider)
+            latent, n_exact = write(tmp, wider)
         encode_seconds = time.perf_counter() - start
         group = zarr.open_group(tmp, mode="r+")
         decoder = group.create_group("decoder")
@@ -257,7 +240,7 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                     "max_abs_error": config["encode"]["max_abs_error"],
                     "per_variable": [float(b) for b in bound],
                     "margin": error_bound.MARGIN,
-                    "outliers": rate_info["outliers"],
+                    "outliers": n_exact,
                     "verified": True,
                     "note": "every value was checked within max_abs_error x (1 - margin) before writing",
                 },

@@ -251,11 +251,7 @@ def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) ->
     )
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out_dir / "metrics.csv") as tmp, open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=FIELDS)
-        writer.writeheader()
-        for r in rows:
-            writer.writerow({key: r.get(key) for key in FIELDS})
+    _write_csv(out_dir / "metrics.csv", rows, FIELDS)
     write_json(out_dir / "summary.json", _json_safe(summary))
     plot_psnr(rows, [m for m in methods if not m.endswith("-paper")], inp.names, labels, out_dir / "psnr.png")
     log.info("wrote %s: metrics.csv, summary.json, psnr.png", out_dir)
@@ -319,16 +315,20 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
     out_dir.mkdir(parents=True, exist_ok=True)
     keys = ["timestep", "variable", "method", "target_ratio", "bytes", "ratio", "psnr", "psnr_range", "ssim",
             "max_abs_error"]  # fmt: skip
-    with atomic_path(out_dir / "rate_distortion.csv") as tmp, open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        for r in rows:
-            writer.writerow({key: r.get(key) for key in keys})
+    _write_csv(out_dir / "rate_distortion.csv", rows, keys)
     write_json(out_dir / "rate_distortion.json", _json_safe(result))
     plot_curve(result, out_dir / "rate_distortion.png")
     log.info("wrote %s: rate_distortion.csv, .json, .png (%d timesteps x %d ratios)",
              out_dir, len(steps), len(ratios))  # fmt: skip
     return result
+
+
+def _write_csv(path: Path, rows: list[dict], fields: list[str]) -> None:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({key: r.get(key) for key in fields})
 
 
 def _json_safe(obj):

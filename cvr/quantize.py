@@ -25,7 +25,9 @@ from dataclasses import dataclass
 
 import numcodecs
 import numpy as np
-import torch
+
+from cvr.errors import CvrError
+from cvr.slices import predict_slices
 
 log = logging.getLogger("cvr")
 
@@ -68,12 +70,6 @@ class Sample:
     n_volumes_total: int
 
 
-@torch.no_grad()
-def _decode(decoder, latents: np.ndarray, device, y: int, x: int) -> np.ndarray:
-    lat = torch.from_numpy(np.ascontiguousarray(latents, dtype=np.float32)).to(device)
-    return decoder(lat.contiguous(memory_format=torch.channels_last)).float()[:, 0, :y, :x].cpu().numpy()
-
-
 class RateControl:
     """Bytes and PSNR of the sample at a relative step, for the bisection."""
 
@@ -84,19 +80,19 @@ class RateControl:
         every = np.concatenate(sample.volume_latents)
         self.std = every.std(axis=(0, 2, 3)).astype(np.float64)
         self.std[self.std == 0] = 1.0
+        self.max_abs = np.abs(every).max(axis=(0, 2, 3))  # per channel: what the integer type must hold
         self._cache: dict[float, tuple[int, float]] = {}
 
     def steps(self, s: float) -> np.ndarray:
         return (s * self.std).astype(np.float32)
 
     def dtype(self, s: float) -> np.dtype:
-        every = np.concatenate(self.sample.volume_latents)
-        return int_dtype(int(np.ceil(np.max(np.abs(every) / self.steps(s)[None, :, None, None]))))
+        return int_dtype(int(np.ceil(np.max(self.max_abs / self.steps(s)))))
 
     def _psnr(self, latents_of) -> float:
         values = []
         for lat, truth in zip(self.sample.slice_latents, self.sample.slice_truth, strict=True):
-            rec = _decode(self.decoder, latents_of(lat), self.device, self.y, self.x)
+            rec = predict_slices(self.decoder, latents_of(lat), self.device, self.y, self.x)
             mse = float(np.mean((rec.astype(np.float64) - truth) ** 2))
             values.append(math.inf if mse == 0 else 10 * math.log10(1 / mse))
         finite = [v for v in values if math.isfinite(v)]
@@ -130,16 +126,19 @@ def _bisect(ok, lo: float = S_MIN, hi: float = S_MAX, iterations: int = 14) -> f
     return math.exp(a)
 
 
+def rate_mode(encode_config: dict) -> str:
+    """step, target_ratio, target_psnr or max_psnr_loss; refuses two of the first three."""
+    given = [k for k in ("step", "target_ratio", "target_psnr") if encode_config[k] is not None]
+    if len(given) > 1:
+        raise CvrError(f"config keys encode.{' and encode.'.join(given)} are both set; give one of them.")
+    return given[0] if given else "max_psnr_loss"
+
+
 def choose_step(encode_config: dict, rc: RateControl, raw_bytes: int, decoder_bytes: int) -> dict:
     """The relative step and what rate control expects of it."""
     cfg = encode_config
-    given = [k for k in ("step", "target_ratio", "target_psnr") if cfg[k] is not None]
+    mode = rate_mode(cfg)
     float_psnr = rc.float32_psnr()
-    if len(given) > 1:
-        from cvr.errors import CvrError
-
-        raise CvrError(f"config keys encode.{' and encode.'.join(given)} are both set; give one of them.")
-    mode = given[0] if given else "max_psnr_loss"
     if mode == "step":
         s = float(cfg["step"])
     elif mode == "target_ratio":

@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 import abc
+import importlib
 import math
 import time
 from collections.abc import Callable
+from types import ModuleType
 
 import numpy as np
+
+from cvr.errors import CvrError
+
+
+def require(module: str, what: str) -> ModuleType:
+    """Import ``module``, or say in one sentence which baseline needs it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        raise CvrError(f"the {what} baseline needs the {module} package ({e}).") from None
 
 
 class Codec(abc.ABC):

@@ -11,18 +11,9 @@ import struct
 
 import numpy as np
 
-from cvr.codecs.base import Codec, match_budget
-from cvr.errors import CvrError
+from cvr.codecs.base import Codec, match_budget, require
 
 _HEADER = struct.Struct("<B3I")
-
-
-def _pysz():
-    try:
-        import pysz
-    except ImportError as e:
-        raise CvrError(f"the SZ3 baseline needs the pysz package ({e}).") from None
-    return pysz
 
 
 class SZ3Codec(Codec):
@@ -30,7 +21,7 @@ class SZ3Codec(Codec):
     label = "SZ3"
 
     def encode(self, volume: np.ndarray, abs_error: float) -> bytes:
-        pysz = _pysz()
+        pysz = require("pysz", "SZ3")
         vol = np.ascontiguousarray(volume, dtype=np.float32)
         conf = pysz.szConfig()
         conf.setDims(vol.shape)
@@ -44,7 +35,7 @@ class SZ3Codec(Codec):
         return blob
 
     def decompress(self, blob: bytes) -> np.ndarray:
-        pysz = _pysz()
+        pysz = require("pysz", "SZ3")
         _, *shape = _HEADER.unpack_from(blob)
         stream = np.frombuffer(blob, dtype=np.uint8, offset=_HEADER.size)
         out, _ = pysz.sz.decompress(stream, np.float32, tuple(shape))

@@ -21,19 +21,10 @@ import time
 
 import numpy as np
 
-from cvr.codecs.base import Codec
-from cvr.errors import CvrError
+from cvr.codecs.base import Codec, require
 
 _HEADER = struct.Struct("<B3IIII")  # tag, shape, cut (z planes in the fine slab), len(fine), len(coarse)
 _LOWEST, _HIGHEST = -40, 12  # tolerance exponents tried: 2**-40 (lossless in practice) to 4096
-
-
-def _zfpy():
-    try:
-        import zfpy
-    except ImportError as e:
-        raise CvrError(f"the ZFP baseline needs the zfpy package ({e}).") from None
-    return zfpy
 
 
 class ZFPCodec(Codec):
@@ -43,7 +34,8 @@ class ZFPCodec(Codec):
     def _stream(self, slab: np.ndarray, exponent: int) -> bytes:
         if slab.shape[0] == 0:
             return b""
-        return _zfpy().compress_numpy(np.ascontiguousarray(slab), tolerance=math.ldexp(1.0, exponent))
+        zfpy = require("zfpy", "ZFP")
+        return zfpy.compress_numpy(np.ascontiguousarray(slab), tolerance=math.ldexp(1.0, exponent))
 
     def _pack(self, vol: np.ndarray, cut: int, fine: bytes, coarse: bytes) -> bytes:
         return _HEADER.pack(1, *vol.shape, cut, len(fine), len(coarse)) + fine + coarse
@@ -93,7 +85,7 @@ class ZFPCodec(Codec):
         return best
 
     def decompress(self, blob: bytes) -> np.ndarray:
-        zfpy = _zfpy()
+        zfpy = require("zfpy", "ZFP")
         _, z, y, x, _, n_fine, n_coarse = _HEADER.unpack_from(blob)
         body = memoryview(blob)[_HEADER.size :]
         parts = [zfpy.decompress_numpy(bytes(body[:n_fine]))] if n_fine else []
