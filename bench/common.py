@@ -37,9 +37,9 @@ def prepare(name: str, overrides: dict | None = None) -> tuple[dict, Path]:
     return cfg, d
 
 
-def autoencoder_psnr(latent: Path, raw_path: Path, stats_path: Path) -> dict:
+def autoencoder_psnr(latent: Path, raw_path: Path, stats_path: Path, precision: str = "fp32") -> dict:
     """Mean over (t, k) of the PSNR of the decoded volume, as `cvr metrics` computes it."""
-    store = LatentStore(latent, device="auto")
+    store = LatentStore(latent, device="auto", precision=precision)
     raw = open_raw(raw_path)["data"]
     vmin, span = ranges(load_stats(stats_path))
     values = []

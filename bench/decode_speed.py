@@ -4,7 +4,9 @@ Decodes the latents of one (Z, Y, X) volume of the synthetic dataset slice by sl
 `latent.zarr` is decoded, with each preset's decoder (its weights do not change its
 speed), in fp32 and bf16 autocast, channels-last, at the given torch threads; and times
 SZ3 and ZFP decompressing the same volume at the same ratio (16:1, the float32 latents').
-Best of --repeats.
+Best of --repeats. Where bench/presets.py has trained a preset (bench/out/presets/), the
+mean PSNR of its quantized store decoded in fp32 and in bf16 is printed beside its speed,
+so that a speed-up can be read at the PSNR it keeps.
 
     .venv/bin/python bench/decode_speed.py
     .venv/bin/python bench/decode_speed.py --edge 128 --threads 1 2
@@ -18,7 +20,7 @@ import argparse
 import time
 
 import torch
-from common import prepare, write_json
+from common import OUT, autoencoder_psnr, prepare, write_json
 
 from cvr.codecs import SZ3Codec, ZFPCodec
 from cvr.ingest import open_raw
@@ -58,6 +60,7 @@ def main() -> None:
                 lat = model.encode(torch.from_numpy(pad(vol, model.downsample)[:, None]).contiguous(
                     memory_format=torch.channels_last)).numpy()  # fmt: skip
             for precision in ("fp32", "bf16"):
+
                 def run(model=model, lat=lat, precision=precision):
                     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
                         return predict_volume(model.decoder, lat, "cpu", y, x)
@@ -68,8 +71,17 @@ def main() -> None:
     for codec in (SZ3Codec(), ZFPCodec()):
         blob = codec.compress(vol, budget)
         seconds = best_of(lambda c=codec, b=blob: c.decompress(b), args.repeats)
-        results["baselines"][codec.name] = {"ratio": voxels * 4 / len(blob),
-                                            "decompress_mvox_s": voxels / seconds / 1e6}
+        results["baselines"][codec.name] = {
+            "ratio": voxels * 4 / len(blob),
+            "decompress_mvox_s": voxels / seconds / 1e6,
+        }
+    for preset in sorted(MODELS):
+        store = OUT / "presets" / preset / "latent_quantized.zarr"
+        if store.exists():
+            results.setdefault("psnr", {})[preset] = {
+                precision: autoencoder_psnr(store, d / "raw.zarr", d / "stats.json", precision)["mean_psnr"]
+                for precision in ("fp32", "bf16")
+            }
     cols = [f"{p}_{t}t" for t in args.threads for p in ("fp32", "bf16")]
     print(f"decode Mvoxels/s of one {z}x{y}x{x} volume, slice by slice (best of {args.repeats})")
     print(f"{'preset':<10}" + "".join(f"{c:>11}" for c in cols) + "   x jain2017 (fp32, same threads)")
@@ -77,6 +89,20 @@ def main() -> None:
     for preset, r in results["presets"].items():
         speedup = r[f"fp32_{args.threads[-1]}t"] / ref[f"fp32_{args.threads[-1]}t"]
         print(f"{preset:<10}" + "".join(f"{r[c]:>11.1f}" for c in cols) + f"   {speedup:.1f}x")
+    psnr = results.get("psnr", {})
+    if "jain2017" in psnr:
+        paper = psnr["jain2017"]["fp32"]
+        print(
+            f"\nagainst the paper's decoder as the paper runs it (jain2017, fp32: {paper:.2f} dB), "
+            "each preset's quantized store (bench/out/presets/):"
+        )
+        heads = "".join(f"{f'x {t}t':>8}" for t in args.threads)
+        print(f"{'preset':<10}{'precision':>10}{'PSNR dB':>9}{'vs paper':>9}{heads}")
+        for preset, by_precision in psnr.items():
+            for precision, value in by_precision.items():
+                r, ref = results["presets"][preset], results["presets"]["jain2017"]
+                ups = "".join(f"{r[f'{precision}_{t}t'] / ref[f'fp32_{t}t']:>8.1f}" for t in args.threads)
+                print(f"{preset:<10}{precision:>10}{value:>9.2f}{value - paper:>+9.2f}{ups}")
     for name, r in results["baselines"].items():
         print(f"{name.upper():<10} decompress {r['decompress_mvox_s']:.1f} Mvox/s at {r['ratio']:.1f}:1 (one thread)")
     write_json("decode_speed", results)

@@ -11,6 +11,9 @@ wavelets get the same bytes per volume; the best wavelet at each ratio is shown.
     .venv/bin/python bench/rate_distortion.py --presets jain2017 shuffle
     .venv/bin/python bench/rate_distortion.py --datasets powerlaw --steps 4000
 
+A preset written ``shuffle+joint:8`` codes the K variables jointly with 8 latent channels
+per slice (``model.joint``, ``model.latent_channels``).
+
 Prints a table per dataset and writes bench/out/rate_distortion.json.
 """
 
@@ -51,11 +54,20 @@ def dataset(name: str) -> tuple[dict, object, object]:
     return cfg, d, OUT / "rd_powerlaw"
 
 
+def model_section(spec: str) -> dict:
+    """``preset`` or ``preset+joint:C`` to the config's model section."""
+    preset, _, joint = spec.partition("+")
+    if not joint:
+        return {"preset": preset}
+    _, _, channels = joint.partition(":")
+    return {"preset": preset, "joint": True, "latent_channels": int(channels) if channels else None}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", nargs="+", default=["synthetic", "powerlaw"])
-    parser.add_argument("--presets", nargs="+", default=["jain2017", "shuffle"])
-    parser.add_argument("--ratios", type=float, nargs="+", default=[16, 32, 64, 128])
+    parser.add_argument("--presets", nargs="+", default=["jain2017", "shuffle", "shuffle4", "shuffle+joint:8"])
+    parser.add_argument("--ratios", type=float, nargs="+", default=[14, 16, 32, 64, 128])
     parser.add_argument("--steps", type=int, default=10000, help="training steps where no model is cached")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -69,9 +81,9 @@ def main() -> None:
         voxels = volumes[0][1].size
         rows: dict[str, dict] = {}
         for preset in args.presets:
-            folder = cache / preset
+            folder = cache / preset.replace(":", "_")
             budget = {"max_steps": args.steps, "max_minutes": 120.0}
-            cfg = cvr_config.load({**base, "model": {"preset": preset}, "train": {**base["train"], **budget}})
+            cfg = cvr_config.load({**base, "model": model_section(preset), "train": {**base["train"], **budget}})
             if not (folder / "model" / "model.pt").exists():
                 train(cfg, d / "raw.zarr", d / "stats.json", folder / "model")
             rows[preset] = {}

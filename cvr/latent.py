@@ -2,8 +2,11 @@
 
 ``latent.zarr`` is a Zarr v3 group that holds everything decoding needs:
 
-- ``latent``: (T, K, Z, C, h, w) float32, the encoder's output for every z-slice of every
-  variable and timestep, h = (Y + pad_y) / f and w = (X + pad_x) / f, one chunk per (t, k);
+- ``latent``: (T, G, Z, C, h, w), the encoder's output for every z-slice of every group of
+  variables and timestep, h = (Y + pad_y) / f and w = (X + pad_x) / f, one chunk per
+  (t, g): G = K groups of one variable (the paper's way), or one group of all K when they
+  are coded jointly (``model.joint``; the axis is then named ``variable_group``). float32,
+  or integers of a quantization step per channel, zstd-coded;
 - ``decoder/<parameter>``: the decoder's weights, one array per tensor;
 - attrs: format version, model config, per-variable min and max (normalisation), the
   original (T, K, Z, Y, X) shape and the padding, and the byte accounting.
@@ -30,23 +33,24 @@ from cvr.ingest import open_raw
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import dask_workers, map_timesteps, torch_threads
-from cvr.slices import pad, padding, predict_slices, predict_volume
+from cvr.slices import group_of, groups, model_input, padding, predict_slices, predict_volume
 from cvr.store import atomic_path
-from cvr.train import load_model
+from cvr.train import load_group, load_model
 
 log = logging.getLogger("cvr")
 
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)  # 1: float32 latents only
 LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
+JOINT_DIMENSIONS = ("time", "variable_group", "z", "channel", "latent_y", "latent_x")
 
 
 @torch.no_grad()
 def _encode_volume(model, volume: np.ndarray, batch: int, device) -> np.ndarray:
-    """(Z, Yp, Xp) in [0, 1] to (Z, C, h, w) float32."""
+    """(Z, V, Yp, Xp) in [0, 1] to (Z, C, h, w) float32."""
     out = []
     for i in range(0, volume.shape[0], batch):
-        x = torch.from_numpy(np.ascontiguousarray(volume[i : i + batch, None])).to(device)
+        x = torch.from_numpy(np.ascontiguousarray(volume[i : i + batch])).to(device)
         out.append(model.encode(x.contiguous(memory_format=torch.channels_last)).float().cpu())
     return torch.cat(out).numpy()
 
@@ -91,22 +95,28 @@ def _chunk_bytes(array_dir: Path) -> int:
     return sum(p.stat().st_size for p in array_dir.rglob("*") if p.is_file() and p.name != "zarr.json")
 
 
-def _sample(config: dict, model, data, vmin, span, f: int, batch: int, device) -> quantize_mod.Sample:
-    """Whole (t, k) volumes spread over the dataset, and slices of them, for rate control."""
-    t, k, z = data.shape[:3]
-    n_total = t * k
-    pairs = [(i // k, i % k) for i in np.linspace(0, n_total - 1, min(12, n_total)).round().astype(int)]
+def _sample(config: dict, model, data, vmin, span, f: int, batch: int, device, gs) -> quantize_mod.Sample:
+    """Whole (t, group) volumes spread over the dataset, and slices of them, for rate control."""
+    t, _, z, y, x = data.shape
+    n_g = len(gs)
+    n_total = t * n_g
+    pairs = [(i // n_g, i % n_g) for i in np.linspace(0, n_total - 1, min(12, n_total)).round().astype(int)]
     pairs = list(dict.fromkeys(pairs))
     per_volume = max(1, config["encode"]["sample_slices"] // len(pairs))
     vols, slice_lat, truth = [], [], []
-    for ti, ki in pairs:
-        unit = to_unit(data[ti, ki], vmin[ki], span[ki])
-        lat = _encode_volume(model, pad(unit, f), batch, device)
+    for ti, gi in pairs:
+        unit = load_group(data, ti, gs[gi], vmin, span, f)
+        lat = _encode_volume(model, unit, batch, device)
         idx = np.unique(np.linspace(0, z - 1, min(per_volume, z)).round().astype(int))
         vols.append(lat)
         slice_lat.append(lat[idx])
-        truth.append(unit[idx].astype(np.float64))
+        truth.append(unit[idx, :, :y, :x].astype(np.float64))
     return quantize_mod.Sample(vols, slice_lat, truth, n_total)
+
+
+def _model_input(volume: np.ndarray, variables: list[int], vmin, span, f: int) -> np.ndarray:
+    """(K, Z, Y, X) of one timestep to the padded model input (Z, V, Yp, Xp) of a group."""
+    return model_input([to_unit(volume[v], vmin[v], span[v]) for v in variables], f)
 
 
 def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
@@ -122,6 +132,11 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     model, saved = load_model(model_path, device)
     model = model.to(memory_format=torch.channels_last)
     f, c = model.downsample, model.latent_channels
+    joint = model.channels > 1
+    if model.channels not in (1, k):
+        raise CvrError(f"{model_path}: codes {model.channels} variables jointly, but {raw_path} has {k}.")
+    gs = groups(k, joint)
+    n_groups = len(gs)
     py, px = padding(y, x, f)
     h, w = (y + py) // f, (x + px) // f
     vmin, span = ranges(stats)
@@ -139,7 +154,7 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     rate = None
     if quantized:
         quantize_mod.rate_mode(config["encode"])  # a config error before any encoding
-        sample = _sample(config, model, data, vmin, span, f, batch, device)
+        sample = _sample(config, model, data, vmin, span, f, batch, device, gs)
         rc = quantize_mod.RateControl(sample, model.decoder.eval(), device, y, x, config["encode"]["zstd_level"])
         rate = quantize_mod.choose_step(config["encode"], rc, t * k * z * y * x * 4, weight_dtype.itemsize * n_params)
         log.info("encode: quantization step %.4g x channel std (%s), sample PSNR %.2f dB (float32 %.2f), "
@@ -160,22 +175,27 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                                           dimension_names=("time", "variable", "z", "y", "x"))  # fmt: skip
             outliers = group.create_group("outliers")
         kwargs = {"compressors": zstd} if dtype is not None else {}
-        latent = group.create_array("latent", shape=(t, k, z, c, h, w), chunks=(1, 1, z, c, h, w),
-                                    dtype=dtype or "float32", dimension_names=LATENT_DIMENSIONS,
+        latent = group.create_array("latent", shape=(t, n_groups, z, c, h, w), chunks=(1, 1, z, c, h, w),
+                                    dtype=dtype or "float32",
+                                    dimension_names=JOINT_DIMENSIONS if joint else LATENT_DIMENSIONS,
                                     **kwargs)  # fmt: skip
         steps = np.array(rate["steps"], dtype=np.float32) if dtype is not None else None
 
         def encode_timestep(i: int) -> int:
-            volume = data[i]
+            volume = np.asarray(data[i])
             marked = 0
-            for v in range(k):
-                codes = _encode_volume(model, pad(to_unit(volume[v], vmin[v], span[v]), f), batch, device)
+            for g, variables in enumerate(gs):
+                unit = _model_input(volume, variables, vmin, span, f)
+                codes = _encode_volume(model, unit, batch, device)
+                del unit
                 if steps is not None:
                     codes = quantize_mod.quantize(codes, steps, dtype)
-                latent[i, v] = codes
-                if bound is not None:  # predict exactly as decoding will, then bound the residual
-                    floats = codes if steps is None else quantize_mod.dequantize(codes, steps)
-                    pred = unit_to_original(predict_volume(model.decoder, floats, device, y, x),
+                latent[i, g] = codes
+                if bound is None:
+                    continue
+                floats = codes if steps is None else quantize_mod.dequantize(codes, steps)
+                for ch, v in enumerate(variables):  # predict exactly as decoding will, then bound the residual
+                    pred = unit_to_original(predict_volume(model.decoder, floats, device, y, x, channel=ch),
                                             vmin[v], vmax[v], span[v])  # fmt: skip
                     res, exact = error_bound.encode_residual(volume[v], pred, float(bound[v]))
                     residual[i, v] = res
@@ -235,7 +255,9 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                 },
                 "bytes": accounting,
                 "quantization": rate,
-                "error_bound": None if bound is None else {
+                "error_bound": None
+                if bound is None
+                else {
                     "mode": config["encode"]["error_bound"],
                     "max_abs_error": config["encode"]["max_abs_error"],
                     "per_variable": [float(b) for b in bound],
@@ -304,6 +326,7 @@ class LatentStore:
                  for name in model.decoder.state_dict()}  # fmt: skip
         model.decoder.load_state_dict(state)
         self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
+        self.joint = model.channels > 1
 
     @property
     def bytes(self) -> dict:
@@ -328,7 +351,8 @@ class LatentStore:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast == torch.bfloat16)
 
     def _latents(self, t: int, k: int, z) -> np.ndarray:
-        codes = np.asarray(self.latent[t, k][z])
+        """The latents of the slices z of variable k's group (one decode gives all its variables)."""
+        codes = np.asarray(self.latent[t, group_of(k, self.joint)[0]][z])
         return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
 
     def _correct(self, t: int, k: int, z: slice | list | np.ndarray, prediction: np.ndarray) -> np.ndarray:
@@ -349,6 +373,7 @@ class LatentStore:
         _, _, _, y, x = self.shape
         with self._precision():
             unit = predict_slices(self.decoder, self._latents(t, k, z), self.device, y, x)
+        unit = unit[:, group_of(k, self.joint)[1]]
         if self.bounds is None:
             return unit
         orig = self._correct(t, k, z, unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k]))
@@ -359,7 +384,12 @@ class LatentStore:
         t, k = self.timestep_index(t), self.variable_index(k)
         y, x = self.shape[3:]
         with self._precision():
-            unit = predict_volume(self.decoder, self._latents(t, k, slice(None)), self.device, y, x, batch)
+            unit = predict_volume(self.decoder, self._latents(t, k, slice(None)), self.device, y, x, batch,
+                                  channel=group_of(k, self.joint)[1])  # fmt: skip
+        return self._finish(t, k, unit, units)
+
+    def _finish(self, t: int, k: int, unit: np.ndarray, units: str) -> np.ndarray:
+        """A decoded (Z, Y, X) volume in [0, 1] to ``units``, its residual added where bounded."""
         if self.bounds is None and units == "unit":
             return unit
         orig = unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k])
@@ -370,8 +400,14 @@ class LatentStore:
         return orig
 
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
-        """(K, Z, Y, X) of timestep t."""
-        return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
+        """(K, Z, Y, X) of timestep t; jointly coded variables come from one pass of the decoder."""
+        if not self.joint:
+            return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
+        t = self.timestep_index(t)
+        y, x = self.shape[3:]
+        with self._precision():
+            unit = predict_volume(self.decoder, self._latents(t, 0, slice(None)), self.device, y, x)
+        return np.stack([self._finish(t, k, np.ascontiguousarray(unit[:, k]), units) for k in range(self.shape[1])])
 
 
 def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str = "fp32") -> Path:

@@ -209,9 +209,14 @@ def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) ->
         codecs = build_baselines(mcfg)  # per task: codecs keep no state, but do not share them
         rows = []
         volume = inp.data[i]
+        if inp.store.joint:  # one pass of the decoder gives every variable: its time shared among them
+            joint_decoded, joint_seconds = _timed(inp.store.decode_timestep, i, "original")
         for v in range(k):
             ref = inp.unit(volume[v], v)
-            decoded, seconds = _timed(inp.store.decode_volume, i, v, "original")
+            if inp.store.joint:
+                decoded, seconds = joint_decoded[v], joint_seconds / k
+            else:
+                decoded, seconds = _timed(inp.store.decode_volume, i, v, "original")
             ae = {"method": AUTOENCODER, "bytes": ae_bytes, "stored_bytes": ae_bytes,
                   "bits_per_value": 8 * ae_bytes / voxels, "compress_mvox_s": encode_mvox,
                   "decompress_mvox_s": voxels / seconds / 1e6,

@@ -62,11 +62,11 @@ def dequantize(q: np.ndarray, steps: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Sample:
-    """Latents of a few whole (t, k) volumes, and some of their slices with the truth."""
+    """Latents of a few whole (t, group) volumes, and some of their slices with the truth."""
 
     volume_latents: list[np.ndarray]  # each (Z, C, h, w) float32
     slice_latents: list[np.ndarray]  # per volume, (n, C, h, w)
-    slice_truth: list[np.ndarray]  # per volume, (n, Y, X) in [0, 1]
+    slice_truth: list[np.ndarray]  # per volume, (n, V, Y, X) in [0, 1]
     n_volumes_total: int
 
 

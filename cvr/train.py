@@ -34,7 +34,7 @@ from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import available_cores
 from cvr.report import plot_training
-from cvr.slices import pad
+from cvr.slices import group_of, groups, model_input
 from cvr.store import atomic_path
 
 log = logging.getLogger("cvr")
@@ -50,28 +50,31 @@ def psnr(mse: float, peak: float = 1.0) -> float:
 class SliceSource:
     """Normalised, padded z-slices of raw.zarr, sampled at random within a memory budget.
 
-    Holds a pool of whole (t, k) volumes in memory, as many as ``cache_mb`` allows; when
-    the pool is smaller than the dataset it swaps one volume for another every
-    ``rotate_every`` batches, so memory stays bounded whatever T is.
+    A sample is one z-slice of one group of variables (one variable, or all K when they
+    are coded jointly): (V, Yp, Xp). Holds a pool of whole (t, group) volumes in memory,
+    as many as ``cache_mb`` allows; when the pool is smaller than the dataset it swaps one
+    volume for another every ``rotate_every`` batches, so memory stays bounded whatever T is.
     """
 
-    def __init__(self, raw, stats, multiple, cache_mb, rng, rotate_every=8):
+    def __init__(self, raw, stats, multiple, cache_mb, rng, joint=False, rotate_every=8):
         self.data = raw["data"]
         self.t, self.k, self.z, self.y, self.x = self.data.shape
         self.vmin, self.span = ranges(stats)
+        self.groups = groups(self.k, joint)
         self.multiple = multiple
         self.rng = rng
         self.rotate_every = rotate_every
-        n_volumes = self.t * self.k
-        volume_bytes = self.z * (self.y + multiple) * (self.x + multiple) * 4
-        self.pool_size = int(max(1, min(n_volumes, cache_mb * 2**20 // volume_bytes)))
-        self.pool_ids = [int(i) for i in rng.choice(n_volumes, self.pool_size, replace=False)]
+        self.n_volumes = self.t * len(self.groups)
+        volume_bytes = self.z * (self.y + multiple) * (self.x + multiple) * 4 * len(self.groups[0])
+        self.pool_size = int(max(1, min(self.n_volumes, cache_mb * 2**20 // volume_bytes)))
+        self.pool_ids = [int(i) for i in rng.choice(self.n_volumes, self.pool_size, replace=False)]
         self.pool: dict[int, np.ndarray] = {}  # filled at the first batch (after a restore, if any)
         self.batches = 0
 
     def load(self, volume_id: int) -> np.ndarray:
-        t, k = divmod(volume_id, self.k)
-        return pad(to_unit(self.data[t, k], self.vmin[k], self.span[k]), self.multiple)
+        t, g = divmod(volume_id, len(self.groups))
+        variables = self.groups[g]
+        return load_group(self.data, t, variables, self.vmin, self.span, self.multiple)
 
     def batch(self, n: int) -> np.ndarray:
         if not self.pool:
@@ -80,12 +83,12 @@ class SliceSource:
         zs = self.rng.integers(0, self.z, size=n)
         out = np.stack([self.pool[self.pool_ids[i]][z] for i, z in zip(ids, zs, strict=True)])
         self.batches += 1
-        if self.pool_size < self.t * self.k and self.batches % self.rotate_every == 0:
+        if self.pool_size < self.n_volumes and self.batches % self.rotate_every == 0:
             self._rotate()
-        return out[:, None]
+        return out
 
     def _rotate(self):
-        outside = sorted(set(range(self.t * self.k)) - set(self.pool_ids))
+        outside = sorted(set(range(self.n_volumes)) - set(self.pool_ids))
         new = int(self.rng.choice(outside))
         slot = int(self.rng.integers(0, self.pool_size))
         del self.pool[self.pool_ids[slot]]
@@ -101,18 +104,35 @@ class SliceSource:
         self.batches = state["batches"]
 
 
-def validation_slices(raw, stats, multiple, n, seed) -> np.ndarray:
-    """A fixed random sample of (t, k, z) slices, read one volume at a time."""
+def load_group(data, t: int, variables: list[int], vmin, span, multiple: int) -> np.ndarray:
+    """The padded model input (Z, V, Yp, Xp) of timestep t for a group of variables."""
+    if len(variables) == 1:
+        v = variables[0]
+        return model_input([to_unit(data[t, v], vmin[v], span[v])], multiple)
+    volumes = np.asarray(data[t])
+    return model_input([to_unit(volumes[v], vmin[v], span[v]) for v in variables], multiple)
+
+
+def validation_slices(raw, stats, multiple, n, seed, joint=False) -> np.ndarray:
+    """A fixed random sample of (t, group, z) slices, (n, V, Yp, Xp), read one volume at a time."""
     data = raw["data"]
     t, k, z, _, _ = data.shape
+    gs = groups(k, joint)
     rng = np.random.default_rng([seed, 99])
     picks = rng.integers(0, [t, k, z], size=(n, 3))
+    picks[:, 1] = [group_of(int(v), joint)[0] for v in picks[:, 1]]
     vmin, span = ranges(stats)
     out = []
-    for tt, kk in sorted({(int(a), int(b)) for a, b, _ in picks}):
-        vol = pad(to_unit(data[tt, kk], vmin[kk], span[kk]), multiple)
-        out.extend(vol[zz] for a, b, zz in picks if a == tt and b == kk)
-    return np.stack(out)[:, None]
+    for tt, gg in sorted({(int(a), int(b)) for a, b, _ in picks}):
+        vol = load_group(data, tt, gs[gg], vmin, span, multiple)
+        out.extend(vol[zz] for a, b, zz in picks if a == tt and b == gg)
+    return np.stack(out)
+
+
+def build_from_config(config: dict, n_variables: int):
+    """The untrained model that ``model.*`` describes, for data of ``n_variables`` variables."""
+    m = config["model"]
+    return build_model(m["preset"], channels=n_variables if m["joint"] else 1, latent_channels=m["latent_channels"])
 
 
 @torch.no_grad()
@@ -190,18 +210,19 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     torch.manual_seed(config["seed"])
     rng = np.random.default_rng([config["seed"], 1])
 
-    model = build_model(config["model"]["preset"]).to(device)
+    joint = config["model"]["joint"]
+    model = build_from_config(config, raw["data"].shape[1]).to(device)
     if cfg["init_from"]:  # fine-tune: start from a trained model of the same preset
         start, saved = load_model(cfg["init_from"])
         if saved["model_config"] != model.model_config():
-            raise CvrError(f"{cfg['init_from']}: is a {saved['model_config']['preset']} model, "
-                           f"but model.preset is {config['model']['preset']}.")  # fmt: skip
+            raise CvrError(f"{cfg['init_from']}: is a model {saved['model_config']}, "
+                           f"but the config asks for {model.model_config()}.")  # fmt: skip
         model.load_state_dict(start.state_dict())
         log.info("starting from the weights of %s", cfg["init_from"])
     model = model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adadelta(model.parameters(), lr=cfg["learning_rate"], rho=cfg["rho"])
-    source = SliceSource(raw, stats, model.downsample, cfg["cache_mb"], rng)
-    val = validation_slices(raw, stats, model.downsample, cfg["validation_slices"], config["seed"])
+    source = SliceSource(raw, stats, model.downsample, cfg["cache_mb"], rng, joint)
+    val = validation_slices(raw, stats, model.downsample, cfg["validation_slices"], config["seed"], joint)
     crop = (source.y, source.x)
     fingerprint = _fingerprint(config, raw["data"].shape, stats)
 
@@ -228,7 +249,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     log.info(
         "training %s on %s (%s autocast), %d x %d slices of %d volumes, pool %d, batch %d",
         config["model"]["preset"], device, str(amp_dtype).replace("torch.", ""),
-        source.y, source.x, source.t * source.k, source.pool_size, cfg["batch_size"],
+        source.y, source.x, source.n_volumes, source.pool_size, cfg["batch_size"],
     )  # fmt: skip
 
     def checkpoint():

@@ -135,13 +135,14 @@ def test_rate_control_meets_a_target_ratio_and_a_target_psnr(pipeline, tmp_path)
     from cvr.config import load
     from cvr.latent import _sample
     from cvr.quantize import S_MAX, RateControl, choose_step
+    from cvr.slices import groups
 
     d = pipeline["dir"]
     model, _ = load_model(d / "model" / "model.pt")
     raw = zarr.open_group(d / "raw.zarr", mode="r")["data"]
     vmin, span = ranges(load_stats(d / "stats.json"))
     cfg = load({**pipeline["config"], "encode": {"latent": "quantized"}})
-    sample = _sample(cfg, model, raw, vmin, span, 8, 32, "cpu")
+    sample = _sample(cfg, model, raw, vmin, span, 8, 32, "cpu", groups(2, joint=False))
     # the tiny dataset's decoder outweighs its data; rate control is asked as if there were 100x more volumes
     sample.n_volumes_total *= 100
     rc = RateControl(sample, model.decoder.eval(), "cpu", 24, 32, 19)

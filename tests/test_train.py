@@ -123,5 +123,5 @@ def test_fine_tuning_starts_from_the_given_model(pipeline, tmp_path):
     far = (fresh.state_dict()[w] - start.state_dict()[w]).abs().max()
     assert near < far / 5
     wrong = load({**cfg, "model": {"preset": "shuffle"}})
-    with pytest.raises(CvrError, match=r"is a jain2017 model, but model\.preset is shuffle"):
+    with pytest.raises(CvrError, match=r"is a model .*jain2017.*but the config asks for .*shuffle"):
         train(wrong, d / "raw.zarr", d / "stats.json", tmp_path / "wrong")

@@ -7,10 +7,12 @@ from torch import nn
 
 
 class SliceAutoencoder(nn.Module):
-    """Encodes a batch of 2D slices (N, 1, H, W) in [0, 1] to a latent (N, C, H/f, W/f).
+    """Encodes a batch of 2D slices (N, V, H, W) in [0, 1] to a latent (N, C, H/f, W/f).
 
-    H and W must be multiples of ``downsample`` (cvr pads slices to that). Subclasses
-    define ``encoder`` and ``decoder`` modules and the class attributes below.
+    V (``channels``) is 1 when each variable is coded on its own, as the paper, and K when
+    the K variables are coded jointly (``model.joint``). H and W must be multiples of
+    ``downsample`` (cvr pads slices to that). Subclasses define ``encoder`` and ``decoder``
+    modules, ``downsample`` and their default ``latent_channels``.
     """
 
     preset: str = ""
@@ -18,6 +20,12 @@ class SliceAutoencoder(nn.Module):
     downsample: int = 1
     encoder: nn.Module
     decoder: nn.Module
+
+    def __init__(self, channels: int = 1, latent_channels: int | None = None) -> None:
+        super().__init__()
+        self.channels = int(channels)
+        self.default_latent_channels = type(self).latent_channels
+        self.latent_channels = int(latent_channels or type(self).latent_channels)
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         return self.encoder(x)
@@ -30,7 +38,12 @@ class SliceAutoencoder(nn.Module):
 
     def model_config(self) -> dict:
         """Plain JSON that rebuilds this model with ``build_model``."""
-        return {"preset": self.preset}
+        config = {"preset": self.preset}
+        if self.channels != 1:
+            config["channels"] = self.channels
+        if self.latent_channels != self.default_latent_channels:
+            config["latent_channels"] = self.latent_channels
+        return config
 
 
 def glorot_init(module: nn.Module) -> None:

@@ -14,6 +14,12 @@ sub-pixel convolution (PixelShuffle, Shi et al. 2016):
 
 Their encoder is the paper's, and so is the latent (4 channels at 1/8 x 1/8), so the
 latent bytes are the paper's and only the decoder differs.
+
+* ``shuffle4``: for lower ratios, a latent 4 times larger: the paper's encoder without its
+  last pool, so 4 channels at 1/4 x 1/4 (1/4 of the values, quantized and coded as the
+  others); decoder as ``shuffle`` from 1/4 up, 9,700 multiply-adds per voxel. At equal
+  bytes it trades a coarser quantization step for four times the spatial resolution, which
+  sharp-edged fields need below about 30:1.
 """
 
 from __future__ import annotations
@@ -35,14 +41,15 @@ class Shuffle(SliceAutoencoder):
     latent_channels = 4
     downsample = 8
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.encoder = Jain2017().encoder
+    def __init__(self, channels: int = 1, latent_channels: int | None = None) -> None:
+        super().__init__(channels, latent_channels)
+        v, c = self.channels, self.latent_channels
+        self.encoder = Jain2017(v, c).encoder
         self.decoder = nn.Sequential(
-            *_conv(4, 64), *_conv(64, 64), *_conv(64, 64),  # 1/8
+            *_conv(c, 64), *_conv(64, 64), *_conv(64, 64),  # 1/8
             *_up(64, 32), *_conv(32, 32),  # 1/4
             *_up(32, 16), *_conv(16, 16),  # 1/2
-            nn.Conv2d(16, 4, kernel_size=3, padding=1), nn.PixelShuffle(2),  # 1
+            nn.Conv2d(16, 4 * v, kernel_size=3, padding=1), nn.PixelShuffle(2),  # 1
             nn.Sigmoid(),
         )  # fmt: skip
         glorot_init(self.decoder)
@@ -53,12 +60,32 @@ class Block8(SliceAutoencoder):
     latent_channels = 4
     downsample = 8
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.encoder = Jain2017().encoder
+    def __init__(self, channels: int = 1, latent_channels: int | None = None) -> None:
+        super().__init__(channels, latent_channels)
+        v, c = self.channels, self.latent_channels
+        self.encoder = Jain2017(v, c).encoder
         self.decoder = nn.Sequential(
-            *_conv(4, 64), *_conv(64, 64), *_conv(64, 64), *_conv(64, 64),  # 1/8
-            nn.Conv2d(64, 64, kernel_size=3, padding=1), nn.PixelShuffle(8),  # each pixel: an 8 x 8 block
+            *_conv(c, 64), *_conv(64, 64), *_conv(64, 64), *_conv(64, 64),  # 1/8
+            nn.Conv2d(64, 64 * v, kernel_size=3, padding=1), nn.PixelShuffle(8),  # each pixel: an 8 x 8 block
             nn.Sigmoid(),
         )  # fmt: skip
         glorot_init(self.decoder)
+
+
+@register_model("shuffle4")
+class Shuffle4(SliceAutoencoder):
+    latent_channels = 4
+    downsample = 4
+
+    def __init__(self, channels: int = 1, latent_channels: int | None = None) -> None:
+        super().__init__(channels, latent_channels)
+        v, c = self.channels, self.latent_channels
+        paper = list(Jain2017(v, c).encoder.children())
+        self.encoder = nn.Sequential(*paper[:-2], paper[-1])  # without the third max-pool
+        self.decoder = nn.Sequential(
+            *_conv(c, 64), *_conv(64, 64),  # 1/4
+            *_up(64, 32), *_conv(32, 32),  # 1/2
+            nn.Conv2d(32, 4 * v, kernel_size=3, padding=1), nn.PixelShuffle(2),  # 1
+            nn.Sigmoid(),
+        )  # fmt: skip
+        glorot_init(self)

@@ -176,8 +176,23 @@ properties:
     properties:
       preset:
         type: string
-        enum: [jain2017, shuffle, block8]
+        enum: [jain2017, shuffle, block8, shuffle4]
         default: jain2017
+        description: >
+          jain2017 is the paper's Table 1; shuffle and block8 decode the same latent faster;
+          shuffle4 keeps a latent 4 times larger (at 1/4 x 1/4), for ratios below about 30:1
+      joint:
+        type: boolean
+        default: false
+        description: >
+          code the K variables jointly, as the channels of one slice, with one latent per
+          slice for all of them; false codes each variable on its own, as the paper
+      latent_channels:
+        type: [integer, "null"]
+        minimum: 1
+        maximum: 256
+        default: null
+        description: latent channels per slice; null takes the preset's (4)
   train:
     type: object
     additionalProperties: false
