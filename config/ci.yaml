@@ -27,3 +27,5 @@ render:
   timesteps: [0, -1]
   variables: [0]
   image_size: 64
+  animation: {image_size: 64}
+  filters: {iterations: 40, per_layer: 16}

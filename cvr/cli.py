@@ -31,6 +31,9 @@ def _paths(cfg: dict) -> dict[str, Path]:
         "metrics": d / "metrics",
         "summary": d / "metrics" / "summary.json",
         "previews": d / "previews",
+        "progressive": d / "progressive",
+        "animations": d / "animations",
+        "filters": d / "filters",
         "comparison": d / "comparison.png",
         "report": d / "report.html",
     }
@@ -76,6 +79,32 @@ def build_parser() -> argparse.ArgumentParser:
     which = p.add_mutually_exclusive_group()
     which.add_argument("--no-comparison", action="store_true", help="write the previews only")
     which.add_argument("--comparison-only", action="store_true", help="write the comparison only")
+    which.add_argument("--progressive", action="store_true",
+                       help="the frames of each progressive pass (render.progressive_strides) to --out")
+    which.add_argument("--animation", action="store_true", help="one GIF per variable over time, to --out")
+    which.add_argument("--image", action="store_true",
+                       help="one PNG (--out) of --timestep and --variable, with the camera options below")
+    cam = p.add_argument_group("camera and image (override the config's render section)")
+    cam.add_argument("--timestep", type=int, default=None, help="with --image (default: the first)")
+    cam.add_argument("--variable", default=None, help="name or index, with --image (default: render.variables[0])")
+    cam.add_argument("--azimuth", type=float)
+    cam.add_argument("--elevation", type=float)
+    cam.add_argument("--zoom", type=float)
+    cam.add_argument("--projection", choices=["orthographic", "perspective"])
+    cam.add_argument("--fov", type=float, help="perspective field of view, degrees")
+    cam.add_argument("--size", type=int, dest="image_size", help="image width in pixels")
+    cam.add_argument("--height", type=int, dest="image_height", help="image height (default: square)")
+    cam.add_argument("--shading", action=argparse.BooleanOptionalAction, default=None)
+    cam.add_argument("--resolution", type=int, help="decode at 1/N resolution")
+    cam.add_argument("--transfer-function", dest="transfer_function",
+                     help="a JSON file (cvr's or a ParaView export) or a preset name")  # fmt: skip
+    p = _stage(sub, "filters", "what the encoder's first convolution layers respond to (the paper's Fig. 7)",
+               "model", "out")  # fmt: skip
+    tf_help = "plot a transfer function, or convert one (e.g. from ParaView) to cvr's JSON"
+    t = sub.add_parser("tf", help=tf_help, description=tf_help)
+    t.add_argument("source", help="a JSON file (cvr's or a ParaView colour-map export) or a preset name")
+    t.add_argument("--plot", type=Path, help="write the colour bar and opacity curve to this PNG")
+    t.add_argument("--save", type=Path, help="write it as cvr's JSON to this file")
     p = _stage(sub, "report", "an HTML report of a dataset's results", "out")
     p.add_argument("--recompute", action="store_true",
                    help="first recompute the metrics, the curve and the comparison from the existing "
@@ -96,6 +125,18 @@ def run(args: argparse.Namespace) -> None:
         from cvr.latent import decode
 
         decode(args.latent, args.out, args.timestep, args.device, args.precision)
+        return
+    if args.command == "tf":
+        from cvr.render import transfer_function_plot
+        from cvr.transfer_function import TransferFunction
+
+        tf = TransferFunction.load(args.source)
+        if not (args.plot or args.save):
+            raise CvrError("give --plot PNG, --save JSON or both.")
+        if args.save:
+            log.info("wrote %s", tf.save(args.save))
+        if args.plot:
+            log.info("wrote %s", transfer_function_plot(tf, args.plot))
         return
     cfg = cvr_config.load(args.config)
     paths = _paths(cfg)
@@ -131,19 +172,49 @@ def run(args: argparse.Namespace) -> None:
         stage = compute_curve if args.curve else compute_metrics
         stage(cfg, path("raw", "raw"), path("stats", "stats"), path("latent", "latent"), path("out", "metrics"))
     elif args.command == "render":
-        from cvr.render import comparison, previews
+        from cvr import render
 
+        _camera_overrides(args, cfg)
+        latent = path("latent", "latent")
+        if args.image:
+            if args.out is None or args.out.suffix.lower() != ".png":
+                raise CvrError("--image needs --out ending in .png.")
+            variable = args.variable if args.variable is not None else cfg["render"]["variables"][0]
+            render.render_image(cfg, latent, args.out, args.timestep or 0, variable)
+            return
+        if args.progressive:
+            render.progressive(cfg, latent, path("out", "progressive"))
+            return
+        if args.animation:
+            render.animation(cfg, latent, path("out", "animations"))
+            return
         if not args.comparison_only:
-            previews(cfg, path("latent", "latent"), path("out", "previews"))
+            render.previews(cfg, latent, path("out", "previews"))
         if not args.no_comparison:
-            comparison(cfg, path("raw", "raw"), path("stats", "stats"), path("latent", "latent"),
-                       path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
+            render.comparison(cfg, path("raw", "raw"), path("stats", "stats"), latent,
+                              path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
+    elif args.command == "filters":
+        from cvr.filters import visualise
+
+        visualise(cfg, path("model", "model"), path("out", "filters"))
     elif args.command == "report":
         from cvr.report import regenerate, write_report
 
         if args.recompute or not paths["summary"].exists():
             regenerate(cfg, paths)
         write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
+
+
+CAMERA_KEYS = ("azimuth", "elevation", "zoom", "projection", "fov", "image_size", "image_height", "shading",
+               "resolution", "transfer_function")  # fmt: skip
+
+
+def _camera_overrides(args, cfg: dict) -> None:
+    """Options given on the command line replace the config's render keys, validated alike."""
+    given = {key: getattr(args, key) for key in CAMERA_KEYS if getattr(args, key) is not None}
+    if given:
+        cfg["render"].update(given)
+        cvr_config.validate(cfg, "command line")
 
 
 def main(argv: list[str] | None = None) -> int:

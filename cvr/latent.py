@@ -399,6 +399,58 @@ class LatentStore:
                 return to_unit(orig, self.vmin[k], self.span[k])
         return orig
 
+    def decode_progressive(self, t: int, k: int, strides=(8, 4, 2, 1), units: str = "unit"):
+        """Yield (stride, volume) passes: every stride-th z-slice decoded, the rest linear between.
+
+        Each pass decodes only the slices the passes before it lacked, so the last (stride 1)
+        is the full decode, value for value. The one (Z, Y, X) buffer is refined in place
+        and yielded each time: copy it to keep a pass.
+        """
+        t, k = self.timestep_index(t), self.variable_index(k)
+        z = self.shape[2]
+        volume = np.empty(self.shape[2:], dtype=np.float32)
+        known = np.zeros(z, dtype=bool)
+        for stride in sorted({max(1, int(s)) for s in strides}, reverse=True):
+            wanted = np.zeros(z, dtype=bool)
+            wanted[::stride] = True
+            wanted[-1] = True  # the last slice too, so that nothing is extrapolated
+            new = np.flatnonzero(wanted & ~known)
+            for i in range(0, new.size, 16):
+                volume[new[i : i + 16]] = self.decode_slices(t, k, new[i : i + 16])
+            known |= wanted
+            have = np.flatnonzero(known)
+            missing = np.flatnonzero(~known)
+            if missing.size:  # linear along z between the nearest decoded slices
+                hi = have[np.searchsorted(have, missing)]
+                lo = have[np.searchsorted(have, missing) - 1]
+                w = ((missing - lo) / (hi - lo)).astype(np.float32)[:, None, None]
+                volume[missing] = (1 - w) * volume[lo] + w * volume[hi]
+            if units == "unit":
+                yield stride, volume
+            else:
+                yield stride, unit_to_original(volume, self.vmin[k], self.vmax[k], self.span[k])
+
+    def decode_at(self, t: int, k: int, factor: int, units: str = "unit") -> np.ndarray:
+        """The volume at 1/factor resolution (the paper's Fig. 4): every factor-th z-slice,
+        each decoded at full resolution and averaged over factor x factor blocks in y and x.
+
+        Only 1/factor of the slices are decoded; memory beyond the result is the decoder's
+        work on one slice. Its voxels are ``factor`` times the store's spacing.
+        """
+        t, k = self.timestep_index(t), self.variable_index(k)
+        z, y, x = self.shape[2:]
+        f = max(1, int(factor))
+        idx = np.arange(0, z, f)
+        ny, nx = -(-y // f), -(-x // f)
+        out = np.empty((idx.size, ny, nx), dtype=np.float32)
+        for j, zi in enumerate(idx):
+            unit = self.decode_slices(t, k, [int(zi)])[0]
+            padded = np.pad(unit, ((0, ny * f - y), (0, nx * f - x)), mode="edge")
+            out[j] = padded.reshape(ny, f, nx, f).mean(axis=(1, 3))
+        if units == "unit":
+            return out
+        return unit_to_original(out, self.vmin[k], self.vmax[k], self.span[k])
+
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
         """(K, Z, Y, X) of timestep t; jointly coded variables come from one pass of the decoder."""
         if not self.joint:

@@ -1,7 +1,12 @@
-"""Render previews from latent.zarr and the paper's Fig. 6 comparison (``cvr render``).
+"""Render from latent.zarr (``cvr render``): previews, progressive passes, animations,
+single images, and the paper's Fig. 6 comparison.
 
 Previews: for each chosen timestep and variable, the volume is decoded slice by slice
 from the latent store (nothing else is read) and ray cast to ``previews/t<index>_<var>.png``.
+
+Progressive (``--progressive``): every s-th z-slice decoded first (s = 8, 4, 2, 1 by
+default), the slices between them linear in z, one frame per pass; the last pass is the
+full decode. Animations: one GIF per variable over the timesteps.
 
 Comparison (Fig. 6): one intermediate timestep of one variable rendered from the
 original data, from the best wavelet at the autoencoder's bytes, and from the
@@ -10,7 +15,9 @@ autoencoder, side by side, with the transfer function plotted under them.
 
 from __future__ import annotations
 
+import json
 import logging
+import time
 from pathlib import Path
 
 import matplotlib
@@ -18,7 +25,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageDraw
 from tqdm.auto import tqdm
 
 from cvr.codecs import WaveletCodec
@@ -36,18 +43,48 @@ log = logging.getLogger("cvr")
 
 
 def load_transfer_function(config: dict) -> TransferFunction:
-    path = Path(config["render"]["transfer_function"])
+    """``render.transfer_function``: a preset's name, a cvr JSON file or a ParaView export."""
+    name = config["render"]["transfer_function"]
+    path = Path(name)
     if not path.is_absolute() and not path.exists() and (REPO_ROOT / path).exists():
         path = REPO_ROOT / path
-    return TransferFunction.load(path)
+    return TransferFunction.load(name if not path.exists() else path)
 
 
-def _render(volume: np.ndarray, tf: TransferFunction, config: dict, spacing) -> np.ndarray:
+def image_size(r: dict, size: int | None = None) -> tuple[int, int]:
+    """(width, height) from ``render.image_size`` and ``render.image_height``."""
+    width = size or r["image_size"]
+    height = r["image_height"] if size is None and r.get("image_height") else width
+    return int(width), int(height)
+
+
+def _render(volume: np.ndarray, tf: TransferFunction, config: dict, spacing, size: int | None = None,
+            device=None) -> np.ndarray:  # fmt: skip
     r = config["render"]
     return render(
-        volume, tf, spacing=spacing, azimuth=r["azimuth"], elevation=r["elevation"],
-        size=(r["image_size"], r["image_size"]), step=r["step"], background=r["background"],
+        volume, tf, spacing=spacing, azimuth=r["azimuth"], elevation=r["elevation"], zoom=r["zoom"],
+        size=image_size(r, size), step=r["step"], background=r["background"], projection=r["projection"],
+        fov=r["fov"], shading=r["shading"], device=device,
     )  # fmt: skip
+
+
+def _save_png(image: np.ndarray, path: Path) -> None:
+    Image.fromarray(to_uint8(image)).save(path, format="PNG")
+
+
+def _jobs(config: dict, store: LatentStore) -> list[tuple[int, int]]:
+    steps = sorted({store.timestep_index(t) for t in config["render"]["timesteps"]})
+    variables = [store.variable_index(v) for v in config["render"]["variables"]]
+    return [(t, k) for t in steps for k in variables]
+
+
+def _decode(store: LatentStore, t: int, k: int, factor: int) -> np.ndarray:
+    """Slice by slice from latent.zarr, at full resolution or 1/factor."""
+    return store.decode_volume(t, k, "unit", batch=1) if factor == 1 else store.decode_at(t, k, factor)
+
+
+def _spacing(store: LatentStore, factor: int = 1) -> list[float]:
+    return [float(s) * factor for s in store.attrs["spacing"]]
 
 
 def plot_transfer_function(ax, tf: TransferFunction) -> None:
@@ -67,20 +104,95 @@ def previews(config: dict, latent_path, out_dir) -> list[Path]:
     store = LatentStore(latent_path, device=config["train"]["device"])
     tf = load_transfer_function(config)
     out_dir = Path(out_dir)
-    steps = sorted({store.timestep_index(t) for t in config["render"]["timesteps"]})
-    variables = [store.variable_index(v) for v in config["render"]["variables"]]
+    factor = config["render"]["resolution"]
     written = []
     with atomic_path(out_dir) as tmp:
         tmp.mkdir(parents=True)
-        jobs = [(t, k) for t in steps for k in variables]
-        for t, k in tqdm(jobs, desc="render", unit="image"):
-            unit = store.decode_volume(t, k, "unit")  # slice by slice from latent.zarr
-            image = _render(unit, tf, config, store.attrs["spacing"])
+        for t, k in tqdm(_jobs(config, store), desc="render", unit="image"):
+            unit = _decode(store, t, k, factor)
             name = f"t{t:04d}_{store.variables[k]}.png"
-            Image.fromarray(to_uint8(image)).save(tmp / name)
+            _save_png(_render(unit, tf, config, _spacing(store, factor)), tmp / name)
             written.append(out_dir / name)
     log.info("wrote %d previews to %s", len(written), out_dir)
     return written
+
+
+def render_image(config: dict, latent_path, out, timestep: int, variable) -> Path:
+    """One PNG of one timestep and variable, with the config's camera and transfer function."""
+    store = LatentStore(latent_path, device=config["train"]["device"])
+    t, k = store.timestep_index(timestep), store.variable_index(variable)
+    factor = config["render"]["resolution"]
+    unit = _decode(store, t, k, factor)
+    image = _render(unit, load_transfer_function(config), config, _spacing(store, factor))
+    with atomic_path(out) as tmp:
+        _save_png(image, tmp)
+    log.info("wrote %s: %s at timestep %s", out, store.variables[k], store.timesteps[t])
+    return Path(out)
+
+
+def progressive(config: dict, latent_path, out_dir) -> list[Path]:
+    """The frames of each progressive pass, for the preview timesteps and variables."""
+    store = LatentStore(latent_path, device=config["train"]["device"])
+    tf = load_transfer_function(config)
+    out_dir = Path(out_dir)
+    strides = config["render"]["progressive_strides"]
+    written, timings = [], []
+    with atomic_path(out_dir) as tmp:
+        tmp.mkdir(parents=True)
+        for t, k in _jobs(config, store):
+            start = time.perf_counter()
+            passes = store.decode_progressive(t, k, strides)
+            for i, (stride, unit) in enumerate(tqdm(passes, total=len(set(strides)), desc="progressive",
+                                                    unit="pass")):  # fmt: skip
+                name = f"t{t:04d}_{store.variables[k]}_pass{i + 1}_stride{stride}.png"
+                _save_png(_render(unit, tf, config, _spacing(store)), tmp / name)
+                timings.append({"timestep": t, "variable": store.variables[k], "pass": i + 1, "stride": stride,
+                                "seconds_since_switch": time.perf_counter() - start})  # fmt: skip
+                written.append(out_dir / name)
+        (tmp / "timings.json").write_text(json.dumps(timings, indent=1) + "\n")
+    for row in timings:
+        log.info("progressive: t%d %s pass %d (every %d-th slice) after %.2f s", row["timestep"],
+                 row["variable"], row["pass"], row["stride"], row["seconds_since_switch"])  # fmt: skip
+    log.info("wrote %d progressive frames to %s", len(written), out_dir)
+    return written
+
+
+def animation(config: dict, latent_path, out_dir) -> list[Path]:
+    """One GIF per variable: every timestep (or ``render.animation.timesteps``) in turn."""
+    a = config["render"]["animation"]
+    store = LatentStore(latent_path, device=config["train"]["device"])
+    tf = load_transfer_function(config)
+    out_dir = Path(out_dir)
+    steps = range(store.shape[0]) if a["timesteps"] is None else [store.timestep_index(t) for t in a["timesteps"]]
+    variables = [store.variable_index(v) for v in (a["variables"] or config["render"]["variables"])]
+    written = []
+    with atomic_path(out_dir) as tmp:
+        tmp.mkdir(parents=True)
+        for k in variables:
+            frames = []
+            for t in tqdm(steps, desc=f"animation {store.variables[k]}", unit="frame"):
+                image = to_uint8(_render(store.decode_volume(t, k, "unit", batch=1), tf, config,
+                                         _spacing(store), size=a["image_size"]))  # fmt: skip
+                frame = Image.fromarray(image)
+                ImageDraw.Draw(frame).text((4, 2), f"{store.variables[k]}  t = {store.timesteps[t]}", fill=(0, 0, 0))
+                frames.append(frame)
+            name = f"{store.variables[k]}.gif"
+            frames[0].save(tmp / name, format="GIF", save_all=True, append_images=frames[1:],
+                           duration=int(1000 / a["fps"]), loop=0)  # fmt: skip
+            written.append(out_dir / name)
+    log.info("wrote %d animations to %s", len(written), out_dir)
+    return written
+
+
+def transfer_function_plot(tf: TransferFunction, out) -> Path:
+    """The colour bar with the opacity curve over it, as the paper's Fig. 5 and 6g-h."""
+    fig, ax = plt.subplots(figsize=(6, 1.6))
+    plot_transfer_function(ax, tf)
+    ax.set_title(tf.name or "transfer function", fontsize=10)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight")
+    plt.close(fig)
+    return Path(out)
 
 
 def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, out) -> Path:

@@ -61,7 +61,8 @@ def plot_training(log_csv: str | Path, out: str | Path) -> None:
 
 def _img(path: Path, alt: str) -> str:
     data = base64.b64encode(path.read_bytes()).decode()
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+    mime = "image/gif" if path.suffix.lower() == ".gif" else "image/png"
+    return f'<img alt="{html.escape(alt)}" src="data:{mime};base64,{data}">'
 
 
 def _fmt(v, digits=3):
@@ -218,6 +219,22 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         for p in previews:
             parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
                          f"<figcaption>{html.escape(p.stem)}</figcaption></figure>")  # fmt: skip
+        parts.append("</div>")
+    animations = sorted((d / "animations").glob("*.gif"))
+    if animations:
+        parts.append("<h2>Over time</h2><div>")
+        for p in animations:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
+                         f"<figcaption>{html.escape(p.stem)}: every timestep, decoded from latent.zarr"
+                         "</figcaption></figure>")  # fmt: skip
+        parts.append("</div>")
+    filters = sorted((d / "filters").glob("layer*.png"))
+    if filters:
+        parts.append("<h2>Learned filters (the paper's Fig. 7)</h2><p>For each filter of the encoder's first "
+                     "convolution layers, the input that maximises its mean response (regularised gradient "
+                     "ascent from noise); each tile scaled to its own range.</p><div>")  # fmt: skip
+        for p in filters:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}</figure>")
         parts.append("</div>")
     parts.append("</body></html>")
     with atomic_path(out) as tmp:

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ["ingest", "normalise", "train", "encode", "metrics", "curve", "render", "comparison", "report"]
+STAGES = ["ingest", "normalise", "train", "encode", "metrics", "curve", "render", "comparison", "animation",
+          "filters", "report"]  # fmt: skip
 
 
 def snakemake(*args, cwd=ROOT, overlays=()):
@@ -38,6 +39,10 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
                  "metrics/summary.json", "metrics/psnr.png", "comparison.png", "report.html"]:  # fmt: skip
         assert (d / path).exists(), path
     assert sorted(p.name for p in (d / "previews").glob("*.png")) == ["t0000_C3S.png", "t0002_C3S.png"]
+    assert sorted(p.name for p in (d / "animations").glob("*.gif")) == ["C3S.gif"]
+    assert sorted(p.name for p in (d / "filters").glob("*.png")) == ["layer1.png", "layer2.png", "layer3.png"]
+    report_html = (d / "report.html").read_text()
+    assert "data:image/gif;base64" in report_html and "Learned filters" in report_html
     # nothing to do on a second run
     again = snakemake("-n", "--config", f"results={tmp_path}")
     assert "Nothing to be done" in again.stdout + again.stderr

@@ -18,6 +18,7 @@ STAGE_SECTIONS = {
     "encode": ["train", "encode", "dask"],
     "metrics": ["train", "metrics", "dask"],
     "render": ["train", "render"],
+    "filters": ["render"],
     "comparison": ["train", "metrics", "render"],
     "report": ["dataset", "results"],
 }
@@ -40,4 +41,8 @@ def ingest_input(wildcards):
 
 
 def transfer_function():
-    return config["render"]["transfer_function"]
+    """The transfer function file as a rule input; none for a preset's name."""
+    from cvr.transfer_function import PRESETS
+
+    name = config["render"]["transfer_function"]
+    return [] if name in PRESETS else name

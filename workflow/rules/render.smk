@@ -41,3 +41,46 @@ rule comparison:
         "{CVR} --log-file {log} render --comparison-only --config {params.config:q} "
         "--latent {input.latent} --raw {input.raw} --stats {input.stats} --summary {input.summary} "
         "--comparison {output.comparison}"
+
+
+# time: one GIF per variable over the timesteps, decoded from latent.zarr
+rule animation:
+    input:
+        latent=f"{DATA}/latent.zarr",
+        transfer_function=transfer_function(),
+    output:
+        animations=report(
+            directory(f"{DATA}/animations"),
+            patterns=["{name}.gif"],
+            caption="../report/animations.rst",
+            category="Rendering",
+        ),
+    params:
+        config=stage_config("render"),
+    threads: workflow.cores
+    log:
+        f"{DATA}/logs/animation.log",
+    shell:
+        "CVR_CORES={threads} {CVR} --log-file {log} render --animation --config {params.config:q} "
+        "--latent {input.latent} --out {output.animations}"
+
+
+# the paper's Fig. 7: what the encoder's first convolution layers respond to
+rule filters:
+    input:
+        model=f"{DATA}/model/model.pt",
+    output:
+        filters=report(
+            directory(f"{DATA}/filters"),
+            patterns=["{name}.png"],
+            caption="../report/filters.rst",
+            category="Model",
+        ),
+    params:
+        config=stage_config("filters"),
+    threads: workflow.cores
+    log:
+        f"{DATA}/logs/filters.log",
+    shell:
+        "CVR_CORES={threads} {CVR} --log-file {log} filters --config {params.config:q} "
+        "--model {input.model} --out {output.filters}"

@@ -6,6 +6,8 @@ rule report:
         f"{DATA}/metrics/rate_distortion.png",
         f"{DATA}/comparison.png",
         f"{DATA}/previews",
+        f"{DATA}/animations",
+        f"{DATA}/filters",
         f"{DATA}/model/training.png",
     output:
         f"{DATA}/report.html",

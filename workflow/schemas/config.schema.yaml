@@ -385,6 +385,65 @@ properties:
       transfer_function:
         type: string
         default: config/transfer_function.json
+        description: >
+          a cvr JSON file, a ParaView colour-map export, or a preset's name (hydration, grey,
+          cool-warm, viridis, shell)
+      image_height:
+        type: [integer, "null"]
+        minimum: 16
+        maximum: 4096
+        default: null
+        description: image height in pixels; null makes the image square (image_size wide)
+      projection:
+        type: string
+        enum: [orthographic, perspective]
+        default: orthographic
+      fov: {type: number, minimum: 5, maximum: 120, default: 30.0, description: perspective field of view in degrees}
+      zoom: {type: number, exclusiveMinimum: 0, maximum: 100, default: 1.0, description: 1 fits the volume's bounding sphere}
+      shading:
+        type: boolean
+        default: true
+        description: Phong shading along the gradient with a headlight; false shows emission and absorption only
+      resolution:
+        type: integer
+        minimum: 1
+        maximum: 16
+        default: 1
+        description: >
+          decode at 1/resolution (every resolution-th slice, averaged over resolution x
+          resolution blocks) for faster previews of large volumes; 1 decodes every voxel
+      progressive_strides:
+        type: array
+        items: {type: integer, minimum: 1}
+        minItems: 1
+        default: [8, 4, 2, 1]
+        description: the passes of cvr render --progressive, every stride-th z-slice decoded in each
+      animation:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          timesteps:
+            type: [array, "null"]
+            items: {type: integer}
+            default: null
+            description: indices of the animation's frames; null is every timestep
+          variables:
+            type: [array, "null"]
+            items: {type: [string, integer]}
+            default: null
+            description: one GIF per variable; null takes render.variables
+          image_size: {type: integer, minimum: 16, maximum: 2048, default: 256}
+          fps: {type: number, exclusiveMinimum: 0, maximum: 60, default: 4}
+      filters:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          layers: {type: integer, minimum: 1, maximum: 6, default: 3, description: the first N convolution layers of the encoder}
+          per_layer: {type: integer, minimum: 1, maximum: 256, default: 64, description: filters shown per layer}
+          iterations: {type: integer, minimum: 1, maximum: 10000, default: 200}
+          seed: {type: integer, default: 0}
   dask:
     type: object
     additionalProperties: false
