@@ -69,11 +69,20 @@ def build_parser() -> argparse.ArgumentParser:
     _stage(sub, "ingest", "read the input timesteps into raw.zarr", "out")
     _stage(sub, "normalise", "per-variable min, max, mean, std of raw.zarr", "raw", "out")
     _stage(sub, "train", "train the autoencoder (resumes from its checkpoint)", "raw", "stats", "out")
-    _stage(sub, "encode", "encode every slice into latent.zarr", "raw", "stats", "model", "out")
+    p = _stage(sub, "encode", "encode every slice into latent.zarr", "raw", "stats", "model", "out")
+    scatter = p.add_argument_group("scatter over blocks of timesteps (the config's blocks)")
+    scatter.add_argument("--plan-only", action="store_true", help="rate control only: write the plan JSON to --out")
+    scatter.add_argument("--plan", type=Path, help="the plan JSON that --block and --gather share")
+    scatter.add_argument("--block", type=int, help="encode block B of the config's blocks into its own store --out")
+    scatter.add_argument("--gather", type=Path, nargs="+", metavar="BLOCK_STORE",
+                         help="link every block's chunks into latent.zarr (--out) and write its attrs")  # fmt: skip
     p = _stage(sub, "metrics", "errors of the autoencoder, SZ3, ZFP and the wavelets at equal bytes",
                "raw", "stats", "latent", "out")  # fmt: skip
     p.add_argument("--curve", action="store_true",
                    help="the rate-distortion curve instead: every baseline at metrics.curve.ratios")  # fmt: skip
+    p.add_argument("--block", type=int, help="the rows of block B of the config's blocks, to a JSON file --out")
+    p.add_argument("--gather", type=Path, nargs="+", metavar="BLOCK_JSON",
+                   help="the table, summary and plot (to --out) from every block's rows")  # fmt: skip
     p = _stage(sub, "render", "previews from latent.zarr and the original/wavelet/autoencoder "
                "comparison", "latent", "out", "raw", "stats", "summary", "comparison")  # fmt: skip
     which = p.add_mutually_exclusive_group()
@@ -162,15 +171,33 @@ def run(args: argparse.Namespace) -> None:
 
         train(cfg, path("raw", "raw"), path("stats", "stats"), path("out", "model_dir"))
     elif args.command == "encode":
-        from cvr.latent import encode
+        from cvr import latent
 
-        encode(cfg, path("raw", "raw"), path("stats", "stats"), path("model", "model"),
-               path("out", "latent"))  # fmt: skip
+        inputs = (path("raw", "raw"), path("stats", "stats"), path("model", "model"))
+        if args.plan_only:
+            latent.encode_plan(cfg, *inputs, args.out or cvr_config.dataset_dir(cfg) / "encode" / "plan.json")
+        elif args.block is not None or args.gather:
+            if args.plan is None or args.out is None:
+                raise CvrError("--block and --gather need --plan and --out.")
+            if args.gather:
+                latent.encode_gather(cfg, *inputs, args.plan, args.gather, args.out)
+            else:
+                latent.encode_block(cfg, *inputs, args.plan, args.block, args.out)
+        else:
+            latent.encode(cfg, *inputs, path("out", "latent"))
     elif args.command == "metrics":
-        from cvr.metrics import compute_curve, compute_metrics
+        from cvr import metrics
 
-        stage = compute_curve if args.curve else compute_metrics
-        stage(cfg, path("raw", "raw"), path("stats", "stats"), path("latent", "latent"), path("out", "metrics"))
+        inputs = (path("raw", "raw"), path("stats", "stats"), path("latent", "latent"))
+        if args.block is not None:
+            if args.out is None:
+                raise CvrError("--block needs --out (the block's JSON file).")
+            metrics.metrics_block(cfg, *inputs, args.block, args.out)
+        elif args.gather:
+            metrics.metrics_gather(cfg, *inputs, args.gather, path("out", "metrics"))
+        else:
+            stage = metrics.compute_curve if args.curve else metrics.compute_metrics
+            stage(cfg, *inputs, path("out", "metrics"))
     elif args.command == "render":
         from cvr import render
 

@@ -16,7 +16,10 @@ Decoding runs slice by slice and needs only this store.
 
 from __future__ import annotations
 
+import json
 import logging
+import os
+import shutil
 import time
 from pathlib import Path
 
@@ -34,7 +37,7 @@ from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import dask_workers, map_timesteps, torch_threads
 from cvr.slices import group_of, groups, model_input, padding, predict_slices, predict_volume
-from cvr.store import atomic_path
+from cvr.store import atomic_path, read_json
 from cvr.train import load_group, load_model
 
 log = logging.getLogger("cvr")
@@ -119,74 +122,96 @@ def _model_input(volume: np.ndarray, variables: list[int], vmin, span, f: int) -
     return model_input([to_unit(volume[v], vmin[v], span[v]) for v in variables], f)
 
 
-def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
-    """Encode every slice of ``raw.zarr`` into ``out`` (latent.zarr); return the byte accounting."""
-    out = Path(out)
-    raw = open_raw(raw_path)
-    stats = load_stats(stats_path)
-    data = raw["data"]
-    t, k, z, y, x = data.shape
-    if len(stats["variables"]) != k:
-        raise CvrError(f"{stats_path}: has {len(stats['variables'])} variables, {raw_path} has {k}.")
-    device = resolve_device(config["train"]["device"])
-    model, saved = load_model(model_path, device)
-    model = model.to(memory_format=torch.channels_last)
-    f, c = model.downsample, model.latent_channels
-    joint = model.channels > 1
-    if model.channels not in (1, k):
-        raise CvrError(f"{model_path}: codes {model.channels} variables jointly, but {raw_path} has {k}.")
-    gs = groups(k, joint)
-    n_groups = len(gs)
-    py, px = padding(y, x, f)
-    h, w = (y + py) // f, (x + px) // f
-    vmin, span = ranges(stats)
-    workers = dask_workers(config, t)
-    torch.set_num_threads(torch_threads(workers))
-    batch = config["encode"]["batch_slices"]
+class _Encoder:
+    """What every encode path shares: the data, the model, and the steps from plan to finish.
 
-    quantized = config["encode"]["latent"] == "quantized"
-    n_params = sum(p.numel() for p in model.decoder.parameters())
-    weight_dtype = np.dtype(config["encode"]["decoder_dtype"])
-    if weight_dtype == np.float16:  # round once, so that everything below predicts with the stored weights
-        with torch.no_grad():
-            for tensor in model.decoder.state_dict().values():
-                tensor.copy_(tensor.half().float())
-    rate = None
-    if quantized:
-        quantize_mod.rate_mode(config["encode"])  # a config error before any encoding
-        sample = _sample(config, model, data, vmin, span, f, batch, device, gs)
-        rc = quantize_mod.RateControl(sample, model.decoder.eval(), device, y, x, config["encode"]["zstd_level"])
-        rate = quantize_mod.choose_step(config["encode"], rc, t * k * z * y * x * 4, weight_dtype.itemsize * n_params)
+    ``encode`` runs them all in one process. On a cluster, ``encode_plan`` (rate control,
+    once), ``encode_block`` (one job per block of timesteps, each its own store holding only
+    its chunks) and ``encode_gather`` (links the blocks' chunk files into latent.zarr and
+    writes its attrs) give the same arrays, value for value.
+    """
+
+    def __init__(self, config: dict, raw_path, stats_path, model_path):
+        self.config, self.raw_path, self.model_path = config, raw_path, model_path
+        self.raw = open_raw(raw_path)
+        self.stats = load_stats(stats_path)
+        self.data = self.raw["data"]
+        t, k, z, y, x = self.data.shape
+        self.shape = (t, k, z, y, x)
+        if len(self.stats["variables"]) != k:
+            raise CvrError(f"{stats_path}: has {len(self.stats['variables'])} variables, {raw_path} has {k}.")
+        self.device = resolve_device(config["train"]["device"])
+        model, self.saved = load_model(model_path, self.device)
+        self.model = model.to(memory_format=torch.channels_last)
+        self.f, self.c = self.model.downsample, self.model.latent_channels
+        self.joint = self.model.channels > 1
+        if self.model.channels not in (1, k):
+            raise CvrError(f"{model_path}: codes {self.model.channels} variables jointly, but {raw_path} has {k}.")
+        self.groups = groups(k, self.joint)
+        self.pad = padding(y, x, self.f)
+        self.latent_shape = (t, len(self.groups), z, self.c, (y + self.pad[0]) // self.f, (x + self.pad[1]) // self.f)
+        self.vmin, self.span = ranges(self.stats)
+        self.vmax = np.array([v["max"] for v in self.stats["variables"]], dtype=np.float32)
+        self.workers = dask_workers(config, t)
+        torch.set_num_threads(torch_threads(self.workers))
+        self.batch = config["encode"]["batch_slices"]
+        self.quantized = config["encode"]["latent"] == "quantized"
+        self.n_params = sum(p.numel() for p in self.model.decoder.parameters())
+        self.weight_dtype = np.dtype(config["encode"]["decoder_dtype"])
+        if self.weight_dtype == np.float16:  # round once, so that everything predicts with the stored weights
+            with torch.no_grad():
+                for tensor in self.model.decoder.state_dict().values():
+                    tensor.copy_(tensor.half().float())
+        vmin_stats = np.array([v["min"] for v in self.stats["variables"]])
+        self.bound = error_bound.bounds(config["encode"], vmin_stats, self.vmax)
+        self.zstd = ZstdCodec(level=config["encode"]["zstd_level"])
+
+    def plan(self) -> dict | None:
+        """Rate control on a sample of the whole dataset: the quantization every block uses."""
+        if not self.quantized:
+            return None
+        cfg = self.config["encode"]
+        quantize_mod.rate_mode(cfg)  # a config error before any encoding
+        t, k, z, y, x = self.shape
+        sample = _sample(self.config, self.model, self.data, self.vmin, self.span, self.f, self.batch,
+                         self.device, self.groups)  # fmt: skip
+        rc = quantize_mod.RateControl(sample, self.model.decoder.eval(), self.device, y, x, cfg["zstd_level"])
+        rate = quantize_mod.choose_step(cfg, rc, t * k * z * y * x * 4, self.weight_dtype.itemsize * self.n_params)
         log.info("encode: quantization step %.4g x channel std (%s), sample PSNR %.2f dB (float32 %.2f), "
                  "estimated ratio %.2f:1", rate["relative_step"], rate["mode"], rate["sample_psnr"],
                  rate["sample_psnr_float32"], rate["estimated_ratio"])  # fmt: skip
+        return rate
 
-    vmax = np.array([v["max"] for v in stats["variables"]], dtype=np.float32)
-    bound = error_bound.bounds(config["encode"], np.array([v["min"] for v in stats["variables"]]), vmax)
-    zstd = ZstdCodec(level=config["encode"]["zstd_level"])
+    def create(self, path: Path, dtype: np.dtype | None) -> zarr.Group:
+        """The store's arrays, empty: latents (and residuals, outliers in error-bounded mode)."""
+        t, k, z, y, x = self.shape
+        group = zarr.open_group(path, mode="w")
+        if self.bound is not None:
+            group.create_array("residual", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x), dtype="int16",
+                               compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"))  # fmt: skip
+            group.create_group("outliers")
+        kwargs = {"compressors": self.zstd} if dtype is not None else {}
+        group.create_array("latent", shape=self.latent_shape, chunks=(1, 1, *self.latent_shape[2:]),
+                           dtype=dtype or "float32",
+                           dimension_names=JOINT_DIMENSIONS if self.joint else LATENT_DIMENSIONS, **kwargs)  # fmt: skip
+        return group
 
-    def write(tmp: Path, dtype: np.dtype | None) -> tuple[zarr.Array, int]:
-        """The latents (and residuals) of every slice; returns the latent array and the exact values kept."""
-        group = zarr.open_group(tmp, mode="w")
-        residual = outliers = None
-        if bound is not None:
-            residual = group.create_array("residual", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x),
-                                          dtype="int16", compressors=zstd,
-                                          dimension_names=("time", "variable", "z", "y", "x"))  # fmt: skip
-            outliers = group.create_group("outliers")
-        kwargs = {"compressors": zstd} if dtype is not None else {}
-        latent = group.create_array("latent", shape=(t, n_groups, z, c, h, w), chunks=(1, 1, z, c, h, w),
-                                    dtype=dtype or "float32",
-                                    dimension_names=JOINT_DIMENSIONS if joint else LATENT_DIMENSIONS,
-                                    **kwargs)  # fmt: skip
+    def write(self, group: zarr.Group, rate: dict | None, dtype: np.dtype | None, timesteps) -> int:
+        """Encode ``timesteps`` into ``group``'s arrays; returns the exact values kept."""
+        model, device, f = self.model, self.device, self.f
+        _, _, _, y, x = self.shape
+        vmin, vmax, span, bound = self.vmin, self.vmax, self.span, self.bound
+        latent = group["latent"]
+        residual = group["residual"] if bound is not None else None
+        outliers = group["outliers"] if bound is not None else None
         steps = np.array(rate["steps"], dtype=np.float32) if dtype is not None else None
 
         def encode_timestep(i: int) -> int:
-            volume = np.asarray(data[i])
+            volume = np.asarray(self.data[i])
             marked = 0
-            for g, variables in enumerate(gs):
+            for g, variables in enumerate(self.groups):
                 unit = _model_input(volume, variables, vmin, span, f)
-                codes = _encode_volume(model, unit, batch, device)
+                codes = _encode_volume(model, unit, self.batch, device)
                 del unit
                 if steps is not None:
                     codes = quantize_mod.quantize(codes, steps, dtype)
@@ -201,32 +226,35 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                     residual[i, v] = res
                     if exact.size:
                         outliers.create_array(f"{i}_{v}", shape=exact.shape, dtype="float32",
-                                              compressors=zstd)[...] = exact  # fmt: skip
+                                              compressors=self.zstd)[...] = exact  # fmt: skip
                     marked += int(exact.size)
             return marked
 
-        return latent, int(sum(map_timesteps(encode_timestep, range(t), config, desc="encode")))
+        return int(sum(map_timesteps(encode_timestep, list(timesteps), self.config, desc="encode")))
 
-    with atomic_path(out) as tmp:
-        start = time.perf_counter()
-        dtype = np.dtype(rate["dtype"]) if quantized else None
+    def write_with_retry(self, path: Path, rate: dict | None, timesteps) -> tuple[np.dtype | None, int]:
+        """Create and write; if a latent overflows the planned integer type, again one size up."""
+        dtype = np.dtype(rate["dtype"]) if rate is not None else None
         try:
-            latent, n_exact = write(tmp, dtype)
-        except OverflowError as e:  # the sample did not see the largest latents: one size up
+            return dtype, self.write(self.create(path, dtype), rate, dtype, timesteps)
+        except OverflowError as e:  # the sample did not see the largest latents
             wider = np.dtype(np.int16) if dtype == np.int8 else np.dtype(np.int32)
             log.info("encode: %s; writing again as %s", e, wider)
-            rate["dtype"] = wider.name
-            latent, n_exact = write(tmp, wider)
-        encode_seconds = time.perf_counter() - start
-        group = zarr.open_group(tmp, mode="r+")
+            return wider, self.write(self.create(path, wider), rate, wider, timesteps)
+
+    def finish(self, path: Path, rate: dict | None, n_exact: int, encode_seconds: float) -> dict:
+        """Decoder weights, byte accounting and attrs: what makes ``path`` a complete store."""
+        t, k, z, y, x = self.shape
+        group = zarr.open_group(path, mode="r+")
         decoder = group.create_group("decoder")
-        for name, tensor in model.decoder.state_dict().items():
-            arr = tensor.detach().cpu().float().numpy().astype(weight_dtype)
-            decoder.create_array(name, shape=arr.shape, dtype=weight_dtype, chunks=arr.shape)[...] = arr
-        accounting = byte_accounting((t, k, z, y, x), latent.shape, n_params, _chunk_bytes(tmp / "latent"),
-                                     quantized, weight_dtype.itemsize)  # fmt: skip
+        for name, tensor in self.model.decoder.state_dict().items():
+            arr = tensor.detach().cpu().float().numpy().astype(self.weight_dtype)
+            decoder.create_array(name, shape=arr.shape, dtype=self.weight_dtype, chunks=arr.shape)[...] = arr
+        accounting = byte_accounting(self.shape, self.latent_shape, self.n_params, _chunk_bytes(path / "latent"),
+                                     self.quantized, self.weight_dtype.itemsize)  # fmt: skip
+        bound = self.bound
         if bound is not None:
-            extra = _chunk_bytes(tmp / "residual") + _chunk_bytes(tmp / "outliers")
+            extra = _chunk_bytes(path / "residual") + _chunk_bytes(path / "outliers")
             accounting["residual_bytes"] = extra
             accounting["total_bytes"] += extra
             accounting["ratio_with_decoder"] = accounting["raw_bytes"] / accounting["total_bytes"]
@@ -234,24 +262,25 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
         if rate is not None:
             rate["achieved_ratio"] = accounting["ratio_with_decoder"]
             rate["achieved_latent_bytes"] = accounting["latent_bytes"]
-        raw_attrs = raw.attrs.asdict()
+        raw_attrs = self.raw.attrs.asdict()
+        config = self.config
         group.attrs.update(
             {
                 "format": "cvr-latent",
                 "format_version": FORMAT_VERSION,
                 "cvr_version": __version__,
-                "model": saved["model_config"],
-                "training": saved.get("summary", {}),
+                "model": self.saved["model_config"],
+                "training": self.saved.get("summary", {}),
                 "variables": raw_attrs["variables"],
                 "timesteps": raw_attrs["timesteps"],
                 "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
                 "shape": [t, k, z, y, x],
-                "padding": {"y": [0, py], "x": [0, px]},
+                "padding": {"y": [0, self.pad[0]], "x": [0, self.pad[1]]},
                 "slice_axis": "z",
                 "normalisation": {
-                    "min": [v["min"] for v in stats["variables"]],
-                    "max": [v["max"] for v in stats["variables"]],
-                    "span_used": [float(s) for s in span],
+                    "min": [v["min"] for v in self.stats["variables"]],
+                    "max": [v["max"] for v in self.stats["variables"]],
+                    "span_used": [float(s) for s in self.span],
                 },
                 "bytes": accounting,
                 "quantization": rate,
@@ -269,16 +298,114 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
                 "timing": {
                     "encode_seconds": encode_seconds,
                     "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
-                    "device": str(device),
-                    "dask_workers": workers,
+                    "device": str(self.device),
+                    "dask_workers": self.workers,
                     "note": "wall time of reading, normalising, encoding and writing every slice",
                 },
             }
         )
+        return accounting
+
+
+def _log_written(out: Path, accounting: dict) -> None:
     log.info(
         "wrote %s: ratio %.2f:1 with the decoder's weights, %.2f:1 without",
         out, accounting["ratio_with_decoder"], accounting["ratio_without_decoder"],
     )  # fmt: skip
+
+
+def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
+    """Encode every slice of ``raw.zarr`` into ``out`` (latent.zarr); return the byte accounting."""
+    out = Path(out)
+    enc = _Encoder(config, raw_path, stats_path, model_path)
+    rate = enc.plan()
+    with atomic_path(out) as tmp:
+        start = time.perf_counter()
+        dtype, n_exact = enc.write_with_retry(tmp, rate, range(enc.shape[0]))
+        if rate is not None:
+            rate["dtype"] = dtype.name
+        accounting = enc.finish(tmp, rate, n_exact, time.perf_counter() - start)
+    _log_written(out, accounting)
+    return accounting
+
+
+def block_timesteps(n_timesteps: int, blocks: int, block: int) -> range:
+    """The timesteps of block ``block`` of ``blocks``: contiguous, sizes differing by at most one."""
+    if not 0 <= block < blocks:
+        raise CvrError(f"block {block} is outside 0..{blocks - 1}.")
+    edges = np.linspace(0, n_timesteps, min(blocks, n_timesteps) + 1).round().astype(int)
+    if block >= len(edges) - 1:
+        return range(0)
+    return range(int(edges[block]), int(edges[block + 1]))
+
+
+def encode_plan(config: dict, raw_path, stats_path, model_path, out) -> dict:
+    """Rate control once for the whole dataset, to ``out`` (JSON) for the blocks to share."""
+    plan = {"quantization": _Encoder(config, raw_path, stats_path, model_path).plan()}
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(json.dumps(plan, indent=1) + "\n")
+    log.info("wrote %s", out)
+    return plan
+
+
+def encode_block(config: dict, raw_path, stats_path, model_path, plan_path, block: int, out) -> Path:
+    """One block of timesteps (``config['blocks']`` of them) into a store of its own chunks."""
+    out = Path(out)
+    enc = _Encoder(config, raw_path, stats_path, model_path)
+    rate = read_json(plan_path, "encode plan")["quantization"]
+    steps = block_timesteps(enc.shape[0], config["blocks"], block)
+    with atomic_path(out) as tmp:
+        start = time.perf_counter()
+        dtype, n_exact = enc.write_with_retry(tmp, rate, steps)
+        zarr.open_group(tmp, mode="r+").attrs.update({"block": {
+            "index": block, "timesteps": [steps.start, steps.stop], "dtype": None if dtype is None else dtype.name,
+            "exact_values": n_exact, "seconds": time.perf_counter() - start}})  # fmt: skip
+    log.info("wrote %s: timesteps %d..%d", out, steps.start, steps.stop - 1)
+    return out
+
+
+def _link_tree(src: Path, dst: Path) -> None:
+    """Hard-link (or copy, across file systems) every chunk file under ``src`` to ``dst``."""
+    for path in src.rglob("*"):
+        if path.is_file() and not (path.name == "zarr.json" and path.parent == src):
+            target = dst / path.relative_to(src)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.link(path, target)
+            except OSError:
+                shutil.copy2(path, target)
+
+
+def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, block_paths, out) -> dict:
+    """latent.zarr from the blocks: their chunk files linked in, then the attrs of a complete store."""
+    out = Path(out)
+    enc = _Encoder(config, raw_path, stats_path, model_path)
+    rate = read_json(plan_path, "encode plan")["quantization"]
+    blocks = [zarr.open_group(p, mode="r") for p in block_paths]
+    infos = [b.attrs["block"] for b in blocks]
+    covered = sorted(t for info in infos for t in range(*info["timesteps"]))
+    if covered != list(range(enc.shape[0])):
+        raise CvrError(f"{out}: the blocks cover timesteps {covered}, not 0..{enc.shape[0] - 1} once each.")
+    dtypes = [np.dtype(i["dtype"]) for i in infos if i["dtype"]]
+    dtype = max(dtypes, key=lambda d: d.itemsize) if dtypes else None
+    with atomic_path(out) as tmp:
+        enc.create(tmp, dtype)
+        for path, group, info in zip(block_paths, blocks, infos, strict=True):
+            path = Path(path)
+            if dtype is None or np.dtype(info["dtype"]) == dtype:
+                _link_tree(path / "latent", tmp / "latent")
+            else:  # a block that kept a narrower type than another needed: widen its latents
+                final = zarr.open_group(tmp, mode="r+")["latent"]
+                t0, t1 = info["timesteps"]
+                final[t0:t1] = np.asarray(group["latent"][t0:t1]).astype(dtype)
+            if enc.bound is not None:
+                _link_tree(path / "residual", tmp / "residual")
+                _link_tree(path / "outliers", tmp / "outliers")
+        if rate is not None:
+            rate["dtype"] = dtype.name
+        n_exact = sum(i["exact_values"] for i in infos)
+        accounting = enc.finish(tmp, rate, n_exact, sum(i["seconds"] for i in infos))
+    _log_written(out, accounting)
     return accounting
 
 

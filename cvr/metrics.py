@@ -21,6 +21,7 @@ writes ``rate_distortion.csv``, ``rate_distortion.json`` and ``rate_distortion.p
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import time
@@ -34,11 +35,12 @@ import numpy as np
 import torch
 
 from cvr.codecs import PAPER_WAVELETS, WaveletCodec, build_baselines
+from cvr.errors import CvrError
 from cvr.ingest import open_raw
-from cvr.latent import LatentStore
+from cvr.latent import LatentStore, block_timesteps
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import dask_workers, map_timesteps, torch_threads
-from cvr.store import atomic_path, write_json
+from cvr.store import atomic_path, read_json, write_json
 
 log = logging.getLogger("cvr")
 
@@ -194,15 +196,39 @@ class _Inputs:
 
 
 def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) -> dict:
-    out_dir = Path(out_dir)
-    mcfg = config["metrics"]
+    """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``."""
     inp = _Inputs(config, raw_path, stats_path, latent_path)
+    return _write_metrics(config, inp, _metric_rows(config, inp, range(inp.t)), out_dir)
+
+
+def metrics_block(config: dict, raw_path, stats_path, latent_path, block: int, out) -> Path:
+    """The rows of one block of timesteps (of ``config['blocks']``), to a JSON file."""
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    steps = block_timesteps(inp.t, config["blocks"], block)
+    rows = _metric_rows(config, inp, steps)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(json.dumps({"block": block, "timesteps": list(steps), "rows": rows}, default=float))
+    log.info("wrote %s: metrics of timesteps %s", out, list(steps))
+    return Path(out)
+
+
+def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir) -> dict:
+    """The table, summary and plot from every block's rows, as one job would have written them."""
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    parts = sorted((read_json(p, "metrics block") for p in block_paths), key=lambda b: b["block"])
+    covered = [t for part in parts for t in part["timesteps"]]
+    if covered != list(range(inp.t)):
+        raise CvrError(f"{out_dir}: the metrics blocks cover timesteps {covered}, not 0..{inp.t - 1} once each.")
+    return _write_metrics(config, inp, [r for part in parts for r in part["rows"]], out_dir)
+
+
+def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
+    mcfg = config["metrics"]
     t, k, voxels = inp.t, inp.k, inp.voxels
     accounting = inp.store.bytes
     ae_bytes = accounting["total_bytes"] / (t * k)
     budget = int(accounting["total_bytes"] // (t * k))
     window = mcfg["ssim_window"]
-    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg)}}
     encode_mvox = inp.store.attrs.get("timing", {}).get("encode_mvox_s")
 
     def one_timestep(i: int) -> list[dict]:
@@ -227,7 +253,16 @@ def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) ->
                 r.update(timestep=i, variable=inp.names[v], ratio=voxels * 4 / r["bytes"])
         return rows
 
-    rows = [r for part in map_timesteps(one_timestep, range(t), config, desc="metrics") for r in part]
+    return [r for part in map_timesteps(one_timestep, list(timesteps), config, desc="metrics") for r in part]
+
+
+def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir) -> dict:
+    out_dir = Path(out_dir)
+    mcfg = config["metrics"]
+    t, k, voxels = inp.t, inp.k, inp.voxels
+    accounting = inp.store.bytes
+    budget = int(accounting["total_bytes"] // (t * k))
+    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg)}}
     methods = list(dict.fromkeys(r["method"] for r in rows))
     summary = {
         "budget_bytes_per_volume": budget,

@@ -77,3 +77,39 @@ def test_a_bad_config_stops_snakemake_with_one_sentence(tmp_path):
     assert proc.returncode != 0
     assert "cvr: error:" in output and "train.batch_size must be of type integer" in output
     assert "Traceback" not in output
+
+
+@pytest.mark.slow
+def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(tmp_path):
+    """blocks: 2 runs encode and metrics as two jobs each (and a gather), and latent.zarr
+    holds the arrays of blocks: 1, value for value."""
+    import shutil
+    import warnings
+
+    import numpy as np
+    import zarr
+
+    one = tmp_path / "one"
+    proc = snakemake("--cores", "2", f"{one}/ci/latent.zarr", "--config", f"results={one}")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    two = tmp_path / "two"
+    shutil.copytree(one, two)  # the same raw.zarr and model, so that only the encode differs
+    shutil.rmtree(two / "ci" / "latent.zarr")
+    dry = snakemake("-n", f"{two}/ci/metrics/summary.json", "--config", f"results={two}", "blocks=2")
+    assert jobs(dry.stdout) == {"encode_plan": 1, "encode_block": 2, "encode_gather": 1, "metrics_block": 2,
+                                "metrics": 1}, dry.stdout  # fmt: skip
+    proc = snakemake("--cores", "2", f"{two}/ci/metrics/summary.json", "--config", f"results={two}", "blocks=2")
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    a, b = (zarr.open_group(d / "ci" / "latent.zarr", mode="r") for d in (one, two))
+    with warnings.catch_warnings():  # Snakemake's .snakemake_timestamp in the folder is not Zarr's
+        warnings.simplefilter("ignore", zarr.errors.ZarrUserWarning)
+        names = sorted(n for n, _ in a.arrays())
+        assert names == sorted(n for n, _ in b.arrays()) == ["latent"]
+    assert a["latent"].dtype == b["latent"].dtype
+    assert np.array_equal(a["latent"][...], b["latent"][...])
+    for name, tensor in a["decoder"].arrays():
+        assert np.array_equal(tensor[...], b["decoder"][name][...])
+    assert not (two / "ci" / "encode" / "block0.zarr").exists()  # the blocks are temporary
+    rows = (two / "ci" / "metrics" / "metrics.csv").read_text().splitlines()
+    # every (timestep, variable, method) once: autoencoder, SZ3, ZFP, 5 wavelets, 5 paper-count rows
+    assert len(rows) == 1 + 3 * 2 * 13

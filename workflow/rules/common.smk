@@ -1,8 +1,10 @@
 # Helpers shared by the rules. Each stage receives only the config sections it reads, so
 # changing, say, the render settings reruns render and report, not training.
 import json
+import math
 import shlex
 import sys
+from pathlib import Path
 
 from cvr.ingest import input_paths
 
@@ -15,8 +17,8 @@ STAGE_SECTIONS = {
     "ingest": ["dataset", "results", "synthetic", "input", "ingest", "dask"],
     "normalise": ["dask"],
     "train": ["seed", "model", "train"],
-    "encode": ["train", "encode", "dask"],
-    "metrics": ["train", "metrics", "dask"],
+    "encode": ["train", "encode", "dask", "blocks"],
+    "metrics": ["train", "metrics", "dask", "blocks"],
     "render": ["train", "render"],
     "filters": ["render"],
     "comparison": ["train", "metrics", "render"],
@@ -46,3 +48,24 @@ def transfer_function():
 
     name = config["render"]["transfer_function"]
     return [] if name in PRESETS else name
+
+
+BLOCKS = config["blocks"]
+
+
+def timestep_mb():
+    """Megabytes of one timestep (all variables, float32): from raw.zarr once it exists,
+    else from the synthetic shape; what the memory requests below scale with."""
+    meta = Path(f"{DATA}/raw.zarr/data/zarr.json")
+    if meta.is_file():
+        shape = json.loads(meta.read_text())["shape"]
+        return 4 * math.prod(shape[1:]) / 2**20
+    if config["synthetic"]["enabled"]:
+        s = config["synthetic"]
+        return 4 * s["variables"] * math.prod(s["shape"]) / 2**20
+    return 1024.0
+
+
+def mem_mb(base, per_timestep):
+    """A memory request: base MB plus per_timestep x the size of one timestep."""
+    return lambda wildcards, attempt: int((base + per_timestep * timestep_mb()) * attempt)

@@ -169,6 +169,14 @@ properties:
         default: [0.125, 75.0, 22.0]
         description: particle diameters (min, max, mode) in micrometres, as the paper's Datasets 2 and 3
       noise: {type: number, minimum: 0, maximum: 0.5, default: 0.01}
+  blocks:
+    type: integer
+    minimum: 1
+    maximum: 100000
+    default: 1
+    description: >
+      jobs per stage for encode and metrics, each a contiguous block of timesteps (on a
+      cluster, one SLURM job each); 1 runs each stage as one job
   model:
     type: object
     additionalProperties: false
