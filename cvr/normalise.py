@@ -10,12 +10,11 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import dask
 import dask.array as da
 import numpy as np
 
 from cvr.ingest import MASK_CODES, open_raw
-from cvr.parallel import dask_workers
+from cvr.parallel import compute
 from cvr.store import read_json, write_json
 
 log = logging.getLogger("cvr")
@@ -46,8 +45,7 @@ def compute_stats(config: dict, raw: str | Path) -> dict:
         mask = da.from_zarr(group["mask"])
         parts += [(mask == MASK_CODES["nan"]).sum(axis=axes),
                   ((mask == MASK_CODES["posinf"]) | (mask == MASK_CODES["neginf"])).sum(axis=axes)]  # fmt: skip
-    results = dask.compute(*parts, scheduler=config["dask"]["scheduler"],
-                           num_workers=dask_workers(config, arr.shape[0]))  # fmt: skip
+    results = compute(parts, config, arr.shape[0])
     vmin, vmax, mean, std, nans, infs = results[:6]
     if len(results) > 6:
         nans, infs = nans + results[6], infs + results[7]

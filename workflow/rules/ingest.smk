@@ -17,6 +17,8 @@ rule ingest:
     params:
         config=stage_config("ingest"),
     threads: workflow.cores
+    resources:
+        mem_mb=mem_mb(2000, 8),
     log:
         f"{DATA}/logs/ingest.log",
     shell:

@@ -14,6 +14,8 @@ rule train:
     params:
         config=stage_config("train"),
     threads: workflow.cores
+    resources:
+        mem_mb=config["train"]["cache_mb"] + 3000,  # the slice pool, the model and the optimiser
     log:
         f"{DATA}/logs/train.log",
     shell:

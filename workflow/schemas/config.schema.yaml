@@ -459,8 +459,11 @@ properties:
     properties:
       scheduler:
         type: string
-        enum: [threads, processes, synchronous]
+        pattern: "^(threads|processes|synchronous|(tcp|tls|inproc|ucx|ws|wss)://.+)$"
         default: threads
+        description: >
+          threads, processes or synchronous within the job, or the address of a running
+          distributed scheduler (tcp://host:8786) whose workers share the file system
       workers:
         type: integer
         minimum: 0

@@ -1,0 +1,47 @@
+"""Dask inside a job: a distributed scheduler's address gives what the threads scheduler gives."""
+
+import numpy as np
+import pytest
+import zarr
+
+from cvr.errors import CvrError
+from cvr.latent import encode
+from cvr.normalise import compute_stats
+from cvr.parallel import torch_threads
+from tests.conftest import tiny_config
+
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=40) as c:  # fmt: skip
+        yield c.scheduler_address
+
+
+def test_encode_and_normalise_on_a_distributed_cluster_match_threads(pipeline, tmp_path, cluster):
+    d = pipeline["dir"]
+    inputs = (d / "raw.zarr", d / "stats.json", d / "model" / "model.pt")
+    here = tiny_config(tmp_path, encode={"latent": "quantized"})
+    there = tiny_config(tmp_path, encode={"latent": "quantized"}, dask={"scheduler": cluster})
+    encode(here, *inputs, tmp_path / "threads.zarr")
+    encode(there, *inputs, tmp_path / "distributed.zarr")
+    a, b = (zarr.open_group(tmp_path / p, mode="r")["latent"] for p in ("threads.zarr", "distributed.zarr"))
+    assert a.dtype == b.dtype and np.array_equal(a[...], b[...])
+    assert compute_stats(there, d / "raw.zarr") == compute_stats(here, d / "raw.zarr")
+
+
+def test_an_address_where_nothing_listens_is_one_sentence(pipeline, tmp_path):
+    d = pipeline["dir"]
+    cfg = tiny_config(tmp_path, dask={"scheduler": "tcp://127.0.0.1:9"})
+    with pytest.raises(CvrError, match=r"tcp://127\.0\.0\.1:9.*no scheduler answers"):
+        compute_stats(cfg, d / "raw.zarr")
+
+
+@pytest.mark.parametrize(("cores", "workers", "threads"), [(8, 2, 4), (8, 3, 2), (2, 4, 1), (16, 1, 16)])
+def test_torch_threads_times_dask_workers_never_exceed_the_cores(monkeypatch, cores, workers, threads):
+    monkeypatch.setenv("CVR_CORES", str(cores))
+    monkeypatch.delenv("SLURM_CPUS_PER_TASK", raising=False)
+    assert torch_threads(workers) == threads
+    assert torch_threads(workers) * min(workers, cores) <= cores
