@@ -19,12 +19,15 @@ import hashlib
 import json
 import logging
 import math
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
+from torch.nn.parallel import DistributedDataParallel
 from tqdm.auto import tqdm
 
 from cvr.device import resolve_device, resolve_precision
@@ -204,11 +207,20 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     out_dir.mkdir(parents=True, exist_ok=True)
     raw = open_raw(raw_path)
     stats = load_stats(stats_path)
-    torch.set_num_threads(available_cores())
+    world, rank, local_rank = _distributed_env()
     device = resolve_device(cfg["device"])
+    if world > 1:  # under torchrun: one process per GPU (or per CPU share), gradients all-reduced
+        if device.type == "cuda":
+            device = torch.device("cuda", local_rank)
+            torch.cuda.set_device(device)
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if cfg["batch_size"] % world:
+            raise CvrError(f"train.batch_size {cfg['batch_size']} is not a multiple of the {world} processes.")
+    torch.set_num_threads(max(1, available_cores() // int(os.environ.get("LOCAL_WORLD_SIZE", "1"))))
     amp_dtype = resolve_precision(cfg["precision"], device)
     torch.manual_seed(config["seed"])
-    rng = np.random.default_rng([config["seed"], 1])
+    rng = np.random.default_rng([config["seed"], 1] if rank == 0 else [config["seed"], 1, rank])
+    per_rank_batch = cfg["batch_size"] // world
 
     joint = config["model"]["joint"]
     model = build_from_config(config, raw["data"].shape[1]).to(device)
@@ -220,6 +232,8 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         model.load_state_dict(start.state_dict())
         log.info("starting from the weights of %s", cfg["init_from"])
     model = model.to(memory_format=torch.channels_last)
+    ids = [device.index] if device.index is not None else None
+    net = model if world == 1 else DistributedDataParallel(model, device_ids=ids)
     optimizer = torch.optim.Adadelta(model.parameters(), lr=cfg["learning_rate"], rho=cfg["rho"])
     source = SliceSource(raw, stats, model.downsample, cfg["cache_mb"], rng, joint)
     val = validation_slices(raw, stats, model.downsample, cfg["validation_slices"], config["seed"], joint)
@@ -235,9 +249,12 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         if ckpt.get("fingerprint") == fingerprint:
             model.load_state_dict(ckpt["model"])
             optimizer.load_state_dict(ckpt["optimizer"])
-            source.rng.bit_generator.state = ckpt["rng"]
             source.restore(ckpt["source"])
-            torch.set_rng_state(ckpt["torch_rng"])
+            if rank == 0:  # other ranks draw on from their own seed: the checkpoint holds rank 0's stream
+                source.rng.bit_generator.state = ckpt["rng"]
+                torch.set_rng_state(ckpt["torch_rng"])
+            else:
+                source.rng = np.random.default_rng([config["seed"], 1, rank, ckpt["step"]])
             step, elapsed, rows = ckpt["step"], ckpt["elapsed_s"], ckpt["rows"]
             best, stale = ckpt["best"], ckpt["stale"]
             # a budget that ran out may have been raised since; an early stop stands
@@ -273,7 +290,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
 
     budget_s = cfg["max_minutes"] * 60.0
     loss_sum, loss_count = torch.zeros((), device=device), 0
-    bar = tqdm(total=cfg["max_steps"], initial=step, desc="train", unit="step")
+    bar = tqdm(total=cfg["max_steps"], initial=step, desc="train", unit="step", disable=rank != 0)
     mark, mark_step = time.perf_counter(), step
 
     def record() -> bool:
@@ -306,14 +323,14 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         if step >= cfg["max_steps"]:
             stop_reason = "step budget"
             break
-        if elapsed >= budget_s:
+        if world == 1 and elapsed >= budget_s:  # with several processes, rank 0 decides at evaluations
             stop_reason = "wall-time budget"
             break
         t0 = time.perf_counter()
-        xb = torch.from_numpy(source.batch(cfg["batch_size"])).to(device)
+        xb = torch.from_numpy(source.batch(per_rank_batch)).to(device, non_blocking=True)
         xb = xb.contiguous(memory_format=torch.channels_last)
         with torch.autocast(device.type, dtype=amp_dtype, enabled=amp_dtype != torch.float32):
-            rec = model(xb)
+            rec = net(xb)
         # BCE in fp32 outside autocast (it is not autocast-safe on CUDA)
         loss = F.binary_cross_entropy(rec[..., : crop[0], : crop[1]].float(), xb[..., : crop[0], : crop[1]])
         optimizer.zero_grad(set_to_none=True)
@@ -324,16 +341,25 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         step += 1
         elapsed += time.perf_counter() - t0
         bar.update(1)
-        if step % cfg["eval_every"] == 0 or step >= cfg["max_steps"] or elapsed >= budget_s:
+        if step % cfg["eval_every"] == 0 or step >= cfg["max_steps"] or (world == 1 and elapsed >= budget_s):
             # "stops decreasing": no new minimum for `patience` evaluations in a row
-            if record():
-                stale = 0
-            else:
-                stale += 1
-                if stale >= cfg["patience"]:
-                    stop_reason = EARLY_STOP
-        if step % cfg["checkpoint_every"] == 0:
+            if rank == 0:
+                if record():
+                    stale = 0
+                else:
+                    stale += 1
+                    if stale >= cfg["patience"]:
+                        stop_reason = EARLY_STOP
+                if world > 1 and stop_reason is None and elapsed >= budget_s:
+                    stop_reason = "wall-time budget"
+            if world > 1:
+                stop_reason = _shared_stop(stop_reason, device)
+        if step % cfg["checkpoint_every"] == 0 and rank == 0:
             checkpoint()
+    if world > 1 and rank != 0:  # rank 0 writes the checkpoint, the log and the model
+        bar.close()
+        dist.destroy_process_group()
+        return {"rank": rank, "steps": step, "stop_reason": stop_reason}
     if not rows:  # resumed at the very end, or a budget of zero steps
         record()
     bar.close()
@@ -350,6 +376,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         "device": str(device),
         "precision": str(amp_dtype).replace("torch.", ""),
         "batch_size": cfg["batch_size"],
+        "processes": world,
     }
     state = {k: v.detach().cpu().contiguous() for k, v in best["state_dict"].items()}
     plot_training(out_dir / "train_log.csv", out_dir / "training.png")
@@ -359,4 +386,22 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         "stopped after %d steps (%s); best validation PSNR %.2f dB at step %d; wrote %s",
         step, stop_reason, summary["val_psnr"], best["step"], out_dir / "model.pt",
     )  # fmt: skip
+    if world > 1:
+        dist.destroy_process_group()
     return summary
+
+
+STOP_CODES = [None, EARLY_STOP, "wall-time budget"]
+
+
+def _distributed_env() -> tuple[int, int, int]:
+    """(world size, rank, local rank) from torchrun's environment; (1, 0, 0) outside it."""
+    env = os.environ
+    return int(env.get("WORLD_SIZE", "1")), int(env.get("RANK", "0")), int(env.get("LOCAL_RANK", "0"))
+
+
+def _shared_stop(reason, device) -> str | None:
+    """Rank 0's decision to stop, the same on every rank."""
+    code = torch.tensor([STOP_CODES.index(reason)], device=device)
+    dist.broadcast(code, src=0)
+    return STOP_CODES[int(code.item())]
