@@ -20,6 +20,8 @@ import json
 import logging
 import math
 import os
+import queue
+import threading
 import time
 from pathlib import Path
 
@@ -105,6 +107,48 @@ class SliceSource:
         self.pool_ids = list(state["pool_ids"])
         self.pool = {}
         self.batches = state["batches"]
+
+
+class Prefetcher:
+    """Batches made in a background thread, ``depth`` ahead, in pinned memory: the slice pool's
+    rotation (a volume read from Zarr) and the batch assembly overlap the GPU's work.
+
+    Used on CUDA only; on a CPU the cores are busy training and batches come in line, so a
+    resumed run draws exactly the batches it would have drawn.
+    """
+
+    def __init__(self, source: SliceSource, n: int, depth: int = 3):
+        self.source, self.n = source, n
+        self.queue: queue.Queue = queue.Queue(maxsize=depth)
+        self.stopped = threading.Event()
+        self.thread = threading.Thread(target=self._fill, daemon=True)
+        self.thread.start()
+
+    def _fill(self) -> None:
+        while not self.stopped.is_set():
+            try:
+                item = torch.from_numpy(self.source.batch(self.n))
+                item = item.pin_memory() if torch.cuda.is_available() else item
+            except Exception as e:  # handed to the training loop, which raises it
+                item = e
+            while not self.stopped.is_set():
+                try:
+                    self.queue.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if isinstance(item, Exception):
+                return
+
+    def batch(self) -> torch.Tensor:
+        item = self.queue.get()
+        if isinstance(item, Exception):
+            raise item
+        return item
+
+    def close(self) -> None:
+        self.stopped.set()
+        self.thread.join(timeout=5)
 
 
 def load_group(data, t: int, variables: list[int], vmin, span, multiple: int) -> np.ndarray:
@@ -319,6 +363,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         return False
 
     model.train()
+    prefetch = Prefetcher(source, per_rank_batch) if device.type == "cuda" else None
     while stop_reason is None:
         if step >= cfg["max_steps"]:
             stop_reason = "step budget"
@@ -327,7 +372,8 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
             stop_reason = "wall-time budget"
             break
         t0 = time.perf_counter()
-        xb = torch.from_numpy(source.batch(per_rank_batch)).to(device, non_blocking=True)
+        batch = prefetch.batch() if prefetch else torch.from_numpy(source.batch(per_rank_batch))
+        xb = batch.to(device, non_blocking=True)
         xb = xb.contiguous(memory_format=torch.channels_last)
         with torch.autocast(device.type, dtype=amp_dtype, enabled=amp_dtype != torch.float32):
             rec = net(xb)
@@ -356,6 +402,8 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
                 stop_reason = _shared_stop(stop_reason, device)
         if step % cfg["checkpoint_every"] == 0 and rank == 0:
             checkpoint()
+    if prefetch:
+        prefetch.close()
     if world > 1 and rank != 0:  # rank 0 writes the checkpoint, the log and the model
         bar.close()
         dist.destroy_process_group()

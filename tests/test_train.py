@@ -125,3 +125,25 @@ def test_fine_tuning_starts_from_the_given_model(pipeline, tmp_path):
     wrong = load({**cfg, "model": {"preset": "shuffle"}})
     with pytest.raises(CvrError, match=r"is a model .*jain2017.*but the config asks for .*shuffle"):
         train(wrong, d / "raw.zarr", d / "stats.json", tmp_path / "wrong")
+
+
+def test_the_prefetcher_hands_out_the_batches_the_source_would_in_order(pipeline):
+    import numpy as np
+    import zarr
+
+    from cvr.normalise import load_stats
+    from cvr.train import Prefetcher, SliceSource
+
+    d = pipeline["dir"]
+    raw = zarr.open_group(d / "raw.zarr", mode="r")
+    stats = load_stats(d / "stats.json")
+    # a pool of one volume, swapped every 2 batches: the background thread reads Zarr as it goes
+    direct, ahead = (SliceSource(raw, stats, 8, 1, np.random.default_rng(3), rotate_every=2) for _ in range(2))
+    for source in (direct, ahead):  # as if the memory budget held two of the six volumes
+        source.pool_size, source.pool_ids = 2, source.pool_ids[:2]
+    prefetch = Prefetcher(ahead, 4)
+    try:
+        got = [prefetch.batch().numpy() for _ in range(7)]
+    finally:
+        prefetch.close()
+    assert all(np.array_equal(direct.batch(4), b) for b in got)
