@@ -25,7 +25,7 @@ def job_resources(output: str) -> dict[str, list[str]]:
 
 
 def test_the_slurm_profile_plans_dataset3_with_a_job_per_block_and_gpus_for_train_and_encode(tmp_path):
-    proc = dry_run("--profile", "profiles/slurm", "--configfile", "config/examples/dataset3.yaml",
+    proc = dry_run("--profile", "profiles/slurm", "--configfile", "config/dataset3.yaml",
                    "--config", f"results={tmp_path}")  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-3000:]
     counts = {m[1]: int(m[2]) for m in re.finditer(r"^(\w+)\s+(\d+)$", proc.stdout, re.M) if m[1] != "total"}
@@ -44,7 +44,7 @@ def test_the_slurm_profile_plans_dataset3_with_a_job_per_block_and_gpus_for_trai
 
 
 def test_the_local_profile_runs_the_same_dag_in_one_process(tmp_path):
-    proc = dry_run("--profile", "profiles/local", "--configfile", "config/examples/dataset3.yaml",
+    proc = dry_run("--profile", "profiles/local", "--configfile", "config/dataset3.yaml",
                    "--config", f"results={tmp_path}", "--cores", "2")  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert re.search(r"^encode_block\s+14$", proc.stdout, re.M)

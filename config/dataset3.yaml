@@ -1,6 +1,6 @@
 # The paper's Dataset3 in shape: 100^3 voxels x 39 variables x 196 timesteps (57 GB of
 # float32), here made synthetically. For planning a cluster run:
-#   snakemake -n --profile profiles/slurm --configfile config/examples/dataset3.yaml
+#   snakemake -n --profile profiles/slurm --configfile config/dataset3.yaml
 # A dry run writes nothing; a real run makes the data on the fly, one timestep at a time.
 dataset: dataset3
 synthetic:
