@@ -118,6 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recompute", action="store_true",
                    help="first recompute the metrics, the curve and the comparison from the existing "
                    "raw.zarr and latent.zarr (no training, no encoding); also done when they are missing")  # fmt: skip
+    v = sub.add_parser("verify", help="read every chunk of a store and check its checksum",
+                       description="read every chunk of a store (folder or packed zip) and check its CRC-32C; "
+                       "exit 2 naming the first missing or corrupt chunk")  # fmt: skip
+    v.add_argument("store", type=Path)
+    k = sub.add_parser("pack", help="write a store as one zip file that decode, render and verify read",
+                       description="write a store as one zip file (chunks as they are, with a manifest of sizes "
+                       "and SHA-256) that cvr decode, render and verify read directly")  # fmt: skip
+    k.add_argument("store", type=Path)
+    k.add_argument("--out", type=Path, required=True, help="the .zip to write")
     d = sub.add_parser("decode", help="decode latent.zarr back to .npy or Zarr in original units",
                        description="Decode latent.zarr; needs nothing but the store.")  # fmt: skip
     d.add_argument("latent", type=Path, help="the latent.zarr store")
@@ -134,6 +143,16 @@ def run(args: argparse.Namespace) -> None:
         from cvr.latent import decode
 
         decode(args.latent, args.out, args.timestep, args.device, args.precision)
+        return
+    if args.command == "verify":
+        from cvr.integrity import verify
+
+        verify(args.store)
+        return
+    if args.command == "pack":
+        from cvr.integrity import pack
+
+        pack(args.store, args.out)
         return
     if args.command == "tf":
         from cvr.render import transfer_function_plot

@@ -29,6 +29,7 @@ from zarr.codecs import BloscCodec
 from cvr import __version__, readers, synth
 from cvr.config import dataset_dir
 from cvr.errors import CvrError
+from cvr.integrity import ARRAY_CONFIG, with_checksum
 from cvr.parallel import map_timesteps
 from cvr.readers.base import ArrayInfo, Reader
 from cvr.store import atomic_path
@@ -452,7 +453,8 @@ def ingest(config: dict, out: str | Path) -> Path:
         group = zarr.open_group(tmp, mode="w")
         # lossless: Blosc's byte shuffle then LZ4, faster than Zarr's default zstd and smaller on floats
         kwargs = {"shards": shards} if shards else {}
-        kwargs["compressors"] = BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
+        kwargs["compressors"] = with_checksum(BloscCodec(cname="lz4", clevel=5, shuffle="shuffle"))
+        kwargs["config"] = ARRAY_CONFIG
         data = group.create_array("data", shape=(t, k, z, y, x), chunks=chunks, dtype="float32",
                                   dimension_names=DIMENSIONS, **kwargs)  # fmt: skip
         mask = None

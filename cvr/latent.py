@@ -33,6 +33,7 @@ from cvr import quantize as quantize_mod
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.ingest import open_raw
+from cvr.integrity import ARRAY_CONFIG, open_group, read, with_checksum
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import dask_workers, map_timesteps, torch_threads
@@ -42,8 +43,8 @@ from cvr.train import load_group, load_model
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)  # 1: float32 latents only
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)  # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk
 LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
 JOINT_DIMENSIONS = ("time", "variable_group", "z", "channel", "latent_y", "latent_x")
 
@@ -164,7 +165,7 @@ class _Encoder:
                     tensor.copy_(tensor.half().float())
         vmin_stats = np.array([v["min"] for v in self.stats["variables"]])
         self.bound = error_bound.bounds(config["encode"], vmin_stats, self.vmax)
-        self.zstd = ZstdCodec(level=config["encode"]["zstd_level"])
+        self.zstd = with_checksum(ZstdCodec(level=config["encode"]["zstd_level"]))
 
     def plan(self) -> dict | None:
         """Rate control on a sample of the whole dataset: the quantization every block uses."""
@@ -188,9 +189,10 @@ class _Encoder:
         group = zarr.open_group(path, mode="w")
         if self.bound is not None:
             group.create_array("residual", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x), dtype="int16",
-                               compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"))  # fmt: skip
+                               compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"),
+                               config=ARRAY_CONFIG)  # fmt: skip
             group.create_group("outliers")
-        kwargs = {"compressors": self.zstd} if dtype is not None else {}
+        kwargs = {"compressors": self.zstd if dtype is not None else with_checksum(), "config": ARRAY_CONFIG}
         group.create_array("latent", shape=self.latent_shape, chunks=(1, 1, *self.latent_shape[2:]),
                            dtype=dtype or "float32",
                            dimension_names=JOINT_DIMENSIONS if self.joint else LATENT_DIMENSIONS, **kwargs)  # fmt: skip
@@ -249,7 +251,8 @@ class _Encoder:
         decoder = group.create_group("decoder")
         for name, tensor in self.model.decoder.state_dict().items():
             arr = tensor.detach().cpu().float().numpy().astype(self.weight_dtype)
-            decoder.create_array(name, shape=arr.shape, dtype=self.weight_dtype, chunks=arr.shape)[...] = arr
+            decoder.create_array(name, shape=arr.shape, dtype=self.weight_dtype, chunks=arr.shape,
+                                 compressors=with_checksum(), config=ARRAY_CONFIG)[...] = arr  # fmt: skip
         accounting = byte_accounting(self.shape, self.latent_shape, self.n_params, _chunk_bytes(path / "latent"),
                                      self.quantized, self.weight_dtype.itemsize)  # fmt: skip
         bound = self.bound
@@ -423,7 +426,7 @@ class LatentStore:
         if not self.path.exists():
             raise CvrError(f"{self.path}: latent store not found; run `cvr encode` first.")
         try:
-            self.group = zarr.open_group(self.path, mode="r")
+            self.group = open_group(self.path)
             attrs = self.group.attrs.asdict()
             self.latent = self.group["latent"]
         except (KeyError, FileNotFoundError, ValueError) as e:
@@ -449,8 +452,9 @@ class LatentStore:
         self.device = resolve_device(device)
         self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
         model = build_model(**attrs["model"])
-        state = {name: torch.from_numpy(np.asarray(self.group["decoder"][name][...], dtype=np.float32))
-                 for name in model.decoder.state_dict()}  # fmt: skip
+        weights = self.group["decoder"]
+        state = {name: torch.from_numpy(read(weights[name], (0,) * weights[name].ndim, ..., str(self.path))
+                                        .astype(np.float32)) for name in model.decoder.state_dict()}  # fmt: skip
         model.decoder.load_state_dict(state)
         self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
         self.joint = model.channels > 1
@@ -479,15 +483,17 @@ class LatentStore:
 
     def _latents(self, t: int, k: int, z) -> np.ndarray:
         """The latents of the slices z of variable k's group (one decode gives all its variables)."""
-        codes = np.asarray(self.latent[t, group_of(k, self.joint)[0]][z])
+        g = group_of(k, self.joint)[0]
+        codes = read(self.latent, (t, g, 0, 0, 0, 0), (t, g), str(self.path))[z]
         return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
 
     def _correct(self, t: int, k: int, z: slice | list | np.ndarray, prediction: np.ndarray) -> np.ndarray:
         """Error-bounded stores: the prediction (original units) plus the quantized residual."""
-        codes_all = np.asarray(self.group["residual"][t, k])
+        codes_all = read(self.group["residual"], (t, k, 0, 0, 0), (t, k), str(self.path))
         exact_all = np.zeros(0, np.float32)
         if f"{t}_{k}" in self.group["outliers"]:
-            exact_all = np.asarray(self.group["outliers"][f"{t}_{k}"][...])
+            exact = self.group["outliers"][f"{t}_{k}"]
+            exact_all = read(exact, (0,), ..., str(self.path))
         # the exact values are in C order over the volume; keep those of the slices asked for
         marked = np.zeros(codes_all.shape, dtype=np.int64)
         marked[codes_all == error_bound.ESCAPE] = np.arange(exact_all.size)
@@ -609,7 +615,8 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
         _, k, z, y, x = store.shape
         data = group.create_array(
             "data", shape=(len(steps), k, z, y, x), chunks=(1, 1, z, y, x), dtype="float32",
-            dimension_names=("time", "variable", "z", "y", "x"),
+            dimension_names=("time", "variable", "z", "y", "x"), compressors=with_checksum(ZstdCodec(level=3)),
+            config=ARRAY_CONFIG,
         )  # fmt: skip
         for j, t in enumerate(steps):
             data[j] = store.decode_timestep(t)
