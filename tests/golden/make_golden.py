@@ -1,0 +1,53 @@
+"""Write tests/golden/latent_v3.zarr and the values it decodes to (run once per format version).
+
+A later cvr must decode this store to these values: the golden test guards the format.
+Do not regenerate an existing version's fixture; a new format version adds its own.
+
+    .venv/bin/python tests/golden/make_golden.py
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))
+
+from cvr import config as cvr_config  # noqa: E402
+from cvr import synth  # noqa: E402
+from cvr.ingest import ingest  # noqa: E402
+from cvr.latent import FORMAT_VERSION, LatentStore, encode  # noqa: E402
+from cvr.normalise import normalise  # noqa: E402
+from cvr.train import train  # noqa: E402
+
+
+def main() -> None:
+    out = HERE / f"latent_v{FORMAT_VERSION}.zarr"
+    if out.exists():
+        raise SystemExit(f"{out} exists; a format version's golden store is never rewritten.")
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = cvr_config.load({
+            "dataset": "golden", "results": tmp,
+            "synthetic": {"shape": [8, 16, 24], "variables": 2, "timesteps": 2, "seed": 1},
+            "train": {"batch_size": 4, "max_steps": 20, "eval_every": 10, "precision": "fp32", "device": "cpu"},
+            "encode": {"latent": "quantized"},
+        })  # fmt: skip
+        d = cvr_config.dataset_dir(cfg)
+        synth.write(cfg, d / "input")
+        ingest(cfg, d / "raw.zarr")
+        normalise(cfg, d / "raw.zarr", d / "stats.json")
+        train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+        encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", d / "latent.zarr")
+        shutil.copytree(d / "latent.zarr", out)
+    store = LatentStore(out, device="cpu")
+    np.save(HERE / f"latent_v{FORMAT_VERSION}_decoded.npy", np.stack([store.decode_timestep(t) for t in range(2)]))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
