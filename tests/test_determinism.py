@@ -1,0 +1,35 @@
+"""The same config and seed on a CPU give byte-identical latent.zarr arrays, run after run."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import zarr
+
+from tests.conftest import tiny_config
+
+
+def run_pipeline(root):
+    cfg = tiny_config(root, encode={"latent": "quantized", "decoder_dtype": "float16"},
+                      train={"precision": "auto"})  # fmt: skip
+    text = json.dumps(cfg)
+    for stage in ("synth", "ingest", "normalise", "train", "encode"):
+        proc = subprocess.run([sys.executable, "-m", "cvr", stage, "--config", text], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return root / "tiny" / "latent.zarr"
+
+
+def chunk_files(store):
+    return {str(p.relative_to(store)): p.read_bytes() for p in store.rglob("*") if p.is_file()
+            and p.name != "zarr.json"}  # fmt: skip
+
+
+def test_two_runs_from_scratch_write_the_same_bytes(tmp_path):
+    a, b = run_pipeline(tmp_path / "a"), run_pipeline(tmp_path / "b")
+    files_a, files_b = chunk_files(a), chunk_files(b)
+    assert files_a.keys() == files_b.keys()
+    assert all(files_a[k] == files_b[k] for k in files_a), [k for k in files_a if files_a[k] != files_b[k]][:5]
+    za, zb = (zarr.open_group(p, mode="r") for p in (a, b))
+    assert np.array_equal(za["latent"][...], zb["latent"][...])
+    assert za.attrs["quantization"] == zb.attrs["quantization"]
