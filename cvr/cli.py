@@ -8,7 +8,9 @@ Errors a user can cause print one sentence and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -263,6 +265,9 @@ def _camera_overrides(args, cfg: dict) -> None:
         cvr_config.validate(cfg, "command line")
 
 
+DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EIO, errno.ENOENT}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="cvr: %(message)s", stream=sys.stderr, force=True)
@@ -275,6 +280,13 @@ def main(argv: list[str] | None = None) -> int:
         run(args)
     except CvrError as e:
         log.error("error: %s", e)
+        return 2
+    except OSError as e:  # the machine's, not the data's: a full disk, a quota, a read-only or lost mount
+        if e.errno not in DISK_ERRORS:
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        log.error("error: %s%s; nothing was written under the output's name.", where,
+                  (e.strerror or os.strerror(e.errno)).lower())  # fmt: skip
         return 2
     except KeyboardInterrupt:
         log.error("interrupted")
