@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import zarr
+from tqdm.auto import tqdm
 from zarr.codecs import ZstdCodec
 
 from cvr import __version__, error_bound
@@ -307,7 +308,37 @@ class _Encoder:
                 },
             }
         )
+        if config["encode"]["verify"] != "off":
+            group.attrs["verified"] = self.verify_written(path, config["encode"]["verify"])
         return accounting
+
+    def verify_written(self, path: Path, mode: str) -> dict:
+        """Decode the store as a reader will (checksums included) and compare with the original."""
+        t, k = self.shape[:2]
+        pairs = [(i, v) for i in range(t) for v in range(k)]
+        if mode == "sample" and len(pairs) > 16:
+            pairs = [pairs[int(j)] for j in np.linspace(0, len(pairs) - 1, 16).round()]
+        store = LatentStore(path, device=str(self.device))
+        psnrs, worst = [], 0.0
+        for i, v in tqdm(pairs, desc="verify", unit="volume"):
+            decoded = store.decode_volume(i, v).astype(np.float64)
+            original = np.asarray(self.data[i, v], dtype=np.float64)
+            if not np.isfinite(decoded).all():
+                raise CvrError(f"{path}: timestep {i}, variable {v} decodes to non-finite values; nothing was written.")
+            err = np.abs(decoded - original)
+            if self.bound is not None and err.max() > float(self.bound[v]):
+                raise CvrError(f"{path}: timestep {i}, variable {v} decodes {err.max():.3g} from the original, "
+                               f"beyond the bound {float(self.bound[v]):.3g}; nothing was written.")  # fmt: skip
+            span = float(self.span[v])
+            mse = float(np.mean((err / span) ** 2))
+            psnrs.append(float("inf") if mse == 0 else 10 * np.log10(1 / mse))
+            worst = max(worst, float(err.max() / span))
+        finite = [p for p in psnrs if np.isfinite(p)]
+        log.info("encode: verified %d volumes decoded from the store: mean PSNR %.2f dB", len(pairs),
+                 np.mean(finite) if finite else float("inf"))  # fmt: skip
+        return {"mode": mode, "volumes": len(pairs), "mean_psnr": float(np.mean(finite)) if finite else None,
+                "max_abs_error_normalised": worst,
+                "note": "decoded from the written store, checksums read, against raw.zarr"}  # fmt: skip
 
 
 def _log_written(out: Path, accounting: dict) -> None:

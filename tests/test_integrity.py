@@ -100,3 +100,32 @@ def test_a_truncated_or_altered_zip_is_refused_by_name(copies, tmp_path):
         verify(altered)
     with pytest.raises(CvrError, match="corrupt"):
         LatentStore(altered, device="cpu").decode_volume(0, 0)
+
+
+def test_encode_verifies_what_it_wrote_and_metrics_agree(pipeline):
+    import zarr
+
+    from cvr.metrics import compute_metrics
+
+    d = pipeline["dir"]
+    verified = zarr.open_group(d / "latent.zarr", mode="r").attrs["verified"]
+    assert verified["mode"] == "all" and verified["volumes"] == 3 * 2
+    summary = compute_metrics(pipeline["config"], d / "raw.zarr", d / "stats.json", d / "latent.zarr",
+                              d / "metrics_check")  # fmt: skip
+    ae = summary["methods"][0]
+    assert ae["method"] == "autoencoder"
+    assert ae["mean_psnr"] == pytest.approx(verified["mean_psnr"], abs=1e-6)
+
+
+def test_a_store_that_decodes_beyond_its_bound_is_never_completed(pipeline, tmp_path, monkeypatch):
+    from cvr.latent import encode
+    from tests.conftest import tiny_config
+
+    d = pipeline["dir"]
+    cfg = tiny_config(tmp_path, encode={"latent": "quantized", "max_abs_error": 0.01, "error_bound": "relative"})
+    real = LatentStore._correct
+    # a fault only the reader has (a decoder bug, say): encoding's own checks pass, the store's decode does not
+    monkeypatch.setattr(LatentStore, "_correct", lambda self, *a: real(self, *a) + 1.0)
+    with pytest.raises(CvrError, match=r"beyond the bound .* nothing was written"):
+        encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", tmp_path / "latent.zarr")
+    assert not (tmp_path / "latent.zarr").exists()

@@ -284,6 +284,14 @@ properties:
         default: 256
         description: slices (spread over timesteps and variables) on which rate control measures PSNR
       zstd_level: {type: integer, minimum: 1, maximum: 22, default: 19}
+      verify:
+        type: string
+        enum: [all, sample, "off"]
+        default: all
+        description: >
+          before the store is complete, decode what was written (every volume, or 16 spread
+          over the dataset) through its checksums and check it against the original: finite,
+          within the bound in error-bounded mode; its PSNR is recorded in the attrs
       decoder_dtype:
         type: string
         enum: [float32, float16]
