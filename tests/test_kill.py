@@ -1,0 +1,87 @@
+"""Interrupted runs: a stage killed with SIGKILL part way, then run again, ends with the
+outputs of a run never interrupted (stages write under a temporary name and rename when
+complete; training resumes from its checkpoint)."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+import zarr
+
+from tests.conftest import tiny_config
+
+STAGES = ["synth", "ingest", "normalise", "train", "encode", "metrics"]
+
+
+def config(root):
+    return tiny_config(root, synthetic={"shape": [24, 32, 40], "timesteps": 6},
+                       train={"max_steps": 160, "eval_every": 20, "checkpoint_every": 20},
+                       encode={"latent": "quantized"}, metrics={"baselines": ["sz3"], "wavelets": ["db1"]})  # fmt: skip
+
+
+def run(stage, cfg, kill_after=None):
+    """Run a stage; with kill_after, SIGKILL it that many seconds in (if it is still running)."""
+    cmd = [sys.executable, "-m", "cvr", stage, "--config", json.dumps(cfg)]
+    if kill_after is None:
+        proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return None
+    with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as proc:
+        try:
+            proc.wait(timeout=kill_after)
+            return "finished first"
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            return "killed"
+
+
+def outputs(d):
+    """What each stage leaves, as comparable values (timings left out)."""
+    out = {}
+    raw = zarr.open_group(d / "raw.zarr", mode="r")
+    out["raw"] = np.asarray(raw["data"][...])
+    out["stats"] = {k: v for k, v in json.loads((d / "stats.json").read_text()).items() if k != "source"}
+    state = torch.load(d / "model" / "model.pt", weights_only=True)["state_dict"]
+    out["model"] = {k: v.numpy() for k, v in state.items()}
+    out["latent"] = np.asarray(zarr.open_group(d / "latent.zarr", mode="r")["latent"][...])
+    rows = [line.split(",") for line in (d / "metrics" / "metrics.csv").read_text().splitlines()]
+    keep = [i for i, name in enumerate(rows[0]) if "mvox" not in name]
+    out["metrics"] = [[r[i] for i in keep] for r in rows]
+    return out
+
+
+def same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b
+
+
+@pytest.mark.slow
+def test_each_stage_killed_part_way_then_rerun_ends_as_an_uninterrupted_run(tmp_path):
+    reference = config(tmp_path / "reference")
+    durations = {}
+    for stage in STAGES:
+        start = time.perf_counter()
+        run(stage, reference)
+        durations[stage] = time.perf_counter() - start
+    killed = config(tmp_path / "killed")
+    outcomes = {}
+    for stage in STAGES:
+        # training at two points (between checkpoints, so it resumes), the others part way
+        for fraction in (0.4, 0.8) if stage == "train" else (0.6,):
+            outcomes[(stage, fraction)] = run(stage, killed, kill_after=durations[stage] * fraction)
+        d = tmp_path / "killed" / "tiny"
+        assert not any(p.name.endswith(".tmp-0") for p in d.rglob("*"))
+        run(stage, killed)  # the rerun
+    assert "killed" in outcomes.values()
+    a, b = outputs(tmp_path / "reference" / "tiny"), outputs(tmp_path / "killed" / "tiny")
+    for key in a:
+        assert same(a[key], b[key]), (key, outcomes)
