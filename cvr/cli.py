@@ -120,6 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recompute", action="store_true",
                    help="first recompute the metrics, the curve and the comparison from the existing "
                    "raw.zarr and latent.zarr (no training, no encoding); also done when they are missing")  # fmt: skip
+    w = sub.add_parser("view", help="explore latent.zarr in a web browser (a local server)",
+                       description="serve a page on localhost that renders from latent.zarr: time slider, "
+                       "variables, rotate and zoom, a transfer-function editor")  # fmt: skip
+    w.add_argument("latent", type=Path)
+    w.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (default: %(default)s; 0: any free)")
+    w.add_argument("--config", default="config/config.yaml",
+                   help="for the render section: transfer function, shading (default: %(default)s)")  # fmt: skip
     v = sub.add_parser("verify", help="read every chunk of a store and check its checksum",
                        description="read every chunk of a store (folder or packed zip) and check its CRC-32C; "
                        "exit 2 naming the first missing or corrupt chunk")  # fmt: skip
@@ -145,6 +152,11 @@ def run(args: argparse.Namespace) -> None:
         from cvr.latent import decode
 
         decode(args.latent, args.out, args.timestep, args.device, args.precision)
+        return
+    if args.command == "view":
+        from cvr.viewer import view
+
+        view(args.latent, cvr_config.load(args.config), args.port)
         return
     if args.command == "verify":
         from cvr.integrity import verify
