@@ -25,6 +25,7 @@ import logging
 import shutil
 import time
 
+import zarr
 from common import OUT, write_json
 from ingest import peak_rss_mb
 
@@ -69,7 +70,7 @@ def main() -> None:
     if not model.exists():
         train(cfg, d / "raw.zarr", d / "stats.json", model.parent)
     step_mb = args.variables * args.edge**3 * 4 / 2**20
-    results = {"per_step_mb": step_mb, "rss_mb": {}, "mvox_s": {}}
+    results = {"per_step_mb": step_mb, "rss_mb": {}, "mvox_s": {}, "wall_mvox_s": {}}
     for t in (args.t_small, args.t_large):
         cfg, d = series(t, args)
         out = WORK / f"latent_T{t}.zarr"
@@ -82,24 +83,29 @@ def main() -> None:
     voxels = args.t_throughput * args.variables * args.edge**3
     for workers in (1, 2):
         run = cvr_config.load({**cfg, "dask": {"workers": workers}})
-        best = float("inf")
+        best = best_wall = float("inf")
         for _ in range(args.repeats):
             out = WORK / f"latent_w{workers}.zarr"
             shutil.rmtree(out, ignore_errors=True)
             start = time.perf_counter()
             encode(run, d / "raw.zarr", d / "stats.json", model, out)
-            best = min(best, time.perf_counter() - start)
+            wall = time.perf_counter() - start
+            phase = zarr.open_group(out, mode="r").attrs["timing"]["encode_seconds"]
+            best = min(best, phase)
+            best_wall = min(best_wall, wall)
             shutil.rmtree(out)
         results["mvox_s"][workers] = voxels / best / 1e6
+        results["wall_mvox_s"][workers] = voxels / best_wall / 1e6
     small, large = results["rss_mb"][args.t_small], results["rss_mb"][args.t_large]
     results["rss_growth"] = large / small
     results["worker_speedup"] = results["mvox_s"][2] / results["mvox_s"][1]
     print(f"encode of {args.variables} x {args.edge}^3 float32 a timestep ({step_mb:.0f} MB):")
     print(f"  peak RSS: T={args.t_small}: {small:.0f} MB, T={args.t_large}: {large:.0f} MB "
           f"({results['rss_growth']:.2f}x for {args.t_large / args.t_small:.0f}x the timesteps)")  # fmt: skip
-    print(f"  throughput (T={args.t_throughput}, rate control included): 1 Dask worker "
-          f"{results['mvox_s'][1]:.1f} Mvox/s, 2 workers {results['mvox_s'][2]:.1f} Mvox/s "
-          f"({results['worker_speedup']:.2f}x)")  # fmt: skip
+    print(f"  encoding every slice (T={args.t_throughput}): 1 Dask worker {results['mvox_s'][1]:.1f} Mvox/s, "
+          f"2 workers {results['mvox_s'][2]:.1f} Mvox/s ({results['worker_speedup']:.2f}x)")
+    print(f"  the whole stage (rate control and verification included): {results['wall_mvox_s'][1]:.2f} and "
+          f"{results['wall_mvox_s'][2]:.2f} Mvox/s")  # fmt: skip
     write_json("scale", results)
 
 

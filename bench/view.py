@@ -2,7 +2,8 @@
 frames per second while rotating, measured through its HTTP server as the page asks.
 
 Uses bench/render.py's 100^3 series (made and encoded if needed) and the page's own frame
-size (512, quick frames at 256 with a ray step of 1 voxel, full frames at 512 with 0.5).
+size and requests: 512 pixels, the coarse passes and rotation as quick frames (256, a ray
+step of 1 voxel, unshaded), the last pass as a full frame (512, step 0.5, shaded).
 
     .venv/bin/python bench/view.py
     .venv/bin/python bench/view.py --preset shuffle --rotate-frames 30
@@ -53,12 +54,13 @@ def main() -> None:
         base = f"http://127.0.0.1:{server.server_address[1]}/frame?k=0&size={args.size}"
         get(f"{base}&t=0")  # warm up: the first timestep, the decoder, the renderer
         switch = []
-        for t in (1, 2):
+        for t in (1, 2):  # as the page asks: quick coarse passes, the last one in full
             start = time.perf_counter()
-            headers = get(f"{base}&t={t}")
+            headers = get(f"{base}&t={t}&quick=1")
             first = time.perf_counter() - start
-            while headers["X-Complete"] != "1":
-                headers = get(f"{base}&t={t}&refine=1")
+            while int(headers["X-Stride"]) > 2:
+                headers = get(f"{base}&t={t}&refine=1&quick=1")
+            get(f"{base}&t={t}&refine=1")
             switch.append((first, time.perf_counter() - start))
         start = time.perf_counter()
         for i in range(args.rotate_frames):

@@ -37,7 +37,7 @@ from cvr.ingest import open_raw
 from cvr.integrity import ARRAY_CONFIG, open_group, read, with_checksum
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
-from cvr.parallel import dask_workers, map_timesteps, torch_threads
+from cvr.parallel import available_cores, dask_workers, map_timesteps
 from cvr.slices import group_of, groups, model_input, padding, predict_slices, predict_volume
 from cvr.store import atomic_path, read_json
 from cvr.train import load_group, load_model
@@ -155,7 +155,7 @@ class _Encoder:
         self.vmin, self.span = ranges(self.stats)
         self.vmax = np.array([v["max"] for v in self.stats["variables"]], dtype=np.float32)
         self.workers = dask_workers(config, t)
-        torch.set_num_threads(torch_threads(self.workers))
+        torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers
         self.batch = config["encode"]["batch_slices"]
         self.quantized = config["encode"]["latent"] == "quantized"
         self.n_params = sum(p.numel() for p in self.model.decoder.parameters())

@@ -39,7 +39,7 @@ from cvr.errors import CvrError
 from cvr.ingest import open_raw
 from cvr.latent import LatentStore, block_timesteps
 from cvr.normalise import load_stats, ranges, to_unit
-from cvr.parallel import dask_workers, map_timesteps, torch_threads
+from cvr.parallel import available_cores, map_timesteps
 from cvr.store import atomic_path, read_json, write_json
 
 log = logging.getLogger("cvr")
@@ -189,7 +189,7 @@ class _Inputs:
         self.vmin, self.span = ranges(load_stats(stats_path))
         self.store = LatentStore(latent_path, device=config["train"]["device"])
         self.names = list(self.raw.attrs["variables"])
-        torch.set_num_threads(torch_threads(dask_workers(config, self.t)))
+        torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers
 
     def unit(self, volume: np.ndarray, v: int) -> np.ndarray:
         return to_unit(volume, self.vmin[v], self.span[v])

@@ -99,6 +99,18 @@ def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: di
     scheduler = config["dask"]["scheduler"]
     remote = is_address(scheduler)
     tasks = [dask.delayed(_captured, pure=False)(fn, t, remote) for t in timesteps]
+    # torch's threads are the process's: workers x threads = the cores while the tasks run,
+    # every core again for the serial work around them
+    before = torch.get_num_threads()
+    if not remote:
+        torch.set_num_threads(torch_threads(dask_workers(config, len(tasks))))
+    try:
+        return _run(tasks, scheduler, remote, config, desc)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(tasks, scheduler, remote, config, desc) -> list:
     with tqdm(total=len(tasks), desc=desc, unit="timestep") as bar:
         if remote:
             from distributed import as_completed

@@ -3,8 +3,9 @@
 Server-side rendering: the browser sends the camera, timestep, variable and transfer
 function; the server decodes the volume from ``latent.zarr`` (coarse first: every 8th
 z-slice, then 4th, 2nd, all, one pass per request) and ray casts it with cvr's renderer,
-returning a PNG. While the camera moves the page asks for quick frames (half the size,
-a longer ray step); when it stops, a full one. The transfer function is the same JSON the
+returning a PNG. The coarse passes and the frames while the camera moves are quick (half
+the size, a ray step of one voxel, unshaded); the last pass and a camera at rest get a full
+frame. The transfer function is the same JSON the
 pipeline reads, saved and loaded from the page.
 
 Endpoints: ``/`` the page, ``/info`` the store's variables, timesteps and the starting
@@ -81,7 +82,7 @@ class Session:
             image = render(vol, self.tf, spacing=self.spacing, azimuth=float(q.get("az", 35)),
                            elevation=float(q.get("el", 25)), zoom=float(q.get("zoom", 1)),
                            size=(size // 2, size // 2) if quick else (size, size), step=1.0 if quick else 0.5,
-                           shading=self.config["render"]["shading"],
+                           shading=self.config["render"]["shading"] and not quick,
                            background=self.config["render"]["background"])  # fmt: skip
         buf = io.BytesIO()
         Image.fromarray(to_uint8(image)).save(buf, format="PNG", compress_level=1)
