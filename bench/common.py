@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +31,31 @@ def prepare(name: str, overrides: dict | None = None) -> tuple[dict, Path]:
     for key, value in (overrides or {}).items():
         cfg[key].update(value)
     cfg = cvr_config.load(cfg)
+    return cfg, ingested(cfg)
+
+
+def ingested(cfg: dict, keep_input: bool = True) -> Path:
+    """The dataset folder of a synthetic config, written, ingested and normalised once."""
     d = cvr_config.dataset_dir(cfg)
     if not (d / "stats.json").exists():
         synth.write(cfg, d / "input")
         ingest(cfg, d / "raw.zarr")
         normalise(cfg, d / "raw.zarr", d / "stats.json")
-    return cfg, d
+        if not keep_input:
+            shutil.rmtree(d / "input")
+    return d
+
+
+def best_of(fn, repeats: int, warm_up: bool = True) -> float:
+    """The fastest of ``repeats`` timed calls of ``fn``, in seconds (after one untimed call)."""
+    if warm_up:
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
 
 
 def autoencoder_psnr(latent: Path, raw_path: Path, stats_path: Path, precision: str = "fp32") -> dict:

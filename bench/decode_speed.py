@@ -17,10 +17,9 @@ Prints a table and writes bench/out/decode_speed.json.
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
-from common import OUT, autoencoder_psnr, prepare, write_json
+from common import OUT, autoencoder_psnr, best_of, prepare, write_json
 
 from cvr.codecs import SZ3Codec, ZFPCodec
 from cvr.ingest import open_raw
@@ -28,16 +27,6 @@ from cvr.latent import predict_volume
 from cvr.models import MODELS, build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.slices import pad
-
-
-def best_of(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def main() -> None:

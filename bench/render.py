@@ -25,13 +25,10 @@ import logging
 import time
 
 import torch
-from common import OUT, write_json
+from common import OUT, best_of, ingested, write_json
 
 from cvr import config as cvr_config
-from cvr import synth
-from cvr.ingest import ingest
 from cvr.latent import LatentStore, encode
-from cvr.normalise import normalise
 from cvr.parallel import available_cores
 from cvr.raycast import render
 from cvr.train import train
@@ -45,11 +42,7 @@ def dataset(preset: str, steps: int):
         "model": {"preset": preset},
         "train": {"max_steps": steps, "max_minutes": 30.0, "eval_every": max(50, steps // 4)},
     })  # fmt: skip
-    d = cvr_config.dataset_dir(cfg)
-    if not (d / "stats.json").exists():
-        synth.write(cfg, d / "input")
-        ingest(cfg, d / "raw.zarr")
-        normalise(cfg, d / "raw.zarr", d / "stats.json")
+    d = ingested(cfg)
     model = d / preset / "model.pt"
     if not model.exists():
         train(cfg, d / "raw.zarr", d / "stats.json", model.parent)
@@ -57,15 +50,6 @@ def dataset(preset: str, steps: int):
     if not latent.exists():
         encode(cfg, d / "raw.zarr", d / "stats.json", model, latent)
     return latent
-
-
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def main() -> None:
@@ -93,8 +77,10 @@ def main() -> None:
           f"best of {args.repeats}):")  # fmt: skip
     print(f"{'projection':<14}{'shading':>8}{'step':>6}{'ms':>9}")
     for projection, shading, step in cases:
-        seconds = best_of(lambda p=projection, s=shading, st=step: render(
-            volume, tf, spacing=spacing, size=size, step=st, shading=s, projection=p), args.repeats)  # fmt: skip
+        def frame(p=projection, s=shading, st=step):
+            return render(volume, tf, spacing=spacing, size=size, step=st, shading=s, projection=p)
+
+        seconds = best_of(frame, args.repeats, warm_up=False)
         key = f"{projection}_{'shaded' if shading else 'flat'}_step{step:g}"
         results["frame_ms"][key] = seconds * 1000
         print(f"{projection:<14}{'on' if shading else 'off':>8}{step:>6g}{seconds * 1000:>9.0f}")
@@ -104,7 +90,7 @@ def main() -> None:
     for preset in args.presets:
         store = LatentStore(dataset(preset, args.steps), device="auto")
         store.decode_volume(0, 0, "unit")  # warm up the decoder
-        decode_all = best_of(lambda s=store: s.decode_volume(1, 0, "unit"), args.repeats)
+        decode_all = best_of(lambda s=store: s.decode_volume(1, 0, "unit"), args.repeats, warm_up=False)
         marks = []
         start = time.perf_counter()
         for stride, unit in store.decode_progressive(2, 0, (8, 4, 2, 1)):

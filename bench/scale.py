@@ -26,14 +26,11 @@ import shutil
 import time
 
 import zarr
-from common import OUT, write_json
+from common import OUT, ingested, write_json
 from ingest import peak_rss_mb
 
 from cvr import config as cvr_config
-from cvr import synth
-from cvr.ingest import ingest
 from cvr.latent import encode
-from cvr.normalise import normalise
 from cvr.train import train
 
 WORK = OUT / "scale"
@@ -45,13 +42,7 @@ def series(t: int, args) -> tuple[dict, object]:
         "synthetic": {"shape": [args.edge] * 3, "variables": args.variables, "timesteps": t, "seed": 5},
         "train": {"max_steps": args.steps, "eval_every": max(25, args.steps // 2), "max_minutes": 30.0},
     })  # fmt: skip
-    d = cvr_config.dataset_dir(cfg)
-    if not (d / "stats.json").exists():
-        synth.write(cfg, d / "input")
-        ingest(cfg, d / "raw.zarr")
-        normalise(cfg, d / "raw.zarr", d / "stats.json")
-        shutil.rmtree(d / "input")
-    return cfg, d
+    return cfg, ingested(cfg, keep_input=False)
 
 
 def main() -> None:

@@ -38,9 +38,9 @@ from cvr.integrity import ARRAY_CONFIG, open_group, read, with_checksum
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
 from cvr.parallel import available_cores, dask_workers, map_timesteps
-from cvr.slices import group_of, groups, model_input, padding, predict_slices, predict_volume
+from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
 from cvr.store import atomic_path, read_json
-from cvr.train import load_group, load_model
+from cvr.train import group_input, load_group, load_model
 
 log = logging.getLogger("cvr")
 
@@ -117,11 +117,6 @@ def _sample(config: dict, model, data, vmin, span, f: int, batch: int, device, g
         slice_lat.append(lat[idx])
         truth.append(unit[idx, :, :y, :x].astype(np.float64))
     return quantize_mod.Sample(vols, slice_lat, truth, n_total)
-
-
-def _model_input(volume: np.ndarray, variables: list[int], vmin, span, f: int) -> np.ndarray:
-    """(K, Z, Y, X) of one timestep to the padded model input (Z, V, Yp, Xp) of a group."""
-    return model_input([to_unit(volume[v], vmin[v], span[v]) for v in variables], f)
 
 
 class _Encoder:
@@ -213,7 +208,7 @@ class _Encoder:
             volume = np.asarray(self.data[i])
             marked = 0
             for g, variables in enumerate(self.groups):
-                unit = _model_input(volume, variables, vmin, span, f)
+                unit = group_input(volume, variables, vmin, span, f)
                 codes = _encode_volume(model, unit, self.batch, device)
                 del unit
                 if steps is not None:

@@ -151,13 +151,16 @@ class Prefetcher:
         self.thread.join(timeout=5)
 
 
-def load_group(data, t: int, variables: list[int], vmin, span, multiple: int) -> np.ndarray:
-    """The padded model input (Z, V, Yp, Xp) of timestep t for a group of variables."""
-    if len(variables) == 1:
-        v = variables[0]
-        return model_input([to_unit(data[t, v], vmin[v], span[v])], multiple)
-    volumes = np.asarray(data[t])
+def group_input(volumes, variables: list[int], vmin, span, multiple: int) -> np.ndarray:
+    """(Z, Y, X) volumes indexed by variable to the padded model input (Z, V, Yp, Xp) of a group."""
     return model_input([to_unit(volumes[v], vmin[v], span[v]) for v in variables], multiple)
+
+
+def load_group(data, t: int, variables: list[int], vmin, span, multiple: int) -> np.ndarray:
+    """The padded model input (Z, V, Yp, Xp) of timestep t for a group, read from raw.zarr."""
+    if len(variables) == 1:  # one variable: read only its volume
+        return group_input({variables[0]: data[t, variables[0]]}, variables, vmin, span, multiple)
+    return group_input(np.asarray(data[t]), variables, vmin, span, multiple)
 
 
 def validation_slices(raw, stats, multiple, n, seed, joint=False) -> np.ndarray:
