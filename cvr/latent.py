@@ -484,6 +484,7 @@ class LatentStore:
         model.decoder.load_state_dict(state)
         self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
         self.joint = model.channels > 1
+        self._recent: dict[str, tuple] = {}
 
     @property
     def bytes(self) -> dict:
@@ -507,25 +508,42 @@ class LatentStore:
     def _precision(self):
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast == torch.bfloat16)
 
+    def _chunk(self, name: str, key: tuple[int, int], load):
+        """The last chunk read of an array, kept: slice-by-slice reads of one (t, k), as the
+        progressive and reduced-resolution decodes make, read and decompress it once."""
+        cached = self._recent.get(name)
+        if cached is None or cached[0] != key:
+            cached = (key, load())
+            self._recent[name] = cached  # one assignment: threads decoding other volumes only miss
+        return cached[1]
+
     def _latents(self, t: int, k: int, z) -> np.ndarray:
         """The latents of the slices z of variable k's group (one decode gives all its variables)."""
         g = group_of(k, self.joint)[0]
-        codes = read(self.latent, (t, g, 0, 0, 0, 0), (t, g), str(self.path))[z]
-        return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
+
+        def load():
+            codes = read(self.latent, (t, g, 0, 0, 0, 0), (t, g), str(self.path))
+            return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
+
+        return self._chunk("latent", (t, g), load)[z]
 
     def _correct(self, t: int, k: int, z: slice | list | np.ndarray, prediction: np.ndarray) -> np.ndarray:
         """Error-bounded stores: the prediction (original units) plus the quantized residual."""
-        codes_all = read(self.group["residual"], (t, k, 0, 0, 0), (t, k), str(self.path))
-        exact_all = np.zeros(0, np.float32)
-        if f"{t}_{k}" in self.group["outliers"]:
-            exact = self.group["outliers"][f"{t}_{k}"]
-            exact_all = read(exact, (0,), ..., str(self.path))
-        # the exact values are in C order over the volume; keep those of the slices asked for
-        marked = np.zeros(codes_all.shape, dtype=np.int64)
-        marked[codes_all == error_bound.ESCAPE] = np.arange(exact_all.size)
-        codes, where = codes_all[z], marked[z]
-        return error_bound.reconstruct(prediction, codes, error_bound.step_of(float(self.bounds[k])),
-                                       exact_all[where[codes == error_bound.ESCAPE]])  # fmt: skip
+
+        def load():
+            codes = read(self.group["residual"], (t, k, 0, 0, 0), (t, k), str(self.path))
+            exact = np.zeros(0, np.float32)
+            if f"{t}_{k}" in self.group["outliers"]:
+                exact = read(self.group["outliers"][f"{t}_{k}"], (0,), ..., str(self.path))
+            # the exact values are in C order over the volume: where each slice's begin
+            per_slice = (codes == error_bound.ESCAPE).sum(axis=(1, 2))
+            return codes, exact, np.concatenate([[0], np.cumsum(per_slice)])
+
+        codes_all, exact_all, offsets = self._chunk("residual", (t, k), load)
+        chosen = np.arange(codes_all.shape[0])[z]
+        exact = (np.concatenate([exact_all[offsets[i] : offsets[i + 1]] for i in chosen]) if exact_all.size
+                 else exact_all)  # fmt: skip
+        return error_bound.reconstruct(prediction, codes_all[z], error_bound.step_of(float(self.bounds[k])), exact)
 
     def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
         """Slices ``z`` of variable k at timestep t as (n, Y, X) in [0, 1]."""

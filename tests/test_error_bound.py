@@ -54,6 +54,13 @@ def test_a_bound_finer_than_the_model_stores_outliers_exactly(pipeline, tmp_path
     for i in range(raw.shape[0]):
         for v in range(raw.shape[1]):
             assert np.abs(store.decode_volume(i, v).astype(np.float64) - raw[i, v]).max() <= 1e-9
+    # slices in any order, progressive passes and reduced resolution find the same exact values
+    full = store.decode_volume(1, 0, units="unit")
+    assert np.array_equal(store.decode_slices(1, 0, [9, 2, 5]), full[[9, 2, 5]])
+    *_, (stride, last) = store.decode_progressive(1, 0)
+    assert stride == 1 and np.array_equal(last, full)
+    np.testing.assert_allclose(store.decode_at(1, 0, 2), full[::2].reshape(8, 12, 2, 16, 2).mean(axis=(2, 4)),
+                               atol=1e-6)  # fmt: skip
 
 
 def test_the_bound_holds_when_another_process_decodes_with_other_threads(pipeline, tmp_path):
