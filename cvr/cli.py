@@ -125,8 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "variables, rotate and zoom, a transfer-function editor")  # fmt: skip
     w.add_argument("latent", type=Path)
     w.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (default: %(default)s; 0: any free)")
-    w.add_argument("--config", default="config/config.yaml",
-                   help="for the render section: transfer function, shading (default: %(default)s)")  # fmt: skip
+    w.add_argument("--config", default=None,
+                   help="a config whose render section to use (default: the schema's defaults)")  # fmt: skip
     v = sub.add_parser("verify", help="read every chunk of a store and check its checksum",
                        description="read every chunk of a store (folder or packed zip) and check its CRC-32C; "
                        "exit 2 naming the first missing or corrupt chunk")  # fmt: skip
