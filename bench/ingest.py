@@ -32,7 +32,7 @@ from common import OUT, ROOT, write_json
 
 from cvr import config as cvr_config
 from cvr.ingest import ingest
-from cvr.store import folder_bytes
+from cvr.outputs import folder_bytes
 
 WORK = OUT / "ingest"
 

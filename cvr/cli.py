@@ -17,6 +17,7 @@ from pathlib import Path
 from cvr import __version__
 from cvr import config as cvr_config
 from cvr.errors import CvrError
+from cvr.outputs import overwriting
 
 log = logging.getLogger("cvr")
 
@@ -59,7 +60,13 @@ def _stage(sub, name: str, help_text: str, *paths: str):
     for path in paths:
         where = f"path of {PATH_HELP[path]} (default: under {{results}}/{{dataset}}/ of the config)"
         p.add_argument(f"--{path.replace('_', '-')}", dest=path, type=Path, default=None, help=where)
+    _force(p)
     return p
+
+
+def _force(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing output that cvr did not write (config: overwrite: true)")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,6 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("source", help="a JSON file (cvr's or a ParaView colour-map export) or a preset name")
     t.add_argument("--plot", type=Path, help="write the colour bar and opacity curve to this PNG")
     t.add_argument("--save", type=Path, help="write it as cvr's JSON to this file")
+    _force(t)
     p = _stage(sub, "report", "an HTML report of a dataset's results", "out")
     p.add_argument("--recompute", action="store_true",
                    help="first recompute the metrics, the curve and the comparison from the existing "
@@ -136,22 +144,39 @@ def build_parser() -> argparse.ArgumentParser:
                        "and SHA-256) that cvr decode, render and verify read directly")  # fmt: skip
     k.add_argument("store", type=Path)
     k.add_argument("--out", type=Path, required=True, help="the .zip to write")
+    _force(k)
     d = sub.add_parser("decode", help="decode latent.zarr back to .npy or Zarr in original units",
                        description="Decode latent.zarr; needs nothing but the store.")  # fmt: skip
     d.add_argument("latent", type=Path, help="the latent.zarr store")
     d.add_argument("--out", type=Path, required=True, help="a .npy (one timestep) or .zarr file")
     d.add_argument("--timestep", type=int, default=None, help="index of one timestep (default: all)")
     d.add_argument("--device", default="auto", help="auto, cpu or cuda (default: %(default)s)")
+    d.add_argument("--fill", action="store_true",
+                   help="where the source had NaN or Inf (ingested with input.nonfinite: fill), give the fill "
+                   "value instead of restoring them")  # fmt: skip
+    _force(d)
     d.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"],
                    help="decoder arithmetic; auto: bf16 where the device has fast bf16 (default: %(default)s)")
     return parser
 
 
 def run(args: argparse.Namespace) -> None:
+    force = getattr(args, "force", False)
+    if args.command in ("decode", "view", "verify", "pack", "tf"):
+        with overwriting(force):
+            _run_store_command(args)
+        return
+    cfg = cvr_config.load(args.config)
+    with overwriting(force or cfg["overwrite"]):
+        _run_stage(args, cfg)
+
+
+def _run_store_command(args: argparse.Namespace) -> None:
+    """The commands that take a store or a file, not a config."""
     if args.command == "decode":
         from cvr.latent import decode
 
-        decode(args.latent, args.out, args.timestep, args.device, args.precision)
+        decode(args.latent, args.out, args.timestep, args.device, args.precision, fill=args.fill)
         return
     if args.command == "view":
         from cvr.viewer import view
@@ -179,8 +204,10 @@ def run(args: argparse.Namespace) -> None:
             log.info("wrote %s", tf.save(args.save))
         if args.plot:
             log.info("wrote %s", transfer_function_plot(tf, args.plot))
-        return
-    cfg = cvr_config.load(args.config)
+
+
+def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
+    """The stages of the pipeline: paths default to the config's results layout."""
     paths = _paths(cfg)
 
     def path(name: str, default: str) -> Path:

@@ -87,4 +87,9 @@ def load(source: str | Path | dict | None) -> dict:
 
 
 def dataset_dir(config: dict) -> Path:
-    return Path(config["results"]) / config["dataset"]
+    """``{results}/{dataset}``, refused if the name could reach outside ``results``."""
+    name = str(config["dataset"])
+    if name in ("", ".", "..") or "/" in name or "\\" in name or name.startswith("."):
+        raise CvrError(f"config key dataset {name!r}: must be a plain folder name inside results.")
+    results = Path(config["results"])
+    return results / name

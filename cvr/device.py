@@ -14,7 +14,15 @@ def resolve_device(name: str = "auto") -> torch.device:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise CvrError(f"device {name!r} was asked for but CUDA is not available here.")
-    return torch.device(name)
+    if name != "cpu" and not name.startswith("cuda"):
+        raise CvrError(f"device {name!r} is not one of auto, cpu, cuda or cuda:N.")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise CvrError(f"device {name!r} is not one of auto, cpu, cuda or cuda:N.") from None
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise CvrError(f"device {name!r}: this machine has {torch.cuda.device_count()} CUDA devices.")
+    return device
 
 
 @cache

@@ -31,6 +31,21 @@ def bounds(encode_config: dict, vmin: np.ndarray, vmax: np.ndarray) -> np.ndarra
     return np.full(len(vmin), float(e), dtype=np.float64)
 
 
+def against_raw(requested: np.ndarray | None, rounding: np.ndarray, where) -> np.ndarray | None:
+    """The bound to hold against raw.zarr so that ``requested`` holds against the source files:
+    the requested bound less what float32 rounding already moved a value. Refused where the
+    rounding alone reaches the bound."""
+    if requested is None:
+        return None
+    for v, (b, r) in enumerate(zip(requested, rounding, strict=True)):
+        if r >= b:
+            raise CvrError(f"{where}: variable {v} lost up to {r:.6g} when its source values were rounded to "
+                           f"float32, which reaches the error bound {b:.6g}; the bound cannot hold against the "
+                           "source files: loosen encode.max_abs_error, or shift the data nearer zero before "
+                           "ingest.")  # fmt: skip
+    return requested - rounding
+
+
 def reconstruct(prediction: np.ndarray, codes: np.ndarray, step: float, outliers: np.ndarray) -> np.ndarray:
     """prediction + step * codes in float32, the marked voxels replaced by their exact values."""
     out = (prediction + codes.astype(np.float32) * np.float32(step)).astype(np.float32)

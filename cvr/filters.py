@@ -27,7 +27,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from cvr.device import resolve_precision
-from cvr.store import atomic_path
+from cvr.outputs import PNG_METADATA, atomic_path
 from cvr.train import load_model
 
 log = logging.getLogger("cvr")
@@ -106,7 +106,7 @@ def visualise(config: dict, model_path, out_dir) -> list[Path]:
     out_dir = Path(out_dir)
     written = []
     torch.set_grad_enabled(True)
-    with atomic_path(out_dir) as tmp:
+    with atomic_path(out_dir, "filters", [model_path], folder_kind="filters") as tmp:
         tmp.mkdir(parents=True)
         for n, index in enumerate(tqdm(convs, desc="filters", unit="layer"), start=1):
             conv = model.encoder[index]
@@ -119,7 +119,7 @@ def visualise(config: dict, model_path, out_dir) -> list[Path]:
                          f"{images.shape[2]} px each", fontsize=10)  # fmt: skip
             ax.axis("off")
             name = f"layer{n}.png"
-            fig.savefig(tmp / name, dpi=100, format="png", bbox_inches="tight")
+            fig.savefig(tmp / name, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
             plt.close(fig)
             written.append(out_dir / name)
     log.info("wrote %d filter grids to %s", len(written), out_dir)

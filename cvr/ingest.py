@@ -29,14 +29,15 @@ from zarr.codecs import BloscCodec
 from cvr import __version__, readers, synth
 from cvr.config import dataset_dir
 from cvr.errors import CvrError
-from cvr.integrity import ARRAY_CONFIG, with_checksum
+from cvr.integrity import ARRAY_CONFIG, check_seal, open_group, seal, with_checksum
+from cvr.outputs import atomic_path, claim
 from cvr.parallel import map_timesteps
 from cvr.readers.base import ArrayInfo, Reader
-from cvr.store import atomic_path
 
 log = logging.getLogger("cvr")
 
 DIMENSIONS = ("time", "variable", "z", "y", "x")
+RAW_FORMAT_VERSION = 2  # 1: before it was recorded; 2: the metadata sealed (integrity.seal)
 #: codes of the ``mask`` array written under ``input.nonfinite: fill``
 MASK_CODES = {"finite": 0, "nan": 1, "posinf": 2, "neginf": 3}
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
@@ -314,6 +315,9 @@ class _Planner:
                 spatial = tuple(int(shape[axis_order.index(a)]) for a in "zyx")
                 if ref_shape is None:
                     ref_shape = spatial
+                if min(spatial) < 1:
+                    raise CvrError(f"{e.path}: variable {name} at timestep {labels[i]} has (z, y, x) shape "
+                                   f"{spatial}; every axis needs at least one voxel.")  # fmt: skip
                 if spatial != ref_shape:
                     raise CvrError(f"{e.path}: variable {name} at timestep {labels[i]} has (z, y, x) shape {spatial}, "
                                    f"but {first.path.name} has {ref_shape}.")  # fmt: skip
@@ -395,17 +399,55 @@ def _store_layout(config: dict, t: int, k: int, shape: tuple[int, int, int]) -> 
     return (ct, 1, cz, cy, cx), shards, st
 
 
+#: rounding to float32 may move a value by at most this fraction of the volume's largest
+#: magnitude (float32 itself rounds by 6e-8 of it); beyond, the values are ones float32
+#: cannot hold (below its smallest normal number) and are refused
+ROUNDING_TOLERANCE = 1e-6
+
+
+def _rounding(raw: np.ndarray, vol: np.ndarray) -> tuple[int, float]:
+    """How many finite values float32 changed, exactly, and the most it moved one."""
+    if np.issubdtype(raw.dtype, np.floating):
+        with np.errstate(over="ignore", invalid="ignore"):
+            back = vol.astype(raw.dtype)
+            changed = (back != raw) & np.isfinite(raw) & np.isfinite(vol)
+        if not changed.any():
+            return 0, 0.0
+        return int(changed.sum()), float(np.max(np.abs(back[changed].astype(np.float64) - raw[changed])))
+    info = np.iinfo(raw.dtype)
+    if info.bits <= 16:  # every int16 and uint16 is a float32 exactly
+        return 0, 0.0
+    f64 = vol.astype(np.float64)
+    # compare in the integers: a float64 of 2**64 - 1 is 2**64, so a float comparison would miss it
+    in_range = (f64 >= float(info.min)) & (f64 < 2.0 ** (info.bits - (info.min < 0)))
+    back = np.where(in_range, f64, 0).astype(raw.dtype)
+    changed = ~in_range | (back != raw)
+    if not changed.any():
+        return 0, 0.0
+    a, b = back[changed & in_range], raw[changed & in_range]
+    err = float(np.max(np.where(a >= b, a - b, b - a))) if a.size else 0.0
+    if (~in_range).any():
+        err = max(err, float(np.max(f64[~in_range] - raw[~in_range].astype(np.float64))), 1.0)
+    return int(changed.sum()), err
+
+
 def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> tuple[np.ndarray, dict]:
     """To float32, with the nonfinite policy applied; the counts of what was found."""
     with np.errstate(over="ignore", invalid="ignore"):  # overflow is counted and refused below
         vol = raw.astype(np.float32, copy=False)
-    counts = {"nan": 0, "posinf": 0, "neginf": 0, "rounded": 0}
+    counts = {"nan": 0, "posinf": 0, "neginf": 0, "rounded": 0, "max_abs_rounding": 0.0}
     if raw.dtype != np.float32:
-        back = vol.astype(raw.dtype) if np.issubdtype(raw.dtype, np.floating) else None
-        if back is not None:
-            counts["rounded"] = int(np.count_nonzero((back != raw) & np.isfinite(raw)))
-        else:
-            counts["rounded"] = int(np.count_nonzero(vol.astype(np.float64) != raw))
+        counts["rounded"], counts["max_abs_rounding"] = _rounding(raw, vol)
+        if counts["rounded"]:
+            finite_raw = raw[np.isfinite(raw)] if np.issubdtype(raw.dtype, np.floating) else raw
+            largest = float(np.max(np.abs(finite_raw.astype(np.float64)))) if finite_raw.size else 0.0
+            if counts["max_abs_rounding"] > ROUNDING_TOLERANCE * largest:
+                raise CvrError(
+                    f"{path}: variable {name} at timestep {label} has values that float32 cannot hold: rounding "
+                    f"moves them by up to {counts['max_abs_rounding']:.3g}, against a largest magnitude of "
+                    f"{largest:.3g} (float32's smallest normal number is {np.finfo(np.float32).tiny:.3g}); "
+                    "rescale the data before ingest."
+                )
     finite = np.isfinite(vol)
     if finite.all():
         return vol, counts
@@ -432,7 +474,7 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
 
 def ingest(config: dict, out: str | Path) -> Path:
     """Read the timesteps named by the config into the Zarr store ``out``."""
-    out = Path(out)
+    out = claim(out, "raw")
     inp = input_section(config)
     p = _Planner(inp).plan()
     t, k, (z, y, x) = p.t, p.k, p.shape
@@ -449,7 +491,7 @@ def ingest(config: dict, out: str | Path) -> Path:
     log.info("ingest: %d timesteps x %d variables x %s voxels from %d %s files, %d writers' blocks of %d",
              t, k, p.shape, len(p.files), p.fmt, -(-t // block), block)  # fmt: skip
 
-    with atomic_path(out) as tmp:
+    with atomic_path(out, "raw", p.files) as tmp:
         group = zarr.open_group(tmp, mode="w")
         # lossless: Blosc's byte shuffle then LZ4, faster than Zarr's default zstd and smaller on floats
         kwargs = {"shards": shards} if shards else {}
@@ -466,6 +508,7 @@ def ingest(config: dict, out: str | Path) -> Path:
             """Timesteps [t0, t1) of every variable: whole chunks (or shards), one Zarr write."""
             t0, t1 = b * block, min((b + 1) * block, t)
             counts = np.zeros((t1 - t0, k, 4), np.int64)
+            moved = np.zeros((t1 - t0, k), np.float64)
             region = np.empty((t1 - t0, k, z, y, x), np.float32)
             region_mask = np.zeros(region.shape, np.uint8) if fill else None
             for i in range(t0, t1):
@@ -474,19 +517,24 @@ def ingest(config: dict, out: str | Path) -> Path:
                     vol, c = _convert(read_volume(p, e), p.names[j], p.labels[i], e.path, inp)
                     region[i - t0, j] = vol
                     counts[i - t0, j] = [c["nan"], c["posinf"], c["neginf"], c["rounded"]]
+                    moved[i - t0, j] = c["max_abs_rounding"]
                     if "mask" in c:
                         region_mask[i - t0, j] = c["mask"]
             data[t0:t1] = region  # Zarr encodes and writes the chunks concurrently
             if fill:
                 mask[t0:t1] = region_mask
             hashes = {str(f): _sha256(f) for f, blk in first_use.items() if blk == b}
-            return {"counts": counts, "hashes": hashes}
+            return {"counts": counts, "moved": moved, "hashes": hashes}
 
         results = map_timesteps(write_block, range(-(-t // block)), config, desc="ingest")
         counts = np.concatenate([r["counts"] for r in results]).sum(axis=0)
+        moved = np.concatenate([r["moved"] for r in results]).max(axis=0)
         hashes = {f: h for r in results for f, h in r["hashes"].items()}
         group.attrs.update(
             {
+                "cvr_output": "raw",
+                "format": "cvr-raw",
+                "format_version": RAW_FORMAT_VERSION,
                 "cvr_version": __version__,
                 "stage": "ingest",
                 "variables": p.names,
@@ -507,13 +555,15 @@ def ingest(config: dict, out: str | Path) -> Path:
                 "nonfinite_policy": inp["nonfinite"],
                 "fill_value": float(inp["fill_value"]) if fill else None,
                 "nonfinite_and_rounded": {
-                    n: dict(zip(("nan", "posinf", "neginf", "rounded"), map(int, counts[j]), strict=True))
+                    n: {**dict(zip(("nan", "posinf", "neginf", "rounded"), map(int, counts[j]), strict=True)),
+                        "max_abs_rounding": float(moved[j])}
                     for j, n in enumerate(p.names)
                 },
                 "chunks": list(chunks),
                 "shards": list(shards) if shards else None,
             }
         )
+        seal(tmp)
         with warnings.catch_warnings():  # consolidated metadata is not (yet) in the v3 spec; xarray reads it
             warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
             zarr.consolidate_metadata(tmp)
@@ -522,12 +572,22 @@ def ingest(config: dict, out: str | Path) -> Path:
 
 
 def open_raw(path: str | Path) -> zarr.Group:
+    """raw.zarr, its seal checked (stores of format 2 on), its arrays' shapes checked."""
     path = Path(path)
     if not path.exists():
         raise CvrError(f"{path}: raw store not found; run `cvr ingest` first.")
-    try:
-        group = zarr.open_group(path, mode="r")
-        group["data"]
-    except (KeyError, FileNotFoundError, ValueError) as e:
-        raise CvrError(f"{path}: not a cvr raw store ({e}).") from None
+    group = open_group(path)
+    attrs = group.attrs.asdict()
+    if attrs.get("format_version", 1) not in (1, RAW_FORMAT_VERSION):
+        raise CvrError(f"{path}: raw format version {attrs.get('format_version')} is not supported by cvr "
+                       f"{__version__}.")  # fmt: skip
+    check_seal(group, str(path), required=attrs.get("format_version", 1) >= 2)
+    if "data" not in group:
+        raise CvrError(f"{path}: not a cvr raw store (no array data).")
+    data = group["data"]
+    if data.ndim != 5 or min(data.shape) < 1:
+        raise CvrError(f"{path}: array data has shape {tuple(data.shape)}, not (T, K, Z, Y, X) with every size "
+                       "at least 1.")  # fmt: skip
+    if "mask" in group and tuple(group["mask"].shape) != tuple(data.shape):
+        raise CvrError(f"{path}: array mask has shape {tuple(group['mask'].shape)}, data {tuple(data.shape)}.")
     return group

@@ -26,7 +26,7 @@ from zarr.codecs import Crc32cCodec
 from zarr.core.sync import sync
 
 from cvr.errors import CvrError
-from cvr.store import atomic_path
+from cvr.outputs import atomic_path
 
 log = logging.getLogger("cvr")
 
@@ -46,12 +46,109 @@ def has_checksum(array: zarr.Array) -> bool:
 
 
 def open_group(path: str | Path, mode: str = "r") -> zarr.Group:
-    """A store folder, or a zip written by ``pack`` (checked against its manifest)."""
+    """A store folder, or a zip written by ``pack`` (checked against its manifest); its
+    metadata checked against the seal it carries (see :func:`seal`)."""
     path = Path(path)
-    if path.suffix == ".zip" and path.is_file():
-        check_zip(path)
-        return zarr.open_group(zarr.storage.ZipStore(path, mode="r"), mode="r")
-    return zarr.open_group(path, mode=mode)
+    try:
+        if path.suffix == ".zip" and path.is_file():
+            check_zip(path)
+            group = zarr.open_group(zarr.storage.ZipStore(path, mode="r"), mode="r")
+        else:
+            group = zarr.open_group(path, mode=mode)
+    except CvrError:
+        raise
+    except zipfile.BadZipFile as e:
+        raise CvrError(f"{path}: not a readable zip; it is truncated or damaged ({e}).") from None
+    except FileNotFoundError:
+        raise CvrError(f"{path}: not a Zarr store (no zarr.json).") from None
+    except Exception as e:  # damaged metadata raises whatever the parser meets
+        raise CvrError(f"{path}: not a readable Zarr store; its metadata is damaged ({_reason(e)}).") from None
+    if mode == "r":
+        check_seal(group, str(path))
+    return group
+
+
+def _reason(e: BaseException) -> str:
+    text = str(e).splitlines()[0] if str(e) else ""
+    return f"{type(e).__name__}: {text[:160]}" if text else type(e).__name__
+
+
+# --- the seal: a checksum over the metadata that decoding depends on ---------------------
+
+SEAL = "integrity"
+
+
+def _digest(value) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _facts(array: zarr.Array) -> dict:
+    """What reading an array depends on: shape, type, chunking, codecs, names, its attrs."""
+    return {
+        "shape": list(array.shape),
+        "dtype": str(array.dtype),
+        "chunks": list(array.chunks),
+        "codecs": [c.to_dict()["name"] for c in array.metadata.codecs],
+        "dimension_names": list(array.metadata.dimension_names or []),
+        "attrs": _digest(array.attrs.asdict()),
+    }
+
+
+def seal(path: str | Path) -> dict:
+    """Record in the root attrs a SHA-256 of every other attr and of every array's metadata.
+
+    Call it last, once everything else is written; :func:`check_seal` (in every read through
+    :func:`open_group`) then refuses a store whose attrs or array metadata were edited since.
+    """
+    group = zarr.open_group(path, mode="r+")
+    attrs = {k: v for k, v in group.attrs.asdict().items() if k != SEAL}
+    record = {
+        "algorithm": "sha256",
+        "attrs": {k: _digest(v) for k, v in attrs.items()},
+        "arrays": {name: _facts(array) for name, array in _arrays(group)},
+    }
+    record["sha256"] = _digest({"attrs": record["attrs"], "arrays": record["arrays"]})
+    group.attrs[SEAL] = record
+    return record
+
+
+def check_seal(group: zarr.Group, where: str, required: bool = False) -> None:
+    """Refuse, naming what, a store whose metadata differs from its seal (stores written
+    before seals were recorded pass unless ``required``)."""
+    try:
+        attrs = group.attrs.asdict()
+        record = attrs.get(SEAL)
+        if record is None:
+            if required:
+                raise CvrError(f"{where}: the store's integrity record is missing; its metadata cannot be trusted.")
+            return
+        if not isinstance(record, dict) or _digest({"attrs": record.get("attrs"), "arrays": record.get("arrays")}) \
+                != record.get("sha256"):  # fmt: skip
+            raise CvrError(f"{where}: the store's integrity record was altered; its metadata cannot be trusted.")
+        sealed = record["attrs"]
+        for key, value in attrs.items():
+            if key == SEAL:
+                continue
+            if key not in sealed:
+                raise CvrError(f"{where}: attribute {key!r} was added after the store was written.")
+            if _digest(value) != sealed[key]:
+                raise CvrError(f"{where}: attribute {key!r} differs from what was written; the store was altered.")
+        for key in sealed:
+            if key not in attrs:
+                raise CvrError(f"{where}: attribute {key!r} is missing; the store was altered.")
+        present = dict(_arrays(group))
+        for name, facts in record["arrays"].items():
+            if name not in present:
+                raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
+            found = _facts(present[name])
+            for fact, value in facts.items():
+                if found.get(fact) != value:
+                    raise CvrError(f"{where}: array {name} has {fact} {found.get(fact)}, {value} when written; "
+                                   "the store was altered.")  # fmt: skip
+    except CvrError:
+        raise
+    except Exception as e:  # a damaged member's metadata raises whatever the parser meets
+        raise CvrError(f"{where}: the store's metadata is damaged ({_reason(e)}).") from None
 
 
 def _chunk_key(array: zarr.Array, index: tuple[int, ...]) -> str:
@@ -133,7 +230,7 @@ def pack(store: str | Path, out: str | Path) -> Path:
     files = sorted(p for p in store.rglob("*") if p.is_file() and not p.name.startswith(".snakemake"))
     entries = {str(p.relative_to(store)): {"bytes": p.stat().st_size, "sha256": _sha256(p)} for p in files}
     manifest = {"format": "cvr-pack", "files": entries}
-    with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
+    with atomic_path(out, "pack", [store]) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
         for p in files:
             z.write(p, str(p.relative_to(store)))
         z.writestr(MANIFEST, json.dumps(manifest, indent=1))
@@ -143,20 +240,31 @@ def pack(store: str | Path, out: str | Path) -> Path:
 
 def check_zip(path: Path, hashes: bool = False) -> None:
     """Refuse a packed store that is truncated or altered: every file of the manifest present
-    with its size (and, with ``hashes``, its SHA-256); the zip's own CRC-32s guard each read."""
+    with its size, every metadata file (and, with ``hashes``, every file) with its SHA-256;
+    the chunks' own CRC-32Cs and the zip's CRC-32s guard each read of the rest."""
     try:
         with zipfile.ZipFile(path) as z:
             names = set(z.namelist())
             if MANIFEST not in names:
                 raise CvrError(f"{path}: not a store packed by cvr (no {MANIFEST}).")
-            manifest = json.loads(z.read(MANIFEST))
-            for name, info in manifest["files"].items():
+            try:
+                manifest = json.loads(z.read(MANIFEST))
+                files = manifest["files"]
+                if not isinstance(files, dict):
+                    raise TypeError("files is not a mapping")
+            except (ValueError, KeyError, TypeError) as e:
+                raise CvrError(f"{path}: its manifest {MANIFEST} is damaged ({_reason(e)}).") from None
+            if set(names) - set(files) - {MANIFEST}:
+                extra = sorted(set(names) - set(files) - {MANIFEST})[0]
+                raise CvrError(f"{path}: {extra} was not packed; the zip was altered.")
+            for name, info in files.items():
                 if name not in names:
                     raise CvrError(f"{path}: {name} is missing from the zip; it arrived incomplete.")
                 if z.getinfo(name).file_size != info["bytes"]:
                     raise CvrError(f"{path}: {name} has {z.getinfo(name).file_size} bytes, {info['bytes']} were "
                                    "packed; the zip was altered.")  # fmt: skip
-                if hashes and hashlib.sha256(z.read(name)).hexdigest() != info["sha256"]:
+                metadata = name == "zarr.json" or name.endswith("/zarr.json")
+                if (hashes or metadata) and hashlib.sha256(z.read(name)).hexdigest() != info["sha256"]:
                     raise CvrError(f"{path}: {name} differs from what was packed; the zip was altered.")
     except zipfile.BadZipFile as e:
         raise CvrError(f"{path}: not a readable zip; it is truncated or damaged ({e}).") from None

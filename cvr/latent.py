@@ -16,7 +16,6 @@ Decoding runs slice by slice and needs only this store.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
@@ -33,19 +32,21 @@ from cvr import __version__, error_bound
 from cvr import quantize as quantize_mod
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
-from cvr.ingest import open_raw
-from cvr.integrity import ARRAY_CONFIG, open_group, read, with_checksum
+from cvr.ingest import MASK_CODES, open_raw
+from cvr.integrity import ARRAY_CONFIG, check_seal, open_group, read, seal, with_checksum
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
+from cvr.outputs import atomic_path, claim, read_json, write_json
 from cvr.parallel import available_cores, dask_workers, map_timesteps
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
-from cvr.store import atomic_path, read_json
 from cvr.train import group_input, load_group, load_model
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)  # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk
+FORMAT_VERSION = 4
+# 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
+# (integrity.seal) and the source's NaN/Inf positions kept (``mask``)
+READABLE_VERSIONS = (1, 2, 3, 4)
 LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
 JOINT_DIMENSIONS = ("time", "variable_group", "z", "channel", "latent_y", "latent_x")
 
@@ -93,6 +94,14 @@ def unit_to_original(unit: np.ndarray, vmin: np.float32, vmax: np.float32, span:
     if vmax == vmin:
         return np.full(unit.shape, vmin, dtype=np.float32)
     return (unit * span + vmin).astype(np.float32)
+
+
+def source_rounding(raw_attrs: dict, stats: dict) -> np.ndarray:
+    """Per variable, the most that float32 rounding moved a value of the source files (0 for
+    float32 sources, and for stores ingested before ingest measured it)."""
+    counts = raw_attrs.get("nonfinite_and_rounded") or {}
+    names = [v.get("name") for v in stats["variables"]]
+    return np.array([float((counts.get(n) or {}).get("max_abs_rounding", 0.0)) for n in names], dtype=np.float64)
 
 
 def _chunk_bytes(array_dir: Path) -> int:
@@ -160,7 +169,10 @@ class _Encoder:
                 for tensor in self.model.decoder.state_dict().values():
                     tensor.copy_(tensor.half().float())
         vmin_stats = np.array([v["min"] for v in self.stats["variables"]])
-        self.bound = error_bound.bounds(config["encode"], vmin_stats, self.vmax)
+        self.requested_bound = error_bound.bounds(config["encode"], vmin_stats, self.vmax)
+        self.rounding = source_rounding(self.raw.attrs.asdict(), self.stats)
+        self.bound = error_bound.against_raw(self.requested_bound, self.rounding, raw_path)
+        self.mask = self.raw.get("mask", None)
         self.zstd = with_checksum(ZstdCodec(level=config["encode"]["zstd_level"]))
 
     def plan(self) -> dict | None:
@@ -188,6 +200,10 @@ class _Encoder:
                                compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"),
                                config=ARRAY_CONFIG)  # fmt: skip
             group.create_group("outliers")
+        if self.mask is not None:
+            group.create_array("mask", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x), dtype="uint8",
+                               compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"),
+                               config=ARRAY_CONFIG)  # fmt: skip
         kwargs = {"compressors": self.zstd if dtype is not None else with_checksum(), "config": ARRAY_CONFIG}
         group.create_array("latent", shape=self.latent_shape, chunks=(1, 1, *self.latent_shape[2:]),
                            dtype=dtype or "float32",
@@ -206,6 +222,8 @@ class _Encoder:
 
         def encode_timestep(i: int) -> int:
             volume = np.asarray(self.data[i])
+            if self.mask is not None:  # where the source had NaN or Inf, for decoding to put back
+                group["mask"][i] = np.asarray(self.mask[i])
             marked = 0
             for g, variables in enumerate(self.groups):
                 unit = group_input(volume, variables, vmin, span, f)
@@ -258,6 +276,12 @@ class _Encoder:
             accounting["total_bytes"] += extra
             accounting["ratio_with_decoder"] = accounting["raw_bytes"] / accounting["total_bytes"]
             accounting["ratio_without_decoder"] = accounting["raw_bytes"] / (accounting["latent_bytes"] + extra)
+        if self.mask is not None:  # needed to decode NaN and Inf where they were: counted
+            accounting["mask_bytes"] = _chunk_bytes(path / "mask")
+            accounting["total_bytes"] += accounting["mask_bytes"]
+            accounting["ratio_with_decoder"] = accounting["raw_bytes"] / accounting["total_bytes"]
+            accounting["ratio_without_decoder"] = accounting["raw_bytes"] / (
+                accounting["total_bytes"] - accounting["decoder_bytes"])
         if rate is not None:
             rate["achieved_ratio"] = accounting["ratio_with_decoder"]
             rate["achieved_latent_bytes"] = accounting["latent_bytes"]
@@ -265,6 +289,7 @@ class _Encoder:
         config = self.config
         group.attrs.update(
             {
+                "cvr_output": "latent",
                 "format": "cvr-latent",
                 "format_version": FORMAT_VERSION,
                 "cvr_version": __version__,
@@ -289,10 +314,23 @@ class _Encoder:
                     "mode": config["encode"]["error_bound"],
                     "max_abs_error": config["encode"]["max_abs_error"],
                     "per_variable": [float(b) for b in bound],
+                    "requested_per_variable": [float(b) for b in self.requested_bound],
+                    "source_rounding": [float(r) for r in self.rounding],
                     "margin": error_bound.MARGIN,
                     "outliers": n_exact,
                     "verified": True,
-                    "note": "every value was checked within max_abs_error x (1 - margin) before writing",
+                    "note": "every value was checked within per_variable x (1 - margin) of raw.zarr before "
+                    "writing; per_variable is the requested bound less source_rounding, the most float32 "
+                    "rounding moved a value of the source files, so the requested bound holds against them",
+                },
+                "nonfinite": None
+                if self.mask is None
+                else {
+                    "mask": "mask",
+                    "codes": MASK_CODES,
+                    "fill_value": raw_attrs.get("fill_value"),
+                    "note": "mask marks where the source had NaN or Inf; decoding puts them back there "
+                    "(cvr decode --fill gives fill_value's decoded stand-in instead)",
                 },
                 "timing": {
                     "encode_seconds": encode_seconds,
@@ -303,8 +341,10 @@ class _Encoder:
                 },
             }
         )
+        seal(path)  # read back as any reader will, then sealed again with what that found
         if config["encode"]["verify"] != "off":
             group.attrs["verified"] = self.verify_written(path, config["encode"]["verify"])
+            seal(path)
         return accounting
 
     def verify_written(self, path: Path, mode: str) -> dict:
@@ -313,7 +353,7 @@ class _Encoder:
         pairs = [(i, v) for i in range(t) for v in range(k)]
         if mode == "sample" and len(pairs) > 16:
             pairs = [pairs[int(j)] for j in np.linspace(0, len(pairs) - 1, 16).round()]
-        store = LatentStore(path, device=str(self.device))
+        store = LatentStore(path, device=str(self.device), nonfinite="fill")
         psnrs, worst = [], 0.0
         for i, v in tqdm(pairs, desc="verify", unit="volume"):
             decoded = store.decode_volume(i, v).astype(np.float64)
@@ -345,10 +385,10 @@ def _log_written(out: Path, accounting: dict) -> None:
 
 def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     """Encode every slice of ``raw.zarr`` into ``out`` (latent.zarr); return the byte accounting."""
-    out = Path(out)
+    out = claim(out, "latent", [raw_path, stats_path, model_path])
     enc = _Encoder(config, raw_path, stats_path, model_path)
     rate = enc.plan()
-    with atomic_path(out) as tmp:
+    with atomic_path(out, "latent", [raw_path, stats_path, model_path]) as tmp:
         start = time.perf_counter()
         dtype, n_exact = enc.write_with_retry(tmp, rate, range(enc.shape[0]))
         if rate is not None:
@@ -370,23 +410,24 @@ def block_timesteps(n_timesteps: int, blocks: int, block: int) -> range:
 
 def encode_plan(config: dict, raw_path, stats_path, model_path, out) -> dict:
     """Rate control once for the whole dataset, to ``out`` (JSON) for the blocks to share."""
+    claim(out, "encode-plan", [raw_path, stats_path, model_path])
     plan = {"quantization": _Encoder(config, raw_path, stats_path, model_path).plan()}
-    with atomic_path(out) as tmp:
-        Path(tmp).write_text(json.dumps(plan, indent=1) + "\n")
+    write_json(out, plan, "encode-plan", [raw_path, stats_path, model_path])
     log.info("wrote %s", out)
     return plan
 
 
 def encode_block(config: dict, raw_path, stats_path, model_path, plan_path, block: int, out) -> Path:
     """One block of timesteps (``config['blocks']`` of them) into a store of its own chunks."""
-    out = Path(out)
+    inputs = [raw_path, stats_path, model_path, plan_path]
+    out = claim(out, "latent-block", inputs)
     enc = _Encoder(config, raw_path, stats_path, model_path)
     rate = read_json(plan_path, "encode plan")["quantization"]
     steps = block_timesteps(enc.shape[0], config["blocks"], block)
-    with atomic_path(out) as tmp:
+    with atomic_path(out, "latent-block", inputs) as tmp:
         start = time.perf_counter()
         dtype, n_exact = enc.write_with_retry(tmp, rate, steps)
-        zarr.open_group(tmp, mode="r+").attrs.update({"block": {
+        zarr.open_group(tmp, mode="r+").attrs.update({"cvr_output": "latent-block", "block": {
             "index": block, "timesteps": [steps.start, steps.stop], "dtype": None if dtype is None else dtype.name,
             "exact_values": n_exact, "seconds": time.perf_counter() - start}})  # fmt: skip
     log.info("wrote %s: timesteps %d..%d", out, steps.start, steps.stop - 1)
@@ -407,7 +448,8 @@ def _link_tree(src: Path, dst: Path) -> None:
 
 def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, block_paths, out) -> dict:
     """latent.zarr from the blocks: their chunk files linked in, then the attrs of a complete store."""
-    out = Path(out)
+    inputs = [raw_path, stats_path, model_path, plan_path, *block_paths]
+    out = claim(out, "latent", inputs)
     enc = _Encoder(config, raw_path, stats_path, model_path)
     rate = read_json(plan_path, "encode plan")["quantization"]
     blocks = [zarr.open_group(p, mode="r") for p in block_paths]
@@ -417,7 +459,7 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
         raise CvrError(f"{out}: the blocks cover timesteps {covered}, not 0..{enc.shape[0] - 1} once each.")
     dtypes = [np.dtype(i["dtype"]) for i in infos if i["dtype"]]
     dtype = max(dtypes, key=lambda d: d.itemsize) if dtypes else None
-    with atomic_path(out) as tmp:
+    with atomic_path(out, "latent", inputs) as tmp:
         enc.create(tmp, dtype)
         for path, group, info in zip(block_paths, blocks, infos, strict=True):
             path = Path(path)
@@ -430,6 +472,8 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
             if enc.bound is not None:
                 _link_tree(path / "residual", tmp / "residual")
                 _link_tree(path / "outliers", tmp / "outliers")
+            if enc.mask is not None:
+                _link_tree(path / "mask", tmp / "mask")
         if rate is not None:
             rate["dtype"] = dtype.name
         n_exact = sum(i["exact_values"] for i in infos)
@@ -441,22 +485,25 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
 class LatentStore:
     """Read access to latent.zarr: decode slices, volumes or timesteps on the fly."""
 
-    def __init__(self, path: str | Path, device: str = "auto", precision: str = "fp32"):
+    def __init__(self, path: str | Path, device: str = "auto", precision: str = "fp32", nonfinite: str = "restore"):
         """``precision``: fp32 (default), bf16, or auto (bf16 where the device has fast bf16).
 
         bf16 decodes the paper's model about 4x faster on a CPU with AMX and cost 0.004 dB
         on the default run; an error-bounded store always decodes in fp32, the precision
         its residuals were computed against.
+
+        ``nonfinite``: where the source had NaN or Inf (a store of data ingested with
+        ``input.nonfinite: fill``), ``restore`` puts them back in original units; ``fill``
+        gives the decoded stand-in, as metrics and rendering compare and draw.
         """
         self.path = Path(path)
+        if nonfinite not in ("restore", "fill"):
+            raise CvrError(f"nonfinite must be restore or fill, got {nonfinite!r}.")
+        self.restore = nonfinite == "restore"
         if not self.path.exists():
             raise CvrError(f"{self.path}: latent store not found; run `cvr encode` first.")
-        try:
-            self.group = open_group(self.path)
-            attrs = self.group.attrs.asdict()
-            self.latent = self.group["latent"]
-        except (KeyError, FileNotFoundError, ValueError) as e:
-            raise CvrError(f"{self.path}: not a cvr latent store ({e}).") from None
+        self.group = open_group(self.path)
+        attrs = self.group.attrs.asdict()
         if attrs.get("format") != "cvr-latent":
             raise CvrError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
         if attrs.get("format_version") not in READABLE_VERSIONS:
@@ -464,27 +511,90 @@ class LatentStore:
                 f"{self.path}: latent format version {attrs.get('format_version')} is not "
                 f"supported by cvr {__version__} (it reads versions {', '.join(map(str, READABLE_VERSIONS))})."
             )
+        if attrs["format_version"] >= 4:
+            check_seal(self.group, str(self.path), required=True)
         self.attrs = attrs
-        self.shape = tuple(attrs["shape"])
-        self.variables = list(attrs["variables"])
+        self.device = resolve_device(device)
+        try:
+            model = self._read_attrs(attrs)
+            state = self._check_arrays(model)
+        except CvrError:
+            raise
+        except Exception as e:  # attrs of the wrong shape or type, in a store before seals
+            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
+        self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
+        model.decoder.load_state_dict(state)
+        self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
+        self._recent: dict[str, tuple] = {}
+
+    def _read_attrs(self, attrs: dict):
+        """What decoding needs from the attrs, each checked for type and size; the model."""
+        self.shape = tuple(int(n) for n in attrs["shape"])
+        if len(self.shape) != 5 or min(self.shape) < 1:
+            raise CvrError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
+                           "(T, K, Z, Y, X).")  # fmt: skip
+        t, k = self.shape[:2]
+        self.variables = [str(v) for v in attrs["variables"]]
         self.timesteps = list(attrs["timesteps"])
-        self.vmin = np.array(attrs["normalisation"]["min"], dtype=np.float32)
-        self.vmax = np.array(attrs["normalisation"]["max"], dtype=np.float32)
-        self.span = np.array(attrs["normalisation"]["span_used"], dtype=np.float32)
+        if len(self.variables) != k or len(self.timesteps) != t:
+            raise CvrError(f"{self.path}: the attributes name {len(self.variables)} variables and "
+                           f"{len(self.timesteps)} timesteps, the shape {k} and {t}.")  # fmt: skip
+        norm = attrs["normalisation"]
+        self.vmin, self.vmax, self.span = (self._per_variable(norm[key], f"normalisation.{key}", np.float32)
+                                           for key in ("min", "max", "span_used"))  # fmt: skip
         q = attrs.get("quantization")
         self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
         eb = attrs.get("error_bound")
-        self.bounds = None if not eb else np.array(eb["per_variable"], dtype=np.float64)
-        self.device = resolve_device(device)
-        self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
+        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         model = build_model(**attrs["model"])
-        weights = self.group["decoder"]
-        state = {name: torch.from_numpy(read(weights[name], (0,) * weights[name].ndim, ..., str(self.path))
-                                        .astype(np.float32)) for name in model.decoder.state_dict()}  # fmt: skip
-        model.decoder.load_state_dict(state)
-        self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
         self.joint = model.channels > 1
-        self._recent: dict[str, tuple] = {}
+        nf = attrs.get("nonfinite")
+        self.mask = self.group["mask"] if nf else None
+        return model
+
+    def _per_variable(self, values, name: str, dtype) -> np.ndarray:
+        out = np.array(values, dtype=dtype)
+        if out.shape != (self.shape[1],) or not np.isfinite(out).all():
+            raise CvrError(f"{self.path}: attribute {name} is not {self.shape[1]} finite numbers.")
+        return out
+
+    def _check_arrays(self, model) -> dict:
+        """Every array the format requires, with the shape and type the attrs imply; the weights."""
+        t, k, z, y, x = self.shape
+        f, c = model.downsample, model.latent_channels
+        pad = padding(y, x, f)
+        n_groups = len(groups(k, self.joint))
+        wanted = {"latent": ((t, n_groups, z, c, (y + pad[0]) // f, (x + pad[1]) // f), None)}
+        if self.bounds is not None:
+            wanted["residual"] = ((t, k, z, y, x), np.dtype("int16"))
+        if self.mask is not None:
+            wanted["mask"] = ((t, k, z, y, x), np.dtype("uint8"))
+        for name, (shape, dtype) in wanted.items():
+            if name not in self.group:
+                raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
+            array = self.group[name]
+            if tuple(array.shape) != shape or (dtype is not None and array.dtype != dtype):
+                raise CvrError(f"{self.path}: array {name} is {array.dtype} {tuple(array.shape)}, the attrs need "
+                               f"{dtype or 'shape'} {shape}; the store is damaged.")  # fmt: skip
+        self.latent = self.group["latent"]
+        expect = np.dtype((self.steps is None and "float32") or self.attrs["quantization"]["dtype"])
+        if self.latent.dtype != expect:
+            raise CvrError(f"{self.path}: array latent is {self.latent.dtype}, the attrs say {expect}.")
+        if "decoder" not in self.group:
+            raise CvrError(f"{self.path}: the decoder's weights (group decoder) are missing; the store is damaged.")
+        weights = self.group["decoder"]
+        state = {}
+        for name, tensor in model.decoder.state_dict().items():
+            if name not in weights:
+                raise CvrError(f"{self.path}: decoder weight {name} is missing; the store is damaged.")
+            if tuple(weights[name].shape) != tuple(tensor.shape):
+                raise CvrError(f"{self.path}: decoder weight {name} has shape {tuple(weights[name].shape)}, the model "
+                               f"needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
+            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path)).astype(np.float32)
+            if not np.isfinite(values).all():
+                raise CvrError(f"{self.path}: decoder weight {name} holds non-finite values; the store is damaged.")
+            state[name] = torch.from_numpy(values)
+        return state
 
     @property
     def bytes(self) -> dict:
@@ -574,7 +684,17 @@ class LatentStore:
             orig = self._correct(t, k, slice(None), orig)
             if units == "unit":
                 return to_unit(orig, self.vmin[k], self.span[k])
+        if self.mask is not None and self.restore:
+            orig = self._restore(t, k, orig)
         return orig
+
+    def _restore(self, t: int, k: int, volume: np.ndarray) -> np.ndarray:
+        """NaN, +Inf and -Inf put back where the source had them."""
+        codes = read(self.mask, (t, k, 0, 0, 0), (t, k), str(self.path))
+        if codes.any():
+            for name, value in (("nan", np.nan), ("posinf", np.inf), ("neginf", -np.inf)):
+                volume[codes == MASK_CODES[name]] = value
+        return volume
 
     def decode_progressive(self, t: int, k: int, strides=(8, 4, 2, 1), units: str = "unit"):
         """Yield (stride, volume) passes: every stride-th z-slice decoded, the rest linear between.
@@ -639,22 +759,28 @@ class LatentStore:
         return np.stack([self._finish(t, k, np.ascontiguousarray(unit[:, k]), units) for k in range(self.shape[1])])
 
 
-def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str = "fp32") -> Path:
-    """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to a Zarr store."""
-    store = LatentStore(path, device, precision)
+def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str = "fp32",
+           fill: bool = False) -> Path:  # fmt: skip
+    """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to a Zarr store.
+
+    NaN and Inf come back where the source had them, unless ``fill``."""
     out = Path(out)
+    if out.suffix not in (".npy", ".zarr"):
+        raise CvrError(f"{out}: output must end in .npy (one timestep) or .zarr.")
+    claim(out, "decoded-npy" if out.suffix == ".npy" else "decoded", [path])
+    store = LatentStore(path, device, precision, nonfinite="fill" if fill else "restore")
     if out.suffix == ".npy":
         if timestep is None:
             raise CvrError(f"{out}: a .npy output holds one timestep; give --timestep or a .zarr output.")
         t = store.timestep_index(timestep)
-        with atomic_path(out) as tmp, open(tmp, "wb") as f:
+        with atomic_path(out, "decoded-npy", [path]) as tmp, open(tmp, "wb") as f:
             np.save(f, store.decode_timestep(t))
         log.info("wrote %s: timestep %s decoded to (K, Z, Y, X) %s", out, store.timesteps[t], store.shape[1:])
         return out
     if out.suffix != ".zarr":
         raise CvrError(f"{out}: output must end in .npy (one timestep) or .zarr.")
     steps = range(store.shape[0]) if timestep is None else [store.timestep_index(timestep)]
-    with atomic_path(out) as tmp:
+    with atomic_path(out, "decoded", [path]) as tmp:
         group = zarr.open_group(tmp, mode="w")
         _, k, z, y, x = store.shape
         data = group.create_array(
@@ -665,8 +791,9 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
         for j, t in enumerate(steps):
             data[j] = store.decode_timestep(t)
         group.attrs.update(
-            {"variables": store.variables, "timesteps": [store.timesteps[t] for t in steps],
+            {"cvr_output": "decoded", "variables": store.variables, "timesteps": [store.timesteps[t] for t in steps],
              "decoded_from": str(path), "cvr_version": __version__}
         )  # fmt: skip
+        seal(tmp)
     log.info("wrote %s: %d decoded timesteps", out, len(steps))
     return out

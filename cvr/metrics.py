@@ -39,8 +39,8 @@ from cvr.errors import CvrError
 from cvr.ingest import open_raw
 from cvr.latent import LatentStore, block_timesteps
 from cvr.normalise import load_stats, ranges, to_unit
+from cvr.outputs import PNG_METADATA, atomic_path, claim_folder, read_json, write_json
 from cvr.parallel import available_cores, map_timesteps
-from cvr.store import atomic_path, read_json, write_json
 
 log = logging.getLogger("cvr")
 
@@ -187,7 +187,7 @@ class _Inputs:
         self.t, self.k, z, y, x = self.data.shape
         self.voxels = z * y * x
         self.vmin, self.span = ranges(load_stats(stats_path))
-        self.store = LatentStore(latent_path, device=config["train"]["device"])
+        self.store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
         self.names = list(self.raw.attrs["variables"])
         torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers
 
@@ -197,6 +197,7 @@ class _Inputs:
 
 def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) -> dict:
     """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``."""
+    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path])
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     return _write_metrics(config, inp, _metric_rows(config, inp, range(inp.t)), out_dir)
 
@@ -206,14 +207,16 @@ def metrics_block(config: dict, raw_path, stats_path, latent_path, block: int, o
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     steps = block_timesteps(inp.t, config["blocks"], block)
     rows = _metric_rows(config, inp, steps)
-    with atomic_path(out) as tmp:
-        Path(tmp).write_text(json.dumps({"block": block, "timesteps": list(steps), "rows": rows}, default=float))
+    with atomic_path(out, "metrics-block", [raw_path, stats_path, latent_path]) as tmp:
+        Path(tmp).write_text(json.dumps({"cvr_output": "metrics-block", "block": block, "timesteps": list(steps),
+                                         "rows": rows}, default=float))  # fmt: skip
     log.info("wrote %s: metrics of timesteps %s", out, list(steps))
     return Path(out)
 
 
 def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir) -> dict:
     """The table, summary and plot from every block's rows, as one job would have written them."""
+    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path])
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     parts = sorted((read_json(p, "metrics block") for p in block_paths), key=lambda b: b["block"])
     covered = [t for part in parts for t in part["timesteps"]]
@@ -305,7 +308,7 @@ def curve_timesteps(config: dict, t: int) -> list[int]:
 
 def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summary_path=None) -> dict:
     """PSNR against compression ratio for every baseline, and the autoencoder's point(s)."""
-    out_dir = Path(out_dir)
+    out_dir = claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path])
     mcfg = config["metrics"]
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     ratios = sorted(float(r) for r in mcfg["curve"]["ratios"])
@@ -411,7 +414,7 @@ def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels
     fig.legend(handles, names, loc="lower center", ncol=min(len(methods), 4), fontsize=8)
     fig.tight_layout(rect=(0, 0.06 * math.ceil(len(methods) / 4), 1, 1))
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        fig.savefig(tmp, dpi=110, format="png", metadata=PNG_METADATA)
     plt.close(fig)
 
 
@@ -435,7 +438,7 @@ def plot_curve(result: dict, path: Path) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        fig.savefig(tmp, dpi=110, format="png", metadata=PNG_METADATA)
     plt.close(fig)
 
 

@@ -14,8 +14,8 @@ import dask.array as da
 import numpy as np
 
 from cvr.ingest import MASK_CODES, open_raw
+from cvr.outputs import read_json, write_json
 from cvr.parallel import compute
-from cvr.store import read_json, write_json
 
 log = logging.getLogger("cvr")
 
@@ -70,7 +70,7 @@ def compute_stats(config: dict, raw: str | Path) -> dict:
 
 def normalise(config: dict, raw: str | Path, out: str | Path) -> dict:
     stats = compute_stats(config, raw)
-    write_json(out, stats)
+    write_json(out, stats, "stats", [raw])
     log.info("wrote %s: min/max/mean/std of %d variables", out, len(stats["variables"]))
     return stats
 

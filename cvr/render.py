@@ -35,8 +35,8 @@ from cvr.ingest import open_raw
 from cvr.latent import LatentStore
 from cvr.metrics import error_metrics
 from cvr.normalise import load_stats, ranges, to_unit
+from cvr.outputs import PNG_METADATA, atomic_path, claim, png_info, read_json
 from cvr.raycast import render, to_uint8
-from cvr.store import atomic_path, read_json
 from cvr.transfer_function import TransferFunction
 
 log = logging.getLogger("cvr")
@@ -69,7 +69,7 @@ def _render(volume: np.ndarray, tf: TransferFunction, config: dict, spacing, siz
 
 
 def _save_png(image: np.ndarray, path: Path) -> None:
-    Image.fromarray(to_uint8(image)).save(path, format="PNG")
+    Image.fromarray(to_uint8(image)).save(path, format="PNG", pnginfo=png_info())
 
 
 def _jobs(config: dict, store: LatentStore) -> list[tuple[int, int]]:
@@ -106,7 +106,7 @@ def previews(config: dict, latent_path, out_dir) -> list[Path]:
     out_dir = Path(out_dir)
     factor = config["render"]["resolution"]
     written = []
-    with atomic_path(out_dir) as tmp:
+    with atomic_path(out_dir, "previews", [latent_path], folder_kind="previews") as tmp:
         tmp.mkdir(parents=True)
         for t, k in tqdm(_jobs(config, store), desc="render", unit="image"):
             unit = _decode(store, t, k, factor)
@@ -124,7 +124,7 @@ def render_image(config: dict, latent_path, out, timestep: int, variable) -> Pat
     factor = config["render"]["resolution"]
     unit = _decode(store, t, k, factor)
     image = _render(unit, load_transfer_function(config), config, _spacing(store, factor))
-    with atomic_path(out) as tmp:
+    with atomic_path(out, "png", [latent_path]) as tmp:
         _save_png(image, tmp)
     log.info("wrote %s: %s at timestep %s", out, store.variables[k], store.timesteps[t])
     return Path(out)
@@ -137,7 +137,7 @@ def progressive(config: dict, latent_path, out_dir) -> list[Path]:
     out_dir = Path(out_dir)
     strides = config["render"]["progressive_strides"]
     written, timings = [], []
-    with atomic_path(out_dir) as tmp:
+    with atomic_path(out_dir, "progressive", [latent_path], folder_kind="progressive") as tmp:
         tmp.mkdir(parents=True)
         for t, k in _jobs(config, store):
             start = time.perf_counter()
@@ -166,7 +166,7 @@ def animation(config: dict, latent_path, out_dir) -> list[Path]:
     steps = range(store.shape[0]) if a["timesteps"] is None else [store.timestep_index(t) for t in a["timesteps"]]
     variables = [store.variable_index(v) for v in (a["variables"] or config["render"]["variables"])]
     written = []
-    with atomic_path(out_dir) as tmp:
+    with atomic_path(out_dir, "animations", [latent_path], folder_kind="animations") as tmp:
         tmp.mkdir(parents=True)
         for k in variables:
             frames = []
@@ -189,18 +189,19 @@ def transfer_function_plot(tf: TransferFunction, out) -> Path:
     fig, ax = plt.subplots(figsize=(6, 1.6))
     plot_transfer_function(ax, tf)
     ax.set_title(tf.name or "transfer function", fontsize=10)
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight")
+    with atomic_path(out, "png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
     plt.close(fig)
     return Path(out)
 
 
 def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, out) -> Path:
     """Original / best wavelet / autoencoder side by side, with the transfer function."""
+    claim(out, "png", [raw_path, stats_path, latent_path, summary_path])
     raw = open_raw(raw_path)
     stats = load_stats(stats_path)
     summary = read_json(summary_path, "metrics summary")
-    store = LatentStore(latent_path, device=config["train"]["device"])
+    store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
     tf = load_transfer_function(config)
     t_count = store.shape[0]
     t = config["render"]["comparison_timestep"]
@@ -233,8 +234,8 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
         f"{store.variables[k]}, timestep {store.timesteps[t]}: compressed panels at {ratio:.1f}:1",
         fontsize=11,
     )
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight")
+    with atomic_path(out, "png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
     plt.close(fig)
     log.info("wrote %s", out)
     return Path(out)

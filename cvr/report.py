@@ -22,7 +22,7 @@ import zarr
 
 from cvr import __version__
 from cvr.errors import CvrError
-from cvr.store import atomic_path, read_json
+from cvr.outputs import HTML_GENERATOR, PNG_METADATA, atomic_path, read_json
 
 log = logging.getLogger("cvr")
 
@@ -55,7 +55,7 @@ def plot_training(log_csv: str | Path, out: str | Path) -> None:
     ax[1].grid(alpha=0.3)
     fig.tight_layout()
     with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
+        fig.savefig(tmp, dpi=100, format="png", metadata=PNG_METADATA)
     plt.close(fig)
 
 
@@ -169,7 +169,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     training = attrs.get("training", {})
     t, k, z, y, x = attrs["shape"]
     parts = [
-        "<!doctype html><html><head><meta charset='utf-8'>",
+        f"<!doctype html><html><head><meta charset='utf-8'>{HTML_GENERATOR}",
         f"<title>cvr report: {html.escape(d.name)}</title>",
         "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}"
@@ -237,7 +237,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
             parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}</figure>")
         parts.append("</div>")
     parts.append("</body></html>")
-    with atomic_path(out) as tmp:
+    with atomic_path(out, "report") as tmp:
         tmp.write_text("\n".join(parts))
     log.info("wrote %s", out)
     return Path(out)

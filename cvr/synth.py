@@ -25,7 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cvr.errors import CvrError
-from cvr.store import atomic_path
+from cvr.outputs import atomic_path
 
 log = logging.getLogger("cvr")
 
@@ -288,7 +288,7 @@ def write(cfg: dict, out_dir: str | Path) -> list[Path]:
     """Write one ``t{i:04d}.npy`` per timestep into ``out_dir`` (atomically, as a folder)."""
     series = from_config(cfg)
     out_dir = Path(out_dir)
-    with atomic_path(out_dir) as tmp:
+    with atomic_path(out_dir, "input", folder_kind="input") as tmp:
         tmp.mkdir(parents=True)
         for i in tqdm(range(series.t), desc="synth", unit="timestep"):
             np.save(tmp / f"t{i:04d}.npy", series.timestep(i))

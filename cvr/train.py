@@ -37,10 +37,10 @@ from cvr.errors import CvrError
 from cvr.ingest import open_raw
 from cvr.models import build_model
 from cvr.normalise import load_stats, ranges, to_unit
+from cvr.outputs import atomic_path, claim_folder
 from cvr.parallel import available_cores
 from cvr.report import plot_training
 from cvr.slices import group_of, groups, model_input
-from cvr.store import atomic_path
 
 log = logging.getLogger("cvr")
 
@@ -250,8 +250,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu"):
 def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: str | Path) -> dict:
     """Train, resuming from ``out_dir/checkpoint.pt`` if present; return a summary."""
     cfg = config["train"]
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = claim_folder(out_dir, "model", [raw_path, stats_path])
     raw = open_raw(raw_path)
     stats = load_stats(stats_path)
     world, rank, local_rank = _distributed_env()

@@ -123,9 +123,10 @@ class TransferFunction:
         return cls.from_dict(data, str(path))
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-        return path
+        from cvr.outputs import write_json
+
+        write_json(path, self.to_dict(), "transfer-function")
+        return Path(path)
 
     def to_dict(self) -> dict:
         return {

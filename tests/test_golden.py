@@ -25,7 +25,11 @@ def test_a_golden_store_still_decodes_to_its_values(path):
     expected = np.load(path.with_name(path.name.replace(".zarr", "_decoded.npy")))
     decoded = np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
     assert decoded.shape == expected.shape
+    # NaN and Inf where the source had them (format 4 on), in the same places
+    for kind in (np.isnan, np.isposinf, np.isneginf):
+        assert np.array_equal(kind(decoded), kind(expected))
+    finite = np.isfinite(expected)
     # float32 convolutions may differ in the last bits between CPUs and torch builds; nothing more
-    span = (expected.max(axis=(0, 2, 3, 4)) - expected.min(axis=(0, 2, 3, 4)))[None, :, None, None, None]
-    assert np.abs(decoded - expected).max() <= 1e-5 * max(float(span.max()), 1.0)
+    span = float(expected[finite].max() - expected[finite].min())
+    assert np.abs(decoded[finite] - expected[finite]).max() <= 1e-5 * max(span, 1.0)
     assert verify(path)["arrays_without_checksum"] == 0

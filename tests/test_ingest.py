@@ -457,7 +457,7 @@ def test_normalise_matches_numpy_and_handles_a_constant_variable(tmp_path):
 
 
 def test_a_killed_writers_temporary_output_is_cleaned_up(tmp_path):
-    from cvr.store import atomic_path
+    from cvr.outputs import atomic_path
 
     dead = subprocess.Popen(["true"])
     dead.wait()

@@ -32,7 +32,7 @@ def test_store_holds_latents_decoder_and_accounting(pipeline):
     assert b["ratio_without_decoder"] == 16.0
     assert b["decoder_parameters"] == 135_961
     assert b["ratio_with_decoder"] == pytest.approx(t * k * z * y * x * 4 / (b["latent_bytes"] + 4 * 135_961))
-    assert store.attrs["format_version"] == 3
+    assert store.attrs["format_version"] == 4
     assert store.attrs["shape"] == [t, k, z, y, x]
 
 

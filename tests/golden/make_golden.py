@@ -1,4 +1,7 @@
-"""Write tests/golden/latent_v3.zarr and the values it decodes to (run once per format version).
+"""Write tests/golden/latent_v<N>.zarr and the values it decodes to (run once per format version).
+
+Format 4's store is of data with NaN and Inf (ingested with ``input.nonfinite: fill``), so it
+also pins the mask that puts them back.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
@@ -39,6 +42,12 @@ def main() -> None:
         })  # fmt: skip
         d = cvr_config.dataset_dir(cfg)
         synth.write(cfg, d / "input")
+        first = np.load(d / "input" / "t0000.npy")
+        first[0, 0, 0, :3] = [np.nan, np.inf, -np.inf]
+        np.save(d / "input" / "t0000.npy", first)
+        cfg = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False}, "input": {
+            **cfg["input"], "format": "npy", "glob": str(d / "input" / "t*.npy"), "axis_order": "vzyx",
+            "rename": {f"var{i}": n for i, n in enumerate(synth.variable_names(2))}, "nonfinite": "fill"}})
         ingest(cfg, d / "raw.zarr")
         normalise(cfg, d / "raw.zarr", d / "stats.json")
         train(cfg, d / "raw.zarr", d / "stats.json", d / "model")

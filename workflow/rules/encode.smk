@@ -11,14 +11,15 @@ if BLOCKS == 1:
             directory(f"{DATA}/latent.zarr"),
         params:
             config=stage_config("encode"),
+            cvr=CVR,
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
             f"{DATA}/logs/encode.log",
         shell:
-            "CVR_CORES={threads} {CVR} --log-file {log} encode --config {params.config:q} "
-            "--raw {input.raw} --stats {input.stats} --model {input.model} --out {output}"
+            "CVR_CORES={threads} {params.cvr} --log-file {log:q} encode --config {params.config:q} "
+            "--raw {input.raw:q} --stats {input.stats:q} --model {input.model:q} --out {output:q}"
 
 else:
 
@@ -31,14 +32,15 @@ else:
             f"{DATA}/encode/plan.json",
         params:
             config=stage_config("encode"),
+            cvr=CVR,
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 2),
         log:
             f"{DATA}/logs/encode_plan.log",
         shell:
-            "CVR_CORES={threads} {CVR} --log-file {log} encode --plan-only --config {params.config:q} "
-            "--raw {input.raw} --stats {input.stats} --model {input.model} --out {output}"
+            "CVR_CORES={threads} {params.cvr} --log-file {log:q} encode --plan-only --config {params.config:q} "
+            "--raw {input.raw:q} --stats {input.stats:q} --model {input.model:q} --out {output:q}"
 
     rule encode_block:
         input:
@@ -50,15 +52,16 @@ else:
             temp(directory(f"{DATA}/encode/block{{block}}.zarr")),
         params:
             config=stage_config("encode"),
+            cvr=CVR,
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
             f"{DATA}/logs/encode_block{{block}}.log",
         shell:
-            "CVR_CORES={threads} {CVR} --log-file {log} encode --config {params.config:q} "
-            "--raw {input.raw} --stats {input.stats} --model {input.model} --plan {input.plan} "
-            "--block {wildcards.block} --out {output}"
+            "CVR_CORES={threads} {params.cvr} --log-file {log:q} encode --config {params.config:q} "
+            "--raw {input.raw:q} --stats {input.stats:q} --model {input.model:q} --plan {input.plan:q} "
+            "--block {wildcards.block} --out {output:q}"
 
     rule encode_gather:
         input:
@@ -71,10 +74,11 @@ else:
             directory(f"{DATA}/latent.zarr"),
         params:
             config=stage_config("encode"),
+            cvr=CVR,
         resources:
             mem_mb=mem_mb(2000, 1),
         log:
             f"{DATA}/logs/encode_gather.log",
         shell:
-            "{CVR} --log-file {log} encode --config {params.config:q} --raw {input.raw} --stats {input.stats} "
-            "--model {input.model} --plan {input.plan} --gather {input.blocks} --out {output}"
+            "{params.cvr} --log-file {log:q} encode --config {params.config:q} --raw {input.raw:q} --stats {input.stats:q} "
+            "--model {input.model:q} --plan {input.plan:q} --gather {input.blocks:q} --out {output:q}"

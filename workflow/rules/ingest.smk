@@ -3,10 +3,11 @@ rule synth:
         directory(f"{DATA}/input"),
     params:
         config=stage_config("synth"),
+        cvr=CVR,
     log:
         f"{DATA}/logs/synth.log",
     shell:
-        "{CVR} --log-file {log} synth --config {params.config:q} --out {output}"
+        "{params.cvr} --log-file {log:q} synth --config {params.config:q} --out {output:q}"
 
 
 rule ingest:
@@ -16,10 +17,11 @@ rule ingest:
         directory(f"{DATA}/raw.zarr"),
     params:
         config=stage_config("ingest"),
+        cvr=CVR,
     threads: workflow.cores
     resources:
         mem_mb=mem_mb(2000, 8),
     log:
         f"{DATA}/logs/ingest.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} ingest --config {params.config:q} --out {output}"
+        "CVR_CORES={threads} {params.cvr} --log-file {log:q} ingest --config {params.config:q} --out {output:q}"

@@ -21,14 +21,16 @@ if BLOCKS == 1:
             ),
         params:
             config=stage_config("metrics"),
+            cvr=CVR,
+            out_dir=f"{DATA}/metrics",
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
             f"{DATA}/logs/metrics.log",
         shell:
-            "CVR_CORES={threads} {CVR} --log-file {log} metrics --config {params.config:q} "
-            "--raw {input.raw} --stats {input.stats} --latent {input.latent} --out $(dirname {output.summary})"
+            "CVR_CORES={threads} {params.cvr} --log-file {log:q} metrics --config {params.config:q} "
+            "--raw {input.raw:q} --stats {input.stats:q} --latent {input.latent:q} --out {params.out_dir:q}"
 
 else:
 
@@ -41,14 +43,16 @@ else:
             temp(f"{DATA}/metrics/blocks/block{{block}}.json"),
         params:
             config=stage_config("metrics"),
+            cvr=CVR,
+            out_dir=f"{DATA}/metrics",
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
             f"{DATA}/logs/metrics_block{{block}}.log",
         shell:
-            "CVR_CORES={threads} {CVR} --log-file {log} metrics --config {params.config:q} --raw {input.raw} "
-            "--stats {input.stats} --latent {input.latent} --block {wildcards.block} --out {output}"
+            "CVR_CORES={threads} {params.cvr} --log-file {log:q} metrics --config {params.config:q} --raw {input.raw:q} "
+            "--stats {input.stats:q} --latent {input.latent:q} --block {wildcards.block} --out {output:q}"
 
     rule metrics:
         input:
@@ -70,13 +74,15 @@ else:
             ),
         params:
             config=stage_config("metrics"),
+            cvr=CVR,
+            out_dir=f"{DATA}/metrics",
         resources:
             mem_mb=mem_mb(2000, 1),
         log:
             f"{DATA}/logs/metrics.log",
         shell:
-            "{CVR} --log-file {log} metrics --config {params.config:q} --raw {input.raw} --stats {input.stats} "
-            "--latent {input.latent} --gather {input.blocks} --out $(dirname {output.summary})"
+            "{params.cvr} --log-file {log:q} metrics --config {params.config:q} --raw {input.raw:q} --stats {input.stats:q} "
+            "--latent {input.latent:q} --gather {input.blocks:q} --out {params.out_dir:q}"
 
 
 rule curve:
@@ -94,9 +100,11 @@ rule curve:
         ),
     params:
         config=stage_config("metrics"),
+        cvr=CVR,
+        out_dir=f"{DATA}/metrics",
     threads: workflow.cores
     log:
         f"{DATA}/logs/curve.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} metrics --curve --config {params.config:q} "
-        "--raw {input.raw} --stats {input.stats} --latent {input.latent} --out $(dirname {output.points})"
+        "CVR_CORES={threads} {params.cvr} --log-file {log:q} metrics --curve --config {params.config:q} "
+        "--raw {input.raw:q} --stats {input.stats:q} --latent {input.latent:q} --out {params.out_dir:q}"

@@ -5,9 +5,10 @@ rule normalise:
         f"{DATA}/stats.json",
     params:
         config=stage_config("normalise"),
+        cvr=CVR,
     threads: workflow.cores
     log:
         f"{DATA}/logs/normalise.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} normalise --config {params.config:q} "
-        "--raw {input} --out {output}"
+        "CVR_CORES={threads} {params.cvr} --log-file {log:q} normalise --config {params.config:q} "
+        "--raw {input:q} --out {output:q}"

@@ -11,12 +11,13 @@ rule render:
         ),
     params:
         config=stage_config("render"),
+        cvr=CVR,
     threads: workflow.cores
     log:
         f"{DATA}/logs/render.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} render --no-comparison --config {params.config:q} "
-        "--latent {input.latent} --out {output.previews}"
+        "CVR_CORES={threads} {params.cvr} --log-file {log:q} render --no-comparison --config {params.config:q} "
+        "--latent {input.latent:q} --out {output.previews:q}"
 
 
 # the paper's Fig. 6: it shows the best wavelet, so it follows the metrics, not the previews
@@ -35,12 +36,13 @@ rule comparison:
         ),
     params:
         config=stage_config("comparison"),
+        cvr=CVR,
     log:
         f"{DATA}/logs/comparison.log",
     shell:
-        "{CVR} --log-file {log} render --comparison-only --config {params.config:q} "
-        "--latent {input.latent} --raw {input.raw} --stats {input.stats} --summary {input.summary} "
-        "--comparison {output.comparison}"
+        "{params.cvr} --log-file {log:q} render --comparison-only --config {params.config:q} "
+        "--latent {input.latent:q} --raw {input.raw:q} --stats {input.stats:q} --summary {input.summary:q} "
+        "--comparison {output.comparison:q}"
 
 
 # time: one GIF per variable over the timesteps, decoded from latent.zarr
@@ -57,12 +59,13 @@ rule animation:
         ),
     params:
         config=stage_config("render"),
+        cvr=CVR,
     threads: workflow.cores
     log:
         f"{DATA}/logs/animation.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} render --animation --config {params.config:q} "
-        "--latent {input.latent} --out {output.animations}"
+        "CVR_CORES={threads} {params.cvr} --log-file {log:q} render --animation --config {params.config:q} "
+        "--latent {input.latent:q} --out {output.animations:q}"
 
 
 # the paper's Fig. 7: what the encoder's first convolution layers respond to
@@ -78,9 +81,10 @@ rule filters:
         ),
     params:
         config=stage_config("filters"),
+        cvr=CVR,
     threads: workflow.cores
     log:
         f"{DATA}/logs/filters.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} filters --config {params.config:q} "
-        "--model {input.model} --out {output.filters}"
+        "CVR_CORES={threads} {params.cvr} --log-file {log:q} filters --config {params.config:q} "
+        "--model {input.model:q} --out {output.filters:q}"

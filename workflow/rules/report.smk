@@ -13,7 +13,8 @@ rule report:
         f"{DATA}/report.html",
     params:
         config=stage_config("report"),
+        cvr=CVR,
     log:
         f"{DATA}/logs/report.log",
     shell:
-        "{CVR} --log-file {log} report --config {params.config:q} --out {output}"
+        "{params.cvr} --log-file {log:q} report --config {params.config:q} --out {output:q}"

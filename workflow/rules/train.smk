@@ -13,11 +13,13 @@ rule train:
         ),
     params:
         config=stage_config("train"),
+        cvr=CVR,
+        out_dir=f"{DATA}/model",
     threads: workflow.cores
     resources:
         mem_mb=config["train"]["cache_mb"] + 3000,  # the slice pool, the model and the optimiser
     log:
         f"{DATA}/logs/train.log",
     shell:
-        "CVR_CORES={threads} {CVR} --log-file {log} train --config {params.config:q} "
-        "--raw {input.raw} --stats {input.stats} --out $(dirname {output.model})"
+        "CVR_CORES={threads} {params.cvr} --log-file {log:q} train --config {params.config:q} "
+        "--raw {input.raw:q} --stats {input.stats:q} --out {params.out_dir:q}"

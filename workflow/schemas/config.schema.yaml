@@ -8,14 +8,25 @@ additionalProperties: false
 properties:
   dataset:
     type: string
-    pattern: "^[A-Za-z0-9_.-]+$"
+    # a plain folder name: letters, digits, _ . -, not starting with a dot (no "..", no hidden folder)
+    pattern: "^[A-Za-z0-9_-][A-Za-z0-9_.-]*$"
+    maxLength: 128
     default: synthetic
     description: name of the dataset; outputs go to {results}/{dataset}/
   results:
     type: string
     minLength: 1
+    # braces would read as Snakemake wildcards, a newline would split a shell command
+    pattern: "^[^{}\\n\\r\\x00]+$"
     default: results
     description: folder that holds every dataset's outputs
+  overwrite:
+    type: boolean
+    default: false
+    description: >
+      let a stage run by hand replace an existing output that cvr did not write (the
+      command line's --force); cvr's own earlier outputs are always replaced
+
   seed:
     type: integer
     minimum: 0
