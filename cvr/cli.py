@@ -184,9 +184,14 @@ def _run_store_command(args: argparse.Namespace) -> None:
         view(args.latent, cvr_config.load(args.config), args.port)
         return
     if args.command == "verify":
-        from cvr.integrity import verify
+        from cvr.integrity import open_group, verify
 
         verify(args.store)
+        if open_group(args.store).attrs.get("format") == "cvr-latent":  # every array its format requires
+            from cvr.latent import LatentStore
+
+            LatentStore(args.store, device="cpu")
+            log.info("%s: every array the latent format requires is there, with its shape and type", args.store)
         return
     if args.command == "pack":
         from cvr.integrity import pack

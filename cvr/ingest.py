@@ -281,8 +281,10 @@ class _Planner:
         for i, step in enumerate(steps):
             missing = [v for v in wanted if v not in step]
             if missing:
-                where = next(iter(step.values())).path
-                raise CvrError(f"{where}: has no variable {missing[0]!r} (timestep {labels[i]}); it holds {available}.")
+                files = list(dict.fromkeys(e.path for e in step.values()))
+                where = files[0] if len(files) == 1 else ", ".join(map(str, files))
+                raise CvrError(f"{where}: has no variable {missing[0]!r} (timestep {labels[i]}); it holds "
+                               f"{list(step)}.")  # fmt: skip
         for old in inp["rename"]:
             if old not in wanted:
                 raise CvrError(f"config key input.rename: {old!r} is not one of the variables taken, {wanted}.")
@@ -474,9 +476,9 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
 
 def ingest(config: dict, out: str | Path) -> Path:
     """Read the timesteps named by the config into the Zarr store ``out``."""
-    out = claim(out, "raw")
     inp = input_section(config)
     p = _Planner(inp).plan()
+    out = claim(out, "raw", p.files)
     t, k, (z, y, x) = p.t, p.k, p.shape
     chunks, shards, block = _store_layout(config, t, k, p.shape)
     fill = inp["nonfinite"] == "fill"

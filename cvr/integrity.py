@@ -163,12 +163,13 @@ def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str) -> np
         raise CvrError(f"{where}: array {name}, chunk {chunk} is missing; the store is damaged.")
     try:
         return np.asarray(array[selection])
-    except ValueError as e:
-        if "checksum" in str(e):
-            raise CvrError(f"{where}: array {name}, chunk {chunk} is corrupt (its CRC-32C does not match).") from None
-        raise
     except zipfile.BadZipFile as e:
         raise CvrError(f"{where}: array {name}, chunk {chunk} is damaged in the zip ({e}).") from None
+    except Exception as e:  # whatever a damaged chunk makes its codecs raise
+        if "checksum" in str(e):
+            raise CvrError(f"{where}: array {name}, chunk {chunk} is corrupt (its CRC-32C does not match).") from None
+        raise CvrError(f"{where}: array {name}, chunk {chunk} cannot be decoded; the store is damaged "
+                       f"({_reason(e)}).") from None  # fmt: skip
 
 
 def _arrays(group: zarr.Group, prefix: str = ""):

@@ -153,8 +153,9 @@ def render(
     first = np.ceil(np.maximum(t_in, 0.0) / delta)  # index of each ray's first sample plane
     last = np.floor(t_out / delta)
     channels = [np.asarray(volume, dtype=np.float32)]
-    if shading:  # the gradient in world units, per axis (z, y, x)
-        channels += list(np.gradient(channels[0], *spacing))
+    if shading:  # the gradient in world units, per axis (z, y, x); none across an axis one voxel thin
+        channels += [np.gradient(channels[0], h, axis=a) if n > 1 else np.zeros_like(channels[0])
+                     for a, (n, h) in enumerate(zip(channels[0].shape, spacing, strict=True))]  # fmt: skip
     grid_volume = torch.from_numpy(np.stack(channels)[None]).to(dev)  # (1, C, Z, Y, X)
     lut = _lut(tf, dev)
     # world (x, y, z) to grid_sample's (x, y, z) in [-1, 1] (align_corners: -1 and 1 are the end voxels)

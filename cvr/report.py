@@ -18,10 +18,10 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import zarr
 
 from cvr import __version__
 from cvr.errors import CvrError
+from cvr.integrity import open_group
 from cvr.outputs import HTML_GENERATOR, PNG_METADATA, atomic_path, read_json
 
 log = logging.getLogger("cvr")
@@ -161,10 +161,9 @@ def regenerate(config: dict, paths: dict) -> None:
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     d = Path(dataset_dir)
     summary = read_json(d / "metrics" / "summary.json", "metrics summary")
-    try:
-        attrs = zarr.open_group(d / "latent.zarr", mode="r").attrs.asdict()
-    except (FileNotFoundError, ValueError) as e:
-        raise CvrError(f"{d / 'latent.zarr'}: cannot be read ({e}).") from None
+    if not (d / "latent.zarr").exists():
+        raise CvrError(f"{d / 'latent.zarr'}: latent store not found; run `cvr encode` first.")
+    attrs = open_group(d / "latent.zarr").attrs.asdict()  # its seal checked
     b = attrs["bytes"]
     training = attrs.get("training", {})
     t, k, z, y, x = attrs["shape"]

@@ -118,6 +118,10 @@ class TransferFunction:
                 data = json.load(f)
         except json.JSONDecodeError as e:
             raise CvrError(f"{path}: not valid JSON ({e.msg}).") from None
+        except UnicodeDecodeError:
+            raise CvrError(f"{path}: not a text file; a transfer function is JSON.") from None
+        except RecursionError:
+            raise CvrError(f"{path}: nested too deeply to be a transfer function.") from None
         if isinstance(data, list) or (isinstance(data, dict) and "RGBPoints" in data):
             return cls.from_paraview(data, str(path))
         return cls.from_dict(data, str(path))

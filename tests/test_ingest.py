@@ -307,7 +307,8 @@ def test_fill_policy_stores_the_fill_value_and_a_mask_that_normalise_counts(tmp_
     mask = group["mask"][:]
     assert mask[0, 0, 0, 0, 0] == 1 and mask[1, 1, 2, 2, 2] == 3 and mask[1, 1, 2, 2, 3] == 2
     assert np.count_nonzero(mask) == 3
-    assert group.attrs["nonfinite_and_rounded"]["var1"] == {"nan": 0, "posinf": 1, "neginf": 1, "rounded": 0}
+    assert group.attrs["nonfinite_and_rounded"]["var1"] == {"nan": 0, "posinf": 1, "neginf": 1, "rounded": 0,
+                                                               "max_abs_rounding": 0.0}
     stats = normalise(cfg, tmp_path / "raw.zarr", tmp_path / "stats.json")
     v0, v1 = stats["variables"]
     assert (v0["nan"], v0["inf"], v1["nan"], v1["inf"]) == (1, 0, 0, 2)

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ["ingest", "normalise", "train", "encode", "metrics", "curve", "render", "comparison", "animation",
@@ -32,9 +33,14 @@ def test_dry_run_lists_every_stage(tmp_path):
 
 @pytest.mark.slow
 def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
-    proc = snakemake("--cores", "2", "--config", f"results={tmp_path}")
+    # a results path with a space, a quote and a ';': every rule quotes what it hands the shell
+    results = tmp_path / "run dir;touch INJECTED;'q'"
+    where = tmp_path / "results.yaml"
+    where.write_text(yaml.safe_dump({"results": str(results)}))
+    proc = snakemake("--cores", "2", overlays=[where])
     assert proc.returncode == 0, proc.stderr[-4000:]
-    d = tmp_path / "ci"
+    assert not list(ROOT.glob("INJECTED*")) and not list(tmp_path.glob("INJECTED*"))
+    d = results / "ci"
     for path in ["raw.zarr", "stats.json", "model/model.pt", "latent.zarr", "metrics/metrics.csv",
                  "metrics/summary.json", "metrics/psnr.png", "comparison.png", "report.html"]:  # fmt: skip
         assert (d / path).exists(), path
@@ -44,18 +50,18 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
     report_html = (d / "report.html").read_text()
     assert "data:image/gif;base64" in report_html and "Learned filters" in report_html
     # nothing to do on a second run
-    again = snakemake("-n", "--config", f"results={tmp_path}")
+    again = snakemake("-n", overlays=[where])
     assert "Nothing to be done" in again.stdout + again.stderr
     # a metrics setting reruns the metrics and what shows them, never training or encoding
     overlay = tmp_path / "metrics_level.yaml"
     overlay.write_text("metrics:\n  level: 1\n")
-    changed = snakemake("-n", "--config", f"results={tmp_path}", overlays=[overlay])
+    changed = snakemake("-n", overlays=[where, overlay])
     assert changed.returncode == 0, changed.stderr
     assert jobs(changed.stdout) == {"metrics": 1, "curve": 1, "comparison": 1, "report": 1, "all": 1}
     # so does the report command by itself, from the stores on disk
     before = {p: (d / p).stat().st_mtime_ns for p in ["raw.zarr", "latent.zarr", "model/model.pt"]}
     cfg = tmp_path / "regen.yaml"
-    cfg.write_text((ROOT / "config" / "ci.yaml").read_text() + f"\nresults: {tmp_path}\n")
+    cfg.write_text((ROOT / "config" / "ci.yaml").read_text() + "\n" + where.read_text())
     summary_before = (d / "metrics" / "summary.json").stat().st_mtime_ns
     regen = subprocess.run([sys.executable, "-m", "cvr", "report", "--recompute", "--config", str(cfg)],
                            cwd=ROOT, capture_output=True, text=True)  # fmt: skip
@@ -63,7 +69,7 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
     assert (d / "metrics" / "summary.json").stat().st_mtime_ns > summary_before
     assert before == {p: (d / p).stat().st_mtime_ns for p in before}
     report = tmp_path / "snakemake-report.html"
-    proc = snakemake("--cores", "1", "--report", str(report), "--config", f"results={tmp_path}")
+    proc = snakemake("--cores", "1", "--report", str(report), overlays=[where])
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert report.stat().st_size > 10_000
 
