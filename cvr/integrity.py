@@ -45,9 +45,10 @@ def has_checksum(array: zarr.Array) -> bool:
     return any(isinstance(c, Crc32cCodec) for c in array.metadata.codecs)
 
 
-def open_group(path: str | Path, mode: str = "r") -> zarr.Group:
+def open_group(path: str | Path, mode: str = "r", check: bool = True) -> zarr.Group:
     """A store folder, or a zip written by ``pack`` (checked against its manifest); its
-    metadata checked against the seal it carries (see :func:`seal`)."""
+    metadata checked against the seal it carries (see :func:`seal`) unless ``check`` is off,
+    for a reader that checks the format's version first."""
     path = Path(path)
     try:
         if path.suffix == ".zip" and path.is_file():
@@ -63,7 +64,7 @@ def open_group(path: str | Path, mode: str = "r") -> zarr.Group:
         raise CvrError(f"{path}: not a Zarr store (no zarr.json).") from None
     except Exception as e:  # damaged metadata raises whatever the parser meets
         raise CvrError(f"{path}: not a readable Zarr store; its metadata is damaged ({_reason(e)}).") from None
-    if mode == "r":
+    if mode == "r" and check:
         check_seal(group, str(path))
     return group
 

@@ -502,7 +502,7 @@ class LatentStore:
         self.restore = nonfinite == "restore"
         if not self.path.exists():
             raise CvrError(f"{self.path}: latent store not found; run `cvr encode` first.")
-        self.group = open_group(self.path)
+        self.group = open_group(self.path, check=False)  # the version first: a newer format is named as such
         attrs = self.group.attrs.asdict()
         if attrs.get("format") != "cvr-latent":
             raise CvrError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
@@ -511,8 +511,7 @@ class LatentStore:
                 f"{self.path}: latent format version {attrs.get('format_version')} is not "
                 f"supported by cvr {__version__} (it reads versions {', '.join(map(str, READABLE_VERSIONS))})."
             )
-        if attrs["format_version"] >= 4:
-            check_seal(self.group, str(self.path), required=True)
+        check_seal(self.group, str(self.path), required=attrs["format_version"] >= 4)
         self.attrs = attrs
         self.device = resolve_device(device)
         try:

@@ -44,6 +44,10 @@ from cvr.parallel import available_cores, map_timesteps
 
 log = logging.getLogger("cvr")
 
+#: what the metrics stage writes into its folder (a folder of these alone is its own)
+METRICS_FILES = ("metrics.csv", "summary.json", "psnr.png", "rate_distortion.csv", "rate_distortion.json",
+                 "rate_distortion.png", "blocks")  # fmt: skip
+
 FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "bits_per_value", "mse", "psnr", "psnr_range",
           "nrmse", "max_abs_error", "max_abs_error_original", "ssim", "compress_mvox_s",
           "decompress_mvox_s"]  # fmt: skip
@@ -197,7 +201,7 @@ class _Inputs:
 
 def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) -> dict:
     """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``."""
-    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path])
+    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     return _write_metrics(config, inp, _metric_rows(config, inp, range(inp.t)), out_dir)
 
@@ -216,7 +220,7 @@ def metrics_block(config: dict, raw_path, stats_path, latent_path, block: int, o
 
 def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir) -> dict:
     """The table, summary and plot from every block's rows, as one job would have written them."""
-    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path])
+    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     parts = sorted((read_json(p, "metrics block") for p in block_paths), key=lambda b: b["block"])
     covered = [t for part in parts for t in part["timesteps"]]
@@ -308,7 +312,7 @@ def curve_timesteps(config: dict, t: int) -> list[int]:
 
 def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summary_path=None) -> dict:
     """PSNR against compression ratio for every baseline, and the autoencoder's point(s)."""
-    out_dir = claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path])
+    out_dir = claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     mcfg = config["metrics"]
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     ratios = sorted(float(r) for r in mcfg["curve"]["ratios"])

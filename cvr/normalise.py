@@ -69,7 +69,7 @@ def compute_stats(config: dict, raw: str | Path) -> dict:
 
 
 def normalise(config: dict, raw: str | Path, out: str | Path) -> dict:
-    stats = compute_stats(config, raw)
+    stats = {"cvr_output": "stats", **compute_stats(config, raw)}  # the tag by which a rerun may replace it
     write_json(out, stats, "stats", [raw])
     log.info("wrote %s: min/max/mean/std of %d variables", out, len(stats["variables"]))
     return stats

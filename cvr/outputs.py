@@ -196,15 +196,22 @@ def check_inputs(path: Path, inputs: Iterable) -> None:
             raise CvrError(f"{path}: the output {what} its own input {given}; choose another output path.")
 
 
-def claim(path: str | Path, kind: str, inputs: Iterable = ()) -> Path:
-    """Check that ``path`` may receive an output of ``kind``; raise CvrError if not."""
+def claim(path: str | Path, kind: str, inputs: Iterable = (), own: Iterable[str] = ()) -> Path:
+    """Check that ``path`` may receive an output of ``kind``; raise CvrError if not.
+
+    ``own``: for a folder a stage fills, the names of what it writes there; a folder holding
+    only those (as an older cvr left it, without the marker) is the stage's own too.
+    """
     path = Path(path)
     check_inputs(path, inputs)
     recover(path)
     if not (path.exists() or path.is_symlink()) or _is_empty_dir(path):
         return path
     found = kind_of(path)
-    if found == kind or _overwrite.get() or (path.is_dir() and found is None and _only_cvr_files(path)):
+    if found == kind or _overwrite.get():
+        return path
+    if path.is_dir() and not path.is_symlink() and found is None and (_only_cvr_files(path) or (
+            own and all(p.name in set(own) or p.name.startswith(".") for p in path.iterdir()))):  # fmt: skip
         return path
     what = "a folder" if path.is_dir() else "a file"
     made = f"cvr's {found} output" if found else f"{what} that cvr did not write"
@@ -219,9 +226,9 @@ def mark(folder: Path, kind: str) -> None:
     os.replace(tmp, folder / MARKER)  # whole, for processes that claim the folder side by side
 
 
-def claim_folder(path: str | Path, kind: str, inputs: Iterable = ()) -> Path:
+def claim_folder(path: str | Path, kind: str, inputs: Iterable = (), own: Iterable[str] = ()) -> Path:
     """A folder that a stage fills file by file (the model, the metrics): claimed, made, marked."""
-    path = claim(path, kind, inputs)
+    path = claim(path, kind, inputs, own)
     _check_parent(path)
     path.mkdir(exist_ok=True)
     mark(path, kind)

@@ -44,6 +44,9 @@ from cvr.slices import group_of, groups, model_input
 
 log = logging.getLogger("cvr")
 
+#: what training writes into its folder (a folder of these alone is training's own)
+MODEL_FILES = ("model.pt", "checkpoint.pt", "train_log.csv", "training.png")
+
 EARLY_STOP = "validation MSE stopped decreasing"
 LOG_FIELDS = ["step", "elapsed_s", "train_loss", "val_mse", "val_psnr", "slices_per_s"]
 
@@ -250,7 +253,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu"):
 def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: str | Path) -> dict:
     """Train, resuming from ``out_dir/checkpoint.pt`` if present; return a summary."""
     cfg = config["train"]
-    out_dir = claim_folder(out_dir, "model", [raw_path, stats_path])
+    out_dir = claim_folder(out_dir, "model", [raw_path, stats_path], MODEL_FILES)
     raw = open_raw(raw_path)
     stats = load_stats(stats_path)
     world, rank, local_rank = _distributed_env()
