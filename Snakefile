@@ -27,7 +27,7 @@ include: "workflow/rules/common.smk"
 
 rule all:
     input:
-        f"{DATA}/report.html",
+        P["report"],
     default_target: True
 
 

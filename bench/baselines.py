@@ -22,10 +22,11 @@ import numpy as np
 from common import ROOT, prepare, write_json
 
 from cvr.codecs import build_baselines
-from cvr.ingest import open_raw
-from cvr.latent import LatentStore
-from cvr.metrics import error_metrics, score_codec
-from cvr.normalise import load_stats, ranges, to_unit
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.metrics import score_codec
+from cvr.quality import error_metrics
 
 
 def main() -> None:

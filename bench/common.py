@@ -15,10 +15,12 @@ sys.path.insert(0, str(ROOT))
 
 from cvr import config as cvr_config  # noqa: E402
 from cvr import synth  # noqa: E402
-from cvr.ingest import ingest, open_raw  # noqa: E402
-from cvr.latent import LatentStore  # noqa: E402
-from cvr.metrics import error_metrics  # noqa: E402
-from cvr.normalise import load_stats, normalise, ranges, to_unit  # noqa: E402
+from cvr.formats.latent import LatentStore  # noqa: E402
+from cvr.formats.raw import open_raw  # noqa: E402
+from cvr.formats.stats import load_stats, ranges, to_unit  # noqa: E402
+from cvr.ingest import ingest  # noqa: E402
+from cvr.normalise import normalise  # noqa: E402
+from cvr.quality import error_metrics  # noqa: E402
 
 OUT = ROOT / "bench" / "out"
 

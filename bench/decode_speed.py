@@ -22,11 +22,10 @@ import torch
 from common import OUT, autoencoder_psnr, best_of, prepare, write_json
 
 from cvr.codecs import SZ3Codec, ZFPCodec
-from cvr.ingest import open_raw
-from cvr.latent import predict_volume
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.models import MODELS, build_model
-from cvr.normalise import load_stats, ranges, to_unit
-from cvr.slices import pad
+from cvr.slices import pad, predict_volume
 
 
 def main() -> None:

@@ -25,9 +25,10 @@ from common import OUT, ROOT, write_json
 
 from cvr import config as cvr_config
 from cvr.codecs import SZ3Codec, ZFPCodec
-from cvr.ingest import open_raw
-from cvr.latent import LatentStore, encode
-from cvr.normalise import load_stats
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats
 
 
 def main() -> None:

@@ -19,9 +19,9 @@ import logging
 from common import OUT, autoencoder_psnr, prepare, write_json
 
 from cvr import config as cvr_config
-from cvr import synth
+from cvr import synthetic
+from cvr.encode import encode
 from cvr.ingest import ingest
-from cvr.latent import encode
 from cvr.normalise import normalise
 from cvr.train import train
 
@@ -35,7 +35,7 @@ def main() -> None:
     base, d = prepare("baselines")
     files = sorted((d / "input").glob("t*.npy"))
     half = len(files) // 2
-    names = synth.variable_names(base["synthetic"]["variables"])
+    names = synthetic.variable_names(base["synthetic"]["variables"])
     work = OUT / "fine_tune"
 
     def dataset(name: str, chosen) -> tuple[dict, object]:

@@ -14,7 +14,7 @@ import logging
 
 from common import autoencoder_psnr, prepare, write_json
 
-from cvr.latent import encode
+from cvr.encode import encode
 from cvr.train import train
 
 

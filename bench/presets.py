@@ -22,7 +22,8 @@ import torch
 from common import OUT, autoencoder_psnr, prepare, write_json
 
 from cvr import config as cvr_config
-from cvr.latent import LatentStore, encode
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
 from cvr.train import train
 
 

@@ -28,10 +28,13 @@ from second_field import power_law_series
 
 from cvr import config as cvr_config
 from cvr.codecs import build_baselines
-from cvr.ingest import ingest, open_raw
-from cvr.latent import LatentStore, encode
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.ingest import ingest
 from cvr.metrics import score_codec
-from cvr.normalise import load_stats, normalise, ranges, to_unit
+from cvr.normalise import normalise
 from cvr.train import train
 
 

@@ -28,7 +28,8 @@ import torch
 from common import OUT, best_of, ingested, write_json
 
 from cvr import config as cvr_config
-from cvr.latent import LatentStore, encode
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
 from cvr.parallel import available_cores
 from cvr.raycast import render
 from cvr.train import train

@@ -30,7 +30,7 @@ from common import OUT, ingested, write_json
 from ingest import peak_rss_mb
 
 from cvr import config as cvr_config
-from cvr.latent import encode
+from cvr.encode import encode
 from cvr.train import train
 
 WORK = OUT / "scale"

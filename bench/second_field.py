@@ -17,8 +17,8 @@ import numpy as np
 from common import OUT, ROOT, write_json
 
 from cvr import config as cvr_config
+from cvr.encode import encode
 from cvr.ingest import ingest
-from cvr.latent import encode
 from cvr.metrics import compute_metrics
 from cvr.normalise import normalise
 from cvr.train import train

@@ -19,9 +19,9 @@ import sys
 
 from common import autoencoder_psnr, prepare, write_json
 
-from cvr.latent import encode
+from cvr.encode import encode
 from cvr.metrics import compute_metrics
-from cvr.train import load_model
+from cvr.models.io import load_model
 
 
 def main(argv=None) -> None:

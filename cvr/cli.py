@@ -14,32 +14,12 @@ import os
 import sys
 from pathlib import Path
 
-from cvr import __version__
+from cvr import __version__, layout
 from cvr import config as cvr_config
 from cvr.errors import CvrError
 from cvr.outputs import overwriting
 
 log = logging.getLogger("cvr")
-
-
-def _paths(cfg: dict) -> dict[str, Path]:
-    d = cvr_config.dataset_dir(cfg)
-    return {
-        "input": d / "input",
-        "raw": d / "raw.zarr",
-        "stats": d / "stats.json",
-        "model_dir": d / "model",
-        "model": d / "model" / "model.pt",
-        "latent": d / "latent.zarr",
-        "metrics": d / "metrics",
-        "summary": d / "metrics" / "summary.json",
-        "previews": d / "previews",
-        "progressive": d / "progressive",
-        "animations": d / "animations",
-        "filters": d / "filters",
-        "comparison": d / "comparison.png",
-        "report": d / "report.html",
-    }
 
 
 PATH_HELP = {
@@ -174,7 +154,7 @@ def run(args: argparse.Namespace) -> None:
 def _run_store_command(args: argparse.Namespace) -> None:
     """The commands that take a store or a file, not a config."""
     if args.command == "decode":
-        from cvr.latent import decode
+        from cvr.decode import decode
 
         decode(args.latent, args.out, args.timestep, args.device, args.precision, fill=args.fill)
         return
@@ -188,7 +168,7 @@ def _run_store_command(args: argparse.Namespace) -> None:
 
         verify(args.store)
         if open_group(args.store).attrs.get("format") == "cvr-latent":  # every array its format requires
-            from cvr.latent import LatentStore
+            from cvr.formats.latent import LatentStore
 
             LatentStore(args.store, device="cpu")
             log.info("%s: every array the latent format requires is there, with its shape and type", args.store)
@@ -199,7 +179,7 @@ def _run_store_command(args: argparse.Namespace) -> None:
         pack(args.store, args.out)
         return
     if args.command == "tf":
-        from cvr.render import transfer_function_plot
+        from cvr.plots import transfer_function_plot
         from cvr.transfer_function import TransferFunction
 
         tf = TransferFunction.load(args.source)
@@ -213,7 +193,7 @@ def _run_store_command(args: argparse.Namespace) -> None:
 
 def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
     """The stages of the pipeline: paths default to the config's results layout."""
-    paths = _paths(cfg)
+    paths = layout.paths(cfg)
 
     def path(name: str, default: str) -> Path:
         value = getattr(args, name, None)
@@ -236,20 +216,20 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
 
         train(cfg, path("raw", "raw"), path("stats", "stats"), path("out", "model_dir"))
     elif args.command == "encode":
-        from cvr import latent
+        from cvr import encode
 
         inputs = (path("raw", "raw"), path("stats", "stats"), path("model", "model"))
         if args.plan_only:
-            latent.encode_plan(cfg, *inputs, args.out or cvr_config.dataset_dir(cfg) / "encode" / "plan.json")
+            encode.encode_plan(cfg, *inputs, args.out or paths["encode_plan"])
         elif args.block is not None or args.gather:
             if args.plan is None or args.out is None:
                 raise CvrError("--block and --gather need --plan and --out.")
             if args.gather:
-                latent.encode_gather(cfg, *inputs, args.plan, args.gather, args.out)
+                encode.encode_gather(cfg, *inputs, args.plan, args.gather, args.out)
             else:
-                latent.encode_block(cfg, *inputs, args.plan, args.block, args.out)
+                encode.encode_block(cfg, *inputs, args.plan, args.block, args.out)
         else:
-            latent.encode(cfg, *inputs, path("out", "latent"))
+            encode.encode(cfg, *inputs, path("out", "latent"))
     elif args.command == "metrics":
         from cvr import metrics
 
@@ -290,11 +270,22 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
 
         visualise(cfg, path("model", "model"), path("out", "filters"))
     elif args.command == "report":
-        from cvr.report import regenerate, write_report
+        from cvr.report import write_report
 
         if args.recompute or not paths["summary"].exists():
-            regenerate(cfg, paths)
+            _regenerate(cfg, paths)
         write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
+
+
+def _regenerate(config: dict, paths: dict) -> None:
+    """Metrics, the rate-distortion curve and the comparison again, from the stores on disk."""
+    from cvr.metrics import compute_curve, compute_metrics
+    from cvr.render import comparison
+
+    args = (config, paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
+    compute_metrics(*args)
+    compute_curve(*args)
+    comparison(config, paths["raw"], paths["stats"], paths["latent"], paths["summary"], paths["comparison"])
 
 
 CAMERA_KEYS = ("azimuth", "elevation", "zoom", "projection", "fov", "image_size", "image_height", "shading",

@@ -16,19 +16,16 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import torch
 import torch.nn.functional as F
+from matplotlib.figure import Figure
 from torch import nn
 from tqdm.auto import tqdm
 
 from cvr.device import resolve_precision
+from cvr.models.io import load_model
 from cvr.outputs import PNG_METADATA, atomic_path
-from cvr.train import load_model
 
 log = logging.getLogger("cvr")
 
@@ -112,7 +109,8 @@ def visualise(config: dict, model_path, out_dir) -> list[Path]:
             conv = model.encoder[index]
             filters = list(range(min(fcfg["per_layer"], conv.out_channels)))
             images = ascend(model.encoder, index, filters, fcfg["iterations"], fcfg["seed"] + n, model.channels)
-            fig, ax = plt.subplots(figsize=(7, 7.4))
+            fig = Figure(figsize=(7, 7.4))
+            ax = fig.subplots()
             ax.imshow(tile(images), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
             ax.set_title(f"{saved['model_config']['preset']}: convolution layer {n} ({conv.in_channels} -> "
                          f"{conv.out_channels} channels), {len(filters)} filters, {images.shape[1]} x "
@@ -120,7 +118,6 @@ def visualise(config: dict, model_path, out_dir) -> list[Path]:
             ax.axis("off")
             name = f"layer{n}.png"
             fig.savefig(tmp / name, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
-            plt.close(fig)
             written.append(out_dir / name)
     log.info("wrote %d filter grids to %s", len(written), out_dir)
     return written

@@ -27,20 +27,18 @@ import math
 import time
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from cvr.codecs import PAPER_WAVELETS, WaveletCodec, build_baselines
+from cvr.codecs import AE_LABEL, AUTOENCODER, build_baselines
 from cvr.errors import CvrError
-from cvr.ingest import open_raw
-from cvr.latent import LatentStore, block_timesteps
-from cvr.normalise import load_stats, ranges, to_unit
-from cvr.outputs import PNG_METADATA, atomic_path, claim_folder, read_json, write_json
-from cvr.parallel import available_cores, map_timesteps
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.outputs import atomic_path, claim_folder, read_json, write_json
+from cvr.parallel import available_cores, block_timesteps, map_timesteps
+from cvr.plots import label_of, plot_curve, plot_psnr
+from cvr.quality import error_metrics
 
 log = logging.getLogger("cvr")
 
@@ -51,64 +49,6 @@ METRICS_FILES = ("metrics.csv", "summary.json", "psnr.png", "rate_distortion.csv
 FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "bits_per_value", "mse", "psnr", "psnr_range",
           "nrmse", "max_abs_error", "max_abs_error_original", "ssim", "compress_mvox_s",
           "decompress_mvox_s"]  # fmt: skip
-AUTOENCODER = "autoencoder"
-AE_LABEL = "CNN autoencoder"
-
-
-def _box_sum(a: np.ndarray, w: int) -> np.ndarray:
-    """Sums over every w x w window of the last two axes ('valid' windows only)."""
-    c = np.cumsum(np.cumsum(a, axis=-2), axis=-1)
-    c = np.pad(c, [(0, 0)] * (a.ndim - 2) + [(1, 0), (1, 0)])
-    return c[..., w:, w:] - c[..., :-w, w:] - c[..., w:, :-w] + c[..., :-w, :-w]
-
-
-def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, data_range: float = 1.0) -> float:
-    """Mean SSIM of the z-slices (Wang et al. 2004, as scikit-image: uniform window, sample covariance).
-
-    Each (Y, X) slice is scored over every full ``window`` x ``window`` window and the
-    slices' means are averaged. Slices smaller than the window use the largest odd window
-    that fits.
-    """
-    a = np.asarray(reference, dtype=np.float64)
-    b = np.asarray(reconstruction, dtype=np.float64)
-    if a.ndim == 2:
-        a, b = a[None], b[None]
-    w = min(window, a.shape[-2], a.shape[-1])
-    w -= 1 - w % 2
-    n = w * w
-    mean_a, mean_b = _box_sum(a, w) / n, _box_sum(b, w) / n
-    cov = n / (n - 1) if n > 1 else 1.0
-    var_a = cov * (_box_sum(a * a, w) / n - mean_a**2)
-    var_b = cov * (_box_sum(b * b, w) / n - mean_b**2)
-    cov_ab = cov * (_box_sum(a * b, w) / n - mean_a * mean_b)
-    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
-    s = ((2 * mean_a * mean_b + c1) * (2 * cov_ab + c2)) / ((mean_a**2 + mean_b**2 + c1) * (var_a + var_b + c2))
-    return float(s.mean(axis=(-2, -1)).mean())
-
-
-def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float = 1.0,
-                  ssim_window: int | None = None) -> dict:  # fmt: skip
-    """Errors of ``reconstruction`` against ``reference``, both normalised to [0, 1].
-
-    ``span`` (the variable's max - min) gives the largest error in original units.
-    """
-    ref = reference.astype(np.float64)
-    diff = reconstruction.astype(np.float64) - ref
-    mse = float(np.mean(diff**2))
-    value_range = float(ref.max() - ref.min())
-    max_abs = float(np.max(np.abs(diff)))
-    out = {
-        "mse": mse,
-        "psnr": math.inf if mse == 0 else 10 * math.log10(1.0 / mse),
-        "psnr_range": None if value_range == 0 else (math.inf if mse == 0 else
-                                                     20 * math.log10(value_range) - 10 * math.log10(mse)),
-        "nrmse": None if value_range == 0 else math.sqrt(mse) / value_range,
-        "max_abs_error": max_abs,
-        "max_abs_error_original": max_abs * float(span),
-    }  # fmt: skip
-    if ssim_window:
-        out["ssim"] = ssim(ref, reconstruction, ssim_window)
-    return out
 
 
 def _timed(fn, *args):
@@ -140,10 +80,6 @@ def score_codec(codec, ref: np.ndarray, budget: int, span: float, ssim_window: i
     }
 
 
-def _label(method: str, labels: dict) -> str:
-    return labels.get(method, method)
-
-
 def _mean(values) -> float | None:
     v = np.array([x for x in values if x is not None], dtype=np.float64)
     v = v[np.isfinite(v)]
@@ -160,7 +96,7 @@ def _summarise(rows: list[dict], method: str, raw_bytes: int, labels: dict, voxe
     seconds_d = [voxels / (r["decompress_mvox_s"] * 1e6) for r in mine if r.get("decompress_mvox_s")]
     return {
         "method": method,
-        "label": _label(method, labels),
+        "label": label_of(method, labels),
         "bytes": total,
         "ratio": raw_bytes / total,
         "bits_per_value": 8 * total / (raw_bytes / 4),
@@ -390,61 +326,4 @@ def _json_safe(obj):
     return obj
 
 
-def _style(method: str) -> dict:
-    if method == AUTOENCODER:
-        return {"lw": 2.5, "color": "black"}
-    if method in ("sz3", "zfp"):
-        return {"lw": 1.8, "ls": "--"}
-    return {"lw": 1.1}
-
-
-def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels: dict, path: Path) -> None:
-    """PSNR against timestep, one panel per variable (at most 8), one line per method."""
-    shown = variables[:8]
-    cols = min(4, len(shown))
-    nrows = math.ceil(len(shown) / cols)
-    fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 3 * nrows), squeeze=False, sharex=True)
-    for ax, var in zip(axes.flat, shown, strict=False):
-        for m in methods:
-            pts = sorted((r["timestep"], r["psnr"]) for r in rows if r["variable"] == var and r["method"] == m)
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=3, label=_label(m, labels), **_style(m))
-        ax.set_title(var)
-        ax.set_xlabel("timestep")
-        ax.set_ylabel("PSNR (dB)")
-        ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(shown) :]:
-        ax.axis("off")
-    handles, names = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="lower center", ncol=min(len(methods), 4), fontsize=8)
-    fig.tight_layout(rect=(0, 0.06 * math.ceil(len(methods) / 4), 1, 1))
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png", metadata=PNG_METADATA)
-    plt.close(fig)
-
-
-def plot_curve(result: dict, path: Path) -> None:
-    """Mean PSNR against compression ratio (log axis), one line per method."""
-    fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    methods = list(dict.fromkeys(p["method"] for p in result["points"]))
-    for m in methods:
-        pts = sorted((p["ratio"], p["mean_psnr"]) for p in result["points"] if p["method"] == m)
-        label = next(p["label"] for p in result["points"] if p["method"] == m)
-        if m == AUTOENCODER:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="*", ms=16, ls="none", color="black",
-                    label=f"{label} (one rate)")  # fmt: skip
-        else:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=4, label=label, **_style(m))
-    ax.set_xscale("log", base=2)
-    ax.set_xlabel("compression ratio (raw float32 bytes / bytes)")
-    ax.set_ylabel("mean PSNR (dB), MAX = 1")
-    ax.set_title(f"Rate-distortion on timesteps {', '.join(map(str, result['timesteps']))}")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png", metadata=PNG_METADATA)
-    plt.close(fig)
-
-
-__all__ = ["AUTOENCODER", "PAPER_WAVELETS", "WaveletCodec", "compute_curve", "compute_metrics", "error_metrics",
-           "score_codec", "ssim"]  # fmt: skip
+__all__ = ["compute_curve", "compute_metrics", "metrics_block", "metrics_gather", "score_codec"]

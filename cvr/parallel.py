@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import dask
+import numpy as np
 import torch
 from dask.callbacks import Callback
 from tqdm.auto import tqdm
@@ -127,3 +128,13 @@ def _run(tasks, scheduler, remote, config, desc) -> list:
         if not ok:
             raise value
     return [value for _, value in outcomes]
+
+
+def block_timesteps(n_timesteps: int, blocks: int, block: int) -> range:
+    """The timesteps of block ``block`` of ``blocks``: contiguous, sizes differing by at most one."""
+    if not 0 <= block < blocks:
+        raise CvrError(f"block {block} is outside 0..{blocks - 1}.")
+    edges = np.linspace(0, n_timesteps, min(blocks, n_timesteps) + 1).round().astype(int)
+    if block >= len(edges) - 1:
+        return range(0)
+    return range(int(edges[block]), int(edges[block + 1]))

@@ -20,35 +20,23 @@ import logging
 import time
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 from PIL import Image, ImageDraw
 from tqdm.auto import tqdm
 
 from cvr.codecs import WaveletCodec
 from cvr.codecs.wavelet import PAPER_WAVELETS
-from cvr.config import REPO_ROOT
-from cvr.ingest import open_raw
-from cvr.latent import LatentStore
-from cvr.metrics import error_metrics
-from cvr.normalise import load_stats, ranges, to_unit
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.outputs import PNG_METADATA, atomic_path, claim, png_info, read_json
+from cvr.plots import plot_transfer_function
+from cvr.quality import error_metrics
 from cvr.raycast import render, to_uint8
-from cvr.transfer_function import TransferFunction
+from cvr.transfer_function import TransferFunction, load_transfer_function
 
 log = logging.getLogger("cvr")
-
-
-def load_transfer_function(config: dict) -> TransferFunction:
-    """``render.transfer_function``: a preset's name, a cvr JSON file or a ParaView export."""
-    name = config["render"]["transfer_function"]
-    path = Path(name)
-    if not path.is_absolute() and not path.exists() and (REPO_ROOT / path).exists():
-        path = REPO_ROOT / path
-    return TransferFunction.load(name if not path.exists() else path)
 
 
 def image_size(r: dict, size: int | None = None) -> tuple[int, int]:
@@ -85,19 +73,6 @@ def _decode(store: LatentStore, t: int, k: int, factor: int) -> np.ndarray:
 
 def _spacing(store: LatentStore, factor: int = 1) -> list[float]:
     return [float(s) * factor for s in store.attrs["spacing"]]
-
-
-def plot_transfer_function(ax, tf: TransferFunction) -> None:
-    """Colour bar of the interpolated colours with the opacity curve over it (Fig. 6g-h)."""
-    s = np.linspace(0, 1, 256)
-    rgb, alpha = tf(s)
-    ax.imshow(rgb[None], extent=(0, 255, 0, 1), aspect="auto")
-    ax.plot(s * 255, alpha, color="black", lw=1.5)
-    ax.plot(tf.intensity, tf.opacity, "o", color="white", mec="black", ms=5)
-    ax.set_xlim(0, 255)
-    ax.set_ylim(0, 1)
-    ax.set_xlabel("intensity")
-    ax.set_ylabel("opacity")
 
 
 def previews(config: dict, latent_path, out_dir) -> list[Path]:
@@ -184,17 +159,6 @@ def animation(config: dict, latent_path, out_dir) -> list[Path]:
     return written
 
 
-def transfer_function_plot(tf: TransferFunction, out) -> Path:
-    """The colour bar with the opacity curve over it, as the paper's Fig. 5 and 6g-h."""
-    fig, ax = plt.subplots(figsize=(6, 1.6))
-    plot_transfer_function(ax, tf)
-    ax.set_title(tf.name or "transfer function", fontsize=10)
-    with atomic_path(out, "png") as tmp:
-        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
-    plt.close(fig)
-    return Path(out)
-
-
 def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, out) -> Path:
     """Original / best wavelet / autoencoder side by side, with the transfer function."""
     claim(out, "png", [raw_path, stats_path, latent_path, summary_path])
@@ -221,7 +185,7 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
         ("CNN autoencoder", auto, error_metrics(original, auto)),
     ]
     ratio = original.nbytes / len(blob)
-    fig = plt.figure(figsize=(12, 5.0))
+    fig = Figure(figsize=(12, 5.0))
     grid = fig.add_gridspec(2, 3, height_ratios=[5, 1], hspace=0.12)
     for i, (title, vol, m) in enumerate(tqdm(panels, desc="comparison", unit="image")):
         ax = fig.add_subplot(grid[0, i])
@@ -236,6 +200,5 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
     )
     with atomic_path(out, "png") as tmp:
         fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
-    plt.close(fig)
     log.info("wrote %s", out)
     return Path(out)

@@ -8,55 +8,17 @@ report beside it, with a caption per figure.
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import logging
 import math
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
-from cvr import __version__
+from cvr import __version__, layout
 from cvr.errors import CvrError
 from cvr.integrity import open_group
-from cvr.outputs import HTML_GENERATOR, PNG_METADATA, atomic_path, read_json
+from cvr.outputs import HTML_GENERATOR, atomic_path, read_json
 
 log = logging.getLogger("cvr")
-
-
-def read_training_log(path: str | Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
-
-
-def plot_training(log_csv: str | Path, out: str | Path) -> None:
-    """Validation PSNR and training loss against step, with wall time on a second axis."""
-    rows = read_training_log(log_csv)
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
-    steps = [r["step"] for r in rows]
-    ax[0].plot(steps, [r["val_psnr"] for r in rows], marker="o", ms=3, color="black")
-    ax[0].set_xlabel("step")
-    ax[0].set_ylabel("validation PSNR (dB)")
-    ax[0].grid(alpha=0.3)
-    top = ax[0].secondary_xaxis(
-        "top",
-        functions=(
-            lambda s: s * (rows[-1]["elapsed_s"] / max(rows[-1]["step"], 1)),
-            lambda e: e / max(rows[-1]["elapsed_s"] / max(rows[-1]["step"], 1), 1e-9),
-        ),
-    )
-    top.set_xlabel("training time (s)")
-    ax[1].plot(steps, [r["train_loss"] for r in rows], marker="o", ms=3)
-    ax[1].set_xlabel("step")
-    ax[1].set_ylabel("training loss (BCE)")
-    ax[1].grid(alpha=0.3)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=100, format="png", metadata=PNG_METADATA)
-    plt.close(fig)
 
 
 def _img(path: Path, alt: str) -> str:
@@ -147,34 +109,23 @@ def _curve_table(curve: dict) -> list[str]:
     return parts
 
 
-def regenerate(config: dict, paths: dict) -> None:
-    """Metrics, the rate-distortion curve and the comparison again, from the stores on disk."""
-    from cvr.metrics import compute_curve, compute_metrics
-    from cvr.render import comparison
-
-    args = (config, paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
-    compute_metrics(*args)
-    compute_curve(*args)
-    comparison(config, paths["raw"], paths["stats"], paths["latent"], paths["summary"], paths["comparison"])
-
-
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
-    d = Path(dataset_dir)
-    summary = read_json(d / "metrics" / "summary.json", "metrics summary")
-    if not (d / "latent.zarr").exists():
-        raise CvrError(f"{d / 'latent.zarr'}: latent store not found; run `cvr encode` first.")
-    attrs = open_group(d / "latent.zarr").attrs.asdict()  # its seal checked
+    where = layout.under(dataset_dir)
+    summary = read_json(where["summary"], "metrics summary")
+    if not (where["latent"]).exists():
+        raise CvrError(f"{where['latent']}: latent store not found; run `cvr encode` first.")
+    attrs = open_group(where["latent"]).attrs.asdict()  # its seal checked
     b = attrs["bytes"]
     training = attrs.get("training", {})
     t, k, z, y, x = attrs["shape"]
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'>{HTML_GENERATOR}",
-        f"<title>cvr report: {html.escape(d.name)}</title>",
+        f"<title>cvr report: {html.escape(Path(dataset_dir).name)}</title>",
         "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}"
         "th{background:#f3f3f3}img{max-width:100%}figure{margin:1em 0}"
         "figcaption{color:#555;font-size:90%}</style></head><body>",
-        f"<h1>cvr report: {html.escape(d.name)}</h1>",
+        f"<h1>cvr report: {html.escape(Path(dataset_dir).name)}</h1>",
         f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(attrs['variables']))}) "
         f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
         f"model <code>{html.escape(attrs['model']['preset'])}</code>; cvr {__version__}.</p>",
@@ -194,17 +145,17 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         "</table>",
     ]
     parts += _quality_tables(summary)
-    curve_path = d / "metrics" / "rate_distortion.json"
+    curve_path = where["curve"]
     curve = read_json(curve_path, "rate-distortion points") if curve_path.is_file() else None
     if curve:
         parts += _curve_table(curve)
     figures = [
-        (d / "metrics" / "psnr.png", "PSNR against timestep per variable, one line per method."),
-        (d / "metrics" / "rate_distortion.png", "Rate-distortion: mean PSNR against compression ratio for "
+        (where["psnr_plot"], "PSNR against timestep per variable, one line per method."),
+        (where["curve_plot"], "Rate-distortion: mean PSNR against compression ratio for "
          "every baseline; the autoencoder is the one point its store holds."),
-        (d / "comparison.png", "Volume renderings of an intermediate timestep from the original, "
+        (where["comparison"], "Volume renderings of an intermediate timestep from the original, "
          "the best wavelet and the autoencoder at equal bytes, with the transfer function."),
-        (d / "model" / "training.png", "Training: validation PSNR and training loss against step. "
+        (where["training_plot"], "Training: validation PSNR and training loss against step. "
          f"{training.get('steps', '?')} steps in {training.get('elapsed_s', '?')} s on "
          f"{training.get('device', '?')} ({training.get('precision', '?')}); stopped by "
          f"{training.get('stop_reason', '?')}."),
@@ -212,14 +163,14 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     for path, caption in figures:
         if path.is_file():
             parts.append(f"<figure>{_img(path, path.name)}<figcaption>{html.escape(caption)}</figcaption></figure>")
-    previews = sorted((d / "previews").glob("*.png"))
+    previews = sorted((where["previews"]).glob("*.png"))
     if previews:
         parts.append("<h2>Previews from latent.zarr</h2><div>")
         for p in previews:
             parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
                          f"<figcaption>{html.escape(p.stem)}</figcaption></figure>")  # fmt: skip
         parts.append("</div>")
-    animations = sorted((d / "animations").glob("*.gif"))
+    animations = sorted((where["animations"]).glob("*.gif"))
     if animations:
         parts.append("<h2>Over time</h2><div>")
         for p in animations:
@@ -227,7 +178,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
                          f"<figcaption>{html.escape(p.stem)}: every timestep, decoded from latent.zarr"
                          "</figcaption></figure>")  # fmt: skip
         parts.append("</div>")
-    filters = sorted((d / "filters").glob("layer*.png"))
+    filters = sorted((where["filters"]).glob("layer*.png"))
     if filters:
         parts.append("<h2>Learned filters (the paper's Fig. 7)</h2><p>For each filter of the encoder's first "
                      "convolution layers, the input that maximises its mean response (regularised gradient "

@@ -34,13 +34,15 @@ from tqdm.auto import tqdm
 
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
-from cvr.ingest import open_raw
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges
 from cvr.models import build_model
-from cvr.normalise import load_stats, ranges, to_unit
+from cvr.models.io import load_group, load_model
 from cvr.outputs import atomic_path, claim_folder
 from cvr.parallel import available_cores
-from cvr.report import plot_training
-from cvr.slices import group_of, groups, model_input
+from cvr.plots import plot_training
+from cvr.quality import psnr
+from cvr.slices import group_of, groups
 
 log = logging.getLogger("cvr")
 
@@ -49,10 +51,6 @@ MODEL_FILES = ("model.pt", "checkpoint.pt", "train_log.csv", "training.png")
 
 EARLY_STOP = "validation MSE stopped decreasing"
 LOG_FIELDS = ["step", "elapsed_s", "train_loss", "val_mse", "val_psnr", "slices_per_s"]
-
-
-def psnr(mse: float, peak: float = 1.0) -> float:
-    return math.inf if mse <= 0 else 10.0 * math.log10(peak**2 / mse)
 
 
 class SliceSource:
@@ -154,18 +152,6 @@ class Prefetcher:
         self.thread.join(timeout=5)
 
 
-def group_input(volumes, variables: list[int], vmin, span, multiple: int) -> np.ndarray:
-    """(Z, Y, X) volumes indexed by variable to the padded model input (Z, V, Yp, Xp) of a group."""
-    return model_input([to_unit(volumes[v], vmin[v], span[v]) for v in variables], multiple)
-
-
-def load_group(data, t: int, variables: list[int], vmin, span, multiple: int) -> np.ndarray:
-    """The padded model input (Z, V, Yp, Xp) of timestep t for a group, read from raw.zarr."""
-    if len(variables) == 1:  # one variable: read only its volume
-        return group_input({variables[0]: data[t, variables[0]]}, variables, vmin, span, multiple)
-    return group_input(np.asarray(data[t]), variables, vmin, span, multiple)
-
-
 def validation_slices(raw, stats, multiple, n, seed, joint=False) -> np.ndarray:
     """A fixed random sample of (t, group, z) slices, (n, V, Yp, Xp), read one volume at a time."""
     data = raw["data"]
@@ -234,20 +220,6 @@ def _read_checkpoint(path: Path) -> dict | None:
     except Exception as e:  # a damaged checkpoint costs the progress, not the run
         log.warning("%s is unreadable (%s); training afresh", path, type(e).__name__)
         return None
-
-
-def load_model(path: str | Path, device: torch.device | str = "cpu"):
-    """The trained model of ``model.pt``, in eval mode, on ``device``."""
-    path = Path(path)
-    if not path.is_file():
-        raise CvrError(f"{path}: trained model not found; run `cvr train` first.")
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for a damaged file
-        raise CvrError(f"{path}: not a readable cvr model ({type(e).__name__}).") from None
-    model = build_model(**saved["model_config"])
-    model.load_state_dict(saved["state_dict"])
-    return model.to(device).eval(), saved
 
 
 def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: str | Path) -> dict:

@@ -172,3 +172,8 @@ PRESETS: dict[str, dict] = {
         (0, [1, 1, 1], 0.0), (115, [0.9, 0.5, 0.2], 0.0), (128, [0.9, 0.5, 0.2], 0.9), (141, [0.9, 0.5, 0.2], 0.0),
         (255, [1, 1, 1], 0.0))},
 }  # fmt: skip
+
+
+def load_transfer_function(config: dict) -> TransferFunction:
+    """``render.transfer_function``: a preset's name, a cvr JSON file or a ParaView export."""
+    return TransferFunction.load(config["render"]["transfer_function"])

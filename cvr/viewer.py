@@ -29,10 +29,9 @@ import numpy as np
 from PIL import Image
 
 from cvr.errors import CvrError
-from cvr.latent import LatentStore
+from cvr.formats.latent import LatentStore
 from cvr.raycast import render, to_uint8
-from cvr.render import load_transfer_function
-from cvr.transfer_function import TransferFunction
+from cvr.transfer_function import TransferFunction, load_transfer_function
 
 log = logging.getLogger("cvr")
 

@@ -35,8 +35,8 @@ def tiny_config(results: Path, **overrides) -> dict:
 def pipeline(tmp_path_factory):
     """synth -> ingest -> normalise -> train -> encode, once for the whole session."""
     from cvr import synth
+    from cvr.encode import encode
     from cvr.ingest import ingest
-    from cvr.latent import encode
     from cvr.normalise import normalise
     from cvr.train import train
 

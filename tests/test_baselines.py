@@ -7,7 +7,8 @@ import pytest
 
 from cvr.codecs import SZ3Codec, WaveletCodec, ZFPCodec, build_baselines
 from cvr.config import load
-from cvr.metrics import error_metrics, score_codec, ssim
+from cvr.metrics import score_codec
+from cvr.quality import error_metrics, ssim
 
 SHAPE = (32, 40, 48)
 

@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 import zarr
 
+from cvr.encode import encode, encode_block, encode_gather, encode_plan
 from cvr.errors import CvrError
-from cvr.latent import LatentStore, block_timesteps, encode, encode_block, encode_gather, encode_plan
+from cvr.formats.latent import LatentStore
+from cvr.parallel import block_timesteps
 from tests.conftest import tiny_config
 
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import zarr
 
+from cvr.encode import encode
 from cvr.errors import CvrError
-from cvr.latent import encode
 from cvr.normalise import compute_stats
 from cvr.parallel import torch_threads
 from tests.conftest import tiny_config

@@ -6,7 +6,7 @@ import sys
 
 import torch
 
-from cvr.train import load_model
+from cvr.models.io import load_model
 from tests.conftest import tiny_config
 
 

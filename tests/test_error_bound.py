@@ -10,8 +10,9 @@ import zarr
 
 from cvr import error_bound
 from cvr.config import load
-from cvr.latent import LatentStore, encode
-from cvr.normalise import load_stats
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
+from cvr.formats.stats import load_stats
 
 
 def _encode(pipeline, out, **keys):

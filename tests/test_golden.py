@@ -5,15 +5,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cvr.formats.latent import READABLE_VERSIONS, LatentStore
 from cvr.integrity import verify
-from cvr.latent import READABLE_VERSIONS, LatentStore
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 STORES = sorted(GOLDEN.glob("latent_v*.zarr"))
 
 
 def test_there_is_a_golden_store_of_the_current_format():
-    from cvr.latent import FORMAT_VERSION
+    from cvr.formats.latent import FORMAT_VERSION
 
     assert GOLDEN / f"latent_v{FORMAT_VERSION}.zarr" in STORES
 

@@ -11,8 +11,10 @@ import pytest
 import zarr
 
 from cvr.errors import CvrError
-from cvr.ingest import ingest, natural_key, plan
-from cvr.normalise import from_unit, normalise, ranges, to_unit
+from cvr.formats.stats import from_unit, ranges, to_unit
+from cvr.ingest import ingest
+from cvr.inputs import natural_key, plan
+from cvr.normalise import normalise
 from tests.conftest import tiny_config
 
 RNG = np.random.default_rng(0)

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from cvr.cli import main
+from cvr.decode import decode
 from cvr.errors import CvrError
+from cvr.formats.latent import LatentStore
 from cvr.integrity import pack, verify
-from cvr.latent import LatentStore, decode
 
 
 def flip_a_byte(chunk_file, offset=5):
@@ -118,7 +119,7 @@ def test_encode_verifies_what_it_wrote_and_metrics_agree(pipeline):
 
 
 def test_a_store_that_decodes_beyond_its_bound_is_never_completed(pipeline, tmp_path, monkeypatch):
-    from cvr.latent import encode
+    from cvr.encode import encode
     from tests.conftest import tiny_config
 
     d = pipeline["dir"]

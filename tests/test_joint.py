@@ -5,12 +5,14 @@ import pytest
 import torch
 import zarr
 
+from cvr.encode import encode
 from cvr.errors import CvrError
-from cvr.latent import LatentStore, encode
+from cvr.formats.latent import LatentStore
+from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.models import build_model
-from cvr.normalise import load_stats, ranges, to_unit
+from cvr.models.io import load_model
 from cvr.slices import pad
-from cvr.train import load_model, train
+from cvr.train import train
 from tests.conftest import tiny_config
 
 

@@ -5,12 +5,13 @@ import pytest
 import torch
 import zarr
 
+from cvr.decode import decode
 from cvr.errors import CvrError
-from cvr.latent import LatentStore, byte_accounting, decode
+from cvr.formats.latent import LatentStore, byte_accounting
+from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.models import build_model
-from cvr.normalise import load_stats, ranges, to_unit
+from cvr.models.io import load_model
 from cvr.slices import pad
-from cvr.train import load_model
 
 
 def test_ratio_without_decoder_is_exactly_16_on_multiples_of_8():
@@ -90,7 +91,7 @@ def test_unknown_format_version_is_refused(pipeline, tmp_path):
 
 def _encode(pipeline, out, **encode_keys):
     from cvr.config import load
-    from cvr.latent import encode
+    from cvr.encode import encode
 
     d = pipeline["dir"]
     cfg = load({**pipeline["config"], "encode": {**pipeline["config"]["encode"], "latent": "quantized",
@@ -133,7 +134,7 @@ def test_quantized_latents_are_integers_far_smaller_at_nearly_the_same_psnr(pipe
 
 def test_rate_control_meets_a_target_ratio_and_a_target_psnr(pipeline, tmp_path):
     from cvr.config import load
-    from cvr.latent import _sample
+    from cvr.encode import _sample
     from cvr.quantize import S_MAX, RateControl, choose_step
     from cvr.slices import groups
 

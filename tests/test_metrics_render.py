@@ -7,8 +7,9 @@ import pytest
 import zarr
 from PIL import Image
 
-from cvr.metrics import AUTOENCODER, compute_curve, compute_metrics
-from cvr.normalise import load_stats, ranges, to_unit
+from cvr.codecs import AUTOENCODER
+from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.metrics import compute_curve, compute_metrics
 from cvr.render import comparison, previews
 from cvr.report import write_report
 
@@ -43,7 +44,7 @@ def test_metrics_render_and_report(pipeline):
     stats = load_stats(d / "stats.json")
     vmin, span = ranges(stats)
     raw = zarr.open_group(d / "raw.zarr", mode="r")["data"]
-    from cvr.latent import LatentStore
+    from cvr.formats.latent import LatentStore
 
     store = LatentStore(d / "latent.zarr", device="cpu")
     truth = to_unit(raw[1, 0], vmin[0], span[0])

@@ -11,7 +11,7 @@ from PIL import Image
 from cvr.cli import main
 from cvr.errors import CvrError
 from cvr.filters import tile, visualise
-from cvr.latent import LatentStore
+from cvr.formats.latent import LatentStore
 from cvr.raycast import render
 from cvr.render import animation, progressive
 from cvr.transfer_function import PRESETS, TransferFunction

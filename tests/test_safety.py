@@ -28,7 +28,7 @@ from cvr import config as cvr_config
 from cvr import outputs
 from cvr.cli import main
 from cvr.errors import CvrError
-from cvr.latent import LatentStore
+from cvr.formats.latent import LatentStore
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 GOLDEN_V4 = GOLDEN / "latent_v4.zarr"
@@ -251,7 +251,7 @@ def test_the_exchange_is_used_where_the_system_has_it(tmp_path):
 
 
 def test_encode_interrupted_over_an_old_store_leaves_the_old_store_sound(pipeline, tmp_path, monkeypatch):
-    from cvr import latent
+    from cvr import encode
     from cvr.integrity import verify
 
     d = pipeline["dir"]
@@ -262,9 +262,9 @@ def test_encode_interrupted_over_an_old_store_leaves_the_old_store_sound(pipelin
     def interrupted(self, *args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(latent._Encoder, "finish", interrupted)
+    monkeypatch.setattr(encode._Encoder, "finish", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        latent.encode(pipeline["config"], d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", out)
+        encode.encode(pipeline["config"], d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", out)
     verify(out)
     assert np.array_equal(LatentStore(out, device="cpu").decode_timestep(0), before)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["latent.zarr"]
@@ -371,8 +371,8 @@ def test_nan_and_inf_positions_travel_and_fill_gives_numbers(tmp_path):
 
 
 def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
+    from cvr.encode import encode
     from cvr.ingest import ingest
-    from cvr.latent import encode
     from cvr.normalise import normalise
 
     cfg, d = pipeline["config"], pipeline["dir"]
@@ -428,8 +428,8 @@ def test_rounding_is_counted_exactly_for_wide_integers():
 
 
 def test_an_error_bound_holds_against_integer_source_files(pipeline, tmp_path):
+    from cvr.encode import encode
     from cvr.ingest import ingest
-    from cvr.latent import encode
     from cvr.normalise import normalise
 
     cfg, d = pipeline["config"], pipeline["dir"]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cvr.errors import CvrError
-from cvr.synth import HydrationSeries, variable_names
+from cvr.synthetic import HydrationSeries, variable_names
 
 
 @pytest.fixture(scope="module")

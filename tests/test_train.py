@@ -6,8 +6,9 @@ import torch
 from cvr import synth
 from cvr.errors import CvrError
 from cvr.ingest import ingest
+from cvr.models.io import load_model
 from cvr.normalise import normalise
-from cvr.train import load_model, train
+from cvr.train import train
 from tests.conftest import tiny_config
 
 
@@ -105,7 +106,8 @@ def test_a_damaged_checkpoint_means_training_afresh(tmp_path):
 
 def test_fine_tuning_starts_from_the_given_model(pipeline, tmp_path):
     from cvr.config import load
-    from cvr.train import load_model, train
+    from cvr.models.io import load_model
+    from cvr.train import train
 
     d = pipeline["dir"]
     start, _ = load_model(d / "model" / "model.pt")
@@ -131,7 +133,7 @@ def test_the_prefetcher_hands_out_the_batches_the_source_would_in_order(pipeline
     import numpy as np
     import zarr
 
-    from cvr.normalise import load_stats
+    from cvr.formats.stats import load_stats
     from cvr.train import Prefetcher, SliceSource
 
     d = pipeline["dir"]

@@ -10,6 +10,9 @@ from cvr.codecs.wavelet import PAPER_WAVELETS, WaveletCodec
 from cvr.codecs.zfp import ZFPCodec
 
 BASELINES = {"sz3": SZ3Codec, "zfp": ZFPCodec}
+#: the name and label of cvr's own codec in every table and plot
+AUTOENCODER = "autoencoder"
+AE_LABEL = "CNN autoencoder"
 
 
 def build_baselines(metrics_config: dict, paper_rows: bool | None = None) -> list[Codec]:
@@ -22,5 +25,5 @@ def build_baselines(metrics_config: dict, paper_rows: bool | None = None) -> lis
     return codecs
 
 
-__all__ = ["BASELINES", "PAPER_WAVELETS", "Codec", "SZ3Codec", "WaveletCodec", "ZFPCodec", "build_baselines",
-           "match_budget"]  # fmt: skip
+__all__ = ["AE_LABEL", "AUTOENCODER", "BASELINES", "PAPER_WAVELETS", "Codec", "SZ3Codec", "WaveletCodec", "ZFPCodec",
+           "build_baselines", "match_budget"]  # fmt: skip

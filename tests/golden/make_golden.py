@@ -22,9 +22,10 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
 from cvr import config as cvr_config  # noqa: E402
-from cvr import synth  # noqa: E402
+from cvr import synth, synthetic  # noqa: E402
+from cvr.encode import encode  # noqa: E402
+from cvr.formats.latent import FORMAT_VERSION, LatentStore  # noqa: E402
 from cvr.ingest import ingest  # noqa: E402
-from cvr.latent import FORMAT_VERSION, LatentStore, encode  # noqa: E402
 from cvr.normalise import normalise  # noqa: E402
 from cvr.train import train  # noqa: E402
 
@@ -47,7 +48,7 @@ def main() -> None:
         np.save(d / "input" / "t0000.npy", first)
         cfg = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False}, "input": {
             **cfg["input"], "format": "npy", "glob": str(d / "input" / "t*.npy"), "axis_order": "vzyx",
-            "rename": {f"var{i}": n for i, n in enumerate(synth.variable_names(2))}, "nonfinite": "fill"}})
+            "rename": {f"var{i}": n for i, n in enumerate(synthetic.variable_names(2))}, "nonfinite": "fill"}})
         ingest(cfg, d / "raw.zarr")
         normalise(cfg, d / "raw.zarr", d / "stats.json")
         train(cfg, d / "raw.zarr", d / "stats.json", d / "model")

@@ -6,9 +6,11 @@ import shlex
 import sys
 from pathlib import Path
 
-from cvr.ingest import input_paths
+from cvr import layout
+from cvr.inputs import input_paths
 
-DATA = f"{config['results']}/{config['dataset']}"
+# every path under {results}/{dataset}/, from the one layout the CLI and the report use too
+P = {name: str(path) for name, path in layout.paths(config).items()}
 # the interpreter that runs Snakemake has cvr installed, whether or not .venv/bin is on PATH
 CVR = f"{shlex.quote(sys.executable)} -m cvr"
 
@@ -36,9 +38,14 @@ def stage_config(stage):
     return lambda wildcards: text
 
 
+def log_of(job):
+    """A job's log file (job: the rule's name, with ``{block}`` where it has one)."""
+    return str(layout.log_path(config, job))
+
+
 def ingest_input(wildcards):
     if config["synthetic"]["enabled"]:
-        return [f"{DATA}/input"]
+        return [P["input"]]
     return input_paths(config)
 
 
@@ -56,7 +63,7 @@ BLOCKS = config["blocks"]
 def timestep_mb():
     """Megabytes of one timestep (all variables, float32): from raw.zarr once it exists,
     else from the synthetic shape; what the memory requests below scale with."""
-    meta = Path(f"{DATA}/raw.zarr/data/zarr.json")
+    meta = Path(P["raw"]) / "data" / "zarr.json"
     if meta.is_file():
         shape = json.loads(meta.read_text())["shape"]
         return 4 * math.prod(shape[1:]) / 2**20

@@ -4,11 +4,11 @@ if BLOCKS == 1:
 
     rule encode:
         input:
-            raw=f"{DATA}/raw.zarr",
-            stats=f"{DATA}/stats.json",
-            model=f"{DATA}/model/model.pt",
+            raw=P["raw"],
+            stats=P["stats"],
+            model=P["model"],
         output:
-            directory(f"{DATA}/latent.zarr"),
+            directory(P["latent"]),
         params:
             config=stage_config("encode"),
             cvr=CVR,
@@ -16,7 +16,7 @@ if BLOCKS == 1:
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
-            f"{DATA}/logs/encode.log",
+            log_of("encode"),
         shell:
             "CVR_CORES={threads} {params.cvr} --log-file {log:q} encode --config {params.config:q} "
             "--raw {input.raw:q} --stats {input.stats:q} --model {input.model:q} --out {output:q}"
@@ -25,11 +25,11 @@ else:
 
     rule encode_plan:
         input:
-            raw=f"{DATA}/raw.zarr",
-            stats=f"{DATA}/stats.json",
-            model=f"{DATA}/model/model.pt",
+            raw=P["raw"],
+            stats=P["stats"],
+            model=P["model"],
         output:
-            f"{DATA}/encode/plan.json",
+            P["encode_plan"],
         params:
             config=stage_config("encode"),
             cvr=CVR,
@@ -37,19 +37,19 @@ else:
         resources:
             mem_mb=mem_mb(2000, 2),
         log:
-            f"{DATA}/logs/encode_plan.log",
+            log_of("encode_plan"),
         shell:
             "CVR_CORES={threads} {params.cvr} --log-file {log:q} encode --plan-only --config {params.config:q} "
             "--raw {input.raw:q} --stats {input.stats:q} --model {input.model:q} --out {output:q}"
 
     rule encode_block:
         input:
-            raw=f"{DATA}/raw.zarr",
-            stats=f"{DATA}/stats.json",
-            model=f"{DATA}/model/model.pt",
-            plan=f"{DATA}/encode/plan.json",
+            raw=P["raw"],
+            stats=P["stats"],
+            model=P["model"],
+            plan=P["encode_plan"],
         output:
-            temp(directory(f"{DATA}/encode/block{{block}}.zarr")),
+            temp(directory(P["encode_block"])),
         params:
             config=stage_config("encode"),
             cvr=CVR,
@@ -57,7 +57,7 @@ else:
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
-            f"{DATA}/logs/encode_block{{block}}.log",
+            log_of("encode_block{block}"),
         shell:
             "CVR_CORES={threads} {params.cvr} --log-file {log:q} encode --config {params.config:q} "
             "--raw {input.raw:q} --stats {input.stats:q} --model {input.model:q} --plan {input.plan:q} "
@@ -65,20 +65,20 @@ else:
 
     rule encode_gather:
         input:
-            raw=f"{DATA}/raw.zarr",
-            stats=f"{DATA}/stats.json",
-            model=f"{DATA}/model/model.pt",
-            plan=f"{DATA}/encode/plan.json",
-            blocks=expand(f"{DATA}/encode/block{{block}}.zarr", block=range(BLOCKS)),
+            raw=P["raw"],
+            stats=P["stats"],
+            model=P["model"],
+            plan=P["encode_plan"],
+            blocks=expand(P["encode_block"], block=range(BLOCKS)),
         output:
-            directory(f"{DATA}/latent.zarr"),
+            directory(P["latent"]),
         params:
             config=stage_config("encode"),
             cvr=CVR,
         resources:
             mem_mb=mem_mb(2000, 1),
         log:
-            f"{DATA}/logs/encode_gather.log",
+            log_of("encode_gather"),
         shell:
             "{params.cvr} --log-file {log:q} encode --config {params.config:q} --raw {input.raw:q} --stats {input.stats:q} "
             "--model {input.model:q} --plan {input.plan:q} --gather {input.blocks:q} --out {output:q}"

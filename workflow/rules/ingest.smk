@@ -1,11 +1,11 @@
 rule synth:
     output:
-        directory(f"{DATA}/input"),
+        directory(P["input"]),
     params:
         config=stage_config("synth"),
         cvr=CVR,
     log:
-        f"{DATA}/logs/synth.log",
+        log_of("synth"),
     shell:
         "{params.cvr} --log-file {log:q} synth --config {params.config:q} --out {output:q}"
 
@@ -14,7 +14,7 @@ rule ingest:
     input:
         ingest_input,
     output:
-        directory(f"{DATA}/raw.zarr"),
+        directory(P["raw"]),
     params:
         config=stage_config("ingest"),
         cvr=CVR,
@@ -22,6 +22,6 @@ rule ingest:
     resources:
         mem_mb=mem_mb(2000, 8),
     log:
-        f"{DATA}/logs/ingest.log",
+        log_of("ingest"),
     shell:
         "CVR_CORES={threads} {params.cvr} --log-file {log:q} ingest --config {params.config:q} --out {output:q}"

@@ -4,30 +4,30 @@ if BLOCKS == 1:
 
     rule metrics:
         input:
-            raw=f"{DATA}/raw.zarr",
-            stats=f"{DATA}/stats.json",
-            latent=f"{DATA}/latent.zarr",
+            raw=P["raw"],
+            stats=P["stats"],
+            latent=P["latent"],
         output:
             table=report(
-                f"{DATA}/metrics/metrics.csv",
+                P["metrics_table"],
                 caption="../report/metrics_table.rst",
                 category="Metrics",
             ),
-            summary=f"{DATA}/metrics/summary.json",
+            summary=P["summary"],
             plot=report(
-                f"{DATA}/metrics/psnr.png",
+                P["psnr_plot"],
                 caption="../report/psnr.rst",
                 category="Metrics",
             ),
         params:
             config=stage_config("metrics"),
             cvr=CVR,
-            out_dir=f"{DATA}/metrics",
+            out_dir=P["metrics"],
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
-            f"{DATA}/logs/metrics.log",
+            log_of("metrics"),
         shell:
             "CVR_CORES={threads} {params.cvr} --log-file {log:q} metrics --config {params.config:q} "
             "--raw {input.raw:q} --stats {input.stats:q} --latent {input.latent:q} --out {params.out_dir:q}"
@@ -36,50 +36,50 @@ else:
 
     rule metrics_block:
         input:
-            raw=f"{DATA}/raw.zarr",
-            stats=f"{DATA}/stats.json",
-            latent=f"{DATA}/latent.zarr",
+            raw=P["raw"],
+            stats=P["stats"],
+            latent=P["latent"],
         output:
-            temp(f"{DATA}/metrics/blocks/block{{block}}.json"),
+            temp(P["metrics_block"]),
         params:
             config=stage_config("metrics"),
             cvr=CVR,
-            out_dir=f"{DATA}/metrics",
+            out_dir=P["metrics"],
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
         log:
-            f"{DATA}/logs/metrics_block{{block}}.log",
+            log_of("metrics_block{block}"),
         shell:
             "CVR_CORES={threads} {params.cvr} --log-file {log:q} metrics --config {params.config:q} --raw {input.raw:q} "
             "--stats {input.stats:q} --latent {input.latent:q} --block {wildcards.block} --out {output:q}"
 
     rule metrics:
         input:
-            raw=f"{DATA}/raw.zarr",
-            stats=f"{DATA}/stats.json",
-            latent=f"{DATA}/latent.zarr",
-            blocks=expand(f"{DATA}/metrics/blocks/block{{block}}.json", block=range(BLOCKS)),
+            raw=P["raw"],
+            stats=P["stats"],
+            latent=P["latent"],
+            blocks=expand(P["metrics_block"], block=range(BLOCKS)),
         output:
             table=report(
-                f"{DATA}/metrics/metrics.csv",
+                P["metrics_table"],
                 caption="../report/metrics_table.rst",
                 category="Metrics",
             ),
-            summary=f"{DATA}/metrics/summary.json",
+            summary=P["summary"],
             plot=report(
-                f"{DATA}/metrics/psnr.png",
+                P["psnr_plot"],
                 caption="../report/psnr.rst",
                 category="Metrics",
             ),
         params:
             config=stage_config("metrics"),
             cvr=CVR,
-            out_dir=f"{DATA}/metrics",
+            out_dir=P["metrics"],
         resources:
             mem_mb=mem_mb(2000, 1),
         log:
-            f"{DATA}/logs/metrics.log",
+            log_of("metrics"),
         shell:
             "{params.cvr} --log-file {log:q} metrics --config {params.config:q} --raw {input.raw:q} --stats {input.stats:q} "
             "--latent {input.latent:q} --gather {input.blocks:q} --out {params.out_dir:q}"
@@ -87,24 +87,24 @@ else:
 
 rule curve:
     input:
-        raw=f"{DATA}/raw.zarr",
-        stats=f"{DATA}/stats.json",
-        latent=f"{DATA}/latent.zarr",
+        raw=P["raw"],
+        stats=P["stats"],
+        latent=P["latent"],
     output:
-        table=f"{DATA}/metrics/rate_distortion.csv",
-        points=f"{DATA}/metrics/rate_distortion.json",
+        table=P["curve_table"],
+        points=P["curve"],
         plot=report(
-            f"{DATA}/metrics/rate_distortion.png",
+            P["curve_plot"],
             caption="../report/rate_distortion.rst",
             category="Metrics",
         ),
     params:
         config=stage_config("metrics"),
         cvr=CVR,
-        out_dir=f"{DATA}/metrics",
+        out_dir=P["metrics"],
     threads: workflow.cores
     log:
-        f"{DATA}/logs/curve.log",
+        log_of("curve"),
     shell:
         "CVR_CORES={threads} {params.cvr} --log-file {log:q} metrics --curve --config {params.config:q} "
         "--raw {input.raw:q} --stats {input.stats:q} --latent {input.latent:q} --out {params.out_dir:q}"

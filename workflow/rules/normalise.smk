@@ -1,14 +1,14 @@
 rule normalise:
     input:
-        f"{DATA}/raw.zarr",
+        P["raw"],
     output:
-        f"{DATA}/stats.json",
+        P["stats"],
     params:
         config=stage_config("normalise"),
         cvr=CVR,
     threads: workflow.cores
     log:
-        f"{DATA}/logs/normalise.log",
+        log_of("normalise"),
     shell:
         "CVR_CORES={threads} {params.cvr} --log-file {log:q} normalise --config {params.config:q} "
         "--raw {input:q} --out {output:q}"

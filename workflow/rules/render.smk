@@ -1,10 +1,10 @@
 rule render:
     input:
-        latent=f"{DATA}/latent.zarr",
+        latent=P["latent"],
         transfer_function=transfer_function(),
     output:
         previews=report(
-            directory(f"{DATA}/previews"),
+            directory(P["previews"]),
             patterns=["{name}.png"],
             caption="../report/previews.rst",
             category="Rendering",
@@ -14,7 +14,7 @@ rule render:
         cvr=CVR,
     threads: workflow.cores
     log:
-        f"{DATA}/logs/render.log",
+        log_of("render"),
     shell:
         "CVR_CORES={threads} {params.cvr} --log-file {log:q} render --no-comparison --config {params.config:q} "
         "--latent {input.latent:q} --out {output.previews:q}"
@@ -23,14 +23,14 @@ rule render:
 # the paper's Fig. 6: it shows the best wavelet, so it follows the metrics, not the previews
 rule comparison:
     input:
-        raw=f"{DATA}/raw.zarr",
-        stats=f"{DATA}/stats.json",
-        latent=f"{DATA}/latent.zarr",
-        summary=f"{DATA}/metrics/summary.json",
+        raw=P["raw"],
+        stats=P["stats"],
+        latent=P["latent"],
+        summary=P["summary"],
         transfer_function=transfer_function(),
     output:
         comparison=report(
-            f"{DATA}/comparison.png",
+            P["comparison"],
             caption="../report/comparison.rst",
             category="Rendering",
         ),
@@ -38,7 +38,7 @@ rule comparison:
         config=stage_config("comparison"),
         cvr=CVR,
     log:
-        f"{DATA}/logs/comparison.log",
+        log_of("comparison"),
     shell:
         "{params.cvr} --log-file {log:q} render --comparison-only --config {params.config:q} "
         "--latent {input.latent:q} --raw {input.raw:q} --stats {input.stats:q} --summary {input.summary:q} "
@@ -48,11 +48,11 @@ rule comparison:
 # time: one GIF per variable over the timesteps, decoded from latent.zarr
 rule animation:
     input:
-        latent=f"{DATA}/latent.zarr",
+        latent=P["latent"],
         transfer_function=transfer_function(),
     output:
         animations=report(
-            directory(f"{DATA}/animations"),
+            directory(P["animations"]),
             patterns=["{name}.gif"],
             caption="../report/animations.rst",
             category="Rendering",
@@ -62,7 +62,7 @@ rule animation:
         cvr=CVR,
     threads: workflow.cores
     log:
-        f"{DATA}/logs/animation.log",
+        log_of("animation"),
     shell:
         "CVR_CORES={threads} {params.cvr} --log-file {log:q} render --animation --config {params.config:q} "
         "--latent {input.latent:q} --out {output.animations:q}"
@@ -71,10 +71,10 @@ rule animation:
 # the paper's Fig. 7: what the encoder's first convolution layers respond to
 rule filters:
     input:
-        model=f"{DATA}/model/model.pt",
+        model=P["model"],
     output:
         filters=report(
-            directory(f"{DATA}/filters"),
+            directory(P["filters"]),
             patterns=["{name}.png"],
             caption="../report/filters.rst",
             category="Model",
@@ -84,7 +84,7 @@ rule filters:
         cvr=CVR,
     threads: workflow.cores
     log:
-        f"{DATA}/logs/filters.log",
+        log_of("filters"),
     shell:
         "CVR_CORES={threads} {params.cvr} --log-file {log:q} filters --config {params.config:q} "
         "--model {input.model:q} --out {output.filters:q}"

@@ -1,20 +1,20 @@
 rule report:
     input:
-        f"{DATA}/metrics/summary.json",
-        f"{DATA}/metrics/psnr.png",
-        f"{DATA}/metrics/rate_distortion.json",
-        f"{DATA}/metrics/rate_distortion.png",
-        f"{DATA}/comparison.png",
-        f"{DATA}/previews",
-        f"{DATA}/animations",
-        f"{DATA}/filters",
-        f"{DATA}/model/training.png",
+        P["summary"],
+        P["psnr_plot"],
+        P["curve"],
+        P["curve_plot"],
+        P["comparison"],
+        P["previews"],
+        P["animations"],
+        P["filters"],
+        P["training_plot"],
     output:
-        f"{DATA}/report.html",
+        P["report"],
     params:
         config=stage_config("report"),
         cvr=CVR,
     log:
-        f"{DATA}/logs/report.log",
+        log_of("report"),
     shell:
         "{params.cvr} --log-file {log:q} report --config {params.config:q} --out {output:q}"
