@@ -31,6 +31,7 @@ from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum
 from cvr.models.io import group_input, load_group, load_model
 from cvr.outputs import atomic_path, claim, read_json, write_json
 from cvr.parallel import available_cores, block_timesteps, dask_workers, map_timesteps
+from cvr.quality import psnr
 from cvr.slices import groups, padding, predict_volume
 
 log = logging.getLogger("cvr")
@@ -316,7 +317,7 @@ class _Encoder:
                                f"beyond the bound {float(self.bound[v]):.3g}; nothing was written.")  # fmt: skip
             span = float(self.span[v])
             mse = float(np.mean((err / span) ** 2))
-            psnrs.append(float("inf") if mse == 0 else 10 * np.log10(1 / mse))
+            psnrs.append(psnr(mse))
             worst = max(worst, float(err.max() / span))
         finite = [p for p in psnrs if np.isfinite(p)]
         log.info("encode: verified %d volumes decoded from the store: mean PSNR %.2f dB", len(pairs),

@@ -14,7 +14,6 @@ one chunk and peak memory is a few timesteps whatever T is.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import re
 import warnings
@@ -28,26 +27,13 @@ from cvr import __version__
 from cvr.errors import CvrError
 from cvr.formats.raw import DIMENSIONS, MASK_CODES, RAW_FORMAT_VERSION
 from cvr.inputs import _Planner, input_section, read_volume, spacing
-from cvr.integrity import ARRAY_CONFIG, seal, with_checksum
+from cvr.integrity import ARRAY_CONFIG, seal, sha256, with_checksum
 from cvr.outputs import atomic_path, claim
 from cvr.parallel import map_timesteps
 
 log = logging.getLogger("cvr")
 
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
-
-
-def _sha256(path: Path) -> str:
-    """SHA-256 of a file, or of a folder (a Zarr store): every file's relative path and bytes, sorted."""
-    h = hashlib.sha256()
-    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
-    for f in files:
-        if f != path:
-            h.update(str(f.relative_to(path)).encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 22), b""):
-                h.update(block)
-    return h.hexdigest()
 
 
 def _size(path: Path) -> int:
@@ -195,7 +181,7 @@ def ingest(config: dict, out: str | Path) -> Path:
             data[t0:t1] = region  # Zarr encodes and writes the chunks concurrently
             if fill:
                 mask[t0:t1] = region_mask
-            hashes = {str(f): _sha256(f) for f, blk in first_use.items() if blk == b}
+            hashes = {str(f): sha256(f) for f, blk in first_use.items() if blk == b}
             return {"counts": counts, "moved": moved, "hashes": hashes}
 
         results = map_timesteps(write_block, range(-(-t // block)), config, desc="ingest")

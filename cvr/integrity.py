@@ -213,11 +213,17 @@ def verify(path: str | Path) -> dict:
     return result
 
 
-def _sha256(path: Path) -> str:
+def sha256(path: str | Path) -> str:
+    """SHA-256 of a file, or of a folder (a Zarr store): every file's relative path and bytes, sorted."""
+    path = Path(path)
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    for f in files:
+        if f != path:
+            h.update(str(f.relative_to(path)).encode() + b"\0")
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 22), b""):  # read at once, in this iteration
+                h.update(block)
     return h.hexdigest()
 
 
@@ -230,7 +236,7 @@ def pack(store: str | Path, out: str | Path) -> Path:
         raise CvrError(f"{out}: the packed store must end in .zip.")
     verify(store)
     files = sorted(p for p in store.rglob("*") if p.is_file() and not p.name.startswith(".snakemake"))
-    entries = {str(p.relative_to(store)): {"bytes": p.stat().st_size, "sha256": _sha256(p)} for p in files}
+    entries = {str(p.relative_to(store)): {"bytes": p.stat().st_size, "sha256": sha256(p)} for p in files}
     manifest = {"format": "cvr-pack", "files": entries}
     with atomic_path(out, "pack", [store]) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as z:
         for p in files:

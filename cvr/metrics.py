@@ -20,25 +20,24 @@ writes ``rate_distortion.csv``, ``rate_distortion.json`` and ``rate_distortion.p
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from cvr.codecs import AE_LABEL, AUTOENCODER, build_baselines
+from cvr.codecs.base import timed
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, to_unit
-from cvr.outputs import atomic_path, claim_folder, read_json, write_json
+from cvr.outputs import atomic_path, claim_folder, read_json, write_csv, write_json
 from cvr.parallel import available_cores, block_timesteps, map_timesteps
 from cvr.plots import label_of, plot_curve, plot_psnr
-from cvr.quality import error_metrics
+from cvr.quality import error_metrics, psnr
 
 log = logging.getLogger("cvr")
 
@@ -51,21 +50,15 @@ FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "bits_per_value", 
           "decompress_mvox_s"]  # fmt: skip
 
 
-def _timed(fn, *args):
-    start = time.perf_counter()
-    result = fn(*args)
-    return result, time.perf_counter() - start
-
-
 def score_codec(codec, ref: np.ndarray, budget: int, span: float, ssim_window: int | None) -> dict:
     """Compress ``ref`` to ``budget`` bytes, decompress, and measure everything.
 
     Compress throughput is of one encode at the knob that matched the bytes (what a user
     who knows the knob pays); ``match_seconds`` is the whole search.
     """
-    blob, t_match = _timed(codec.compress, ref, budget)
+    blob, t_match = timed(codec.compress, ref, budget)
     t_compress = codec.encode_seconds or t_match
-    rec, t_decompress = _timed(codec.decompress, blob)
+    rec, t_decompress = timed(codec.decompress, blob)
     nbytes = codec.counted_bytes(blob)
     vox = ref.size
     return {
@@ -103,7 +96,7 @@ def _summarise(rows: list[dict], method: str, raw_bytes: int, labels: dict, voxe
         "mean_mse": mean_mse,
         "mean_psnr": float(np.mean(finite)) if finite else None,
         "min_psnr": float(np.min(finite)) if finite else None,
-        "psnr_of_mean_mse": None if mean_mse == 0 else 10 * math.log10(1.0 / mean_mse),
+        "psnr_of_mean_mse": None if mean_mse == 0 else psnr(mean_mse),
         "mean_psnr_range": _mean(r["psnr_range"] for r in mine),
         "mean_nrmse": _mean(r["nrmse"] for r in mine),
         "max_abs_error": float(max(r["max_abs_error"] for r in mine)),
@@ -179,13 +172,13 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
         rows = []
         volume = inp.data[i]
         if inp.store.joint:  # one pass of the decoder gives every variable: its time shared among them
-            joint_decoded, joint_seconds = _timed(inp.store.decode_timestep, i, "original")
+            joint_decoded, joint_seconds = timed(inp.store.decode_timestep, i, "original")
         for v in range(k):
             ref = inp.unit(volume[v], v)
             if inp.store.joint:
                 decoded, seconds = joint_decoded[v], joint_seconds / k
             else:
-                decoded, seconds = _timed(inp.store.decode_volume, i, v, "original")
+                decoded, seconds = timed(inp.store.decode_volume, i, v, "original")
             ae = {"method": AUTOENCODER, "bytes": ae_bytes, "stored_bytes": ae_bytes,
                   "bits_per_value": 8 * ae_bytes / voxels, "compress_mvox_s": encode_mvox,
                   "decompress_mvox_s": voxels / seconds / 1e6,
@@ -234,7 +227,7 @@ def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir) -> dic
     )
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_csv(out_dir / "metrics.csv", rows, FIELDS)
+    write_csv(out_dir / "metrics.csv", rows, FIELDS)
     write_json(out_dir / "summary.json", _json_safe(summary))
     plot_psnr(rows, [m for m in methods if not m.endswith("-paper")], inp.names, labels, out_dir / "psnr.png")
     log.info("wrote %s: metrics.csv, summary.json, psnr.png", out_dir)
@@ -298,20 +291,12 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
     out_dir.mkdir(parents=True, exist_ok=True)
     keys = ["timestep", "variable", "method", "target_ratio", "bytes", "ratio", "psnr", "psnr_range", "ssim",
             "max_abs_error"]  # fmt: skip
-    _write_csv(out_dir / "rate_distortion.csv", rows, keys)
+    write_csv(out_dir / "rate_distortion.csv", rows, keys)
     write_json(out_dir / "rate_distortion.json", _json_safe(result))
     plot_curve(result, out_dir / "rate_distortion.png")
     log.info("wrote %s: rate_distortion.csv, .json, .png (%d timesteps x %d ratios)",
              out_dir, len(steps), len(ratios))  # fmt: skip
     return result
-
-
-def _write_csv(path: Path, rows: list[dict], fields: list[str]) -> None:
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        for r in rows:
-            writer.writerow({key: r.get(key) for key in fields})
 
 
 def _json_safe(obj):

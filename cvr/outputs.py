@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import csv
 import ctypes
 import ctypes.util
 import errno
@@ -342,6 +343,15 @@ def read_json(path: str | Path, what: str) -> dict:
     if not isinstance(data, dict):
         raise CvrError(f"{path}: {what} must be a JSON object.")
     return data
+
+
+def write_csv(path: str | Path, rows: list[dict], fields: list[str]) -> None:
+    """``rows`` as CSV with the header ``fields`` (a missing key is an empty cell), atomically."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({key: r.get(key) for key in fields})
 
 
 def folder_bytes(path: str | Path) -> int:

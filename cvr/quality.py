@@ -8,6 +8,11 @@ import math
 import numpy as np
 
 
+def psnr(mse: float, peak: float = 1.0) -> float:
+    """10 log10(peak^2 / MSE) in dB; infinite for an exact reconstruction."""
+    return math.inf if mse <= 0 else 10.0 * math.log10(peak**2 / mse)
+
+
 def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, data_range: float = 1.0) -> float:
     """Mean SSIM of the z-slices (Wang et al. 2004, as scikit-image: uniform window, sample covariance).
 
@@ -45,7 +50,7 @@ def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float
     max_abs = float(np.max(np.abs(diff)))
     out = {
         "mse": mse,
-        "psnr": math.inf if mse == 0 else 10 * math.log10(1.0 / mse),
+        "psnr": psnr(mse),
         "psnr_range": None if value_range == 0 else (math.inf if mse == 0 else
                                                      20 * math.log10(value_range) - 10 * math.log10(mse)),
         "nrmse": None if value_range == 0 else math.sqrt(mse) / value_range,
@@ -57,8 +62,6 @@ def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float
     return out
 
 
-def psnr(mse: float, peak: float = 1.0) -> float:
-    return math.inf if mse <= 0 else 10.0 * math.log10(peak**2 / mse)
 
 
 def _box_sum(a: np.ndarray, w: int) -> np.ndarray:

@@ -27,6 +27,7 @@ import numcodecs
 import numpy as np
 
 from cvr.errors import CvrError
+from cvr.quality import psnr
 from cvr.slices import predict_slices
 
 log = logging.getLogger("cvr")
@@ -94,7 +95,7 @@ class RateControl:
         for lat, truth in zip(self.sample.slice_latents, self.sample.slice_truth, strict=True):
             rec = predict_slices(self.decoder, latents_of(lat), self.device, self.y, self.x)
             mse = float(np.mean((rec.astype(np.float64) - truth) ** 2))
-            values.append(math.inf if mse == 0 else 10 * math.log10(1 / mse))
+            values.append(psnr(mse))
         finite = [v for v in values if math.isfinite(v)]
         return float(np.mean(finite)) if finite else math.inf
 

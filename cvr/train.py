@@ -14,7 +14,6 @@ from it when the config is unchanged. ``model/model.pt`` holds the best weights.
 from __future__ import annotations
 
 import copy
-import csv
 import hashlib
 import json
 import logging
@@ -38,7 +37,7 @@ from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges
 from cvr.models import build_model
 from cvr.models.io import load_group, load_model
-from cvr.outputs import atomic_path, claim_folder
+from cvr.outputs import atomic_path, claim_folder, write_csv
 from cvr.parallel import available_cores
 from cvr.plots import plot_training
 from cvr.quality import psnr
@@ -200,13 +199,6 @@ def _fingerprint(config: dict, raw_shape, stats: dict) -> str:
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
-def _write_log(path: Path, rows: list[dict]) -> None:
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=LOG_FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-
-
 def _save_checkpoint(path: Path, state: dict) -> None:
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
@@ -333,7 +325,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         )
         loss_sum, loss_count = torch.zeros((), device=device), 0
         bar.set_postfix(val_psnr=f"{psnr(mse):.2f}")
-        _write_log(out_dir / "train_log.csv", rows)
+        write_csv(out_dir / "train_log.csv", rows, LOG_FIELDS)
         if mse < best["val_mse"]:
             best = {"val_mse": mse, "step": step, "state_dict": copy.deepcopy(model.state_dict())}
             return True
@@ -389,7 +381,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         record()
     bar.close()
     checkpoint()
-    _write_log(out_dir / "train_log.csv", rows)  # the DAG may have removed it after a kill
+    write_csv(out_dir / "train_log.csv", rows, LOG_FIELDS)  # the DAG may have removed it after a kill
     summary = {
         "preset": config["model"]["preset"],
         "steps": step,

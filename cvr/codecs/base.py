@@ -48,10 +48,11 @@ class Codec(abc.ABC):
         return len(blob)
 
 
-def _timed(encode: Callable[[float], bytes], knob: float) -> tuple[bytes, float]:
+def timed(fn: Callable, *args):
+    """``fn(*args)`` and the wall seconds it took."""
     start = time.perf_counter()
-    blob = encode(knob)
-    return blob, time.perf_counter() - start
+    result = fn(*args)
+    return result, time.perf_counter() - start
 
 
 def match_budget(encode: Callable[[float], bytes], budget: int, lo: float, hi: float,
@@ -62,17 +63,17 @@ def match_budget(encode: Callable[[float], bytes], budget: int, lo: float, hi: f
     seconds its encode took; if even ``hi`` does not fit, the blob at ``hi`` (the caller's
     metrics then show its true size).
     """
-    small = _timed(encode, hi)
+    small = timed(encode, hi)
     if len(small[0]) > budget:
         return small
     best = small
-    big = _timed(encode, lo)
+    big = timed(encode, lo)
     if len(big[0]) <= budget:
         return big
     a, b = math.log(lo), math.log(hi)
     for _ in range(iterations):
         mid = (a + b) / 2
-        found = _timed(encode, math.exp(mid))
+        found = timed(encode, math.exp(mid))
         if len(found[0]) <= budget:
             if len(found[0]) > len(best[0]):
                 best = found

@@ -39,4 +39,4 @@ def unit_to_original(unit: np.ndarray, vmin: np.float32, vmax: np.float32, span:
     """[0, 1] to original units in float32; a constant variable comes back exactly."""
     if vmax == vmin:
         return np.full(unit.shape, vmin, dtype=np.float32)
-    return (unit * span + vmin).astype(np.float32)
+    return from_unit(unit, vmin, span)
