@@ -202,23 +202,24 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
     if args.command == "synth":
         from cvr import synth
 
-        synth.write(cfg, path("out", "input"))
+        synth.write(cvr_config.for_stage(cfg, "synth"), path("out", "input"))
     elif args.command == "ingest":
         from cvr.ingest import ingest
 
-        ingest(cfg, path("out", "raw"))
+        ingest(cvr_config.for_stage(cfg, "ingest"), path("out", "raw"))
     elif args.command == "normalise":
         from cvr.normalise import normalise
 
-        normalise(cfg, path("raw", "raw"), path("out", "stats"))
+        normalise(cvr_config.for_stage(cfg, "normalise"), path("raw", "raw"), path("out", "stats"))
     elif args.command == "train":
         from cvr.train import train
 
-        train(cfg, path("raw", "raw"), path("stats", "stats"), path("out", "model_dir"))
+        train(cvr_config.for_stage(cfg, "train"), path("raw", "raw"), path("stats", "stats"), path("out", "model_dir"))
     elif args.command == "encode":
         from cvr import encode
 
         inputs = (path("raw", "raw"), path("stats", "stats"), path("model", "model"))
+        cfg = cvr_config.for_stage(cfg, "encode")
         if args.plan_only:
             encode.encode_plan(cfg, *inputs, args.out or paths["encode_plan"])
         elif args.block is not None or args.gather:
@@ -234,6 +235,7 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
         from cvr import metrics
 
         inputs = (path("raw", "raw"), path("stats", "stats"), path("latent", "latent"))
+        cfg = cvr_config.for_stage(cfg, "metrics")
         if args.block is not None:
             if args.out is None:
                 raise CvrError("--block needs --out (the block's JSON file).")
@@ -248,6 +250,7 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
 
         _camera_overrides(args, cfg)
         latent = path("latent", "latent")
+        full, cfg = cfg, cvr_config.for_stage(cfg, "render")
         if args.image:
             if args.out is None or args.out.suffix.lower() != ".png":
                 raise CvrError("--image needs --out ending in .png.")
@@ -263,12 +266,12 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
         if not args.comparison_only:
             render.previews(cfg, latent, path("out", "previews"))
         if not args.no_comparison:
-            render.comparison(cfg, path("raw", "raw"), path("stats", "stats"), latent,
-                              path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
+            render.comparison(cvr_config.for_stage(full, "comparison"), path("raw", "raw"), path("stats", "stats"),
+                              latent, path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
     elif args.command == "filters":
         from cvr.filters import visualise
 
-        visualise(cfg, path("model", "model"), path("out", "filters"))
+        visualise(cvr_config.for_stage(cfg, "filters"), path("model", "model"), path("out", "filters"))
     elif args.command == "report":
         from cvr.report import write_report
 
@@ -282,10 +285,11 @@ def _regenerate(config: dict, paths: dict) -> None:
     from cvr.metrics import compute_curve, compute_metrics
     from cvr.render import comparison
 
-    args = (config, paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
+    args = (cvr_config.for_stage(config, "metrics"), paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
     compute_metrics(*args)
     compute_curve(*args)
-    comparison(config, paths["raw"], paths["stats"], paths["latent"], paths["summary"], paths["comparison"])
+    comparison(cvr_config.for_stage(config, "comparison"), paths["raw"], paths["stats"], paths["latent"],
+               paths["summary"], paths["comparison"])  # fmt: skip
 
 
 CAMERA_KEYS = ("azimuth", "elevation", "zoom", "projection", "fov", "image_size", "image_height", "shading",

@@ -86,6 +86,54 @@ def load(source: str | Path | dict | None) -> dict:
     return validate(data if data is not None else {}, str(path))
 
 
+#: the config sections each stage reads, and no others: the rules pass a stage these alone
+#: (so that a change elsewhere does not rerun it), and ``cvr <stage>`` gives it the same, so a
+#: stage that reads a section not listed here fails in both ways alike, never on defaults
+STAGE_SECTIONS: dict[str, list[str]] = {
+    "synth": ["dataset", "results", "synthetic"],
+    "ingest": ["dataset", "results", "synthetic", "input", "ingest", "dask"],
+    "normalise": ["dask"],
+    "train": ["seed", "model", "train"],
+    "encode": ["train", "encode", "dask", "blocks"],
+    "metrics": ["train", "metrics", "dask", "blocks"],
+    "render": ["train", "render"],
+    "filters": ["render.filters"],
+    "comparison": ["train", "metrics", "render"],
+    "report": ["dataset", "results"],
+}
+
+
+class StageConfig(dict):
+    """A stage's sections of the config; reading another is a bug, named as such."""
+
+    stage = ""
+
+    def __missing__(self, key):
+        raise KeyError(f"stage {self.stage} read config section {key!r}, which STAGE_SECTIONS in cvr/config.py "
+                       "does not give it; add it there")  # fmt: skip
+
+    def get(self, key, default=None):
+        if key not in self:
+            self.__missing__(key)
+        return super().get(key, default)
+
+
+def for_stage(config: dict, stage: str) -> StageConfig:
+    """The sections of ``config`` that ``stage`` reads (:data:`STAGE_SECTIONS`); a dotted entry
+    (``render.filters``) gives the stage that key of the section alone."""
+    out = StageConfig()
+    out.stage = stage
+    for entry in STAGE_SECTIONS[stage]:
+        section, _, key = entry.partition(".")
+        if not key:
+            out[section] = config[section]
+            continue
+        part = out.setdefault(section, StageConfig())
+        part.stage = stage
+        part[key] = config[section][key]
+    return out
+
+
 def dataset_dir(config: dict) -> Path:
     """``{results}/{dataset}``, refused if the name could reach outside ``results``."""
     name = str(config["dataset"])

@@ -1,5 +1,6 @@
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -69,3 +70,27 @@ def test_cli_gives_one_sentence_and_status_2_without_traceback(tmp_path):
         assert "Traceback" not in proc.stderr
         lines = [line for line in proc.stderr.splitlines() if line.strip()]
         assert len(lines) == 1 and lines[0].startswith("cvr: error:"), proc.stderr
+
+
+def test_a_stage_gets_its_declared_sections_and_no_others():
+    from cvr.config import STAGE_SECTIONS, for_stage
+
+    cfg = cvr_config.load("config/config.yaml")
+    schema = yaml.safe_load(cvr_config.SCHEMA_PATH.read_text())["properties"]
+    for stage, sections in STAGE_SECTIONS.items():
+        for entry in sections:
+            section, _, key = entry.partition(".")
+            assert section in schema and (not key or key in schema[section]["properties"]), (stage, entry)
+        given = for_stage(cfg, stage)
+        assert sorted(given) == sorted({e.partition(".")[0] for e in sections})
+    filters = for_stage(cfg, "filters")
+    assert list(filters["render"]) == ["filters"]  # so a camera change does not rerun the filter images
+    with pytest.raises(KeyError, match="STAGE_SECTIONS"):
+        filters["render"]["azimuth"]
+    with pytest.raises(KeyError, match="does not give it"):
+        for_stage(cfg, "normalise")["train"]
+
+
+def test_the_rules_take_the_stage_sections_from_the_package():
+    common = (Path(__file__).resolve().parents[1] / "workflow" / "rules" / "common.smk").read_text()
+    assert "for_stage(config, stage)" in common and "STAGE_SECTIONS = {" not in common

@@ -1,5 +1,6 @@
-# Helpers shared by the rules. Each stage receives only the config sections it reads, so
-# changing, say, the render settings reruns render and report, not training.
+# Helpers shared by the rules. Each stage receives only the config sections it reads
+# (cvr.config.STAGE_SECTIONS, which `cvr <stage>` uses too), so changing, say, the render
+# settings reruns render and report, not training.
 import json
 import math
 import shlex
@@ -7,6 +8,7 @@ import sys
 from pathlib import Path
 
 from cvr import layout
+from cvr.config import for_stage
 from cvr.inputs import input_paths
 
 # every path under {results}/{dataset}/, from the one layout the CLI and the report use too
@@ -14,27 +16,13 @@ P = {name: str(path) for name, path in layout.paths(config).items()}
 # the interpreter that runs Snakemake has cvr installed, whether or not .venv/bin is on PATH
 CVR = f"{shlex.quote(sys.executable)} -m cvr"
 
-STAGE_SECTIONS = {
-    "synth": ["dataset", "results", "synthetic"],
-    "ingest": ["dataset", "results", "synthetic", "input", "ingest", "dask"],
-    "normalise": ["dask"],
-    "train": ["seed", "model", "train"],
-    "encode": ["train", "encode", "dask", "blocks"],
-    "metrics": ["train", "metrics", "dask", "blocks"],
-    "render": ["train", "render"],
-    "filters": ["render"],
-    "comparison": ["train", "metrics", "render"],
-    "report": ["dataset", "results"],
-}
-
-
 def stage_config(stage):
     """The JSON config a rule passes to `cvr <stage> --config`.
 
     A function, so that Snakemake does not read the braces of values such as
     input.dataset: "{variable}" as wildcards.
     """
-    text = json.dumps({key: config[key] for key in STAGE_SECTIONS[stage]}, sort_keys=True)
+    text = json.dumps(for_stage(config, stage), sort_keys=True)
     return lambda wildcards: text
 
 
