@@ -1,4 +1,5 @@
-"""Load and validate the configuration against workflow/schemas/config.schema.yaml.
+"""Load and validate the configuration against the schema, ``cvr/schemas/config.schema.yaml``
+(package data; ``workflow/schemas/config.schema.yaml`` links to it for Snakemake).
 
 Both the Snakefile and every `cvr` subcommand validate with the same schema and fill
 the same defaults, so a stage run by hand behaves as it does in the DAG.
@@ -7,7 +8,9 @@ the same defaults, so a stage run by hand behaves as it does in the DAG.
 from __future__ import annotations
 
 import copy
+import functools
 import json
+from importlib import resources
 from pathlib import Path
 
 import jsonschema
@@ -15,13 +18,13 @@ import yaml
 
 from cvr.errors import CvrError
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-SCHEMA_PATH = REPO_ROOT / "workflow" / "schemas" / "config.schema.yaml"
+SCHEMA = resources.files("cvr") / "schemas" / "config.schema.yaml"
+SCHEMA_PATH = Path(str(SCHEMA))  # a file on disk in any install that is not a zip
 
 
+@functools.cache
 def _schema() -> dict:
-    with open(SCHEMA_PATH) as f:
-        return yaml.safe_load(f)
+    return yaml.safe_load(SCHEMA.read_text())
 
 
 def _with_defaults(validator_class):

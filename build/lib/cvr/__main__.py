@@ -1,0 +1,5 @@
+import sys
+
+from cvr.cli import main
+
+sys.exit(main())

@@ -1,0 +1,337 @@
+"""cvr: compressed volume rendering, one subcommand per stage of the pipeline.
+
+Every stage takes ``--config`` (a YAML file, or an inline JSON mapping as the Snakemake
+rules pass it) and paths that default to ``{results}/{dataset}/...`` from that config.
+Errors a user can cause print one sentence and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import logging
+import os
+import sys
+from pathlib import Path
+
+from cvr import __version__, layout
+from cvr import config as cvr_config
+from cvr.errors import CvrError
+from cvr.outputs import overwriting
+
+log = logging.getLogger("cvr")
+
+
+PATH_HELP = {
+    "out": "the output",
+    "raw": "raw.zarr",
+    "stats": "stats.json",
+    "model": "model.pt",
+    "latent": "latent.zarr",
+    "summary": "the metrics summary.json",
+    "comparison": "the comparison PNG",
+}
+
+
+def _stage(sub, name: str, help_text: str, *paths: str):
+    p = sub.add_parser(name, help=help_text, description=help_text)
+    p.add_argument("--config", default="config/config.yaml",
+                   help="YAML config file or inline JSON mapping (default: %(default)s)")  # fmt: skip
+    for path in paths:
+        where = f"path of {PATH_HELP[path]} (default: under {{results}}/{{dataset}}/ of the config)"
+        p.add_argument(f"--{path.replace('_', '-')}", dest=path, type=Path, default=None, help=where)
+    _force(p)
+    return p
+
+
+def _force(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing output that cvr did not write (config: overwrite: true)")  # fmt: skip
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cvr", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"cvr {__version__}")
+    parser.add_argument("--log-file", type=Path, help="also write the log to this file")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _stage(sub, "synth", "write the synthetic hydration-like dataset, one .npy per timestep", "out")
+    _stage(sub, "ingest", "read the input timesteps into raw.zarr", "out")
+    _stage(sub, "normalise", "per-variable min, max, mean, std of raw.zarr", "raw", "out")
+    _stage(sub, "train", "train the autoencoder (resumes from its checkpoint)", "raw", "stats", "out")
+    p = _stage(sub, "encode", "encode every slice into latent.zarr", "raw", "stats", "model", "out")
+    scatter = p.add_argument_group("scatter over blocks of timesteps (the config's blocks)")
+    scatter.add_argument("--plan-only", action="store_true", help="rate control only: write the plan JSON to --out")
+    scatter.add_argument("--plan", type=Path, help="the plan JSON that --block and --gather share")
+    scatter.add_argument("--block", type=int, help="encode block B of the config's blocks into its own store --out")
+    scatter.add_argument("--gather", type=Path, nargs="+", metavar="BLOCK_STORE",
+                         help="link every block's chunks into latent.zarr (--out) and write its attrs")  # fmt: skip
+    p = _stage(sub, "metrics", "errors of the autoencoder, SZ3, ZFP and the wavelets at equal bytes",
+               "raw", "stats", "latent", "out")  # fmt: skip
+    p.add_argument("--curve", action="store_true",
+                   help="the rate-distortion curve instead: every baseline at metrics.curve.ratios")  # fmt: skip
+    p.add_argument("--block", type=int, help="the rows of block B of the config's blocks, to a JSON file --out")
+    p.add_argument("--gather", type=Path, nargs="+", metavar="BLOCK_JSON",
+                   help="the table, summary and plot (to --out) from every block's rows")  # fmt: skip
+    p = _stage(sub, "render", "previews from latent.zarr and the original/wavelet/autoencoder "
+               "comparison", "latent", "out", "raw", "stats", "summary", "comparison")  # fmt: skip
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--no-comparison", action="store_true", help="write the previews only")
+    which.add_argument("--comparison-only", action="store_true", help="write the comparison only")
+    which.add_argument("--progressive", action="store_true",
+                       help="the frames of each progressive pass (render.progressive_strides) to --out")
+    which.add_argument("--animation", action="store_true", help="one GIF per variable over time, to --out")
+    which.add_argument("--image", action="store_true",
+                       help="one PNG (--out) of --timestep and --variable, with the camera options below")
+    cam = p.add_argument_group("camera and image (override the config's render section)")
+    cam.add_argument("--timestep", type=int, default=None, help="with --image (default: the first)")
+    cam.add_argument("--variable", default=None, help="name or index, with --image (default: render.variables[0])")
+    cam.add_argument("--azimuth", type=float)
+    cam.add_argument("--elevation", type=float)
+    cam.add_argument("--zoom", type=float)
+    cam.add_argument("--projection", choices=["orthographic", "perspective"])
+    cam.add_argument("--fov", type=float, help="perspective field of view, degrees")
+    cam.add_argument("--size", type=int, dest="image_size", help="image width in pixels")
+    cam.add_argument("--height", type=int, dest="image_height", help="image height (default: square)")
+    cam.add_argument("--shading", action=argparse.BooleanOptionalAction, default=None)
+    cam.add_argument("--resolution", type=int, help="decode at 1/N resolution")
+    cam.add_argument("--transfer-function", dest="transfer_function",
+                     help="a JSON file (cvr's or a ParaView export) or a preset name")  # fmt: skip
+    p = _stage(sub, "filters", "what the encoder's first convolution layers respond to (the paper's Fig. 7)",
+               "model", "out")  # fmt: skip
+    tf_help = "plot a transfer function, or convert one (e.g. from ParaView) to cvr's JSON"
+    t = sub.add_parser("tf", help=tf_help, description=tf_help)
+    t.add_argument("source", help="a JSON file (cvr's or a ParaView colour-map export) or a preset name")
+    t.add_argument("--plot", type=Path, help="write the colour bar and opacity curve to this PNG")
+    t.add_argument("--save", type=Path, help="write it as cvr's JSON to this file")
+    _force(t)
+    p = _stage(sub, "report", "an HTML report of a dataset's results", "out")
+    p.add_argument("--recompute", action="store_true",
+                   help="first recompute the metrics, the curve and the comparison from the existing "
+                   "raw.zarr and latent.zarr (no training, no encoding); also done when they are missing")  # fmt: skip
+    w = sub.add_parser("view", help="explore latent.zarr in a web browser (a local server)",
+                       description="serve a page on localhost that renders from latent.zarr: time slider, "
+                       "variables, rotate and zoom, a transfer-function editor")  # fmt: skip
+    w.add_argument("latent", type=Path)
+    w.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (default: %(default)s; 0: any free)")
+    w.add_argument("--config", default=None,
+                   help="a config whose render section to use (default: the schema's defaults)")  # fmt: skip
+    v = sub.add_parser("verify", help="read every chunk of a store and check its checksum",
+                       description="read every chunk of a store (folder or packed zip) and check its CRC-32C; "
+                       "exit 2 naming the first missing or corrupt chunk")  # fmt: skip
+    v.add_argument("store", type=Path)
+    k = sub.add_parser("pack", help="write a store as one zip file that decode, render and verify read",
+                       description="write a store as one zip file (chunks as they are, with a manifest of sizes "
+                       "and SHA-256) that cvr decode, render and verify read directly")  # fmt: skip
+    k.add_argument("store", type=Path)
+    k.add_argument("--out", type=Path, required=True, help="the .zip to write")
+    _force(k)
+    d = sub.add_parser("decode", help="decode latent.zarr back to .npy or Zarr in original units",
+                       description="Decode latent.zarr; needs nothing but the store.")  # fmt: skip
+    d.add_argument("latent", type=Path, help="the latent.zarr store")
+    d.add_argument("--out", type=Path, required=True, help="a .npy (one timestep) or .zarr file")
+    d.add_argument("--timestep", type=int, default=None, help="index of one timestep (default: all)")
+    d.add_argument("--device", default="auto", help="auto, cpu or cuda (default: %(default)s)")
+    d.add_argument("--fill", action="store_true",
+                   help="where the source had NaN or Inf (ingested with input.nonfinite: fill), give the fill "
+                   "value instead of restoring them")  # fmt: skip
+    _force(d)
+    d.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"],
+                   help="decoder arithmetic; auto: bf16 where the device has fast bf16 (default: %(default)s)")
+    return parser
+
+
+def run(args: argparse.Namespace) -> None:
+    force = getattr(args, "force", False)
+    if args.command in ("decode", "view", "verify", "pack", "tf"):
+        with overwriting(force):
+            _run_store_command(args)
+        return
+    cfg = cvr_config.load(args.config)
+    with overwriting(force or cfg["overwrite"]):
+        _run_stage(args, cfg)
+
+
+def _run_store_command(args: argparse.Namespace) -> None:
+    """The commands that take a store or a file, not a config."""
+    if args.command == "decode":
+        from cvr.decode import decode
+
+        decode(args.latent, args.out, args.timestep, args.device, args.precision, fill=args.fill)
+        return
+    if args.command == "view":
+        from cvr.viewer import view
+
+        view(args.latent, cvr_config.load(args.config), args.port)
+        return
+    if args.command == "verify":
+        from cvr.integrity import open_group, verify
+
+        verify(args.store)
+        if open_group(args.store).attrs.get("format") == "cvr-latent":  # every array its format requires
+            from cvr.formats.latent import LatentStore
+
+            LatentStore(args.store, device="cpu")
+            log.info("%s: every array the latent format requires is there, with its shape and type", args.store)
+        return
+    if args.command == "pack":
+        from cvr.integrity import pack
+
+        pack(args.store, args.out)
+        return
+    if args.command == "tf":
+        from cvr.plots import transfer_function_plot
+        from cvr.transfer_function import TransferFunction
+
+        tf = TransferFunction.load(args.source)
+        if not (args.plot or args.save):
+            raise CvrError("give --plot PNG, --save JSON or both.")
+        if args.save:
+            log.info("wrote %s", tf.save(args.save))
+        if args.plot:
+            log.info("wrote %s", transfer_function_plot(tf, args.plot))
+
+
+def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
+    """The stages of the pipeline: paths default to the config's results layout."""
+    paths = layout.paths(cfg)
+
+    def path(name: str, default: str) -> Path:
+        value = getattr(args, name, None)
+        return value if value is not None else paths[default]
+
+    if args.command == "synth":
+        from cvr import synth
+
+        synth.write(cvr_config.for_stage(cfg, "synth"), path("out", "input"))
+    elif args.command == "ingest":
+        from cvr.ingest import ingest
+
+        ingest(cvr_config.for_stage(cfg, "ingest"), path("out", "raw"))
+    elif args.command == "normalise":
+        from cvr.normalise import normalise
+
+        normalise(cvr_config.for_stage(cfg, "normalise"), path("raw", "raw"), path("out", "stats"))
+    elif args.command == "train":
+        from cvr.train import train
+
+        train(cvr_config.for_stage(cfg, "train"), path("raw", "raw"), path("stats", "stats"), path("out", "model_dir"))
+    elif args.command == "encode":
+        from cvr import encode
+
+        inputs = (path("raw", "raw"), path("stats", "stats"), path("model", "model"))
+        cfg = cvr_config.for_stage(cfg, "encode")
+        if args.plan_only:
+            encode.encode_plan(cfg, *inputs, args.out or paths["encode_plan"])
+        elif args.block is not None or args.gather:
+            if args.plan is None or args.out is None:
+                raise CvrError("--block and --gather need --plan and --out.")
+            if args.gather:
+                encode.encode_gather(cfg, *inputs, args.plan, args.gather, args.out)
+            else:
+                encode.encode_block(cfg, *inputs, args.plan, args.block, args.out)
+        else:
+            encode.encode(cfg, *inputs, path("out", "latent"))
+    elif args.command == "metrics":
+        from cvr import metrics
+
+        inputs = (path("raw", "raw"), path("stats", "stats"), path("latent", "latent"))
+        cfg = cvr_config.for_stage(cfg, "metrics")
+        if args.block is not None:
+            if args.out is None:
+                raise CvrError("--block needs --out (the block's JSON file).")
+            metrics.metrics_block(cfg, *inputs, args.block, args.out)
+        elif args.gather:
+            metrics.metrics_gather(cfg, *inputs, args.gather, path("out", "metrics"))
+        else:
+            stage = metrics.compute_curve if args.curve else metrics.compute_metrics
+            stage(cfg, *inputs, path("out", "metrics"))
+    elif args.command == "render":
+        from cvr import render
+
+        _camera_overrides(args, cfg)
+        latent = path("latent", "latent")
+        full, cfg = cfg, cvr_config.for_stage(cfg, "render")
+        if args.image:
+            if args.out is None or args.out.suffix.lower() != ".png":
+                raise CvrError("--image needs --out ending in .png.")
+            variable = args.variable if args.variable is not None else cfg["render"]["variables"][0]
+            render.render_image(cfg, latent, args.out, args.timestep or 0, variable)
+            return
+        if args.progressive:
+            render.progressive(cfg, latent, path("out", "progressive"))
+            return
+        if args.animation:
+            render.animation(cfg, latent, path("out", "animations"))
+            return
+        if not args.comparison_only:
+            render.previews(cfg, latent, path("out", "previews"))
+        if not args.no_comparison:
+            render.comparison(cvr_config.for_stage(full, "comparison"), path("raw", "raw"), path("stats", "stats"),
+                              latent, path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
+    elif args.command == "filters":
+        from cvr.filters import visualise
+
+        visualise(cvr_config.for_stage(cfg, "filters"), path("model", "model"), path("out", "filters"))
+    elif args.command == "report":
+        from cvr.report import write_report
+
+        if args.recompute or not paths["summary"].exists():
+            _regenerate(cfg, paths)
+        write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
+
+
+def _regenerate(config: dict, paths: dict) -> None:
+    """Metrics, the rate-distortion curve and the comparison again, from the stores on disk."""
+    from cvr.metrics import compute_curve, compute_metrics
+    from cvr.render import comparison
+
+    args = (cvr_config.for_stage(config, "metrics"), paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
+    compute_metrics(*args)
+    compute_curve(*args)
+    comparison(cvr_config.for_stage(config, "comparison"), paths["raw"], paths["stats"], paths["latent"],
+               paths["summary"], paths["comparison"])  # fmt: skip
+
+
+CAMERA_KEYS = ("azimuth", "elevation", "zoom", "projection", "fov", "image_size", "image_height", "shading",
+               "resolution", "transfer_function")  # fmt: skip
+
+
+def _camera_overrides(args, cfg: dict) -> None:
+    """Options given on the command line replace the config's render keys, validated alike."""
+    given = {key: getattr(args, key) for key in CAMERA_KEYS if getattr(args, key) is not None}
+    if given:
+        cfg["render"].update(given)
+        cvr_config.validate(cfg, "command line")
+
+
+DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EIO, errno.ENOENT}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="cvr: %(message)s", stream=sys.stderr, force=True)
+    if args.log_file:
+        args.log_file.parent.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(args.log_file, mode="w")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        logging.getLogger().addHandler(handler)
+    try:
+        run(args)
+    except CvrError as e:
+        log.error("error: %s", e)
+        return 2
+    except OSError as e:  # the machine's, not the data's: a full disk, a quota, a read-only or lost mount
+        if e.errno not in DISK_ERRORS:
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        log.error("error: %s%s; nothing was written under the output's name.", where,
+                  (e.strerror or os.strerror(e.errno)).lower())  # fmt: skip
+        return 2
+    except KeyboardInterrupt:
+        log.error("interrupted")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""Load and validate the configuration against the schema, ``cvr/schemas/config.schema.yaml``
+(package data; ``workflow/schemas/config.schema.yaml`` links to it for Snakemake).
+
+Both the Snakefile and every `cvr` subcommand validate with the same schema and fill
+the same defaults, so a stage run by hand behaves as it does in the DAG.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+from importlib import resources
+from pathlib import Path
+
+import jsonschema
+import yaml
+
+from cvr.errors import CvrError
+
+SCHEMA = resources.files("cvr") / "schemas" / "config.schema.yaml"
+SCHEMA_PATH = Path(str(SCHEMA))  # a file on disk in any install that is not a zip
+
+
+@functools.cache
+def _schema() -> dict:
+    return yaml.safe_load(SCHEMA.read_text())
+
+
+def _with_defaults(validator_class):
+    validate_properties = validator_class.VALIDATORS["properties"]
+
+    def set_defaults(validator, properties, instance, schema):
+        if isinstance(instance, dict):
+            for name, sub in properties.items():
+                if "default" in sub and name not in instance:
+                    instance[name] = copy.deepcopy(sub["default"])
+        yield from validate_properties(validator, properties, instance, schema)
+
+    return jsonschema.validators.extend(validator_class, {"properties": set_defaults})
+
+
+_Validator = _with_defaults(jsonschema.Draft202012Validator)
+
+
+def _describe(error: jsonschema.ValidationError) -> str:
+    where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
+    if error.validator == "additionalProperties":
+        return f"{where}: {error.message}"
+    if error.validator == "type":
+        return f"config key {where} must be of type {error.validator_value}, got {error.instance!r}"
+    return f"config key {where}: {error.message}"
+
+
+def validate(config: dict, source: str = "config") -> dict:
+    """Validate ``config`` in place, filling defaults; return it.
+
+    Raises CvrError with one sentence naming the file and the first bad key.
+    """
+    if not isinstance(config, dict):
+        raise CvrError(f"{source}: the config must be a mapping of keys to values.")
+    validator = _Validator(_schema())
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        raise CvrError(f"{source}: {_describe(errors[0])}.")
+    return config
+
+
+def load(source: str | Path | dict | None) -> dict:
+    """Load a config from a YAML file, an inline JSON/YAML mapping, or a dict."""
+    if source is None:
+        return validate({}, "defaults")
+    if isinstance(source, dict):
+        return validate(copy.deepcopy(source), "config")
+    text = str(source)
+    if text.lstrip().startswith("{"):
+        try:
+            return validate(json.loads(text), "inline config")
+        except json.JSONDecodeError as e:
+            raise CvrError(f"inline config is not valid JSON: {e.msg}.") from None
+    path = Path(text)
+    if not path.is_file():
+        raise CvrError(f"{path}: config file not found.")
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f)
+    except yaml.YAMLError as e:
+        raise CvrError(f"{path}: not valid YAML ({str(e).splitlines()[0]}).") from None
+    return validate(data if data is not None else {}, str(path))
+
+
+#: the config sections each stage reads, and no others: the rules pass a stage these alone
+#: (so that a change elsewhere does not rerun it), and ``cvr <stage>`` gives it the same, so a
+#: stage that reads a section not listed here fails in both ways alike, never on defaults
+STAGE_SECTIONS: dict[str, list[str]] = {
+    "synth": ["dataset", "results", "synthetic"],
+    "ingest": ["dataset", "results", "synthetic", "input", "ingest", "dask"],
+    "normalise": ["dask"],
+    "train": ["seed", "model", "train"],
+    "encode": ["train", "encode", "dask", "blocks"],
+    "metrics": ["train", "metrics", "dask", "blocks"],
+    "render": ["train", "render"],
+    "filters": ["render.filters"],
+    "comparison": ["train", "metrics", "render"],
+    "report": ["dataset", "results"],
+}
+
+
+class StageConfig(dict):
+    """A stage's sections of the config; reading another is a bug, named as such."""
+
+    stage = ""
+
+    def __missing__(self, key):
+        raise KeyError(f"stage {self.stage} read config section {key!r}, which STAGE_SECTIONS in cvr/config.py "
+                       "does not give it; add it there")  # fmt: skip
+
+    def get(self, key, default=None):
+        if key not in self:
+            self.__missing__(key)
+        return super().get(key, default)
+
+
+def for_stage(config: dict, stage: str) -> StageConfig:
+    """The sections of ``config`` that ``stage`` reads (:data:`STAGE_SECTIONS`); a dotted entry
+    (``render.filters``) gives the stage that key of the section alone."""
+    out = StageConfig()
+    out.stage = stage
+    for entry in STAGE_SECTIONS[stage]:
+        section, _, key = entry.partition(".")
+        if not key:
+            out[section] = config[section]
+            continue
+        part = out.setdefault(section, StageConfig())
+        part.stage = stage
+        part[key] = config[section][key]
+    return out
+
+
+def dataset_dir(config: dict) -> Path:
+    """``{results}/{dataset}``, refused if the name could reach outside ``results``."""
+    name = str(config["dataset"])
+    if name in ("", ".", "..") or "/" in name or "\\" in name or name.startswith("."):
+        raise CvrError(f"config key dataset {name!r}: must be a plain folder name inside results.")
+    results = Path(config["results"])
+    return results / name

@@ -1,0 +1,351 @@
+"""``latent.zarr``, written by ``cvr encode``: its format constants and its reader.
+
+``latent.zarr`` is a Zarr v3 group that holds everything decoding needs:
+
+- ``latent``: (T, G, Z, C, h, w), the encoder's output for every z-slice of every group of
+  variables and timestep, h = (Y + pad_y) / f and w = (X + pad_x) / f, one chunk per
+  (t, g): G = K groups of one variable (the paper's way), or one group of all K when they
+  are coded jointly (``model.joint``; the axis is then named ``variable_group``). float32,
+  or integers of a quantization step per channel, zstd-coded;
+- ``decoder/<parameter>``: the decoder's weights, one array per tensor;
+- ``residual`` and ``outliers/`` in error-bounded mode; ``mask`` where the source had NaN/Inf;
+- attrs: format version, model config, per-variable min and max (normalisation), the
+  original (T, K, Z, Y, X) shape and the padding, the byte accounting, and (format 4)
+  the seal over all of them.
+
+Decoding runs slice by slice and needs only this store. docs/formats.md is the spec.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cvr import __version__, error_bound
+from cvr import quantize as quantize_mod
+from cvr.device import resolve_device, resolve_precision
+from cvr.errors import CvrError
+from cvr.formats.raw import MASK_CODES
+from cvr.formats.stats import to_unit, unit_to_original
+from cvr.integrity import check_seal, open_group, read
+from cvr.models import build_model
+from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
+
+FORMAT_VERSION = 4
+
+
+# 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
+# (integrity.seal) and the source's NaN/Inf positions kept (``mask``)
+READABLE_VERSIONS = (1, 2, 3, 4)
+
+
+LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
+
+
+JOINT_DIMENSIONS = ("time", "variable_group", "z", "channel", "latent_y", "latent_x")
+
+
+def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_bytes: int,
+                    quantized: bool = False, weight_bytes: int = 4) -> dict:  # fmt: skip
+    """Sizes against the raw float32 volume, with and without the decoder's weights.
+
+    Float32 latents count 4 bytes a value, as the paper; quantized latents count the bytes
+    their zstd-coded chunks take in the store.
+    """
+    raw_bytes = int(np.prod(shape)) * 4
+    float32_bytes = int(np.prod(latent_shape)) * 4
+    latent_bytes = stored_latent_bytes if quantized else float32_bytes
+    decoder_bytes = decoder_parameters * weight_bytes
+    return {
+        "raw_bytes": raw_bytes,
+        "latent_values": int(np.prod(latent_shape)),
+        "latent_format": "quantized" if quantized else "float32",
+        "latent_bytes": latent_bytes,
+        "float32_latent_bytes": float32_bytes,
+        "decoder_parameters": decoder_parameters,
+        "decoder_bytes": decoder_bytes,
+        "total_bytes": latent_bytes + decoder_bytes,
+        "ratio_without_decoder": raw_bytes / latent_bytes,
+        "ratio_with_decoder": raw_bytes / (latent_bytes + decoder_bytes),
+        "latent_stored_bytes": stored_latent_bytes,
+        "note": "quantized: latent_bytes are the zstd-coded chunks on disk; float32: 4 bytes a value, as "
+        "the paper (latent_stored_bytes is then what zstd makes of them)",
+    }
+
+
+class LatentStore:
+    """Read access to latent.zarr: decode slices, volumes or timesteps on the fly."""
+
+    def __init__(self, path: str | Path, device: str = "auto", precision: str = "fp32", nonfinite: str = "restore"):
+        """``precision``: fp32 (default), bf16, or auto (bf16 where the device has fast bf16).
+
+        bf16 decodes the paper's model about 4x faster on a CPU with AMX and cost 0.004 dB
+        on the default run; an error-bounded store always decodes in fp32, the precision
+        its residuals were computed against.
+
+        ``nonfinite``: where the source had NaN or Inf (a store of data ingested with
+        ``input.nonfinite: fill``), ``restore`` puts them back in original units; ``fill``
+        gives the decoded stand-in, as metrics and rendering compare and draw.
+        """
+        self.path = Path(path)
+        if nonfinite not in ("restore", "fill"):
+            raise CvrError(f"nonfinite must be restore or fill, got {nonfinite!r}.")
+        self.restore = nonfinite == "restore"
+        if not self.path.exists():
+            raise CvrError(f"{self.path}: latent store not found; run `cvr encode` first.")
+        self.group = open_group(self.path, check=False)  # the version first: a newer format is named as such
+        attrs = self.group.attrs.asdict()
+        if attrs.get("format") != "cvr-latent":
+            raise CvrError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
+        if attrs.get("format_version") not in READABLE_VERSIONS:
+            raise CvrError(
+                f"{self.path}: latent format version {attrs.get('format_version')} is not "
+                f"supported by cvr {__version__} (it reads versions {', '.join(map(str, READABLE_VERSIONS))})."
+            )
+        check_seal(self.group, str(self.path), required=attrs["format_version"] >= 4)
+        self.attrs = attrs
+        self.device = resolve_device(device)
+        try:
+            model = self._read_attrs(attrs)
+            state = self._check_arrays(model)
+        except CvrError:
+            raise
+        except Exception as e:  # attrs of the wrong shape or type, in a store before seals
+            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
+        self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
+        model.decoder.load_state_dict(state)
+        self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
+        self._recent: dict[str, tuple] = {}
+
+    def _read_attrs(self, attrs: dict):
+        """What decoding needs from the attrs, each checked for type and size; the model."""
+        self.shape = tuple(int(n) for n in attrs["shape"])
+        if len(self.shape) != 5 or min(self.shape) < 1:
+            raise CvrError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
+                           "(T, K, Z, Y, X).")  # fmt: skip
+        t, k = self.shape[:2]
+        self.variables = [str(v) for v in attrs["variables"]]
+        self.timesteps = list(attrs["timesteps"])
+        if len(self.variables) != k or len(self.timesteps) != t:
+            raise CvrError(f"{self.path}: the attributes name {len(self.variables)} variables and "
+                           f"{len(self.timesteps)} timesteps, the shape {k} and {t}.")  # fmt: skip
+        norm = attrs["normalisation"]
+        self.vmin, self.vmax, self.span = (self._per_variable(norm[key], f"normalisation.{key}", np.float32)
+                                           for key in ("min", "max", "span_used"))  # fmt: skip
+        q = attrs.get("quantization")
+        self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
+        eb = attrs.get("error_bound")
+        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
+        model = build_model(**attrs["model"])
+        self.joint = model.channels > 1
+        nf = attrs.get("nonfinite")
+        self.mask = self.group["mask"] if nf else None
+        return model
+
+    def _per_variable(self, values, name: str, dtype) -> np.ndarray:
+        out = np.array(values, dtype=dtype)
+        if out.shape != (self.shape[1],) or not np.isfinite(out).all():
+            raise CvrError(f"{self.path}: attribute {name} is not {self.shape[1]} finite numbers.")
+        return out
+
+    def _check_arrays(self, model) -> dict:
+        """Every array the format requires, with the shape and type the attrs imply; the weights."""
+        t, k, z, y, x = self.shape
+        f, c = model.downsample, model.latent_channels
+        pad = padding(y, x, f)
+        n_groups = len(groups(k, self.joint))
+        wanted = {"latent": ((t, n_groups, z, c, (y + pad[0]) // f, (x + pad[1]) // f), None)}
+        if self.bounds is not None:
+            wanted["residual"] = ((t, k, z, y, x), np.dtype("int16"))
+        if self.mask is not None:
+            wanted["mask"] = ((t, k, z, y, x), np.dtype("uint8"))
+        for name, (shape, dtype) in wanted.items():
+            if name not in self.group:
+                raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
+            array = self.group[name]
+            if tuple(array.shape) != shape or (dtype is not None and array.dtype != dtype):
+                raise CvrError(f"{self.path}: array {name} is {array.dtype} {tuple(array.shape)}, the attrs need "
+                               f"{dtype or 'shape'} {shape}; the store is damaged.")  # fmt: skip
+        self.latent = self.group["latent"]
+        expect = np.dtype((self.steps is None and "float32") or self.attrs["quantization"]["dtype"])
+        if self.latent.dtype != expect:
+            raise CvrError(f"{self.path}: array latent is {self.latent.dtype}, the attrs say {expect}.")
+        if "decoder" not in self.group:
+            raise CvrError(f"{self.path}: the decoder's weights (group decoder) are missing; the store is damaged.")
+        weights = self.group["decoder"]
+        state = {}
+        for name, tensor in model.decoder.state_dict().items():
+            if name not in weights:
+                raise CvrError(f"{self.path}: decoder weight {name} is missing; the store is damaged.")
+            if tuple(weights[name].shape) != tuple(tensor.shape):
+                raise CvrError(f"{self.path}: decoder weight {name} has shape {tuple(weights[name].shape)}, the model "
+                               f"needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
+            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path)).astype(np.float32)
+            if not np.isfinite(values).all():
+                raise CvrError(f"{self.path}: decoder weight {name} holds non-finite values; the store is damaged.")
+            state[name] = torch.from_numpy(values)
+        return state
+
+    @property
+    def bytes(self) -> dict:
+        return self.attrs["bytes"]
+
+    def variable_index(self, variable: int | str) -> int:
+        if isinstance(variable, int) or str(variable).lstrip("-").isdigit():
+            i = int(variable)
+            if not -len(self.variables) <= i < len(self.variables):
+                raise CvrError(f"{self.path}: variable index {i} is out of range.")
+            return i % len(self.variables)
+        if variable not in self.variables:
+            raise CvrError(f"{self.path}: no variable {variable!r}; it has {', '.join(self.variables)}.")
+        return self.variables.index(variable)
+
+    def timestep_index(self, t: int) -> int:
+        if not -self.shape[0] <= t < self.shape[0]:
+            raise CvrError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
+        return t % self.shape[0]
+
+    def _precision(self):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast == torch.bfloat16)
+
+    def _chunk(self, name: str, key: tuple[int, int], load):
+        """The last chunk read of an array, kept: slice-by-slice reads of one (t, k), as the
+        progressive and reduced-resolution decodes make, read and decompress it once."""
+        cached = self._recent.get(name)
+        if cached is None or cached[0] != key:
+            cached = (key, load())
+            self._recent[name] = cached  # one assignment: threads decoding other volumes only miss
+        return cached[1]
+
+    def _latents(self, t: int, k: int, z) -> np.ndarray:
+        """The latents of the slices z of variable k's group (one decode gives all its variables)."""
+        g = group_of(k, self.joint)[0]
+
+        def load():
+            codes = read(self.latent, (t, g, 0, 0, 0, 0), (t, g), str(self.path))
+            return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
+
+        return self._chunk("latent", (t, g), load)[z]
+
+    def _correct(self, t: int, k: int, z: slice | list | np.ndarray, prediction: np.ndarray) -> np.ndarray:
+        """Error-bounded stores: the prediction (original units) plus the quantized residual."""
+
+        def load():
+            codes = read(self.group["residual"], (t, k, 0, 0, 0), (t, k), str(self.path))
+            exact = np.zeros(0, np.float32)
+            if f"{t}_{k}" in self.group["outliers"]:
+                exact = read(self.group["outliers"][f"{t}_{k}"], (0,), ..., str(self.path))
+            # the exact values are in C order over the volume: where each slice's begin
+            per_slice = (codes == error_bound.ESCAPE).sum(axis=(1, 2))
+            return codes, exact, np.concatenate([[0], np.cumsum(per_slice)])
+
+        codes_all, exact_all, offsets = self._chunk("residual", (t, k), load)
+        chosen = np.arange(codes_all.shape[0])[z]
+        exact = (np.concatenate([exact_all[offsets[i] : offsets[i + 1]] for i in chosen]) if exact_all.size
+                 else exact_all)  # fmt: skip
+        return error_bound.reconstruct(prediction, codes_all[z], error_bound.step_of(float(self.bounds[k])), exact)
+
+    def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
+        """Slices ``z`` of variable k at timestep t as (n, Y, X) in [0, 1]."""
+        _, _, _, y, x = self.shape
+        with self._precision():
+            unit = predict_slices(self.decoder, self._latents(t, k, z), self.device, y, x)
+        unit = unit[:, group_of(k, self.joint)[1]]
+        if self.bounds is None:
+            return unit
+        orig = self._correct(t, k, z, unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k]))
+        return to_unit(orig, self.vmin[k], self.span[k])
+
+    def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
+        """The (Z, Y, X) volume of variable k at timestep t, decoded ``batch`` slices at a time."""
+        t, k = self.timestep_index(t), self.variable_index(k)
+        y, x = self.shape[3:]
+        with self._precision():
+            unit = predict_volume(self.decoder, self._latents(t, k, slice(None)), self.device, y, x, batch,
+                                  channel=group_of(k, self.joint)[1])  # fmt: skip
+        return self._finish(t, k, unit, units)
+
+    def _finish(self, t: int, k: int, unit: np.ndarray, units: str) -> np.ndarray:
+        """A decoded (Z, Y, X) volume in [0, 1] to ``units``, its residual added where bounded."""
+        if self.bounds is None and units == "unit":
+            return unit
+        orig = unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k])
+        if self.bounds is not None:
+            orig = self._correct(t, k, slice(None), orig)
+            if units == "unit":
+                return to_unit(orig, self.vmin[k], self.span[k])
+        if self.mask is not None and self.restore:
+            orig = self._restore(t, k, orig)
+        return orig
+
+    def _restore(self, t: int, k: int, volume: np.ndarray) -> np.ndarray:
+        """NaN, +Inf and -Inf put back where the source had them."""
+        codes = read(self.mask, (t, k, 0, 0, 0), (t, k), str(self.path))
+        if codes.any():
+            for name, value in (("nan", np.nan), ("posinf", np.inf), ("neginf", -np.inf)):
+                volume[codes == MASK_CODES[name]] = value
+        return volume
+
+    def decode_progressive(self, t: int, k: int, strides=(8, 4, 2, 1), units: str = "unit"):
+        """Yield (stride, volume) passes: every stride-th z-slice decoded, the rest linear between.
+
+        Each pass decodes only the slices the passes before it lacked, so the last (stride 1)
+        is the full decode, value for value. The one (Z, Y, X) buffer is refined in place
+        and yielded each time: copy it to keep a pass.
+        """
+        t, k = self.timestep_index(t), self.variable_index(k)
+        z = self.shape[2]
+        volume = np.empty(self.shape[2:], dtype=np.float32)
+        known = np.zeros(z, dtype=bool)
+        for stride in sorted({max(1, int(s)) for s in strides}, reverse=True):
+            wanted = np.zeros(z, dtype=bool)
+            wanted[::stride] = True
+            wanted[-1] = True  # the last slice too, so that nothing is extrapolated
+            new = np.flatnonzero(wanted & ~known)
+            for i in range(0, new.size, 16):
+                volume[new[i : i + 16]] = self.decode_slices(t, k, new[i : i + 16])
+            known |= wanted
+            have = np.flatnonzero(known)
+            missing = np.flatnonzero(~known)
+            if missing.size:  # linear along z between the nearest decoded slices
+                hi = have[np.searchsorted(have, missing)]
+                lo = have[np.searchsorted(have, missing) - 1]
+                w = ((missing - lo) / (hi - lo)).astype(np.float32)[:, None, None]
+                volume[missing] = (1 - w) * volume[lo] + w * volume[hi]
+            if units == "unit":
+                yield stride, volume
+            else:
+                yield stride, unit_to_original(volume, self.vmin[k], self.vmax[k], self.span[k])
+
+    def decode_at(self, t: int, k: int, factor: int, units: str = "unit") -> np.ndarray:
+        """The volume at 1/factor resolution (the paper's Fig. 4): every factor-th z-slice,
+        each decoded at full resolution and averaged over factor x factor blocks in y and x.
+
+        Only 1/factor of the slices are decoded; memory beyond the result is the decoder's
+        work on one slice. Its voxels are ``factor`` times the store's spacing.
+        """
+        t, k = self.timestep_index(t), self.variable_index(k)
+        z, y, x = self.shape[2:]
+        f = max(1, int(factor))
+        idx = np.arange(0, z, f)
+        ny, nx = -(-y // f), -(-x // f)
+        out = np.empty((idx.size, ny, nx), dtype=np.float32)
+        for j, zi in enumerate(idx):
+            unit = self.decode_slices(t, k, [int(zi)])[0]
+            padded = np.pad(unit, ((0, ny * f - y), (0, nx * f - x)), mode="edge")
+            out[j] = padded.reshape(ny, f, nx, f).mean(axis=(1, 3))
+        if units == "unit":
+            return out
+        return unit_to_original(out, self.vmin[k], self.vmax[k], self.span[k])
+
+    def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
+        """(K, Z, Y, X) of timestep t; jointly coded variables come from one pass of the decoder."""
+        if not self.joint:
+            return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
+        t = self.timestep_index(t)
+        y, x = self.shape[3:]
+        with self._precision():
+            unit = predict_volume(self.decoder, self._latents(t, 0, slice(None)), self.device, y, x)
+        return np.stack([self._finish(t, k, np.ascontiguousarray(unit[:, k]), units) for k in range(self.shape[1])])

@@ -1,0 +1,47 @@
+"""``raw.zarr``, written by ``cvr ingest``: its layout, its mask codes, and the one way to open it.
+
+A Zarr v3 group with one array ``data`` (T, K, Z, Y, X) float32, dimension names (time,
+variable, z, y, x), and under ``input.nonfinite: fill`` a ``mask`` of the same shape (uint8,
+:data:`MASK_CODES`). Format 2 seals its metadata (:func:`cvr.integrity.seal`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import zarr
+
+from cvr import __version__
+from cvr.errors import CvrError
+from cvr.integrity import check_seal, open_group
+
+DIMENSIONS = ("time", "variable", "z", "y", "x")
+
+
+RAW_FORMAT_VERSION = 2  # 1: before it was recorded; 2: the metadata sealed (integrity.seal)
+
+
+#: codes of the ``mask`` array written under ``input.nonfinite: fill``
+MASK_CODES = {"finite": 0, "nan": 1, "posinf": 2, "neginf": 3}
+
+
+def open_raw(path: str | Path) -> zarr.Group:
+    """raw.zarr, its seal checked (stores of format 2 on), its arrays' shapes checked."""
+    path = Path(path)
+    if not path.exists():
+        raise CvrError(f"{path}: raw store not found; run `cvr ingest` first.")
+    group = open_group(path)
+    attrs = group.attrs.asdict()
+    if attrs.get("format_version", 1) not in (1, RAW_FORMAT_VERSION):
+        raise CvrError(f"{path}: raw format version {attrs.get('format_version')} is not supported by cvr "
+                       f"{__version__}.")  # fmt: skip
+    check_seal(group, str(path), required=attrs.get("format_version", 1) >= 2)
+    if "data" not in group:
+        raise CvrError(f"{path}: not a cvr raw store (no array data).")
+    data = group["data"]
+    if data.ndim != 5 or min(data.shape) < 1:
+        raise CvrError(f"{path}: array data has shape {tuple(data.shape)}, not (T, K, Z, Y, X) with every size "
+                       "at least 1.")  # fmt: skip
+    if "mask" in group and tuple(group["mask"].shape) != tuple(data.shape):
+        raise CvrError(f"{path}: array mask has shape {tuple(group['mask'].shape)}, data {tuple(data.shape)}.")
+    return group

@@ -1,0 +1,314 @@
+"""Metrics: the autoencoder against SZ3, ZFP and the paper's wavelets at the same bytes (``cvr metrics``).
+
+Per timestep and variable, on data normalised to [0, 1] with the min and max of
+``stats.json``:
+
+* MSE and PSNR = 10 log10(1 / MSE), MAX = 1 as the paper;
+* ``psnr_range`` = 20 log10(range) - 10 log10(MSE) with the volume's own value range, SZ's
+  definition (the same in original units, since the variable's span cancels);
+* NRMSE = sqrt(MSE) / range; the largest absolute error, normalised and in original units;
+* SSIM per z-slice (square window, data range 1), averaged over the slices;
+* bits per value, and compress and decompress throughput in Mvoxels/s.
+
+Every baseline gets, per (t, k) volume, the autoencoder's bytes per volume (its latents
+plus an equal share of the decoder's weights), matched by bisection on its own knob.
+Writes ``metrics.csv``, ``summary.json`` and ``psnr.png``.
+
+``cvr metrics --curve`` scores every baseline at a series of ratios on a few timesteps and
+writes ``rate_distortion.csv``, ``rate_distortion.json`` and ``rate_distortion.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cvr.codecs import AE_LABEL, AUTOENCODER, build_baselines
+from cvr.codecs.base import timed
+from cvr.errors import CvrError
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.outputs import atomic_path, claim_folder, read_json, write_csv, write_json
+from cvr.parallel import available_cores, block_timesteps, map_timesteps
+from cvr.plots import label_of, plot_curve, plot_psnr
+from cvr.quality import error_metrics, psnr
+
+log = logging.getLogger("cvr")
+
+#: what the metrics stage writes into its folder (a folder of these alone is its own)
+METRICS_FILES = ("metrics.csv", "summary.json", "psnr.png", "rate_distortion.csv", "rate_distortion.json",
+                 "rate_distortion.png", "blocks")  # fmt: skip
+
+FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "bits_per_value", "mse", "psnr", "psnr_range",
+          "nrmse", "max_abs_error", "max_abs_error_original", "ssim", "compress_mvox_s",
+          "decompress_mvox_s"]  # fmt: skip
+
+
+def score_codec(codec, ref: np.ndarray, budget: int, span: float, ssim_window: int | None) -> dict:
+    """Compress ``ref`` to ``budget`` bytes, decompress, and measure everything.
+
+    Compress throughput is of one encode at the knob that matched the bytes (what a user
+    who knows the knob pays); ``match_seconds`` is the whole search.
+    """
+    blob, t_match = timed(codec.compress, ref, budget)
+    t_compress = codec.encode_seconds or t_match
+    rec, t_decompress = timed(codec.decompress, blob)
+    nbytes = codec.counted_bytes(blob)
+    vox = ref.size
+    return {
+        "method": codec.name,
+        "bytes": nbytes,
+        "stored_bytes": len(blob),
+        "bits_per_value": 8 * nbytes / vox,
+        "compress_mvox_s": vox / t_compress / 1e6,
+        "decompress_mvox_s": vox / t_decompress / 1e6,
+        "match_seconds": t_match,
+        **error_metrics(ref, rec, span, ssim_window),
+    }
+
+
+def _mean(values) -> float | None:
+    v = np.array([x for x in values if x is not None], dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else None
+
+
+def _summarise(rows: list[dict], method: str, raw_bytes: int, labels: dict, voxels: int) -> dict:
+    mine = [r for r in rows if r["method"] == method]
+    mse = np.array([r["mse"] for r in mine])
+    total = round(sum(r["bytes"] for r in mine))
+    finite = [r["psnr"] for r in mine if math.isfinite(r["psnr"])]
+    mean_mse = float(mse.mean())
+    seconds_c = [voxels / (r["compress_mvox_s"] * 1e6) for r in mine if r.get("compress_mvox_s")]
+    seconds_d = [voxels / (r["decompress_mvox_s"] * 1e6) for r in mine if r.get("decompress_mvox_s")]
+    return {
+        "method": method,
+        "label": label_of(method, labels),
+        "bytes": total,
+        "ratio": raw_bytes / total,
+        "bits_per_value": 8 * total / (raw_bytes / 4),
+        "mean_mse": mean_mse,
+        "mean_psnr": float(np.mean(finite)) if finite else None,
+        "min_psnr": float(np.min(finite)) if finite else None,
+        "psnr_of_mean_mse": None if mean_mse == 0 else psnr(mean_mse),
+        "mean_psnr_range": _mean(r["psnr_range"] for r in mine),
+        "mean_nrmse": _mean(r["nrmse"] for r in mine),
+        "max_abs_error": float(max(r["max_abs_error"] for r in mine)),
+        "max_abs_error_original": float(max(r["max_abs_error_original"] for r in mine)),
+        "mean_ssim": _mean(r.get("ssim") for r in mine),
+        "compress_mvox_s": voxels * len(seconds_c) / sum(seconds_c) / 1e6 if seconds_c else None,
+        "decompress_mvox_s": voxels * len(seconds_d) / sum(seconds_d) / 1e6 if seconds_d else None,
+        "mean_psnr_per_variable": {
+            var: _mean(r["psnr"] for r in mine if r["variable"] == var)
+            for var in dict.fromkeys(r["variable"] for r in mine)
+        },
+    }
+
+
+class _Inputs:
+    """What both the table and the curve read: the raw store, normalisation, latent store."""
+
+    def __init__(self, config: dict, raw_path, stats_path, latent_path):
+        self.raw = open_raw(raw_path)
+        self.data = self.raw["data"]
+        self.t, self.k, z, y, x = self.data.shape
+        self.voxels = z * y * x
+        self.vmin, self.span = ranges(load_stats(stats_path))
+        self.store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
+        self.names = list(self.raw.attrs["variables"])
+        torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers
+
+    def unit(self, volume: np.ndarray, v: int) -> np.ndarray:
+        return to_unit(volume, self.vmin[v], self.span[v])
+
+
+def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) -> dict:
+    """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``."""
+    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    return _write_metrics(config, inp, _metric_rows(config, inp, range(inp.t)), out_dir)
+
+
+def metrics_block(config: dict, raw_path, stats_path, latent_path, block: int, out) -> Path:
+    """The rows of one block of timesteps (of ``config['blocks']``), to a JSON file."""
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    steps = block_timesteps(inp.t, config["blocks"], block)
+    rows = _metric_rows(config, inp, steps)
+    with atomic_path(out, "metrics-block", [raw_path, stats_path, latent_path]) as tmp:
+        Path(tmp).write_text(json.dumps({"cvr_output": "metrics-block", "block": block, "timesteps": list(steps),
+                                         "rows": rows}, default=float))  # fmt: skip
+    log.info("wrote %s: metrics of timesteps %s", out, list(steps))
+    return Path(out)
+
+
+def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir) -> dict:
+    """The table, summary and plot from every block's rows, as one job would have written them."""
+    claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    parts = sorted((read_json(p, "metrics block") for p in block_paths), key=lambda b: b["block"])
+    covered = [t for part in parts for t in part["timesteps"]]
+    if covered != list(range(inp.t)):
+        raise CvrError(f"{out_dir}: the metrics blocks cover timesteps {covered}, not 0..{inp.t - 1} once each.")
+    return _write_metrics(config, inp, [r for part in parts for r in part["rows"]], out_dir)
+
+
+def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
+    mcfg = config["metrics"]
+    t, k, voxels = inp.t, inp.k, inp.voxels
+    accounting = inp.store.bytes
+    ae_bytes = accounting["total_bytes"] / (t * k)
+    budget = int(accounting["total_bytes"] // (t * k))
+    window = mcfg["ssim_window"]
+    encode_mvox = inp.store.attrs.get("timing", {}).get("encode_mvox_s")
+
+    def one_timestep(i: int) -> list[dict]:
+        codecs = build_baselines(mcfg)  # per task: codecs keep no state, but do not share them
+        rows = []
+        volume = inp.data[i]
+        if inp.store.joint:  # one pass of the decoder gives every variable: its time shared among them
+            joint_decoded, joint_seconds = timed(inp.store.decode_timestep, i, "original")
+        for v in range(k):
+            ref = inp.unit(volume[v], v)
+            if inp.store.joint:
+                decoded, seconds = joint_decoded[v], joint_seconds / k
+            else:
+                decoded, seconds = timed(inp.store.decode_volume, i, v, "original")
+            ae = {"method": AUTOENCODER, "bytes": ae_bytes, "stored_bytes": ae_bytes,
+                  "bits_per_value": 8 * ae_bytes / voxels, "compress_mvox_s": encode_mvox,
+                  "decompress_mvox_s": voxels / seconds / 1e6,
+                  **error_metrics(ref, inp.unit(decoded, v), inp.span[v], window)}  # fmt: skip
+            rows.append(ae)
+            rows += [score_codec(c, ref, budget, inp.span[v], window) for c in codecs]
+            for r in rows[-(len(codecs) + 1) :]:
+                r.update(timestep=i, variable=inp.names[v], ratio=voxels * 4 / r["bytes"])
+        return rows
+
+    return [r for part in map_timesteps(one_timestep, list(timesteps), config, desc="metrics") for r in part]
+
+
+def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir) -> dict:
+    out_dir = Path(out_dir)
+    mcfg = config["metrics"]
+    t, k, voxels = inp.t, inp.k, inp.voxels
+    accounting = inp.store.bytes
+    budget = int(accounting["total_bytes"] // (t * k))
+    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg)}}
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    summary = {
+        "budget_bytes_per_volume": budget,
+        "bytes": accounting,
+        "definitions": {
+            "psnr": "10 log10(1 / MSE) on data normalised to [0, 1] per variable (MAX = 1, the paper's)",
+            "psnr_range": "20 log10(range) - 10 log10(MSE), range of the volume itself (SZ's definition)",
+            "ratio": "raw float32 bytes / counted bytes",
+            "paper_rows": "wavelet rows named <wavelet>-paper count coefficient values only, as the paper's "
+            "'7 % of coefficients kept'; every other row counts every byte needed to decode",
+            "compress_mvox_s": "baselines: one encode at the knob that matched the bytes (the search "
+            "excluded); autoencoder: the encode stage's wall time over all voxels",
+        },
+        "methods": [_summarise(rows, m, accounting["raw_bytes"], labels, voxels) for m in methods],
+    }
+    real = [s for s in summary["methods"] if s["method"] != AUTOENCODER and not s["method"].endswith("-paper")]
+    wavelets = [s for s in real if s["method"] in mcfg["wavelets"]]
+    summary["best_wavelet"] = max(wavelets, key=lambda s: s["mean_psnr"] or -math.inf)["method"]
+    summary["best_baseline"] = max(real, key=lambda s: s["mean_psnr"] or -math.inf)["method"]
+    ae = summary["methods"][0]
+    summary["autoencoder_beats_every_wavelet"] = all(
+        (ae["mean_psnr"] or -math.inf) > (s["mean_psnr"] or -math.inf) for s in wavelets
+    )
+    summary["autoencoder_beats_every_baseline"] = all(
+        (ae["mean_psnr"] or -math.inf) > (s["mean_psnr"] or -math.inf) for s in real
+    )
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_csv(out_dir / "metrics.csv", rows, FIELDS)
+    write_json(out_dir / "summary.json", _json_safe(summary))
+    plot_psnr(rows, [m for m in methods if not m.endswith("-paper")], inp.names, labels, out_dir / "psnr.png")
+    log.info("wrote %s: metrics.csv, summary.json, psnr.png", out_dir)
+    return summary
+
+
+def curve_timesteps(config: dict, t: int) -> list[int]:
+    chosen = config["metrics"]["curve"]["timesteps"] or [0, t // 2, t - 1]
+    return sorted({i % t for i in chosen if -t <= i < t})
+
+
+def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summary_path=None) -> dict:
+    """PSNR against compression ratio for every baseline, and the autoencoder's point(s)."""
+    out_dir = claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
+    mcfg = config["metrics"]
+    inp = _Inputs(config, raw_path, stats_path, latent_path)
+    ratios = sorted(float(r) for r in mcfg["curve"]["ratios"])
+    steps = curve_timesteps(config, inp.t)
+    window = mcfg["ssim_window"]
+    raw_volume_bytes = inp.voxels * 4
+
+    def one_timestep(i: int) -> list[dict]:
+        codecs = build_baselines(mcfg, paper_rows=False)
+        rows = []
+        volume = inp.data[i]
+        for v in range(inp.k):
+            ref = inp.unit(volume[v], v)
+            decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
+            ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
+            rows.append({"target_ratio": raw_volume_bytes / ae_bytes, "method": AUTOENCODER, "bytes": ae_bytes,
+                         **error_metrics(ref, decoded, inp.span[v], window)})  # fmt: skip
+            for target in ratios:
+                budget = int(raw_volume_bytes / target)
+                rows += [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window)} for c in codecs]
+            for r in rows:
+                r.setdefault("timestep", i)
+                r.setdefault("variable", inp.names[v])
+                r["ratio"] = raw_volume_bytes / r["bytes"]
+        return rows
+
+    rows = [r for part in map_timesteps(one_timestep, steps, config, desc="curve") for r in part]
+    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg, paper_rows=False)}}
+    points = []
+    for method in dict.fromkeys(r["method"] for r in rows):
+        for target in dict.fromkeys(r["target_ratio"] for r in rows if r["method"] == method):
+            mine = [r for r in rows if r["method"] == method and r["target_ratio"] == target]
+            total = sum(r["bytes"] for r in mine)
+            points.append({
+                "method": method, "label": labels.get(method, method), "target_ratio": target,
+                "ratio": raw_volume_bytes * len(mine) / total, "mean_psnr": _mean(r["psnr"] for r in mine),
+                "mean_ssim": _mean(r.get("ssim") for r in mine),
+                "max_abs_error": max(r["max_abs_error"] for r in mine),
+            })  # fmt: skip
+    result = {
+        "timesteps": steps,
+        "ratios": ratios,
+        "points": points,
+        "autoencoder_note": "one rate: the store holds one encoding; encode at other encode.target_ratio "
+        "values (bench/rate_distortion.py does) for more points",
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    keys = ["timestep", "variable", "method", "target_ratio", "bytes", "ratio", "psnr", "psnr_range", "ssim",
+            "max_abs_error"]  # fmt: skip
+    write_csv(out_dir / "rate_distortion.csv", rows, keys)
+    write_json(out_dir / "rate_distortion.json", _json_safe(result))
+    plot_curve(result, out_dir / "rate_distortion.png")
+    log.info("wrote %s: rate_distortion.csv, .json, .png (%d timesteps x %d ratios)",
+             out_dir, len(steps), len(ratios))  # fmt: skip
+    return result
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _json_safe(obj.item())
+    return obj
+
+
+__all__ = ["compute_curve", "compute_metrics", "metrics_block", "metrics_gather", "score_codec"]

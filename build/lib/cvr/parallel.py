@@ -1,0 +1,140 @@
+"""Dask across timesteps, with torch threads sized so torch x Dask never exceeds the cores.
+
+``dask.scheduler`` is ``threads`` (default), ``processes`` or ``synchronous`` inside the
+job, or the address of a running distributed scheduler (``tcp://host:8786``) whose workers
+see the same file system; each task then sets torch's threads to its worker's share of
+the worker machine's cores.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import dask
+import numpy as np
+import torch
+from dask.callbacks import Callback
+from tqdm.auto import tqdm
+
+from cvr.errors import CvrError
+
+
+def available_cores() -> int:
+    for var in ("SLURM_CPUS_PER_TASK", "CVR_CORES"):
+        if os.environ.get(var, "").isdigit():
+            return max(1, int(os.environ[var]))
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+ADDRESS_PREFIXES = ("tcp://", "tls://", "inproc://", "ucx://", "ws://", "wss://")
+
+
+def is_address(scheduler: str) -> bool:
+    return scheduler.startswith(ADDRESS_PREFIXES)
+
+
+def dask_workers(config: dict, n_tasks: int) -> int:
+    workers = config["dask"]["workers"] or available_cores()
+    return max(1, min(workers, n_tasks))
+
+
+def compute(tasks: list, config: dict, n_tasks: int):
+    """``dask.compute`` with the configured scheduler (a local one, or a distributed address)."""
+    scheduler = config["dask"]["scheduler"]
+    if is_address(scheduler):
+        with _client(scheduler) as client:
+            return tuple(client.gather(client.compute(list(tasks))))
+    return dask.compute(*tasks, scheduler=scheduler, num_workers=dask_workers(config, n_tasks))
+
+
+def _client(address: str):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise CvrError(f"dask.scheduler {address!r} needs the distributed package: "
+                       'pip install -e ".[cluster]".') from None  # fmt: skip
+    try:
+        return Client(address, timeout="20s")
+    except OSError as e:
+        raise CvrError(f"dask.scheduler {address!r}: no scheduler answers there ({e}).") from None
+
+
+def torch_threads(workers: int) -> int:
+    return max(1, available_cores() // workers)
+
+
+class _TqdmCallback(Callback):
+    def __init__(self, bar: tqdm, keys: set):
+        super().__init__()
+        self._bar = bar
+        self._keys = keys
+
+    def _posttask(self, key, result, dsk, state, worker_id):
+        if key in self._keys:
+            self._bar.update(1)
+
+
+def _captured(fn: Callable[[int], Any], t: int, distributed: bool = False) -> tuple[bool, Any]:
+    if distributed:  # on a worker of a distributed cluster: its share of that machine's cores
+        from distributed import get_worker
+
+        worker = get_worker()
+        torch.set_num_threads(max(1, available_cores() // max(1, worker.state.nthreads)))
+    try:
+        return True, fn(t)
+    except Exception as e:  # re-raised below, once every task has stopped
+        return False, e
+
+
+def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: dict, desc: str) -> list:
+    """Run ``fn(t)`` for every timestep with Dask and return the results in order.
+
+    Errors are held until every task has finished, so no task is still writing into a
+    temporary store while the caller removes it; then the first error (by timestep) is raised.
+    """
+    scheduler = config["dask"]["scheduler"]
+    remote = is_address(scheduler)
+    tasks = [dask.delayed(_captured, pure=False)(fn, t, remote) for t in timesteps]
+    # torch's threads are the process's: workers x threads = the cores while the tasks run,
+    # every core again for the serial work around them
+    before = torch.get_num_threads()
+    if not remote:
+        torch.set_num_threads(torch_threads(dask_workers(config, len(tasks))))
+    try:
+        return _run(tasks, scheduler, remote, config, desc)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(tasks, scheduler, remote, config, desc) -> list:
+    with tqdm(total=len(tasks), desc=desc, unit="timestep") as bar:
+        if remote:
+            from distributed import as_completed
+
+            with _client(scheduler) as client:
+                futures = client.compute(tasks)
+                for _ in as_completed(futures):
+                    bar.update(1)
+                outcomes = client.gather(futures)
+        else:
+            with _TqdmCallback(bar, {t.key for t in tasks}):
+                outcomes = compute(tasks, config, len(tasks))
+    for ok, value in outcomes:
+        if not ok:
+            raise value
+    return [value for _, value in outcomes]
+
+
+def block_timesteps(n_timesteps: int, blocks: int, block: int) -> range:
+    """The timesteps of block ``block`` of ``blocks``: contiguous, sizes differing by at most one."""
+    if not 0 <= block < blocks:
+        raise CvrError(f"block {block} is outside 0..{blocks - 1}.")
+    edges = np.linspace(0, n_timesteps, min(blocks, n_timesteps) + 1).round().astype(int)
+    if block >= len(edges) - 1:
+        return range(0)
+    return range(int(edges[block]), int(edges[block + 1]))

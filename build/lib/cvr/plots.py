@@ -1,0 +1,135 @@
+"""Every plot cvr draws, through matplotlib's object API (no pyplot, no global backend).
+
+Each PNG carries cvr's ``Software`` text (:data:`cvr.outputs.PNG_METADATA`), by which a
+rerun knows it may replace it.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from cvr.codecs import AUTOENCODER
+from cvr.outputs import PNG_METADATA, atomic_path
+from cvr.transfer_function import TransferFunction
+
+
+def read_training_log(path: str | Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def plot_training(log_csv: str | Path, out: str | Path) -> None:
+    """Validation PSNR and training loss against step, with wall time on a second axis."""
+    rows = read_training_log(log_csv)
+    fig = Figure(figsize=(10, 3.4))
+    ax = fig.subplots(1, 2)
+    steps = [r["step"] for r in rows]
+    ax[0].plot(steps, [r["val_psnr"] for r in rows], marker="o", ms=3, color="black")
+    ax[0].set_xlabel("step")
+    ax[0].set_ylabel("validation PSNR (dB)")
+    ax[0].grid(alpha=0.3)
+    top = ax[0].secondary_xaxis(
+        "top",
+        functions=(
+            lambda s: s * (rows[-1]["elapsed_s"] / max(rows[-1]["step"], 1)),
+            lambda e: e / max(rows[-1]["elapsed_s"] / max(rows[-1]["step"], 1), 1e-9),
+        ),
+    )
+    top.set_xlabel("training time (s)")
+    ax[1].plot(steps, [r["train_loss"] for r in rows], marker="o", ms=3)
+    ax[1].set_xlabel("step")
+    ax[1].set_ylabel("training loss (BCE)")
+    ax[1].grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=100, format="png", metadata=PNG_METADATA)
+
+
+def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels: dict, path: Path) -> None:
+    """PSNR against timestep, one panel per variable (at most 8), one line per method."""
+    shown = variables[:8]
+    cols = min(4, len(shown))
+    nrows = math.ceil(len(shown) / cols)
+    fig = Figure(figsize=(4 * cols, 3 * nrows))
+    axes = fig.subplots(nrows, cols, squeeze=False, sharex=True)
+    for ax, var in zip(axes.flat, shown, strict=False):
+        for m in methods:
+            pts = sorted((r["timestep"], r["psnr"]) for r in rows if r["variable"] == var and r["method"] == m)
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=3, label=label_of(m, labels),
+                    **style_of(m))  # fmt: skip
+        ax.set_title(var)
+        ax.set_xlabel("timestep")
+        ax.set_ylabel("PSNR (dB)")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(shown) :]:
+        ax.axis("off")
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(len(methods), 4), fontsize=8)
+    fig.tight_layout(rect=(0, 0.06 * math.ceil(len(methods) / 4), 1, 1))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png", metadata=PNG_METADATA)
+
+
+def plot_curve(result: dict, path: Path) -> None:
+    """Mean PSNR against compression ratio (log axis), one line per method."""
+    fig = Figure(figsize=(7.5, 4.8))
+    ax = fig.subplots()
+    methods = list(dict.fromkeys(p["method"] for p in result["points"]))
+    for m in methods:
+        pts = sorted((p["ratio"], p["mean_psnr"]) for p in result["points"] if p["method"] == m)
+        label = next(p["label"] for p in result["points"] if p["method"] == m)
+        if m == AUTOENCODER:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="*", ms=16, ls="none", color="black",
+                    label=f"{label} (one rate)")  # fmt: skip
+        else:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=4, label=label, **style_of(m))
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("compression ratio (raw float32 bytes / bytes)")
+    ax.set_ylabel("mean PSNR (dB), MAX = 1")
+    ax.set_title(f"Rate-distortion on timesteps {', '.join(map(str, result['timesteps']))}")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png", metadata=PNG_METADATA)
+
+
+def plot_transfer_function(ax, tf: TransferFunction) -> None:
+    """Colour bar of the interpolated colours with the opacity curve over it (Fig. 6g-h)."""
+    s = np.linspace(0, 1, 256)
+    rgb, alpha = tf(s)
+    ax.imshow(rgb[None], extent=(0, 255, 0, 1), aspect="auto")
+    ax.plot(s * 255, alpha, color="black", lw=1.5)
+    ax.plot(tf.intensity, tf.opacity, "o", color="white", mec="black", ms=5)
+    ax.set_xlim(0, 255)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("intensity")
+    ax.set_ylabel("opacity")
+
+
+def transfer_function_plot(tf: TransferFunction, out) -> Path:
+    """The colour bar with the opacity curve over it, as the paper's Fig. 5 and 6g-h."""
+    fig = Figure(figsize=(6, 1.6))
+    ax = fig.subplots()
+    plot_transfer_function(ax, tf)
+    ax.set_title(tf.name or "transfer function", fontsize=10)
+    with atomic_path(out, "png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
+    return Path(out)
+
+
+def label_of(method: str, labels: dict) -> str:
+    return labels.get(method, method)
+
+
+def style_of(method: str) -> dict:
+    if method == AUTOENCODER:
+        return {"lw": 2.5, "color": "black"}
+    if method in ("sz3", "zfp"):
+        return {"lw": 1.8, "ls": "--"}
+    return {"lw": 1.1}

@@ -1,0 +1,71 @@
+"""Error metrics of a reconstruction against its reference: MSE, PSNR (the paper's, MAX = 1,
+and SZ's over the volume's own range), max error, SSIM. Every stage and bench uses these."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def psnr(mse: float, peak: float = 1.0) -> float:
+    """10 log10(peak^2 / MSE) in dB; infinite for an exact reconstruction."""
+    return math.inf if mse <= 0 else 10.0 * math.log10(peak**2 / mse)
+
+
+def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, data_range: float = 1.0) -> float:
+    """Mean SSIM of the z-slices (Wang et al. 2004, as scikit-image: uniform window, sample covariance).
+
+    Each (Y, X) slice is scored over every full ``window`` x ``window`` window and the
+    slices' means are averaged. Slices smaller than the window use the largest odd window
+    that fits.
+    """
+    a = np.asarray(reference, dtype=np.float64)
+    b = np.asarray(reconstruction, dtype=np.float64)
+    if a.ndim == 2:
+        a, b = a[None], b[None]
+    w = min(window, a.shape[-2], a.shape[-1])
+    w -= 1 - w % 2
+    n = w * w
+    mean_a, mean_b = _box_sum(a, w) / n, _box_sum(b, w) / n
+    cov = n / (n - 1) if n > 1 else 1.0
+    var_a = cov * (_box_sum(a * a, w) / n - mean_a**2)
+    var_b = cov * (_box_sum(b * b, w) / n - mean_b**2)
+    cov_ab = cov * (_box_sum(a * b, w) / n - mean_a * mean_b)
+    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
+    s = ((2 * mean_a * mean_b + c1) * (2 * cov_ab + c2)) / ((mean_a**2 + mean_b**2 + c1) * (var_a + var_b + c2))
+    return float(s.mean(axis=(-2, -1)).mean())
+
+
+def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float = 1.0,
+                  ssim_window: int | None = None) -> dict:  # fmt: skip
+    """Errors of ``reconstruction`` against ``reference``, both normalised to [0, 1].
+
+    ``span`` (the variable's max - min) gives the largest error in original units.
+    """
+    ref = reference.astype(np.float64)
+    diff = reconstruction.astype(np.float64) - ref
+    mse = float(np.mean(diff**2))
+    value_range = float(ref.max() - ref.min())
+    max_abs = float(np.max(np.abs(diff)))
+    out = {
+        "mse": mse,
+        "psnr": psnr(mse),
+        "psnr_range": None if value_range == 0 else (math.inf if mse == 0 else
+                                                     20 * math.log10(value_range) - 10 * math.log10(mse)),
+        "nrmse": None if value_range == 0 else math.sqrt(mse) / value_range,
+        "max_abs_error": max_abs,
+        "max_abs_error_original": max_abs * float(span),
+    }  # fmt: skip
+    if ssim_window:
+        out["ssim"] = ssim(ref, reconstruction, ssim_window)
+    return out
+
+
+
+
+def _box_sum(a: np.ndarray, w: int) -> np.ndarray:
+    """Sums over every w x w window of the last two axes ('valid' windows only)."""
+    c = np.cumsum(np.cumsum(a, axis=-2), axis=-1)
+    c = np.pad(c, [(0, 0)] * (a.ndim - 2) + [(1, 0), (1, 0)])
+    return c[..., w:, w:] - c[..., :-w, w:] - c[..., w:, :-w] + c[..., :-w, :-w]

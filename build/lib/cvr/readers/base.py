@@ -1,0 +1,37 @@
+"""The interface every reader implements."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+Index = tuple  # of int and slice, one per axis of the array
+ArrayInfo = tuple[tuple[int, ...], np.dtype]  # shape and dtype
+
+
+class Reader:
+    """Reads arrays out of one kind of file; stateless apart from its options.
+
+    ``arrays(path)`` lists the arrays in ``path`` with their shape and dtype, without reading
+    their values: HDF5 datasets, NetCDF data variables, npz members or the arrays of a Zarr
+    group by name, or ``{None: ...}`` when the file is one unnamed array (a .npy, a raw binary
+    file, a Zarr array). ``read(path, key, index)`` reads part of one of them.
+    Errors a user can cause are raised as CvrError naming the file.
+    """
+
+    name: str = ""
+    extensions: tuple[str, ...] = ()
+
+    def __init__(self, options: dict):
+        self.options = options
+
+    def arrays(self, path: Path) -> dict[str | None, ArrayInfo]:
+        raise NotImplementedError
+
+    def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
+        raise NotImplementedError
+
+    def provenance(self) -> dict:
+        """The reader's own options that decide what was read, recorded in the store's attrs."""
+        return {}

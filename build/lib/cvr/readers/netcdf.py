@@ -1,0 +1,50 @@
+"""NetCDF (3 and 4) through xarray: one data variable per cvr variable.
+
+Values are read as xarray decodes them: ``scale_factor``/``add_offset`` are applied and
+``_FillValue`` becomes NaN (which ``input.nonfinite`` then refuses or fills). Times are
+not decoded. The netCDF C library is not thread-safe, so calls take a lock.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from cvr.errors import CvrError
+from cvr.readers import register
+from cvr.readers.base import ArrayInfo, Index, Reader
+
+_ERRORS = (OSError, ValueError, RuntimeError, KeyError)
+
+
+def _open(path: Path):
+    import xarray as xr
+
+    with open(path, "rb") as f:
+        magic = f.read(8)
+    if not (magic[:3] == b"CDF" or magic == b"\x89HDF\r\n\x1a\n"):
+        raise CvrError(f"{path}: not a readable NetCDF file (no NetCDF-3 or NetCDF-4/HDF5 signature).")
+    try:
+        return xr.open_dataset(path, decode_times=False, cache=False)
+    except _ERRORS as e:
+        raise CvrError(f"{path}: not a readable NetCDF file ({str(e).splitlines()[0]}).") from None
+
+
+@register
+class NetcdfReader(Reader):
+    name = "netcdf"
+    extensions = (".nc", ".nc4", ".cdf", ".netcdf")
+    lock = threading.Lock()
+
+    def arrays(self, path: Path) -> dict[str | None, ArrayInfo]:
+        with self.lock, _open(path) as ds:
+            return {str(name): (tuple(var.shape), var.dtype) for name, var in ds.data_vars.items()}
+
+    def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
+        with self.lock, _open(path) as ds:
+            try:
+                return np.asarray(ds[key][index].values)
+            except _ERRORS as e:
+                raise CvrError(f"{path}: cannot read variable {key!r} ({str(e).splitlines()[0]}).") from None

@@ -1,0 +1,45 @@
+"""An existing Zarr store (v2 or v3): one array, or a group with one array per variable."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from cvr.errors import CvrError
+from cvr.readers import register
+from cvr.readers.base import ArrayInfo, Index, Reader
+
+_ERRORS = (FileNotFoundError, ValueError, KeyError, OSError, RuntimeError, TypeError)
+
+
+def _open(path: Path):
+    try:
+        return zarr.open(path, mode="r")
+    except _ERRORS as e:
+        raise CvrError(f"{path}: not a readable Zarr store ({e}).") from None
+
+
+@register
+class ZarrReader(Reader):
+    name = "zarr"
+    extensions = (".zarr",)
+
+    def arrays(self, path: Path) -> dict[str | None, ArrayInfo]:
+        node = _open(path)
+        if isinstance(node, zarr.Array):
+            return {None: (tuple(node.shape), np.dtype(node.dtype))}
+        return {
+            name: (tuple(member.shape), np.dtype(member.dtype))
+            for name, member in node.members(max_depth=None)
+            if isinstance(member, zarr.Array)
+        }
+
+    def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
+        node = _open(path)
+        try:
+            array = node if key is None else node[key]
+            return np.asarray(array[index])
+        except _ERRORS as e:
+            raise CvrError(f"{path}: cannot read {key or 'the array'} ({e}).") from None

@@ -1,0 +1,204 @@
+"""Render from latent.zarr (``cvr render``): previews, progressive passes, animations,
+single images, and the paper's Fig. 6 comparison.
+
+Previews: for each chosen timestep and variable, the volume is decoded slice by slice
+from the latent store (nothing else is read) and ray cast to ``previews/t<index>_<var>.png``.
+
+Progressive (``--progressive``): every s-th z-slice decoded first (s = 8, 4, 2, 1 by
+default), the slices between them linear in z, one frame per pass; the last pass is the
+full decode. Animations: one GIF per variable over the timesteps.
+
+Comparison (Fig. 6): one intermediate timestep of one variable rendered from the
+original data, from the best wavelet at the autoencoder's bytes, and from the
+autoencoder, side by side, with the transfer function plotted under them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from PIL import Image, ImageDraw
+from tqdm.auto import tqdm
+
+from cvr.codecs import WaveletCodec
+from cvr.codecs.wavelet import PAPER_WAVELETS
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.outputs import PNG_METADATA, atomic_path, claim, png_info, read_json
+from cvr.plots import plot_transfer_function
+from cvr.quality import error_metrics
+from cvr.raycast import render, to_uint8
+from cvr.transfer_function import TransferFunction, load_transfer_function
+
+log = logging.getLogger("cvr")
+
+
+def image_size(r: dict, size: int | None = None) -> tuple[int, int]:
+    """(width, height) from ``render.image_size`` and ``render.image_height``."""
+    width = size or r["image_size"]
+    height = r["image_height"] if size is None and r.get("image_height") else width
+    return int(width), int(height)
+
+
+def _render(volume: np.ndarray, tf: TransferFunction, config: dict, spacing, size: int | None = None,
+            device=None) -> np.ndarray:  # fmt: skip
+    r = config["render"]
+    return render(
+        volume, tf, spacing=spacing, azimuth=r["azimuth"], elevation=r["elevation"], zoom=r["zoom"],
+        size=image_size(r, size), step=r["step"], background=r["background"], projection=r["projection"],
+        fov=r["fov"], shading=r["shading"], device=device,
+    )  # fmt: skip
+
+
+def _save_png(image: np.ndarray, path: Path) -> None:
+    Image.fromarray(to_uint8(image)).save(path, format="PNG", pnginfo=png_info())
+
+
+def _jobs(config: dict, store: LatentStore) -> list[tuple[int, int]]:
+    steps = sorted({store.timestep_index(t) for t in config["render"]["timesteps"]})
+    variables = [store.variable_index(v) for v in config["render"]["variables"]]
+    return [(t, k) for t in steps for k in variables]
+
+
+def _decode(store: LatentStore, t: int, k: int, factor: int) -> np.ndarray:
+    """Slice by slice from latent.zarr, at full resolution or 1/factor."""
+    return store.decode_volume(t, k, "unit", batch=1) if factor == 1 else store.decode_at(t, k, factor)
+
+
+def _spacing(store: LatentStore, factor: int = 1) -> list[float]:
+    return [float(s) * factor for s in store.attrs["spacing"]]
+
+
+def previews(config: dict, latent_path, out_dir) -> list[Path]:
+    store = LatentStore(latent_path, device=config["train"]["device"])
+    tf = load_transfer_function(config)
+    out_dir = Path(out_dir)
+    factor = config["render"]["resolution"]
+    written = []
+    with atomic_path(out_dir, "previews", [latent_path], folder_kind="previews") as tmp:
+        tmp.mkdir(parents=True)
+        for t, k in tqdm(_jobs(config, store), desc="render", unit="image"):
+            unit = _decode(store, t, k, factor)
+            name = f"t{t:04d}_{store.variables[k]}.png"
+            _save_png(_render(unit, tf, config, _spacing(store, factor)), tmp / name)
+            written.append(out_dir / name)
+    log.info("wrote %d previews to %s", len(written), out_dir)
+    return written
+
+
+def render_image(config: dict, latent_path, out, timestep: int, variable) -> Path:
+    """One PNG of one timestep and variable, with the config's camera and transfer function."""
+    store = LatentStore(latent_path, device=config["train"]["device"])
+    t, k = store.timestep_index(timestep), store.variable_index(variable)
+    factor = config["render"]["resolution"]
+    unit = _decode(store, t, k, factor)
+    image = _render(unit, load_transfer_function(config), config, _spacing(store, factor))
+    with atomic_path(out, "png", [latent_path]) as tmp:
+        _save_png(image, tmp)
+    log.info("wrote %s: %s at timestep %s", out, store.variables[k], store.timesteps[t])
+    return Path(out)
+
+
+def progressive(config: dict, latent_path, out_dir) -> list[Path]:
+    """The frames of each progressive pass, for the preview timesteps and variables."""
+    store = LatentStore(latent_path, device=config["train"]["device"])
+    tf = load_transfer_function(config)
+    out_dir = Path(out_dir)
+    strides = config["render"]["progressive_strides"]
+    written, timings = [], []
+    with atomic_path(out_dir, "progressive", [latent_path], folder_kind="progressive") as tmp:
+        tmp.mkdir(parents=True)
+        for t, k in _jobs(config, store):
+            start = time.perf_counter()
+            passes = store.decode_progressive(t, k, strides)
+            for i, (stride, unit) in enumerate(tqdm(passes, total=len(set(strides)), desc="progressive",
+                                                    unit="pass")):  # fmt: skip
+                name = f"t{t:04d}_{store.variables[k]}_pass{i + 1}_stride{stride}.png"
+                _save_png(_render(unit, tf, config, _spacing(store)), tmp / name)
+                timings.append({"timestep": t, "variable": store.variables[k], "pass": i + 1, "stride": stride,
+                                "seconds_since_switch": time.perf_counter() - start})  # fmt: skip
+                written.append(out_dir / name)
+        (tmp / "timings.json").write_text(json.dumps(timings, indent=1) + "\n")
+    for row in timings:
+        log.info("progressive: t%d %s pass %d (every %d-th slice) after %.2f s", row["timestep"],
+                 row["variable"], row["pass"], row["stride"], row["seconds_since_switch"])  # fmt: skip
+    log.info("wrote %d progressive frames to %s", len(written), out_dir)
+    return written
+
+
+def animation(config: dict, latent_path, out_dir) -> list[Path]:
+    """One GIF per variable: every timestep (or ``render.animation.timesteps``) in turn."""
+    a = config["render"]["animation"]
+    store = LatentStore(latent_path, device=config["train"]["device"])
+    tf = load_transfer_function(config)
+    out_dir = Path(out_dir)
+    steps = range(store.shape[0]) if a["timesteps"] is None else [store.timestep_index(t) for t in a["timesteps"]]
+    variables = [store.variable_index(v) for v in (a["variables"] or config["render"]["variables"])]
+    written = []
+    with atomic_path(out_dir, "animations", [latent_path], folder_kind="animations") as tmp:
+        tmp.mkdir(parents=True)
+        for k in variables:
+            frames = []
+            for t in tqdm(steps, desc=f"animation {store.variables[k]}", unit="frame"):
+                image = to_uint8(_render(store.decode_volume(t, k, "unit", batch=1), tf, config,
+                                         _spacing(store), size=a["image_size"]))  # fmt: skip
+                frame = Image.fromarray(image)
+                ImageDraw.Draw(frame).text((4, 2), f"{store.variables[k]}  t = {store.timesteps[t]}", fill=(0, 0, 0))
+                frames.append(frame)
+            name = f"{store.variables[k]}.gif"
+            frames[0].save(tmp / name, format="GIF", save_all=True, append_images=frames[1:],
+                           duration=int(1000 / a["fps"]), loop=0)  # fmt: skip
+            written.append(out_dir / name)
+    log.info("wrote %d animations to %s", len(written), out_dir)
+    return written
+
+
+def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, out) -> Path:
+    """Original / best wavelet / autoencoder side by side, with the transfer function."""
+    claim(out, "png", [raw_path, stats_path, latent_path, summary_path])
+    raw = open_raw(raw_path)
+    stats = load_stats(stats_path)
+    summary = read_json(summary_path, "metrics summary")
+    store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
+    tf = load_transfer_function(config)
+    t_count = store.shape[0]
+    t = config["render"]["comparison_timestep"]
+    t = t_count // 2 if t is None else store.timestep_index(t)
+    k = store.variable_index(config["render"]["variables"][0])
+    vmin, span = ranges(stats)
+    original = to_unit(raw["data"][t, k], vmin[k], span[k])
+    wavelet = summary["best_wavelet"]
+    codec = WaveletCodec(wavelet, config["metrics"]["level"])
+    blob = codec.compress(original, summary["budget_bytes_per_volume"])
+    wave = codec.decompress(blob)
+    auto = to_unit(store.decode_volume(t, k, "original"), vmin[k], span[k])
+    spacing = store.attrs["spacing"]
+    panels = [
+        ("original", original, None),
+        (f"{PAPER_WAVELETS.get(wavelet, wavelet)} ({wavelet})", wave, error_metrics(original, wave)),
+        ("CNN autoencoder", auto, error_metrics(original, auto)),
+    ]
+    ratio = original.nbytes / len(blob)
+    fig = Figure(figsize=(12, 5.0))
+    grid = fig.add_gridspec(2, 3, height_ratios=[5, 1], hspace=0.12)
+    for i, (title, vol, m) in enumerate(tqdm(panels, desc="comparison", unit="image")):
+        ax = fig.add_subplot(grid[0, i])
+        ax.imshow(_render(vol, tf, config, spacing))
+        sub = "" if m is None else f"\nPSNR {m['psnr']:.2f} dB, max error {m['max_abs_error']:.3f}"
+        ax.set_title(f"({'abc'[i]}) {title}{sub}", fontsize=10)
+        ax.axis("off")
+    plot_transfer_function(fig.add_subplot(grid[1, :]), tf)
+    fig.suptitle(
+        f"{store.variables[k]}, timestep {store.timesteps[t]}: compressed panels at {ratio:.1f}:1",
+        fontsize=11,
+    )
+    with atomic_path(out, "png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png", bbox_inches="tight", metadata=PNG_METADATA)
+    log.info("wrote %s", out)
+    return Path(out)

@@ -1,0 +1,193 @@
+"""A self-contained HTML report of one dataset's results (``cvr report``).
+
+Reads what the stages wrote under ``results/{dataset}/`` and embeds every figure, so the
+file can be mailed or archived alone. ``snakemake --report`` gives the workflow's own
+report beside it, with a caption per figure.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import logging
+import math
+from pathlib import Path
+
+from cvr import __version__, layout
+from cvr.errors import CvrError
+from cvr.integrity import open_group
+from cvr.outputs import HTML_GENERATOR, atomic_path, read_json
+
+log = logging.getLogger("cvr")
+
+
+def _img(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    mime = "image/gif" if path.suffix.lower() == ".gif" else "image/png"
+    return f'<img alt="{html.escape(alt)}" src="data:{mime};base64,{data}">'
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return "inf"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}" if math.isfinite(v) else "inf"
+    return html.escape(str(v))
+
+
+def _row(m: dict) -> str:
+    tput = "" if m.get("compress_mvox_s") is None else f"{m['compress_mvox_s']:.1f}"
+    dput = "" if m.get("decompress_mvox_s") is None else f"{m['decompress_mvox_s']:.1f}"
+    ssim = "" if m.get("mean_ssim") is None else f"{m['mean_ssim']:.4f}"
+    return (f"<tr><th>{html.escape(m['label'])} <small>({html.escape(m['method'])})</small></th>"
+            f"<td>{m['bytes']:,}</td><td>{m['ratio']:.2f}</td><td>{m.get('bits_per_value', 0):.3f}</td>"
+            f"<td>{_fmt(m['mean_psnr'], 2)}</td><td>{_fmt(m['min_psnr'], 2)}</td>"
+            f"<td>{_fmt(m.get('mean_psnr_range'), 2)}</td><td>{ssim}</td><td>{_fmt(m['max_abs_error'])}</td>"
+            f"<td>{m.get('max_abs_error_original', 0):.4g}</td><td>{tput}</td><td>{dput}</td></tr>")  # fmt: skip
+
+
+_HEAD = ("<tr><th>method</th><th>bytes</th><th>ratio</th><th>bits/value</th><th>mean PSNR (dB)</th>"
+         "<th>min PSNR (dB)</th><th>mean PSNR, range (dB)</th><th>mean SSIM</th><th>max abs error</th>"
+         "<th>max abs error, original units</th><th>compress Mvox/s</th><th>decompress Mvox/s</th></tr>")  # fmt: skip
+
+
+def _quality_tables(summary: dict) -> list[str]:
+    methods = summary["methods"]
+    real = [m for m in methods if not m["method"].endswith("-paper")]
+    paper = [m for m in methods if m["method"].endswith("-paper")]
+    parts = [
+        "<h2>Quality at equal bytes</h2>",
+        "<p>Every method is given the autoencoder's bytes per volume and counts everything it needs to "
+        "decode: SZ3's and ZFP's streams, the wavelets' coefficient values and positions, the autoencoder's "
+        "stored latents (and residuals, when error-bounded) and its share of the decoder's weights. "
+        "PSNR = 10 log10(1/MSE) on data normalised to [0, 1] per variable (MAX = 1, the paper's); the range "
+        "PSNR uses each volume's own value range (SZ's definition). Compress throughput is one encode at the "
+        "knob that met the bytes (the autoencoder's: its encode stage).</p><table>", _HEAD,
+    ]  # fmt: skip
+    parts += [_row(m) for m in real]
+    parts.append("</table>")
+    if paper:
+        parts += [
+            "<h3>The paper's count of the wavelets' bytes</h3><p>The paper's Table 3 keeps \"7 % of "
+            "coefficients\": it counts the kept values only, the positions free. These rows are scored that "
+            "way, at the same count as the autoencoder; no real file could be this small.</p><table>", _HEAD,
+        ]  # fmt: skip
+        parts += [_row(m) for m in paper]
+        parts.append("</table>")
+    variables = list(methods[0]["mean_psnr_per_variable"])
+    parts.append("<h3>Mean PSNR (dB) per variable</h3><table><tr><th>method</th>")
+    parts.extend(f"<th>{html.escape(v)}</th>" for v in variables)
+    parts.append("</tr>")
+    for m in real:
+        cells = "".join(f"<td>{_fmt(m['mean_psnr_per_variable'][v], 2)}</td>" for v in variables)
+        parts.append(f"<tr><th>{html.escape(m['label'])}</th>{cells}</tr>")
+    verdict = "beats" if summary["autoencoder_beats_every_wavelet"] else "does not beat"
+    best = next(m for m in real if m["method"] == summary.get("best_baseline", summary["best_wavelet"]))
+    parts.append(f"</table><p>Here the autoencoder <b>{verdict}</b> every wavelet in mean PSNR; the best "
+                 f"baseline is {html.escape(best['label'])} at {_fmt(best['mean_psnr'], 2)} dB.</p>")  # fmt: skip
+    return parts
+
+
+def _curve_table(curve: dict) -> list[str]:
+    ratios = curve["ratios"]
+    parts = [f"<h3>Rate-distortion: mean PSNR (dB) at each ratio, timesteps "
+             f"{', '.join(map(str, curve['timesteps']))}</h3><table><tr><th>method</th>"]  # fmt: skip
+    parts.extend(f"<th>{r:g}:1</th>" for r in ratios)
+    parts.append("</tr>")
+    for method in dict.fromkeys(p["method"] for p in curve["points"]):
+        pts = {p["target_ratio"]: p for p in curve["points"] if p["method"] == method}
+        label = next(iter(pts.values()))["label"]
+        if len(pts) == 1 and next(iter(pts)) not in ratios:
+            p = next(iter(pts.values()))
+            cells = f"<td colspan='{len(ratios)}'>{_fmt(p['mean_psnr'], 2)} dB at {p['ratio']:.2f}:1 " \
+                    f"({html.escape(curve['autoencoder_note'])})</td>"  # fmt: skip
+        else:
+            cells = "".join(f"<td>{_fmt(pts[r]['mean_psnr'], 2) if r in pts else ''}"
+                            f"<br><small>{pts[r]['ratio']:.1f}:1</small></td>" for r in ratios)  # fmt: skip
+        parts.append(f"<tr><th>{html.escape(label)}</th>{cells}</tr>")
+    parts.append("</table>")
+    return parts
+
+
+def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
+    where = layout.under(dataset_dir)
+    summary = read_json(where["summary"], "metrics summary")
+    if not (where["latent"]).exists():
+        raise CvrError(f"{where['latent']}: latent store not found; run `cvr encode` first.")
+    attrs = open_group(where["latent"]).attrs.asdict()  # its seal checked
+    b = attrs["bytes"]
+    training = attrs.get("training", {})
+    t, k, z, y, x = attrs["shape"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'>{HTML_GENERATOR}",
+        f"<title>cvr report: {html.escape(Path(dataset_dir).name)}</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}"
+        "th{background:#f3f3f3}img{max-width:100%}figure{margin:1em 0}"
+        "figcaption{color:#555;font-size:90%}</style></head><body>",
+        f"<h1>cvr report: {html.escape(Path(dataset_dir).name)}</h1>",
+        f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(attrs['variables']))}) "
+        f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
+        f"model <code>{html.escape(attrs['model']['preset'])}</code>; cvr {__version__}.</p>",
+        "<h2>Size</h2><table>",
+        f"<tr><th>raw float32</th><td>{b['raw_bytes']:,} B</td></tr>",
+        f"<tr><th>latents ({html.escape(b.get('latent_format', 'float32'))})</th><td>{b['latent_bytes']:,} B"
+        + (f" (float32 would be {b['float32_latent_bytes']:,} B)" if b.get("latent_format") == "quantized" else "")
+        + "</td></tr>",
+        *([f"<tr><th>residuals and exact values (error bound "
+           f"{attrs['error_bound']['max_abs_error']:g}, {attrs['error_bound']['mode']})</th>"
+           f"<td>{b['residual_bytes']:,} B</td></tr>"] if attrs.get("error_bound") else []),
+        f"<tr><th>decoder weights</th><td>{b['decoder_bytes']:,} B ({b['decoder_parameters']:,} parameters)</td></tr>",
+        f"<tr><th>ratio with the decoder's weights</th><td>{b['ratio_with_decoder']:.2f}:1</td></tr>",
+        f"<tr><th>ratio without them</th><td>{b['ratio_without_decoder']:.2f}:1</td></tr>",
+        *([f"<tr><th>quantization</th><td>step {q['relative_step']:.3g} x channel std, {q['dtype']}, "
+           f"chosen by {q['mode']}</td></tr>"] if (q := attrs.get("quantization")) else []),
+        "</table>",
+    ]
+    parts += _quality_tables(summary)
+    curve_path = where["curve"]
+    curve = read_json(curve_path, "rate-distortion points") if curve_path.is_file() else None
+    if curve:
+        parts += _curve_table(curve)
+    figures = [
+        (where["psnr_plot"], "PSNR against timestep per variable, one line per method."),
+        (where["curve_plot"], "Rate-distortion: mean PSNR against compression ratio for "
+         "every baseline; the autoencoder is the one point its store holds."),
+        (where["comparison"], "Volume renderings of an intermediate timestep from the original, "
+         "the best wavelet and the autoencoder at equal bytes, with the transfer function."),
+        (where["training_plot"], "Training: validation PSNR and training loss against step. "
+         f"{training.get('steps', '?')} steps in {training.get('elapsed_s', '?')} s on "
+         f"{training.get('device', '?')} ({training.get('precision', '?')}); stopped by "
+         f"{training.get('stop_reason', '?')}."),
+    ]  # fmt: skip
+    for path, caption in figures:
+        if path.is_file():
+            parts.append(f"<figure>{_img(path, path.name)}<figcaption>{html.escape(caption)}</figcaption></figure>")
+    previews = sorted((where["previews"]).glob("*.png"))
+    if previews:
+        parts.append("<h2>Previews from latent.zarr</h2><div>")
+        for p in previews:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
+                         f"<figcaption>{html.escape(p.stem)}</figcaption></figure>")  # fmt: skip
+        parts.append("</div>")
+    animations = sorted((where["animations"]).glob("*.gif"))
+    if animations:
+        parts.append("<h2>Over time</h2><div>")
+        for p in animations:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
+                         f"<figcaption>{html.escape(p.stem)}: every timestep, decoded from latent.zarr"
+                         "</figcaption></figure>")  # fmt: skip
+        parts.append("</div>")
+    filters = sorted((where["filters"]).glob("layer*.png"))
+    if filters:
+        parts.append("<h2>Learned filters (the paper's Fig. 7)</h2><p>For each filter of the encoder's first "
+                     "convolution layers, the input that maximises its mean response (regularised gradient "
+                     "ascent from noise); each tile scaled to its own range.</p><div>")  # fmt: skip
+        for p in filters:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}</figure>")
+        parts.append("</div>")
+    parts.append("</body></html>")
+    with atomic_path(out, "report") as tmp:
+        tmp.write_text("\n".join(parts))
+    log.info("wrote %s", out)
+    return Path(out)
