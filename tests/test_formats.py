@@ -1,4 +1,4 @@
-"""Each example config of config/examples (shown in the README) runs the whole DAG on a
+"""Each example config of config/examples (linked from docs/inputs.md) runs the whole DAG on a
 user's data of its format, and raw.zarr holds the source values exactly."""
 
 import subprocess
@@ -89,12 +89,11 @@ def write_zarr(root: Path, inp: dict) -> np.ndarray:
 WRITERS = {"npy": write_npy, "raw": write_raw, "hdf5": write_hdf5, "netcdf": write_netcdf, "zarr": write_zarr}
 
 
-def test_every_example_has_a_writer_and_is_in_the_readme():
+def test_every_example_has_a_writer_and_is_in_the_inputs_page():
     assert sorted(WRITERS) == EXAMPLES
-    readme = (ROOT / "README.md").read_text()
+    page = (ROOT / "docs" / "inputs.md").read_text()
     for name in EXAMPLES:
-        text = (ROOT / "config" / "examples" / f"{name}.yaml").read_text()
-        assert text in readme, f"README does not show config/examples/{name}.yaml as it is"
+        assert f"](../config/examples/{name}.yaml)" in page, f"docs/inputs.md does not link config/examples/{name}.yaml"
 
 
 @pytest.mark.slow

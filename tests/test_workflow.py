@@ -119,3 +119,9 @@ def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(tmp_path):
     rows = (two / "ci" / "metrics" / "metrics.csv").read_text().splitlines()
     # every (timestep, variable, method) once: autoencoder, SZ3, ZFP, 5 wavelets, 5 paper-count rows
     assert len(rows) == 1 + 3 * 2 * 13
+
+
+def test_snakemake_lint_finds_nothing(tmp_path):
+    proc = snakemake("--lint", "--config", f"results={tmp_path}")
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    assert "Lints for" not in proc.stdout + proc.stderr, proc.stdout[-3000:]

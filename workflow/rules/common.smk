@@ -26,6 +26,11 @@ def stage_config(stage):
     return lambda wildcards: text
 
 
+def folder_of(output_name):
+    """A param: the folder that holds the rule's output ``output_name`` (the stage's --out)."""
+    return lambda wildcards, output: str(Path(output[output_name]).parent)
+
+
 def log_of(job):
     """A job's log file (job: the rule's name, with ``{block}`` where it has one)."""
     return str(layout.log_path(config, job))

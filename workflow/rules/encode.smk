@@ -3,6 +3,8 @@
 if BLOCKS == 1:
 
     rule encode:
+        conda:
+            "../envs/cvr.yaml"
         input:
             raw=P["raw"],
             stats=P["stats"],
@@ -24,6 +26,8 @@ if BLOCKS == 1:
 else:
 
     rule encode_plan:
+        conda:
+            "../envs/cvr.yaml"
         input:
             raw=P["raw"],
             stats=P["stats"],
@@ -43,6 +47,8 @@ else:
             "--raw {input.raw:q} --stats {input.stats:q} --model {input.model:q} --out {output:q}"
 
     rule encode_block:
+        conda:
+            "../envs/cvr.yaml"
         input:
             raw=P["raw"],
             stats=P["stats"],
@@ -64,6 +70,8 @@ else:
             "--block {wildcards.block} --out {output:q}"
 
     rule encode_gather:
+        conda:
+            "../envs/cvr.yaml"
         input:
             raw=P["raw"],
             stats=P["stats"],

@@ -1,4 +1,6 @@
 rule synth:
+    conda:
+        "../envs/cvr.yaml"
     output:
         directory(P["input"]),
     params:
@@ -11,6 +13,8 @@ rule synth:
 
 
 rule ingest:
+    conda:
+        "../envs/cvr.yaml"
     input:
         ingest_input,
     output:

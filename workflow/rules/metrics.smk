@@ -3,6 +3,8 @@
 if BLOCKS == 1:
 
     rule metrics:
+        conda:
+            "../envs/cvr.yaml"
         input:
             raw=P["raw"],
             stats=P["stats"],
@@ -22,7 +24,7 @@ if BLOCKS == 1:
         params:
             config=stage_config("metrics"),
             cvr=CVR,
-            out_dir=P["metrics"],
+            out_dir=folder_of("summary"),
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
@@ -35,6 +37,8 @@ if BLOCKS == 1:
 else:
 
     rule metrics_block:
+        conda:
+            "../envs/cvr.yaml"
         input:
             raw=P["raw"],
             stats=P["stats"],
@@ -44,7 +48,6 @@ else:
         params:
             config=stage_config("metrics"),
             cvr=CVR,
-            out_dir=P["metrics"],
         threads: workflow.cores
         resources:
             mem_mb=mem_mb(2000, 4),
@@ -55,6 +58,8 @@ else:
             "--stats {input.stats:q} --latent {input.latent:q} --block {wildcards.block} --out {output:q}"
 
     rule metrics:
+        conda:
+            "../envs/cvr.yaml"
         input:
             raw=P["raw"],
             stats=P["stats"],
@@ -75,7 +80,7 @@ else:
         params:
             config=stage_config("metrics"),
             cvr=CVR,
-            out_dir=P["metrics"],
+            out_dir=folder_of("summary"),
         resources:
             mem_mb=mem_mb(2000, 1),
         log:
@@ -86,6 +91,8 @@ else:
 
 
 rule curve:
+    conda:
+        "../envs/cvr.yaml"
     input:
         raw=P["raw"],
         stats=P["stats"],
@@ -101,7 +108,7 @@ rule curve:
     params:
         config=stage_config("metrics"),
         cvr=CVR,
-        out_dir=P["metrics"],
+        out_dir=folder_of("points"),
     threads: workflow.cores
     log:
         log_of("curve"),

@@ -1,4 +1,6 @@
 rule normalise:
+    conda:
+        "../envs/cvr.yaml"
     input:
         P["raw"],
     output:

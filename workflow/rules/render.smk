@@ -1,4 +1,6 @@
 rule render:
+    conda:
+        "../envs/cvr.yaml"
     input:
         latent=P["latent"],
         transfer_function=transfer_function(),
@@ -22,6 +24,8 @@ rule render:
 
 # the paper's Fig. 6: it shows the best wavelet, so it follows the metrics, not the previews
 rule comparison:
+    conda:
+        "../envs/cvr.yaml"
     input:
         raw=P["raw"],
         stats=P["stats"],
@@ -47,6 +51,8 @@ rule comparison:
 
 # time: one GIF per variable over the timesteps, decoded from latent.zarr
 rule animation:
+    conda:
+        "../envs/cvr.yaml"
     input:
         latent=P["latent"],
         transfer_function=transfer_function(),
@@ -70,6 +76,8 @@ rule animation:
 
 # the paper's Fig. 7: what the encoder's first convolution layers respond to
 rule filters:
+    conda:
+        "../envs/cvr.yaml"
     input:
         model=P["model"],
     output:

@@ -1,4 +1,6 @@
 rule report:
+    conda:
+        "../envs/cvr.yaml"
     input:
         P["summary"],
         P["psnr_plot"],

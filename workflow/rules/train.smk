@@ -1,4 +1,6 @@
 rule train:
+    conda:
+        "../envs/cvr.yaml"
     input:
         raw=P["raw"],
         stats=P["stats"],
@@ -14,7 +16,7 @@ rule train:
     params:
         config=stage_config("train"),
         cvr=CVR,
-        out_dir=P["model_dir"],
+        out_dir=folder_of("model"),
     threads: workflow.cores
     resources:
         mem_mb=config["train"]["cache_mb"] + 3000,  # the slice pool, the model and the optimiser

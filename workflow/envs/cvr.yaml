@@ -1,0 +1,11 @@
+# The software environment of every rule, for `snakemake --software-deployment-method conda`.
+# conda takes Python and pip from conda-forge and cvr itself (with its pinned ranges, see
+# pyproject.toml) from the checkout. Without that flag Snakemake runs the rules in the
+# environment it runs in, which `make run` bootstraps (.venv/).
+channels:
+  - conda-forge
+dependencies:
+  - python >=3.10
+  - pip
+  - pip:
+      - -e ../..
