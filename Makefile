@@ -15,7 +15,7 @@ HAS_GPU := $(shell command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/
 
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: run test lint dry-run clean
+.PHONY: run test lint dry-run clean bench-docs
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,11 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check cvr tests bench
 	$(BIN)/python -m pytest
+
+# every bench, each writing its table to docs/benchmarks/ (hours on a 2-core CPU; see docs/benchmarks/README.md)
+BENCHES ?= commands baselines decode_speed render error_bound presets precision fine_tune train_budget ingest scale second_field rate_distortion view
+bench-docs: $(STAMP)
+	for b in $(BENCHES); do $(BIN)/python bench/$$b.py || exit 1; done
 
 dry-run: $(STAMP)
 	$(BIN)/snakemake --profile profiles/local --configfile $(CONFIG) -n

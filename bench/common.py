@@ -1,4 +1,11 @@
-"""Shared set-up of the benches: the default config's synthetic dataset, ingested once."""
+"""Shared set-up of the benches: the default config's synthetic dataset, ingested once, and
+the writing of each bench's table.
+
+Every bench prints its figures; :func:`write_json` then writes them, as printed, to
+``docs/benchmarks/<bench>.md`` (with the command, the date and the machine) and its data to
+``docs/benchmarks/<bench>.json``, so the figures in the docs are the bench's own, never
+typed by hand. ``make bench-docs`` runs every bench.
+"""
 
 from __future__ import annotations
 
@@ -23,6 +30,46 @@ from cvr.normalise import normalise  # noqa: E402
 from cvr.quality import error_metrics  # noqa: E402
 
 OUT = ROOT / "bench" / "out"
+DOCS = ROOT / "docs" / "benchmarks"
+
+
+class _Tee:
+    """stdout, kept as well: what the bench printed is its table."""
+
+    def __init__(self, stream):
+        self.stream, self.text = stream, []
+
+    def write(self, text):
+        self.text.append(text)
+        return self.stream.write(text)
+
+    def flush(self):
+        self.stream.flush()
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
+_printed = _Tee(sys.stdout)
+sys.stdout = _printed
+
+
+def machine() -> dict:
+    """What the figures were measured on."""
+    import os
+    import platform
+
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(), "gpu": gpu,
+            "torch": torch.__version__, "python": platform.python_version()}  # fmt: skip
 
 
 def prepare(name: str, overrides: dict | None = None) -> tuple[dict, Path]:
@@ -75,8 +122,23 @@ def autoencoder_psnr(latent: Path, raw_path: Path, stats_path: Path, precision: 
 
 
 def write_json(name: str, data: dict) -> Path:
+    """The bench's data to bench/out/ and, with what it printed, to docs/benchmarks/."""
+    import datetime
+
     OUT.mkdir(parents=True, exist_ok=True)
+    DOCS.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{name}.json"
     path.write_text(json.dumps(data, indent=2) + "\n")
-    print(f"wrote {path}")
+    when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    where = machine()
+    command = "python bench/" + Path(sys.argv[0]).name + "".join(f" {a}" for a in sys.argv[1:])
+    (DOCS / f"{name}.json").write_text(json.dumps({"command": command, "measured": when, "machine": where,
+                                                   "data": data}, indent=2) + "\n")  # fmt: skip
+    on = f"{where['cpu']}, {where['cores']} cores" + (f", {where['gpu']}" if where["gpu"] else ", no GPU")
+    printed = "".join(_printed.text).rstrip()
+    (DOCS / f"{name}.md").write_text(
+        f"# {name}\n\nWritten by `{command}` on {when} ({on}; torch {where['torch']}). What the bench "
+        f"printed:\n\n```\n{printed}\n```\n\nIts data: [{name}.json]({name}.json).\n"
+    )
+    print(f"wrote {path}, {DOCS / (name + '.md')} and {DOCS / (name + '.json')}")
     return path

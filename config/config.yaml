@@ -46,4 +46,4 @@ render:
   timesteps: [0, -1]
   variables: [C3S]
   image_size: 384
-  transfer_function: config/transfer_function.json
+  transfer_function: hydration   # a preset; or a file: config/transfer_function.json is the same as JSON to edit

@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import zarr
-from tqdm.auto import tqdm
 from zarr.codecs import ZstdCodec
 
 from cvr import __version__, error_bound
@@ -31,6 +30,7 @@ from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum
 from cvr.models.io import group_input, load_group, load_model
 from cvr.outputs import atomic_path, claim, read_json, write_json
 from cvr.parallel import available_cores, block_timesteps, dask_workers, map_timesteps
+from cvr.progress import progress
 from cvr.quality import psnr
 from cvr.slices import groups, padding, predict_volume
 
@@ -306,7 +306,7 @@ class _Encoder:
             pairs = [pairs[int(j)] for j in np.linspace(0, len(pairs) - 1, 16).round()]
         store = LatentStore(path, device=str(self.device), nonfinite="fill")
         psnrs, worst = [], 0.0
-        for i, v in tqdm(pairs, desc="verify", unit="volume"):
+        for i, v in progress(pairs, desc="verify", unit="volume"):
             decoded = store.decode_volume(i, v).astype(np.float64)
             original = np.asarray(self.data[i, v], dtype=np.float64)
             if not np.isfinite(decoded).all():

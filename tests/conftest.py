@@ -50,3 +50,28 @@ def pipeline(tmp_path_factory):
     accounting = encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt",
                         d / "latent.zarr")  # fmt: skip
     return {"config": cfg, "dir": d, "train": summary, "bytes": accounting}
+
+
+@pytest.fixture(scope="session")
+def installed(tmp_path_factory):
+    """cvr built as a wheel and installed into a fresh virtual environment outside the
+    checkout: its python. The wheel alone is installed there; the other packages are the
+    test environment's (a path to them), so nothing is downloaded."""
+    import subprocess
+    import sys
+    import sysconfig
+
+    root = Path(__file__).resolve().parents[1]
+    where = tmp_path_factory.mktemp("wheel")
+    run = {"check": True, "capture_output": True, "text": True}
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
+                    "-w", str(where / "dist"), str(root)], **run)  # fmt: skip
+    wheel = next((where / "dist").glob("cvr-*.whl"))
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(where / "venv")], **run)
+    python = where / "venv" / "bin" / "python"
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps",
+                    str(wheel)], **run)  # fmt: skip
+    site = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          **run).stdout.strip()  # fmt: skip
+    (Path(site) / "test_environment.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    return python

@@ -1,4 +1,5 @@
-"""The tiny DAG of config/ci.yaml: a dry run lists every stage, and a real run finishes."""
+"""The tiny DAG of config/ci.yaml: a dry run lists every stage, and a real run finishes, with cvr
+installed from its wheel and run from a folder outside the checkout."""
 
 import re
 import subprocess
@@ -13,9 +14,11 @@ STAGES = ["ingest", "normalise", "train", "encode", "metrics", "curve", "render"
           "filters", "report"]  # fmt: skip
 
 
-def snakemake(*args, cwd=ROOT, overlays=()):
-    exe = Path(sys.executable).with_name("snakemake")
-    return subprocess.run([str(exe), "--nolock", "--configfile", "config/ci.yaml", *map(str, overlays), *args],
+def snakemake(*args, cwd=ROOT, overlays=(), python=None):
+    """Snakemake on the repository's Snakefile; with ``python``, that interpreter's (an installed cvr)."""
+    exe = [str(python), "-m", "snakemake"] if python else [str(Path(sys.executable).with_name("snakemake"))]
+    return subprocess.run([*exe, "--nolock", "--snakefile", str(ROOT / "Snakefile"), "--configfile",
+                           str(ROOT / "config" / "ci.yaml"), *map(str, overlays), *args],
                           cwd=cwd, capture_output=True, text=True)  # fmt: skip
 
 
@@ -31,15 +34,32 @@ def test_dry_run_lists_every_stage(tmp_path):
         assert re.search(rf"^{stage}\s+1$", proc.stdout, re.M), (stage, proc.stdout)
 
 
+def test_the_installed_wheel_works_from_another_folder(installed, tmp_path):
+    run = {"cwd": tmp_path, "capture_output": True, "text": True}
+    where = subprocess.run([str(installed), "-c", "import cvr; print(cvr.__file__)"], **run).stdout
+    assert str(ROOT) not in where and "site-packages" in where
+    cvr = installed.with_name("cvr")
+    assert subprocess.run([str(cvr), "--help"], **run).returncode == 0
+    golden = ROOT / "tests" / "golden" / "latent_v4.zarr"
+    decoded = subprocess.run([str(cvr), "decode", str(golden), "--out", "d.zarr"], **run)
+    assert decoded.returncode == 0, decoded.stderr
+    assert (tmp_path / "d.zarr" / "zarr.json").is_file()
+    config = subprocess.run([str(installed), "-c", "from cvr import config; print(config.load(None)['render']"
+                             "['transfer_function'])"], **run)  # fmt: skip
+    assert config.stdout.strip() == "hydration", config.stderr
+
+
 @pytest.mark.slow
-def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
+def test_the_dag_runs_for_real_and_makes_its_report(tmp_path, installed):
     # a results path with a space, a quote and a ';': every rule quotes what it hands the shell
     results = tmp_path / "run dir;touch INJECTED;'q'"
     where = tmp_path / "results.yaml"
     where.write_text(yaml.safe_dump({"results": str(results)}))
-    proc = snakemake("--cores", "2", overlays=[where])
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    proc = snakemake("--cores", "2", overlays=[where], cwd=elsewhere, python=installed)
     assert proc.returncode == 0, proc.stderr[-4000:]
-    assert not list(ROOT.glob("INJECTED*")) and not list(tmp_path.glob("INJECTED*"))
+    assert not list(ROOT.glob("INJECTED*")) and not list(tmp_path.rglob("INJECTED*"))
     d = results / "ci"
     for path in ["raw.zarr", "stats.json", "model/model.pt", "latent.zarr", "metrics/metrics.csv",
                  "metrics/summary.json", "metrics/psnr.png", "comparison.png", "report.html"]:  # fmt: skip
@@ -50,12 +70,12 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
     report_html = (d / "report.html").read_text()
     assert "data:image/gif;base64" in report_html and "Learned filters" in report_html
     # nothing to do on a second run
-    again = snakemake("-n", overlays=[where])
+    again = snakemake("-n", overlays=[where], cwd=elsewhere, python=installed)
     assert "Nothing to be done" in again.stdout + again.stderr
     # a metrics setting reruns the metrics and what shows them, never training or encoding
     overlay = tmp_path / "metrics_level.yaml"
     overlay.write_text("metrics:\n  level: 1\n")
-    changed = snakemake("-n", overlays=[where, overlay])
+    changed = snakemake("-n", overlays=[where, overlay], cwd=elsewhere, python=installed)
     assert changed.returncode == 0, changed.stderr
     assert jobs(changed.stdout) == {"metrics": 1, "curve": 1, "comparison": 1, "report": 1, "all": 1}
     # so does the report command by itself, from the stores on disk
@@ -63,13 +83,13 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path):
     cfg = tmp_path / "regen.yaml"
     cfg.write_text((ROOT / "config" / "ci.yaml").read_text() + "\n" + where.read_text())
     summary_before = (d / "metrics" / "summary.json").stat().st_mtime_ns
-    regen = subprocess.run([sys.executable, "-m", "cvr", "report", "--recompute", "--config", str(cfg)],
-                           cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    regen = subprocess.run([str(installed), "-m", "cvr", "report", "--recompute", "--config", str(cfg)],
+                           cwd=elsewhere, capture_output=True, text=True)  # fmt: skip
     assert regen.returncode == 0, regen.stderr[-3000:]
     assert (d / "metrics" / "summary.json").stat().st_mtime_ns > summary_before
     assert before == {p: (d / p).stat().st_mtime_ns for p in before}
     report = tmp_path / "snakemake-report.html"
-    proc = snakemake("--cores", "1", "--report", str(report), overlays=[where])
+    proc = snakemake("--cores", "1", "--report", str(report), overlays=[where], cwd=elsewhere, python=installed)
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert report.stat().st_size > 10_000
 

@@ -1,0 +1,25 @@
+"""Progress in a log file: a line every 5 % of the work, never a frame per step."""
+
+import io
+
+from cvr.progress import STEPS_PER_LOG, progress
+
+
+def test_a_log_file_gets_whole_lines_a_few_percent_apart():
+    log = io.StringIO()
+    for _ in progress(range(1000), desc="train", unit="step", file=log):
+        pass
+    text = log.getvalue()
+    assert "\r" not in text
+    lines = [line for line in text.splitlines() if line.strip()]
+    assert 2 <= len(lines) <= STEPS_PER_LOG + 2, lines
+    assert lines[-1].startswith("train: 100%") and "1000/1000" in lines[-1]
+
+
+def test_a_bar_updated_by_hand_logs_alike():
+    log = io.StringIO()
+    bar = progress(total=200, desc="encode", unit="timestep", file=log)
+    for _ in range(200):
+        bar.update(1)
+    bar.close()
+    assert len(log.getvalue().splitlines()) <= STEPS_PER_LOG + 2
