@@ -98,7 +98,9 @@ def test_every_example_has_a_writer_and_is_in_the_inputs_page():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", EXAMPLES)
-def test_the_example_config_runs_the_whole_dag(tmp_path, name):
+def test_the_example_config_runs_through_the_dag(tmp_path, name):
+    """Every format through Snakemake's ingest and normalise (what differs between formats);
+    the npy example through the whole DAG to its report, and decoded back."""
     cfg = yaml.safe_load((ROOT / "config" / "examples" / f"{name}.yaml").read_text())
     inp = cfg["input"]
     expected = WRITERS[name](tmp_path, inp)
@@ -108,12 +110,13 @@ def test_the_example_config_runs_the_whole_dag(tmp_path, name):
     inp["files"] = [str(tmp_path / f) for f in inp.get("files", [])]
     cfg["results"] = str(tmp_path / "results")
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    d = tmp_path / "results" / cfg["dataset"]
+    target = d / ("report.html" if name == "npy" else "stats.json")
     exe = Path(sys.executable).with_name("snakemake")
-    proc = subprocess.run([str(exe), "--nolock", "--cores", "2", "--configfile", "config/ci.yaml",
+    proc = subprocess.run([str(exe), str(target), "--nolock", "--cores", "2", "--configfile", "config/ci.yaml",
                            str(tmp_path / "config.yaml")], cwd=ROOT, capture_output=True, text=True)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-4000:]
-    d = tmp_path / "results" / cfg["dataset"]
-    assert (d / "report.html").exists()
+    assert target.exists()
     raw = zarr.open_group(d / "raw.zarr", mode="r")
     assert np.array_equal(raw["data"][:], expected)
     assert raw.attrs["reader"]["format"] == name
