@@ -19,12 +19,12 @@ import torch
 import zarr
 from zarr.codecs import ZstdCodec
 
-from cvr import __version__, error_bound
+from cvr import error_bound
 from cvr import quantize as quantize_mod
 from cvr.device import resolve_device
 from cvr.errors import CvrError
-from cvr.formats.latent import FORMAT_VERSION, JOINT_DIMENSIONS, LATENT_DIMENSIONS, LatentStore, byte_accounting
-from cvr.formats.raw import MASK_CODES, open_raw
+from cvr.formats.latent import JOINT_DIMENSIONS, LATENT_DIMENSIONS, LatentStore, byte_accounting, store_attrs
+from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, unit_to_original
 from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum, writes_stores
 from cvr.models.io import group_input, load_group, load_model
@@ -237,64 +237,21 @@ class _Encoder:
             rate["achieved_ratio"] = accounting["ratio_with_decoder"]
             rate["achieved_latent_bytes"] = accounting["latent_bytes"]
         raw_attrs = self.raw.attrs.asdict()
-        config = self.config
-        group.attrs.update(
-            {
-                "cvr_output": "latent",
-                "format": "cvr-latent",
-                "format_version": FORMAT_VERSION,
-                "cvr_version": __version__,
-                "model": self.saved["model_config"],
-                "training": self.saved.get("summary", {}),
-                "variables": raw_attrs["variables"],
-                "timesteps": raw_attrs["timesteps"],
-                "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
-                "shape": [t, k, z, y, x],
-                "padding": {"y": [0, self.pad[0]], "x": [0, self.pad[1]]},
-                "slice_axis": "z",
-                "normalisation": {
-                    "min": [v["min"] for v in self.stats["variables"]],
-                    "max": [v["max"] for v in self.stats["variables"]],
-                    "span_used": [float(s) for s in self.span],
-                },
-                "bytes": accounting,
-                "quantization": rate,
-                "error_bound": None
-                if bound is None
-                else {
-                    "mode": config["encode"]["error_bound"],
-                    "max_abs_error": config["encode"]["max_abs_error"],
-                    "per_variable": [float(b) for b in bound],
-                    "requested_per_variable": [float(b) for b in self.requested_bound],
-                    "source_rounding": [float(r) for r in self.rounding],
-                    "margin": error_bound.MARGIN,
-                    "outliers": n_exact,
-                    "verified": True,
-                    "note": "every value was checked within per_variable x (1 - margin) of raw.zarr before "
-                    "writing; per_variable is the requested bound less source_rounding, the most float32 "
-                    "rounding moved a value of the source files, so the requested bound holds against them",
-                },
-                "nonfinite": None
-                if self.mask is None
-                else {
-                    "mask": "mask",
-                    "codes": MASK_CODES,
-                    "fill_value": raw_attrs.get("fill_value"),
-                    "note": "mask marks where the source had NaN or Inf; decoding puts them back there "
-                    "(cvr decode --fill gives fill_value's decoded stand-in instead)",
-                },
-                "timing": {
-                    "encode_seconds": encode_seconds,
-                    "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
-                    "device": str(self.device),
-                    "dask_workers": self.workers,
-                    "note": "wall time of reading, normalising, encoding and writing every slice",
-                },
-            }
-        )
+        ecfg = self.config["encode"]
+        group.attrs.update(store_attrs(
+            model=self.saved["model_config"], training=self.saved.get("summary", {}), raw_attrs=raw_attrs,
+            shape=self.shape, pad=self.pad, stats=self.stats, span=self.span, accounting=accounting, rate=rate,
+            bound=None if bound is None else {
+                "mode": ecfg["error_bound"], "max_abs_error": ecfg["max_abs_error"], "per_variable": bound,
+                "requested_per_variable": self.requested_bound, "source_rounding": self.rounding,
+                "outliers": n_exact},
+            masked=self.mask is not None,
+            timing={"encode_seconds": encode_seconds, "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
+                    "device": str(self.device), "dask_workers": self.workers},
+        ))  # fmt: skip
         seal(path)  # read back as any reader will, then sealed again with what that found
-        if config["encode"]["verify"] != "off":
-            group.attrs["verified"] = self.verify_written(path, config["encode"]["verify"])
+        if ecfg["verify"] != "off":
+            group.attrs["verified"] = self.verify_written(path, ecfg["verify"])
             seal(path)
         return accounting
 

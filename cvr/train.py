@@ -19,8 +19,6 @@ import json
 import logging
 import math
 import os
-import queue
-import threading
 import time
 from pathlib import Path
 
@@ -33,15 +31,15 @@ from torch.nn.parallel import DistributedDataParallel
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import open_raw
-from cvr.formats.stats import load_stats, ranges
+from cvr.formats.stats import load_stats
 from cvr.models import build_model
-from cvr.models.io import load_group, load_model
+from cvr.models.io import load_model
 from cvr.outputs import atomic_path, claim_folder, write_csv
 from cvr.parallel import available_cores
 from cvr.plots import plot_training
 from cvr.progress import progress
 from cvr.quality import psnr
-from cvr.slices import group_of, groups
+from cvr.slice_pool import Prefetcher, SliceSource, validation_slices
 
 log = logging.getLogger("cvr")
 
@@ -52,119 +50,10 @@ EARLY_STOP = "validation MSE stopped decreasing"
 LOG_FIELDS = ["step", "elapsed_s", "train_loss", "val_mse", "val_psnr", "slices_per_s"]
 
 
-class SliceSource:
-    """Normalised, padded z-slices of raw.zarr, sampled at random within a memory budget.
-
-    A sample is one z-slice of one group of variables (one variable, or all K when they
-    are coded jointly): (V, Yp, Xp). Holds a pool of whole (t, group) volumes in memory,
-    as many as ``cache_mb`` allows; when the pool is smaller than the dataset it swaps one
-    volume for another every ``rotate_every`` batches, so memory stays bounded whatever T is.
-    """
-
-    def __init__(self, raw, stats, multiple, cache_mb, rng, joint=False, rotate_every=8):
-        self.data = raw["data"]
-        self.t, self.k, self.z, self.y, self.x = self.data.shape
-        self.vmin, self.span = ranges(stats)
-        self.groups = groups(self.k, joint)
-        self.multiple = multiple
-        self.rng = rng
-        self.rotate_every = rotate_every
-        self.n_volumes = self.t * len(self.groups)
-        volume_bytes = self.z * (self.y + multiple) * (self.x + multiple) * 4 * len(self.groups[0])
-        self.pool_size = int(max(1, min(self.n_volumes, cache_mb * 2**20 // volume_bytes)))
-        self.pool_ids = [int(i) for i in rng.choice(self.n_volumes, self.pool_size, replace=False)]
-        self.pool: dict[int, np.ndarray] = {}  # filled at the first batch (after a restore, if any)
-        self.batches = 0
-
-    def load(self, volume_id: int) -> np.ndarray:
-        t, g = divmod(volume_id, len(self.groups))
-        variables = self.groups[g]
-        return load_group(self.data, t, variables, self.vmin, self.span, self.multiple)
-
-    def batch(self, n: int) -> np.ndarray:
-        if not self.pool:
-            self.pool = {i: self.load(i) for i in self.pool_ids}
-        ids = self.rng.integers(0, self.pool_size, size=n)
-        zs = self.rng.integers(0, self.z, size=n)
-        out = np.stack([self.pool[self.pool_ids[i]][z] for i, z in zip(ids, zs, strict=True)])
-        self.batches += 1
-        if self.pool_size < self.n_volumes and self.batches % self.rotate_every == 0:
-            self._rotate()
-        return out
-
-    def _rotate(self):
-        outside = sorted(set(range(self.n_volumes)) - set(self.pool_ids))
-        new = int(self.rng.choice(outside))
-        slot = int(self.rng.integers(0, self.pool_size))
-        del self.pool[self.pool_ids[slot]]
-        self.pool_ids[slot] = new
-        self.pool[new] = self.load(new)
-
-    def state(self) -> dict:
-        return {"pool_ids": list(self.pool_ids), "batches": self.batches}
-
-    def restore(self, state: dict) -> None:
-        self.pool_ids = list(state["pool_ids"])
-        self.pool = {}
-        self.batches = state["batches"]
 
 
-class Prefetcher:
-    """Batches made in a background thread, ``depth`` ahead, in pinned memory: the slice pool's
-    rotation (a volume read from Zarr) and the batch assembly overlap the GPU's work.
-
-    Used on CUDA only; on a CPU the cores are busy training and batches come in line, so a
-    resumed run draws exactly the batches it would have drawn.
-    """
-
-    def __init__(self, source: SliceSource, n: int, depth: int = 3):
-        self.source, self.n = source, n
-        self.queue: queue.Queue = queue.Queue(maxsize=depth)
-        self.stopped = threading.Event()
-        self.thread = threading.Thread(target=self._fill, daemon=True)
-        self.thread.start()
-
-    def _fill(self) -> None:
-        while not self.stopped.is_set():
-            try:
-                item = torch.from_numpy(self.source.batch(self.n))
-                item = item.pin_memory() if torch.cuda.is_available() else item
-            except Exception as e:  # handed to the training loop, which raises it
-                item = e
-            while not self.stopped.is_set():
-                try:
-                    self.queue.put(item, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-            if isinstance(item, Exception):
-                return
-
-    def batch(self) -> torch.Tensor:
-        item = self.queue.get()
-        if isinstance(item, Exception):
-            raise item
-        return item
-
-    def close(self) -> None:
-        self.stopped.set()
-        self.thread.join(timeout=5)
 
 
-def validation_slices(raw, stats, multiple, n, seed, joint=False) -> np.ndarray:
-    """A fixed random sample of (t, group, z) slices, (n, V, Yp, Xp), read one volume at a time."""
-    data = raw["data"]
-    t, k, z, _, _ = data.shape
-    gs = groups(k, joint)
-    rng = np.random.default_rng([seed, 99])
-    picks = rng.integers(0, [t, k, z], size=(n, 3))
-    picks[:, 1] = [group_of(int(v), joint)[0] for v in picks[:, 1]]
-    vmin, span = ranges(stats)
-    out = []
-    for tt, gg in sorted({(int(a), int(b)) for a, b, _ in picks}):
-        vol = load_group(data, tt, gs[gg], vmin, span, multiple)
-        out.extend(vol[zz] for a, b, zz in picks if a == tt and b == gg)
-    return np.stack(out)
 
 
 def build_from_config(config: dict, n_variables: int):

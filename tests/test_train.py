@@ -134,7 +134,7 @@ def test_the_prefetcher_hands_out_the_batches_the_source_would_in_order(pipeline
     import zarr
 
     from cvr.formats.stats import load_stats
-    from cvr.train import Prefetcher, SliceSource
+    from cvr.slice_pool import Prefetcher, SliceSource
 
     d = pipeline["dir"]
     raw = zarr.open_group(d / "raw.zarr", mode="r")

@@ -75,6 +75,62 @@ def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_
     }
 
 
+def store_attrs(*, model: dict, training: dict, raw_attrs: dict, shape, pad, stats: dict, span, accounting: dict,
+                rate: dict | None, bound: dict | None, masked: bool, timing: dict) -> dict:  # fmt: skip
+    """The root attrs of a complete store: written here, read by :class:`LatentStore`.
+
+    ``bound``: in error-bounded mode, the mode, the requested bound, and per variable the
+    bound held against raw.zarr, the one requested and the source's float32 rounding.
+    """
+    t, k, z, y, x = shape
+    return {
+        "cvr_output": "latent",
+        "format": "cvr-latent",
+        "format_version": FORMAT_VERSION,
+        "cvr_version": __version__,
+        "model": model,
+        "training": training,
+        "variables": raw_attrs["variables"],
+        "timesteps": raw_attrs["timesteps"],
+        "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
+        "shape": [t, k, z, y, x],
+        "padding": {"y": [0, pad[0]], "x": [0, pad[1]]},
+        "slice_axis": "z",
+        "normalisation": {
+            "min": [v["min"] for v in stats["variables"]],
+            "max": [v["max"] for v in stats["variables"]],
+            "span_used": [float(s) for s in span],
+        },
+        "bytes": accounting,
+        "quantization": rate,
+        "error_bound": None
+        if bound is None
+        else {
+            "mode": bound["mode"],
+            "max_abs_error": bound["max_abs_error"],
+            "per_variable": [float(b) for b in bound["per_variable"]],
+            "requested_per_variable": [float(b) for b in bound["requested_per_variable"]],
+            "source_rounding": [float(r) for r in bound["source_rounding"]],
+            "margin": error_bound.MARGIN,
+            "outliers": bound["outliers"],
+            "verified": True,
+            "note": "every value was checked within per_variable x (1 - margin) of raw.zarr before "
+            "writing; per_variable is the requested bound less source_rounding, the most float32 "
+            "rounding moved a value of the source files, so the requested bound holds against them",
+        },
+        "nonfinite": None
+        if not masked
+        else {
+            "mask": "mask",
+            "codes": MASK_CODES,
+            "fill_value": raw_attrs.get("fill_value"),
+            "note": "mask marks where the source had NaN or Inf; decoding puts them back there "
+            "(cvr decode --fill gives fill_value's decoded stand-in instead)",
+        },
+        "timing": {**timing, "note": "wall time of reading, normalising, encoding and writing every slice"},
+    }
+
+
 class LatentStore:
     """Read access to latent.zarr: decode slices, volumes or timesteps on the fly."""
 

@@ -12,12 +12,13 @@ from zarr.codecs import ZstdCodec
 from cvr import __version__
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
-from cvr.integrity import ARRAY_CONFIG, seal, with_checksum
+from cvr.integrity import ARRAY_CONFIG, seal, with_checksum, writes_stores
 from cvr.outputs import atomic_path, claim
 
 log = logging.getLogger("cvr")
 
 
+@writes_stores
 def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str = "fp32",
            fill: bool = False) -> Path:  # fmt: skip
     """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to a Zarr store.

@@ -17,7 +17,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import zarr
-from tqdm.auto import tqdm
 from zarr.codecs import ZstdCodec
 
 from cvr import __version__, error_bound
@@ -27,10 +26,11 @@ from cvr.errors import CvrError
 from cvr.formats.latent import FORMAT_VERSION, JOINT_DIMENSIONS, LATENT_DIMENSIONS, LatentStore, byte_accounting
 from cvr.formats.raw import MASK_CODES, open_raw
 from cvr.formats.stats import load_stats, ranges, unit_to_original
-from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum
+from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum, writes_stores
 from cvr.models.io import group_input, load_group, load_model
 from cvr.outputs import atomic_path, claim, read_json, write_json
 from cvr.parallel import available_cores, block_timesteps, dask_workers, map_timesteps
+from cvr.progress import progress
 from cvr.quality import psnr
 from cvr.slices import groups, padding, predict_volume
 
@@ -306,7 +306,7 @@ class _Encoder:
             pairs = [pairs[int(j)] for j in np.linspace(0, len(pairs) - 1, 16).round()]
         store = LatentStore(path, device=str(self.device), nonfinite="fill")
         psnrs, worst = [], 0.0
-        for i, v in tqdm(pairs, desc="verify", unit="volume"):
+        for i, v in progress(pairs, desc="verify", unit="volume"):
             decoded = store.decode_volume(i, v).astype(np.float64)
             original = np.asarray(self.data[i, v], dtype=np.float64)
             if not np.isfinite(decoded).all():
@@ -334,6 +334,7 @@ def _log_written(out: Path, accounting: dict) -> None:
     )  # fmt: skip
 
 
+@writes_stores
 def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     """Encode every slice of ``raw.zarr`` into ``out`` (latent.zarr); return the byte accounting."""
     out = claim(out, "latent", [raw_path, stats_path, model_path])
@@ -358,6 +359,7 @@ def encode_plan(config: dict, raw_path, stats_path, model_path, out) -> dict:
     return plan
 
 
+@writes_stores
 def encode_block(config: dict, raw_path, stats_path, model_path, plan_path, block: int, out) -> Path:
     """One block of timesteps (``config['blocks']`` of them) into a store of its own chunks."""
     inputs = [raw_path, stats_path, model_path, plan_path]
@@ -387,6 +389,7 @@ def _link_tree(src: Path, dst: Path) -> None:
                 shutil.copy2(path, target)
 
 
+@writes_stores
 def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, block_paths, out) -> dict:
     """latent.zarr from the blocks: their chunk files linked in, then the attrs of a complete store."""
     inputs = [raw_path, stats_path, model_path, plan_path, *block_paths]

@@ -21,11 +21,11 @@ import torch
 import torch.nn.functional as F
 from matplotlib.figure import Figure
 from torch import nn
-from tqdm.auto import tqdm
 
 from cvr.device import resolve_precision
 from cvr.models.io import load_model
 from cvr.outputs import PNG_METADATA, atomic_path
+from cvr.progress import progress
 
 log = logging.getLogger("cvr")
 
@@ -105,7 +105,7 @@ def visualise(config: dict, model_path, out_dir) -> list[Path]:
     torch.set_grad_enabled(True)
     with atomic_path(out_dir, "filters", [model_path], folder_kind="filters") as tmp:
         tmp.mkdir(parents=True)
-        for n, index in enumerate(tqdm(convs, desc="filters", unit="layer"), start=1):
+        for n, index in enumerate(progress(convs, desc="filters", unit="layer"), start=1):
             conv = model.encoder[index]
             filters = list(range(min(fcfg["per_layer"], conv.out_channels)))
             images = ascend(model.encoder, index, filters, fcfg["iterations"], fcfg["seed"] + n, model.channels)

@@ -27,7 +27,7 @@ from cvr import __version__
 from cvr.errors import CvrError
 from cvr.formats.raw import DIMENSIONS, MASK_CODES, RAW_FORMAT_VERSION
 from cvr.inputs import _Planner, input_section, read_volume, spacing
-from cvr.integrity import ARRAY_CONFIG, seal, sha256, with_checksum
+from cvr.integrity import ARRAY_CONFIG, seal, sha256, with_checksum, writes_stores
 from cvr.outputs import atomic_path, claim
 from cvr.parallel import map_timesteps
 
@@ -130,6 +130,7 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
     return vol, counts
 
 
+@writes_stores
 def ingest(config: dict, out: str | Path) -> Path:
     """Read the timesteps named by the config into the Zarr store ``out``."""
     inp = input_section(config)

@@ -13,6 +13,8 @@ a folder or such a zip, and refuses a zip that arrived truncated or altered, by 
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
 import json
 import logging
@@ -32,8 +34,25 @@ log = logging.getLogger("cvr")
 
 MANIFEST = "cvr-manifest.json"
 ARRAY_CONFIG = {"write_empty_chunks": True}  # every chunk on disk: a missing file is damage
-# and for arrays opened again to be written (the config above is not stored with an array)
-zarr.config.set({"array.write_empty_chunks": True})
+
+
+@contextlib.contextmanager
+def writing():
+    """Within it, arrays opened again to be written write every chunk too, even an empty one
+    (``ARRAY_CONFIG`` is not stored with an array); every writer of a store runs in it."""
+    with zarr.config.set({"array.write_empty_chunks": True}):
+        yield
+
+
+def writes_stores(fn):
+    """Decorator: ``fn`` runs :func:`writing`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with writing():
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def with_checksum(*codecs) -> list:

@@ -16,9 +16,9 @@ import dask
 import numpy as np
 import torch
 from dask.callbacks import Callback
-from tqdm.auto import tqdm
 
 from cvr.errors import CvrError
+from cvr.progress import progress
 
 
 def available_cores() -> int:
@@ -69,7 +69,7 @@ def torch_threads(workers: int) -> int:
 
 
 class _TqdmCallback(Callback):
-    def __init__(self, bar: tqdm, keys: set):
+    def __init__(self, bar, keys: set):
         super().__init__()
         self._bar = bar
         self._keys = keys
@@ -112,7 +112,7 @@ def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: di
 
 
 def _run(tasks, scheduler, remote, config, desc) -> list:
-    with tqdm(total=len(tasks), desc=desc, unit="timestep") as bar:
+    with progress(total=len(tasks), desc=desc, unit="timestep") as bar:
         if remote:
             from distributed import as_completed
 

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 from PIL import Image, ImageDraw
-from tqdm.auto import tqdm
 
 from cvr.codecs import WaveletCodec
 from cvr.codecs.wavelet import PAPER_WAVELETS
@@ -32,6 +31,7 @@ from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.outputs import PNG_METADATA, atomic_path, claim, png_info, read_json
 from cvr.plots import plot_transfer_function
+from cvr.progress import progress
 from cvr.quality import error_metrics
 from cvr.raycast import render, to_uint8
 from cvr.transfer_function import TransferFunction, load_transfer_function
@@ -83,7 +83,7 @@ def previews(config: dict, latent_path, out_dir) -> list[Path]:
     written = []
     with atomic_path(out_dir, "previews", [latent_path], folder_kind="previews") as tmp:
         tmp.mkdir(parents=True)
-        for t, k in tqdm(_jobs(config, store), desc="render", unit="image"):
+        for t, k in progress(_jobs(config, store), desc="render", unit="image"):
             unit = _decode(store, t, k, factor)
             name = f"t{t:04d}_{store.variables[k]}.png"
             _save_png(_render(unit, tf, config, _spacing(store, factor)), tmp / name)
@@ -117,7 +117,7 @@ def progressive(config: dict, latent_path, out_dir) -> list[Path]:
         for t, k in _jobs(config, store):
             start = time.perf_counter()
             passes = store.decode_progressive(t, k, strides)
-            for i, (stride, unit) in enumerate(tqdm(passes, total=len(set(strides)), desc="progressive",
+            for i, (stride, unit) in enumerate(progress(passes, total=len(set(strides)), desc="progressive",
                                                     unit="pass")):  # fmt: skip
                 name = f"t{t:04d}_{store.variables[k]}_pass{i + 1}_stride{stride}.png"
                 _save_png(_render(unit, tf, config, _spacing(store)), tmp / name)
@@ -145,7 +145,7 @@ def animation(config: dict, latent_path, out_dir) -> list[Path]:
         tmp.mkdir(parents=True)
         for k in variables:
             frames = []
-            for t in tqdm(steps, desc=f"animation {store.variables[k]}", unit="frame"):
+            for t in progress(steps, desc=f"animation {store.variables[k]}", unit="frame"):
                 image = to_uint8(_render(store.decode_volume(t, k, "unit", batch=1), tf, config,
                                          _spacing(store), size=a["image_size"]))  # fmt: skip
                 frame = Image.fromarray(image)
@@ -187,7 +187,7 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
     ratio = original.nbytes / len(blob)
     fig = Figure(figsize=(12, 5.0))
     grid = fig.add_gridspec(2, 3, height_ratios=[5, 1], hspace=0.12)
-    for i, (title, vol, m) in enumerate(tqdm(panels, desc="comparison", unit="image")):
+    for i, (title, vol, m) in enumerate(progress(panels, desc="comparison", unit="image")):
         ax = fig.add_subplot(grid[0, i])
         ax.imshow(_render(vol, tf, config, spacing))
         sub = "" if m is None else f"\nPSNR {m['psnr']:.2f} dB, max error {m['max_abs_error']:.3f}"

@@ -6,9 +6,9 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from cvr.outputs import atomic_path
+from cvr.progress import progress
 from cvr.synthetic import from_config
 
 log = logging.getLogger("cvr")
@@ -20,7 +20,7 @@ def write(cfg: dict, out_dir: str | Path) -> list[Path]:
     out_dir = Path(out_dir)
     with atomic_path(out_dir, "input", folder_kind="input") as tmp:
         tmp.mkdir(parents=True)
-        for i in tqdm(range(series.t), desc="synth", unit="timestep"):
+        for i in progress(range(series.t), desc="synth", unit="timestep"):
             np.save(tmp / f"t{i:04d}.npy", series.timestep(i))
     files = sorted(out_dir.glob("t*.npy"))
     log.info(

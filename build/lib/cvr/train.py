@@ -29,7 +29,6 @@ import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
-from tqdm.auto import tqdm
 
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
@@ -40,6 +39,7 @@ from cvr.models.io import load_group, load_model
 from cvr.outputs import atomic_path, claim_folder, write_csv
 from cvr.parallel import available_cores
 from cvr.plots import plot_training
+from cvr.progress import progress
 from cvr.quality import psnr
 from cvr.slices import group_of, groups
 
@@ -303,7 +303,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
 
     budget_s = cfg["max_minutes"] * 60.0
     loss_sum, loss_count = torch.zeros((), device=device), 0
-    bar = tqdm(total=cfg["max_steps"], initial=step, desc="train", unit="step", disable=rank != 0)
+    bar = progress(total=cfg["max_steps"], initial=step, desc="train", unit="step", disable=rank != 0)
     mark, mark_step = time.perf_counter(), step
 
     def record() -> bool:
@@ -324,7 +324,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
             }
         )
         loss_sum, loss_count = torch.zeros((), device=device), 0
-        bar.set_postfix(val_psnr=f"{psnr(mse):.2f}")
+        bar.set_postfix(val_psnr=f"{psnr(mse):.2f}", refresh=False)
         write_csv(out_dir / "train_log.csv", rows, LOG_FIELDS)
         if mse < best["val_mse"]:
             best = {"val_mse": mse, "step": step, "state_dict": copy.deepcopy(model.state_dict())}

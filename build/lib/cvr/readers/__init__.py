@@ -1,9 +1,9 @@
 """Readers of simulation output, one module per format, behind one small interface.
 
-A reader knows how to list the arrays in a file (``keys``), give an array's shape and dtype
-without reading it (``info``), and read part of it (``read``). Everything else (which file is
-which timestep, which array is which variable, axis order, checks, writing the store) is
-:mod:`cvr.ingest`'s, so every format gets the same checks and the same store.
+A reader knows how to list the arrays in a file with their shape and dtype, without reading
+them (``arrays``), and read part of one (``read``). Everything else (which file is which
+timestep, which array is which variable, axis order, checks) is :mod:`cvr.inputs`'s, so
+every format gets the same checks and the same store.
 """
 
 from __future__ import annotations
@@ -17,6 +17,9 @@ _REGISTRY: dict[str, type[Reader]] = {}
 
 
 def register(cls: type[Reader]) -> type[Reader]:
+    """Class decorator: the reader of ``cls.name``; one reader a name, as the model registry."""
+    if cls.name in _REGISTRY:
+        raise ValueError(f"a reader named {cls.name!r} is registered already")
     _REGISTRY[cls.name] = cls
     return cls
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ Index = tuple  # of int and slice, one per axis of the array
 ArrayInfo = tuple[tuple[int, ...], np.dtype]  # shape and dtype
 
 
-class Reader:
+class Reader(abc.ABC):
     """Reads arrays out of one kind of file; stateless apart from its options.
 
     ``arrays(path)`` lists the arrays in ``path`` with their shape and dtype, without reading
@@ -26,11 +27,13 @@ class Reader:
     def __init__(self, options: dict):
         self.options = options
 
+    @abc.abstractmethod
     def arrays(self, path: Path) -> dict[str | None, ArrayInfo]:
-        raise NotImplementedError
+        """Every array of ``path``: its shape and dtype, by name."""
 
+    @abc.abstractmethod
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
-        raise NotImplementedError
+        """Part ``index`` of array ``key`` of ``path``."""
 
     def provenance(self) -> dict:
         """The reader's own options that decide what was read, recorded in the store's attrs."""

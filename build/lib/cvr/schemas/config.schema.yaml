@@ -37,8 +37,8 @@ properties:
     additionalProperties: false
     default: {}
     description: >
-      the user's own files (synthetic.enabled false). See the README, "Your own data",
-      for one example per format.
+      the user's own files (synthetic.enabled false). See docs/inputs.md and config/examples/
+      (one example per format).
     properties:
       format:
         type: string

@@ -1,0 +1,51 @@
+"""Progress bars that suit a terminal and a log file alike.
+
+On a terminal: tqdm's bar, redrawn in place. Without one (a SLURM log, ``make run > log``):
+the same status as a line of its own every 5 % of the work (every minute where the total is
+unknown), so a log stays short and reads from top to bottom.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from tqdm.auto import tqdm
+
+STEPS_PER_LOG = 20  # lines a finished bar leaves in a log
+
+
+class _Lines:
+    """A stream for tqdm that turns its in-place redraws into whole lines."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        text = text.replace("\r", "").replace("\x1b[A", "")
+        if text.strip():
+            self.stream.write(text.rstrip("\n") + "\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+def _is_terminal(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def progress(iterable=None, *, total: int | None = None, file=None, **kwargs) -> tqdm:
+    """``tqdm(iterable, ...)``, shaped for the stream it writes to (stderr by default)."""
+    stream = file if file is not None else sys.stderr
+    if total is None and iterable is not None and hasattr(iterable, "__len__"):
+        total = len(iterable)
+    if _is_terminal(stream):
+        return tqdm(iterable, total=total, file=stream, **kwargs)
+    if total:
+        kwargs.update(mininterval=0, miniters=max(1, math.ceil(total / STEPS_PER_LOG)))
+    else:
+        kwargs.update(mininterval=60)
+    return tqdm(iterable, total=total, file=_Lines(stream), ascii=True, dynamic_ncols=False, ncols=100, **kwargs)
