@@ -44,8 +44,10 @@ def progress(iterable=None, *, total: int | None = None, file=None, **kwargs) ->
         total = len(iterable)
     if _is_terminal(stream):
         return tqdm(iterable, total=total, file=stream, **kwargs)
+    # maxinterval: tqdm's monitor thread would otherwise drop miniters to 1 once a print is
+    # 10 s late, and a slow loop would log every step from then on
     if total:
-        kwargs.update(mininterval=0, miniters=max(1, math.ceil(total / STEPS_PER_LOG)))
+        kwargs.update(mininterval=0, miniters=max(1, math.ceil(total / STEPS_PER_LOG)), maxinterval=math.inf)
     else:
-        kwargs.update(mininterval=60)
+        kwargs.update(mininterval=60, maxinterval=math.inf)
     return tqdm(iterable, total=total, file=_Lines(stream), ascii=True, dynamic_ncols=False, ncols=100, **kwargs)

@@ -23,3 +23,15 @@ def test_a_bar_updated_by_hand_logs_alike():
         bar.update(1)
     bar.close()
     assert len(log.getvalue().splitlines()) <= STEPS_PER_LOG + 2
+
+
+
+def test_a_slow_loop_keeps_its_interval_in_a_log():
+    """tqdm's monitor thread sets miniters to 1 once a print is maxinterval late (10 s by
+    default), after which a slow loop logs every step (a 10,000-step training did): in a log
+    that interval is infinite, so the monitor never steps in."""
+    import math
+
+    bar = progress(total=400, desc="train", unit="step", file=io.StringIO())
+    assert bar.maxinterval == math.inf and bar.miniters == 20
+    bar.close()
