@@ -1,5 +1,0 @@
-import sys
-
-from cvr.cli import main
-
-sys.exit(main())
