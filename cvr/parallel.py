@@ -47,19 +47,19 @@ def compute(tasks: list, config: dict, n_tasks: int):
     """``dask.compute`` with the configured scheduler (a local one, or a distributed address)."""
     scheduler = config["dask"]["scheduler"]
     if is_address(scheduler):
-        with _client(scheduler) as client:
+        with _client(scheduler, config["dask"]["connect_timeout_s"]) as client:
             return tuple(client.gather(client.compute(list(tasks))))
     return dask.compute(*tasks, scheduler=scheduler, num_workers=dask_workers(config, n_tasks))
 
 
-def _client(address: str):
+def _client(address: str, timeout_s: float):
     try:
         from distributed import Client
     except ImportError:
         raise CvrError(f"dask.scheduler {address!r} needs the distributed package: "
                        'pip install -e ".[cluster]".') from None  # fmt: skip
     try:
-        return Client(address, timeout="20s")
+        return Client(address, timeout=f"{timeout_s:g}s")
     except OSError as e:
         raise CvrError(f"dask.scheduler {address!r}: no scheduler answers there ({e}).") from None
 
@@ -116,7 +116,7 @@ def _run(tasks, scheduler, remote, config, desc) -> list:
         if remote:
             from distributed import as_completed
 
-            with _client(scheduler) as client:
+            with _client(scheduler, config["dask"]["connect_timeout_s"]) as client:
                 futures = client.compute(tasks)
                 for _ in as_completed(futures):
                     bar.update(1)

@@ -34,7 +34,7 @@ def test_encode_and_normalise_on_a_distributed_cluster_match_threads(pipeline, t
 
 def test_an_address_where_nothing_listens_is_one_sentence(pipeline, tmp_path):
     d = pipeline["dir"]
-    cfg = tiny_config(tmp_path, dask={"scheduler": "tcp://127.0.0.1:9"})
+    cfg = tiny_config(tmp_path, dask={"scheduler": "tcp://127.0.0.1:9", "connect_timeout_s": 2})
     with pytest.raises(CvrError, match=r"tcp://127\.0\.0\.1:9.*no scheduler answers"):
         compute_stats(cfg, d / "raw.zarr")
 

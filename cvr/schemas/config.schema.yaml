@@ -488,3 +488,9 @@ properties:
         minimum: 0
         default: 0
         description: Dask workers across timesteps; 0 means one per available core
+      connect_timeout_s:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 3600
+        default: 20
+        description: how long to wait for a distributed scheduler (dask.scheduler tcp://...) to answer
