@@ -27,6 +27,7 @@ import csv
 import ctypes
 import ctypes.util
 import errno
+import functools
 import json
 import logging
 import os
@@ -171,12 +172,6 @@ def kind_of(path: Path) -> str | None:
     return None
 
 
-def _only_cvr_files(folder: Path) -> bool:
-    """A folder, not marked, whose every file cvr recognises as its own (metrics/blocks/)."""
-    files = [p for p in folder.rglob("*") if not p.is_dir()]
-    return bool(files) and all(kind_of(p) is not None for p in files)
-
-
 def _is_empty_dir(path: Path) -> bool:
     return path.is_dir() and not path.is_symlink() and not any(path.iterdir())
 
@@ -211,8 +206,8 @@ def claim(path: str | Path, kind: str, inputs: Iterable = (), own: Iterable[str]
     found = kind_of(path)
     if found == kind or _overwrite.get():
         return path
-    if path.is_dir() and not path.is_symlink() and found is None and (_only_cvr_files(path) or (
-            own and all(p.name in set(own) or p.name.startswith(".") for p in path.iterdir()))):  # fmt: skip
+    if own and path.is_dir() and not path.is_symlink() and found is None and all(
+            p.name in set(own) or p.name.startswith(".") for p in path.iterdir()):  # fmt: skip
         return path
     what = "a folder" if path.is_dir() else "a file"
     made = f"cvr's {found} output" if found else f"{what} that cvr did not write"
@@ -240,16 +235,13 @@ def claim_folder(path: str | Path, kind: str, inputs: Iterable = (), own: Iterab
 
 _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100
-_libc = None
 
 
+@functools.cache
 def _renameat2():
-    global _libc
-    if _libc is None:
-        name = ctypes.util.find_library("c")
-        lib = ctypes.CDLL(name, use_errno=True) if name else None
-        _libc = getattr(lib, "renameat2", False) if lib is not None else False
-    return _libc
+    """libc's renameat2, or None where libc lacks it."""
+    name = ctypes.util.find_library("c")
+    return getattr(ctypes.CDLL(name, use_errno=True), "renameat2", None) if name else None
 
 
 def _exchange(a: Path, b: Path) -> bool:

@@ -196,8 +196,7 @@ class LatentStore:
         self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         model = build_model(**attrs["model"])
         self.joint = model.channels > 1
-        nf = attrs.get("nonfinite")
-        self.mask = self.group["mask"] if nf else None
+        self.masked = bool(attrs.get("nonfinite"))
         return model
 
     def _per_variable(self, values, name: str, dtype) -> np.ndarray:
@@ -212,22 +211,21 @@ class LatentStore:
         f, c = model.downsample, model.latent_channels
         pad = padding(y, x, f)
         n_groups = len(groups(k, self.joint))
-        wanted = {"latent": ((t, n_groups, z, c, (y + pad[0]) // f, (x + pad[1]) // f), None)}
+        latent_dtype = np.dtype("float32" if self.steps is None else self.attrs["quantization"]["dtype"])
+        wanted = {"latent": ((t, n_groups, z, c, (y + pad[0]) // f, (x + pad[1]) // f), latent_dtype)}
         if self.bounds is not None:
             wanted["residual"] = ((t, k, z, y, x), np.dtype("int16"))
-        if self.mask is not None:
+        if self.masked:
             wanted["mask"] = ((t, k, z, y, x), np.dtype("uint8"))
         for name, (shape, dtype) in wanted.items():
             if name not in self.group:
                 raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
             array = self.group[name]
-            if tuple(array.shape) != shape or (dtype is not None and array.dtype != dtype):
+            if tuple(array.shape) != shape or array.dtype != dtype:
                 raise CvrError(f"{self.path}: array {name} is {array.dtype} {tuple(array.shape)}, the attrs need "
-                               f"{dtype or 'shape'} {shape}; the store is damaged.")  # fmt: skip
+                               f"{dtype} {shape}; the store is damaged.")  # fmt: skip
         self.latent = self.group["latent"]
-        expect = np.dtype((self.steps is None and "float32") or self.attrs["quantization"]["dtype"])
-        if self.latent.dtype != expect:
-            raise CvrError(f"{self.path}: array latent is {self.latent.dtype}, the attrs say {expect}.")
+        self.mask = self.group["mask"] if self.masked else None
         if "decoder" not in self.group:
             raise CvrError(f"{self.path}: the decoder's weights (group decoder) are missing; the store is damaged.")
         weights = self.group["decoder"]

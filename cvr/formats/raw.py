@@ -30,7 +30,7 @@ def open_raw(path: str | Path) -> zarr.Group:
     path = Path(path)
     if not path.exists():
         raise CvrError(f"{path}: raw store not found; run `cvr ingest` first.")
-    group = open_group(path)
+    group = open_group(path, check=False)  # the version first, then the seal once
     attrs = group.attrs.asdict()
     if attrs.get("format_version", 1) not in (1, RAW_FORMAT_VERSION):
         raise CvrError(f"{path}: raw format version {attrs.get('format_version')} is not supported by cvr "
