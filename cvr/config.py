@@ -97,7 +97,7 @@ STAGE_SECTIONS: dict[str, list[str]] = {
     "ingest": ["dataset", "results", "synthetic", "input", "ingest", "dask"],
     "normalise": ["dask"],
     "train": ["seed", "model", "train"],
-    "encode": ["train", "encode", "dask", "blocks"],
+    "encode": ["seed", "train", "encode", "dask", "blocks"],
     "metrics": ["train", "metrics", "dask", "blocks"],
     "render": ["train", "render"],
     "filters": ["render.filters"],

@@ -21,9 +21,11 @@ from zarr.codecs import ZstdCodec
 
 from cvr import error_bound
 from cvr import quantize as quantize_mod
-from cvr.device import resolve_device
+from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
-from cvr.formats.latent import JOINT_DIMENSIONS, LATENT_DIMENSIONS, LatentStore, byte_accounting, store_attrs
+from cvr.codecs import corrected
+from cvr.formats.latent import (AUTOENCODER_CODEC, JOINT_DIMENSIONS, LATENT_DIMENSIONS, LatentStore,
+                                 byte_accounting, store_attrs, sz3_array_name)
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, unit_to_original
 from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum, writes_stores
@@ -79,17 +81,11 @@ def _sample(config: dict, model, data, vmin, span, f: int, batch: int, device, g
     return quantize_mod.Sample(vols, slice_lat, truth, n_total)
 
 
-class _Encoder:
-    """What every encode path shares: the data, the model, and the steps from plan to finish.
+class _Base:
+    """What every codec's encoder needs: raw.zarr, the statistics, the bound, the mask."""
 
-    ``encode`` runs them all in one process. On a cluster, ``encode_plan`` (rate control,
-    once), ``encode_block`` (one job per block of timesteps, each its own store holding only
-    its chunks) and ``encode_gather`` (links the blocks' chunk files into latent.zarr and
-    writes its attrs) give the same arrays, value for value.
-    """
-
-    def __init__(self, config: dict, raw_path, stats_path, model_path):
-        self.config, self.raw_path, self.model_path = config, raw_path, model_path
+    def __init__(self, config: dict, raw_path, stats_path):
+        self.config, self.raw_path = config, raw_path
         self.raw = open_raw(raw_path)
         self.stats = load_stats(stats_path)
         self.data = self.raw["data"]
@@ -98,6 +94,89 @@ class _Encoder:
         if len(self.stats["variables"]) != k:
             raise CvrError(f"{stats_path}: has {len(self.stats['variables'])} variables, {raw_path} has {k}.")
         self.device = resolve_device(config["train"]["device"])
+        self.vmin, self.span = ranges(self.stats)
+        self.vmax = np.array([v["max"] for v in self.stats["variables"]], dtype=np.float32)
+        self.workers = dask_workers(config, t)
+        torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers
+        vmin_stats = np.array([v["min"] for v in self.stats["variables"]])
+        self.requested_bound = error_bound.bounds(config["encode"], vmin_stats, self.vmax)
+        self.rounding = source_rounding(self.raw.attrs.asdict(), self.stats)
+        self.bound = error_bound.against_raw(self.requested_bound, self.rounding, raw_path)
+        self.mask = self.raw.get("mask", None)
+        self.zstd = with_checksum(ZstdCodec(level=config["encode"]["zstd_level"]))
+
+    def bound_attrs(self, n_exact: int) -> dict | None:
+        if self.bound is None:
+            return None
+        ecfg = self.config["encode"]
+        return {"mode": ecfg["error_bound"], "max_abs_error": ecfg["max_abs_error"], "per_variable": self.bound,
+                "requested_per_variable": self.requested_bound, "source_rounding": self.rounding,
+                "outliers": n_exact}  # fmt: skip
+
+    def create_mask(self, group: zarr.Group) -> None:
+        t, k, z, y, x = self.shape
+        if self.mask is not None:
+            group.create_array("mask", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x), dtype="uint8",
+                               compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"),
+                               config=ARRAY_CONFIG)  # fmt: skip
+
+    def count_mask(self, path: Path, accounting: dict) -> None:
+        if self.mask is not None:  # needed to decode NaN and Inf where they were: counted
+            accounting["mask_bytes"] = _chunk_bytes(path / "mask")
+            accounting["total_bytes"] += accounting["mask_bytes"]
+            accounting["ratio_with_decoder"] = accounting["raw_bytes"] / accounting["total_bytes"]
+            accounting["ratio_without_decoder"] = accounting["raw_bytes"] / (
+                accounting["total_bytes"] - accounting["decoder_bytes"])
+
+    def seal_and_verify(self, path: Path) -> None:
+        seal(path)  # read back as any reader will, then sealed again with what that found
+        mode = self.config["encode"]["verify"]
+        if mode != "off":
+            zarr.open_group(path, mode="r+").attrs["verified"] = self.verify_written(path, mode)
+            seal(path)
+
+    def verify_written(self, path: Path, mode: str) -> dict:
+        """Decode the store as a reader will (checksums included) and compare with the original."""
+        t, k = self.shape[:2]
+        pairs = [(i, v) for i in range(t) for v in range(k)]
+        if mode == "sample" and len(pairs) > 16:
+            pairs = [pairs[int(j)] for j in np.linspace(0, len(pairs) - 1, 16).round()]
+        store = LatentStore(path, device=str(self.device), nonfinite="fill")
+        psnrs, worst = [], 0.0
+        for i, v in progress(pairs, desc="verify", unit="volume"):
+            decoded = store.decode_volume(i, v).astype(np.float64)
+            original = np.asarray(self.data[i, v], dtype=np.float64)
+            if not np.isfinite(decoded).all():
+                raise CvrError(f"{path}: timestep {i}, variable {v} decodes to non-finite values; nothing was written.")
+            err = np.abs(decoded - original)
+            if self.bound is not None and err.max() > float(self.bound[v]):
+                raise CvrError(f"{path}: timestep {i}, variable {v} decodes {err.max():.3g} from the original, "
+                               f"beyond the bound {float(self.bound[v]):.3g}; nothing was written.")  # fmt: skip
+            span = float(self.span[v])
+            mse = float(np.mean((err / span) ** 2))
+            psnrs.append(psnr(mse))
+            worst = max(worst, float(err.max() / span))
+        finite = [p for p in psnrs if np.isfinite(p)]
+        log.info("encode: verified %d volumes decoded from the store: mean PSNR %.2f dB", len(pairs),
+                 np.mean(finite) if finite else float("inf"))  # fmt: skip
+        return {"mode": mode, "volumes": len(pairs), "mean_psnr": float(np.mean(finite)) if finite else None,
+                "max_abs_error_normalised": worst,
+                "note": "decoded from the written store, checksums read, against raw.zarr"}  # fmt: skip
+
+
+class _Encoder(_Base):
+    """The autoencoder's encoder: what every encode path shares: the data, the model, and the steps from plan to finish.
+
+    ``encode`` runs them all in one process. On a cluster, ``encode_plan`` (rate control,
+    once), ``encode_block`` (one job per block of timesteps, each its own store holding only
+    its chunks) and ``encode_gather`` (links the blocks' chunk files into latent.zarr and
+    writes its attrs) give the same arrays, value for value.
+    """
+
+    def __init__(self, config: dict, raw_path, stats_path, model_path):
+        super().__init__(config, raw_path, stats_path)
+        self.model_path = model_path
+        t, k, z, y, x = self.shape
         model, self.saved = load_model(model_path, self.device)
         self.model = model.to(memory_format=torch.channels_last)
         self.f, self.c = self.model.downsample, self.model.latent_channels
@@ -107,10 +186,6 @@ class _Encoder:
         self.groups = groups(k, self.joint)
         self.pad = padding(y, x, self.f)
         self.latent_shape = (t, len(self.groups), z, self.c, (y + self.pad[0]) // self.f, (x + self.pad[1]) // self.f)
-        self.vmin, self.span = ranges(self.stats)
-        self.vmax = np.array([v["max"] for v in self.stats["variables"]], dtype=np.float32)
-        self.workers = dask_workers(config, t)
-        torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers
         self.batch = config["encode"]["batch_slices"]
         self.quantized = config["encode"]["latent"] == "quantized"
         self.n_params = sum(p.numel() for p in self.model.decoder.parameters())
@@ -119,12 +194,6 @@ class _Encoder:
             with torch.no_grad():
                 for tensor in self.model.decoder.state_dict().values():
                     tensor.copy_(tensor.half().float())
-        vmin_stats = np.array([v["min"] for v in self.stats["variables"]])
-        self.requested_bound = error_bound.bounds(config["encode"], vmin_stats, self.vmax)
-        self.rounding = source_rounding(self.raw.attrs.asdict(), self.stats)
-        self.bound = error_bound.against_raw(self.requested_bound, self.rounding, raw_path)
-        self.mask = self.raw.get("mask", None)
-        self.zstd = with_checksum(ZstdCodec(level=config["encode"]["zstd_level"]))
 
     def plan(self) -> dict | None:
         """Rate control on a sample of the whole dataset: the quantization every block uses."""
@@ -142,6 +211,17 @@ class _Encoder:
                  rate["sample_psnr_float32"], rate["estimated_ratio"])  # fmt: skip
         return rate
 
+    def figures(self, rate: dict | None) -> dict:
+        """Sample PSNR and estimated ratio (weights counted) of the plan ``rate``, or of float32 latents."""
+        if rate is not None:
+            return {"sample_psnr": rate["sample_psnr"], "estimated_ratio": rate["estimated_ratio"]}
+        t, k, z, y, x = self.shape
+        sample = _sample(self.config, self.model, self.data, self.vmin, self.span, self.f, self.batch,
+                         self.device, self.groups)  # fmt: skip
+        rc = quantize_mod.RateControl(sample, self.model.decoder.eval(), self.device, y, x, 1)
+        stored = 4 * int(np.prod(self.latent_shape)) + self.weight_dtype.itemsize * self.n_params
+        return {"sample_psnr": rc.float32_psnr(), "estimated_ratio": 4 * t * k * z * y * x / stored}
+
     def create(self, path: Path, dtype: np.dtype | None) -> zarr.Group:
         """The store's arrays, empty: latents (and residuals, outliers in error-bounded mode)."""
         t, k, z, y, x = self.shape
@@ -151,10 +231,7 @@ class _Encoder:
                                compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"),
                                config=ARRAY_CONFIG)  # fmt: skip
             group.create_group("outliers")
-        if self.mask is not None:
-            group.create_array("mask", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x), dtype="uint8",
-                               compressors=self.zstd, dimension_names=("time", "variable", "z", "y", "x"),
-                               config=ARRAY_CONFIG)  # fmt: skip
+        self.create_mask(group)
         kwargs = {"compressors": self.zstd if dtype is not None else with_checksum(), "config": ARRAY_CONFIG}
         group.create_array("latent", shape=self.latent_shape, chunks=(1, 1, *self.latent_shape[2:]),
                            dtype=dtype or "float32",
@@ -209,7 +286,8 @@ class _Encoder:
             log.info("encode: %s; writing again as %s", e, wider)
             return wider, self.write(self.create(path, wider), rate, wider, timesteps)
 
-    def finish(self, path: Path, rate: dict | None, n_exact: int, encode_seconds: float) -> dict:
+    def finish(self, path: Path, rate: dict | None, n_exact: int, encode_seconds: float,
+               choice: dict | None = None) -> dict:  # fmt: skip
         """Decoder weights, byte accounting and attrs: what makes ``path`` a complete store."""
         t, k, z, y, x = self.shape
         group = zarr.open_group(path, mode="r+")
@@ -227,61 +305,213 @@ class _Encoder:
             accounting["total_bytes"] += extra
             accounting["ratio_with_decoder"] = accounting["raw_bytes"] / accounting["total_bytes"]
             accounting["ratio_without_decoder"] = accounting["raw_bytes"] / (accounting["latent_bytes"] + extra)
-        if self.mask is not None:  # needed to decode NaN and Inf where they were: counted
-            accounting["mask_bytes"] = _chunk_bytes(path / "mask")
-            accounting["total_bytes"] += accounting["mask_bytes"]
-            accounting["ratio_with_decoder"] = accounting["raw_bytes"] / accounting["total_bytes"]
-            accounting["ratio_without_decoder"] = accounting["raw_bytes"] / (
-                accounting["total_bytes"] - accounting["decoder_bytes"])
+        self.count_mask(path, accounting)
         if rate is not None:
             rate["achieved_ratio"] = accounting["ratio_with_decoder"]
             rate["achieved_latent_bytes"] = accounting["latent_bytes"]
         raw_attrs = self.raw.attrs.asdict()
-        ecfg = self.config["encode"]
         group.attrs.update(store_attrs(
             model=self.saved["model_config"], training=self.saved.get("summary", {}), raw_attrs=raw_attrs,
             shape=self.shape, pad=self.pad, stats=self.stats, span=self.span, accounting=accounting, rate=rate,
-            bound=None if bound is None else {
-                "mode": ecfg["error_bound"], "max_abs_error": ecfg["max_abs_error"], "per_variable": bound,
-                "requested_per_variable": self.requested_bound, "source_rounding": self.rounding,
-                "outliers": n_exact},
+            bound=self.bound_attrs(n_exact), codec={"name": AUTOENCODER_CODEC, "label": "CNN autoencoder",
+                                                      "choice": choice},
             masked=self.mask is not None,
             timing={"encode_seconds": encode_seconds, "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
                     "device": str(self.device), "dask_workers": self.workers},
         ))  # fmt: skip
-        seal(path)  # read back as any reader will, then sealed again with what that found
-        if ecfg["verify"] != "off":
-            group.attrs["verified"] = self.verify_written(path, ecfg["verify"])
-            seal(path)
+        self.seal_and_verify(path)
         return accounting
 
-    def verify_written(self, path: Path, mode: str) -> dict:
-        """Decode the store as a reader will (checksums included) and compare with the original."""
+def _fractions(bound: np.ndarray, span: np.ndarray) -> str:
+    return "/".join(f"{b / float(s):.3g}" for b, s in zip(bound, span, strict=True))
+
+
+class _CorrectedEncoder(_Base):
+    """SZ3 per (timestep, variable, slab) and, where it pays, a correction network (cvr.codecs.corrected).
+
+    ``plan`` chooses SZ3's bound (one fraction of each variable's range, or the error bound)
+    and trains the network on a sample of the dataset; ``write`` codes timesteps with it;
+    ``finish`` adds the weights, the byte accounting and the attrs. A plan is JSON (the
+    weights as lists), so that cluster jobs share it as they share the autoencoder's.
+    """
+
+    def __init__(self, config: dict, raw_path, stats_path):
+        super().__init__(config, raw_path, stats_path)
+        self.settings = config["encode"]["correction"]
+        self.slab = corrected.slab_size(self.shape[2:], config["encode"]["slab_voxels"])
+        self.slabs = corrected.slabs(self.shape[2], self.slab)
+        self.precision = resolve_precision(self.settings["precision"], self.device)
+
+    def _sample(self) -> list[tuple[int, int]]:
+        """(timestep, slab) pairs spread over the dataset, about ``correction.sample_voxels`` voxels in all."""
         t, k = self.shape[:2]
-        pairs = [(i, v) for i in range(t) for v in range(k)]
-        if mode == "sample" and len(pairs) > 16:
-            pairs = [pairs[int(j)] for j in np.linspace(0, len(pairs) - 1, 16).round()]
-        store = LatentStore(path, device=str(self.device), nonfinite="fill")
-        psnrs, worst = [], 0.0
-        for i, v in progress(pairs, desc="verify", unit="volume"):
-            decoded = store.decode_volume(i, v).astype(np.float64)
-            original = np.asarray(self.data[i, v], dtype=np.float64)
-            if not np.isfinite(decoded).all():
-                raise CvrError(f"{path}: timestep {i}, variable {v} decodes to non-finite values; nothing was written.")
-            err = np.abs(decoded - original)
-            if self.bound is not None and err.max() > float(self.bound[v]):
-                raise CvrError(f"{path}: timestep {i}, variable {v} decodes {err.max():.3g} from the original, "
-                               f"beyond the bound {float(self.bound[v]):.3g}; nothing was written.")  # fmt: skip
-            span = float(self.span[v])
-            mse = float(np.mean((err / span) ** 2))
-            psnrs.append(psnr(mse))
-            worst = max(worst, float(err.max() / span))
-        finite = [p for p in psnrs if np.isfinite(p)]
-        log.info("encode: verified %d volumes decoded from the store: mean PSNR %.2f dB", len(pairs),
-                 np.mean(finite) if finite else float("inf"))  # fmt: skip
-        return {"mode": mode, "volumes": len(pairs), "mean_psnr": float(np.mean(finite)) if finite else None,
-                "max_abs_error_normalised": worst,
-                "note": "decoded from the written store, checksums read, against raw.zarr"}  # fmt: skip
+        pairs = [(i, s) for i in range(t) for s in range(len(self.slabs))]
+        per_pair = k * self.slab * self.shape[3] * self.shape[4]
+        n = max(1, min(len(pairs), int(self.settings["sample_voxels"]) // per_pair))
+        return [pairs[int(j)] for j in np.unique(np.linspace(0, len(pairs) - 1, n).round())]
+
+    def _bound(self, relative: float) -> np.ndarray:
+        return relative * self.span.astype(np.float64)
+
+    def plan(self, mode: str, target: float | None) -> dict:
+        """SZ3's bound and the correction for ``mode``: target_ratio (the ratio to reach, decoder
+        weights counted), target_psnr (the mean PSNR to keep) or error_bound (the bound as given)."""
+        cfg = self.settings
+        t, k, z, y, x = self.shape
+        pairs = self._sample()
+        originals = [np.stack([np.asarray(self.data[i, v, a:b], dtype=np.float32) for v in range(k)])
+                     for i, (a, b) in ((i, self.slabs[s]) for i, s in pairs)]  # fmt: skip
+        fraction = sum(o.size for o in originals) / float(np.prod(self.shape))
+        raw_bytes = 4 * float(np.prod(self.shape))
+        cache: dict[tuple, list[bytes]] = {}
+
+        def streams(v: int, bound: float) -> list[bytes]:
+            key = (v, float(f"{bound:.12g}"))
+            if key not in cache:
+                cache[key] = [corrected.sz3_compress(o[v], bound) for o in originals]
+            return cache[key]
+
+        def nbytes(bound: np.ndarray) -> float:
+            """Estimated bytes of the whole dataset's streams at per-variable bounds."""
+            return sum(len(b) for v in range(k) for b in streams(v, bound[v])) / fraction
+
+        def decoded(bound: np.ndarray) -> list[np.ndarray]:
+            return [np.stack([corrected.sz3_decompress(streams(v, bound[v])[i], o.shape[1:]) for v in range(k)])
+                    for i, o in enumerate(originals)]  # fmt: skip
+
+        def mean_psnr(volumes: list[np.ndarray]) -> float:
+            values = [psnr(float(np.mean(((d[v].astype(np.float64) - o[v]) / float(self.span[v])) ** 2)))
+                      for d, o in zip(volumes, originals, strict=True) for v in range(k)]  # fmt: skip
+            return float(np.mean(np.minimum(values, 200.0)))
+
+        def allocate(budget: float) -> np.ndarray:
+            """The better of two ways to spend ``budget`` on the sample's mean PSNR: one bound (a
+            fraction of each variable's range) for all, or the bytes shared equally among the variables."""
+            one = self._bound(corrected.bisect_bound(lambda e: nbytes(self._bound(e)), budget, lo, hi))
+            if k == 1:
+                return one
+            shared = np.array([corrected.bisect_bound(
+                lambda e, v=v: sum(len(b) for b in streams(v, e * float(self.span[v]))) / fraction, budget / k, lo, hi)
+                * float(self.span[v]) for v in range(k)])  # fmt: skip
+            return max((one, shared), key=lambda bound: mean_psnr(decoded(bound)))
+
+        net_config = {"variables": k, "channels": cfg["channels"], "layers": cfg["layers"]}
+        weights = corrected.weight_bytes(net_config)
+        lo, hi = 1e-7, 0.5
+        out: dict = {"codec": corrected.NAME, "slab": self.slab, "mode": mode, "target": target,
+                     "sample": {"blocks": len(pairs), "fraction": fraction}}  # fmt: skip
+        if mode == "error_bound":  # SZ3 decodes the same everywhere; the margin only covers its float32 check
+            bound0 = self.bound * (1.0 - 1e-5)
+            with_net = None
+        elif mode == "target_ratio":
+            budget = raw_bytes / target
+            bound0 = allocate(budget)
+            with_net = allocate(budget - weights) if budget > weights and cfg["enabled"] else None
+        else:  # target_psnr: the loosest bound that keeps it, then a looser one with the network
+            rel0 = corrected.bisect_bound(lambda e: 0 if mean_psnr(decoded(self._bound(e))) >= target else 1,
+                                          0.5, lo, hi)  # fmt: skip
+            bound0 = self._bound(rel0)
+            with_net = self._bound(rel0 * 1.5) if cfg["enabled"] else None
+        bytes0 = nbytes(bound0)
+        psnr0 = mean_psnr(decoded(bound0))
+        out.update(sz3_bound=[float(b) for b in bound0], correction=None, sample_psnr=psnr0,
+                   sample_psnr_sz3=psnr0, estimated_bytes=bytes0, estimated_ratio=raw_bytes / bytes0)  # fmt: skip
+        log.info("encode: SZ3 alone at %s x range: sample PSNR %.2f dB, estimated ratio %.2f:1",
+                 _fractions(bound0, self.span), psnr0, raw_bytes / bytes0)  # fmt: skip
+        if with_net is None:
+            return out
+        inputs = decoded(with_net)
+        with progress(total=int(cfg["steps"]), desc="correction", unit="step") as bar:
+            net, summary = corrected.train(inputs, originals, self.vmin.astype(np.float32),
+                                           self.span.astype(np.float32), with_net, cfg, self.device,
+                                           self.precision, seed=self.config["seed"],
+                                           on_step=lambda _: bar.update(1))  # fmt: skip
+        fixed = [self._corrected(net, d, with_net) for d in inputs]
+        psnr1 = mean_psnr(fixed)
+        bytes1 = nbytes(with_net) + weights
+        pays = (psnr1 > psnr0 + cfg["min_gain_db"]) if mode != "target_psnr" else (psnr1 >= target and bytes1 < bytes0)
+        log.info("encode: SZ3 at %s x range with the correction (%d steps, %.0f s): sample PSNR %.2f dB, "
+                 "estimated ratio %.2f:1; %s", _fractions(with_net, self.span), summary["steps"],
+                 summary["seconds"], psnr1, raw_bytes / bytes1,
+                 "kept" if pays else "not kept: it does not pay for its weights")  # fmt: skip
+        out["tried_correction"] = {"sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1,
+                                   "sz3_bound": [float(b) for b in with_net], "training": summary,
+                                   "kept": bool(pays)}  # fmt: skip
+        if pays:
+            out.update(sz3_bound=[float(b) for b in with_net], sample_psnr=psnr1, estimated_bytes=bytes1,
+                       estimated_ratio=raw_bytes / bytes1,
+                       correction={"network": net_config, "training": summary,
+                                   "weights": {n: w.detach().cpu().float().numpy().tolist()
+                                               for n, w in net.state_dict().items()}})  # fmt: skip
+        return out
+
+    def _corrected(self, net, volume: np.ndarray, bound: np.ndarray) -> np.ndarray:
+        """A sample block corrected slab by slab, exactly as the store's reader will."""
+        return corrected.correct(net, volume, self.vmin.astype(np.float32), self.span.astype(np.float32), bound,
+                                 self.device, self.precision)  # fmt: skip
+
+    def create(self, path: Path) -> zarr.Group:
+        group = zarr.open_group(path, mode="w")
+        group.create_group("sz3")
+        self.create_mask(group)
+        return group
+
+    def write(self, group: zarr.Group, plan: dict, timesteps) -> int:
+        bound = np.array(plan["sz3_bound"], dtype=np.float64)
+        sz3 = group["sz3"]
+
+        def encode_timestep(i: int) -> int:
+            volume = np.asarray(self.data[i], dtype=np.float32)
+            if self.mask is not None:
+                group["mask"][i] = np.asarray(self.mask[i])
+            for v in range(self.shape[1]):
+                for s, (a, b) in enumerate(self.slabs):
+                    stream = np.frombuffer(corrected.sz3_compress(volume[v, a:b], bound[v]), dtype=np.uint8)
+                    sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape, dtype="uint8",
+                                     chunks=stream.shape, compressors=with_checksum(),
+                                     config=ARRAY_CONFIG)[...] = stream  # fmt: skip
+            return 0
+
+        return int(sum(map_timesteps(encode_timestep, list(timesteps), self.config, desc="encode")))
+
+    def finish(self, path: Path, plan: dict, choice: dict, encode_seconds: float) -> dict:
+        t, k, z, y, x = self.shape
+        group = zarr.open_group(path, mode="r+")
+        n_params = 0
+        if plan["correction"] is not None:
+            weights = group.create_group("correction")
+            for name, values in plan["correction"]["weights"].items():
+                arr = np.array(values, dtype=np.float16)
+                weights.create_array(name, shape=arr.shape, dtype="float16", chunks=arr.shape or (1,),
+                                     compressors=with_checksum(), config=ARRAY_CONFIG)[...] = arr  # fmt: skip
+                n_params += arr.size
+        raw_bytes = 4 * t * k * z * y * x
+        stream_bytes = _chunk_bytes(path / "sz3")
+        accounting = {
+            "raw_bytes": raw_bytes, "latent_format": "sz3", "latent_bytes": stream_bytes,
+            "decoder_parameters": n_params, "decoder_bytes": 2 * n_params, "total_bytes": stream_bytes + 2 * n_params,
+            "ratio_with_decoder": raw_bytes / (stream_bytes + 2 * n_params), "ratio_without_decoder": raw_bytes / stream_bytes,
+            "note": "latent_bytes: SZ3's streams as stored (their CRC-32C included); decoder: the correction "
+                    "network's float16 weights",
+        }  # fmt: skip
+        self.count_mask(path, accounting)
+        raw_attrs = self.raw.attrs.asdict()
+        codec = {"name": corrected.NAME, "label": corrected.LABEL if plan["correction"] else corrected.PLAIN_LABEL,
+                 "sz3_bound": plan["sz3_bound"], "slab": self.slab,
+                 "correction": None if plan["correction"] is None else {
+                     "network": plan["correction"]["network"], "training": plan["correction"]["training"],
+                     "precision": "bf16" if self.precision == torch.bfloat16 else "fp32",
+                     "clamp": "each correction within SZ3's bound, so every value within 2 x sz3_bound"},
+                 "plan": {key: value for key, value in plan.items() if key not in ("correction", "sz3_bound")},
+                 "choice": choice}  # fmt: skip
+        group.attrs.update(store_attrs(
+            model=None, training={}, raw_attrs=raw_attrs, shape=self.shape, pad=None, stats=self.stats,
+            span=self.span, accounting=accounting, rate=None, bound=self.bound_attrs(0), masked=self.mask is not None,
+            codec=codec, timing={"encode_seconds": encode_seconds, "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
+                                 "device": str(self.device), "dask_workers": self.workers},
+        ))  # fmt: skip
+        self.seal_and_verify(path)
+        return accounting
 
 
 def _log_written(out: Path, accounting: dict) -> None:
@@ -291,26 +521,100 @@ def _log_written(out: Path, accounting: dict) -> None:
     )  # fmt: skip
 
 
+def choose(config: dict, raw_path, stats_path, model_path) -> tuple[dict, _Base]:
+    """The codec (``encode.codec``) and its plan: what every block of an encode shares.
+
+    ``auto`` measures both candidates on a sample: at the requested ratio (``target_ratio``,
+    else the one the autoencoder's rate control reaches) the higher mean PSNR; at
+    ``target_psnr`` the higher ratio. In error-bounded mode SZ3 codes at the bound itself
+    (the autoencoder's residual coding took 20 to 30 % more bytes, bench/error_bound.py).
+    """
+    ecfg = config["encode"]
+    codec = ecfg["codec"]
+    bounded = ecfg["max_abs_error"] is not None
+    if codec == AUTOENCODER_CODEC:
+        ae = _Encoder(config, raw_path, stats_path, model_path)
+        return {"codec": AUTOENCODER_CODEC, "quantization": ae.plan(),
+                "choice": {"mode": "encode.codec", "chosen": AUTOENCODER_CODEC}}, ae  # fmt: skip
+    cor = _CorrectedEncoder(config, raw_path, stats_path)
+    if bounded:
+        plan = cor.plan("error_bound", None)
+        return {"codec": corrected.NAME, "corrected": plan,
+                "choice": {"mode": "encode.codec" if codec != "auto" else "auto, error-bounded",
+                           "chosen": corrected.NAME}}, cor  # fmt: skip
+    mode = quantize_mod.rate_mode(ecfg)
+    if mode == "step":
+        raise CvrError("encode.step sets the autoencoder's quantization step; with encode.codec "
+                       f"{codec} give target_ratio or target_psnr instead, or set encode.codec: autoencoder.")
+    ae = ae_rate = ae_figures = None
+    if codec == "auto" or mode == "max_psnr_loss":
+        ae = _Encoder(config, raw_path, stats_path, model_path)
+        ae_rate = ae.plan()
+        ae_figures = ae.figures(ae_rate)
+    if mode == "target_psnr":
+        plan = cor.plan("target_psnr", float(ecfg["target_psnr"]))
+    else:
+        target = float(ecfg["target_ratio"]) if mode == "target_ratio" else float(ae_figures["estimated_ratio"])
+        plan = cor.plan("target_ratio", target)
+    candidates = [{"codec": corrected.NAME, "label": corrected.LABEL if plan["correction"] else corrected.PLAIN_LABEL,
+                   "sample_psnr": plan["sample_psnr"], "estimated_ratio": plan["estimated_ratio"]}]  # fmt: skip
+    if ae_figures is not None:
+        candidates.insert(0, {"codec": AUTOENCODER_CODEC, "label": "CNN autoencoder", **ae_figures})
+    choice = {"mode": "auto" if codec == "auto" else "encode.codec", "rate": mode, "candidates": candidates,
+              "note": "sample PSNR: mean over a sample of the dataset (MAX = 1); estimated ratio: weights counted"}
+    if codec == "auto":
+        key = (lambda c: c["estimated_ratio"]) if mode == "target_psnr" else (lambda c: c["sample_psnr"])
+        best = max(candidates, key=key)
+        choice["chosen"] = best["codec"]
+        log.info("encode: codec auto chose %s (%s)", best["label"], "; ".join(
+            f"{c['label']}: {c['sample_psnr']:.2f} dB at {c['estimated_ratio']:.2f}:1" for c in candidates))
+        if best["codec"] == AUTOENCODER_CODEC:
+            return {"codec": AUTOENCODER_CODEC, "quantization": ae_rate, "choice": choice}, ae
+    else:
+        choice["chosen"] = corrected.NAME
+    return {"codec": corrected.NAME, "corrected": plan, "choice": choice}, cor
+
+
+def _encoder(config: dict, raw_path, stats_path, model_path, plan: dict) -> _Base:
+    if plan.get("codec", AUTOENCODER_CODEC) == AUTOENCODER_CODEC:
+        return _Encoder(config, raw_path, stats_path, model_path)
+    return _CorrectedEncoder(config, raw_path, stats_path)
+
+
+def _write(enc: _Base, plan: dict, tmp: Path, timesteps) -> tuple[np.dtype | None, int, float]:
+    start = time.perf_counter()
+    if isinstance(enc, _CorrectedEncoder):
+        n_exact = enc.write(enc.create(tmp), plan["corrected"], timesteps)
+        return None, n_exact, time.perf_counter() - start
+    dtype, n_exact = enc.write_with_retry(tmp, plan["quantization"], timesteps)
+    return dtype, n_exact, time.perf_counter() - start
+
+
+def _finish(enc: _Base, plan: dict, tmp: Path, dtype, n_exact: int, seconds: float) -> dict:
+    if isinstance(enc, _CorrectedEncoder):
+        return enc.finish(tmp, plan["corrected"], plan["choice"], seconds)
+    rate = plan["quantization"]
+    if rate is not None:
+        rate["dtype"] = dtype.name
+    return enc.finish(tmp, rate, n_exact, seconds, plan.get("choice"))
+
+
 @writes_stores
 def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     """Encode every slice of ``raw.zarr`` into ``out`` (latent.zarr); return the byte accounting."""
     out = claim(out, "latent", [raw_path, stats_path, model_path])
-    enc = _Encoder(config, raw_path, stats_path, model_path)
-    rate = enc.plan()
+    plan, enc = choose(config, raw_path, stats_path, model_path)
     with atomic_path(out, "latent", [raw_path, stats_path, model_path]) as tmp:
-        start = time.perf_counter()
-        dtype, n_exact = enc.write_with_retry(tmp, rate, range(enc.shape[0]))
-        if rate is not None:
-            rate["dtype"] = dtype.name
-        accounting = enc.finish(tmp, rate, n_exact, time.perf_counter() - start)
+        dtype, n_exact, seconds = _write(enc, plan, tmp, range(enc.shape[0]))
+        accounting = _finish(enc, plan, tmp, dtype, n_exact, seconds)
     _log_written(out, accounting)
     return accounting
 
 
 def encode_plan(config: dict, raw_path, stats_path, model_path, out) -> dict:
-    """Rate control once for the whole dataset, to ``out`` (JSON) for the blocks to share."""
+    """The codec and its rate control once for the whole dataset, to ``out`` (JSON) for the blocks to share."""
     claim(out, "encode-plan", [raw_path, stats_path, model_path])
-    plan = {"quantization": _Encoder(config, raw_path, stats_path, model_path).plan()}
+    plan = choose(config, raw_path, stats_path, model_path)[0]
     write_json(out, plan, "encode-plan", [raw_path, stats_path, model_path])
     log.info("wrote %s", out)
     return plan
@@ -321,15 +625,14 @@ def encode_block(config: dict, raw_path, stats_path, model_path, plan_path, bloc
     """One block of timesteps (``config['blocks']`` of them) into a store of its own chunks."""
     inputs = [raw_path, stats_path, model_path, plan_path]
     out = claim(out, "latent-block", inputs)
-    enc = _Encoder(config, raw_path, stats_path, model_path)
-    rate = read_json(plan_path, "encode plan")["quantization"]
+    plan = read_json(plan_path, "encode plan")
+    enc = _encoder(config, raw_path, stats_path, model_path, plan)
     steps = block_timesteps(enc.shape[0], config["blocks"], block)
     with atomic_path(out, "latent-block", inputs) as tmp:
-        start = time.perf_counter()
-        dtype, n_exact = enc.write_with_retry(tmp, rate, steps)
+        dtype, n_exact, seconds = _write(enc, plan, tmp, steps)
         zarr.open_group(tmp, mode="r+").attrs.update({"cvr_output": "latent-block", "block": {
             "index": block, "timesteps": [steps.start, steps.stop], "dtype": None if dtype is None else dtype.name,
-            "exact_values": n_exact, "seconds": time.perf_counter() - start}})  # fmt: skip
+            "exact_values": n_exact, "seconds": seconds}})  # fmt: skip
     log.info("wrote %s: timesteps %d..%d", out, steps.start, steps.stop - 1)
     return out
 
@@ -351,13 +654,24 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
     """latent.zarr from the blocks: their chunk files linked in, then the attrs of a complete store."""
     inputs = [raw_path, stats_path, model_path, plan_path, *block_paths]
     out = claim(out, "latent", inputs)
-    enc = _Encoder(config, raw_path, stats_path, model_path)
-    rate = read_json(plan_path, "encode plan")["quantization"]
+    plan = read_json(plan_path, "encode plan")
+    enc = _encoder(config, raw_path, stats_path, model_path, plan)
     blocks = [open_group(p) for p in block_paths]
     infos = [b.attrs["block"] for b in blocks]
     covered = sorted(t for info in infos for t in range(*info["timesteps"]))
     if covered != list(range(enc.shape[0])):
         raise CvrError(f"{out}: the blocks cover timesteps {covered}, not 0..{enc.shape[0] - 1} once each.")
+    seconds = sum(i["seconds"] for i in infos)
+    if isinstance(enc, _CorrectedEncoder):
+        with atomic_path(out, "latent", inputs) as tmp:
+            enc.create(tmp)
+            for path in map(Path, block_paths):
+                _link_tree(path / "sz3", tmp / "sz3")
+                if enc.mask is not None:
+                    _link_tree(path / "mask", tmp / "mask")
+            accounting = _finish(enc, plan, tmp, None, 0, seconds)
+        _log_written(out, accounting)
+        return accounting
     dtypes = [np.dtype(i["dtype"]) for i in infos if i["dtype"]]
     dtype = max(dtypes, key=lambda d: d.itemsize) if dtypes else None
     with atomic_path(out, "latent", inputs) as tmp:
@@ -375,11 +689,7 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
                 _link_tree(path / "outliers", tmp / "outliers")
             if enc.mask is not None:
                 _link_tree(path / "mask", tmp / "mask")
-        if rate is not None:
-            rate["dtype"] = dtype.name
         n_exact = sum(i["exact_values"] for i in infos)
-        accounting = enc.finish(tmp, rate, n_exact, sum(i["seconds"] for i in infos))
+        accounting = _finish(enc, plan, tmp, dtype, n_exact, seconds)
     _log_written(out, accounting)
     return accounting
-
-

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cvr.codecs import AE_LABEL, AUTOENCODER, build_baselines
+from cvr.codecs import build_baselines
 from cvr.codecs.base import timed
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
@@ -179,7 +179,7 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
                 decoded, seconds = joint_decoded[v], joint_seconds / k
             else:
                 decoded, seconds = timed(inp.store.decode_volume, i, v, "original")
-            ae = {"method": AUTOENCODER, "bytes": ae_bytes, "stored_bytes": ae_bytes,
+            ae = {"method": inp.store.method, "bytes": ae_bytes, "stored_bytes": ae_bytes,
                   "bits_per_value": 8 * ae_bytes / voxels, "compress_mvox_s": encode_mvox,
                   "decompress_mvox_s": voxels / seconds / 1e6,
                   **error_metrics(ref, inp.unit(decoded, v), inp.span[v], window)}  # fmt: skip
@@ -198,7 +198,7 @@ def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir) -> dic
     t, k, voxels = inp.t, inp.k, inp.voxels
     accounting = inp.store.bytes
     budget = int(accounting["total_bytes"] // (t * k))
-    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg)}}
+    labels = {inp.store.method: inp.store.label, **{c.name: c.label for c in build_baselines(mcfg)}}
     methods = list(dict.fromkeys(r["method"] for r in rows))
     summary = {
         "budget_bytes_per_volume": budget,
@@ -214,7 +214,8 @@ def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir) -> dic
         },
         "methods": [_summarise(rows, m, accounting["raw_bytes"], labels, voxels) for m in methods],
     }
-    real = [s for s in summary["methods"] if s["method"] != AUTOENCODER and not s["method"].endswith("-paper")]
+    summary["store_method"] = inp.store.method
+    real = [s for s in summary["methods"] if s["method"] != inp.store.method and not s["method"].endswith("-paper")]
     wavelets = [s for s in real if s["method"] in mcfg["wavelets"]]
     summary["best_wavelet"] = max(wavelets, key=lambda s: s["mean_psnr"] or -math.inf)["method"]
     summary["best_baseline"] = max(real, key=lambda s: s["mean_psnr"] or -math.inf)["method"]
@@ -257,7 +258,7 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
             ref = inp.unit(volume[v], v)
             decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
             ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
-            rows.append({"target_ratio": raw_volume_bytes / ae_bytes, "method": AUTOENCODER, "bytes": ae_bytes,
+            rows.append({"target_ratio": raw_volume_bytes / ae_bytes, "method": inp.store.method, "bytes": ae_bytes,
                          **error_metrics(ref, decoded, inp.span[v], window)})  # fmt: skip
             for target in ratios:
                 budget = int(raw_volume_bytes / target)
@@ -269,7 +270,7 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
         return rows
 
     rows = [r for part in map_timesteps(one_timestep, steps, config, desc="curve") for r in part]
-    labels = {AUTOENCODER: AE_LABEL, **{c.name: c.label for c in build_baselines(mcfg, paper_rows=False)}}
+    labels = {inp.store.method: inp.store.label, **{c.name: c.label for c in build_baselines(mcfg, paper_rows=False)}}
     points = []
     for method in dict.fromkeys(r["method"] for r in rows):
         for target in dict.fromkeys(r["target_ratio"] for r in rows if r["method"] == method):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from cvr.codecs import AUTOENCODER
+from cvr.codecs import STORE_METHODS
 from cvr.outputs import PNG_METADATA, atomic_path
 from cvr.transfer_function import TransferFunction
 
@@ -83,7 +83,7 @@ def plot_curve(result: dict, path: Path) -> None:
     for m in methods:
         pts = sorted((p["ratio"], p["mean_psnr"]) for p in result["points"] if p["method"] == m)
         label = next(p["label"] for p in result["points"] if p["method"] == m)
-        if m == AUTOENCODER:
+        if m in STORE_METHODS:
             ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="*", ms=16, ls="none", color="black",
                     label=f"{label} (one rate)")  # fmt: skip
         else:
@@ -128,7 +128,7 @@ def label_of(method: str, labels: dict) -> str:
 
 
 def style_of(method: str) -> dict:
-    if method == AUTOENCODER:
+    if method in STORE_METHODS:
         return {"lw": 2.5, "color": "black"}
     if method in ("sz3", "zfp"):
         return {"lw": 1.8, "ls": "--"}

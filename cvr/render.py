@@ -182,7 +182,7 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
     panels = [
         ("original", original, None),
         (f"{PAPER_WAVELETS.get(wavelet, wavelet)} ({wavelet})", wave, error_metrics(original, wave)),
-        ("CNN autoencoder", auto, error_metrics(original, auto)),
+        (store.label, auto, error_metrics(original, auto)),
     ]
     ratio = original.nbytes / len(blob)
     fig = Figure(figsize=(12, 5.0))

@@ -53,16 +53,18 @@ _HEAD = ("<tr><th>method</th><th>bytes</th><th>ratio</th><th>bits/value</th><th>
 
 def _quality_tables(summary: dict) -> list[str]:
     methods = summary["methods"]
+    mine = html.escape(methods[0]["label"])
     real = [m for m in methods if not m["method"].endswith("-paper")]
     paper = [m for m in methods if m["method"].endswith("-paper")]
     parts = [
         "<h2>Quality at equal bytes</h2>",
-        "<p>Every method is given the autoencoder's bytes per volume and counts everything it needs to "
-        "decode: SZ3's and ZFP's streams, the wavelets' coefficient values and positions, the autoencoder's "
-        "stored latents (and residuals, when error-bounded) and its share of the decoder's weights. "
+        f"<p>Every method is given the bytes per volume of cvr's store ({mine}, the first row) and counts "
+        "everything it needs to decode: SZ3's and ZFP's streams, the wavelets' coefficient values and positions, "
+        "the store's latents or streams (and residuals, when error-bounded) and its share of the network's "
+        "weights. "
         "PSNR = 10 log10(1/MSE) on data normalised to [0, 1] per variable (MAX = 1, the paper's); the range "
         "PSNR uses each volume's own value range (SZ's definition). Compress throughput is one encode at the "
-        "knob that met the bytes (the autoencoder's: its encode stage).</p><table>", _HEAD,
+        "knob that met the bytes (the store's: its encode stage).</p><table>", _HEAD,
     ]  # fmt: skip
     parts += [_row(m) for m in real]
     parts.append("</table>")
@@ -70,7 +72,7 @@ def _quality_tables(summary: dict) -> list[str]:
         parts += [
             "<h3>The paper's count of the wavelets' bytes</h3><p>The paper's Table 3 keeps \"7 % of "
             "coefficients\": it counts the kept values only, the positions free. These rows are scored that "
-            "way, at the same count as the autoencoder; no real file could be this small.</p><table>", _HEAD,
+            "way, at the same count as the store; no real file could be this small.</p><table>", _HEAD,
         ]  # fmt: skip
         parts += [_row(m) for m in paper]
         parts.append("</table>")
@@ -83,7 +85,7 @@ def _quality_tables(summary: dict) -> list[str]:
         parts.append(f"<tr><th>{html.escape(m['label'])}</th>{cells}</tr>")
     verdict = "beats" if summary["autoencoder_beats_every_wavelet"] else "does not beat"
     best = next(m for m in real if m["method"] == summary.get("best_baseline", summary["best_wavelet"]))
-    parts.append(f"</table><p>Here the autoencoder <b>{verdict}</b> every wavelet in mean PSNR; the best "
+    parts.append(f"</table><p>Here {mine} <b>{verdict}</b> every wavelet in mean PSNR; the best "
                  f"baseline is {html.escape(best['label'])} at {_fmt(best['mean_psnr'], 2)} dB.</p>")  # fmt: skip
     return parts
 
@@ -109,6 +111,28 @@ def _curve_table(curve: dict) -> list[str]:
     return parts
 
 
+def _codec_line(attrs: dict) -> str:
+    codec = attrs.get("codec") or {"name": "autoencoder"}
+    if codec["name"] == "autoencoder":
+        return f"autoencoder, model {attrs['model']['preset']}"
+    bound = ", ".join(f"{b:.3g}" for b in codec["sz3_bound"])
+    return f"{codec['label']}: SZ3 bound per variable {bound} (original units), slabs of {codec['slab']} slices"
+
+
+def _choice(attrs: dict) -> list[str]:
+    """How encode chose the codec: each candidate's figures on the sample."""
+    choice = (attrs.get("codec") or {}).get("choice") or {}
+    candidates = choice.get("candidates")
+    if not candidates:
+        return []
+    rows = "".join(f"<tr><th>{html.escape(c['label'])}{' (chosen)' if c['codec'] == choice['chosen'] else ''}"
+                   f"</th><td>{c['sample_psnr']:.2f}</td><td>{c['estimated_ratio']:.2f}:1</td></tr>"
+                   for c in candidates)  # fmt: skip
+    return [f"<h2>Codec</h2><p>Chosen by {html.escape(choice['mode'])} ({html.escape(choice.get('rate', ''))}) "
+            "on a sample of the dataset.</p><table><tr><th>candidate</th><th>sample PSNR (dB)</th>"
+            f"<th>estimated ratio</th></tr>{rows}</table>"]  # fmt: skip
+
+
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     where = layout.under(dataset_dir)
     summary = read_json(where["summary"], "metrics summary")
@@ -128,7 +152,8 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         f"<h1>cvr report: {html.escape(Path(dataset_dir).name)}</h1>",
         f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(attrs['variables']))}) "
         f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
-        f"model <code>{html.escape(attrs['model']['preset'])}</code>; cvr {__version__}.</p>",
+        f"codec <code>{html.escape(_codec_line(attrs))}</code>; cvr {__version__}.</p>",
+        *_choice(attrs),
         "<h2>Size</h2><table>",
         f"<tr><th>raw float32</th><td>{b['raw_bytes']:,} B</td></tr>",
         f"<tr><th>latents ({html.escape(b.get('latent_format', 'float32'))})</th><td>{b['latent_bytes']:,} B"
@@ -137,7 +162,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         *([f"<tr><th>residuals and exact values (error bound "
            f"{attrs['error_bound']['max_abs_error']:g}, {attrs['error_bound']['mode']})</th>"
            f"<td>{b['residual_bytes']:,} B</td></tr>"] if attrs.get("error_bound") else []),
-        f"<tr><th>decoder weights</th><td>{b['decoder_bytes']:,} B ({b['decoder_parameters']:,} parameters)</td></tr>",
+        f"<tr><th>{'decoder' if (attrs.get('model') or not attrs.get('codec')) else 'correction network'} weights</th><td>{b['decoder_bytes']:,} B ({b['decoder_parameters']:,} parameters)</td></tr>",
         f"<tr><th>ratio with the decoder's weights</th><td>{b['ratio_with_decoder']:.2f}:1</td></tr>",
         f"<tr><th>ratio without them</th><td>{b['ratio_without_decoder']:.2f}:1</td></tr>",
         *([f"<tr><th>quantization</th><td>step {q['relative_step']:.3g} x channel std, {q['dtype']}, "
@@ -152,9 +177,9 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     figures = [
         (where["psnr_plot"], "PSNR against timestep per variable, one line per method."),
         (where["curve_plot"], "Rate-distortion: mean PSNR against compression ratio for "
-         "every baseline; the autoencoder is the one point its store holds."),
+         "every baseline; cvr's store is the one point it holds."),
         (where["comparison"], "Volume renderings of an intermediate timestep from the original, "
-         "the best wavelet and the autoencoder at equal bytes, with the transfer function."),
+         "the best wavelet and cvr's store at equal bytes, with the transfer function."),
         (where["training_plot"], "Training: validation PSNR and training loss against step. "
          f"{training.get('steps', '?')} steps in {training.get('elapsed_s', '?')} s on "
          f"{training.get('device', '?')} ({training.get('precision', '?')}); stopped by "

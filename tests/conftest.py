@@ -23,8 +23,9 @@ def tiny_config(results: Path, **overrides) -> dict:
                   "checkpoint_every": 4, "precision": "fp32", "device": "cpu"},
         "render": {"image_size": 48, "variables": [0], "timesteps": [0, -1]},
         "dask": {"workers": 2},
-        # the paper's store: float32 latents and weights; tests of cvr's own codec encode their own
-        "encode": {"latent": "float32", "decoder_dtype": "float32"},
+        # the paper's store: the autoencoder, float32 latents and weights; tests of cvr's own
+        # codecs (quantized latents, corrected SZ3, auto) encode their own
+        "encode": {"codec": "autoencoder", "latent": "float32", "decoder_dtype": "float32"},
     }  # fmt: skip
     for key, value in overrides.items():
         cfg[key] = {**cfg.get(key, {}), **value} if isinstance(value, dict) else value

@@ -17,7 +17,7 @@ from cvr.formats.stats import load_stats
 
 def _encode(pipeline, out, **keys):
     d = pipeline["dir"]
-    cfg = load({**pipeline["config"], "encode": {"latent": "quantized", **keys}})
+    cfg = load({**pipeline["config"], "encode": {"codec": "autoencoder", "latent": "quantized", **keys}})
     encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", out)
     return LatentStore(out, device="cpu")
 

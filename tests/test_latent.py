@@ -142,7 +142,7 @@ def test_rate_control_meets_a_target_ratio_and_a_target_psnr(pipeline, tmp_path)
     model, _ = load_model(d / "model" / "model.pt")
     raw = zarr.open_group(d / "raw.zarr", mode="r")["data"]
     vmin, span = ranges(load_stats(d / "stats.json"))
-    cfg = load({**pipeline["config"], "encode": {"latent": "quantized"}})
+    cfg = load({**pipeline["config"], "encode": {"codec": "autoencoder", "latent": "quantized"}})
     sample = _sample(cfg, model, raw, vmin, span, 8, 32, "cpu", groups(2, joint=False))
     # the tiny dataset's decoder outweighs its data; rate control is asked as if there were 100x more volumes
     sample.n_volumes_total *= 100

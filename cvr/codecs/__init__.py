@@ -13,6 +13,8 @@ BASELINES = {"sz3": SZ3Codec, "zfp": ZFPCodec}
 #: the name and label of cvr's own codec in every table and plot
 AUTOENCODER = "autoencoder"
 AE_LABEL = "CNN autoencoder"
+#: the rows of cvr's own store in the metrics, one name per codec a store can hold
+STORE_METHODS = (AUTOENCODER, "corrected-sz3")
 
 
 def build_baselines(metrics_config: dict, paper_rows: bool | None = None) -> list[Codec]:
@@ -25,5 +27,5 @@ def build_baselines(metrics_config: dict, paper_rows: bool | None = None) -> lis
     return codecs
 
 
-__all__ = ["AE_LABEL", "AUTOENCODER", "BASELINES", "PAPER_WAVELETS", "Codec", "SZ3Codec", "WaveletCodec", "ZFPCodec",
+__all__ = ["AE_LABEL", "AUTOENCODER", "BASELINES", "PAPER_WAVELETS", "STORE_METHODS", "Codec", "SZ3Codec", "WaveletCodec", "ZFPCodec",
            "build_baselines", "match_budget"]  # fmt: skip

@@ -25,6 +25,7 @@ import torch
 
 from cvr import __version__, error_bound
 from cvr import quantize as quantize_mod
+from cvr.codecs import corrected
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
@@ -33,12 +34,13 @@ from cvr.integrity import check_seal, open_group, read
 from cvr.models import build_model
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
 
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
-# (integrity.seal) and the source's NaN/Inf positions kept (``mask``)
-READABLE_VERSIONS = (1, 2, 3, 4)
+# (integrity.seal) and the source's NaN/Inf positions kept (``mask``); 5: the codec named in the
+# attrs (``codec``), and stores of SZ3 with a learned correction (:class:`CorrectedSZ3Store`)
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 
 
 LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
@@ -75,9 +77,14 @@ def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_
     }
 
 
-def store_attrs(*, model: dict, training: dict, raw_attrs: dict, shape, pad, stats: dict, span, accounting: dict,
-                rate: dict | None, bound: dict | None, masked: bool, timing: dict) -> dict:  # fmt: skip
+def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, pad, stats: dict, span,
+                accounting: dict, rate: dict | None, bound: dict | None, masked: bool, timing: dict,
+                codec: dict) -> dict:  # fmt: skip
     """The root attrs of a complete store: written here, read by :class:`LatentStore`.
+
+    ``codec``: its ``name`` (autoencoder or corrected-sz3), its label, and what a corrected-SZ3
+    store needs to decode (SZ3's bound per variable, the slab size, the network's shape), with
+    how the encoder chose it (``choice``). ``model`` is the autoencoder's config (None without one).
 
     ``bound``: in error-bounded mode, the mode, the requested bound, and per variable the
     bound held against raw.zarr, the one requested and the source's float32 rounding.
@@ -88,13 +95,14 @@ def store_attrs(*, model: dict, training: dict, raw_attrs: dict, shape, pad, sta
         "format": "cvr-latent",
         "format_version": FORMAT_VERSION,
         "cvr_version": __version__,
+        "codec": codec,
         "model": model,
         "training": training,
         "variables": raw_attrs["variables"],
         "timesteps": raw_attrs["timesteps"],
         "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
         "shape": [t, k, z, y, x],
-        "padding": {"y": [0, pad[0]], "x": [0, pad[1]]},
+        "padding": None if pad is None else {"y": [0, pad[0]], "x": [0, pad[1]]},
         "slice_axis": "z",
         "normalisation": {
             "min": [v["min"] for v in stats["variables"]],
@@ -131,20 +139,36 @@ def store_attrs(*, model: dict, training: dict, raw_attrs: dict, shape, pad, sta
     }
 
 
+def _codec_of(attrs: dict) -> str:
+    return (attrs.get("codec") or {}).get("name", AUTOENCODER_CODEC)
+
+
+AUTOENCODER_CODEC = "autoencoder"
+
+
 class LatentStore:
-    """Read access to latent.zarr: decode slices, volumes or timesteps on the fly."""
+    """Read access to latent.zarr: decode slices, volumes or timesteps on the fly.
 
-    def __init__(self, path: str | Path, device: str = "auto", precision: str = "fp32", nonfinite: str = "restore"):
-        """``precision``: fp32 (default), bf16, or auto (bf16 where the device has fast bf16).
+    ``LatentStore(path)`` opens any store cvr writes: an autoencoder's (this class), or one
+    of SZ3 with a learned correction (a :class:`CorrectedSZ3Store` comes back).
+    """
 
-        bf16 decodes the paper's model about 4x faster on a CPU with AMX and cost 0.004 dB
-        on the default run; an error-bounded store always decodes in fp32, the precision
-        its residuals were computed against.
+    #: the row name and label of this store's codec in the metrics
+    method = AUTOENCODER_CODEC
+    label = "CNN autoencoder"
 
-        ``nonfinite``: where the source had NaN or Inf (a store of data ingested with
-        ``input.nonfinite: fill``), ``restore`` puts them back in original units; ``fill``
-        gives the decoded stand-in, as metrics and rendering compare and draw.
-        """
+    def __new__(cls, path: str | Path, *args, **kwargs):
+        if cls is LatentStore:
+            try:
+                group = open_group(Path(path), check=False)
+                if _codec_of(group.attrs.asdict()) == CORRECTED_CODEC:
+                    cls = CorrectedSZ3Store
+            except Exception:  # whatever is wrong with it, __init__ says in one sentence
+                pass
+        return super().__new__(cls)
+
+    def _open(self, path, nonfinite: str) -> dict:
+        """The checks every store's reader makes first: there, cvr's, a version it reads, sealed."""
         self.path = Path(path)
         if nonfinite not in ("restore", "fill"):
             raise CvrError(f"nonfinite must be restore or fill, got {nonfinite!r}.")
@@ -162,6 +186,24 @@ class LatentStore:
             )
         check_seal(self.group, str(self.path), required=attrs["format_version"] >= 4)
         self.attrs = attrs
+        self._recent: dict[str, tuple] = {}
+        return attrs
+
+    def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
+                 nonfinite: str = "restore"):  # fmt: skip
+        """``precision``: fp32 (an autoencoder's default), bf16, or auto (bf16 where the device
+        has fast bf16, a corrected-SZ3 store's default).
+
+        bf16 decodes the paper's model about 4x faster on a CPU with AMX and cost 0.004 dB
+        on the default run; an error-bounded store always decodes in fp32, the precision
+        its residuals were computed against.
+
+        ``nonfinite``: where the source had NaN or Inf (a store of data ingested with
+        ``input.nonfinite: fill``), ``restore`` puts them back in original units; ``fill``
+        gives the decoded stand-in, as metrics and rendering compare and draw.
+        """
+        attrs = self._open(path, nonfinite)
+        precision = precision or "fp32"
         self.device = resolve_device(device)
         try:
             model = self._read_attrs(attrs)
@@ -173,7 +215,6 @@ class LatentStore:
         self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
         model.decoder.load_state_dict(state)
         self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
-        self._recent: dict[str, tuple] = {}
 
     def _read_attrs(self, attrs: dict):
         """What decoding needs from the attrs, each checked for type and size; the model."""
@@ -403,3 +444,155 @@ class LatentStore:
         with self._precision():
             unit = predict_volume(self.decoder, self._latents(t, 0, slice(None)), self.device, y, x)
         return np.stack([self._finish(t, k, np.ascontiguousarray(unit[:, k]), units) for k in range(self.shape[1])])
+
+
+CORRECTED_CODEC = corrected.NAME
+
+
+def sz3_array_name(t: int, k: int, s: int) -> str:
+    """The array of SZ3's stream of timestep t, variable k, slab s of z-slices."""
+    return f"sz3/t{t}_v{k}_s{s}"
+
+
+class CorrectedSZ3Store(LatentStore):
+    """A store of SZ3 streams per (timestep, variable, slab of z-slices), and the weights of a
+    correction network where it paid (:mod:`cvr.codecs.corrected`).
+
+    A slab decodes on its own: SZ3 of every variable over the slab and ``halo`` slices of its
+    neighbours, then the network over all variables at once, so the store is ``joint`` where
+    it has a correction. The last slab decoded is kept, all its variables.
+    """
+
+    method = CORRECTED_CODEC
+
+    def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
+                 nonfinite: str = "restore"):  # fmt: skip
+        attrs = self._open(path, nonfinite)
+        self.device = resolve_device(device)
+        try:
+            self._read_codec(attrs)
+        except CvrError:
+            raise
+        except Exception as e:
+            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
+        # by default the precision the encoder judged the correction in: bf16 where the device has it fast
+        evaluated = (self.correction or {}).get("precision", "bf16")
+        self.autocast = resolve_precision(precision or ("fp32" if evaluated == "fp32" else "auto"), self.device)
+        self._check_arrays()
+
+    def _read_codec(self, attrs: dict) -> None:
+        self.shape = tuple(int(n) for n in attrs["shape"])
+        if len(self.shape) != 5 or min(self.shape) < 1:
+            raise CvrError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
+                           "(T, K, Z, Y, X).")  # fmt: skip
+        t, k = self.shape[:2]
+        self.variables = [str(v) for v in attrs["variables"]]
+        self.timesteps = list(attrs["timesteps"])
+        if len(self.variables) != k or len(self.timesteps) != t:
+            raise CvrError(f"{self.path}: the attributes name {len(self.variables)} variables and "
+                           f"{len(self.timesteps)} timesteps, the shape {k} and {t}.")  # fmt: skip
+        norm = attrs["normalisation"]
+        self.vmin, self.vmax, self.span = (self._per_variable(norm[key], f"normalisation.{key}", np.float32)
+                                           for key in ("min", "max", "span_used"))  # fmt: skip
+        eb = attrs.get("error_bound")
+        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
+        codec = attrs["codec"]
+        self.sz3_bound = self._per_variable(codec["sz3_bound"], "codec.sz3_bound", np.float64)
+        self.slab = int(codec["slab"])
+        if not 1 <= self.slab <= self.shape[2]:
+            raise CvrError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
+        self.slabs = corrected.slabs(self.shape[2], self.slab)
+        self.correction = codec.get("correction")
+        self.joint = self.correction is not None
+        self.masked = bool(attrs.get("nonfinite"))
+        self.label = corrected.LABEL if self.joint else corrected.PLAIN_LABEL
+
+    def _check_arrays(self) -> None:
+        t, k = self.shape[:2]
+        if self.masked:
+            if "mask" not in self.group:
+                raise CvrError(f"{self.path}: array mask is missing; the store is damaged.")
+            if tuple(self.group["mask"].shape) != self.shape or self.group["mask"].dtype != np.uint8:
+                raise CvrError(f"{self.path}: array mask is not uint8 {self.shape}; the store is damaged.")
+        self.mask = self.group["mask"] if self.masked else None
+        if "sz3" not in self.group:
+            raise CvrError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
+        self.net = None
+        if self.correction is None:
+            return
+        net = corrected.CorrectionNet(**self.correction["network"])
+        if net.variables != k:
+            raise CvrError(f"{self.path}: the correction network codes {net.variables} variables, the shape {k}.")
+        if "correction" not in self.group:
+            raise CvrError(f"{self.path}: the correction's weights (group correction) are missing; the store is "
+                           "damaged.")  # fmt: skip
+        weights = self.group["correction"]
+        state = {}
+        for name, tensor in net.state_dict().items():
+            if name not in weights or tuple(weights[name].shape) != tuple(tensor.shape):
+                raise CvrError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
+                               "is damaged.")  # fmt: skip
+            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path)).astype(np.float32)
+            if not np.isfinite(values).all():
+                raise CvrError(f"{self.path}: correction weight {name} holds non-finite values; the store is damaged.")
+            state[name] = torch.from_numpy(values)
+        net.load_state_dict(state)
+        self.net = net.to(self.device).eval().to(memory_format=torch.channels_last_3d)
+
+    def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
+        """SZ3's (slab, Y, X) values of variable k, original units."""
+        name = sz3_array_name(t, k, s)
+        if name not in self.group:
+            raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
+        stream = read(self.group[name], (0,), ..., str(self.path))
+        a, b = self.slabs[s]
+        try:
+            return corrected.sz3_decompress(stream, (b - a, *self.shape[3:]))
+        except Exception as e:
+            raise CvrError(f"{self.path}: array {name} does not decode as SZ3 ({type(e).__name__}); the store is "
+                           "damaged.") from None  # fmt: skip
+
+    def _slab_values(self, t: int, s: int, k: int) -> np.ndarray:
+        """Slab s decoded, original units: (K, n, Y, X) of every variable with a correction, else (1, n, Y, X)."""
+        if self.net is None:
+            return self._chunk("slab", (t, s, k), lambda: self._sz3(t, k, s)[None])
+
+        def load():
+            a, b = self.slabs[s]
+            h = self.net.halo
+            lo, hi = max(0, a - h), min(self.shape[2], b + h)
+            parts = [np.stack([self._sz3(t, v, j) for v in range(self.shape[1])]) for j, (c, d) in
+                     enumerate(self.slabs) if c < hi and d > lo]  # fmt: skip
+            first = next(j for j, (c, d) in enumerate(self.slabs) if c < hi and d > lo)
+            values = np.concatenate(parts, axis=1)[:, lo - self.slabs[first][0] : hi - self.slabs[first][0]]
+            out = corrected.correct(self.net, values, self.vmin, self.span, self.sz3_bound, self.device,
+                                    self.autocast)  # fmt: skip
+            return out[:, a - lo : b - lo]
+
+        return self._chunk("slab", (t, s), load)
+
+    def _values(self, t: int, k: int, z: np.ndarray) -> np.ndarray:
+        """(n, Y, X) original values of slices ``z`` (sorted or not) of variable k."""
+        out = np.empty((z.size, *self.shape[3:]), dtype=np.float32)
+        for s, (a, b) in enumerate(self.slabs):
+            inside = (z >= a) & (z < b)
+            if inside.any():
+                values = self._slab_values(t, s, k)
+                out[inside] = values[k if self.net is not None else 0][z[inside] - a]
+        return out
+
+    def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
+        z_idx = np.arange(self.shape[2])[z] if isinstance(z, slice) else np.asarray(z, dtype=int).reshape(-1)
+        return to_unit(self._values(t, k, z_idx), self.vmin[k], self.span[k])
+
+    def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
+        t, k = self.timestep_index(t), self.variable_index(k)
+        orig = self._values(t, k, np.arange(self.shape[2]))
+        if units == "unit":
+            return to_unit(orig, self.vmin[k], self.span[k])
+        if self.mask is not None and self.restore:
+            orig = self._restore(t, k, orig)
+        return orig
+
+    def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
+        return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])

@@ -257,6 +257,44 @@ properties:
     additionalProperties: false
     default: {}
     properties:
+      codec:
+        type: string
+        enum: [auto, autoencoder, corrected-sz3]
+        default: auto
+        description: >
+          auto: on a sample of the dataset, the paper's autoencoder (model.pt) or SZ3 with a
+          learned correction, whichever has the higher PSNR at the requested ratio
+          (target_ratio, else the autoencoder's own) or the higher ratio at target_psnr; in
+          error-bounded mode SZ3 at the bound. The choice and both candidates' figures go in the
+          store's attrs and the report. autoencoder: the paper's codec alone (as cvr before
+          format 5); corrected-sz3: SZ3 with the correction, see docs/codec.md
+      correction:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the learned correction of SZ3's output (codec auto or corrected-sz3)
+        properties:
+          enabled: {type: boolean, default: true, description: false keeps SZ3 alone}
+          channels: {type: integer, minimum: 1, default: 8, description: width of the network's hidden layers}
+          layers: {type: integer, minimum: 1, default: 3, description: "3x3x3 convolutions; the halo a slab needs"}
+          steps: {type: integer, minimum: 1, default: 800, description: training steps (the reproducible budget)}
+          minutes: {type: number, exclusiveMinimum: 0, default: 2.0, description: a safety net on training time}
+          crop: {type: integer, minimum: 4, default: 32, description: side of the random training crops}
+          batch: {type: integer, minimum: 1, default: 8, description: crops a step}
+          learning_rate: {type: number, exclusiveMinimum: 0, default: 0.003}
+          min_gain_db:
+            type: number
+            default: 0.02
+            description: the sample PSNR the correction must add to be kept (a negative number keeps one that loses)
+          sample_voxels: {type: integer, minimum: 1, default: 16777216, description: voxels of the sample it trains and is judged on}
+          precision: {type: string, enum: [auto, fp32, bf16], default: auto, description: bf16 where the hardware has it fast}
+      slab_voxels:
+        type: integer
+        minimum: 1
+        default: 16777216
+        description: >
+          corrected-sz3: SZ3 codes slabs of z-slices of about this many voxels (64 MiB of float32;
+          at least 8 slices, at most the volume), each decoded on its own
       batch_slices: {type: integer, minimum: 1, default: 32}
       latent:
         type: string

@@ -1,7 +1,9 @@
 """Write tests/golden/latent_v<N>.zarr and the values it decodes to (run once per format version).
 
-Format 4's store is of data with NaN and Inf (ingested with ``input.nonfinite: fill``), so it
-also pins the mask that puts them back.
+Format 4's store and later ones are of data with NaN and Inf (ingested with
+``input.nonfinite: fill``), so they also pin the mask that puts them back. Format 5's is of
+its new codec, SZ3 with a learned correction (the correction kept), written by this script
+as it is now; format 4's was written by the commit before (an autoencoder's store).
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
@@ -39,7 +41,10 @@ def main() -> None:
             "dataset": "golden", "results": tmp,
             "synthetic": {"shape": [8, 16, 24], "variables": 2, "timesteps": 2, "seed": 1},
             "train": {"batch_size": 4, "max_steps": 20, "eval_every": 10, "precision": "fp32", "device": "cpu"},
-            "encode": {"latent": "quantized"},
+            # format 5's new codec, its correction kept (whatever it gains) and judged in fp32, so
+            # that every CPU decodes the same values
+            "encode": {"codec": "corrected-sz3", "target_ratio": 6, "correction": {
+                "channels": 4, "layers": 2, "steps": 200, "min_gain_db": -100, "precision": "fp32"}},
         })  # fmt: skip
         d = cvr_config.dataset_dir(cfg)
         synth.write(cfg, d / "input")

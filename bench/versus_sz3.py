@@ -1,0 +1,168 @@
+"""cvr's codec against SZ3, ZFP and the best wavelet at equal bytes, on several kinds of data.
+
+For each kind of simulation output (bench/kinds.py: hydration, power-law, turbulence,
+flame) the data go through the README's user-data path (one .npy a timestep, ingest,
+normalise) and are encoded with ``encode.codec: corrected-sz3`` at each target ratio; then
+`cvr metrics` scores the store and every baseline at the store's bytes per volume (every
+byte needed to decode counted: SZ3's streams, the correction's weights). Decode speed is
+the store's, all timesteps, on this machine's torch threads; SZ3's is pysz's.
+
+    .venv/bin/python bench/versus_sz3.py                    # every kind, 8..256:1, and the size sweep
+    .venv/bin/python bench/versus_sz3.py --kinds flame --ratios 32 --no-sweep
+
+Prints one table a kind and writes docs/benchmarks/versus_sz3.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+import time
+
+import numpy as np
+import torch
+from common import OUT, ROOT, write_json
+from kinds import KINDS, powerlaw, write_npy
+
+from cvr import config as cvr_config
+from cvr.codecs.corrected import sz3_compress, sz3_decompress
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
+from cvr.ingest import ingest
+from cvr.metrics import compute_metrics
+from cvr.normalise import normalise
+
+WORK = OUT / "versus_sz3"
+
+
+def dataset(kind: str, data: np.ndarray, names: list[str], args) -> tuple[dict, object]:
+    """The kind's files written and ingested as a user's would be; its config."""
+    folder = WORK / "input" / kind
+    if folder.exists():
+        shutil.rmtree(folder)
+    write_npy(data, folder)
+    cfg = cvr_config.load(ROOT / "config" / "config.yaml")
+    cfg.update({"results": str(WORK), "dataset": kind})
+    cfg["synthetic"]["enabled"] = False
+    cfg["input"].update({"glob": str(folder / "step*.npy"), "axis_order": "vzyx",
+                         "rename": {f"var{i}": n for i, n in enumerate(names)}})  # fmt: skip
+    cfg["metrics"].update({"wavelets": args.wavelets, "paper_wavelet_rows": False})
+    cfg["encode"].update({"codec": "corrected-sz3", "max_psnr_loss": 0.1})
+    cfg["encode"]["correction"] = {"steps": args.steps}
+    cfg = cvr_config.load(cfg)
+    d = cvr_config.dataset_dir(cfg)
+    if d.exists():
+        shutil.rmtree(d)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    return cfg, d
+
+
+def decode_speed(store: LatentStore, voxels: int) -> float:
+    start = time.perf_counter()
+    for t in range(store.shape[0]):
+        store._recent.clear()
+        store.decode_timestep(t)
+    return voxels / (time.perf_counter() - start) / 1e6
+
+
+def sz3_decode_speed(data: np.ndarray, relative: float) -> float:
+    spans = data.max(axis=(0, 2, 3, 4)) - data.min(axis=(0, 2, 3, 4))
+    streams = [(sz3_compress(data[t, k], relative * spans[k]), data.shape[2:])
+               for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
+    start = time.perf_counter()
+    for s, shape in streams:
+        sz3_decompress(s, shape)
+    return data.size / (time.perf_counter() - start) / 1e6
+
+
+def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
+    cfg = cvr_config.load({**cfg, "encode": {**cfg["encode"], "target_ratio": ratio}})
+    out = d / f"latent_{ratio:g}.zarr"
+    start = time.perf_counter()
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
+    seconds = time.perf_counter() - start
+    summary = compute_metrics(cfg, d / "raw.zarr", d / "stats.json", out, d / f"metrics_{ratio:g}")
+    store = LatentStore(out, device="cpu")
+    methods = {m["method"]: m for m in summary["methods"]}
+    mine = summary["methods"][0]
+    wavelet = methods[summary["best_wavelet"]]
+    tried = store.attrs["codec"]["plan"].get("tried_correction") or {}
+    row = {
+        "target_ratio": ratio, "codec": mine["label"], "ratio": mine["ratio"], "psnr": mine["mean_psnr"],
+        "ssim": mine["mean_ssim"], "max_error": mine["max_abs_error"],
+        "sz3": {k: methods["sz3"][k] for k in ("ratio", "mean_psnr", "mean_ssim", "max_abs_error")},
+        "zfp": {k: methods["zfp"][k] for k in ("ratio", "mean_psnr", "mean_ssim", "max_abs_error")},
+        "wavelet": {"name": wavelet["method"], **{k: wavelet[k] for k in ("ratio", "mean_psnr", "mean_ssim")}},
+        "correction_kept": store.joint, "correction_gain_on_sample": (tried.get("sample_psnr", np.nan)
+                                                                    - store.attrs["codec"]["plan"]["sample_psnr_sz3"]),
+        "weights_share": store.bytes["decoder_bytes"] / store.bytes["total_bytes"],
+        "encode_s": seconds, "decode_mvox_s": decode_speed(store, data.size),
+        "sz3_decode_mvox_s": sz3_decode_speed(data, store.attrs["codec"]["sz3_bound"][0] / float(store.span[0])),
+    }  # fmt: skip
+    row["delta_db"] = row["psnr"] - row["sz3"]["mean_psnr"]
+    return row
+
+
+def table(title: str, rows: list[dict]) -> None:
+    print(f"\n## {title}\n")
+    print("| target | cvr codec | cvr ratio | cvr PSNR | SZ3 ratio | SZ3 PSNR | cvr - SZ3 (dB) | ZFP PSNR | "
+          "best wavelet PSNR | cvr SSIM | SZ3 SSIM | cvr max err | weights' share | decode Mvox/s (cvr / SZ3) |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for r in rows:
+        print(f"| {r['target_ratio']:g}:1 | {r['codec']} | {r['ratio']:.1f} | {r['psnr']:.2f} | {r['sz3']['ratio']:.1f} "
+              f"| {r['sz3']['mean_psnr']:.2f} | {r['delta_db']:+.2f} | {r['zfp']['mean_psnr']:.2f} "
+              f"| {r['wavelet']['mean_psnr']:.2f} ({r['wavelet']['name']}) | {r['ssim']:.3f} "
+              f"| {r['sz3']['mean_ssim']:.3f} | {r['max_error']:.3g} | {100 * r['weights_share']:.1f} % "
+              f"| {r['decode_mvox_s']:.0f} / {r['sz3_decode_mvox_s']:.0f} |", flush=True)  # fmt: skip
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--kinds", nargs="+", default=list(KINDS), choices=list(KINDS))
+    p.add_argument("--ratios", nargs="+", type=float, default=[8, 16, 32, 64, 128, 256])
+    p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
+    p.add_argument("--wavelets", nargs="+", default=["db2", "bior2.4"])
+    p.add_argument("--no-sweep", action="store_true", help="leave out the size sweep")
+    args = p.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    results: dict = {"kinds": {}, "sweep": [], "torch_threads": torch.get_num_threads()}
+    print(f"cvr (encode.codec: corrected-sz3) against SZ3, ZFP and the best of {', '.join(args.wavelets)} at "
+          f"the store's bytes; mean PSNR (dB, MAX = 1) over every (timestep, variable); {torch.get_num_threads()} "
+          "torch threads.")
+    for kind in args.kinds:
+        start = time.perf_counter()
+        data, names = KINDS[kind]()
+        cfg, d = dataset(kind, data, names, args)
+        rows = [one_ratio(cfg, d, r, data) for r in args.ratios]
+        results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows}
+        table(f"{kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))} "
+              f"({time.perf_counter() - start:.0f} s)", rows)
+    if not args.no_sweep:
+        sweep = []
+        for shape in [(64, 64, 64), (64, 128, 128), (128, 128, 256)]:
+            data, names = powerlaw(shape=shape, variables=1, timesteps=2, seed=3)
+            cfg, d = dataset(f"sweep_{'x'.join(map(str, shape))}", data, names, args)
+            for r in (32, 128):
+                row = one_ratio(cfg, d, r, data)
+                row["shape"] = list(shape)
+                sweep.append(row)
+        results["sweep"] = sweep
+        table("size sweep: power-law field, 2 timesteps x 1 variable at 64^3, 4x and 16x the voxels "
+              "(rows in that order at 32:1 and 128:1)", sweep)
+    verdict = []
+    for kind, res in results["kinds"].items():
+        rows = res["rows"]
+        never_worse = all(r["psnr"] >= r["sz3"]["mean_psnr"] - 1e-9 or r["ratio"] > r["sz3"]["ratio"] for r in rows)
+        high = [r for r in rows if r["target_ratio"] >= 32]
+        ahead = bool(high) and all(r["delta_db"] >= 1.0 for r in high)
+        verdict.append({"kind": kind, "never_below_sz3": never_worse, "one_db_ahead_at_32_and_above": ahead})
+        print(f"{kind}: at or above SZ3 at every ratio: {never_worse}; 1 dB or more ahead at every ratio from "
+              f"32:1: {ahead}")
+    results["verdict"] = verdict
+    write_json("versus_sz3", results)
+
+
+if __name__ == "__main__":
+    main()

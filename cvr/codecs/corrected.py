@@ -1,0 +1,188 @@
+"""SZ3 with a learned correction: cvr's codec for data it has not seen (after NeurLZ, 2024).
+
+SZ3 codes each volume at an absolute error bound e_k per variable; a small 3D CNN, trained
+at encode time on the dataset itself, sees every variable's SZ3-decoded volume and predicts
+SZ3's error, in units of the bound. Its output passes through a clamp to [-1, 1], so the
+correction moves no value by more than e_k and every decoded value stays within 2 e_k of
+the original whatever the network does. The encoder keeps the correction only where it pays
+for its weights' bytes on a sample of the data (SZ3 then gets fewer bytes, a looser bound);
+else the store is SZ3 alone at the whole budget, never worse than SZ3 at the same bytes.
+
+The network is fully convolutional with ``layers`` 3x3x3 convolutions, so a voxel's
+correction depends on SZ3's values within ``layers`` voxels of it: slabs of z-slices decode
+on their own, given ``halo`` slices of their neighbours. See docs/codec.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from cvr.codecs.base import require
+
+log = logging.getLogger("cvr")
+
+NAME = "corrected-sz3"
+LABEL = "SZ3 + learned correction"
+PLAIN_LABEL = "SZ3 (cvr store)"
+
+
+def sz3_compress(volume: np.ndarray, abs_error: float) -> bytes:
+    """SZ3's stream of a (Z, Y, X) float32 volume at an absolute error bound."""
+    pysz = require("pysz", "corrected-sz3")
+    vol = np.ascontiguousarray(volume, dtype=np.float32)
+    conf = pysz.szConfig()
+    conf.setDims(vol.shape)
+    conf.errorBoundMode = pysz.szErrorBoundMode.ABS
+    conf.absErrorBound = float(abs_error)
+    stream, _ = pysz.sz.compress(vol, conf)
+    return stream.tobytes()
+
+
+def sz3_decompress(stream, shape: Sequence[int]) -> np.ndarray:
+    pysz = require("pysz", "corrected-sz3")
+    out, _ = pysz.sz.decompress(np.frombuffer(stream, dtype=np.uint8), np.float32, tuple(int(s) for s in shape))
+    return np.asarray(out, dtype=np.float32).reshape(tuple(shape))
+
+
+class CorrectionNet(nn.Module):
+    """(N, K, Z, Y, X) SZ3-decoded volumes in [0, 1] to SZ3's error in units of the bound, in [-1, 1]."""
+
+    def __init__(self, variables: int, channels: int = 8, layers: int = 3):
+        super().__init__()
+        mods: list[nn.Module] = []
+        width = variables
+        for _ in range(layers - 1):
+            mods += [nn.Conv3d(width, channels, 3, padding=1), nn.LeakyReLU(0.1)]
+            width = channels
+        mods.append(nn.Conv3d(width, variables, 3, padding=1))
+        self.body = nn.Sequential(*mods)
+        self.variables, self.channels, self.layers = variables, channels, layers
+        with torch.no_grad():  # starts as no correction at all
+            mods[-1].weight.mul_(0.1)
+            mods[-1].bias.zero_()
+
+    @property
+    def halo(self) -> int:
+        return self.layers
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.clamp(self.body(x), -1.0, 1.0)
+
+    def config(self) -> dict:
+        return {"variables": self.variables, "channels": self.channels, "layers": self.layers}
+
+
+def slab_size(shape: Sequence[int], voxels: int = 1 << 24) -> int:
+    """z-slices per slab: the whole volume up to ``voxels`` (64 MiB of float32), else at least 8 slices."""
+    z, y, x = (int(s) for s in shape)
+    return min(z, max(8, voxels // max(1, y * x)))
+
+
+def slabs(z: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(z, a + size)) for a in range(0, z, size)]
+
+
+def _autocast(device: torch.device, precision: torch.dtype):
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == torch.bfloat16)
+
+
+@torch.inference_mode()
+def correct(net: CorrectionNet, decoded: np.ndarray, vmin: np.ndarray, span: np.ndarray, bound: np.ndarray,
+            device: torch.device, precision: torch.dtype) -> np.ndarray:  # fmt: skip
+    """(K, Zs, Y, X) SZ3-decoded values (original units) plus the correction, float32.
+
+    ``decoded`` carries the halo its caller wants cropped afterwards; the network pads with
+    zeros at its edges, as at the volume's."""
+    unit = (decoded - vmin[:, None, None, None]) / span[:, None, None, None]
+    x = torch.from_numpy(np.ascontiguousarray(unit[None], dtype=np.float32)).to(device)
+    with _autocast(device, precision):
+        c = net(x.contiguous(memory_format=torch.channels_last_3d))
+    c = c.float().cpu().numpy()[0]
+    return (decoded + c * bound.astype(np.float32)[:, None, None, None]).astype(np.float32)
+
+
+def train(decoded: list[np.ndarray], original: list[np.ndarray], vmin: np.ndarray, span: np.ndarray,
+          bound: np.ndarray, settings: dict, device: torch.device, precision: torch.dtype,
+          seed: int = 0, on_step: Callable[[int], None] | None = None) -> tuple[CorrectionNet, dict]:  # fmt: skip
+    """A correction network for (K, Z, Y, X) volumes: SZ3's output in, SZ3's error out.
+
+    Random crops (``settings['crop']`` a side, clipped to the volume) of random volumes, Adam
+    with a linear decay, ``settings['steps']`` steps or ``settings['minutes']``, whichever
+    comes first. The weights are rounded to float16 at the end, as stored."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    k = decoded[0].shape[0]
+    net = CorrectionNet(k, settings["channels"], settings["layers"]).to(device)
+    net = net.to(memory_format=torch.channels_last_3d)
+    opt = torch.optim.Adam(net.parameters(), lr=settings["learning_rate"])
+    scale = bound.astype(np.float32)[:, None, None, None]
+    inputs = [torch.from_numpy(((d - vmin[:, None, None, None]) / span[:, None, None, None]).astype(np.float32))
+              for d in decoded]  # fmt: skip
+    targets = [torch.from_numpy(((o - d) / scale).astype(np.float32)) for d, o in zip(decoded, original, strict=True)]
+    steps, limit = int(settings["steps"]), 60.0 * float(settings["minutes"])
+    batch = int(settings["batch"])
+    start, done, losses = time.perf_counter(), 0, []
+    net.train()
+    while done < steps and time.perf_counter() - start < limit:
+        xs, ys = [], []
+        for _ in range(batch):
+            i = int(rng.integers(len(inputs)))
+            shape = inputs[i].shape[1:]
+            side = [min(int(settings["crop"]), s) for s in shape]
+            o = [int(rng.integers(s - c + 1)) for s, c in zip(shape, side, strict=True)]
+            sel = (slice(None), *(slice(a, a + c) for a, c in zip(o, side, strict=True)))
+            xs.append(inputs[i][sel])
+            ys.append(targets[i][sel])
+        if len({x.shape for x in xs}) > 1:  # volumes of different sizes: one crop a step
+            xs, ys = xs[:1], ys[:1]
+        xb = torch.stack(xs).to(device).contiguous(memory_format=torch.channels_last_3d)
+        yb = torch.stack(ys).to(device)
+        with _autocast(device, precision):
+            out = net(xb)
+        loss = torch.mean((out.float() - yb) ** 2)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        done += 1
+        for g in opt.param_groups:
+            g["lr"] = settings["learning_rate"] * max(0.05, 1.0 - max(done / steps, (time.perf_counter() - start) / limit))
+        losses.append(float(loss.detach()))
+        if on_step is not None:
+            on_step(done)
+    net.eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(p.half().float())
+    tail = losses[-max(1, len(losses) // 10):]
+    return net, {"steps": done, "seconds": time.perf_counter() - start,
+                 "stopped_by": "steps" if done >= steps else "minutes",
+                 "final_loss": float(np.mean(tail)) if tail else None}  # fmt: skip
+
+
+def weight_bytes(net_config: dict) -> int:
+    """float16 bytes of a network's weights, as stored."""
+    k, c, n = net_config["variables"], net_config["channels"], net_config["layers"]
+    widths = [k] + [c] * (n - 1) + [k]
+    return 2 * sum(a * b * 27 + b for a, b in zip(widths[:-1], widths[1:], strict=True))
+
+
+def bisect_bound(size_at: Callable[[float], int], budget: float, lo: float, hi: float,
+                 iterations: int = 24) -> float:  # fmt: skip
+    """The smallest relative bound (log-space bisection) whose bytes fit ``budget``; ``hi`` if none does."""
+    if size_at(lo) <= budget:
+        return lo
+    a, b = math.log(lo), math.log(hi)
+    for _ in range(iterations):
+        mid = (a + b) / 2
+        if size_at(math.exp(mid)) <= budget:
+            b = mid
+        else:
+            a = mid
+    return math.exp(b)

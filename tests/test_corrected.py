@@ -1,0 +1,131 @@
+"""SZ3 with a learned correction (encode.codec: corrected-sz3, and auto's choice of it)."""
+
+import numpy as np
+import pytest
+import zarr
+
+from cvr.codecs import corrected
+from cvr.config import load
+from cvr.encode import encode
+from cvr.errors import CvrError
+from cvr.formats.latent import CorrectedSZ3Store, LatentStore
+from cvr.formats.stats import load_stats, ranges, to_unit
+
+
+def _encode(pipeline, out, **keys):
+    d = pipeline["dir"]
+    correction = {"steps": 60, "precision": "fp32", **keys.pop("correction", {})}
+    cfg = load({**pipeline["config"], "encode": {"codec": "corrected-sz3", "correction": correction, **keys}})
+    accounting = encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", out)
+    return LatentStore(out, device="cpu"), accounting
+
+
+@pytest.fixture(scope="module")
+def kept(pipeline, tmp_path_factory):
+    """A store whose correction is kept whatever it gains, in two slabs of z-slices."""
+    out = tmp_path_factory.mktemp("corrected") / "latent.zarr"
+    return _encode(pipeline, out, target_ratio=8, slab_voxels=8 * 24 * 32,
+                   correction={"min_gain_db": -100, "channels": 4, "layers": 2})  # fmt: skip
+
+
+def _raw(pipeline):
+    return zarr.open_group(pipeline["dir"] / "raw.zarr", mode="r")["data"][:]
+
+
+def test_a_kept_correction_moves_no_value_beyond_twice_the_sz3_bound(pipeline, kept):
+    store, accounting = kept
+    assert isinstance(store, CorrectedSZ3Store) and store.joint and len(store.slabs) == 2
+    raw = _raw(pipeline)
+    bound = np.array(store.attrs["codec"]["sz3_bound"])
+    for t in range(raw.shape[0]):
+        err = np.abs(store.decode_timestep(t).astype(np.float64) - raw[t])
+        assert (err.max(axis=(1, 2, 3)) <= 2 * bound * (1 + 1e-5) + 1e-6).all()
+    # every byte counted: the streams, and the network's float16 weights
+    weights = corrected.weight_bytes(store.attrs["codec"]["correction"]["network"])
+    assert accounting["decoder_bytes"] == weights
+    assert accounting["total_bytes"] == accounting["latent_bytes"] + weights
+    assert accounting["ratio_with_decoder"] == pytest.approx(raw.size * 4 / accounting["total_bytes"])
+
+
+def test_slices_and_slabs_decode_as_the_whole_volume(pipeline, kept):
+    """A slab decodes with its neighbours' halo: the same values as the network over the whole volume."""
+    store, _ = kept
+    vmin, span = ranges(load_stats(pipeline["dir"] / "stats.json"))
+    whole = np.concatenate([np.stack([store._sz3(1, v, s) for v in range(store.shape[1])], axis=0)
+                            for s in range(len(store.slabs))], axis=1)  # fmt: skip
+    reference = corrected.correct(store.net, whole, store.vmin, store.span, store.sz3_bound, store.device,
+                                  store.autocast)  # fmt: skip
+    for v in range(store.shape[1]):
+        volume = store.decode_volume(1, v)
+        assert np.allclose(volume, reference[v], atol=1e-5 * float(span[v]))
+        picked = [0, 7, 8, 15]  # both sides of the slab boundary
+        assert np.allclose(store.decode_slices(1, v, picked), to_unit(volume[picked], vmin[v], span[v]), atol=1e-6)
+
+
+def striping(volume: np.ndarray) -> float:
+    """The mean jump between neighbouring z-slices over the mean in-plane jump: where each slice
+    is coded on its own, the errors of neighbouring slices are independent and this grows."""
+    dz = np.abs(np.diff(volume, axis=0)).mean()
+    plane = 0.5 * (np.abs(np.diff(volume, axis=1)).mean() + np.abs(np.diff(volume, axis=2)).mean())
+    return float(dz / plane)
+
+
+@pytest.mark.parametrize("slabs", [1, 2])
+def test_decoded_volumes_show_no_inter_slice_striping(pipeline, kept, tmp_path, slabs):
+    """The inter-slice statistics of a decoded volume are the original's, within 10 %, in one
+    slab or across a slab boundary."""
+    store = kept[0] if slabs == 2 else _encode(pipeline, tmp_path / "one.zarr", target_ratio=8)[0]
+    assert len(store.slabs) == slabs
+    raw = _raw(pipeline)
+    for t in range(raw.shape[0]):
+        for v in range(raw.shape[1]):
+            original = striping(raw[t, v].astype(np.float64))
+            assert striping(store.decode_volume(t, v).astype(np.float64)) <= 1.1 * original
+
+
+def test_error_bounded_sz3_holds_the_bound_on_every_voxel(pipeline, tmp_path):
+    raw = _raw(pipeline)
+    stats = load_stats(pipeline["dir"] / "stats.json")
+    spans = np.array([v["max"] - v["min"] for v in stats["variables"]])
+    store, _ = _encode(pipeline, tmp_path / "eb.zarr", codec="auto", max_abs_error=1e-3, error_bound="relative")
+    assert isinstance(store, CorrectedSZ3Store) and store.attrs["codec"]["correction"] is None
+    for t in range(raw.shape[0]):
+        err = np.abs(store.decode_timestep(t).astype(np.float64) - raw[t]).max(axis=(1, 2, 3))
+        assert (err <= 1e-3 * spans).all()
+    assert store.attrs["error_bound"]["verified"]
+
+
+def test_auto_records_both_candidates_and_keeps_the_better(pipeline, tmp_path):
+    store, _ = _encode(pipeline, tmp_path / "auto.zarr", codec="auto", target_ratio=12, latent="quantized",
+                       decoder_dtype="float16")  # fmt: skip
+    choice = store.attrs["codec"]["choice"]
+    names = [c["codec"] for c in choice["candidates"]]
+    assert names == ["autoencoder", "corrected-sz3"]
+    best = max(choice["candidates"], key=lambda c: c["sample_psnr"])
+    assert choice["chosen"] == best["codec"] == store.method
+
+
+def test_a_corrupt_stream_is_named(pipeline, kept, tmp_path):
+    import shutil
+
+    store, _ = kept
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(store.path, copy)
+    chunk = next(p for p in (copy / "sz3" / "t0_v0_s0").rglob("*") if p.is_file() and p.name != "zarr.json")
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(CvrError, match="t0_v0_s0.*corrupt"):
+        LatentStore(copy, device="cpu").decode_volume(0, 0)
+
+
+def test_the_striping_measure_sees_slice_by_slice_errors(pipeline):
+    """What the striping test would see of a slice-by-slice codec: errors smooth within each
+    slice and independent between slices (as the autoencoder's: 1.5 to 1.7 on its renders' data)."""
+    volume = _raw(pipeline)[0, 0].astype(np.float64)
+    rng = np.random.default_rng(0)
+    error = rng.normal(size=volume.shape)
+    for _ in range(4):  # smooth in y and x only
+        error = (error + np.roll(error, 1, 1) + np.roll(error, -1, 1) + np.roll(error, 1, 2) + np.roll(error, -1, 2)) / 5
+    error *= 0.3 * volume.std() / error.std()
+    assert striping(volume + error) > 1.1 * striping(volume)
