@@ -63,6 +63,7 @@ def main() -> None:
             "ratio": voxels * 4 / len(blob),
             "decompress_mvox_s": voxels / seconds / 1e6,
         }
+    results["corrected_sz3"] = corrected_sz3(d, args)
     for preset in sorted(MODELS):
         store = OUT / "presets" / preset / "latent_quantized.zarr"
         if store.exists():
@@ -93,7 +94,46 @@ def main() -> None:
                 print(f"{preset:<10}{precision:>10}{value:>9.2f}{value - paper:>+9.2f}{ups}")
     for name, r in results["baselines"].items():
         print(f"{name.upper():<10} decompress {r['decompress_mvox_s']:.1f} Mvox/s at {r['ratio']:.1f}:1 (one thread)")
+    c = results["corrected_sz3"]
+    print(f"\ncorrected-sz3 (the default codec's SZ3 + learned correction, kept), the whole dataset "
+          f"({c['shape']}) at {c['ratio']:.1f}:1, every timestep decoded with all its variables:")
+    for key, value in c["mvox_s"].items():
+        print(f"  {key:<9} {value:6.1f} Mvox/s   mean PSNR {c['psnr'][key.split('_')[0]]:.4f} dB")
+    print(f"  bf16 changes the mean PSNR by {c['psnr']['bf16'] - c['psnr']['fp32']:+.4f} dB")
     write_json("decode_speed", results)
+
+
+def corrected_sz3(d, args) -> dict:
+    """The corrected-SZ3 store of the dataset at 64:1, its correction kept, timed decoding every timestep."""
+    from cvr import config as cvr_config
+    from cvr.encode import encode
+    from cvr.formats.latent import LatentStore
+
+    import shutil
+
+    out = OUT / "decode_speed_corrected.zarr"
+    if out.exists():
+        shutil.rmtree(out)
+    cfg = cvr_config.load({"dataset": "baselines", "results": str(OUT), "encode": {
+        "codec": "corrected-sz3", "target_ratio": 64, "correction": {"min_gain_db": -100}}})
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
+    result = {"mvox_s": {}, "psnr": {}}
+    for precision in ("fp32", "bf16"):
+        store = LatentStore(out, device="cpu", precision=precision)
+        result["psnr"][precision] = autoencoder_psnr(out, d / "raw.zarr", d / "stats.json", precision)["mean_psnr"]
+        t, k = store.shape[:2]
+        voxels = t * k * store.shape[2] * store.shape[3] * store.shape[4]
+        for threads in args.threads:
+            torch.set_num_threads(threads)
+
+            def run(store=store):
+                store._recent.clear()
+                for i in range(t):
+                    store.decode_timestep(i)
+
+            result["mvox_s"][f"{precision}_{threads}t"] = voxels / best_of(run, args.repeats) / 1e6
+    result.update(shape=list(store.shape), ratio=store.bytes["ratio_with_decoder"], kept=store.joint)
+    return result
 
 
 if __name__ == "__main__":

@@ -105,6 +105,28 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
     return row
 
 
+def bounded(cfg: dict, d, data: np.ndarray, e: float) -> dict:
+    """Error-bounded mode at a bound relative to each variable's range, with ``encode.codec: auto``
+    (as a user's default config), every voxel checked; SZ3 on every volume at the same bound."""
+    cfg = cvr_config.load({**cfg, "encode": {**cfg["encode"], "codec": "auto", "max_abs_error": e,
+                                             "error_bound": "relative"}})  # fmt: skip
+    out = d / f"bounded_{e:g}.zarr"
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
+    store = LatentStore(out, device="cpu")
+    spans = (data.max(axis=(0, 2, 3, 4)).astype(np.float64) - data.min(axis=(0, 2, 3, 4)))
+    worst, sz3_bytes, sz3_worst = 0.0, 0, 0.0
+    for t in range(data.shape[0]):
+        decoded = store.decode_timestep(t)
+        for k in range(data.shape[1]):
+            worst = max(worst, float(np.abs(decoded[k].astype(np.float64) - data[t, k]).max() / spans[k]))
+            stream = sz3_compress(data[t, k], e * spans[k])
+            sz3_bytes += len(stream)
+            back = sz3_decompress(stream, data.shape[2:])
+            sz3_worst = max(sz3_worst, float(np.abs(back.astype(np.float64) - data[t, k]).max() / spans[k]))
+    return {"bound": e, "codec": store.label, "ratio": store.bytes["ratio_with_decoder"], "worst": worst,
+            "sz3_ratio": data.size * 4 / sz3_bytes, "sz3_worst": sz3_worst}  # fmt: skip
+
+
 def table(title: str, rows: list[dict]) -> None:
     print(f"\n## {title}\n")
     print("| target | cvr codec | cvr ratio | cvr PSNR | SZ3 ratio | SZ3 PSNR | cvr - SZ3 (dB) | ZFP PSNR | "
@@ -121,10 +143,13 @@ def table(title: str, rows: list[dict]) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--kinds", nargs="+", default=list(KINDS), choices=list(KINDS))
-    p.add_argument("--ratios", nargs="+", type=float, default=[8, 16, 32, 64, 128, 256])
+    p.add_argument("--ratios", nargs="*", type=float, default=[8, 16, 32, 64, 128, 256])
     p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
     p.add_argument("--wavelets", nargs="+", default=["db2", "bior2.4"])
     p.add_argument("--no-sweep", action="store_true", help="leave out the size sweep")
+    p.add_argument("--bounds", nargs="*", type=float, default=[1e-2, 1e-3, 1e-4],
+                   help="error bounds (fractions of each variable's range) for error-bounded mode")
+    p.add_argument("--name", default="versus_sz3", help="the docs/benchmarks/ page to write")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     results: dict = {"kinds": {}, "sweep": [], "torch_threads": torch.get_num_threads()}
@@ -136,9 +161,20 @@ def main() -> None:
         data, names = KINDS[kind]()
         cfg, d = dataset(kind, data, names, args)
         rows = [one_ratio(cfg, d, r, data) for r in args.ratios]
-        results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows}
-        table(f"{kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))} "
-              f"({time.perf_counter() - start:.0f} s)", rows)
+        eb = [bounded(cfg, d, data, e) for e in args.bounds]
+        results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows, "bounded": eb}
+        title = (f"{kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))} "
+                 f"({time.perf_counter() - start:.0f} s)")  # fmt: skip
+        if rows:
+            table(title, rows)
+        if eb:
+            print(f"\n{title}, error-bounded (encode.max_abs_error relative to each variable's range, codec auto); "
+                  "worst: the largest error over every voxel, as a fraction of the range\n")
+            print("| bound | cvr codec | cvr ratio | cvr worst | SZ3 ratio | SZ3 worst | cvr / SZ3 |")
+            print("| ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+            for r in eb:
+                print(f"| {r['bound']:g} | {r['codec']} | {r['ratio']:.2f} | {r['worst']:.3g} | {r['sz3_ratio']:.2f} "
+                      f"| {r['sz3_worst']:.3g} | {r['ratio'] / r['sz3_ratio']:.4f} |", flush=True)  # fmt: skip
     if not args.no_sweep:
         sweep = []
         for shape in [(64, 64, 64), (64, 128, 128), (128, 128, 256)]:
@@ -154,6 +190,8 @@ def main() -> None:
     verdict = []
     for kind, res in results["kinds"].items():
         rows = res["rows"]
+        if not rows:
+            continue
         never_worse = all(r["psnr"] >= r["sz3"]["mean_psnr"] - 1e-9 or r["ratio"] > r["sz3"]["ratio"] for r in rows)
         high = [r for r in rows if r["target_ratio"] >= 32]
         ahead = bool(high) and all(r["delta_db"] >= 1.0 for r in high)
@@ -161,7 +199,7 @@ def main() -> None:
         print(f"{kind}: at or above SZ3 at every ratio: {never_worse}; 1 dB or more ahead at every ratio from "
               f"32:1: {ahead}")
     results["verdict"] = verdict
-    write_json("versus_sz3", results)
+    write_json(args.name, results)
 
 
 if __name__ == "__main__":

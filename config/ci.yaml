@@ -19,6 +19,9 @@ train:
   validation_slices: 16
   checkpoint_every: 10
 
+encode:
+  correction: {steps: 40}   # the learned correction of SZ3: a few steps, for the DAG's sake
+
 metrics:
   wavelets: [db1, db2, db3, dmey, bior2.4]
   level: 2

@@ -31,6 +31,7 @@ train:
   device: auto
 
 encode:
+  codec: auto                # the better, on a sample, of the autoencoder and SZ3 + learned correction
   latent: quantized          # float32: the paper's store
   max_psnr_loss: 0.1         # rate control's default; or set step, target_ratio or target_psnr
   decoder_dtype: float16

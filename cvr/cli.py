@@ -135,8 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the source had NaN or Inf (ingested with input.nonfinite: fill), give the fill "
                    "value instead of restoring them")  # fmt: skip
     _force(d)
-    d.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"],
-                   help="decoder arithmetic; auto: bf16 where the device has fast bf16 (default: %(default)s)")
+    d.add_argument("--precision", default=None, choices=["fp32", "bf16", "auto"],
+                   help="decoder arithmetic; auto: bf16 where the device has fast bf16 (default: the store's: fp32 "
+                        "for an autoencoder's, the precision its correction was judged in for corrected SZ3)")
     return parser
 
 

@@ -19,7 +19,7 @@ log = logging.getLogger("cvr")
 
 
 @writes_stores
-def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str = "fp32",
+def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str | None = None,
            fill: bool = False) -> Path:  # fmt: skip
     """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to a Zarr store.
 

@@ -459,6 +459,8 @@ class _CorrectedEncoder(_Base):
     def write(self, group: zarr.Group, plan: dict, timesteps) -> int:
         bound = np.array(plan["sz3_bound"], dtype=np.float64)
         sz3 = group["sz3"]
+        # error-bounded: the bound is all that matters, so the smallest stream of SZ3's predictors
+        code = corrected.sz3_smallest if plan["mode"] == "error_bound" else corrected.sz3_compress
 
         def encode_timestep(i: int) -> int:
             volume = np.asarray(self.data[i], dtype=np.float32)
@@ -466,7 +468,7 @@ class _CorrectedEncoder(_Base):
                 group["mask"][i] = np.asarray(self.mask[i])
             for v in range(self.shape[1]):
                 for s, (a, b) in enumerate(self.slabs):
-                    stream = np.frombuffer(corrected.sz3_compress(volume[v, a:b], bound[v]), dtype=np.uint8)
+                    stream = np.frombuffer(code(volume[v, a:b], bound[v]), dtype=np.uint8)
                     sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape, dtype="uint8",
                                      chunks=stream.shape, compressors=with_checksum(),
                                      config=ARRAY_CONFIG)[...] = stream  # fmt: skip

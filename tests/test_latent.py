@@ -7,7 +7,7 @@ import zarr
 
 from cvr.decode import decode
 from cvr.errors import CvrError
-from cvr.formats.latent import LatentStore, byte_accounting
+from cvr.formats.latent import FORMAT_VERSION, LatentStore, byte_accounting
 from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.models import build_model
 from cvr.models.io import load_model
@@ -33,7 +33,7 @@ def test_store_holds_latents_decoder_and_accounting(pipeline):
     assert b["ratio_without_decoder"] == 16.0
     assert b["decoder_parameters"] == 135_961
     assert b["ratio_with_decoder"] == pytest.approx(t * k * z * y * x * 4 / (b["latent_bytes"] + 4 * 135_961))
-    assert store.attrs["format_version"] == 4
+    assert store.attrs["format_version"] == FORMAT_VERSION
     assert store.attrs["shape"] == [t, k, z, y, x]
 
 

@@ -129,15 +129,15 @@ def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(tmp_path):
     a, b = (zarr.open_group(d / "ci" / "latent.zarr", mode="r") for d in (one, two))
     with warnings.catch_warnings():  # Snakemake's .snakemake_timestamp in the folder is not Zarr's
         warnings.simplefilter("ignore", zarr.errors.ZarrUserWarning)
-        names = sorted(n for n, _ in a.arrays())
-        assert names == sorted(n for n, _ in b.arrays()) == ["latent"]
-    assert a["latent"].dtype == b["latent"].dtype
-    assert np.array_equal(a["latent"][...], b["latent"][...])
-    for name, tensor in a["decoder"].arrays():
-        assert np.array_equal(tensor[...], b["decoder"][name][...])
+        arrays = {n: m for n, m in a.members(max_depth=None) if isinstance(m, zarr.Array)}
+        others = {n: m for n, m in b.members(max_depth=None) if isinstance(m, zarr.Array)}
+    assert sorted(arrays) == sorted(others) and arrays
+    assert a.attrs["codec"]["name"] == b.attrs["codec"]["name"]
+    for name, array in arrays.items():
+        assert array.dtype == others[name].dtype and np.array_equal(array[...], others[name][...]), name
     assert not (two / "ci" / "encode" / "block0.zarr").exists()  # the blocks are temporary
     rows = (two / "ci" / "metrics" / "metrics.csv").read_text().splitlines()
-    # every (timestep, variable, method) once: autoencoder, SZ3, ZFP, 5 wavelets, 5 paper-count rows
+    # every (timestep, variable, method) once: the store, SZ3, ZFP, 5 wavelets, 5 paper-count rows
     assert len(rows) == 1 + 3 * 2 * 13
 
 

@@ -33,7 +33,11 @@ LABEL = "SZ3 + learned correction"
 PLAIN_LABEL = "SZ3 (cvr store)"
 
 
-def sz3_compress(volume: np.ndarray, abs_error: float) -> bytes:
+#: SZ3's predictors, its default first
+ALGORITHMS = ("INTERP_LORENZO", "INTERP", "LORENZO_REG")
+
+
+def sz3_compress(volume: np.ndarray, abs_error: float, algorithm: str = ALGORITHMS[0]) -> bytes:
     """SZ3's stream of a (Z, Y, X) float32 volume at an absolute error bound."""
     pysz = require("pysz", "corrected-sz3")
     vol = np.ascontiguousarray(volume, dtype=np.float32)
@@ -41,8 +45,15 @@ def sz3_compress(volume: np.ndarray, abs_error: float) -> bytes:
     conf.setDims(vol.shape)
     conf.errorBoundMode = pysz.szErrorBoundMode.ABS
     conf.absErrorBound = float(abs_error)
+    conf.cmprAlgo = getattr(pysz.szAlgorithm, algorithm)
     stream, _ = pysz.sz.compress(vol, conf)
     return stream.tobytes()
+
+
+def sz3_smallest(volume: np.ndarray, abs_error: float) -> bytes:
+    """The smallest of SZ3's streams over its predictors, all at the same bound (its stream
+    names the predictor, so any decodes the same way)."""
+    return min((sz3_compress(volume, abs_error, a) for a in ALGORITHMS), key=len)
 
 
 def sz3_decompress(stream, shape: Sequence[int]) -> np.ndarray:
