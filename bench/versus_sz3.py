@@ -99,7 +99,7 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
                                                                     - store.attrs["codec"]["plan"]["sample_psnr_sz3"]),
         "weights_share": store.bytes["decoder_bytes"] / store.bytes["total_bytes"],
         "encode_s": seconds, "decode_mvox_s": decode_speed(store, data.size),
-        "sz3_decode_mvox_s": sz3_decode_speed(data, store.attrs["codec"]["sz3_bound"][0] / float(store.span[0])),
+        "sz3_decode_mvox_s": sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])),
     }  # fmt: skip
     row["delta_db"] = row["psnr"] - row["sz3"]["mean_psnr"]
     return row

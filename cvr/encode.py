@@ -354,8 +354,13 @@ class _CorrectedEncoder(_Base):
         return relative * self.span.astype(np.float64)
 
     def plan(self, mode: str, target: float | None) -> dict:
-        """SZ3's bound and the correction for ``mode``: target_ratio (the ratio to reach, decoder
-        weights counted), target_psnr (the mean PSNR to keep) or error_bound (the bound as given)."""
+        """SZ3's bounds and the correction for ``mode``: target_ratio (the ratio to reach, decoder
+        weights counted), target_psnr (the mean PSNR to keep) or error_bound (the bound as given).
+
+        Bytes are spent in whichever of three ways gives the sample the higher mean PSNR: one
+        bound for all (a fraction of each variable's range), the bytes shared equally among the
+        variables, or equally among all streams (each stream its own bound, as the SZ3 baseline
+        is given its budget volume by volume)."""
         cfg = self.settings
         t, k, z, y, x = self.shape
         pairs = self._sample()
@@ -363,20 +368,21 @@ class _CorrectedEncoder(_Base):
                      for i, (a, b) in ((i, self.slabs[s]) for i, s in pairs)]  # fmt: skip
         fraction = sum(o.size for o in originals) / float(np.prod(self.shape))
         raw_bytes = 4 * float(np.prod(self.shape))
-        cache: dict[tuple, list[bytes]] = {}
+        n = len(originals)
+        cache: dict[tuple, bytes] = {}
 
-        def streams(v: int, bound: float) -> list[bytes]:
-            key = (v, float(f"{bound:.12g}"))
+        def stream(i: int, v: int, bound: float) -> bytes:
+            key = (i, v, float(f"{bound:.12g}"))
             if key not in cache:
-                cache[key] = [corrected.sz3_compress(o[v], bound) for o in originals]
+                cache[key] = corrected.sz3_compress(originals[i][v], bound)
             return cache[key]
 
-        def nbytes(bound: np.ndarray) -> float:
-            """Estimated bytes of the whole dataset's streams at per-variable bounds."""
-            return sum(len(b) for v in range(k) for b in streams(v, bound[v])) / fraction
+        def nbytes(alloc: list[np.ndarray]) -> float:
+            """Estimated bytes of the whole dataset's streams, per-block per-variable bounds."""
+            return sum(len(stream(i, v, alloc[i][v])) for i in range(n) for v in range(k)) / fraction
 
-        def decoded(bound: np.ndarray) -> list[np.ndarray]:
-            return [np.stack([corrected.sz3_decompress(streams(v, bound[v])[i], o.shape[1:]) for v in range(k)])
+        def decoded(alloc: list[np.ndarray]) -> list[np.ndarray]:
+            return [np.stack([corrected.sz3_decompress(stream(i, v, alloc[i][v]), o.shape[1:]) for v in range(k)])
                     for i, o in enumerate(originals)]  # fmt: skip
 
         def mean_psnr(volumes: list[np.ndarray]) -> float:
@@ -384,61 +390,89 @@ class _CorrectedEncoder(_Base):
                       for d, o in zip(volumes, originals, strict=True) for v in range(k)]  # fmt: skip
             return float(np.mean(np.minimum(values, 200.0)))
 
-        def allocate(budget: float) -> np.ndarray:
-            """The better of two ways to spend ``budget`` on the sample's mean PSNR: one bound (a
-            fraction of each variable's range) for all, or the bytes shared equally among the variables."""
-            one = self._bound(corrected.bisect_bound(lambda e: nbytes(self._bound(e)), budget, lo, hi))
-            if k == 1:
-                return one
-            shared = np.array([corrected.bisect_bound(
-                lambda e, v=v: sum(len(b) for b in streams(v, e * float(self.span[v]))) / fraction, budget / k, lo, hi)
-                * float(self.span[v]) for v in range(k)])  # fmt: skip
-            return max((one, shared), key=lambda bound: mean_psnr(decoded(bound)))
+        def uniform(bound: np.ndarray) -> list[np.ndarray]:
+            return [np.asarray(bound, dtype=np.float64)] * n
+
+        def span_of(v: int) -> float:
+            return float(self.span[v])
+
+        def allocate(budget: float) -> dict:
+            """The best of the three ways to spend ``budget`` (bytes of the whole dataset)."""
+            rel = corrected.bisect_bound(lambda e: nbytes(uniform(self._bound(e))), budget, lo, hi)
+            found = [{"kind": "one", "bound": self._bound(rel)}]
+            if k > 1:
+                shared = [corrected.bisect_bound(
+                    lambda e, v=v: sum(len(stream(i, v, e * span_of(v))) for i in range(n)) / fraction, budget / k,
+                    lo, hi) * span_of(v) for v in range(k)]  # fmt: skip
+                found.append({"kind": "shared", "bound": np.array(shared)})
+            density = budget / float(np.prod(self.shape))  # bytes a voxel
+            per_stream = [np.array([corrected.bisect_bound(
+                lambda e, i=i, v=v: len(stream(i, v, e * span_of(v))), density * originals[i][v].size, lo, hi)
+                * span_of(v) for v in range(k)]) for i in range(n)]  # fmt: skip
+            found.append({"kind": "stream", "bytes_per_voxel": density, "blocks": per_stream})
+            for f in found:
+                f["sample"] = f["blocks"] if f["kind"] == "stream" else uniform(f["bound"])
+                f["psnr"] = mean_psnr(decoded(f["sample"]))
+            best = max(found, key=lambda f: f["psnr"])
+            log.info("encode: SZ3's bytes spent %s (sample PSNR %s)", best["kind"],
+                     ", ".join(f"{f['kind']} {f['psnr']:.2f} dB" for f in found))  # fmt: skip
+            return best
+
+        def described(alloc: dict) -> dict:
+            out = {"kind": alloc["kind"]}
+            if alloc["kind"] == "stream":
+                out["bytes_per_voxel"] = float(alloc["bytes_per_voxel"])
+            else:
+                out["bound"] = [float(b) for b in alloc["bound"]]
+            return out
 
         net_config = {"variables": k, "channels": cfg["channels"], "layers": cfg["layers"]}
         weights = corrected.weight_bytes(net_config)
         lo, hi = 1e-7, 0.5
         out: dict = {"codec": corrected.NAME, "slab": self.slab, "mode": mode, "target": target,
-                     "sample": {"blocks": len(pairs), "fraction": fraction}}  # fmt: skip
+                     "sample": {"blocks": n, "fraction": fraction}}  # fmt: skip
+        with_net = None
         if mode == "error_bound":  # SZ3 decodes the same everywhere; the margin only covers its float32 check
-            bound0 = self.bound * (1.0 - 1e-5)
-            with_net = None
+            alloc0 = {"kind": "bound", "bound": self.bound * (1.0 - 1e-5)}
+            alloc0["sample"] = uniform(alloc0["bound"])
         elif mode == "target_ratio":
             budget = raw_bytes / target
-            bound0 = allocate(budget)
-            with_net = allocate(budget - weights) if budget > weights and cfg["enabled"] else None
+            alloc0 = allocate(budget)
+            if budget > weights and cfg["enabled"]:
+                with_net = allocate(budget - weights)
         else:  # target_psnr: the loosest bound that keeps it, then a looser one with the network
-            rel0 = corrected.bisect_bound(lambda e: 0 if mean_psnr(decoded(self._bound(e))) >= target else 1,
+            rel0 = corrected.bisect_bound(lambda e: 0 if mean_psnr(decoded(uniform(self._bound(e)))) >= target else 1,
                                           0.5, lo, hi)  # fmt: skip
-            bound0 = self._bound(rel0)
-            with_net = self._bound(rel0 * 1.5) if cfg["enabled"] else None
-        bytes0 = nbytes(bound0)
-        psnr0 = mean_psnr(decoded(bound0))
-        out.update(sz3_bound=[float(b) for b in bound0], correction=None, sample_psnr=psnr0,
-                   sample_psnr_sz3=psnr0, estimated_bytes=bytes0, estimated_ratio=raw_bytes / bytes0)  # fmt: skip
-        log.info("encode: SZ3 alone at %s x range: sample PSNR %.2f dB, estimated ratio %.2f:1",
-                 _fractions(bound0, self.span), psnr0, raw_bytes / bytes0)  # fmt: skip
+            alloc0 = {"kind": "one", "bound": self._bound(rel0)}
+            alloc0["sample"] = uniform(alloc0["bound"])
+            if cfg["enabled"]:
+                with_net = {"kind": "one", "bound": self._bound(rel0 * 1.5)}
+                with_net["sample"] = uniform(with_net["bound"])
+        bytes0 = nbytes(alloc0["sample"])
+        psnr0 = mean_psnr(decoded(alloc0["sample"]))
+        out.update(allocation=described(alloc0), correction=None, sample_psnr=psnr0, sample_psnr_sz3=psnr0,
+                   estimated_bytes=bytes0, estimated_ratio=raw_bytes / bytes0)  # fmt: skip
+        log.info("encode: SZ3 alone: sample PSNR %.2f dB, estimated ratio %.2f:1", psnr0, raw_bytes / bytes0)
         if with_net is None:
             return out
-        inputs = decoded(with_net)
+        inputs = decoded(with_net["sample"])
         with progress(total=int(cfg["steps"]), desc="correction", unit="step") as bar:
             net, summary = corrected.train(inputs, originals, self.vmin.astype(np.float32),
-                                           self.span.astype(np.float32), with_net, cfg, self.device,
+                                           self.span.astype(np.float32), with_net["sample"], cfg, self.device,
                                            self.precision, seed=self.config["seed"],
                                            on_step=lambda _: bar.update(1))  # fmt: skip
-        fixed = [self._corrected(net, d, with_net) for d in inputs]
+        fixed = [self._corrected(net, d, b) for d, b in zip(inputs, with_net["sample"], strict=True)]
         psnr1 = mean_psnr(fixed)
-        bytes1 = nbytes(with_net) + weights
+        bytes1 = nbytes(with_net["sample"]) + weights
         pays = (psnr1 > psnr0 + cfg["min_gain_db"]) if mode != "target_psnr" else (psnr1 >= target and bytes1 < bytes0)
-        log.info("encode: SZ3 at %s x range with the correction (%d steps, %.0f s): sample PSNR %.2f dB, "
-                 "estimated ratio %.2f:1; %s", _fractions(with_net, self.span), summary["steps"],
-                 summary["seconds"], psnr1, raw_bytes / bytes1,
+        log.info("encode: SZ3 with the correction (%d steps, %.0f s): sample PSNR %.2f dB, estimated ratio %.2f:1; "
+                 "%s", summary["steps"], summary["seconds"], psnr1, raw_bytes / bytes1,
                  "kept" if pays else "not kept: it does not pay for its weights")  # fmt: skip
         out["tried_correction"] = {"sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1,
-                                   "sz3_bound": [float(b) for b in with_net], "training": summary,
+                                   "allocation": described(with_net), "training": summary,
                                    "kept": bool(pays)}  # fmt: skip
         if pays:
-            out.update(sz3_bound=[float(b) for b in with_net], sample_psnr=psnr1, estimated_bytes=bytes1,
+            out.update(allocation=described(with_net), sample_psnr=psnr1, estimated_bytes=bytes1,
                        estimated_ratio=raw_bytes / bytes1,
                        correction={"network": net_config, "training": summary,
                                    "weights": {n: w.detach().cpu().float().numpy().tolist()
@@ -451,27 +485,43 @@ class _CorrectedEncoder(_Base):
                                  self.device, self.precision)  # fmt: skip
 
     def create(self, path: Path) -> zarr.Group:
+        t, k = self.shape[:2]
         group = zarr.open_group(path, mode="w")
         group.create_group("sz3")
+        group.create_array("sz3_bound", shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
+                           dtype="float64", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           config=ARRAY_CONFIG)  # fmt: skip
         self.create_mask(group)
         return group
 
     def write(self, group: zarr.Group, plan: dict, timesteps) -> int:
-        bound = np.array(plan["sz3_bound"], dtype=np.float64)
+        alloc = plan["allocation"]
         sz3 = group["sz3"]
-        # error-bounded: the bound is all that matters, so the smallest stream of SZ3's predictors
-        code = corrected.sz3_smallest if plan["mode"] == "error_bound" else corrected.sz3_compress
+        lo, hi = 1e-7, 0.5
+
+        def code(volume: np.ndarray, v: int) -> tuple[bytes, float]:
+            if alloc["kind"] == "bound":  # error-bounded: only the bound matters, so SZ3's smallest stream
+                return corrected.sz3_smallest(volume, alloc["bound"][v]), alloc["bound"][v]
+            if alloc["kind"] != "stream":
+                return corrected.sz3_compress(volume, alloc["bound"][v]), alloc["bound"][v]
+            span = float(self.span[v])
+            budget = alloc["bytes_per_voxel"] * volume.size
+            rel = corrected.bisect_bound(lambda e: len(corrected.sz3_compress(volume, e * span)), budget, lo, hi)
+            return corrected.sz3_compress(volume, rel * span), rel * span
 
         def encode_timestep(i: int) -> int:
             volume = np.asarray(self.data[i], dtype=np.float32)
             if self.mask is not None:
                 group["mask"][i] = np.asarray(self.mask[i])
+            bounds = np.zeros((self.shape[1], len(self.slabs)))
             for v in range(self.shape[1]):
                 for s, (a, b) in enumerate(self.slabs):
-                    stream = np.frombuffer(code(volume[v, a:b], bound[v]), dtype=np.uint8)
+                    blob, bounds[v, s] = code(volume[v, a:b], v)
+                    stream = np.frombuffer(blob, dtype=np.uint8)
                     sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape, dtype="uint8",
                                      chunks=stream.shape, compressors=with_checksum(),
                                      config=ARRAY_CONFIG)[...] = stream  # fmt: skip
+            group["sz3_bound"][i] = bounds
             return 0
 
         return int(sum(map_timesteps(encode_timestep, list(timesteps), self.config, desc="encode")))
@@ -488,23 +538,24 @@ class _CorrectedEncoder(_Base):
                                      compressors=with_checksum(), config=ARRAY_CONFIG)[...] = arr  # fmt: skip
                 n_params += arr.size
         raw_bytes = 4 * t * k * z * y * x
-        stream_bytes = _chunk_bytes(path / "sz3")
+        stream_bytes = _chunk_bytes(path / "sz3") + _chunk_bytes(path / "sz3_bound")
         accounting = {
             "raw_bytes": raw_bytes, "latent_format": "sz3", "latent_bytes": stream_bytes,
             "decoder_parameters": n_params, "decoder_bytes": 2 * n_params, "total_bytes": stream_bytes + 2 * n_params,
             "ratio_with_decoder": raw_bytes / (stream_bytes + 2 * n_params), "ratio_without_decoder": raw_bytes / stream_bytes,
-            "note": "latent_bytes: SZ3's streams as stored (their CRC-32C included); decoder: the correction "
-                    "network's float16 weights",
+            "note": "latent_bytes: SZ3's streams and their bounds as stored (CRC-32C included); decoder: the "
+                    "correction network's float16 weights",
         }  # fmt: skip
         self.count_mask(path, accounting)
         raw_attrs = self.raw.attrs.asdict()
         codec = {"name": corrected.NAME, "label": corrected.LABEL if plan["correction"] else corrected.PLAIN_LABEL,
-                 "sz3_bound": plan["sz3_bound"], "slab": self.slab,
+                 "allocation": plan["allocation"], "slab": self.slab,
                  "correction": None if plan["correction"] is None else {
                      "network": plan["correction"]["network"], "training": plan["correction"]["training"],
                      "precision": "bf16" if self.precision == torch.bfloat16 else "fp32",
-                     "clamp": "each correction within SZ3's bound, so every value within 2 x sz3_bound"},
-                 "plan": {key: value for key, value in plan.items() if key not in ("correction", "sz3_bound")},
+                     "clamp": "each correction within its stream's SZ3 bound (array sz3_bound), so every value "
+                              "within twice that bound"},
+                 "plan": {key: value for key, value in plan.items() if key not in ("correction", "allocation")},
                  "choice": choice}  # fmt: skip
         group.attrs.update(store_attrs(
             model=None, training={}, raw_attrs=raw_attrs, shape=self.shape, pad=None, stats=self.stats,
@@ -669,6 +720,7 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
             enc.create(tmp)
             for path in map(Path, block_paths):
                 _link_tree(path / "sz3", tmp / "sz3")
+                _link_tree(path / "sz3_bound", tmp / "sz3_bound")
                 if enc.mask is not None:
                     _link_tree(path / "mask", tmp / "mask")
             accounting = _finish(enc, plan, tmp, None, 0, seconds)

@@ -115,8 +115,10 @@ def _codec_line(attrs: dict) -> str:
     codec = attrs.get("codec") or {"name": "autoencoder"}
     if codec["name"] == "autoencoder":
         return f"autoencoder, model {attrs['model']['preset']}"
-    bound = ", ".join(f"{b:.3g}" for b in codec["sz3_bound"])
-    return f"{codec['label']}: SZ3 bound per variable {bound} (original units), slabs of {codec['slab']} slices"
+    alloc = codec["allocation"]
+    spent = {"one": "one bound for all variables", "shared": "the bytes shared equally among the variables",
+             "stream": "the bytes shared equally among all streams", "bound": "the error bound"}[alloc["kind"]]
+    return f"{codec['label']}: SZ3's bytes spent on {spent}; slabs of {codec['slab']} z-slices"
 
 
 def _choice(attrs: dict) -> list[str]:

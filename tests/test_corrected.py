@@ -36,10 +36,10 @@ def test_a_kept_correction_moves_no_value_beyond_twice_the_sz3_bound(pipeline, k
     store, accounting = kept
     assert isinstance(store, CorrectedSZ3Store) and store.joint and len(store.slabs) == 2
     raw = _raw(pipeline)
-    bound = np.array(store.attrs["codec"]["sz3_bound"])
     for t in range(raw.shape[0]):
         err = np.abs(store.decode_timestep(t).astype(np.float64) - raw[t])
-        assert (err.max(axis=(1, 2, 3)) <= 2 * bound * (1 + 1e-5) + 1e-6).all()
+        for s, (a, b) in enumerate(store.slabs):  # each stream within twice its own bound
+            assert (err[:, a:b].max(axis=(1, 2, 3)) <= 2 * store.sz3_bounds(t)[:, s] * (1 + 1e-5) + 1e-6).all()
     # every byte counted: the streams, and the network's float16 weights
     weights = corrected.weight_bytes(store.attrs["codec"]["correction"]["network"])
     assert accounting["decoder_bytes"] == weights
@@ -53,8 +53,9 @@ def test_slices_and_slabs_decode_as_the_whole_volume(pipeline, kept):
     vmin, span = ranges(load_stats(pipeline["dir"] / "stats.json"))
     whole = np.concatenate([np.stack([store._sz3(1, v, s) for v in range(store.shape[1])], axis=0)
                             for s in range(len(store.slabs))], axis=1)  # fmt: skip
-    reference = corrected.correct(store.net, whole, store.vmin, store.span, store.sz3_bound, store.device,
-                                  store.autocast)  # fmt: skip
+    reference = np.concatenate([corrected.correct(store.net, whole, store.vmin, store.span,
+                                                  store.sz3_bounds(1)[:, s], store.device, store.autocast)[:, a:b]
+                                for s, (a, b) in enumerate(store.slabs)], axis=1)  # fmt: skip
     for v in range(store.shape[1]):
         volume = store.decode_volume(1, v)
         assert np.allclose(volume, reference[v], atol=1e-5 * float(span[v]))

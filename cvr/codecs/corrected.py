@@ -120,9 +120,10 @@ def correct(net: CorrectionNet, decoded: np.ndarray, vmin: np.ndarray, span: np.
 
 
 def train(decoded: list[np.ndarray], original: list[np.ndarray], vmin: np.ndarray, span: np.ndarray,
-          bound: np.ndarray, settings: dict, device: torch.device, precision: torch.dtype,
+          bounds: list[np.ndarray], settings: dict, device: torch.device, precision: torch.dtype,
           seed: int = 0, on_step: Callable[[int], None] | None = None) -> tuple[CorrectionNet, dict]:  # fmt: skip
-    """A correction network for (K, Z, Y, X) volumes: SZ3's output in, SZ3's error out.
+    """A correction network for (K, Z, Y, X) volumes: SZ3's output in, SZ3's error out (in units
+    of each volume's per-variable bound in ``bounds``).
 
     Random crops (``settings['crop']`` a side, clipped to the volume) of random volumes, Adam
     with a linear decay, ``settings['steps']`` steps or ``settings['minutes']``, whichever
@@ -133,10 +134,10 @@ def train(decoded: list[np.ndarray], original: list[np.ndarray], vmin: np.ndarra
     net = CorrectionNet(k, settings["channels"], settings["layers"]).to(device)
     net = net.to(memory_format=torch.channels_last_3d)
     opt = torch.optim.Adam(net.parameters(), lr=settings["learning_rate"])
-    scale = bound.astype(np.float32)[:, None, None, None]
     inputs = [torch.from_numpy(((d - vmin[:, None, None, None]) / span[:, None, None, None]).astype(np.float32))
               for d in decoded]  # fmt: skip
-    targets = [torch.from_numpy(((o - d) / scale).astype(np.float32)) for d, o in zip(decoded, original, strict=True)]
+    targets = [torch.from_numpy(((o - d) / np.asarray(b, dtype=np.float32)[:, None, None, None]).astype(np.float32))
+               for d, o, b in zip(decoded, original, bounds, strict=True)]  # fmt: skip
     steps, limit = int(settings["steps"]), 60.0 * float(settings["minutes"])
     batch = int(settings["batch"])
     start, done, losses = time.perf_counter(), 0, []

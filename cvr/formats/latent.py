@@ -497,7 +497,6 @@ class CorrectedSZ3Store(LatentStore):
         eb = attrs.get("error_bound")
         self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         codec = attrs["codec"]
-        self.sz3_bound = self._per_variable(codec["sz3_bound"], "codec.sz3_bound", np.float64)
         self.slab = int(codec["slab"])
         if not 1 <= self.slab <= self.shape[2]:
             raise CvrError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
@@ -517,6 +516,13 @@ class CorrectedSZ3Store(LatentStore):
         self.mask = self.group["mask"] if self.masked else None
         if "sz3" not in self.group:
             raise CvrError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
+        wanted = (t, k, len(self.slabs))
+        if "sz3_bound" not in self.group:
+            raise CvrError(f"{self.path}: array sz3_bound is missing; the store is damaged.")
+        if tuple(self.group["sz3_bound"].shape) != wanted or self.group["sz3_bound"].dtype != np.float64:
+            raise CvrError(f"{self.path}: array sz3_bound is {self.group['sz3_bound'].dtype} "
+                           f"{tuple(self.group['sz3_bound'].shape)}, the attrs need float64 {wanted}; the store is "
+                           "damaged.")  # fmt: skip
         self.net = None
         if self.correction is None:
             return
@@ -538,6 +544,14 @@ class CorrectedSZ3Store(LatentStore):
             state[name] = torch.from_numpy(values)
         net.load_state_dict(state)
         self.net = net.to(self.device).eval().to(memory_format=torch.channels_last_3d)
+
+    def sz3_bounds(self, t: int) -> np.ndarray:
+        """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
+        bounds = self._chunk("sz3_bound", t, lambda: read(self.group["sz3_bound"], (t, 0, 0), t, str(self.path)))
+        if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
+            raise CvrError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {t}; the "
+                           "store is damaged.")  # fmt: skip
+        return bounds
 
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
@@ -565,7 +579,7 @@ class CorrectedSZ3Store(LatentStore):
                      enumerate(self.slabs) if c < hi and d > lo]  # fmt: skip
             first = next(j for j, (c, d) in enumerate(self.slabs) if c < hi and d > lo)
             values = np.concatenate(parts, axis=1)[:, lo - self.slabs[first][0] : hi - self.slabs[first][0]]
-            out = corrected.correct(self.net, values, self.vmin, self.span, self.sz3_bound, self.device,
+            out = corrected.correct(self.net, values, self.vmin, self.span, self.sz3_bounds(t)[:, s], self.device,
                                     self.autocast)  # fmt: skip
             return out[:, a - lo : b - lo]
 
