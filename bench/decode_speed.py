@@ -105,11 +105,11 @@ def main() -> None:
 
 def corrected_sz3(d, args) -> dict:
     """The corrected-SZ3 store of the dataset at 64:1, its correction kept, timed decoding every timestep."""
+    import shutil
+
     from cvr import config as cvr_config
     from cvr.encode import encode
     from cvr.formats.latent import LatentStore
-
-    import shutil
 
     out = OUT / "decode_speed_corrected.zarr"
     if out.exists():
@@ -126,7 +126,7 @@ def corrected_sz3(d, args) -> dict:
         for threads in args.threads:
             torch.set_num_threads(threads)
 
-            def run(store=store):
+            def run(store=store, t=t):
                 store._recent.clear()
                 for i in range(t):
                     store.decode_timestep(i)

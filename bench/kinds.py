@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cvr.synthetic import HydrationSeries  # noqa: E402
+from cvr.synthetic import HydrationSeries
 
 
 def hydration(shape=(64, 64, 64), variables=4, timesteps=6, seed=7):

@@ -133,8 +133,9 @@ def table(title: str, rows: list[dict]) -> None:
           "best wavelet PSNR | cvr SSIM | SZ3 SSIM | cvr max err | weights' share | decode Mvox/s (cvr / SZ3) |")
     print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for r in rows:
-        print(f"| {r['target_ratio']:g}:1 | {r['codec']} | {r['ratio']:.1f} | {r['psnr']:.2f} | {r['sz3']['ratio']:.1f} "
-              f"| {r['sz3']['mean_psnr']:.2f} | {r['delta_db']:+.2f} | {r['zfp']['mean_psnr']:.2f} "
+        print(f"| {r['target_ratio']:g}:1 | {r['codec']} | {r['ratio']:.1f} | {r['psnr']:.2f} "
+              f"| {r['sz3']['ratio']:.1f} | {r['sz3']['mean_psnr']:.2f} | {r['delta_db']:+.2f} "
+              f"| {r['zfp']['mean_psnr']:.2f} "
               f"| {r['wavelet']['mean_psnr']:.2f} ({r['wavelet']['name']}) | {r['ssim']:.3f} "
               f"| {r['sz3']['mean_ssim']:.3f} | {r['max_error']:.3g} | {100 * r['weights_share']:.1f} % "
               f"| {r['decode_mvox_s']:.0f} / {r['sz3_decode_mvox_s']:.0f} |", flush=True)  # fmt: skip

@@ -21,11 +21,18 @@ from zarr.codecs import ZstdCodec
 
 from cvr import error_bound
 from cvr import quantize as quantize_mod
+from cvr.codecs import corrected
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
-from cvr.codecs import corrected
-from cvr.formats.latent import (AUTOENCODER_CODEC, JOINT_DIMENSIONS, LATENT_DIMENSIONS, LatentStore,
-                                 byte_accounting, store_attrs, sz3_array_name)
+from cvr.formats.latent import (
+    AUTOENCODER_CODEC,
+    JOINT_DIMENSIONS,
+    LATENT_DIMENSIONS,
+    LatentStore,
+    byte_accounting,
+    store_attrs,
+    sz3_array_name,
+)
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, unit_to_original
 from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum, writes_stores
@@ -362,7 +369,7 @@ class _CorrectedEncoder(_Base):
         variables, or equally among all streams (each stream its own bound, as the SZ3 baseline
         is given its budget volume by volume)."""
         cfg = self.settings
-        t, k, z, y, x = self.shape
+        k = self.shape[1]
         pairs = self._sample()
         originals = [np.stack([np.asarray(self.data[i, v, a:b], dtype=np.float32) for v in range(k)])
                      for i, (a, b) in ((i, self.slabs[s]) for i, s in pairs)]  # fmt: skip
@@ -542,7 +549,8 @@ class _CorrectedEncoder(_Base):
         accounting = {
             "raw_bytes": raw_bytes, "latent_format": "sz3", "latent_bytes": stream_bytes,
             "decoder_parameters": n_params, "decoder_bytes": 2 * n_params, "total_bytes": stream_bytes + 2 * n_params,
-            "ratio_with_decoder": raw_bytes / (stream_bytes + 2 * n_params), "ratio_without_decoder": raw_bytes / stream_bytes,
+            "ratio_with_decoder": raw_bytes / (stream_bytes + 2 * n_params),
+            "ratio_without_decoder": raw_bytes / stream_bytes,
             "note": "latent_bytes: SZ3's streams and their bounds as stored (CRC-32C included); decoder: the "
                     "correction network's float16 weights",
         }  # fmt: skip
@@ -560,7 +568,8 @@ class _CorrectedEncoder(_Base):
         group.attrs.update(store_attrs(
             model=None, training={}, raw_attrs=raw_attrs, shape=self.shape, pad=None, stats=self.stats,
             span=self.span, accounting=accounting, rate=None, bound=self.bound_attrs(0), masked=self.mask is not None,
-            codec=codec, timing={"encode_seconds": encode_seconds, "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
+            codec=codec, timing={"encode_seconds": encode_seconds,
+                                 "encode_mvox_s": t * k * z * y * x / encode_seconds / 1e6,
                                  "device": str(self.device), "dask_workers": self.workers},
         ))  # fmt: skip
         self.seal_and_verify(path)

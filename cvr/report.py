@@ -164,7 +164,8 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         *([f"<tr><th>residuals and exact values (error bound "
            f"{attrs['error_bound']['max_abs_error']:g}, {attrs['error_bound']['mode']})</th>"
            f"<td>{b['residual_bytes']:,} B</td></tr>"] if attrs.get("error_bound") else []),
-        f"<tr><th>{'decoder' if (attrs.get('model') or not attrs.get('codec')) else 'correction network'} weights</th><td>{b['decoder_bytes']:,} B ({b['decoder_parameters']:,} parameters)</td></tr>",
+        f"<tr><th>{'decoder' if (attrs.get('model') or not attrs.get('codec')) else 'correction network'} "
+        f"weights</th><td>{b['decoder_bytes']:,} B ({b['decoder_parameters']:,} parameters)</td></tr>",
         f"<tr><th>ratio with the decoder's weights</th><td>{b['ratio_with_decoder']:.2f}:1</td></tr>",
         f"<tr><th>ratio without them</th><td>{b['ratio_without_decoder']:.2f}:1</td></tr>",
         *([f"<tr><th>quantization</th><td>step {q['relative_step']:.3g} x channel std, {q['dtype']}, "

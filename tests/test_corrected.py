@@ -116,7 +116,7 @@ def test_a_corrupt_stream_is_named(pipeline, kept, tmp_path):
     data = bytearray(chunk.read_bytes())
     data[len(data) // 2] ^= 0xFF
     chunk.write_bytes(bytes(data))
-    with pytest.raises(CvrError, match="t0_v0_s0.*corrupt"):
+    with pytest.raises(CvrError, match=r"t0_v0_s0.*corrupt"):
         LatentStore(copy, device="cpu").decode_volume(0, 0)
 
 
@@ -127,6 +127,6 @@ def test_the_striping_measure_sees_slice_by_slice_errors(pipeline):
     rng = np.random.default_rng(0)
     error = rng.normal(size=volume.shape)
     for _ in range(4):  # smooth in y and x only
-        error = (error + np.roll(error, 1, 1) + np.roll(error, -1, 1) + np.roll(error, 1, 2) + np.roll(error, -1, 2)) / 5
+        error = (error + sum(np.roll(error, d, axis) for d in (1, -1) for axis in (1, 2))) / 5
     error *= 0.3 * volume.std() / error.std()
     assert striping(volume + error) > 1.1 * striping(volume)

@@ -27,5 +27,5 @@ def build_baselines(metrics_config: dict, paper_rows: bool | None = None) -> lis
     return codecs
 
 
-__all__ = ["AE_LABEL", "AUTOENCODER", "BASELINES", "PAPER_WAVELETS", "STORE_METHODS", "Codec", "SZ3Codec", "WaveletCodec", "ZFPCodec",
-           "build_baselines", "match_budget"]  # fmt: skip
+__all__ = ["AE_LABEL", "AUTOENCODER", "BASELINES", "PAPER_WAVELETS", "STORE_METHODS", "Codec", "SZ3Codec",
+           "WaveletCodec", "ZFPCodec", "build_baselines", "match_budget"]  # fmt: skip

@@ -15,6 +15,7 @@ on their own, given ``halo`` slices of their neighbours. See docs/codec.md.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
@@ -164,7 +165,8 @@ def train(decoded: list[np.ndarray], original: list[np.ndarray], vmin: np.ndarra
         opt.step()
         done += 1
         for g in opt.param_groups:
-            g["lr"] = settings["learning_rate"] * max(0.05, 1.0 - max(done / steps, (time.perf_counter() - start) / limit))
+            spent = max(done / steps, (time.perf_counter() - start) / limit)
+            g["lr"] = settings["learning_rate"] * max(0.05, 1.0 - spent)
         losses.append(float(loss.detach()))
         if on_step is not None:
             on_step(done)
@@ -182,7 +184,7 @@ def weight_bytes(net_config: dict) -> int:
     """float16 bytes of a network's weights, as stored."""
     k, c, n = net_config["variables"], net_config["channels"], net_config["layers"]
     widths = [k] + [c] * (n - 1) + [k]
-    return 2 * sum(a * b * 27 + b for a, b in zip(widths[:-1], widths[1:], strict=True))
+    return 2 * sum(a * b * 27 + b for a, b in itertools.pairwise(widths))
 
 
 def bisect_bound(size_at: Callable[[float], int], budget: float, lo: float, hi: float,
