@@ -383,6 +383,16 @@ class LatentStore:
                 volume[codes == MASK_CODES[name]] = value
         return volume
 
+    def restore_slices(self, t: int, k: int, z: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Slices ``z`` of (t, k) in original units with NaN and Inf put back (where the store
+        restores them): what decode_volume gives of those slices."""
+        if self.mask is None or not self.restore:
+            return values
+        codes = self._chunk("mask", (t, k), lambda: read(self.mask, (t, k, 0, 0, 0), (t, k), str(self.path)))[z]
+        for name, value in (("nan", np.nan), ("posinf", np.inf), ("neginf", -np.inf)):
+            values[codes == MASK_CODES[name]] = value
+        return values
+
     def decode_progressive(self, t: int, k: int, strides=(8, 4, 2, 1), units: str = "unit"):
         """Yield (stride, volume) passes: every stride-th z-slice decoded, the rest linear between.
 

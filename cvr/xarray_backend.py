@@ -1,0 +1,153 @@
+"""cvr's stores as xarray Datasets and Dask arrays, decoded lazily (``engine="cvr"``).
+
+``xr.open_dataset("latent.zarr", engine="cvr")`` (or a packed ``.zip``) gives one variable
+per simulation variable, dims (time, z, y, x), in original units, with the timestep labels
+and the voxel spacing as coordinates and the store's provenance and achieved quality in
+attrs. Nothing is decoded until values are asked for, and then only the z-slices asked
+for: a selection of one timestep and a few slices decodes those slices of that timestep.
+With ``chunks={}`` (what :func:`open_dataset` passes) every variable is a Dask array of one
+chunk per timestep, so reductions over time stream with bounded memory.
+
+Registered under the ``xarray.backends`` entry point in pyproject.toml, as h5netcdf's and
+cfgrib's are.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from cvr.formats.latent import LatentStore
+from cvr.formats.stats import unit_to_original
+
+import xarray as xr
+from xarray.backends import BackendArray, BackendEntrypoint
+from xarray.core import indexing
+
+
+def _store(path, device: str = "cpu") -> LatentStore:
+    return LatentStore(Path(path), device=device)
+
+
+class StoreVariable(BackendArray):
+    """One variable of a store as a lazily indexed (T, Z, Y, X) float32 array."""
+
+    def __init__(self, store: LatentStore, k: int, lock: threading.Lock):
+        self.store, self.k, self.lock = store, k, lock  # one decode at a time per store; Dask's threads queue
+        t, _, z, y, x = store.shape
+        self.shape = (t, z, y, x)
+        self.dtype = np.dtype("float32")
+
+    def __getitem__(self, key):
+        return indexing.explicit_indexing_adapter(key, self.shape, indexing.IndexingSupport.OUTER,
+                                                  self._read)  # fmt: skip
+
+    def _read(self, key: tuple) -> np.ndarray:
+        picked = [np.arange(n)[k] for n, k in zip(self.shape, key, strict=True)]
+        scalar = tuple(axis for axis, p in enumerate(picked) if np.ndim(p) == 0)
+        picked = [np.atleast_1d(p) for p in picked]
+        out = np.empty([p.size for p in picked], dtype=np.float32)
+        with self.lock:
+            for j, t in enumerate(picked[0]):
+                out[j] = self._slices(int(t), picked[1])[:, picked[2]][:, :, picked[3]]
+        return out.squeeze(axis=scalar) if scalar else out
+
+    def _slices(self, t: int, zs: np.ndarray) -> np.ndarray:
+        """Slices ``zs`` of timestep t in original units, NaN and Inf where the source had them:
+        the whole volume through decode_volume (as `cvr decode`), else only those slices."""
+        s, k = self.store, self.k
+        if zs.size == self.shape[1] and np.array_equal(zs, np.arange(self.shape[1])):
+            return s.decode_volume(t, k)
+        values = unit_to_original(s.decode_slices(t, k, zs), s.vmin[k], s.vmax[k], s.span[k])
+        return s.restore_slices(t, k, zs, values)
+
+
+def dataset_attrs(store: LatentStore) -> dict:
+    """What a scientist receiving the store wants to know about it, as flat attrs."""
+    a = store.attrs
+    b = a["bytes"]
+    verified = a.get("verified") or {}
+    eb = a.get("error_bound") or {}
+    codec = a.get("codec") or {"name": "autoencoder", "label": "CNN autoencoder"}
+    out = {
+        "title": f"decoded from {store.path.name} (cvr {a.get('cvr_version', '?')} store, format "
+                 f"{a['format_version']})",
+        "source": str(store.path),
+        "cvr_format_version": a["format_version"],
+        "cvr_codec": codec["name"],
+        "cvr_codec_label": codec.get("label", codec["name"]),
+        "compression_ratio": float(b["ratio_with_decoder"]),
+        "compressed_bytes": int(b["total_bytes"]),
+        "raw_bytes": int(b["raw_bytes"]),
+        "Conventions": "CF-1.8",
+    }
+    if verified.get("mean_psnr") is not None:
+        out["verified_mean_psnr_db"] = float(verified["mean_psnr"])
+        out["verified_max_abs_error_normalised"] = float(verified["max_abs_error_normalised"])
+    if eb:
+        out["error_bound_mode"] = eb["mode"]
+        out["error_bound_max_abs_error"] = float(eb["max_abs_error"])
+    return out
+
+
+def open_store_dataset(path, drop_variables=None, device: str = "cpu"):
+    """The store at ``path`` as an xarray Dataset of lazily decoded variables."""
+    store = _store(path, device)
+    t, k, z, y, x = store.shape
+    dz, dy, dx = (float(s) for s in store.attrs.get("spacing", [1.0, 1.0, 1.0]))
+    coords = {
+        "time": ("time", np.array(store.timesteps), {"long_name": "timestep label"}),
+        "z": ("z", np.arange(z) * dz, {"long_name": "z", "axis": "Z"}),
+        "y": ("y", np.arange(y) * dy, {"long_name": "y", "axis": "Y"}),
+        "x": ("x", np.arange(x) * dx, {"long_name": "x", "axis": "X"}),
+    }
+    variables = {}
+    lock = threading.Lock()
+    drop = set(drop_variables or ())
+    for i, name in enumerate(store.variables):
+        if name in drop:
+            continue
+        data = indexing.LazilyIndexedArray(StoreVariable(store, i, lock))
+        variables[name] = xr.Variable(("time", "z", "y", "x"), data, attrs={"long_name": name},
+                                      encoding={"preferred_chunks": {"time": 1, "z": z, "y": y, "x": x}})  # fmt: skip
+    return xr.Dataset(variables, coords=coords, attrs=dataset_attrs(store))
+
+
+def _is_store(path) -> bool:
+    try:
+        from cvr.integrity import open_group
+
+        return open_group(Path(path), check=False).attrs.get("format") == "cvr-latent"
+    except Exception:
+        return False
+
+
+class CvrBackendEntrypoint(BackendEntrypoint):
+    """``xr.open_dataset(path, engine="cvr")``: a cvr latent store (folder or packed zip)."""
+
+    description = "cvr compressed volume stores (latent.zarr), decoded lazily"
+    url = "https://github.com/cvr/cvr/blob/main/docs/formats.md"
+    open_dataset_parameters = ("filename_or_obj", "drop_variables")
+
+    def open_dataset(self, filename_or_obj, *, drop_variables=None):
+        return open_store_dataset(filename_or_obj, drop_variables)
+
+    def guess_can_open(self, filename_or_obj) -> bool:
+        if not isinstance(filename_or_obj, (str, Path)):
+            return False
+        return Path(filename_or_obj).suffix in (".zarr", ".zip") and _is_store(filename_or_obj)
+
+
+def open_dataset(path, chunks: dict | None = None):
+    """The store as a Dask-backed xarray Dataset (one chunk per timestep unless ``chunks`` says)."""
+    return xr.open_dataset(path, engine=CvrBackendEntrypoint, chunks={} if chunks is None else chunks)
+
+
+def open_array(path):
+    """The store as a Dask array (T, K, Z, Y, X) float32 in original units, one chunk per (t, k)."""
+    import dask.array as da
+
+    ds = open_dataset(path)
+    return da.stack([ds[name].data for name in ds.data_vars], axis=1)

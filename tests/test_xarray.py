@@ -1,0 +1,107 @@
+"""Stores as xarray Datasets and Dask arrays (engine="cvr"): lazy, exact, bounded in memory."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import cvr
+from cvr import config as cvr_config
+from cvr.encode import encode
+from cvr.formats import latent
+from cvr.formats.latent import LatentStore
+from cvr.ingest import ingest
+from cvr.integrity import pack
+from cvr.normalise import normalise
+
+
+def test_the_engine_gives_every_variable_in_original_units_as_cvr_decode(pipeline):
+    path = pipeline["dir"] / "latent.zarr"
+    store = LatentStore(path, device="cpu")
+    ds = xr.open_dataset(path, engine="cvr")
+    assert list(ds.data_vars) == store.variables
+    assert ds[store.variables[0]].dims == ("time", "z", "y", "x")
+    assert list(ds["time"].values) == store.timesteps
+    assert ds.attrs["compression_ratio"] == pytest.approx(store.bytes["ratio_with_decoder"])
+    for t in range(store.shape[0]):
+        expected = store.decode_timestep(t)
+        for k, name in enumerate(store.variables):
+            assert np.array_equal(ds[name].isel(time=t).values, expected[k])
+
+
+def test_a_packed_store_opens_the_same(pipeline, tmp_path):
+    path = pipeline["dir"] / "latent.zarr"
+    zipped = pack(path, tmp_path / "latent.zip")
+    a, b = xr.open_dataset(path, engine="cvr"), xr.open_dataset(zipped, engine="cvr")
+    name = list(a.data_vars)[0]
+    assert np.array_equal(a[name].values, b[name].values)
+
+
+def test_a_selection_reads_and_decodes_only_what_it_needs(pipeline, monkeypatch):
+    path = pipeline["dir"] / "latent.zarr"
+    ds = cvr.open_dataset(path)  # Dask-backed
+    name = list(ds.data_vars)[1]
+    chunks, decoded = [], []
+    read, decode_slices = latent.read, LatentStore.decode_slices
+
+    def counting_read(array, chunk, selection, where):
+        chunks.append((array.path, chunk))
+        return read(array, chunk, selection, where)
+
+    def counting_decode(self, t, k, z):
+        decoded.append((t, k, list(np.arange(self.shape[2])[z]) if isinstance(z, slice) else list(z)))
+        return decode_slices(self, t, k, z)
+
+    monkeypatch.setattr(latent, "read", counting_read)
+    monkeypatch.setattr(LatentStore, "decode_slices", counting_decode)
+    part = ds[name].isel(time=2, z=slice(5, 8)).compute()
+    assert part.shape == (3, *ds[name].shape[2:])
+    assert decoded == [(2, 1, [5, 6, 7])]  # those slices of that timestep and variable only
+    assert {c for _, c in chunks} == {(2, 1, 0, 0, 0, 0)}  # one chunk of the latents: (t, k)
+    whole = LatentStore(path, device="cpu").decode_volume(2, 1)
+    assert np.allclose(part.values, whole[5:8], atol=1e-5 * float(np.ptp(whole)))
+
+
+@pytest.fixture(scope="module")
+def long_store(tmp_path_factory):
+    """A store of 96 timesteps of a drifting smooth field, SZ3-coded (no model needed)."""
+    root = tmp_path_factory.mktemp("long")
+    rng = np.random.default_rng(0)
+    z, y, x = np.meshgrid(*[np.linspace(0, 2 * np.pi, n) for n in (16, 24, 32)], indexing="ij")
+    for t in range(96):
+        field = np.sin(z + 0.2 * t) * np.cos(y) + 0.5 * np.sin(2 * x - 0.1 * t) + 0.01 * rng.normal(size=z.shape)
+        np.save(root / f"s{t:02d}.npy", field.astype(np.float32)[None])
+    cfg = cvr_config.load({"dataset": "long", "results": str(root), "synthetic": {"enabled": False},
+                           "input": {"glob": str(root / "s*.npy"), "format": "npy", "axis_order": "vzyx"},
+                           "encode": {"codec": "corrected-sz3", "target_ratio": 20, "correction": {"enabled": False}},
+                           "dask": {"workers": 2}})  # fmt: skip
+    d = cvr_config.dataset_dir(cfg)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", d / "latent.zarr")
+    return d / "latent.zarr"
+
+
+def test_a_mean_over_time_streams_under_a_memory_cap(long_store):
+    ds = cvr.open_dataset(long_store)
+    name = list(ds.data_vars)[0]
+    decoded_bytes = ds[name].size * 4
+    cap = decoded_bytes // 2  # the whole decoded variable would be twice this
+    store = LatentStore(long_store, device="cpu")
+    expected = np.mean([store.decode_volume(t, 0).astype(np.float64) for t in range(96)], axis=0)
+    ds[name].isel(time=slice(0, 2)).mean("time").compute()  # first calls' one-off allocations, left out
+    tracemalloc.start()
+    try:
+        mean = ds[name].mean("time").compute(scheduler="threads", num_workers=2)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < cap, f"peak {peak} bytes against a cap of {cap} (the variable decoded is {decoded_bytes})"
+    assert np.allclose(mean.values, expected, atol=1e-5)
+
+
+def test_open_array_is_the_dataset_stacked(long_store):
+    arr = cvr.open_array(long_store)
+    assert arr.shape == LatentStore(long_store, device="cpu").shape and arr.chunksize[:2] == (1, 1)
+    assert np.array_equal(arr[5, 0].compute(), LatentStore(long_store, device="cpu").decode_volume(5, 0))
