@@ -61,7 +61,8 @@ def main() -> None:
             rows.append(row)
             print(f"| {t} | {row['variable']} | {row['original']:.3f} | {row['autoencoder']:.3f} "
                   f"| {row['corrected_sz3']:.3f} |")
-    write_json("striping", {"rows": rows, "autoencoder_ratio": ratio, "corrected_ratio": sz3.bytes["ratio_with_decoder"]})
+    write_json("striping", {"rows": rows, "autoencoder_ratio": ratio,
+                            "corrected_ratio": sz3.bytes["ratio_with_decoder"]})
 
 
 if __name__ == "__main__":

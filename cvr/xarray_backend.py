@@ -18,13 +18,12 @@ import threading
 from pathlib import Path
 
 import numpy as np
-
-from cvr.formats.latent import LatentStore
-from cvr.formats.stats import unit_to_original
-
 import xarray as xr
 from xarray.backends import BackendArray, BackendEntrypoint
 from xarray.core import indexing
+
+from cvr.formats.latent import LatentStore
+from cvr.formats.stats import unit_to_original
 
 
 def _store(path, device: str = "cpu") -> LatentStore:
@@ -95,7 +94,7 @@ def dataset_attrs(store: LatentStore) -> dict:
 def open_store_dataset(path, drop_variables=None, device: str = "cpu"):
     """The store at ``path`` as an xarray Dataset of lazily decoded variables."""
     store = _store(path, device)
-    t, k, z, y, x = store.shape
+    z, y, x = store.shape[2:]
     dz, dy, dx = (float(s) for s in store.attrs.get("spacing", [1.0, 1.0, 1.0]))
     coords = {
         "time": ("time", np.array(store.timesteps), {"long_name": "timestep label"}),

@@ -34,7 +34,7 @@ def test_a_packed_store_opens_the_same(pipeline, tmp_path):
     path = pipeline["dir"] / "latent.zarr"
     zipped = pack(path, tmp_path / "latent.zip")
     a, b = xr.open_dataset(path, engine="cvr"), xr.open_dataset(zipped, engine="cvr")
-    name = list(a.data_vars)[0]
+    name = next(iter(a.data_vars))
     assert np.array_equal(a[name].values, b[name].values)
 
 
@@ -85,7 +85,7 @@ def long_store(tmp_path_factory):
 
 def test_a_mean_over_time_streams_under_a_memory_cap(long_store):
     ds = cvr.open_dataset(long_store)
-    name = list(ds.data_vars)[0]
+    name = next(iter(ds.data_vars))
     decoded_bytes = ds[name].size * 4
     cap = decoded_bytes // 2  # the whole decoded variable would be twice this
     store = LatentStore(long_store, device="cpu")
