@@ -115,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (default: %(default)s; 0: any free)")
     w.add_argument("--config", default=None,
                    help="a config whose render section to use (default: the schema's defaults)")  # fmt: skip
+    i = sub.add_parser("info", help="what a compressed store holds: codec, variables, shape, bytes, quality, sources",
+                       description="what a compressed store holds (its attrs; nothing decoded)")
+    i.add_argument("store", type=Path, help="latent.zarr, or a packed .zip")
+    i.add_argument("--json", action="store_true", help="as JSON, for scripts")
     v = sub.add_parser("verify", help="read every chunk of a store and check its checksum",
                        description="read every chunk of a store (folder or packed zip) and check its CRC-32C; "
                        "exit 2 naming the first missing or corrupt chunk")  # fmt: skip
@@ -125,10 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("store", type=Path)
     k.add_argument("--out", type=Path, required=True, help="the .zip to write")
     _force(k)
-    d = sub.add_parser("decode", help="decode latent.zarr back to .npy or Zarr in original units",
+    d = sub.add_parser("decode", help="decode latent.zarr back to .npy, Zarr, NetCDF or VTK in original units",
                        description="Decode latent.zarr; needs nothing but the store.")  # fmt: skip
     d.add_argument("latent", type=Path, help="the latent.zarr store")
-    d.add_argument("--out", type=Path, required=True, help="a .npy (one timestep) or .zarr file")
+    d.add_argument("--out", type=Path, required=True,
+                   help="a .npy (one timestep), .zarr, .nc (NetCDF 4, CF) or .pvd (VTK: the .pvd and a folder "
+                        "of one .vti a timestep beside it) file")
+    d.add_argument("--format", dest="fmt", default=None, choices=["npy", "zarr", "netcdf", "vti"],
+                   help="the output's format (default: as its extension says; they must agree)")
     d.add_argument("--timestep", type=int, default=None, help="index of one timestep (default: all)")
     d.add_argument("--device", default="auto", help="auto, cpu or cuda (default: %(default)s)")
     d.add_argument("--fill", action="store_true",
@@ -143,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> None:
     force = getattr(args, "force", False)
-    if args.command in ("decode", "view", "verify", "pack", "tf"):
+    if args.command in ("decode", "view", "verify", "pack", "tf", "info"):
         with overwriting(force):
             _run_store_command(args)
         return
@@ -157,12 +165,17 @@ def _run_store_command(args: argparse.Namespace) -> None:
     if args.command == "decode":
         from cvr.decode import decode
 
-        decode(args.latent, args.out, args.timestep, args.device, args.precision, fill=args.fill)
+        decode(args.latent, args.out, args.timestep, args.device, args.precision, fill=args.fill, fmt=args.fmt)
         return
     if args.command == "view":
         from cvr.viewer import view
 
         view(args.latent, cvr_config.load(args.config), args.port)
+        return
+    if args.command == "info":
+        from cvr.info import info
+
+        info(args.store, args.json)
         return
     if args.command == "verify":
         from cvr.integrity import open_group, verify

@@ -1,4 +1,4 @@
-"""``cvr decode``: latent.zarr back to .npy or Zarr in original units, needing nothing else."""
+"""``cvr decode``: latent.zarr back to .npy, Zarr, NetCDF or VTK in original units, needing nothing else."""
 
 from __future__ import annotations
 
@@ -9,27 +9,36 @@ import numpy as np
 import zarr
 from zarr.codecs import ZstdCodec
 
-from cvr import __version__
+from cvr import __version__, export
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.integrity import ARRAY_CONFIG, seal, with_checksum, writes_stores
-from cvr.outputs import atomic_path, claim
+from cvr.outputs import PVD_MARK, atomic_path, claim
+from cvr.progress import progress
 
 log = logging.getLogger("cvr")
 
 
+FORMATS = {".npy": "npy", ".zarr": "zarr", ".nc": "netcdf", ".pvd": "vti"}
+
+
 @writes_stores
 def decode(path, out, timestep: int | None = None, device: str = "auto", precision: str | None = None,
-           fill: bool = False) -> Path:  # fmt: skip
-    """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to a Zarr store.
+           fill: bool = False, fmt: str | None = None) -> Path:  # fmt: skip
+    """Decode one timestep to ``.npy`` (K, Z, Y, X), or all (or one) to Zarr, NetCDF (CF) or
+    VTK ImageData (``.pvd`` and one ``.vti`` a timestep); ``fmt`` as the extension by default.
 
-    NaN and Inf come back where the source had them, unless ``fill``."""
+    NaN and Inf come back where the source had them, unless ``fill``. Every format but .npy
+    streams, one decoded timestep in memory at a time."""
     out = Path(out)
-    if out.suffix not in (".npy", ".zarr"):
-        raise CvrError(f"{out}: output must end in .npy (one timestep) or .zarr.")
-    claim(out, "decoded-npy" if out.suffix == ".npy" else "decoded", [path])
+    fmt = fmt or FORMATS.get(out.suffix)
+    if fmt not in FORMATS.values() or FORMATS.get(out.suffix) != fmt:
+        wanted = ", ".join(f"{f} ({e})" for e, f in FORMATS.items())
+        raise CvrError(f"{out}: the output's extension must name its format: {wanted}.")
+    kind = {"npy": "decoded-npy", "zarr": "decoded", "netcdf": "decoded-netcdf", "vti": "decoded-vti"}[fmt]
+    claim(out, kind, [path])
     store = LatentStore(path, device, precision, nonfinite="fill" if fill else "restore")
-    if out.suffix == ".npy":
+    if fmt == "npy":
         if timestep is None:
             raise CvrError(f"{out}: a .npy output holds one timestep; give --timestep or a .zarr output.")
         t = store.timestep_index(timestep)
@@ -37,9 +46,29 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
             np.save(f, store.decode_timestep(t))
         log.info("wrote %s: timestep %s decoded to (K, Z, Y, X) %s", out, store.timesteps[t], store.shape[1:])
         return out
-    if out.suffix != ".zarr":
-        raise CvrError(f"{out}: output must end in .npy (one timestep) or .zarr.")
     steps = range(store.shape[0]) if timestep is None else [store.timestep_index(timestep)]
+    spacing = [float(s) for s in store.attrs.get("spacing", [1.0, 1.0, 1.0])]
+    if fmt == "netcdf":
+        with atomic_path(out, kind, [path]) as tmp:
+            export.write_netcdf(tmp, store.shape, store.variables, store.timesteps, spacing,
+                                list(progress(steps, desc="decode", unit="timestep")), store.decode_timestep,
+                                {"cvr_output": "decoded-netcdf", "decoded_from": str(path)})  # fmt: skip
+        log.info("wrote %s: %d decoded timesteps (NetCDF 4, CF)", out, len(steps))
+        return out
+    if fmt == "vti":
+        series = out.with_suffix("")
+        claim(series, "decoded-vti", [path])
+        with atomic_path(series, "decoded-vti", [path], folder_kind="decoded-vti") as tmp:
+            tmp.mkdir()
+            lines = export.write_vti_series(tmp.parent, tmp.name, store.variables, store.timesteps, spacing,
+                                            progress(steps, desc="decode", unit="timestep"),
+                                            store.decode_timestep)  # fmt: skip
+        text = "\n".join(lines).replace(f"{tmp.name}/", f"{series.name}/")
+        text = text.replace("<VTKFile", f"{PVD_MARK}\n<VTKFile", 1)
+        with atomic_path(out, "decoded-vti", [path]) as tmp:
+            tmp.write_text(text)
+        log.info("wrote %s and %s/: %d timesteps as VTK ImageData (.vti), for ParaView", out, series, len(steps))
+        return out
     with atomic_path(out, "decoded", [path]) as tmp:
         group = zarr.open_group(tmp, mode="w")
         _, k, z, y, x = store.shape
@@ -48,7 +77,7 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
             dimension_names=("time", "variable", "z", "y", "x"), compressors=with_checksum(ZstdCodec(level=3)),
             config=ARRAY_CONFIG,
         )  # fmt: skip
-        for j, t in enumerate(steps):
+        for j, t in enumerate(progress(steps, desc="decode", unit="timestep")):
             data[j] = store.decode_timestep(t)
         group.attrs.update(
             {"cvr_output": "decoded", "variables": store.variables, "timesteps": [store.timesteps[t] for t in steps],

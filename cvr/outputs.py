@@ -141,6 +141,10 @@ def zarr_kind(path: Path) -> str | None:
     return None
 
 
+#: the comment that marks a .pvd collection as cvr's
+PVD_MARK = "<!-- cvr_output: decoded-vti -->"
+
+
 def kind_of(path: Path) -> str | None:
     """What cvr made at ``path``, or None where it is not recognisably cvr's."""
     if path.is_dir():
@@ -167,6 +171,14 @@ def kind_of(path: Path) -> str | None:
         if suffix == ".zip":
             with zipfile.ZipFile(path) as z:
                 return "pack" if PACK_MANIFEST in z.namelist() else None
+        if suffix == ".nc":
+            import netCDF4
+
+            with netCDF4.Dataset(path) as nc:
+                return "decoded-netcdf" if getattr(nc, "cvr_output", None) == "decoded-netcdf" else None
+        if suffix == ".pvd":
+            with open(path, "rb") as f:
+                return "decoded-vti" if PVD_MARK.encode() in f.read(4096) else None
     except Exception:  # an unreadable file of that name is not cvr's: refuse to replace it
         return None
     return None

@@ -18,7 +18,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "cvr"
 TOP = {"cvr.cli", "cvr.__main__"}
 STAGES = {f"cvr.{name}" for name in ("synth", "ingest", "normalise", "train", "encode", "decode", "metrics",
-                                     "render", "filters", "report", "viewer")}  # fmt: skip
+                                     "render", "filters", "report", "viewer", "info")}  # fmt: skip
 
 
 def module_name(path: Path) -> str:

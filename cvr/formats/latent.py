@@ -101,6 +101,7 @@ def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, p
         "variables": raw_attrs["variables"],
         "timesteps": raw_attrs["timesteps"],
         "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
+        "provenance": {"source_files": raw_attrs.get("source_files", []), "reader": raw_attrs.get("reader")},
         "shape": [t, k, z, y, x],
         "padding": None if pad is None else {"y": [0, pad[0]], "x": [0, pad[1]]},
         "slice_axis": "z",

@@ -1,0 +1,94 @@
+"""``cvr info STORE``: what a compressed store holds, as ``ncdump -h`` says of a NetCDF file.
+
+Format and version, the codec and its settings, variables, timesteps, shape and spacing,
+bytes and ratios (with and without the network's weights), the verified PSNR or error
+bound, and the source files it was made from; ``--json`` for scripts. Reads the attrs
+only (their seal checked), decodes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from cvr.formats.latent import LatentStore
+
+
+def describe(path) -> dict:
+    """The store's description as a dict (what ``--json`` prints)."""
+    store = LatentStore(Path(path), device="cpu")
+    a = store.attrs
+    b = a["bytes"]
+    codec = a.get("codec") or {"name": "autoencoder", "label": "CNN autoencoder"}
+    settings = {key: codec[key] for key in ("allocation", "slab") if key in codec}
+    if codec["name"] == "autoencoder":
+        settings = {"model": a.get("model"), "latent": b.get("latent_format"), "quantization": a.get("quantization")}
+    elif codec.get("correction"):
+        settings["correction"] = {key: codec["correction"][key] for key in ("network", "precision")}
+    t, k, z, y, x = store.shape
+    verified = a.get("verified") or {}
+    eb = a.get("error_bound")
+    provenance = a.get("provenance") or {}
+    return {
+        "path": str(store.path),
+        "format": a["format"], "format_version": a["format_version"], "cvr_version": a.get("cvr_version"),
+        "codec": codec["name"], "label": store.label, "settings": settings,
+        "choice": codec.get("choice"),
+        "variables": store.variables, "timesteps": store.timesteps,
+        "shape": {"time": t, "variable": k, "z": z, "y": y, "x": x},
+        "spacing": a.get("spacing"),
+        "bytes": {"raw": b["raw_bytes"], "stored": b["total_bytes"], "weights": b.get("decoder_bytes", 0),
+                  "ratio_with_weights": b["ratio_with_decoder"], "ratio_without_weights": b["ratio_without_decoder"]},
+        "verified": {"mean_psnr_db": verified.get("mean_psnr"),
+                     "max_abs_error_normalised": verified.get("max_abs_error_normalised"),
+                     "volumes": verified.get("volumes")} if verified else None,
+        "error_bound": None if not eb else {"mode": eb["mode"], "max_abs_error": eb["max_abs_error"],
+                                             "per_variable": eb["per_variable"]},
+        "nonfinite_restored": bool(a.get("nonfinite")),
+        "source_files": provenance.get("source_files", []),
+        "reader": provenance.get("reader"),
+    }  # fmt: skip
+
+
+def text(d: dict) -> str:
+    """The description for a person to read."""
+    s = d["shape"]
+    b = d["bytes"]
+    lines = [
+        f"{d['path']}: {d['format']} version {d['format_version']} (written by cvr {d['cvr_version']})",
+        f"  codec      {d['codec']}: {d['label']}",
+    ]
+    for key, value in d["settings"].items():
+        lines.append(f"             {key}: {json.dumps(value, default=str)[:200]}")
+    if d.get("choice") and d["choice"].get("candidates"):
+        picked = ", ".join(f"{c['label']} {c['sample_psnr']:.2f} dB at {c['estimated_ratio']:.1f}:1"
+                           for c in d["choice"]["candidates"])  # fmt: skip
+        lines.append(f"  chosen by  {d['choice']['mode']} among: {picked}")
+    lines += [
+        f"  variables  {', '.join(d['variables'])}",
+        f"  timesteps  {s['time']}: {', '.join(map(str, d['timesteps'][:6]))}{' ...' if s['time'] > 6 else ''}",
+        f"  shape      (time, variable, z, y, x) = ({s['time']}, {s['variable']}, {s['z']}, {s['y']}, {s['x']}), "
+        f"spacing {d['spacing']}",
+        f"  bytes      {b['stored']:,} of {b['raw']:,} raw float32: {b['ratio_with_weights']:.2f}:1 "
+        f"({b['ratio_without_weights']:.2f}:1 without the {b['weights']:,} bytes of weights)",
+    ]
+    if d["verified"]:
+        v = d["verified"]
+        psnr = "inf" if v["mean_psnr_db"] is None else f"{v['mean_psnr_db']:.2f}"
+        lines.append(f"  verified   {v['volumes']} volumes decoded after writing: mean PSNR {psnr} dB, largest "
+                     f"error {v['max_abs_error_normalised']:.3g} of the range")  # fmt: skip
+    if d["error_bound"]:
+        e = d["error_bound"]
+        lines.append(f"  bound      {e['mode']} {e['max_abs_error']:g}, every voxel checked")
+    if d["nonfinite_restored"]:
+        lines.append("  nonfinite  NaN and Inf of the source come back where they were")
+    files = d["source_files"]
+    if files:
+        lines.append(f"  sources    {len(files)} files, e.g. {files[0]['file']} (sha256 {files[0]['sha256'][:12]}...)")
+    return "\n".join(lines)
+
+
+def info(path, as_json: bool = False) -> dict:
+    d = describe(path)
+    print(json.dumps(d, indent=2, default=str) if as_json else text(d))
+    return d
