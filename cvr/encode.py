@@ -34,7 +34,7 @@ from cvr.formats.latent import (
     sz3_array_name,
 )
 from cvr.formats.raw import open_raw
-from cvr.formats.stats import load_stats, ranges, unit_to_original
+from cvr.formats.stats import from_unit, load_stats, ranges, to_unit, unit_to_original
 from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum, writes_stores
 from cvr.models.io import group_input, load_group, load_model
 from cvr.outputs import atomic_path, claim, read_json, write_json
@@ -376,21 +376,41 @@ class _CorrectedEncoder(_Base):
         fraction = sum(o.size for o in originals) / float(np.prod(self.shape))
         raw_bytes = 4 * float(np.prod(self.shape))
         n = len(originals)
+        # SZ3 codes values in [0, 1], as the SZ3 baseline is given them; an error bound, the values themselves
+        space = "original" if mode == "error_bound" else "unit"
+        units = [np.stack([to_unit(o[v], self.vmin[v], self.span[v]) for v in range(k)]) for o in originals]
         cache: dict[tuple, bytes] = {}
 
+        def key_of(i: int, v: int, bound: float) -> tuple:
+            return (i, v, float(f"{bound:.12g}"))
+
         def stream(i: int, v: int, bound: float) -> bytes:
-            key = (i, v, float(f"{bound:.12g}"))
+            key = key_of(i, v, bound)
             if key not in cache:
-                cache[key] = corrected.sz3_compress(originals[i][v], bound)
+                cache[key] = (corrected.sz3_compress(originals[i][v], bound) if space == "original" else
+                              corrected.sz3_compress(units[i][v], bound / span_of(v)))  # fmt: skip
             return cache[key]
+
+        def fitted(i: int, v: int, budget: float) -> float:
+            """A stream's bound (original units) for the largest stream within ``budget``, as the baseline."""
+            blob, e = corrected.fit(lambda e: corrected.sz3_compress(units[i][v], e), budget)
+            bound = e * span_of(v)
+            cache[key_of(i, v, bound)] = blob
+            return bound
 
         def nbytes(alloc: list[np.ndarray]) -> float:
             """Estimated bytes of the whole dataset's streams, per-block per-variable bounds."""
             return sum(len(stream(i, v, alloc[i][v])) for i in range(n) for v in range(k)) / fraction
 
         def decoded(alloc: list[np.ndarray]) -> list[np.ndarray]:
-            return [np.stack([corrected.sz3_decompress(stream(i, v, alloc[i][v]), o.shape[1:]) for v in range(k)])
-                    for i, o in enumerate(originals)]  # fmt: skip
+            """As the store's reader decodes: SZ3, then from [0, 1] to original units where coded so."""
+            out = []
+            for i, o in enumerate(originals):
+                values = [corrected.sz3_decompress(stream(i, v, alloc[i][v]), o.shape[1:]) for v in range(k)]
+                if space == "unit":
+                    values = [from_unit(u, self.vmin[v], self.span[v]) for v, u in enumerate(values)]
+                out.append(np.stack(values))
+            return out
 
         def mean_psnr(volumes: list[np.ndarray]) -> float:
             values = [psnr(float(np.mean(((d[v].astype(np.float64) - o[v]) / float(self.span[v])) ** 2)))
@@ -413,9 +433,8 @@ class _CorrectedEncoder(_Base):
                     lo, hi) * span_of(v) for v in range(k)]  # fmt: skip
                 found.append({"kind": "shared", "bound": np.array(shared)})
             density = budget / float(np.prod(self.shape))  # bytes a voxel
-            per_stream = [np.array([corrected.bisect_bound(
-                lambda e, i=i, v=v: len(stream(i, v, e * span_of(v))), density * originals[i][v].size, lo, hi)
-                * span_of(v) for v in range(k)]) for i in range(n)]  # fmt: skip
+            per_stream = [np.array([fitted(i, v, density * originals[i][v].size) for v in range(k)])
+                          for i in range(n)]  # fmt: skip
             found.append({"kind": "stream", "bytes_per_voxel": density, "blocks": per_stream})
             for f in found:
                 f["sample"] = f["blocks"] if f["kind"] == "stream" else uniform(f["bound"])
@@ -435,8 +454,8 @@ class _CorrectedEncoder(_Base):
 
         net_config = {"variables": k, "channels": cfg["channels"], "layers": cfg["layers"]}
         weights = corrected.weight_bytes(net_config)
-        lo, hi = 1e-7, 0.5
-        out: dict = {"codec": corrected.NAME, "slab": self.slab, "mode": mode, "target": target,
+        lo, hi = 1e-7, 1.0  # fractions of the range; the SZ3 baseline searches up to 1.0 too
+        out: dict = {"codec": corrected.NAME, "slab": self.slab, "mode": mode, "target": target, "space": space,
                      "sample": {"blocks": n, "fraction": fraction}}  # fmt: skip
         with_net = None
         if mode == "error_bound":  # SZ3 decodes the same everywhere; the margin only covers its float32 check
@@ -504,17 +523,17 @@ class _CorrectedEncoder(_Base):
     def write(self, group: zarr.Group, plan: dict, timesteps) -> int:
         alloc = plan["allocation"]
         sz3 = group["sz3"]
-        lo, hi = 1e-7, 0.5
 
         def code(volume: np.ndarray, v: int) -> tuple[bytes, float]:
+            """The stream of one slab of variable v and its bound in original units."""
             if alloc["kind"] == "bound":  # error-bounded: only the bound matters, so SZ3's smallest stream
                 return corrected.sz3_smallest(volume, alloc["bound"][v]), alloc["bound"][v]
-            if alloc["kind"] != "stream":
-                return corrected.sz3_compress(volume, alloc["bound"][v]), alloc["bound"][v]
             span = float(self.span[v])
-            budget = alloc["bytes_per_voxel"] * volume.size
-            rel = corrected.bisect_bound(lambda e: len(corrected.sz3_compress(volume, e * span)), budget, lo, hi)
-            return corrected.sz3_compress(volume, rel * span), rel * span
+            unit = to_unit(volume, self.vmin[v], self.span[v])
+            if alloc["kind"] != "stream":
+                return corrected.sz3_compress(unit, alloc["bound"][v] / span), alloc["bound"][v]
+            blob, e = corrected.fit(lambda e: corrected.sz3_compress(unit, e), alloc["bytes_per_voxel"] * volume.size)
+            return blob, e * span
 
         def encode_timestep(i: int) -> int:
             volume = np.asarray(self.data[i], dtype=np.float32)
@@ -557,7 +576,7 @@ class _CorrectedEncoder(_Base):
         self.count_mask(path, accounting)
         raw_attrs = self.raw.attrs.asdict()
         codec = {"name": corrected.NAME, "label": corrected.LABEL if plan["correction"] else corrected.PLAIN_LABEL,
-                 "allocation": plan["allocation"], "slab": self.slab,
+                 "allocation": plan["allocation"], "slab": self.slab, "space": plan["space"],
                  "correction": None if plan["correction"] is None else {
                      "network": plan["correction"]["network"], "training": plan["correction"]["training"],
                      "precision": "bf16" if self.precision == torch.bfloat16 else "fp32",

@@ -187,6 +187,32 @@ def weight_bytes(net_config: dict) -> int:
     return 2 * sum(a * b * 27 + b for a, b in itertools.pairwise(widths))
 
 
+def fit(encode: Callable[[float], bytes], budget: float, lo: float = 1e-12, hi: float = 1.0,
+        iterations: int = 40) -> tuple[bytes, float]:  # fmt: skip
+    """The largest stream within ``budget`` and its bound, found as the SZ3 baseline finds its
+    own (:func:`cvr.codecs.base.match_budget`: log bisection, done within 1 % below)."""
+    small = encode(hi)
+    if len(small) > budget:
+        return small, hi
+    big = encode(lo)
+    if len(big) <= budget:
+        return big, lo
+    best = (small, hi)
+    a, b = math.log(lo), math.log(hi)
+    for _ in range(iterations):
+        mid = (a + b) / 2
+        found = encode(math.exp(mid))
+        if len(found) <= budget:
+            if len(found) > len(best[0]):
+                best = (found, math.exp(mid))
+            if len(found) >= 0.99 * budget:
+                break
+            b = mid
+        else:
+            a = mid
+    return best
+
+
 def bisect_bound(size_at: Callable[[float], int], budget: float, lo: float, hi: float,
                  iterations: int = 24) -> float:  # fmt: skip
     """The smallest relative bound (log-space bisection) whose bytes fit ``budget``; ``hi`` if none does."""

@@ -29,7 +29,7 @@ from cvr.codecs import corrected
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
-from cvr.formats.stats import to_unit, unit_to_original
+from cvr.formats.stats import from_unit, to_unit, unit_to_original
 from cvr.integrity import check_seal, open_group, read
 from cvr.models import build_model
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
@@ -509,6 +509,9 @@ class CorrectedSZ3Store(LatentStore):
         self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         codec = attrs["codec"]
         self.slab = int(codec["slab"])
+        self.space = codec.get("space", "original")
+        if self.space not in ("original", "unit"):
+            raise CvrError(f"{self.path}: attribute codec.space {self.space!r} is not original or unit.")
         if not 1 <= self.slab <= self.shape[2]:
             raise CvrError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
         self.slabs = corrected.slabs(self.shape[2], self.slab)
@@ -572,7 +575,8 @@ class CorrectedSZ3Store(LatentStore):
         stream = read(self.group[name], (0,), ..., str(self.path))
         a, b = self.slabs[s]
         try:
-            return corrected.sz3_decompress(stream, (b - a, *self.shape[3:]))
+            values = corrected.sz3_decompress(stream, (b - a, *self.shape[3:]))
+            return values if self.space == "original" else from_unit(values, self.vmin[k], self.span[k])
         except Exception as e:
             raise CvrError(f"{self.path}: array {name} does not decode as SZ3 ({type(e).__name__}); the store is "
                            "damaged.") from None  # fmt: skip
