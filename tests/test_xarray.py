@@ -105,3 +105,53 @@ def test_open_array_is_the_dataset_stacked(long_store):
     arr = cvr.open_array(long_store)
     assert arr.shape == LatentStore(long_store, device="cpu").shape and arr.chunksize[:2] == (1, 1)
     assert np.array_equal(arr[5, 0].compute(), LatentStore(long_store, device="cpu").decode_volume(5, 0))
+
+
+def _same_as_decode(path):
+    store = LatentStore(path, device="cpu")
+    ds = xr.open_dataset(path, engine="cvr")
+    for t in range(store.shape[0]):
+        expected = store.decode_timestep(t)
+        for k, name in enumerate(store.variables):
+            assert np.array_equal(ds[name].isel(time=t).values, expected[k], equal_nan=True), (t, name)
+    return ds
+
+
+def test_quantized_error_bounded_stores_read_as_cvr_decode(pipeline, tmp_path):
+    d = pipeline["dir"]
+    cfg = cvr_config.load({**pipeline["config"], "encode": {"codec": "autoencoder", "latent": "quantized",
+                                                            "max_abs_error": 0.01, "error_bound": "relative"}})
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", tmp_path / "eb.zarr")
+    ds = _same_as_decode(tmp_path / "eb.zarr")
+    assert ds.attrs["error_bound_mode"] == "relative" and ds.attrs["error_bound_max_abs_error"] == 0.01
+
+
+def test_a_joint_store_reads_as_cvr_decode(pipeline, tmp_path):
+    from cvr.train import train
+    from tests.conftest import tiny_config
+
+    d = pipeline["dir"]
+    cfg = tiny_config(tmp_path, model={"preset": "shuffle", "joint": True, "latent_channels": 8},
+                      train={"max_steps": 4})  # fmt: skip
+    train(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "model")
+    encode(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "model" / "model.pt", tmp_path / "joint.zarr")
+    assert LatentStore(tmp_path / "joint.zarr", device="cpu").joint
+    _same_as_decode(tmp_path / "joint.zarr")
+
+
+def test_a_corrupt_chunk_raises_the_sentence_cvr_decode_raises(long_store, tmp_path):
+    import shutil
+
+    from cvr.errors import CvrError
+
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(long_store, copy)
+    chunk = next(p for p in (copy / "sz3" / "t7_v0_s0").rglob("*") if p.is_file() and p.name != "zarr.json")
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+    ds = cvr.open_dataset(copy)
+    name = next(iter(ds.data_vars))
+    ds[name].isel(time=6).values  # the others decode
+    with pytest.raises(CvrError, match=r"t7_v0_s0, chunk \(0,\) is corrupt"):
+        ds[name].isel(time=7).values
