@@ -178,19 +178,25 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     if curve:
         parts += _curve_table(curve)
     figures = [
-        (where["psnr_plot"], "PSNR against timestep per variable, one line per method."),
+        (where["psnr_plot"], "PSNR against timestep per variable, one line per method.",
+         [where["metrics_table"], where["summary"]]),
         (where["curve_plot"], "Rate-distortion: mean PSNR against compression ratio for "
-         "every baseline; cvr's store is the one point it holds."),
+         "every baseline; cvr's store is the one point it holds.", [where["curve_table"], where["curve"]]),
         (where["comparison"], "Volume renderings of an intermediate timestep from the original, "
-         "the best wavelet and cvr's store at equal bytes, with the transfer function."),
+         "the best wavelet and cvr's store at equal bytes, with the transfer function.", [where["summary"]]),
         (where["training_plot"], "Training: validation PSNR and training loss against step. "
          f"{training.get('steps', '?')} steps in {training.get('elapsed_s', '?')} s on "
          f"{training.get('device', '?')} ({training.get('precision', '?')}); stopped by "
-         f"{training.get('stop_reason', '?')}."),
+         f"{training.get('stop_reason', '?')}.", [where["train_log"]]),
     ]  # fmt: skip
-    for path, caption in figures:
+    root = Path(dataset_dir)
+    for path, caption, data in figures:
         if path.is_file():
-            parts.append(f"<figure>{_img(path, path.name)}<figcaption>{html.escape(caption)}</figcaption></figure>")
+            links = ", ".join(f"<a href='{html.escape(str(p.relative_to(root)))}'>{html.escape(p.name)}</a>"
+                              for p in data if p.is_file())  # fmt: skip
+            data_note = f" Data: {links}." if links else ""
+            parts.append(f"<figure>{_img(path, path.name)}<figcaption>{html.escape(caption)}{data_note}"
+                         "</figcaption></figure>")  # fmt: skip
     previews = sorted((where["previews"]).glob("*.png"))
     if previews:
         parts.append("<h2>Previews from latent.zarr</h2><div>")

@@ -85,3 +85,6 @@ def test_metrics_render_and_report(pipeline):
     assert "Daubechies1" in report and "ratio without them" in report and "per variable" in report
     assert "SZ3" in report and "ZFP" in report and "paper's count" in report and "Rate-distortion" in report
     assert report.count("<img") >= 6
+    # every figure's data, linked for re-plotting, relative to the report
+    for data in ("metrics/metrics.csv", "metrics/summary.json", "metrics/rate_distortion.csv", "model/train_log.csv"):
+        assert f"href='{data}'" in report and (d / data).is_file()
