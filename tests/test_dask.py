@@ -45,3 +45,37 @@ def test_torch_threads_times_dask_workers_never_exceed_the_cores(monkeypatch, co
     monkeypatch.delenv("SLURM_CPUS_PER_TASK", raising=False)
     assert torch_threads(workers) == threads
     assert torch_threads(workers) * min(workers, cores) <= cores
+
+
+def test_ingest_corrected_encode_and_metrics_on_a_distributed_cluster_match_threads(pipeline, tmp_path, cluster):
+    """The default codec and the stages around it, through tcp://: the same arrays and rows."""
+    import csv
+
+    from cvr import synth
+    from cvr.ingest import ingest
+    from cvr.metrics import compute_metrics
+
+    results = {}
+    for name, dask_cfg in (("threads", {}), ("distributed", {"scheduler": cluster})):
+        cfg = tiny_config(tmp_path / name, dask=dask_cfg, metrics={"wavelets": ["db2"], "paper_wavelet_rows": False},
+                          encode={"codec": "corrected-sz3", "target_ratio": 10, "correction": {"steps": 20}})
+        d = pipeline["dir"]
+        synth.write(cfg, tmp_path / name / "input")
+        raw = tmp_path / name / "raw.zarr"
+        ingest({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False},
+                "input": {**cfg["input"], "glob": str(tmp_path / name / "input" / "t*.npy"), "format": "npy",
+                          "axis_order": "vzyx"}}, raw)  # fmt: skip
+        encode(cfg, raw, d / "stats.json", d / "model" / "model.pt", tmp_path / name / "latent.zarr")
+        compute_metrics(cfg, raw, d / "stats.json", tmp_path / name / "latent.zarr", tmp_path / name / "metrics")
+        results[name] = tmp_path / name
+    a, b = (zarr.open_group(results[n] / "raw.zarr", mode="r")["data"][...] for n in results)
+    assert np.array_equal(a, b)
+    ga, gb = (zarr.open_group(results[n] / "latent.zarr", mode="r") for n in results)
+    streams = sorted(n for n, _ in ga["sz3"].arrays())
+    assert streams == sorted(n for n, _ in gb["sz3"].arrays()) and streams
+    for s in streams:
+        assert np.array_equal(ga["sz3"][s][...], gb["sz3"][s][...])
+    rows = [[{k: v for k, v in r.items() if "mvox" not in k and "seconds" not in k}
+             for r in csv.DictReader((results[n] / "metrics" / "metrics.csv").read_text().splitlines())]
+            for n in results]
+    assert rows[0] == rows[1] and rows[0]

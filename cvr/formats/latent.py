@@ -158,8 +158,8 @@ class LatentStore:
     method = AUTOENCODER_CODEC
     label = "CNN autoencoder"
 
-    def __new__(cls, path: str | Path, *args, **kwargs):
-        if cls is LatentStore:
+    def __new__(cls, path: str | Path | None = None, *args, **kwargs):
+        if cls is LatentStore and path is not None:  # (None: unpickled, on a Dask worker)
             try:
                 group = open_group(Path(path), check=False)
                 if _codec_of(group.attrs.asdict()) == CORRECTED_CODEC:
