@@ -16,13 +16,15 @@ Prints one table a kind and writes docs/benchmarks/versus_sz3.{md,json}.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
-from common import OUT, ROOT, write_json
+from common import DOCS, OUT, ROOT, write_json
 from kinds import KINDS, powerlaw, write_npy
 
 from cvr import config as cvr_config
@@ -127,6 +129,48 @@ def bounded(cfg: dict, d, data: np.ndarray, e: float) -> dict:
             "sz3_ratio": data.size * 4 / sz3_bytes, "sz3_worst": sz3_worst}  # fmt: skip
 
 
+def print_kind(kind: str, res: dict) -> None:
+    shape, names = res["shape"], res["variables"]
+    took = f" ({res['seconds']:.0f} s)" if "seconds" in res else ""
+    title = f"{kind}: {shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, shape[2:]))}{took}"
+    if res["rows"]:
+        table(title, res["rows"])
+    if res.get("bounded"):
+        print(f"\n{title}, error-bounded (encode.max_abs_error relative to each variable's range, codec auto); "
+              "worst: the largest error over every voxel, as a fraction of the range\n")
+        print("| bound | cvr codec | cvr ratio | cvr worst | SZ3 ratio | SZ3 worst | cvr / SZ3 |")
+        print("| ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+        for r in res["bounded"]:
+            print(f"| {r['bound']:g} | {r['codec']} | {r['ratio']:.2f} | {r['worst']:.3g} | {r['sz3_ratio']:.2f} "
+                  f"| {r['sz3_worst']:.3g} | {r['ratio'] / r['sz3_ratio']:.4f} |", flush=True)  # fmt: skip
+
+
+def print_sweep(sweep: list[dict]) -> None:
+    table("size sweep: power-law field, 2 timesteps x 1 variable at 64^3, 4x and 16x the voxels "
+          "(rows in that order at 32:1 and 128:1)", sweep)
+
+
+def reprint(results: dict, args) -> None:
+    """The tables and verdicts of a run again, from its JSON (how it was measured on top)."""
+    measured = DOCS / f"{args.name}.json"
+    if "measured_by" not in results and measured.exists():
+        meta = json.loads(measured.read_text())
+        if "--tables-from" not in meta.get("command", "--tables-from"):
+            results["measured_by"] = {key: meta[key] for key in ("command", "measured", "machine")}
+    if "measured_by" in results:
+        meta, m = results["measured_by"], results["measured_by"]["machine"]
+        print(f"Measured by `{meta['command']}` on {meta['measured']} ({m['cpu']}, {m['cores']} cores, torch "
+              f"{m['torch']}); the tables below are that run's, printed again from its JSON.")
+    print(f"cvr (encode.codec: corrected-sz3) against SZ3, ZFP and the best wavelet at the store's bytes; mean "
+          f"PSNR (dB, MAX = 1) over every (timestep, variable); {results['torch_threads']} torch threads.")
+    for kind, res in results["kinds"].items():
+        print_kind(kind, res)
+    if results.get("sweep"):
+        print_sweep(results["sweep"])
+    results["verdict"] = verdicts(results)
+    write_json(args.name, results)
+
+
 def table(title: str, rows: list[dict]) -> None:
     print(f"\n## {title}\n")
     print("| target | cvr codec | cvr ratio | cvr PSNR | SZ3 ratio | SZ3 PSNR | cvr - SZ3 (dB) | ZFP PSNR | "
@@ -151,8 +195,12 @@ def main() -> None:
     p.add_argument("--bounds", nargs="*", type=float, default=[1e-2, 1e-3, 1e-4],
                    help="error bounds (fractions of each variable's range) for error-bounded mode")
     p.add_argument("--name", default="versus_sz3", help="the docs/benchmarks/ page to write")
+    p.add_argument("--tables-from", type=Path, default=None,
+                   help="print the tables and verdicts again from a run's bench/out/<name>.json, measuring nothing")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.tables_from is not None:
+        return reprint(json.loads(args.tables_from.read_text()), args)
     results: dict = {"kinds": {}, "sweep": [], "torch_threads": torch.get_num_threads()}
     print(f"cvr (encode.codec: corrected-sz3) against SZ3, ZFP and the best of {', '.join(args.wavelets)} at "
           f"the store's bytes; mean PSNR (dB, MAX = 1) over every (timestep, variable); {torch.get_num_threads()} "
@@ -163,19 +211,9 @@ def main() -> None:
         cfg, d = dataset(kind, data, names, args)
         rows = [one_ratio(cfg, d, r, data) for r in args.ratios]
         eb = [bounded(cfg, d, data, e) for e in args.bounds]
-        results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows, "bounded": eb}
-        title = (f"{kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))} "
-                 f"({time.perf_counter() - start:.0f} s)")  # fmt: skip
-        if rows:
-            table(title, rows)
-        if eb:
-            print(f"\n{title}, error-bounded (encode.max_abs_error relative to each variable's range, codec auto); "
-                  "worst: the largest error over every voxel, as a fraction of the range\n")
-            print("| bound | cvr codec | cvr ratio | cvr worst | SZ3 ratio | SZ3 worst | cvr / SZ3 |")
-            print("| ---: | --- | ---: | ---: | ---: | ---: | ---: |")
-            for r in eb:
-                print(f"| {r['bound']:g} | {r['codec']} | {r['ratio']:.2f} | {r['worst']:.3g} | {r['sz3_ratio']:.2f} "
-                      f"| {r['sz3_worst']:.3g} | {r['ratio'] / r['sz3_ratio']:.4f} |", flush=True)  # fmt: skip
+        results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows, "bounded": eb,
+                                  "seconds": time.perf_counter() - start}  # fmt: skip
+        print_kind(kind, results["kinds"][kind])
     if not args.no_sweep:
         sweep = []
         for shape in [(64, 64, 64), (64, 128, 128), (128, 128, 256)]:
@@ -186,21 +224,50 @@ def main() -> None:
                 row["shape"] = list(shape)
                 sweep.append(row)
         results["sweep"] = sweep
-        table("size sweep: power-law field, 2 timesteps x 1 variable at 64^3, 4x and 16x the voxels "
-              "(rows in that order at 32:1 and 128:1)", sweep)
-    verdict = []
-    for kind, res in results["kinds"].items():
-        rows = res["rows"]
-        if not rows:
-            continue
-        never_worse = all(r["psnr"] >= r["sz3"]["mean_psnr"] - 1e-9 or r["ratio"] > r["sz3"]["ratio"] for r in rows)
-        high = [r for r in rows if r["target_ratio"] >= 32]
-        ahead = bool(high) and all(r["delta_db"] >= 1.0 for r in high)
-        verdict.append({"kind": kind, "never_below_sz3": never_worse, "one_db_ahead_at_32_and_above": ahead})
-        print(f"{kind}: at or above SZ3 at every ratio: {never_worse}; 1 dB or more ahead at every ratio from "
-              f"32:1: {ahead}")
-    results["verdict"] = verdict
+        print_sweep(sweep)
+    results["verdict"] = verdicts(results)
     write_json(args.name, results)
+
+
+def fewer_bytes(row: dict, rows: list[dict]) -> float | None:
+    """How many fewer bytes cvr needs than SZ3 for cvr's PSNR: SZ3's PSNR against log ratio over
+    this kind's rows, interpolated linearly at cvr's PSNR (None where that is outside them)."""
+    pts = sorted((r["sz3"]["mean_psnr"], np.log(r["sz3"]["ratio"])) for r in rows)
+    psnrs, logs = [p for p, _ in pts], [q for _, q in pts]
+    if not psnrs[0] <= row["psnr"] <= psnrs[-1]:
+        return None
+    sz3_ratio = float(np.exp(np.interp(row["psnr"], psnrs, logs)))
+    return 1.0 - sz3_ratio / row["ratio"]
+
+
+def verdicts(results: dict) -> list[dict]:
+    """Issue 16's measures, per kind: never below SZ3; 1 dB above it (or 25 % fewer bytes for
+    SZ3's PSNR) at every ratio from 32:1; error-bounded ratios at least SZ3's."""
+    out = []
+    print()
+    for kind, res in results["kinds"].items():
+        rows, eb = res["rows"], res.get("bounded", [])
+        v = {"kind": kind}
+        if rows:
+            v["never_below_sz3"] = all(r["psnr"] >= r["sz3"]["mean_psnr"] - 1e-9 for r in rows)
+            high = [r for r in rows if r["target_ratio"] >= 32]
+            for r in high:
+                r["fewer_bytes_at_cvr_psnr"] = fewer_bytes(r, rows)
+            v["ahead_at_32_and_above"] = bool(high) and all(
+                r["delta_db"] >= 1.0 or (r["fewer_bytes_at_cvr_psnr"] or 0) >= 0.25 for r in high)
+            savings = ", ".join(f"{r['target_ratio']:g}:1 {r['delta_db']:+.2f} dB / "
+                                + ("-" if r["fewer_bytes_at_cvr_psnr"] is None else
+                                   f"{100 * r['fewer_bytes_at_cvr_psnr']:.0f} %") for r in high)  # fmt: skip
+            print(f"{kind}: at or above SZ3's PSNR at every ratio: {v['never_below_sz3']}; from 32:1 (dB above SZ3 "
+                  f"/ fewer bytes than SZ3 needs for cvr's PSNR): {savings}; 1 dB or 25 % at each: "
+                  f"{v['ahead_at_32_and_above']}")  # fmt: skip
+        if eb:
+            v["bounded_ratio_at_least_sz3"] = all(r["ratio"] >= r["sz3_ratio"] for r in eb)
+            v["bounded_within_bound"] = all(r["worst"] <= r["bound"] for r in eb)
+            print(f"{kind}: error-bounded ratio at least SZ3's at every bound: {v['bounded_ratio_at_least_sz3']}; "
+                  f"every voxel within the bound: {v['bounded_within_bound']}")
+        out.append(v)
+    return out
 
 
 if __name__ == "__main__":
