@@ -192,6 +192,45 @@ def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str) -> np
                        f"({_reason(e)}).") from None  # fmt: skip
 
 
+def read_whole(group: zarr.Group, names: list[str], where: str) -> list[np.ndarray]:
+    """Every one-chunk array ``names`` of ``group`` read whole, side by side in zarr's event
+    loop (one round trip, not two a name), each refused as :func:`read` refuses: missing,
+    its chunk missing, or corrupt."""
+    import asyncio
+
+    async def one(name: str):
+        try:
+            array = await group._async_group.getitem(name)
+        except KeyError:
+            return name, KeyError(name)
+        key = _chunk_key(array, (0,) * array.ndim)
+        if not await array.store_path.store.exists(key):
+            return name, FileNotFoundError(key)
+        try:
+            return name, await array.getitem(...)
+        except Exception as e:
+            return name, e
+
+    async def every():
+        return await asyncio.gather(*(one(n) for n in names))
+
+    out = []
+    for name, value in sync(every()):
+        if isinstance(value, KeyError):
+            raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
+        if isinstance(value, FileNotFoundError):
+            raise CvrError(f"{where}: array {name}, chunk {(0,)} is missing; the store is damaged.")
+        if isinstance(value, zipfile.BadZipFile):
+            raise CvrError(f"{where}: array {name}, chunk (0,) is damaged in the zip ({value}).")
+        if isinstance(value, Exception):
+            if "checksum" in str(value):
+                raise CvrError(f"{where}: array {name}, chunk (0,) is corrupt (its CRC-32C does not match).")
+            raise CvrError(f"{where}: array {name}, chunk (0,) cannot be decoded; the store is damaged "
+                           f"({_reason(value)}).")  # fmt: skip
+        out.append(np.asarray(value))
+    return out
+
+
 def _arrays(group: zarr.Group, prefix: str = ""):
     with warnings.catch_warnings():  # Snakemake's .snakemake_timestamp in a store folder is not Zarr's
         warnings.simplefilter("ignore", zarr.errors.ZarrUserWarning)

@@ -71,7 +71,7 @@ class CorrectionNet(nn.Module):
         mods: list[nn.Module] = []
         width = variables
         for _ in range(layers - 1):
-            mods += [nn.Conv3d(width, channels, 3, padding=1), nn.LeakyReLU(0.1)]
+            mods += [nn.Conv3d(width, channels, 3, padding=1), nn.LeakyReLU(0.1, inplace=True)]
             width = channels
         mods.append(nn.Conv3d(width, variables, 3, padding=1))
         self.body = nn.Sequential(*mods)
@@ -112,12 +112,15 @@ def correct(net: CorrectionNet, decoded: np.ndarray, vmin: np.ndarray, span: np.
 
     ``decoded`` carries the halo its caller wants cropped afterwards; the network pads with
     zeros at its edges, as at the volume's."""
-    unit = (decoded - vmin[:, None, None, None]) / span[:, None, None, None]
-    x = torch.from_numpy(np.ascontiguousarray(unit[None], dtype=np.float32)).to(device)
+    def per_variable(values) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(values, dtype=np.float32), device=device).view(-1, 1, 1, 1)
+
+    x = torch.from_numpy(np.ascontiguousarray(decoded, dtype=np.float32)).to(device)
+    unit = ((x - per_variable(vmin)) / per_variable(span))[None].contiguous(memory_format=torch.channels_last_3d)
     with _autocast(device, precision):
-        c = net(x.contiguous(memory_format=torch.channels_last_3d))
-    c = c.float().cpu().numpy()[0]
-    return (decoded + c * bound.astype(np.float32)[:, None, None, None]).astype(np.float32)
+        c = net(unit)
+    out = torch.addcmul(x, c[0].float(), per_variable(bound))  # in torch: its threads, no numpy temporaries
+    return out.contiguous().cpu().numpy()
 
 
 def train(decoded: list[np.ndarray], original: list[np.ndarray], vmin: np.ndarray, span: np.ndarray,

@@ -18,6 +18,7 @@ Decoding runs slice by slice and needs only this store. docs/formats.md is the s
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
 from cvr.formats.stats import from_unit, to_unit, unit_to_original
-from cvr.integrity import check_seal, open_group, read
+from cvr.integrity import check_seal, open_group, read, read_whole
 from cvr.models import build_model
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
 
@@ -459,6 +460,9 @@ class LatentStore:
 
 CORRECTED_CODEC = corrected.NAME
 
+#: reads and SZ3-decodes the next timestep's slab while the network corrects this one's
+_AHEAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cvr-sz3-ahead")
+
 
 def sz3_array_name(t: int, k: int, s: int) -> str:
     """The array of SZ3's stream of timestep t, variable k, slab s of z-slices."""
@@ -489,6 +493,7 @@ class CorrectedSZ3Store(LatentStore):
         # by default the precision the encoder judged the correction in: bf16 where the device has it fast
         evaluated = (self.correction or {}).get("precision", "bf16")
         self.autocast = resolve_precision(precision or ("fp32" if evaluated == "fp32" else "auto"), self.device)
+        self._ahead = None
         self._check_arrays()
 
     def _read_codec(self, attrs: dict) -> None:
@@ -569,14 +574,22 @@ class CorrectedSZ3Store(LatentStore):
 
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
-        name = sz3_array_name(t, k, s)
-        if name not in self.group:
-            raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
-        stream = read(self.group[name], (0,), ..., str(self.path))
+        return self._sz3_many(t, [(k, s)])[0]
+
+    def _sz3_many(self, t: int, streams: list[tuple[int, int]]) -> list[np.ndarray]:
+        """SZ3's values of (variable, slab) ``streams`` of timestep t, read side by side."""
+        names = [sz3_array_name(t, k, s) for k, s in streams]
+        blobs = read_whole(self.group, names, str(self.path))
+        return [self._sz3_values(name, blob, k, s) for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]
+
+    def _sz3_values(self, name: str, stream: np.ndarray, k: int, s: int) -> np.ndarray:
         a, b = self.slabs[s]
         try:
             values = corrected.sz3_decompress(stream, (b - a, *self.shape[3:]))
-            return values if self.space == "original" else from_unit(values, self.vmin[k], self.span[k])
+            if self.space == "unit":  # min + span u, in place
+                values *= self.span[k]
+                values += self.vmin[k]
+            return values
         except Exception as e:
             raise CvrError(f"{self.path}: array {name} does not decode as SZ3 ({type(e).__name__}); the store is "
                            "damaged.") from None  # fmt: skip
@@ -588,17 +601,28 @@ class CorrectedSZ3Store(LatentStore):
 
         def load():
             a, b = self.slabs[s]
-            h = self.net.halo
-            lo, hi = max(0, a - h), min(self.shape[2], b + h)
-            parts = [np.stack([self._sz3(t, v, j) for v in range(self.shape[1])]) for j, (c, d) in
-                     enumerate(self.slabs) if c < hi and d > lo]  # fmt: skip
-            first = next(j for j, (c, d) in enumerate(self.slabs) if c < hi and d > lo)
-            values = np.concatenate(parts, axis=1)[:, lo - self.slabs[first][0] : hi - self.slabs[first][0]]
-            out = corrected.correct(self.net, values, self.vmin, self.span, self.sz3_bounds(t)[:, s], self.device,
-                                    self.autocast)  # fmt: skip
+            ahead, self._ahead = self._ahead, None
+            values, lo, bounds = ahead[1].result() if ahead is not None and ahead[0] == (t, s) else \
+                self._uncorrected(t, s)  # fmt: skip
+            if t + 1 < self.shape[0]:  # SZ3 of the next timestep's slab while the network runs on this one
+                self._ahead = ((t + 1, s), _AHEAD.submit(self._uncorrected, t + 1, s))
+            out = corrected.correct(self.net, values, self.vmin, self.span, bounds, self.device, self.autocast)
             return out[:, a - lo : b - lo]
 
         return self._chunk("slab", (t, s), load)
+
+    def _uncorrected(self, t: int, s: int) -> tuple[np.ndarray, int, np.ndarray]:
+        """SZ3's values of slab s with the network's halo, every variable; the first slice's
+        index; the slab's bounds."""
+        a, b = self.slabs[s]
+        h = self.net.halo
+        lo, hi = max(0, a - h), min(self.shape[2], b + h)
+        needed = [j for j, (c, d) in enumerate(self.slabs) if c < hi and d > lo]
+        streams = [(v, j) for j in needed for v in range(self.shape[1])]
+        decoded = dict(zip(streams, self._sz3_many(t, streams), strict=True))
+        parts = [np.stack([decoded[v, j] for v in range(self.shape[1])]) for j in needed]
+        first = self.slabs[needed[0]][0]
+        return np.concatenate(parts, axis=1)[:, lo - first : hi - first], lo, self.sz3_bounds(t)[:, s]
 
     def _values(self, t: int, k: int, z: np.ndarray) -> np.ndarray:
         """(n, Y, X) original values of slices ``z`` (sorted or not) of variable k."""
@@ -624,4 +648,13 @@ class CorrectedSZ3Store(LatentStore):
         return orig
 
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
-        return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
+        t = self.timestep_index(t)
+        if self.net is None or units != "original":
+            return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
+        out = np.empty(self.shape[1:], dtype=np.float32)  # every variable of a slab comes from one pass
+        for s, (a, b) in enumerate(self.slabs):
+            out[:, a:b] = self._slab_values(t, s, 0)
+        if self.mask is not None and self.restore:
+            for k in range(self.shape[1]):
+                out[k] = self._restore(t, k, out[k])
+        return out
