@@ -30,7 +30,7 @@ from cvr.codecs import corrected
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
-from cvr.formats.stats import from_unit, to_unit, unit_to_original
+from cvr.formats.stats import to_unit, unit_to_original
 from cvr.integrity import check_seal, open_group, read, read_whole
 from cvr.models import build_model
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
