@@ -10,6 +10,7 @@ a new user gets: the bootstrap of .venv included.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import shutil
@@ -19,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import ROOT, write_json
+from common import DOCS, ROOT, write_json
 
 
 def timed(command: list[str], cwd: Path, env: dict, log: Path) -> tuple[float, int, str]:
@@ -53,8 +54,18 @@ def main() -> None:
           f"{rows['make test']['pytest']} in {(rows['make test']['pytest_seconds'] or 0) / 60:.1f} min")
     if args.run:
         seconds, rc, text = timed(["make", "run"], clone, env, work / "make_run.log")
-        rows["make run"] = {"seconds": seconds, "status": rc, "log_bytes": len(text)}
+        rows["make run"] = {"seconds": seconds, "status": rc, "log_bytes": len(text), "commit": head}
         print(f"make run (.venv already there): {seconds / 60:5.1f} min, exit {rc}, log {len(text) / 1024:.0f} KB")
+    if not args.run:  # the last measured make run stays on the page, with its own commit
+        previous = DOCS / "commands.json"
+        if previous.exists():
+            data = json.loads(previous.read_text()).get("data", {})
+            run = data.get("rows", {}).get("make run")
+            if run:
+                run.setdefault("commit", data.get("commit"))
+                rows["make run"] = run
+                print(f"make run (measured earlier, on commit {run['commit']}): {run['seconds'] / 60:5.1f} min, "
+                      f"exit {run['status']}")
     write_json("commands", {"commit": head, "rows": rows})
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)

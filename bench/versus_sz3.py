@@ -28,6 +28,7 @@ from common import DOCS, OUT, ROOT, write_json
 from kinds import KINDS, powerlaw, write_npy
 
 from cvr import config as cvr_config
+from cvr.codecs import SZ3Codec
 from cvr.codecs.corrected import sz3_compress, sz3_decompress
 from cvr.encode import encode
 from cvr.formats.latent import LatentStore
@@ -121,9 +122,9 @@ def bounded(cfg: dict, d, data: np.ndarray, e: float) -> dict:
         decoded = store.decode_timestep(t)
         for k in range(data.shape[1]):
             worst = max(worst, float(np.abs(decoded[k].astype(np.float64) - data[t, k]).max() / spans[k]))
-            stream = sz3_compress(data[t, k], e * spans[k])
-            sz3_bytes += len(stream)
-            back = sz3_decompress(stream, data.shape[2:])
+            blob = SZ3Codec().encode(data[t, k], e * spans[k])  # counted as everywhere: its 13-byte header too
+            sz3_bytes += len(blob)
+            back = SZ3Codec().decompress(blob)
             sz3_worst = max(sz3_worst, float(np.abs(back.astype(np.float64) - data[t, k]).max() / spans[k]))
     return {"bound": e, "codec": store.label, "ratio": store.bytes["ratio_with_decoder"], "worst": worst,
             "sz3_ratio": data.size * 4 / sz3_bytes, "sz3_worst": sz3_worst}  # fmt: skip
@@ -163,6 +164,13 @@ def reprint(results: dict, args) -> None:
               f"{m['torch']}); the tables below are that run's, printed again from its JSON.")
     print(f"cvr (encode.codec: corrected-sz3) against SZ3, ZFP and the best wavelet at the store's bytes; mean "
           f"PSNR (dB, MAX = 1) over every (timestep, variable); {results['torch_threads']} torch threads.")
+    separate = OUT / f"{args.name}_error_bound.json"
+    if separate.exists():  # error-bounded mode measured on its own page: its rows replace these
+        print(f"Error-bounded mode: docs/benchmarks/{separate.name.replace('.json', '.md')} (measured on its own).")
+        for kind, res in json.loads(separate.read_text())["kinds"].items():
+            if kind in results["kinds"]:
+                results["kinds"][kind]["bounded"] = []
+                results["kinds"][kind]["bounded_on_its_own_page"] = res["bounded"]
     for kind, res in results["kinds"].items():
         print_kind(kind, res)
     if results.get("sweep"):

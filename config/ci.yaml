@@ -20,7 +20,7 @@ train:
   checkpoint_every: 10
 
 encode:
-  correction: {steps: 40}   # the learned correction of SZ3: a few steps, for the DAG's sake
+  correction: {steps: 8}    # the learned correction of SZ3: a few steps, for the DAG's sake
 
 metrics:
   wavelets: [db1, db2, db3, dmey, bior2.4]

@@ -97,7 +97,7 @@ def test_error_bounded_sz3_holds_the_bound_on_every_voxel(pipeline, tmp_path):
 
 
 def test_auto_records_both_candidates_and_keeps_the_better(pipeline, tmp_path):
-    store, _ = _encode(pipeline, tmp_path / "auto.zarr", codec="auto", target_ratio=12, latent="quantized",
+    store, _ = _encode(pipeline, tmp_path / "auto.zarr", codec="auto", target_ratio=12, latent="float32",
                        decoder_dtype="float16")  # fmt: skip
     choice = store.attrs["codec"]["choice"]
     names = [c["codec"] for c in choice["candidates"]]

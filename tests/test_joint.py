@@ -95,3 +95,18 @@ def test_a_joint_model_cannot_encode_data_with_another_number_of_variables(joint
     with pytest.raises(CvrError, match=r"codes 3 variables jointly, but .*raw\.zarr has 2"):
         encode(joint["config"], joint["dir"] / "raw.zarr", joint["dir"] / "stats.json", path, tmp_path / "x.zarr")
     assert not (tmp_path / "x.zarr").exists()
+
+
+def test_a_joint_store_reads_through_the_xarray_engine_as_cvr_decode(joint, tmp_path):
+    import xarray as xr
+
+    out = tmp_path / "joint.zarr"
+    encode(joint["config"], joint["dir"] / "raw.zarr", joint["dir"] / "stats.json",
+           joint["root"] / "model" / "model.pt", out)  # fmt: skip
+    store = LatentStore(out, device="cpu")
+    assert store.joint
+    ds = xr.open_dataset(out, engine="cvr")
+    for t in range(store.shape[0]):
+        expected = store.decode_timestep(t)
+        for k, name in enumerate(store.variables):
+            assert np.array_equal(ds[name].isel(time=t).values, expected[k])

@@ -74,7 +74,7 @@ def test_decode_errors(pipeline, tmp_path):
         decode(pipeline["dir"] / "latent.zarr", tmp_path / "x.npy")
     with pytest.raises(CvrError, match="outside"):
         decode(pipeline["dir"] / "latent.zarr", tmp_path / "x.npy", timestep=7)
-    with pytest.raises(CvrError, match=r"\.npy .* or \.zarr"):
+    with pytest.raises(CvrError, match=r"extension must name its format: npy \(\.npy\), zarr \(\.zarr\)"):
         decode(pipeline["dir"] / "latent.zarr", tmp_path / "x.h5", timestep=0)
     with pytest.raises(CvrError, match="not a cvr latent store"):
         LatentStore(pipeline["dir"] / "raw.zarr")

@@ -126,19 +126,6 @@ def test_quantized_error_bounded_stores_read_as_cvr_decode(pipeline, tmp_path):
     assert ds.attrs["error_bound_mode"] == "relative" and ds.attrs["error_bound_max_abs_error"] == 0.01
 
 
-def test_a_joint_store_reads_as_cvr_decode(pipeline, tmp_path):
-    from cvr.train import train
-    from tests.conftest import tiny_config
-
-    d = pipeline["dir"]
-    cfg = tiny_config(tmp_path, model={"preset": "shuffle", "joint": True, "latent_channels": 8},
-                      train={"max_steps": 4})  # fmt: skip
-    train(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "model")
-    encode(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "model" / "model.pt", tmp_path / "joint.zarr")
-    assert LatentStore(tmp_path / "joint.zarr", device="cpu").joint
-    _same_as_decode(tmp_path / "joint.zarr")
-
-
 def test_a_corrupt_chunk_raises_the_sentence_cvr_decode_raises(long_store, tmp_path):
     import shutil
 
