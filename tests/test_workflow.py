@@ -69,6 +69,15 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path, installed):
     assert sorted(p.name for p in (d / "filters").glob("*.png")) == ["layer1.png", "layer2.png", "layer3.png"]
     report_html = (d / "report.html").read_text()
     assert "data:image/gif;base64" in report_html and "Learned filters" in report_html
+    # the wheel registers its xarray engine: the run's store opens in xarray as cvr decode gives it
+    check = ("import sys, numpy as np, xarray as xr\nfrom cvr.formats.latent import LatentStore\n"
+             "ds = xr.open_dataset(sys.argv[1], engine='cvr'); s = LatentStore(sys.argv[1])\n"
+             "assert all(np.array_equal(ds[n].isel(time=t).values, s.decode_timestep(t)[k])\n"
+             "           for t in range(s.shape[0]) for k, n in enumerate(s.variables))\n"
+             "print(ds.attrs['cvr_codec'])")  # fmt: skip
+    opened = subprocess.run([str(installed), "-c", check, str(d / "latent.zarr")], cwd=elsewhere,
+                            capture_output=True, text=True)  # fmt: skip
+    assert opened.returncode == 0 and opened.stdout.strip() in ("corrected-sz3", "autoencoder"), opened.stderr
     # nothing to do on a second run
     again = snakemake("-n", overlays=[where], cwd=elsewhere, python=installed)
     assert "Nothing to be done" in again.stdout + again.stderr
