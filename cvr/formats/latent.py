@@ -220,6 +220,18 @@ class LatentStore:
 
     def _read_attrs(self, attrs: dict):
         """What decoding needs from the attrs, each checked for type and size; the model."""
+        self._read_layout(attrs)
+        q = attrs.get("quantization")
+        self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
+        eb = attrs.get("error_bound")
+        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
+        model = build_model(**attrs["model"])
+        self.joint = model.channels > 1
+        self.masked = bool(attrs.get("nonfinite"))
+        return model
+
+    def _read_layout(self, attrs: dict) -> None:
+        """Shape, variables, timesteps and normalisation, as every codec's store has them, checked."""
         self.shape = tuple(int(n) for n in attrs["shape"])
         if len(self.shape) != 5 or min(self.shape) < 1:
             raise CvrError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
@@ -233,14 +245,6 @@ class LatentStore:
         norm = attrs["normalisation"]
         self.vmin, self.vmax, self.span = (self._per_variable(norm[key], f"normalisation.{key}", np.float32)
                                            for key in ("min", "max", "span_used"))  # fmt: skip
-        q = attrs.get("quantization")
-        self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
-        eb = attrs.get("error_bound")
-        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
-        model = build_model(**attrs["model"])
-        self.joint = model.channels > 1
-        self.masked = bool(attrs.get("nonfinite"))
-        return model
 
     def _per_variable(self, values, name: str, dtype) -> np.ndarray:
         out = np.array(values, dtype=dtype)
@@ -497,19 +501,7 @@ class CorrectedSZ3Store(LatentStore):
         self._check_arrays()
 
     def _read_codec(self, attrs: dict) -> None:
-        self.shape = tuple(int(n) for n in attrs["shape"])
-        if len(self.shape) != 5 or min(self.shape) < 1:
-            raise CvrError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
-                           "(T, K, Z, Y, X).")  # fmt: skip
-        t, k = self.shape[:2]
-        self.variables = [str(v) for v in attrs["variables"]]
-        self.timesteps = list(attrs["timesteps"])
-        if len(self.variables) != k or len(self.timesteps) != t:
-            raise CvrError(f"{self.path}: the attributes name {len(self.variables)} variables and "
-                           f"{len(self.timesteps)} timesteps, the shape {k} and {t}.")  # fmt: skip
-        norm = attrs["normalisation"]
-        self.vmin, self.vmax, self.span = (self._per_variable(norm[key], f"normalisation.{key}", np.float32)
-                                           for key in ("min", "max", "span_used"))  # fmt: skip
+        self._read_layout(attrs)
         eb = attrs.get("error_bound")
         self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         codec = attrs["codec"]
