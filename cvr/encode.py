@@ -36,6 +36,7 @@ from cvr.formats.latent import (
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import from_unit, load_stats, ranges, to_unit, unit_to_original
 from cvr.integrity import ARRAY_CONFIG, open_group, seal, with_checksum, writes_stores
+from cvr.models.fold import for_inference
 from cvr.models.io import group_input, load_group, load_model
 from cvr.outputs import atomic_path, claim, read_json, write_json
 from cvr.parallel import available_cores, block_timesteps, dask_workers, map_timesteps
@@ -201,6 +202,10 @@ class _Encoder(_Base):
             with torch.no_grad():
                 for tensor in self.model.decoder.state_dict().values():
                     tensor.copy_(tensor.half().float())
+        # encode and decode compute with the networks rewritten for inference (cvr.models.fold),
+        # so that rate control and error-bounded residuals see what decoding will give
+        self.model.encoder = for_inference(self.model.encoder)
+        self.decoder = for_inference(self.model.decoder)
 
     def plan(self) -> dict | None:
         """Rate control on a sample of the whole dataset: the quantization every block uses."""
@@ -211,7 +216,7 @@ class _Encoder(_Base):
         t, k, z, y, x = self.shape
         sample = _sample(self.config, self.model, self.data, self.vmin, self.span, self.f, self.batch,
                          self.device, self.groups)  # fmt: skip
-        rc = quantize_mod.RateControl(sample, self.model.decoder.eval(), self.device, y, x, cfg["zstd_level"])
+        rc = quantize_mod.RateControl(sample, self.decoder, self.device, y, x, cfg["zstd_level"])
         rate = quantize_mod.choose_step(cfg, rc, t * k * z * y * x * 4, self.weight_dtype.itemsize * self.n_params)
         log.info("encode: quantization step %.4g x channel std (%s), sample PSNR %.2f dB (float32 %.2f), "
                  "estimated ratio %.2f:1", rate["relative_step"], rate["mode"], rate["sample_psnr"],
@@ -225,7 +230,7 @@ class _Encoder(_Base):
         t, k, z, y, x = self.shape
         sample = _sample(self.config, self.model, self.data, self.vmin, self.span, self.f, self.batch,
                          self.device, self.groups)  # fmt: skip
-        rc = quantize_mod.RateControl(sample, self.model.decoder.eval(), self.device, y, x, 1)
+        rc = quantize_mod.RateControl(sample, self.decoder, self.device, y, x, 1)
         stored = 4 * int(np.prod(self.latent_shape)) + self.weight_dtype.itemsize * self.n_params
         return {"sample_psnr": rc.float32_psnr(), "estimated_ratio": 4 * t * k * z * y * x / stored}
 
@@ -271,7 +276,7 @@ class _Encoder(_Base):
                     continue
                 floats = codes if steps is None else quantize_mod.dequantize(codes, steps)
                 for ch, v in enumerate(variables):  # predict exactly as decoding will, then bound the residual
-                    pred = unit_to_original(predict_volume(model.decoder, floats, device, y, x, channel=ch),
+                    pred = unit_to_original(predict_volume(self.decoder, floats, device, y, x, channel=ch),
                                             vmin[v], vmax[v], span[v])  # fmt: skip
                     res, exact = error_bound.encode_residual(volume[v], pred, float(bound[v]))
                     residual[i, v] = res
@@ -507,8 +512,8 @@ class _CorrectedEncoder(_Base):
 
     def _corrected(self, net, volume: np.ndarray, bound: np.ndarray) -> np.ndarray:
         """A sample block corrected slab by slab, exactly as the store's reader will."""
-        return corrected.correct(net, volume, self.vmin.astype(np.float32), self.span.astype(np.float32), bound,
-                                 self.device, self.precision)  # fmt: skip
+        return corrected.correct(net.for_inference(), volume, self.vmin.astype(np.float32),
+                                 self.span.astype(np.float32), bound, self.device, self.precision)  # fmt: skip
 
     def create(self, path: Path) -> zarr.Group:
         t, k = self.shape[:2]

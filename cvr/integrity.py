@@ -192,17 +192,42 @@ def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str) -> np
                        f"({_reason(e)}).") from None  # fmt: skip
 
 
-def read_whole(group: zarr.Group, names: list[str], where: str) -> list[np.ndarray]:
+def read_every_chunk(array: zarr.Array, where: str) -> np.ndarray:
+    """All of ``array``, refusing it as :func:`read` refuses a chunk if any chunk is missing or corrupt."""
+    import asyncio
+    import itertools
+
+    grid = [range(-(-s // c)) for s, c in zip(array.shape, array.chunks, strict=True)]
+    keys = [(index, _chunk_key(array, index)) for index in itertools.product(*grid)]
+
+    async def every():
+        return await asyncio.gather(*(array.store.exists(k) for _, k in keys))
+
+    for (index, _), there in zip(keys, sync(every()), strict=True):
+        if not there:
+            raise CvrError(f"{where}: array {array.path or '(root)'}, chunk {index} is missing; the store is damaged.")
+    return read(array, (0,) * array.ndim, ..., where)
+
+
+def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | None = None) -> list[np.ndarray]:
     """Every one-chunk array ``names`` of ``group`` read whole, side by side in zarr's event
     loop (one round trip, not two a name), each refused as :func:`read` refuses: missing,
-    its chunk missing, or corrupt."""
+    its chunk missing, or corrupt. ``handles``, where given, keeps the arrays opened (their
+    metadata parsed) from one call to the next; then a uint8 array coded as cvr writes
+    streams (bytes and a CRC-32C) in a store on the local disk is read from its file
+    directly, its checksum verified as zarr verifies it: zarr's per-chunk machinery costs
+    a millisecond, 50 times the read of a small file."""
     import asyncio
 
     async def one(name: str):
-        try:
-            array = await group._async_group.getitem(name)
-        except KeyError:
-            return name, KeyError(name)
+        array = handles.get(name) if handles is not None else None
+        if array is None:
+            try:
+                array = await group._async_group.getitem(name)
+            except KeyError:
+                return name, KeyError(name)
+            if handles is not None:
+                handles[name] = array
         key = _chunk_key(array, (0,) * array.ndim)
         if not await array.store_path.store.exists(key):
             return name, FileNotFoundError(key)
@@ -211,11 +236,21 @@ def read_whole(group: zarr.Group, names: list[str], where: str) -> list[np.ndarr
         except Exception as e:
             return name, e
 
-    async def every():
-        return await asyncio.gather(*(one(n) for n in names))
+    async def every(todo):
+        return await asyncio.gather(*(one(n) for n in todo))
 
+    found: dict[str, object] = {}
+    if handles is not None:
+        for name in names:
+            direct = _read_stream_file(handles.get(name))
+            if direct is not None:
+                found[name] = direct
+    todo = [n for n in names if n not in found]
+    if todo:
+        found.update(sync(every(todo)))
     out = []
-    for name, value in sync(every()):
+    for name in names:
+        value = found[name]
         if isinstance(value, KeyError):
             raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
         if isinstance(value, FileNotFoundError):
@@ -229,6 +264,38 @@ def read_whole(group: zarr.Group, names: list[str], where: str) -> list[np.ndarr
                            f"({_reason(value)}).")  # fmt: skip
         out.append(np.asarray(value))
     return out
+
+
+def _read_stream_file(array) -> object | None:
+    """The values of a one-chunk uint8 ``array`` of codecs (bytes, crc32c) in a LocalStore, read
+    from its file (or the exception zarr's read would meet); None where it is not such an array."""
+    if array is None or array.metadata.zarr_format != 3 or array.dtype != np.uint8 or array.ndim != 1:
+        return None
+    from zarr.codecs import BytesCodec
+    from zarr.storage import LocalStore
+
+    store = array.store_path.store
+    codecs = array.metadata.codecs
+    if not (isinstance(store, LocalStore) and len(codecs) == 2 and isinstance(codecs[0], BytesCodec)
+            and isinstance(codecs[1], Crc32cCodec) and tuple(array.chunks) == tuple(array.shape)):  # fmt: skip
+        return None
+    import google_crc32c
+
+    path = Path(store.root) / _chunk_key(array, (0,))
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError as e:
+        return e
+    except OSError as e:
+        return e
+    if len(data) < 4:
+        return ValueError(f"the chunk is {len(data)} bytes, shorter than its checksum")
+    if np.uint32(google_crc32c.value(data[:-4])).tobytes() != data[-4:]:
+        return ValueError("Stored and computed checksum do not match.")
+    values = np.frombuffer(data, dtype=np.uint8, count=len(data) - 4)
+    if values.size != array.shape[0]:
+        return ValueError(f"the chunk holds {values.size} bytes, the array {array.shape[0]}")
+    return values
 
 
 def _arrays(group: zarr.Group, prefix: str = ""):

@@ -135,6 +135,37 @@ def _choice(attrs: dict) -> list[str]:
             f"<th>estimated ratio</th></tr>{rows}</table>"]  # fmt: skip
 
 
+def _training_summary(model_path: Path) -> dict:
+    """The autoencoder's training summary from model.pt, where the store holds none (another codec was chosen)."""
+    if not model_path.is_file():
+        return {}
+    try:
+        import torch
+
+        return torch.load(model_path, map_location="cpu", weights_only=True).get("summary", {})
+    except Exception:  # the report only describes it; a damaged model.pt is encode's and train's to refuse
+        return {}
+
+
+def _training_line(training: dict) -> str:
+    """What stopped training and whether it had more to give, in a sentence or two."""
+    if not training:
+        return "No training summary was found."
+    how = f"random {'x'.join(map(str, training['crop']))} crops" if training.get("crop") else "whole slices"
+    epochs = f" ({training['epochs']:.2f} epochs of the data)" if training.get("epochs") is not None else ""
+    line = (f"{training.get('steps', '?')} steps of {training.get('batch_size', '?')} {how}{epochs} in "
+            f"{training.get('elapsed_s', '?')} s on {training.get('device', '?')} ({training.get('precision', '?')}); "
+            f"stopped by the {training.get('stop_reason', '?')}.")
+    line = line.replace("the validation MSE stopped", "validation MSE stopped")
+    falling = training.get("val_mse_still_falling")
+    if falling is not None:
+        fall = 100 * training.get("val_mse_fall_last_quarter", 0.0)
+        line += (f" The validation MSE was still falling ({fall:.1f} % lower over the last quarter of the "
+                 "evaluations): a larger budget would give a better model." if falling else
+                 f" The validation MSE had levelled off ({fall:.1f} % lower over the last quarter of the evaluations).")
+    return line
+
+
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     where = layout.under(dataset_dir)
     summary = read_json(where["summary"], "metrics summary")
@@ -142,7 +173,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         raise CvrError(f"{where['latent']}: latent store not found; run `cvr encode` first.")
     attrs = open_group(where["latent"]).attrs.asdict()  # its seal checked
     b = attrs["bytes"]
-    training = attrs.get("training", {})
+    training = attrs.get("training") or _training_summary(where["model"])
     t, k, z, y, x = attrs["shape"]
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'>{HTML_GENERATOR}",
@@ -185,9 +216,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         (where["comparison"], "Volume renderings of an intermediate timestep from the original, "
          "the best wavelet and cvr's store at equal bytes, with the transfer function.", [where["summary"]]),
         (where["training_plot"], "Training: validation PSNR and training loss against step. "
-         f"{training.get('steps', '?')} steps in {training.get('elapsed_s', '?')} s on "
-         f"{training.get('device', '?')} ({training.get('precision', '?')}); stopped by "
-         f"{training.get('stop_reason', '?')}.", [where["train_log"]]),
+         + _training_line(training), [where["train_log"]]),
     ]  # fmt: skip
     root = Path(dataset_dir)
     for path, caption, data in figures:

@@ -16,17 +16,28 @@ from cvr.slices import group_of, groups
 
 
 class SliceSource:
-    """Normalised, padded z-slices of raw.zarr, sampled at random within a memory budget.
+    """Normalised, padded z-slices of raw.zarr, or random crops of them, sampled at random
+    within a memory budget.
 
     A sample is one z-slice of one group of variables (one variable, or all K when they
-    are coded jointly): (V, Yp, Xp). Holds a pool of whole (t, group) volumes in memory,
+    are coded jointly): (V, Yp, Xp), or a (V, crop, crop) window of it where ``crop`` is
+    given and the slice is larger along that axis. Crops lie inside the data (never in the
+    padding), so a step costs the same whatever the slices' size; :attr:`valid` is the part
+    of a sample the loss sees. Holds a pool of whole (t, group) volumes in memory,
     as many as ``cache_mb`` allows; when the pool is smaller than the dataset it swaps one
     volume for another every ``rotate_every`` batches, so memory stays bounded whatever T is.
     """
 
-    def __init__(self, raw, stats, multiple, cache_mb, rng, joint=False, rotate_every=8):
+    def __init__(self, raw, stats, multiple, cache_mb, rng, joint=False, rotate_every=8, crop: int | None = None):
         self.data = raw["data"]
         self.t, self.k, self.z, self.y, self.x = self.data.shape
+        if crop is not None and crop % multiple:
+            raise ValueError(f"crop {crop} is not a multiple of the model's downsampling {multiple}")
+        # per axis: a crop where the data is at least a crop wide, else the whole padded slice
+        cropped = [crop is not None and n >= crop for n in (self.y, self.x)]
+        padded = [-(-n // multiple) * multiple for n in (self.y, self.x)]
+        self.window = tuple(crop if c else p for c, p in zip(cropped, padded, strict=True))
+        self.valid = tuple(crop if c else n for c, n in zip(cropped, (self.y, self.x), strict=True))
         self.vmin, self.span = ranges(stats)
         self.groups = groups(self.k, joint)
         self.multiple = multiple
@@ -39,6 +50,11 @@ class SliceSource:
         self.pool: dict[int, np.ndarray] = {}  # filled at the first batch (after a restore, if any)
         self.batches = 0
 
+    def epoch_steps(self, batch: int) -> float:
+        """Steps of ``batch`` samples that see as many voxels as the dataset holds: one epoch."""
+        per_sample = len(self.groups[0]) * self.valid[0] * self.valid[1]
+        return self.t * self.k * self.z * self.y * self.x / (batch * per_sample)
+
     def load(self, volume_id: int) -> np.ndarray:
         t, g = divmod(volume_id, len(self.groups))
         variables = self.groups[g]
@@ -49,7 +65,14 @@ class SliceSource:
             self.pool = {i: self.load(i) for i in self.pool_ids}
         ids = self.rng.integers(0, self.pool_size, size=n)
         zs = self.rng.integers(0, self.z, size=n)
-        out = np.stack([self.pool[self.pool_ids[i]][z] for i, z in zip(ids, zs, strict=True)])
+        wy, wx = self.window
+        if wy < self.y or wx < self.x:  # crops: offsets within the data
+            oy = self.rng.integers(0, self.y - wy + 1, size=n) if wy < self.y else np.zeros(n, dtype=int)
+            ox = self.rng.integers(0, self.x - wx + 1, size=n) if wx < self.x else np.zeros(n, dtype=int)
+            out = np.stack([self.pool[self.pool_ids[i]][z, :, a : a + wy, b : b + wx]
+                            for i, z, a, b in zip(ids, zs, oy, ox, strict=True)])  # fmt: skip
+        else:
+            out = np.stack([self.pool[self.pool_ids[i]][z] for i, z in zip(ids, zs, strict=True)])
         self.batches += 1
         if self.pool_size < self.n_volumes and self.batches % self.rotate_every == 0:
             self._rotate()

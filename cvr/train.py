@@ -80,7 +80,7 @@ def evaluate(model, slices: np.ndarray, crop: tuple[int, int], device, batch: in
 
 def _fingerprint(config: dict, raw_shape, stats: dict) -> str:
     """What a checkpoint must share with this run to be resumed (budgets may change)."""
-    train = {k: v for k, v in config["train"].items() if k not in ("max_steps", "max_minutes")}
+    train = {k: v for k, v in config["train"].items() if k not in ("max_steps", "max_minutes", "max_epochs")}
     key = json.dumps(
         [config["model"], train, config["seed"], list(raw_shape), stats["variables"]],
         sort_keys=True,
@@ -137,9 +137,19 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     ids = [device.index] if device.index is not None else None
     net = model if world == 1 else DistributedDataParallel(model, device_ids=ids)
     optimizer = torch.optim.Adadelta(model.parameters(), lr=cfg["learning_rate"], rho=cfg["rho"])
-    source = SliceSource(raw, stats, model.downsample, cfg["cache_mb"], rng, joint)
+    crop_side = cfg["crop"]
+    if crop_side is not None and crop_side % model.downsample:
+        raise CvrError(f"train.crop {crop_side} is not a multiple of {model.downsample}, the downsampling of "
+                       f"{config['model']['preset']}.")  # fmt: skip
+    source = SliceSource(raw, stats, model.downsample, cfg["cache_mb"], rng, joint, crop=crop_side)
     val = validation_slices(raw, stats, model.downsample, cfg["validation_slices"], config["seed"], joint)
-    crop = (source.y, source.x)
+    crop = (source.y, source.x)  # validation: whole slices, less their padding
+    valid = source.valid  # training: the crops, or whole slices less their padding
+    max_steps, step_budget = cfg["max_steps"], "step budget"
+    if cfg["max_epochs"] is not None:  # the budget in the data's own terms
+        epoch_steps = max(1, math.ceil(cfg["max_epochs"] * source.epoch_steps(cfg["batch_size"])))
+        if epoch_steps < max_steps:
+            max_steps, step_budget = epoch_steps, "epoch budget"
     fingerprint = _fingerprint(config, raw["data"].shape, stats)
 
     step, elapsed, rows = 0, 0.0, []
@@ -166,9 +176,12 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
             log.info("%s was made with another config; training afresh", ckpt_path)
 
     log.info(
-        "training %s on %s (%s autocast), %d x %d slices of %d volumes, pool %d, batch %d",
+        "training %s on %s (%s autocast), %s of %d x %d slices of %d volumes, pool %d, batch %d, "
+        "at most %d steps (%.2f epochs of the data) or %.1f minutes",
         config["model"]["preset"], device, str(amp_dtype).replace("torch.", ""),
-        source.y, source.x, source.n_volumes, source.pool_size, cfg["batch_size"],
+        f"{source.window[0]} x {source.window[1]} crops" if valid != crop else "whole", source.y, source.x,
+        source.n_volumes, source.pool_size, cfg["batch_size"], max_steps,
+        max_steps / source.epoch_steps(cfg["batch_size"]), cfg["max_minutes"],
     )  # fmt: skip
 
     def checkpoint():
@@ -192,7 +205,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
 
     budget_s = cfg["max_minutes"] * 60.0
     loss_sum, loss_count = torch.zeros((), device=device), 0
-    bar = progress(total=cfg["max_steps"], initial=step, desc="train", unit="step", disable=rank != 0)
+    bar = progress(total=max_steps, initial=step, desc="train", unit="step", disable=rank != 0)
     mark, mark_step = time.perf_counter(), step
 
     def record() -> bool:
@@ -223,8 +236,8 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     model.train()
     prefetch = Prefetcher(source, per_rank_batch) if device.type == "cuda" else None
     while stop_reason is None:
-        if step >= cfg["max_steps"]:
-            stop_reason = "step budget"
+        if step >= max_steps:
+            stop_reason = step_budget
             break
         if world == 1 and elapsed >= budget_s:  # with several processes, rank 0 decides at evaluations
             stop_reason = "wall-time budget"
@@ -236,7 +249,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         with torch.autocast(device.type, dtype=amp_dtype, enabled=amp_dtype != torch.float32):
             rec = net(xb)
         # BCE in fp32 outside autocast (it is not autocast-safe on CUDA)
-        loss = F.binary_cross_entropy(rec[..., : crop[0], : crop[1]].float(), xb[..., : crop[0], : crop[1]])
+        loss = F.binary_cross_entropy(rec[..., : valid[0], : valid[1]].float(), xb[..., : valid[0], : valid[1]])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -245,7 +258,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         step += 1
         elapsed += time.perf_counter() - t0
         bar.update(1)
-        if step % cfg["eval_every"] == 0 or step >= cfg["max_steps"] or (world == 1 and elapsed >= budget_s):
+        if step % cfg["eval_every"] == 0 or step >= max_steps or (world == 1 and elapsed >= budget_s):
             # "stops decreasing": no new minimum for `patience` evaluations in a row
             if rank == 0:
                 if record():
@@ -282,7 +295,10 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         "device": str(device),
         "precision": str(amp_dtype).replace("torch.", ""),
         "batch_size": cfg["batch_size"],
+        "crop": list(source.window) if valid != crop else None,
+        "epochs": round(step / source.epoch_steps(cfg["batch_size"]), 3),
         "processes": world,
+        **still_falling(rows),
     }
     state = {k: v.detach().cpu().contiguous() for k, v in best["state_dict"].items()}
     plot_training(out_dir / "train_log.csv", out_dir / "training.png")
@@ -298,6 +314,18 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
 
 
 STOP_CODES = [None, EARLY_STOP, "wall-time budget"]
+
+
+def still_falling(rows: list[dict], share: float = 0.25, threshold: float = 0.01) -> dict:
+    """Whether the validation MSE was still falling when training stopped: its minimum over the
+    last ``share`` of the evaluations below the minimum before them by more than ``threshold``."""
+    mse = [r["val_mse"] for r in rows if math.isfinite(r["val_mse"])]
+    if len(mse) < 4:
+        return {"val_mse_still_falling": None, "val_mse_fall_last_quarter": None}
+    cut = max(1, round(len(mse) * (1 - share)))
+    before, recent = min(mse[:cut]), min(mse[cut:])
+    fall = max(0.0, 1.0 - recent / before)
+    return {"val_mse_still_falling": fall > threshold, "val_mse_fall_last_quarter": round(fall, 4)}
 
 
 def _distributed_env() -> tuple[int, int, int]:

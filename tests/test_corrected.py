@@ -106,18 +106,35 @@ def test_auto_records_both_candidates_and_keeps_the_better(pipeline, tmp_path):
     assert choice["chosen"] == best["codec"] == store.method
 
 
-def test_a_corrupt_stream_is_named(pipeline, kept, tmp_path):
+@pytest.mark.parametrize("damage", ["flipped", "truncated", "missing", "bounds missing"])
+def test_a_damaged_stream_is_named(pipeline, kept, tmp_path, damage):
+    """Streams are read from their files directly (cvr.integrity.read_whole): each damage
+    refused by name, as zarr's own read refuses it."""
     import shutil
 
     store, _ = kept
     copy = tmp_path / "copy.zarr"
     shutil.copytree(store.path, copy)
-    chunk = next(p for p in (copy / "sz3" / "t0_v0_s0").rglob("*") if p.is_file() and p.name != "zarr.json")
+    array = "sz3_bound" if damage == "bounds missing" else "sz3/t0_v0_s0"
+    chunk = next(p for p in sorted((copy / array).rglob("*")) if p.is_file() and p.name != "zarr.json")
     data = bytearray(chunk.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    chunk.write_bytes(bytes(data))
-    with pytest.raises(CvrError, match=r"t0_v0_s0.*corrupt"):
-        LatentStore(copy, device="cpu").decode_volume(0, 0)
+    if damage == "flipped":
+        data[len(data) // 2] ^= 0xFF
+        chunk.write_bytes(bytes(data))
+    elif damage == "truncated":
+        chunk.write_bytes(bytes(data[: len(data) // 2]))
+    else:
+        chunk.unlink()
+    message = {"flipped": "is corrupt", "truncated": "is corrupt", "missing": "is missing",
+               "bounds missing": "is missing"}[damage]  # fmt: skip
+    name = "sz3_bound" if damage == "bounds missing" else "t0_v0_s0"
+    reader = LatentStore(copy, device="cpu")
+    with pytest.raises(CvrError, match=rf"{name}.*{message}"):
+        reader.decode_volume(0, 0)
+    with pytest.raises(CvrError, match=rf"{name}.*{message}"):  # and again: nothing half-read was kept
+        reader.decode_volume(0, 0)
+    if damage != "bounds missing":
+        reader.decode_volume(1, 1)  # the rest decodes
 
 
 def test_the_striping_measure_sees_slice_by_slice_errors(pipeline):

@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from cvr.codecs.base import require
+from cvr.models.fold import for_inference
 
 log = logging.getLogger("cvr")
 
@@ -87,8 +88,22 @@ class CorrectionNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.body(x), -1.0, 1.0)
 
+    def for_inference(self) -> nn.Module:
+        """The same network with each convolution's leaky ReLU fused in (:mod:`cvr.models.fold`),
+        for decoding and for the encoder's judgement of it; weights copied."""
+        return _Clamped(for_inference(self.body))
+
     def config(self) -> dict:
         return {"variables": self.variables, "channels": self.channels, "layers": self.layers}
+
+
+class _Clamped(nn.Module):
+    def __init__(self, body: nn.Module):
+        super().__init__()
+        self.body = body
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.clamp(self.body(x), -1.0, 1.0)
 
 
 def slab_size(shape: Sequence[int], voxels: int = 1 << 24) -> int:
@@ -106,21 +121,31 @@ def _autocast(device: torch.device, precision: torch.dtype):
 
 
 @torch.inference_mode()
-def correct(net: CorrectionNet, decoded: np.ndarray, vmin: np.ndarray, span: np.ndarray, bound: np.ndarray,
-            device: torch.device, precision: torch.dtype) -> np.ndarray:  # fmt: skip
-    """(K, Zs, Y, X) SZ3-decoded values (original units) plus the correction, float32.
+def correct(net: nn.Module, decoded: np.ndarray, vmin: np.ndarray, span: np.ndarray, bound: np.ndarray,
+            device: torch.device, precision: torch.dtype, unit: bool = False) -> np.ndarray:  # fmt: skip
+    """(K, Zs, Y, X) SZ3-decoded values plus the correction of ``net`` (a :class:`CorrectionNet`
+    or its :meth:`~CorrectionNet.for_inference`), float32 in original units.
 
-    ``decoded`` carries the halo its caller wants cropped afterwards; the network pads with
+    ``decoded`` is in original units, or in [0, 1] units (``(v - vmin) / span``) where
+    ``unit``; it carries the halo its caller wants cropped afterwards. The network pads with
     zeros at its edges, as at the volume's."""
     def per_variable(values) -> torch.Tensor:
         return torch.as_tensor(np.asarray(values, dtype=np.float32), device=device).view(-1, 1, 1, 1)
 
     x = torch.from_numpy(np.ascontiguousarray(decoded, dtype=np.float32)).to(device)
-    unit = ((x - per_variable(vmin)) / per_variable(span))[None].contiguous(memory_format=torch.channels_last_3d)
+    lo, scale = per_variable(vmin), per_variable(span)
+    u = x if unit else (x - lo) / scale
+    # cast and made channels-last in one copy (the network computes in bf16 anyway under autocast)
+    dtype = torch.bfloat16 if precision == torch.bfloat16 else torch.float32
     with _autocast(device, precision):
-        c = net(unit)
-    out = torch.addcmul(x, c[0].float(), per_variable(bound))  # in torch: its threads, no numpy temporaries
-    return out.contiguous().cpu().numpy()
+        c = net(u[None].to(dtype=dtype, memory_format=torch.channels_last_3d))
+    # in torch (its threads, no numpy temporaries), all contiguous: the original values, then the correction
+    c = c[0].to(torch.float32, memory_format=torch.contiguous_format)
+    if unit:
+        out = torch.addcmul(lo, u, scale).addcmul_(c, per_variable(bound))
+    else:
+        out = torch.addcmul(x, c, per_variable(bound))
+    return out.cpu().numpy()
 
 
 def train(decoded: list[np.ndarray], original: list[np.ndarray], vmin: np.ndarray, span: np.ndarray,

@@ -31,8 +31,9 @@ from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
 from cvr.formats.stats import to_unit, unit_to_original
-from cvr.integrity import check_seal, open_group, read, read_whole
+from cvr.integrity import check_seal, open_group, read, read_every_chunk, read_whole
 from cvr.models import build_model
+from cvr.models.fold import for_inference
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
 
 FORMAT_VERSION = 5
@@ -216,7 +217,8 @@ class LatentStore:
             raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
         self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
         model.decoder.load_state_dict(state)
-        self.decoder = model.decoder.to(self.device).eval().to(memory_format=torch.channels_last)
+        # the decoder rewritten for inference (cvr.models.fold), as the encoder judged it
+        self.decoder = for_inference(model.decoder.to(self.device).eval())
 
     def _read_attrs(self, attrs: dict):
         """What decoding needs from the attrs, each checked for type and size; the model."""
@@ -534,6 +536,8 @@ class CorrectedSZ3Store(LatentStore):
             raise CvrError(f"{self.path}: array sz3_bound is {self.group['sz3_bound'].dtype} "
                            f"{tuple(self.group['sz3_bound'].shape)}, the attrs need float64 {wanted}; the store is "
                            "damaged.")  # fmt: skip
+        self._bound_array, self._bounds = self.group["sz3_bound"], None
+        self._handles: dict = {}  # the SZ3 streams' arrays, opened once
         self.net = None
         if self.correction is None:
             return
@@ -554,31 +558,37 @@ class CorrectedSZ3Store(LatentStore):
                 raise CvrError(f"{self.path}: correction weight {name} holds non-finite values; the store is damaged.")
             state[name] = torch.from_numpy(values)
         net.load_state_dict(state)
-        self.net = net.to(self.device).eval().to(memory_format=torch.channels_last_3d)
+        self.net = net.to(self.device).eval()
+        self.inference_net = self.net.for_inference()  # its leaky ReLUs fused, as the encoder judged it
 
     def sz3_bounds(self, t: int) -> np.ndarray:
         """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
-        bounds = self._chunk("sz3_bound", t, lambda: read(self.group["sz3_bound"], (t, 0, 0), t, str(self.path)))
-        if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
-            raise CvrError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {t}; the "
-                           "store is damaged.")  # fmt: skip
-        return bounds
+        if self._bounds is None:  # (T, K, slabs) float64: small, read once
+            bounds = read_every_chunk(self._bound_array, str(self.path))
+            if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
+                bad = int(np.flatnonzero(~(np.isfinite(bounds) & (bounds >= 0)).all(axis=(1, 2)))[0])
+                raise CvrError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {bad}; "
+                               "the store is damaged.")  # fmt: skip
+            self._bounds = bounds
+        return self._bounds[t]
 
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
         return self._sz3_many(t, [(k, s)])[0]
 
-    def _sz3_many(self, t: int, streams: list[tuple[int, int]]) -> list[np.ndarray]:
-        """SZ3's values of (variable, slab) ``streams`` of timestep t, read side by side."""
+    def _sz3_many(self, t: int, streams: list[tuple[int, int]], as_coded: bool = False) -> list[np.ndarray]:
+        """SZ3's values of (variable, slab) ``streams`` of timestep t, read side by side: in
+        original units, or in the store's ``space`` where ``as_coded``."""
         names = [sz3_array_name(t, k, s) for k, s in streams]
-        blobs = read_whole(self.group, names, str(self.path))
-        return [self._sz3_values(name, blob, k, s) for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]
+        blobs = read_whole(self.group, names, str(self.path), self._handles)
+        return [self._sz3_values(name, blob, k, s, as_coded)
+                for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]  # fmt: skip
 
-    def _sz3_values(self, name: str, stream: np.ndarray, k: int, s: int) -> np.ndarray:
+    def _sz3_values(self, name: str, stream: np.ndarray, k: int, s: int, as_coded: bool = False) -> np.ndarray:
         a, b = self.slabs[s]
         try:
             values = corrected.sz3_decompress(stream, (b - a, *self.shape[3:]))
-            if self.space == "unit":  # min + span u, in place
+            if self.space == "unit" and not as_coded:  # min + span u, in place
                 values *= self.span[k]
                 values += self.vmin[k]
             return values
@@ -596,25 +606,29 @@ class CorrectedSZ3Store(LatentStore):
             ahead, self._ahead = self._ahead, None
             values, lo, bounds = ahead[1].result() if ahead is not None and ahead[0] == (t, s) else \
                 self._uncorrected(t, s)  # fmt: skip
-            if t + 1 < self.shape[0]:  # SZ3 of the next timestep's slab while the network runs on this one
+            # SZ3 of the next timestep's slab while the network runs on this one, on a GPU (on a CPU the
+            # two would share the cores, and pysz holds the GIL while it decodes: measured no faster)
+            if t + 1 < self.shape[0] and self.device.type != "cpu":
                 self._ahead = ((t + 1, s), _AHEAD.submit(self._uncorrected, t + 1, s))
-            out = corrected.correct(self.net, values, self.vmin, self.span, bounds, self.device, self.autocast)
+            out = corrected.correct(self.inference_net, values, self.vmin, self.span, bounds, self.device,
+                                    self.autocast, unit=self.space == "unit")  # fmt: skip
             return out[:, a - lo : b - lo]
 
         return self._chunk("slab", (t, s), load)
 
     def _uncorrected(self, t: int, s: int) -> tuple[np.ndarray, int, np.ndarray]:
-        """SZ3's values of slab s with the network's halo, every variable; the first slice's
-        index; the slab's bounds."""
+        """SZ3's values of slab s with the network's halo, every variable, in the store's
+        ``space``; the first slice's index; the slab's bounds."""
         a, b = self.slabs[s]
         h = self.net.halo
         lo, hi = max(0, a - h), min(self.shape[2], b + h)
         needed = [j for j, (c, d) in enumerate(self.slabs) if c < hi and d > lo]
         streams = [(v, j) for j in needed for v in range(self.shape[1])]
-        decoded = dict(zip(streams, self._sz3_many(t, streams), strict=True))
+        decoded = dict(zip(streams, self._sz3_many(t, streams, as_coded=True), strict=True))
         parts = [np.stack([decoded[v, j] for v in range(self.shape[1])]) for j in needed]
         first = self.slabs[needed[0]][0]
-        return np.concatenate(parts, axis=1)[:, lo - first : hi - first], lo, self.sz3_bounds(t)[:, s]
+        values = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        return values[:, lo - first : hi - first], lo, self.sz3_bounds(t)[:, s]
 
     def _values(self, t: int, k: int, z: np.ndarray) -> np.ndarray:
         """(n, Y, X) original values of slices ``z`` (sorted or not) of variable k."""

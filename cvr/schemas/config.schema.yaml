@@ -220,6 +220,23 @@ properties:
       batch_size: {type: integer, minimum: 1, maximum: 4096, default: 16}
       max_steps: {type: integer, minimum: 1, default: 10000}
       max_minutes: {type: number, exclusiveMinimum: 0, default: 9.0}
+      max_epochs:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        default: null
+        description: >
+          a budget in the data's own terms: passes over the dataset's voxels (an epoch is as
+          many voxels as T x K x Z x Y x X); whichever of max_steps, max_minutes and
+          max_epochs comes first stops training. null: steps and minutes only
+      crop:
+        type: [integer, "null"]
+        minimum: 8
+        default: 64
+        description: >
+          side of the random square crops training samples from the slices (a multiple of
+          the model's downsampling, 8), so that a step costs the same whatever the slices'
+          size; slices narrower than a crop along an axis are taken whole along it.
+          Validation is on whole slices. null trains on whole slices, as the paper
       eval_every: {type: integer, minimum: 1, default: 250}
       patience:
         type: integer
