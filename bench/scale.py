@@ -15,6 +15,16 @@ trained), then
     .venv/bin/python bench/scale.py --edge 96 --t-large 32
 
 Prints the figures and writes bench/out/scale.json.
+
+With --big, instead: the whole DAG at scale (config/scale_4gb.yaml over config/config.yaml:
+256^3 x 4 variables x 16 timesteps, 4.3 GB of float32, blocks: 4) through Snakemake on the
+local profile, as `make run` runs it, under bench/out/scale_big/; then each job's wall time
+and peak resident memory (the last line of its log, written by the cvr command), per
+stage; the sizes on disk; and the viewer's first frame from the store. Hours on 2 cores.
+
+    .venv/bin/python bench/scale.py --big
+
+Writes bench/out/scale_big.json (and docs/benchmarks/scale_big.md).
 """
 
 from __future__ import annotations
@@ -45,8 +55,95 @@ def series(t: int, args) -> tuple[dict, object]:
     return cfg, ingested(cfg, keep_input=False)
 
 
+def big(args) -> None:
+    """The whole DAG on config/scale_4gb.yaml, each stage's wall time and peak RSS from its log."""
+    import re
+    import subprocess
+    import sys
+    import threading
+    import urllib.request
+    from pathlib import Path
+
+    from cvr.viewer import serve
+
+    root = Path(__file__).resolve().parents[1]
+    results = OUT / "scale_big"
+    overlay = root / "config" / "scale_4gb.yaml"
+    import yaml
+
+    def merged(base: dict, over: dict) -> dict:  # as Snakemake merges several --configfile
+        out = dict(base)
+        for key, value in over.items():
+            out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        return out
+
+    cfg = merged(yaml.safe_load((root / "config" / "config.yaml").read_text()), yaml.safe_load(overlay.read_text()))
+    cfg = cvr_config.load(cfg)
+    cfg["results"] = str(results)
+    d = cvr_config.dataset_dir(cfg)
+    snakemake = Path(sys.executable).with_name("snakemake")
+    command = [str(snakemake), "--profile", "profiles/local", "--cores", str(args.cores), "--configfile",
+               "config/config.yaml", str(overlay.relative_to(root)), "--config", f"results={results}"]  # fmt: skip
+    print("running:", " ".join(command), flush=True)
+    start = time.perf_counter()
+    subprocess.run(command, cwd=root, check=True)
+    total = time.perf_counter() - start
+    usage = re.compile(r"(\S+) finished in ([0-9.]+) s; peak memory \(RSS\) ([0-9.]+) MB")
+    jobs = {}
+    for log in sorted((d / "logs").glob("*.log")):
+        found = [m for m in map(usage.search, log.read_text().splitlines()) if m]
+        if found:
+            jobs[log.stem] = {"seconds": float(found[-1].group(2)), "peak_rss_mb": float(found[-1].group(3))}
+    stages: dict[str, dict] = {}
+    for job, r in jobs.items():
+        stage = re.sub(r"\d+$", "", job).removesuffix("_block").removesuffix("_")
+        stage = {"encode_plan": "encode (plan)", "encode_gather": "encode (gather)", "encode": "encode (blocks)"}.get(
+            stage, stage)  # fmt: skip
+        if job.startswith("encode_block"):
+            stage = "encode (blocks)"
+        s = stages.setdefault(stage, {"jobs": 0, "seconds": 0.0, "peak_rss_mb": 0.0})
+        s["jobs"] += 1
+        s["seconds"] += r["seconds"]
+        s["peak_rss_mb"] = max(s["peak_rss_mb"], r["peak_rss_mb"])
+
+    def size(path: Path) -> int:
+        return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.exists() else 0
+
+    sizes = {name: size(d / name) for name in ("input", "raw.zarr", "latent.zarr")}
+    # the viewer: the first frame of a timestep, cold (nothing decoded yet), and a switch to another
+    server = serve(d / "latent.zarr", cfg, port=0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    base = f"http://127.0.0.1:{server.server_address[1]}/frame?k=0&size=512&quick=1"
+    frames = {}
+    for label, t in (("first frame, cold", 0), ("first frame, another timestep", cfg["synthetic"]["timesteps"] - 1)):
+        t0 = time.perf_counter()
+        with urllib.request.urlopen(f"{base}&t={t}", timeout=600) as r:
+            r.read()
+        frames[label] = time.perf_counter() - t0
+    server.shutdown()
+    server.server_close()
+    t, k, z, y, x = (cfg["synthetic"]["timesteps"], cfg["synthetic"]["variables"], *cfg["synthetic"]["shape"])
+    raw_gb = t * k * z * y * x * 4 / 1e9
+    print(f"\nthe whole DAG, {t} x {k} x {z}x{y}x{x} float32 ({raw_gb:.2f} GB), blocks: {cfg['blocks']}, "
+          f"{args.cores} cores: {total / 60:.1f} min")
+    print(f"{'stage':<18}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}")
+    for stage, r in stages.items():
+        print(f"{stage:<18}{r['jobs']:>5}{r['seconds']:>22.1f}{r['peak_rss_mb']:>13.0f}")
+    print("on disk: " + ", ".join(f"{n} {v / 1e9:.2f} GB" for n, v in sizes.items()))
+    for label, seconds in frames.items():
+        print(f"viewer, {label}: {seconds:.2f} s (512 px, quick pass)")
+    metrics = json.loads((d / "metrics" / "summary.json").read_text()) if (d / "metrics" / "summary.json").exists() \
+        else {}  # fmt: skip
+    for m in metrics.get("methods", []):
+        print(f"  {m['method']:<22} ratio {m['ratio']:7.2f}:1  mean PSNR {m['mean_psnr']:.2f} dB")
+    write_json("scale_big", {"raw_gb": raw_gb, "total_s": total, "stages": stages, "jobs": jobs, "sizes": sizes,
+                             "viewer_s": frames, "methods": metrics.get("methods", [])})  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--big", action="store_true", help="the whole DAG on config/scale_4gb.yaml instead")
+    parser.add_argument("--cores", type=int, default=2, help="with --big: Snakemake's cores")
     parser.add_argument("--edge", type=int, default=64)
     parser.add_argument("--variables", type=int, default=4)
     parser.add_argument("--t-small", type=int, default=8)
@@ -56,6 +153,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.big:
+        big(args)
+        return
     cfg, d = series(args.t_small, args)
     model = WORK / "model" / "model.pt"
     if not model.exists():

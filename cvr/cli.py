@@ -12,6 +12,7 @@ import errno
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 
 from cvr import __version__, layout
@@ -321,16 +322,31 @@ def _camera_overrides(args, cfg: dict) -> None:
 DISK_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EIO, errno.ENOENT}
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, and that of its finished children, in MB (Linux's ru_maxrss)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, children) / 1024
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="cvr: %(message)s", stream=sys.stderr, force=True)
+    usage = logging.getLogger("cvr.usage")  # the log file's last line: what the stage cost
+    usage.propagate = False
     if args.log_file:
         args.log_file.parent.mkdir(parents=True, exist_ok=True)
         handler = logging.FileHandler(args.log_file, mode="w")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         logging.getLogger().addHandler(handler)
+        usage.addHandler(handler)
+    start = time.perf_counter()
     try:
         run(args)
+        usage.info("%s finished in %.1f s; peak memory (RSS) %.0f MB", args.command, time.perf_counter() - start,
+                   peak_rss_mb())  # fmt: skip
     except CvrError as e:
         log.error("error: %s", e)
         return 2

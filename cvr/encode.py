@@ -46,6 +46,10 @@ from cvr.slices import groups, padding, predict_volume
 
 log = logging.getLogger("cvr")
 
+#: dB on the sample by which one bound for all, or bytes shared by variable, must beat bytes
+#: shared by stream (SZ3's own way, as the baseline spends them) to be chosen over it
+PREFER_MARGIN_DB = 0.05
+
 
 @torch.no_grad()
 def _encode_volume(model, volume: np.ndarray, batch: int, device) -> np.ndarray:
@@ -444,7 +448,10 @@ class _CorrectedEncoder(_Base):
             for f in found:
                 f["sample"] = f["blocks"] if f["kind"] == "stream" else uniform(f["bound"])
                 f["psnr"] = mean_psnr(decoded(f["sample"]))
+            # each stream its own bound is what the SZ3 baseline does: another way only where it wins clearly
             best = max(found, key=lambda f: f["psnr"])
+            if best["psnr"] < found[-1]["psnr"] + PREFER_MARGIN_DB:
+                best = found[-1]
             log.info("encode: SZ3's bytes spent %s (sample PSNR %s)", best["kind"],
                      ", ".join(f"{f['kind']} {f['psnr']:.2f} dB" for f in found))  # fmt: skip
             return best

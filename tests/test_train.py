@@ -149,3 +149,64 @@ def test_the_prefetcher_hands_out_the_batches_the_source_would_in_order(pipeline
     finally:
         prefetch.close()
     assert all(np.array_equal(direct.batch(4), b) for b in got)
+
+
+def test_random_crops_lie_inside_the_data_and_narrow_slices_are_taken_whole(pipeline):
+    import numpy as np
+    import zarr
+
+    from cvr.formats.stats import load_stats
+    from cvr.slice_pool import SliceSource
+
+    d = pipeline["dir"]
+    raw = zarr.open_group(d / "raw.zarr", mode="r")
+    stats = load_stats(d / "stats.json")
+    source = SliceSource(raw, stats, 8, 64, np.random.default_rng(1), crop=16)
+    assert source.window == source.valid == (16, 16)
+    batch = source.batch(6)
+    assert batch.shape == (6, 1, 16, 16)
+    volumes = [source.load(i)[:, :, : source.y, : source.x] for i in range(source.n_volumes)]  # the data, unpadded
+    for crop in batch:
+        windows = (v[:, :, a : a + 16, b : b + 16] for v in volumes for a in range(source.y - 15)
+                   for b in range(source.x - 15))  # fmt: skip
+        assert any((w == crop[None]).all(axis=(1, 2, 3)).any() for w in windows)
+    # a crop wider than the slices: whole slices, padded, as without crops
+    whole = SliceSource(raw, stats, 8, 64, np.random.default_rng(1), crop=64)
+    plain = SliceSource(raw, stats, 8, 64, np.random.default_rng(1))
+    assert whole.window == plain.window == (24, 32) and whole.valid == (source.y, source.x)
+    assert np.array_equal(whole.batch(3), plain.batch(3))
+    # one epoch: as many voxels as the dataset holds
+    t, k, z, y, x = raw["data"].shape
+    assert source.epoch_steps(4) * 4 * 16 * 16 == pytest.approx(t * k * z * y * x)
+
+
+def test_an_epoch_budget_stops_training_after_the_dataset_s_voxels(tmp_path):
+    cfg, d = prepared(tmp_path, crop=16, max_epochs=0.5, max_steps=10**6, eval_every=6, patience=1000)
+    summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+    t, k, z, y, x = cfg["synthetic"]["timesteps"], cfg["synthetic"]["variables"], *cfg["synthetic"]["shape"]
+    assert summary["stop_reason"] == "epoch budget"
+    assert summary["steps"] == -(-0.5 * t * k * z * y * x // (4 * 16 * 16))
+    assert summary["crop"] == [16, 16] and summary["epochs"] == pytest.approx(0.5, abs=0.02)
+    assert summary["val_mse_still_falling"] in (True, False)
+
+
+def test_a_crop_that_the_model_cannot_code_is_refused(tmp_path):
+    cfg, d = prepared(tmp_path, crop=12)
+    with pytest.raises(CvrError, match=r"train\.crop 12 is not a multiple of 8"):
+        train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+
+
+def test_still_falling_reads_the_last_quarter_of_the_evaluations():
+    from cvr.report import _training_line
+    from cvr.train import still_falling
+
+    falling = [{"val_mse": 1.0 / (i + 1)} for i in range(12)]
+    flat = [{"val_mse": v} for v in (1.0, 0.5, 0.3, 0.2, 0.2, 0.2, 0.2, 0.2001, 0.2, 0.2, 0.2, 0.2)]
+    assert still_falling(falling)["val_mse_still_falling"] is True
+    assert still_falling(flat) == {"val_mse_still_falling": False, "val_mse_fall_last_quarter": 0.0}
+    assert still_falling(falling[:3])["val_mse_still_falling"] is None
+    line = _training_line({"steps": 40, "batch_size": 4, "crop": [16, 16], "epochs": 0.5, "elapsed_s": 3,
+                           "device": "cpu", "precision": "fp32", "stop_reason": "epoch budget",
+                           **still_falling(falling)})  # fmt: skip
+    assert "random 16x16 crops (0.50 epochs of the data)" in line and "stopped by the epoch budget" in line
+    assert "still falling" in line

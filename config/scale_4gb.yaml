@@ -1,0 +1,14 @@
+# A run at scale on one machine: 256^3 voxels x 4 variables x 16 timesteps (4.3 GB of float32),
+# made by the synthetic generator one timestep at a time, encoded and measured in 4 blocks of
+# timesteps. An overlay on config/config.yaml; bench/scale.py --big runs it and tables each
+# stage's wall time and peak memory:
+#   .venv/bin/python bench/scale.py --big
+dataset: scale_4gb
+blocks: 4
+synthetic:
+  shape: [256, 256, 256]
+  variables: 4
+  timesteps: 16
+metrics:
+  wavelets: [db1, bior2.4]       # the paper's best and its simplest; dmey's 62-tap filter alone would take an hour here
+  paper_wavelet_rows: false
