@@ -35,3 +35,19 @@ def test_a_slow_loop_keeps_its_interval_in_a_log():
     bar = progress(total=400, desc="train", unit="step", file=io.StringIO())
     assert bar.maxinterval == math.inf and bar.miniters == 20
     bar.close()
+
+
+def test_a_command_s_log_ends_with_its_wall_time_and_peak_memory(tmp_path, capsys):
+    """What bench/scale.py --big tables per stage: the last line of every cvr command's log."""
+    import re
+    from pathlib import Path
+
+    from cvr.cli import main
+
+    golden = Path(__file__).parent / "golden" / "latent_v5.zarr"
+    log = tmp_path / "logs" / "info.log"
+    assert main(["--log-file", str(log), "info", str(golden)]) == 0
+    last = log.read_text().splitlines()[-1]
+    found = re.search(r"info finished in ([0-9.]+) s; peak memory \(RSS\) ([0-9]+) MB", last)
+    assert found and 0 <= float(found.group(1)) < 600 and 20 < int(found.group(2)) < 64_000
+    assert "peak memory" not in capsys.readouterr().err  # the log file's, not the terminal's
