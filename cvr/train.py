@@ -33,6 +33,7 @@ from cvr.errors import CvrError
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats
 from cvr.models import build_model
+from cvr.models.fold import for_inference
 from cvr.models.io import load_model
 from cvr.outputs import atomic_path, claim_folder, write_csv
 from cvr.parallel import available_cores
@@ -66,11 +67,13 @@ def build_from_config(config: dict, n_variables: int):
 def evaluate(model, slices: np.ndarray, crop: tuple[int, int], device, batch: int = 32) -> float:
     """MSE of the reconstruction over the unpadded part of the slices, in fp32."""
     model.eval()
+    # the networks rewritten for inference (cvr.models.fold): the same function, as decoding computes it, faster
+    encoder, decoder = for_inference(model.encoder), for_inference(model.decoder)
     total, count = 0.0, 0
     y, x = crop
     for i in range(0, len(slices), batch):
         xb = torch.from_numpy(slices[i : i + batch]).to(device).contiguous(memory_format=torch.channels_last)
-        rec = model(xb)
+        rec = decoder(encoder(xb))
         err = (rec[..., :y, :x].float() - xb[..., :y, :x]) ** 2
         total += float(err.sum())
         count += err.numel()
