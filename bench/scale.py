@@ -23,6 +23,7 @@ and peak resident memory (the last line of its log, written by the cvr command),
 stage; the sizes on disk; and the viewer's first frame from the store. Hours on 2 cores.
 
     .venv/bin/python bench/scale.py --big
+    .venv/bin/python bench/scale.py --big --table-only   # the logs of that run again
 
 Writes bench/out/scale_big.json (and docs/benchmarks/scale_big.md).
 """
@@ -84,10 +85,13 @@ def big(args) -> None:
     snakemake = Path(sys.executable).with_name("snakemake")
     command = [str(snakemake), "--profile", "profiles/local", "--cores", str(args.cores), "--configfile",
                "config/config.yaml", str(overlay.relative_to(root)), "--config", f"results={results}"]  # fmt: skip
-    print("running:", " ".join(command), flush=True)
-    start = time.perf_counter()
-    subprocess.run(command, cwd=root, check=True)
-    total = time.perf_counter() - start
+    if args.table_only:  # the figures of the run already made (a stage rerun by hand since, say)
+        total = json.loads((OUT / "scale_big.json").read_text())["total_s"]
+    else:
+        print("running:", " ".join(command), flush=True)
+        start = time.perf_counter()
+        subprocess.run(command, cwd=root, check=True)
+        total = time.perf_counter() - start
     usage = re.compile(r"(\S+) finished in ([0-9.]+) s; peak memory \(RSS\) ([0-9.]+) MB")
     jobs = {}
     for log in sorted((d / "logs").glob("*.log")):
@@ -144,6 +148,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--big", action="store_true", help="the whole DAG on config/scale_4gb.yaml instead")
     parser.add_argument("--cores", type=int, default=2, help="with --big: Snakemake's cores")
+    parser.add_argument("--table-only", action="store_true",
+                        help="with --big: table the run already under bench/out/scale_big/ from its logs")
     parser.add_argument("--edge", type=int, default=64)
     parser.add_argument("--variables", type=int, default=4)
     parser.add_argument("--t-small", type=int, default=8)

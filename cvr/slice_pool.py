@@ -138,7 +138,8 @@ class Prefetcher:
 
 
 def validation_slices(raw, stats, multiple, n, seed, joint=False) -> np.ndarray:
-    """A fixed random sample of (t, group, z) slices, (n, V, Yp, Xp), read one volume at a time."""
+    """A fixed random sample of (t, group, z) slices, (n, V, Yp, Xp), read one volume at a time
+    and only its slices kept (memory: one volume and the sample, whatever T is)."""
     data = raw["data"]
     t, k, z, _, _ = data.shape
     gs = groups(k, joint)
@@ -149,5 +150,6 @@ def validation_slices(raw, stats, multiple, n, seed, joint=False) -> np.ndarray:
     out = []
     for tt, gg in sorted({(int(a), int(b)) for a, b, _ in picks}):
         vol = load_group(data, tt, gs[gg], vmin, span, multiple)
-        out.extend(vol[zz] for a, b, zz in picks if a == tt and b == gg)
+        out.extend(vol[zz].copy() for a, b, zz in picks if a == tt and b == gg)  # copies: the volume goes
+        del vol
     return np.stack(out)

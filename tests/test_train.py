@@ -210,3 +210,31 @@ def test_still_falling_reads_the_last_quarter_of_the_evaluations():
                            **still_falling(falling)})  # fmt: skip
     assert "random 16x16 crops (0.50 epochs of the data)" in line and "stopped by the epoch budget" in line
     assert "still falling" in line
+
+
+def test_the_validation_sample_holds_one_volume_at_a_time(pipeline):
+    """Reading the validation slices keeps one volume at a time, not every volume a slice came
+    from (a 4 GB run's training peaked at 4.1 GB so)."""
+    import tracemalloc
+
+    import numpy as np
+    import zarr
+
+    from cvr.formats.stats import load_stats
+    from cvr.slice_pool import validation_slices
+
+    d = pipeline["dir"]
+    raw = zarr.open_group(d / "raw.zarr", mode="r")
+    stats = load_stats(d / "stats.json")
+    t, k, z = raw["data"].shape[:3]
+    volume = z * 24 * 32 * 4  # a padded volume, float32
+    tracemalloc.start()
+    try:
+        sample = validation_slices(raw, stats, 8, 12, 0)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    picks = np.random.default_rng([0, 99]).integers(0, [t, k, z], size=(12, 3))  # as validation_slices draws
+    held = len({(int(a), int(b)) for a, b, _ in picks})
+    assert held >= 5  # the sample's slices come from that many volumes, which the peak must not hold at once
+    assert peak < 2 * sample.nbytes + 3 * volume, (peak, sample.nbytes, volume)
