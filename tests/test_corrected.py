@@ -147,3 +147,26 @@ def test_the_striping_measure_sees_slice_by_slice_errors(pipeline):
         error = (error + sum(np.roll(error, d, axis) for d in (1, -1) for axis in (1, 2))) / 5
     error *= 0.3 * volume.std() / error.std()
     assert striping(volume + error) > 1.1 * striping(volume)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_the_network_in_runs_of_slices_gives_what_one_pass_gives(monkeypatch, precision):
+    """correct() runs the network over runs of z-slices with a halo (memory bounded on large
+    slabs): the values of one pass over the whole slab."""
+    import torch
+
+    torch.manual_seed(0)
+    net = corrected.CorrectionNet(3, 8, 3).eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(0, 0.3)
+    decoded = np.random.default_rng(0).random((3, 41, 30, 20), dtype=np.float32)
+    bound = np.array([0.1, 0.2, 0.3])
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    args = (np.zeros(3), np.ones(3), bound, torch.device("cpu"), dtype)
+    whole = corrected.correct(net.for_inference(), decoded, *args, unit=True)
+    monkeypatch.setattr(corrected, "PASS_VOXELS", 30 * 20 * 7)  # runs of 7 slices, 3 of halo each side
+    runs = corrected.correct(net.for_inference(), decoded, *args, unit=True)
+    tolerance = 0.0 if precision == "fp32" else 0.02 * bound.max()
+    assert np.abs(whole - runs).max() <= tolerance
+    assert np.abs(whole - decoded).max() > 0.1 * bound.min()  # the network did correct something

@@ -91,16 +91,16 @@ class CorrectionNet(nn.Module):
     def for_inference(self) -> nn.Module:
         """The same network with each convolution's leaky ReLU fused in (:mod:`cvr.models.fold`),
         for decoding and for the encoder's judgement of it; weights copied."""
-        return _Clamped(for_inference(self.body))
+        return _Clamped(for_inference(self.body), self.halo)
 
     def config(self) -> dict:
         return {"variables": self.variables, "channels": self.channels, "layers": self.layers}
 
 
 class _Clamped(nn.Module):
-    def __init__(self, body: nn.Module):
+    def __init__(self, body: nn.Module, halo: int):
         super().__init__()
-        self.body = body
+        self.body, self.halo = body, halo
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.body(x), -1.0, 1.0)
@@ -120,6 +120,11 @@ def _autocast(device: torch.device, precision: torch.dtype):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == torch.bfloat16)
 
 
+#: voxels (of one variable) the network sees in one pass: its activations, 8 channels of them,
+#: then take tens of MB, not GB, whatever the slab's size
+PASS_VOXELS = 1 << 21
+
+
 @torch.inference_mode()
 def correct(net: nn.Module, decoded: np.ndarray, vmin: np.ndarray, span: np.ndarray, bound: np.ndarray,
             device: torch.device, precision: torch.dtype, unit: bool = False) -> np.ndarray:  # fmt: skip
@@ -128,23 +133,28 @@ def correct(net: nn.Module, decoded: np.ndarray, vmin: np.ndarray, span: np.ndar
 
     ``decoded`` is in original units, or in [0, 1] units (``(v - vmin) / span``) where
     ``unit``; it carries the halo its caller wants cropped afterwards. The network pads with
-    zeros at its edges, as at the volume's."""
+    zeros at its edges, as at the volume's. It runs over runs of z-slices of at most
+    :data:`PASS_VOXELS` voxels, each with ``net.halo`` slices of its neighbours: the same
+    values as one pass over all, in bounded memory."""
     def per_variable(values) -> torch.Tensor:
         return torch.as_tensor(np.asarray(values, dtype=np.float32), device=device).view(-1, 1, 1, 1)
 
     x = torch.from_numpy(np.ascontiguousarray(decoded, dtype=np.float32)).to(device)
     lo, scale = per_variable(vmin), per_variable(span)
     u = x if unit else (x - lo) / scale
-    # cast and made channels-last in one copy (the network computes in bf16 anyway under autocast)
+    # the original values, in torch (its threads, no numpy temporaries), then the correction added run by run
+    out = torch.addcmul(lo, u, scale) if unit else x.clone()
     dtype = torch.bfloat16 if precision == torch.bfloat16 else torch.float32
-    with _autocast(device, precision):
-        c = net(u[None].to(dtype=dtype, memory_format=torch.channels_last_3d))
-    # in torch (its threads, no numpy temporaries), all contiguous: the original values, then the correction
-    c = c[0].to(torch.float32, memory_format=torch.contiguous_format)
-    if unit:
-        out = torch.addcmul(lo, u, scale).addcmul_(c, per_variable(bound))
-    else:
-        out = torch.addcmul(x, c, per_variable(bound))
+    z, plane = u.shape[1], u.shape[2] * u.shape[3]
+    run, halo = max(1, PASS_VOXELS // max(1, plane)), int(net.halo)
+    step = per_variable(bound)
+    for a in range(0, z, run):
+        b = min(z, a + run)
+        lo_z, hi_z = max(0, a - halo), min(z, b + halo)
+        with _autocast(device, precision):  # cast and made channels-last in one copy
+            c = net(u[None, :, lo_z:hi_z].to(dtype=dtype, memory_format=torch.channels_last_3d))
+        c = c[0, :, a - lo_z : b - lo_z].to(torch.float32, memory_format=torch.contiguous_format)
+        out[:, a:b].addcmul_(c, step)
     return out.cpu().numpy()
 
 
