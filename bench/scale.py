@@ -56,6 +56,21 @@ def series(t: int, args) -> tuple[dict, object]:
     return cfg, ingested(cfg, keep_input=False)
 
 
+#: a job's log renamed so (logs/<job>_rerun.log) is that job run again by hand, with later code,
+#: on the same data; bench/scale.py tables it on a row of its own
+RERUN = "_rerun"
+
+
+def stage_of(job: str) -> str:
+    """The stage a job's log belongs to: encode and metrics blocks together, their plan and gather apart."""
+    import re
+
+    name = re.sub(r"\d+$", "", job.removesuffix(RERUN))
+    label = {"encode_plan": "encode (plan)", "encode_block": "encode (blocks)", "encode_gather": "encode (gather)",
+             "metrics_block": "metrics (blocks)", "metrics": "metrics (gather)"}.get(name, name)  # fmt: skip
+    return f"{label}, rerun" if job.endswith(RERUN) else label
+
+
 def big(args) -> None:
     """The whole DAG on config/scale_4gb.yaml, each stage's wall time and peak RSS from its log."""
     import re
@@ -100,12 +115,7 @@ def big(args) -> None:
             jobs[log.stem] = {"seconds": float(found[-1].group(2)), "peak_rss_mb": float(found[-1].group(3))}
     stages: dict[str, dict] = {}
     for job, r in jobs.items():
-        stage = re.sub(r"\d+$", "", job).removesuffix("_block").removesuffix("_")
-        stage = {"encode_plan": "encode (plan)", "encode_gather": "encode (gather)", "encode": "encode (blocks)"}.get(
-            stage, stage)  # fmt: skip
-        if job.startswith("encode_block"):
-            stage = "encode (blocks)"
-        s = stages.setdefault(stage, {"jobs": 0, "seconds": 0.0, "peak_rss_mb": 0.0})
+        s = stages.setdefault(stage_of(job), {"jobs": 0, "seconds": 0.0, "peak_rss_mb": 0.0})
         s["jobs"] += 1
         s["seconds"] += r["seconds"]
         s["peak_rss_mb"] = max(s["peak_rss_mb"], r["peak_rss_mb"])
@@ -130,9 +140,12 @@ def big(args) -> None:
     raw_gb = t * k * z * y * x * 4 / 1e9
     print(f"\nthe whole DAG, {t} x {k} x {z}x{y}x{x} float32 ({raw_gb:.2f} GB), blocks: {cfg['blocks']}, "
           f"{args.cores} cores: {total / 60:.1f} min")
-    print(f"{'stage':<18}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}")
+    print(f"{'stage':<24}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}")
     for stage, r in stages.items():
-        print(f"{stage:<18}{r['jobs']:>5}{r['seconds']:>22.1f}{r['peak_rss_mb']:>13.0f}")
+        print(f"{stage:<24}{r['jobs']:>5}{r['seconds']:>22.1f}{r['peak_rss_mb']:>13.0f}")
+    if any(job.endswith(RERUN) for job in jobs):
+        print("(a 'rerun' row: that job run again by hand on the same data with the code of the commit that wrote "
+              "this page; its log is logs/<job>_rerun.log)")
     print("on disk: " + ", ".join(f"{n} {v / 1e9:.2f} GB" for n, v in sizes.items()))
     for label, seconds in frames.items():
         print(f"viewer, {label}: {seconds:.2f} s (512 px, quick pass)")
