@@ -101,7 +101,8 @@ def big(args) -> None:
     command = [str(snakemake), "--profile", "profiles/local", "--cores", str(args.cores), "--configfile",
                "config/config.yaml", str(overlay.relative_to(root)), "--config", f"results={results}"]  # fmt: skip
     if args.table_only:  # the figures of the run already made (a stage rerun by hand since, say)
-        total = json.loads((OUT / "scale_big.json").read_text())["total_s"]
+        done = OUT / "scale_big.json"
+        total = json.loads(done.read_text())["total_s"] if done.exists() else None
     else:
         print("running:", " ".join(command), flush=True)
         start = time.perf_counter()
@@ -138,14 +139,28 @@ def big(args) -> None:
     server.server_close()
     t, k, z, y, x = (cfg["synthetic"]["timesteps"], cfg["synthetic"]["variables"], *cfg["synthetic"]["shape"])
     raw_gb = t * k * z * y * x * 4 / 1e9
+    took = f"{total / 60:.1f} min" if total is not None else "its wall time not recorded (tabled from its logs)"
     print(f"\nthe whole DAG, {t} x {k} x {z}x{y}x{x} float32 ({raw_gb:.2f} GB), blocks: {cfg['blocks']}, "
-          f"{args.cores} cores: {total / 60:.1f} min")
+          f"{args.cores} cores: {took}")
     print(f"{'stage':<24}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}")
     for stage, r in stages.items():
         print(f"{stage:<24}{r['jobs']:>5}{r['seconds']:>22.1f}{r['peak_rss_mb']:>13.0f}")
     if any(job.endswith(RERUN) for job in jobs):
         print("(a 'rerun' row: that job run again by hand on the same data with the code of the commit that wrote "
               "this page; its log is logs/<job>_rerun.log)")
+        rerun = d / "logs" / f"train{RERUN}.log"
+        budget = re.search(r"at most (\d+) steps", rerun.read_text()) if rerun.exists() else None
+        if budget:
+            print(f"(train, rerun: {budget.group(1)} steps; training's memory peaks before its first step, when the "
+                  "validation sample is read and the pool of volumes filled)")
+    blocks = range(cfg["blocks"])
+    expected = ["synth", "ingest", "normalise", "train", "encode_plan", *(f"encode_block{b}" for b in blocks),
+                "encode_gather", *(f"metrics_block{b}" for b in blocks), "metrics", "curve", "render", "animation",
+                "comparison", "filters"]  # fmt: skip
+    unfinished = [job for job in expected if job not in jobs]
+    if unfinished or not (d / "report.html").exists():
+        print(f"the run is not complete: jobs not finished: {', '.join(unfinished) or 'none'}; "
+              f"report.html {'written' if (d / 'report.html').exists() else 'not written'}")
     print("on disk: " + ", ".join(f"{n} {v / 1e9:.2f} GB" for n, v in sizes.items()))
     for label, seconds in frames.items():
         print(f"viewer, {label}: {seconds:.2f} s (512 px, quick pass)")
@@ -153,7 +168,8 @@ def big(args) -> None:
         else {}  # fmt: skip
     for m in metrics.get("methods", []):
         print(f"  {m['method']:<22} ratio {m['ratio']:7.2f}:1  mean PSNR {m['mean_psnr']:.2f} dB")
-    write_json("scale_big", {"raw_gb": raw_gb, "total_s": total, "stages": stages, "jobs": jobs, "sizes": sizes,
+    write_json("scale_big", {"raw_gb": raw_gb, "total_s": total, "unfinished": unfinished, "stages": stages,
+                             "jobs": jobs, "sizes": sizes,
                              "viewer_s": frames, "methods": metrics.get("methods", [])})  # fmt: skip
 
 
