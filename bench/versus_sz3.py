@@ -195,7 +195,7 @@ def table(title: str, rows: list[dict]) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--kinds", nargs="+", default=list(KINDS), choices=list(KINDS))
+    p.add_argument("--kinds", nargs="*", default=list(KINDS), choices=list(KINDS), help="none: the sweep alone")
     p.add_argument("--ratios", nargs="*", type=float, default=[8, 16, 32, 64, 128, 256])
     p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
     p.add_argument("--wavelets", nargs="+", default=["db2", "bior2.4"])

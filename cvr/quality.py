@@ -20,12 +20,25 @@ def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, dat
     slices' means are averaged. Slices smaller than the window use the largest odd window
     that fits.
     """
+    ref, rec = np.asarray(reference), np.asarray(reconstruction)
+    if ref.ndim == 2:
+        ref, rec = ref[None], rec[None]
+    w = min(window, ref.shape[-2], ref.shape[-1])
+    w -= 1 - w % 2
+    # runs of slices, each slice scored on its own: the same means, in memory of a run, not the volume
+    run = max(1, SSIM_RUN_VOXELS // max(1, ref.shape[-2] * ref.shape[-1]))
+    means = [_ssim_slices(ref[i : i + run], rec[i : i + run], w, data_range) for i in range(0, len(ref), run)]
+    return float(np.concatenate(means).mean())
+
+
+#: voxels of the slices SSIM scores at once (its float64 temporaries: about ten of them)
+SSIM_RUN_VOXELS = 1 << 20
+
+
+def _ssim_slices(reference: np.ndarray, reconstruction: np.ndarray, w: int, data_range: float) -> np.ndarray:
+    """The mean SSIM of each of the (n, Y, X) slices, window w."""
     a = np.asarray(reference, dtype=np.float64)
     b = np.asarray(reconstruction, dtype=np.float64)
-    if a.ndim == 2:
-        a, b = a[None], b[None]
-    w = min(window, a.shape[-2], a.shape[-1])
-    w -= 1 - w % 2
     n = w * w
     mean_a, mean_b = _box_sum(a, w) / n, _box_sum(b, w) / n
     cov = n / (n - 1) if n > 1 else 1.0
@@ -34,7 +47,7 @@ def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, dat
     cov_ab = cov * (_box_sum(a * b, w) / n - mean_a * mean_b)
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     s = ((2 * mean_a * mean_b + c1) * (2 * cov_ab + c2)) / ((mean_a**2 + mean_b**2 + c1) * (var_a + var_b + c2))
-    return float(s.mean(axis=(-2, -1)).mean())
+    return s.mean(axis=(-2, -1))
 
 
 def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float = 1.0,
@@ -58,7 +71,7 @@ def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float
         "max_abs_error_original": max_abs * float(span),
     }  # fmt: skip
     if ssim_window:
-        out["ssim"] = ssim(ref, reconstruction, ssim_window)
+        out["ssim"] = ssim(reference, reconstruction, ssim_window)
     return out
 
 

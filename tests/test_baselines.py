@@ -117,6 +117,28 @@ def test_ssim_matches_a_window_by_window_computation():
     assert ssim(a, a) == pytest.approx(1.0)
 
 
+def test_ssim_in_runs_of_slices_is_the_whole_volume_s_and_holds_one_run_in_memory(monkeypatch):
+    """SSIM scores runs of slices (bounded float64 temporaries: the 4 GB run's metrics peaked at
+    4.7 GB when it scored whole 256^3 volumes at once), each slice on its own: the same value."""
+    import tracemalloc
+
+    from cvr import quality
+
+    rng = np.random.default_rng(2)
+    a = rng.uniform(size=(24, 40, 48)).astype(np.float32)
+    b = np.clip(a + rng.normal(0, 0.1, a.shape), 0, 1).astype(np.float32)
+    whole = ssim(a, b)
+    monkeypatch.setattr(quality, "SSIM_RUN_VOXELS", 40 * 48 * 3)
+    tracemalloc.start()
+    try:
+        runs = ssim(a, b)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert runs == whole
+    assert peak < 3 * a.nbytes  # a run's temporaries, not ten float64 copies of the volume
+
+
 def test_the_config_names_the_baselines():
     cfg = load({"metrics": {"baselines": ["zfp"], "wavelets": ["db2"], "paper_wavelet_rows": False}})
     assert [c.name for c in build_baselines(cfg["metrics"])] == ["zfp", "db2"]
