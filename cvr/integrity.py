@@ -284,9 +284,7 @@ def _read_stream_file(array) -> object | None:
     path = Path(store.root) / _chunk_key(array, (0,))
     try:
         data = path.read_bytes()
-    except FileNotFoundError as e:
-        return e
-    except OSError as e:
+    except OSError as e:  # FileNotFoundError among them: named missing by the caller
         return e
     if len(data) < 4:
         return ValueError(f"the chunk is {len(data)} bytes, shorter than its checksum")

@@ -153,10 +153,11 @@ def _training_line(training: dict) -> str:
         return "No training summary was found."
     how = f"random {'x'.join(map(str, training['crop']))} crops" if training.get("crop") else "whole slices"
     epochs = f" ({training['epochs']:.2f} epochs of the data)" if training.get("epochs") is not None else ""
+    reason = str(training.get("stop_reason", "?"))
+    by = f"the {reason}" if reason.endswith("budget") else reason  # "the step budget"; "validation MSE stopped ..."
     line = (f"{training.get('steps', '?')} steps of {training.get('batch_size', '?')} {how}{epochs} in "
             f"{training.get('elapsed_s', '?')} s on {training.get('device', '?')} ({training.get('precision', '?')}); "
-            f"stopped by the {training.get('stop_reason', '?')}.")
-    line = line.replace("the validation MSE stopped", "validation MSE stopped")
+            f"stopped by {by}.")
     falling = training.get("val_mse_still_falling")
     if falling is not None:
         fall = 100 * training.get("val_mse_fall_last_quarter", 0.0)

@@ -225,15 +225,13 @@ class LatentStore:
         self._read_layout(attrs)
         q = attrs.get("quantization")
         self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
-        eb = attrs.get("error_bound")
-        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         model = build_model(**attrs["model"])
         self.joint = model.channels > 1
-        self.masked = bool(attrs.get("nonfinite"))
         return model
 
     def _read_layout(self, attrs: dict) -> None:
-        """Shape, variables, timesteps and normalisation, as every codec's store has them, checked."""
+        """Shape, variables, timesteps, normalisation, error bounds and the non-finite mask's
+        presence, as every codec's store has them, checked."""
         self.shape = tuple(int(n) for n in attrs["shape"])
         if len(self.shape) != 5 or min(self.shape) < 1:
             raise CvrError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
@@ -247,6 +245,19 @@ class LatentStore:
         norm = attrs["normalisation"]
         self.vmin, self.vmax, self.span = (self._per_variable(norm[key], f"normalisation.{key}", np.float32)
                                            for key in ("min", "max", "span_used"))  # fmt: skip
+        eb = attrs.get("error_bound")
+        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
+        self.masked = bool(attrs.get("nonfinite"))
+
+    def _check_shapes(self, wanted: dict[str, tuple[tuple, np.dtype]]) -> None:
+        """Each array ``name`` of ``wanted`` present, of its (shape, dtype); else the store is damaged."""
+        for name, (shape, dtype) in wanted.items():
+            if name not in self.group:
+                raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
+            array = self.group[name]
+            if tuple(array.shape) != tuple(shape) or array.dtype != dtype:
+                raise CvrError(f"{self.path}: array {name} is {array.dtype} {tuple(array.shape)}, the attrs need "
+                               f"{dtype} {tuple(shape)}; the store is damaged.")  # fmt: skip
 
     def _per_variable(self, values, name: str, dtype) -> np.ndarray:
         out = np.array(values, dtype=dtype)
@@ -266,13 +277,7 @@ class LatentStore:
             wanted["residual"] = ((t, k, z, y, x), np.dtype("int16"))
         if self.masked:
             wanted["mask"] = ((t, k, z, y, x), np.dtype("uint8"))
-        for name, (shape, dtype) in wanted.items():
-            if name not in self.group:
-                raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
-            array = self.group[name]
-            if tuple(array.shape) != shape or array.dtype != dtype:
-                raise CvrError(f"{self.path}: array {name} is {array.dtype} {tuple(array.shape)}, the attrs need "
-                               f"{dtype} {shape}; the store is damaged.")  # fmt: skip
+        self._check_shapes(wanted)
         self.latent = self.group["latent"]
         self.mask = self.group["mask"] if self.masked else None
         if "decoder" not in self.group:
@@ -504,8 +509,6 @@ class CorrectedSZ3Store(LatentStore):
 
     def _read_codec(self, attrs: dict) -> None:
         self._read_layout(attrs)
-        eb = attrs.get("error_bound")
-        self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         codec = attrs["codec"]
         self.slab = int(codec["slab"])
         self.space = codec.get("space", "original")
@@ -516,26 +519,16 @@ class CorrectedSZ3Store(LatentStore):
         self.slabs = corrected.slabs(self.shape[2], self.slab)
         self.correction = codec.get("correction")
         self.joint = self.correction is not None
-        self.masked = bool(attrs.get("nonfinite"))
         self.label = corrected.LABEL if self.joint else corrected.PLAIN_LABEL
 
     def _check_arrays(self) -> None:
         t, k = self.shape[:2]
         if self.masked:
-            if "mask" not in self.group:
-                raise CvrError(f"{self.path}: array mask is missing; the store is damaged.")
-            if tuple(self.group["mask"].shape) != self.shape or self.group["mask"].dtype != np.uint8:
-                raise CvrError(f"{self.path}: array mask is not uint8 {self.shape}; the store is damaged.")
+            self._check_shapes({"mask": (self.shape, np.dtype("uint8"))})
         self.mask = self.group["mask"] if self.masked else None
         if "sz3" not in self.group:
             raise CvrError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
-        wanted = (t, k, len(self.slabs))
-        if "sz3_bound" not in self.group:
-            raise CvrError(f"{self.path}: array sz3_bound is missing; the store is damaged.")
-        if tuple(self.group["sz3_bound"].shape) != wanted or self.group["sz3_bound"].dtype != np.float64:
-            raise CvrError(f"{self.path}: array sz3_bound is {self.group['sz3_bound'].dtype} "
-                           f"{tuple(self.group['sz3_bound'].shape)}, the attrs need float64 {wanted}; the store is "
-                           "damaged.")  # fmt: skip
+        self._check_shapes({"sz3_bound": ((t, k, len(self.slabs)), np.dtype("float64"))})
         self._bound_array, self._bounds = self.group["sz3_bound"], None
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
         self.net = None

@@ -131,7 +131,7 @@ def _is_plain(m: nn.Module, kernel: int | None = None) -> bool:
         return False
     ones = (1,) * (m.weight.ndim - 2)
     return (len(set(m.kernel_size)) == 1 and m.stride == ones and m.dilation == ones and m.groups == 1
-            and len(set(m.padding)) == 1 and not isinstance(m.padding, str) and m.padding_mode == "zeros"
+            and not isinstance(m.padding, str) and len(set(m.padding)) == 1 and m.padding_mode == "zeros"
             and kernel in (None, m.kernel_size[0]) and (kernel is None or isinstance(m, nn.Conv2d)))  # fmt: skip
 
 
