@@ -357,6 +357,7 @@ class _CorrectedEncoder(_Base):
         self.slab = corrected.slab_size(self.shape[2:], config["encode"]["slab_voxels"])
         self.slabs = corrected.slabs(self.shape[2], self.slab)
         self.precision = resolve_precision(self.settings["precision"], self.device)
+        self.search = bool(config["encode"]["sz3_search"])
 
     def _sample(self) -> list[tuple[int, int]]:
         """(timestep, slab) pairs spread over the dataset, about ``correction.sample_voxels`` voxels in all."""
@@ -402,7 +403,7 @@ class _CorrectedEncoder(_Base):
 
         def fitted(i: int, v: int, budget: float) -> float:
             """A stream's bound (original units) for the largest stream within ``budget``, as the baseline."""
-            blob, e = corrected.fit(lambda e: corrected.sz3_compress(units[i][v], e), budget)
+            blob, e = corrected.fit_best(units[i][v], budget, self.search)
             bound = e * span_of(v)
             cache[key_of(i, v, bound)] = blob
             return bound
@@ -544,7 +545,7 @@ class _CorrectedEncoder(_Base):
             unit = to_unit(volume, self.vmin[v], self.span[v])
             if alloc["kind"] != "stream":
                 return corrected.sz3_compress(unit, alloc["bound"][v] / span), alloc["bound"][v]
-            blob, e = corrected.fit(lambda e: corrected.sz3_compress(unit, e), alloc["bytes_per_voxel"] * volume.size)
+            blob, e = corrected.fit_best(unit, alloc["bytes_per_voxel"] * volume.size, self.search)
             return blob, e * span
 
         def encode_timestep(i: int) -> int:

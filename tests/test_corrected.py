@@ -170,3 +170,42 @@ def test_the_network_in_runs_of_slices_gives_what_one_pass_gives(monkeypatch, pr
     tolerance = 0.0 if precision == "fp32" else 0.02 * bound.max()
     assert np.abs(whole - runs).max() <= tolerance
     assert np.abs(whole - decoded).max() > 0.1 * bound.min()  # the network did correct something
+
+
+def _field(shape=(24, 32, 32), seed=0):
+    """A smooth field with sharp features, in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n) for n in shape), indexing="ij")
+    v = np.sin(7 * x + 3 * y) * np.cos(5 * z) + 0.5 * (x + y > 1) + 0.02 * rng.standard_normal(shape)
+    return ((v - v.min()) / (v.max() - v.min())).astype(np.float32)
+
+
+@pytest.mark.parametrize("ratio", [16, 64, 200])
+def test_the_searched_stream_fits_and_is_never_farther_than_the_bisections(ratio):
+    """fit_best keeps, within the budget, the stream nearest the data among SZ3's predictors at
+    bounds around the bisection's; never one farther than the bisection's own, and the bound it
+    returns is the one the stream was coded at (every value within it)."""
+    unit = _field()
+    budget = unit.size * 4 / ratio
+    plain, plain_bound = corrected.fit_best(unit, budget, search=False)
+    assert (plain, plain_bound) == corrected.fit(lambda e: corrected.sz3_compress(unit, e), budget)
+    blob, bound = corrected.fit_best(unit, budget)
+    assert len(blob) <= budget
+    back = corrected.sz3_decompress(blob, unit.shape)
+    err = float(np.sum(np.square(back - unit, dtype=np.float64)))
+    plain_err = float(np.sum(np.square(corrected.sz3_decompress(plain, unit.shape) - unit, dtype=np.float64)))
+    assert err <= plain_err
+    assert np.abs(back - unit).max() <= bound * (1 + 1e-6)
+
+
+def test_the_search_finds_a_nearer_stream_somewhere():
+    """SZ3's size and error are not smooth in its bound: over a few budgets, the search finds a
+    stream nearer the data than the bisection's at least once (else it costs and buys nothing)."""
+    unit = _field(seed=1)
+    gains = []
+    for ratio in (24, 48, 96, 160):
+        budget = unit.size * 4 / ratio
+        errs = [float(np.sum(np.square(corrected.sz3_decompress(b, unit.shape) - unit, dtype=np.float64)))
+                for b, _ in (corrected.fit_best(unit, budget, search=s) for s in (False, True))]  # fmt: skip
+        gains.append(errs[0] / errs[1])
+    assert max(gains) > 1.01

@@ -251,6 +251,42 @@ def fit(encode: Callable[[float], bytes], budget: float, lo: float = 1e-12, hi: 
     return best
 
 
+#: bounds tried per SZ3 predictor around the bisection's: 0.85 to 1.2 times it, 2 % apart
+#: (measured over 75 streams of five kinds at 8 to 256:1, ``bench/sz3_search.py``: of the
+#: grids tried, the best gain for its cost)
+SEARCH_FACTORS = tuple(float(f) for f in np.geomspace(0.85, 1.2, 17))
+
+
+def fit_best(volume: np.ndarray, budget: float, search: bool = True) -> tuple[bytes, float]:
+    """SZ3's stream of ``volume`` with the least squared error within ``budget`` bytes, and its bound.
+
+    SZ3's size is not monotone in its bound, nor its error smooth: SZ3 tunes its predictor
+    to the bound, so a bound 2 % looser can give a larger stream, or one 1 dB nearer the
+    data; at a few tenths of a bit a value two streams of the same size can differ by 3 dB.
+    So beside the stream :func:`fit` finds (the largest within budget, as the SZ3 baseline
+    gets), streams at :data:`SEARCH_FACTORS` times its bound are tried with each of SZ3's
+    predictors, and the one nearest the data that fits is kept; the bisection's own stream
+    is among them, so the result is never worse than it. Each stream names its predictor,
+    so all decode alike. ``search=False``: the bisection's stream alone."""
+    blob, bound = fit(lambda e: sz3_compress(volume, e), budget)
+    if not search or len(blob) > budget:
+        return blob, bound
+
+    def sse(stream: bytes) -> float:
+        d = sz3_decompress(stream, volume.shape)
+        return float(np.sum(np.square(d - volume, dtype=np.float64)))
+
+    best = (sse(blob), blob, bound)
+    for algorithm in ALGORITHMS:
+        for factor in SEARCH_FACTORS:
+            stream = sz3_compress(volume, bound * factor, algorithm)
+            if len(stream) <= budget and stream != blob:
+                err = sse(stream)
+                if err < best[0]:
+                    best = (err, stream, bound * factor)
+    return best[1], best[2]
+
+
 def bisect_bound(size_at: Callable[[float], int], budget: float, lo: float, hi: float,
                  iterations: int = 24) -> float:  # fmt: skip
     """The smallest relative bound (log-space bisection) whose bytes fit ``budget``; ``hi`` if none does."""
