@@ -252,8 +252,9 @@ def fit(encode: Callable[[float], bytes], budget: float, lo: float = 1e-12, hi: 
 
 
 #: bounds tried per SZ3 predictor around the bisection's: 0.85 to 1.2 times it, 2 % apart
-#: (measured over 75 streams of five kinds at 8 to 256:1, ``bench/sz3_search.py``: of the
-#: grids tried, the best gain for its cost)
+#: (``bench/sz3_search.py``, 60 streams of four kinds at 8 to 256:1: 0.93 dB mean gain over
+#: the bisection's stream, 68 % of streams improved, for 51 SZ3 calls a stream; the default
+#: predictor alone at 25 bounds gains 0.88 dB for 25 calls but improves 57 %)
 SEARCH_FACTORS = tuple(float(f) for f in np.geomspace(0.85, 1.2, 17))
 
 
