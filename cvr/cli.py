@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     scatter.add_argument("--gather", type=Path, nargs="+", metavar="BLOCK_STORE",
                          help="link every block's chunks into latent.zarr (--out) and write its attrs")  # fmt: skip
     p = _stage(sub, "metrics", "errors of the autoencoder, SZ3, ZFP and the wavelets at equal bytes",
-               "raw", "stats", "latent", "out")  # fmt: skip
+               "raw", "stats", "latent", "model", "out")  # fmt: skip
     p.add_argument("--curve", action="store_true",
                    help="the rate-distortion curve instead: every baseline at metrics.curve.ratios")  # fmt: skip
     p.add_argument("--block", type=int, help="the rows of block B of the config's blocks, to a JSON file --out")
@@ -256,10 +256,11 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
                 raise CvrError("--block needs --out (the block's JSON file).")
             metrics.metrics_block(cfg, *inputs, args.block, args.out)
         elif args.gather:
-            metrics.metrics_gather(cfg, *inputs, args.gather, path("out", "metrics"))
+            metrics.metrics_gather(cfg, *inputs, args.gather, path("out", "metrics"), path("model", "model"))
+        elif args.curve:
+            metrics.compute_curve(cfg, *inputs, path("out", "metrics"))
         else:
-            stage = metrics.compute_curve if args.curve else metrics.compute_metrics
-            stage(cfg, *inputs, path("out", "metrics"))
+            metrics.compute_metrics(cfg, *inputs, path("out", "metrics"), path("model", "model"))
     elif args.command == "render":
         from cvr import render
 
@@ -301,7 +302,7 @@ def _regenerate(config: dict, paths: dict) -> None:
     from cvr.render import comparison
 
     args = (cvr_config.for_stage(config, "metrics"), paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
-    compute_metrics(*args)
+    compute_metrics(*args, paths["model"])
     compute_curve(*args)
     comparison(cvr_config.for_stage(config, "comparison"), paths["raw"], paths["stats"], paths["latent"],
                paths["summary"], paths["comparison"])  # fmt: skip

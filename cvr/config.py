@@ -98,7 +98,7 @@ STAGE_SECTIONS: dict[str, list[str]] = {
     "normalise": ["dask"],
     "train": ["seed", "model", "train"],
     "encode": ["seed", "train", "encode", "dask", "blocks"],
-    "metrics": ["train", "metrics", "dask", "blocks"],
+    "metrics": ["seed", "train", "encode", "metrics", "dask", "blocks"],
     "render": ["train", "render"],
     "filters": ["render.filters"],
     "comparison": ["train", "metrics", "render"],

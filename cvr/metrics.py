@@ -43,7 +43,10 @@ log = logging.getLogger("cvr")
 
 #: what the metrics stage writes into its folder (a folder of these alone is its own)
 METRICS_FILES = ("metrics.csv", "summary.json", "psnr.png", "rate_distortion.csv", "rate_distortion.json",
-                 "rate_distortion.png", "blocks")  # fmt: skip
+                 "rate_distortion.png", "blocks", "candidates")  # fmt: skip
+
+#: method names of the candidates encode tried and did not keep (``candidate-<codec>``)
+CANDIDATE = "candidate-"
 
 FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "bits_per_value", "mse", "psnr", "psnr_range",
           "nrmse", "max_abs_error", "max_abs_error_original", "ssim", "compress_mvox_s",
@@ -128,11 +131,57 @@ class _Inputs:
         return to_unit(volume, self.vmin[v], self.span[v])
 
 
-def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir) -> dict:
-    """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``."""
+def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir, model_path=None) -> dict:
+    """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``; with
+    ``model_path``, also the rows of each candidate codec encode did not keep (:func:`candidate_rows`)."""
     claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     inp = _Inputs(config, raw_path, stats_path, latent_path)
-    return _write_metrics(config, inp, _metric_rows(config, inp, range(inp.t)), out_dir)
+    rows = _metric_rows(config, inp, range(inp.t))
+    more, labels = candidate_rows(config, inp, raw_path, stats_path, model_path, out_dir)
+    return _write_metrics(config, inp, rows + more, out_dir, labels)
+
+
+def candidate_rows(config: dict, inp: _Inputs, raw_path, stats_path, model_path, out_dir) -> tuple[list, dict]:
+    """Where ``encode.codec: auto`` chose among candidates: each candidate it did not keep, encoded
+    over the whole dataset as the encode stage would have (same config, that codec) into
+    ``out_dir/candidates/<codec>.zarr``, and scored on every (timestep, variable) at its own
+    bytes. Nothing where ``metrics.candidates`` is false, there was no choice, or no model."""
+    choice = (inp.store.attrs.get("codec") or {}).get("choice") or {}
+    others = [c for c in choice.get("candidates", []) if c["codec"] != choice.get("chosen")]
+    if not config["metrics"]["candidates"] or not others or model_path is None or "encode" not in config:
+        return [], {}
+    if not Path(model_path).exists():
+        log.warning("metrics: %s is missing, so the candidates encode did not keep (%s) are not scored",
+                    model_path, ", ".join(c["label"] for c in others))  # fmt: skip
+        return [], {}
+    from cvr.encode import encode  # the metrics stage encodes only here
+
+    rows, labels, window = [], {}, config["metrics"]["ssim_window"]
+    for c in others:
+        path = Path(out_dir) / "candidates" / f"{c['codec']}.zarr"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cfg = {**config, "encode": {**config["encode"], "codec": c["codec"]}}
+        log.info("metrics: encoding the candidate %s that encode did not keep, to %s", c["label"], path)
+        encode(cfg, raw_path, stats_path, model_path, path)
+        store = LatentStore(path, device=config["train"]["device"], nonfinite="fill")
+        method = CANDIDATE + c["codec"]
+        labels[method] = f"{store.label} (candidate, not kept)"
+        per_volume = store.bytes["total_bytes"] / (inp.t * inp.k)
+
+        def one_timestep(i: int, store=store, method=method, per_volume=per_volume) -> list[dict]:
+            volume = inp.data[i]
+            decoded, seconds = timed(store.decode_timestep, i, "original")
+            return [{"method": method, "timestep": i, "variable": inp.names[v], "bytes": per_volume,
+                     "stored_bytes": per_volume, "ratio": inp.voxels * 4 / per_volume,
+                     "bits_per_value": 8 * per_volume / inp.voxels,
+                     "compress_mvox_s": store.attrs.get("timing", {}).get("encode_mvox_s"),
+                     "decompress_mvox_s": inp.k * inp.voxels / seconds / 1e6,
+                     **error_metrics(inp.unit(volume[v], v), inp.unit(decoded[v], v), inp.span[v], window)}
+                    for v in range(inp.k)]  # fmt: skip
+
+        rows += [r for part in map_timesteps(one_timestep, list(range(inp.t)), config, desc="candidate")
+                 for r in part]  # fmt: skip
+    return rows, labels
 
 
 def metrics_block(config: dict, raw_path, stats_path, latent_path, block: int, out) -> Path:
@@ -147,15 +196,17 @@ def metrics_block(config: dict, raw_path, stats_path, latent_path, block: int, o
     return Path(out)
 
 
-def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir) -> dict:
-    """The table, summary and plot from every block's rows, as one job would have written them."""
+def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir, model_path=None) -> dict:
+    """The table, summary and plot from every block's rows, as one job would have written them
+    (and the candidates encode did not keep, :func:`candidate_rows`, scored here)."""
     claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     parts = sorted((read_json(p, "metrics block") for p in block_paths), key=lambda b: b["block"])
     covered = [t for part in parts for t in part["timesteps"]]
     if covered != list(range(inp.t)):
         raise CvrError(f"{out_dir}: the metrics blocks cover timesteps {covered}, not 0..{inp.t - 1} once each.")
-    return _write_metrics(config, inp, [r for part in parts for r in part["rows"]], out_dir)
+    more, labels = candidate_rows(config, inp, raw_path, stats_path, model_path, out_dir)
+    return _write_metrics(config, inp, [r for part in parts for r in part["rows"]] + more, out_dir, labels)
 
 
 def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
@@ -192,13 +243,14 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     return [r for part in map_timesteps(one_timestep, list(timesteps), config, desc="metrics") for r in part]
 
 
-def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir) -> dict:
+def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir, candidates: dict | None = None) -> dict:
     out_dir = Path(out_dir)
     mcfg = config["metrics"]
     t, k, voxels = inp.t, inp.k, inp.voxels
     accounting = inp.store.bytes
     budget = int(accounting["total_bytes"] // (t * k))
-    labels = {inp.store.method: inp.store.label, **{c.name: c.label for c in build_baselines(mcfg)}}
+    labels = {inp.store.method: inp.store.label, **{c.name: c.label for c in build_baselines(mcfg)},
+              **(candidates or {})}  # fmt: skip
     methods = list(dict.fromkeys(r["method"] for r in rows))
     summary = {
         "budget_bytes_per_volume": budget,
@@ -211,11 +263,15 @@ def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir) -> dic
             "'7 % of coefficients kept'; every other row counts every byte needed to decode",
             "compress_mvox_s": "baselines: one encode at the knob that matched the bytes (the search "
             "excluded); autoencoder: the encode stage's wall time over all voxels",
+            "candidates": "methods candidate-<codec>: a codec encode.codec auto tried and did not keep, "
+            "encoded over the whole dataset with the same config, at its own bytes (not the store's)",
         },
         "methods": [_summarise(rows, m, accounting["raw_bytes"], labels, voxels) for m in methods],
     }
     summary["store_method"] = inp.store.method
-    real = [s for s in summary["methods"] if s["method"] != inp.store.method and not s["method"].endswith("-paper")]
+    summary["candidates"] = [m for m in methods if m.startswith(CANDIDATE)]
+    real = [s for s in summary["methods"] if s["method"] != inp.store.method and not s["method"].endswith("-paper")
+            and not s["method"].startswith(CANDIDATE)]  # fmt: skip
     wavelets = [s for s in real if s["method"] in mcfg["wavelets"]]
     summary["best_wavelet"] = max(wavelets, key=lambda s: s["mean_psnr"] or -math.inf)["method"]
     summary["best_baseline"] = max(real, key=lambda s: s["mean_psnr"] or -math.inf)["method"]

@@ -68,6 +68,10 @@ def _quality_tables(summary: dict) -> list[str]:
     ]  # fmt: skip
     parts += [_row(m) for m in real]
     parts.append("</table>")
+    if summary.get("candidates"):
+        parts.append("<p>Rows marked <i>candidate, not kept</i>: the codec encode tried and did not choose, "
+                     "encoded over the whole dataset with the same config and scored on every volume; it is at "
+                     "its own bytes (its ratio column), not the store's.</p>")  # fmt: skip
     if paper:
         parts += [
             "<h3>The paper's count of the wavelets' bytes</h3><p>The paper's Table 3 keeps \"7 % of "

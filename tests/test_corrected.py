@@ -106,6 +106,42 @@ def test_auto_records_both_candidates_and_keeps_the_better(pipeline, tmp_path):
     assert choice["chosen"] == best["codec"] == store.method
 
 
+def test_metrics_score_the_candidate_auto_did_not_keep(pipeline, tmp_path):
+    """With encode.codec auto, the metrics table has the candidate encode did not keep beside the
+    kept store and the baselines, scored on every volume of its own store (encoded whole, same
+    config), at its own bytes; never counted as a baseline. Without a model, no such rows."""
+    from cvr.metrics import compute_metrics
+    from cvr.quality import error_metrics
+
+    d = pipeline["dir"]
+    correction = {"steps": 60, "precision": "fp32"}
+    cfg = load({**pipeline["config"], "encode": {"codec": "auto", "target_ratio": 12, "latent": "float32",
+                                                  "decoder_dtype": "float16", "correction": correction}})  # fmt: skip
+    model = d / "model" / "model.pt"
+    encode(cfg, d / "raw.zarr", d / "stats.json", model, tmp_path / "latent.zarr")
+    kept = LatentStore(tmp_path / "latent.zarr", device="cpu")
+    other = next(c["codec"] for c in kept.attrs["codec"]["choice"]["candidates"] if c["codec"] != kept.method)
+    summary = compute_metrics(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "latent.zarr", tmp_path / "m",
+                              model)  # fmt: skip
+    method = "candidate-" + other
+    assert summary["candidates"] == [method]
+    assert summary["methods"][0]["method"] == kept.method
+    row = next(m for m in summary["methods"] if m["method"] == method)
+    assert row["label"].endswith("(candidate, not kept)")
+    assert summary["best_baseline"] != method
+    candidate = LatentStore(tmp_path / "m" / "candidates" / f"{other}.zarr", device="cpu")
+    assert candidate.method == other
+    raw = _raw(pipeline)
+    vmin, span = ranges(load_stats(d / "stats.json"))
+    values = [error_metrics(to_unit(raw[t, v], vmin[v], span[v]),
+                            to_unit(candidate.decode_volume(t, v, "original"), vmin[v], span[v]), span[v])["psnr"]
+              for t in range(raw.shape[0]) for v in range(raw.shape[1])]  # fmt: skip
+    assert row["mean_psnr"] == pytest.approx(float(np.mean(values)), abs=1e-6)
+    assert row["bytes"] == pytest.approx(candidate.bytes["total_bytes"])
+    plain = compute_metrics(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "latent.zarr", tmp_path / "m2")
+    assert plain["candidates"] == [] and all(not m["method"].startswith("candidate-") for m in plain["methods"])
+
+
 @pytest.mark.parametrize("damage", ["flipped", "truncated", "missing", "bounds missing"])
 def test_a_damaged_stream_is_named(pipeline, kept, tmp_path, damage):
     """Streams are read from their files directly (cvr.integrity.read_whole): each damage

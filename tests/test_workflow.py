@@ -146,8 +146,10 @@ def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(tmp_path):
         assert array.dtype == others[name].dtype and np.array_equal(array[...], others[name][...]), name
     assert not (two / "ci" / "encode" / "block0.zarr").exists()  # the blocks are temporary
     rows = (two / "ci" / "metrics" / "metrics.csv").read_text().splitlines()
-    # every (timestep, variable, method) once: the store, SZ3, ZFP, 5 wavelets, 5 paper-count rows
-    assert len(rows) == 1 + 3 * 2 * 13
+    # every (timestep, variable, method) once: the store, SZ3, ZFP, 5 wavelets, 5 paper-count rows, and
+    # the candidate encode.codec auto did not keep (scored in the gather)
+    assert len(rows) == 1 + 3 * 2 * 14
+    assert sum(",candidate-" in r for r in rows) == 3 * 2
 
 
 def test_snakemake_lint_finds_nothing(tmp_path):

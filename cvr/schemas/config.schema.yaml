@@ -417,6 +417,12 @@ properties:
         description: >
           also score each wavelet as the paper counts its bytes (coefficient values only,
           positions free), in rows labelled so
+      candidates:
+        type: boolean
+        default: true
+        description: >
+          with encode.codec auto, also encode each candidate codec encode did not keep over the whole
+          dataset (same config) and put its rows in the table, at its own bytes
       ssim_window:
         type: integer
         minimum: 3

@@ -9,6 +9,7 @@ if BLOCKS == 1:
             raw=P["raw"],
             stats=P["stats"],
             latent=P["latent"],
+            model=P["model"],
         output:
             table=report(
                 P["metrics_table"],
@@ -32,7 +33,8 @@ if BLOCKS == 1:
             log_of("metrics"),
         shell:
             "CVR_CORES={threads} {params.cvr} --log-file {log:q} metrics --config {params.config:q} "
-            "--raw {input.raw:q} --stats {input.stats:q} --latent {input.latent:q} --out {params.out_dir:q}"
+            "--raw {input.raw:q} --stats {input.stats:q} --latent {input.latent:q} --model {input.model:q} "
+            "--out {params.out_dir:q}"
 
 else:
 
@@ -64,6 +66,7 @@ else:
             raw=P["raw"],
             stats=P["stats"],
             latent=P["latent"],
+            model=P["model"],
             blocks=expand(P["metrics_block"], block=range(BLOCKS)),
         output:
             table=report(
@@ -87,7 +90,7 @@ else:
             log_of("metrics"),
         shell:
             "{params.cvr} --log-file {log:q} metrics --config {params.config:q} --raw {input.raw:q} --stats {input.stats:q} "
-            "--latent {input.latent:q} --gather {input.blocks:q} --out {params.out_dir:q}"
+            "--latent {input.latent:q} --model {input.model:q} --gather {input.blocks:q} --out {params.out_dir:q}"
 
 
 rule curve:
