@@ -100,6 +100,8 @@ def big(args) -> None:
     snakemake = Path(sys.executable).with_name("snakemake")
     command = [str(snakemake), "--profile", "profiles/local", "--cores", str(args.cores), "--configfile",
                "config/config.yaml", str(overlay.relative_to(root)), "--config", f"results={results}"]  # fmt: skip
+    if args.carry_on:  # jobs finished with earlier code or config are kept: only missing outputs are made
+        command += ["--rerun-triggers", "mtime"]
     if args.table_only:  # the figures of the run already made (a stage rerun by hand since, say)
         done = OUT / "scale_big.json"
         total = json.loads(done.read_text())["total_s"] if done.exists() else None
@@ -140,6 +142,9 @@ def big(args) -> None:
     t, k, z, y, x = (cfg["synthetic"]["timesteps"], cfg["synthetic"]["variables"], *cfg["synthetic"]["shape"])
     raw_gb = t * k * z * y * x * 4 / 1e9
     took = f"{total / 60:.1f} min" if total is not None else "its wall time not recorded (tabled from its logs)"
+    if args.carry_on:
+        took = (f"{total / 60:.1f} min for the jobs left" if total is not None else took) + \
+            " (carried on: the jobs that had finished with earlier code were kept, not rerun)"
     print(f"\nthe whole DAG, {t} x {k} x {z}x{y}x{x} float32 ({raw_gb:.2f} GB), blocks: {cfg['blocks']}, "
           f"{args.cores} cores: {took}")
     print(f"{'stage':<24}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}")
@@ -177,6 +182,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--big", action="store_true", help="the whole DAG on config/scale_4gb.yaml instead")
     parser.add_argument("--cores", type=int, default=2, help="with --big: Snakemake's cores")
+    parser.add_argument("--carry-on", action="store_true",
+                        help="with --big: finish a run begun with earlier code (Snakemake's --rerun-triggers mtime: "
+                             "finished jobs are kept though their code or config changed since; the page says so)")
     parser.add_argument("--table-only", action="store_true",
                         help="with --big: table the run already under bench/out/scale_big/ from its logs")
     parser.add_argument("--edge", type=int, default=64)

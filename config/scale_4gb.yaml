@@ -12,3 +12,6 @@ synthetic:
 metrics:
   wavelets: [db1, bior2.4]       # the paper's best and its simplest; dmey's 62-tap filter alone would take an hour here
   paper_wavelet_rows: false
+  curve:                         # one timestep at three ratios: the default 3 timesteps x 6 ratios x 4 codecs,
+    timesteps: [8]               # each a bisection on 16M-voxel volumes, ran over 35 min and unfinished here
+    ratios: [16, 64, 256]
