@@ -33,7 +33,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check cvr tests bench
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=15
 
 # every bench, each writing its table to docs/benchmarks/ (hours on a 2-core CPU; see docs/benchmarks/README.md)
 BENCHES ?= commands baselines decode_speed render error_bound presets precision fine_tune train_budget ingest scale second_field rate_distortion view versus_sz3 sz3_search
