@@ -275,6 +275,12 @@ def verdicts(results: dict) -> list[dict]:
             print(f"{kind}: error-bounded ratio at least SZ3's at every bound: {v['bounded_ratio_at_least_sz3']}; "
                   f"every voxel within the bound: {v['bounded_within_bound']}")
         out.append(v)
+    if results.get("sweep"):
+        below = [f"{'x'.join(map(str, r['shape']))} at {r['target_ratio']:g}:1 ({r['delta_db']:+.2f} dB)"
+                 for r in results["sweep"] if r["psnr"] < r["sz3"]["mean_psnr"] - 1e-9]  # fmt: skip
+        out.append({"kind": "size sweep", "never_below_sz3": not below})
+        print(f"size sweep: at or above SZ3's PSNR at every point: {not below}"
+              + (f"; below at {', '.join(below)}" if below else ""))
     return out
 
 
