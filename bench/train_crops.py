@@ -84,6 +84,9 @@ def main(argv=None) -> None:
     speed = rows["default"]["steps_per_s"] / rows["whole slices"]["steps_per_s"]
     print(f"\ncrops train {speed:.1f}x as many steps a second as whole slices; 4x the budget gives "
           f"{gap:+.2f} dB of validation PSNR over the default's")
+    print("(4x the budget: the default run carried on from its checkpoint to 4x its step budget. Its steps/s and "
+          "minutes are over its whole training clock, which also ran while the run was stopped or shared the "
+          "cores with other jobs: they measure no speed; its steps and validation PSNR do not depend on them)")
     write_json("train_crops", {"shape": args.shape, "variables": args.variables, "rows": rows,
                                "gain_4x_db": gap, "crop_speedup": speed})  # fmt: skip
 
