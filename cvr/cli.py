@@ -255,12 +255,15 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
             if args.out is None:
                 raise CvrError("--block needs --out (the block's JSON file).")
             metrics.metrics_block(cfg, *inputs, args.block, args.out)
-        elif args.gather:
-            metrics.metrics_gather(cfg, *inputs, args.gather, path("out", "metrics"), path("model", "model"))
         elif args.curve:
             metrics.compute_curve(cfg, *inputs, path("out", "metrics"))
         else:
-            metrics.compute_metrics(cfg, *inputs, path("out", "metrics"), path("model", "model"))
+            out = path("out", "metrics")
+            stores = _candidate_stores(cfg, *inputs, path("model", "model"), out)
+            if args.gather:
+                metrics.metrics_gather(cfg, *inputs, args.gather, out, stores)
+            else:
+                metrics.compute_metrics(cfg, *inputs, out, stores)
     elif args.command == "render":
         from cvr import render
 
@@ -296,13 +299,40 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
         write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
 
 
+def _candidate_stores(cfg: dict, raw: Path, stats: Path, latent: Path, model: Path, out: Path) -> list[Path]:
+    """Each candidate ``encode.codec: auto`` tried and did not keep, encoded over the whole
+    dataset as the encode stage would have (the same config, that codec) into the metrics
+    folder, for the metrics table to score beside the kept store (``metrics.candidates``)."""
+    from cvr import metrics
+    from cvr.encode import encode
+    from cvr.outputs import claim_folder
+
+    others = metrics.unkept_candidates(latent) if cfg["metrics"]["candidates"] else []
+    if not others:
+        return []
+    if not model.exists():
+        log.warning("metrics: %s is missing, so the candidates encode did not keep (%s) are not scored",
+                    model, ", ".join(c["label"] for c in others))  # fmt: skip
+        return []
+    claim_folder(out, "metrics", [raw, stats, latent], metrics.METRICS_FILES)  # before anything is written in it
+    stores = []
+    for c in others:
+        where = metrics.candidate_path(out, c["codec"])
+        where.parent.mkdir(exist_ok=True)
+        log.info("metrics: encoding the candidate encode did not keep, %s, to %s", c["label"], where)
+        encode(cvr_config.for_stage({**cfg, "encode": {**cfg["encode"], "codec": c["codec"]}}, "encode"),
+               raw, stats, model, where)  # fmt: skip
+        stores.append(where)
+    return stores
+
+
 def _regenerate(config: dict, paths: dict) -> None:
     """Metrics, the rate-distortion curve and the comparison again, from the stores on disk."""
     from cvr.metrics import compute_curve, compute_metrics
     from cvr.render import comparison
 
     args = (cvr_config.for_stage(config, "metrics"), paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
-    compute_metrics(*args, paths["model"])
+    compute_metrics(*args, _candidate_stores(args[0], *args[1:4], paths["model"], paths["metrics"]))
     compute_curve(*args)
     comparison(cvr_config.for_stage(config, "comparison"), paths["raw"], paths["stats"], paths["latent"],
                paths["summary"], paths["comparison"])  # fmt: skip

@@ -131,40 +131,38 @@ class _Inputs:
         return to_unit(volume, self.vmin[v], self.span[v])
 
 
-def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir, model_path=None) -> dict:
+def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir, candidates=()) -> dict:
     """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``; with
-    ``model_path``, also the rows of each candidate codec encode did not keep (:func:`candidate_rows`)."""
+    ``candidates`` (stores of the codecs encode did not keep, :func:`unkept_candidates`), their
+    rows too (:func:`candidate_rows`)."""
     claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     rows = _metric_rows(config, inp, range(inp.t))
-    more, labels = candidate_rows(config, inp, raw_path, stats_path, model_path, out_dir)
+    more, labels = candidate_rows(config, inp, candidates)
     return _write_metrics(config, inp, rows + more, out_dir, labels)
 
 
-def candidate_rows(config: dict, inp: _Inputs, raw_path, stats_path, model_path, out_dir) -> tuple[list, dict]:
-    """Where ``encode.codec: auto`` chose among candidates: each candidate it did not keep, encoded
-    over the whole dataset as the encode stage would have (same config, that codec) into
-    ``out_dir/candidates/<codec>.zarr``, and scored on every (timestep, variable) at its own
-    bytes. Nothing where ``metrics.candidates`` is false, there was no choice, or no model."""
-    choice = (inp.store.attrs.get("codec") or {}).get("choice") or {}
-    others = [c for c in choice.get("candidates", []) if c["codec"] != choice.get("chosen")]
-    if not config["metrics"]["candidates"] or not others or model_path is None or "encode" not in config:
-        return [], {}
-    if not Path(model_path).exists():
-        log.warning("metrics: %s is missing, so the candidates encode did not keep (%s) are not scored",
-                    model_path, ", ".join(c["label"] for c in others))  # fmt: skip
-        return [], {}
-    from cvr.encode import encode  # the metrics stage encodes only here
+def unkept_candidates(latent_path) -> list[dict]:
+    """The candidates ``encode.codec: auto`` tried and did not keep, from the store's attrs
+    (``codec``, ``label`` and their sample figures); none where there was no choice."""
+    choice = (LatentStore(latent_path, device="cpu").attrs.get("codec") or {}).get("choice") or {}
+    return [c for c in choice.get("candidates", []) if c["codec"] != choice.get("chosen")]
 
+
+def candidate_path(out_dir, codec: str) -> Path:
+    """Where the metrics stage keeps the store of a candidate encode did not keep."""
+    return Path(out_dir) / "candidates" / f"{codec}.zarr"
+
+
+def candidate_rows(config: dict, inp: _Inputs, stores) -> tuple[list, dict]:
+    """The rows of each candidate's store (``candidate-<codec>``): every (timestep, variable)
+    scored at the candidate's own bytes, as the kept store's rows are; and their labels."""
     rows, labels, window = [], {}, config["metrics"]["ssim_window"]
-    for c in others:
-        path = Path(out_dir) / "candidates" / f"{c['codec']}.zarr"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        cfg = {**config, "encode": {**config["encode"], "codec": c["codec"]}}
-        log.info("metrics: encoding the candidate %s that encode did not keep, to %s", c["label"], path)
-        encode(cfg, raw_path, stats_path, model_path, path)
+    for path in stores:
         store = LatentStore(path, device=config["train"]["device"], nonfinite="fill")
-        method = CANDIDATE + c["codec"]
+        if store.shape != (inp.t, inp.k, *inp.data.shape[2:]):
+            raise CvrError(f"{path}: its shape {store.shape} is not the dataset's {inp.data.shape}.")
+        method = CANDIDATE + store.method
         labels[method] = f"{store.label} (candidate, not kept)"
         per_volume = store.bytes["total_bytes"] / (inp.t * inp.k)
 
@@ -196,16 +194,16 @@ def metrics_block(config: dict, raw_path, stats_path, latent_path, block: int, o
     return Path(out)
 
 
-def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir, model_path=None) -> dict:
+def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths, out_dir, candidates=()) -> dict:
     """The table, summary and plot from every block's rows, as one job would have written them
-    (and the candidates encode did not keep, :func:`candidate_rows`, scored here)."""
+    (and the rows of ``candidates``, the stores of the codecs encode did not keep, scored here)."""
     claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     inp = _Inputs(config, raw_path, stats_path, latent_path)
     parts = sorted((read_json(p, "metrics block") for p in block_paths), key=lambda b: b["block"])
     covered = [t for part in parts for t in part["timesteps"]]
     if covered != list(range(inp.t)):
         raise CvrError(f"{out_dir}: the metrics blocks cover timesteps {covered}, not 0..{inp.t - 1} once each.")
-    more, labels = candidate_rows(config, inp, raw_path, stats_path, model_path, out_dir)
+    more, labels = candidate_rows(config, inp, candidates)
     return _write_metrics(config, inp, [r for part in parts for r in part["rows"]] + more, out_dir, labels)
 
 
@@ -368,4 +366,5 @@ def _json_safe(obj):
     return obj
 
 
-__all__ = ["compute_curve", "compute_metrics", "metrics_block", "metrics_gather", "score_codec"]
+__all__ = ["candidate_path", "candidate_rows", "compute_curve", "compute_metrics", "metrics_block", "metrics_gather",
+           "score_codec", "unkept_candidates"]

@@ -107,10 +107,13 @@ def test_auto_records_both_candidates_and_keeps_the_better(pipeline, tmp_path):
 
 
 def test_metrics_score_the_candidate_auto_did_not_keep(pipeline, tmp_path):
-    """With encode.codec auto, the metrics table has the candidate encode did not keep beside the
-    kept store and the baselines, scored on every volume of its own store (encoded whole, same
-    config), at its own bytes; never counted as a baseline. Without a model, no such rows."""
-    from cvr.metrics import compute_metrics
+    """With encode.codec auto, `cvr metrics` puts the candidate encode did not keep beside the
+    kept store and the baselines: encoded whole with the same config into the metrics folder,
+    scored on every volume at its own bytes, never counted as a baseline. Without the model,
+    or with metrics.candidates false, no such rows."""
+    import json
+
+    from cvr.cli import main
     from cvr.quality import error_metrics
 
     d = pipeline["dir"]
@@ -121,8 +124,15 @@ def test_metrics_score_the_candidate_auto_did_not_keep(pipeline, tmp_path):
     encode(cfg, d / "raw.zarr", d / "stats.json", model, tmp_path / "latent.zarr")
     kept = LatentStore(tmp_path / "latent.zarr", device="cpu")
     other = next(c["codec"] for c in kept.attrs["codec"]["choice"]["candidates"] if c["codec"] != kept.method)
-    summary = compute_metrics(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "latent.zarr", tmp_path / "m",
-                              model)  # fmt: skip
+
+    def metrics(out, model, **keys):
+        config = {**cfg, "metrics": {**cfg["metrics"], **keys}}
+        assert main(["metrics", "--config", json.dumps(config), "--raw", str(d / "raw.zarr"), "--stats",
+                     str(d / "stats.json"), "--latent", str(tmp_path / "latent.zarr"), "--model", str(model),
+                     "--out", str(out)]) == 0  # fmt: skip
+        return json.loads((out / "summary.json").read_text())
+
+    summary = metrics(tmp_path / "m", model)
     method = "candidate-" + other
     assert summary["candidates"] == [method]
     assert summary["methods"][0]["method"] == kept.method
@@ -138,8 +148,10 @@ def test_metrics_score_the_candidate_auto_did_not_keep(pipeline, tmp_path):
               for t in range(raw.shape[0]) for v in range(raw.shape[1])]  # fmt: skip
     assert row["mean_psnr"] == pytest.approx(float(np.mean(values)), abs=1e-6)
     assert row["bytes"] == pytest.approx(candidate.bytes["total_bytes"])
-    plain = compute_metrics(cfg, d / "raw.zarr", d / "stats.json", tmp_path / "latent.zarr", tmp_path / "m2")
-    assert plain["candidates"] == [] and all(not m["method"].startswith("candidate-") for m in plain["methods"])
+    no_model = metrics(tmp_path / "m2", tmp_path / "no.pt")
+    for plain in (no_model, metrics(tmp_path / "m3", model, candidates=False)):
+        assert plain["candidates"] == [] and all(not m["method"].startswith("candidate-") for m in plain["methods"])
+    assert not (tmp_path / "m3" / "candidates").exists()
 
 
 @pytest.mark.parametrize("damage", ["flipped", "truncated", "missing", "bounds missing"])
