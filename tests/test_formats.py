@@ -100,7 +100,9 @@ def test_every_example_has_a_writer_and_is_in_the_inputs_page():
 @pytest.mark.parametrize("name", EXAMPLES)
 def test_the_example_config_runs_through_the_dag(tmp_path, name):
     """Every format through Snakemake's ingest and normalise (what differs between formats);
-    the npy example through the whole DAG to its report, and decoded back."""
+    the npy example on through training and encoding to latent.zarr, and decoded back (the
+    stages after encode read latent.zarr alone, whatever the input's format: the CI DAG test
+    runs them to the report)."""
     cfg = yaml.safe_load((ROOT / "config" / "examples" / f"{name}.yaml").read_text())
     inp = cfg["input"]
     expected = WRITERS[name](tmp_path, inp)
@@ -111,7 +113,7 @@ def test_the_example_config_runs_through_the_dag(tmp_path, name):
     cfg["results"] = str(tmp_path / "results")
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
     d = tmp_path / "results" / cfg["dataset"]
-    target = d / ("report.html" if name == "npy" else "stats.json")
+    target = d / ("latent.zarr" if name == "npy" else "stats.json")
     exe = Path(sys.executable).with_name("snakemake")
     proc = subprocess.run([str(exe), str(target), "--nolock", "--cores", "2", "--configfile", "config/ci.yaml",
                            str(tmp_path / "config.yaml")], cwd=ROOT, capture_output=True, text=True)  # fmt: skip
