@@ -377,7 +377,8 @@ class _CorrectedEncoder(_Base):
         Bytes are spent in whichever of three ways gives the sample the higher mean PSNR: one
         bound for all (a fraction of each variable's range), the bytes shared equally among the
         variables, or equally among all streams (each stream its own bound, as the SZ3 baseline
-        is given its budget volume by volume)."""
+        is given its budget volume by volume); the last alone where the sample is part of the
+        dataset."""
         cfg = self.settings
         k = self.shape[1]
         pairs = self._sample()
@@ -434,10 +435,18 @@ class _CorrectedEncoder(_Base):
             return float(self.span[v])
 
         def allocate(budget: float) -> dict:
-            """The best of the three ways to spend ``budget`` (bytes of the whole dataset)."""
-            rel = corrected.bisect_bound(lambda e: nbytes(uniform(self._bound(e))), budget, lo, hi)
-            found = [{"kind": "one", "bound": self._bound(rel)}]
-            if k > 1:
+            """The best of the three ways to spend ``budget`` (bytes of the whole dataset). Where the
+            sample is part of the dataset, bytes per stream alone: a bound found on a part says
+            little of the bytes it takes elsewhere (on 16 timesteps of 256^3, one sampled, one bound
+            took 1.8 times the budget), while a budget per stream is met by every stream."""
+            found = []
+            if fraction < 1.0:
+                log.info("encode: the sample is %.1f %% of the dataset, so SZ3's bytes are spent per stream",
+                         100 * fraction)  # fmt: skip
+            else:
+                rel = corrected.bisect_bound(lambda e: nbytes(uniform(self._bound(e))), budget, lo, hi)
+                found.append({"kind": "one", "bound": self._bound(rel)})
+            if k > 1 and fraction >= 1.0:
                 shared = [corrected.bisect_bound(
                     lambda e, v=v: sum(len(stream(i, v, e * span_of(v))) for i in range(n)) / fraction, budget / k,
                     lo, hi) * span_of(v) for v in range(k)]  # fmt: skip
@@ -455,10 +464,10 @@ class _CorrectedEncoder(_Base):
                 best = found[-1]
             log.info("encode: SZ3's bytes spent %s (sample PSNR %s)", best["kind"],
                      ", ".join(f"{f['kind']} {f['psnr']:.2f} dB" for f in found))  # fmt: skip
-            return best
+            return {**best, "compared": {f["kind"]: float(f["psnr"]) for f in found}}
 
         def described(alloc: dict) -> dict:
-            out = {"kind": alloc["kind"]}
+            out = {"kind": alloc["kind"], **({"compared": alloc["compared"]} if "compared" in alloc else {})}
             if alloc["kind"] == "stream":
                 out["bytes_per_voxel"] = float(alloc["bytes_per_voxel"])
             else:

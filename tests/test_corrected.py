@@ -257,3 +257,19 @@ def test_the_search_finds_a_nearer_stream_somewhere():
                 for b, _ in (corrected.fit_best(unit, budget, search=s) for s in (False, True))]  # fmt: skip
         gains.append(errs[0] / errs[1])
     assert max(gains) > 1.01
+
+
+def test_a_sample_of_part_of_the_dataset_spends_the_bytes_per_stream(pipeline, tmp_path):
+    """Where the sample is one timestep of several, a bound found on it would not say what the
+    others take: the bytes are given per stream, and the store lands at the requested ratio."""
+    raw = _raw(pipeline)
+    per_timestep = raw[0].size
+    assert raw.shape[0] >= 3
+    store, accounting = _encode(pipeline, tmp_path / "part.zarr", target_ratio=10,
+                                correction={"sample_voxels": per_timestep, "enabled": False})  # fmt: skip
+    codec = store.attrs["codec"]
+    assert codec["plan"]["sample"]["fraction"] < 1.0
+    assert codec["allocation"]["kind"] == "stream"
+    assert list(codec["allocation"]["compared"]) == ["stream"]  # one bound for all was not tried
+    assert accounting["ratio_with_decoder"] == pytest.approx(10, rel=0.05)
+
