@@ -151,8 +151,8 @@ def big(args) -> None:
     for stage, r in stages.items():
         print(f"{stage:<24}{r['jobs']:>5}{r['seconds']:>22.1f}{r['peak_rss_mb']:>13.0f}")
     if any(job.endswith(RERUN) for job in jobs):
-        print("(a 'rerun' row: that job run again by hand on the same data with the code of the commit that wrote "
-              "this page; its log is logs/<job>_rerun.log)")
+        print("(a 'rerun' row: that job run again by hand on the same data, with code later than the first pass's, "
+              "its output put in place of the first pass's; its log is logs/<job>_rerun.log)")
         rerun = d / "logs" / f"train{RERUN}.log"
         budget = re.search(r"at most (\d+) steps", rerun.read_text()) if rerun.exists() else None
         if budget:
@@ -162,7 +162,7 @@ def big(args) -> None:
     expected = ["synth", "ingest", "normalise", "train", "encode_plan", *(f"encode_block{b}" for b in blocks),
                 "encode_gather", *(f"metrics_block{b}" for b in blocks), "metrics", "curve", "render", "animation",
                 "comparison", "filters"]  # fmt: skip
-    unfinished = [job for job in expected if job not in jobs]
+    unfinished = [job for job in expected if job not in jobs and f"{job}{RERUN}" not in jobs]
     if unfinished or not (d / "report.html").exists():
         print(f"the run is not complete: jobs not finished: {', '.join(unfinished) or 'none'}; "
               f"report.html {'written' if (d / 'report.html').exists() else 'not written'}")
