@@ -305,9 +305,15 @@ def _candidate_stores(cfg: dict, raw: Path, stats: Path, latent: Path, model: Pa
     folder, for the metrics table to score beside the kept store (``metrics.candidates``)."""
     from cvr import metrics
     from cvr.encode import encode
+    from cvr.formats.raw import open_raw
+    from cvr.formats.stats import load_stats
     from cvr.outputs import claim_folder
 
-    others = metrics.unkept_candidates(latent) if cfg["metrics"]["candidates"] else []
+    if not cfg["metrics"]["candidates"]:
+        return []
+    open_raw(raw)  # the stage's inputs refused in the stage's own order, the store's last
+    load_stats(stats)
+    others = metrics.unkept_candidates(latent)
     if not others:
         return []
     if not model.exists():
