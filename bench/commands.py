@@ -48,10 +48,13 @@ def main() -> None:
     summary = re.findall(r"=+ (.*(?:passed|failed).*) in [\d.]+s", text)
     pytest_s = re.findall(r" in ([\d.]+)s(?: \(|\s*=)", text)
     rows["make test"] = {"seconds": seconds, "status": rc, "pytest": summary[-1] if summary else None,
-                         "pytest_seconds": float(pytest_s[-1]) if pytest_s else None}  # fmt: skip
+                         "pytest_seconds": float(pytest_s[-1]) if pytest_s else None,
+                         "failed": re.findall(r"^FAILED (\S+)", text, re.M)}  # fmt: skip
     print(f"commit {head}, fresh clone in {clone}")
     print(f"make test (.ci/run, CI=true): {seconds / 60:5.1f} min, exit {rc}, pytest: "
           f"{rows['make test']['pytest']} in {(rows['make test']['pytest_seconds'] or 0) / 60:.1f} min")
+    for name in rows["make test"]["failed"]:
+        print(f"  failed: {name}")
     if args.run:
         seconds, rc, text = timed(["make", "run"], clone, env, work / "make_run.log")
         rows["make run"] = {"seconds": seconds, "status": rc, "log_bytes": len(text), "commit": head}
