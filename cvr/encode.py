@@ -446,11 +446,11 @@ class _CorrectedEncoder(_Base):
             else:
                 rel = corrected.bisect_bound(lambda e: nbytes(uniform(self._bound(e))), budget, lo, hi)
                 found.append({"kind": "one", "bound": self._bound(rel)})
-            if k > 1 and fraction >= 1.0:
-                shared = [corrected.bisect_bound(
-                    lambda e, v=v: sum(len(stream(i, v, e * span_of(v))) for i in range(n)) / fraction, budget / k,
-                    lo, hi) * span_of(v) for v in range(k)]  # fmt: skip
-                found.append({"kind": "shared", "bound": np.array(shared)})
+                if k > 1:
+                    shared = [corrected.bisect_bound(
+                        lambda e, v=v: sum(len(stream(i, v, e * span_of(v))) for i in range(n)), budget / k,
+                        lo, hi) * span_of(v) for v in range(k)]  # fmt: skip
+                    found.append({"kind": "shared", "bound": np.array(shared)})
             density = budget / float(np.prod(self.shape))  # bytes a voxel
             per_stream = [np.array([fitted(i, v, density * originals[i][v].size) for v in range(k)])
                           for i in range(n)]  # fmt: skip

@@ -169,12 +169,9 @@ def candidate_rows(config: dict, inp: _Inputs, stores) -> tuple[list, dict]:
         def one_timestep(i: int, store=store, method=method, per_volume=per_volume) -> list[dict]:
             volume = inp.data[i]
             decoded, seconds = timed(store.decode_timestep, i, "original")
-            return [{"method": method, "timestep": i, "variable": inp.names[v], "bytes": per_volume,
-                     "stored_bytes": per_volume, "ratio": inp.voxels * 4 / per_volume,
-                     "bits_per_value": 8 * per_volume / inp.voxels,
-                     "compress_mvox_s": store.attrs.get("timing", {}).get("encode_mvox_s"),
-                     "decompress_mvox_s": inp.k * inp.voxels / seconds / 1e6,
-                     **error_metrics(inp.unit(volume[v], v), inp.unit(decoded[v], v), inp.span[v], window)}
+            return [{"timestep": i, "variable": inp.names[v], "ratio": inp.voxels * 4 / per_volume,
+                     **_store_row(store, method, per_volume, inp.voxels, seconds / inp.k, inp.unit(volume[v], v),
+                                  inp.unit(decoded[v], v), inp.span[v], window)}
                     for v in range(inp.k)]  # fmt: skip
 
         rows += [r for part in map_timesteps(one_timestep, list(range(inp.t)), config, desc="candidate")
@@ -207,6 +204,15 @@ def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths,
     return _write_metrics(config, inp, [r for part in parts for r in part["rows"]] + more, out_dir, labels)
 
 
+def _store_row(store: LatentStore, method: str, nbytes: float, voxels: int, seconds: float, ref: np.ndarray,
+               rec: np.ndarray, span: float, window: int | None) -> dict:  # fmt: skip
+    """A store's row for one volume: its bytes a volume, the encode stage's throughput, the
+    decode's (``seconds`` for this volume) and the errors of ``rec`` against ``ref``."""
+    return {"method": method, "bytes": nbytes, "stored_bytes": nbytes, "bits_per_value": 8 * nbytes / voxels,
+            "compress_mvox_s": store.attrs.get("timing", {}).get("encode_mvox_s"),
+            "decompress_mvox_s": voxels / seconds / 1e6, **error_metrics(ref, rec, span, window)}  # fmt: skip
+
+
 def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     mcfg = config["metrics"]
     t, k, voxels = inp.t, inp.k, inp.voxels
@@ -214,7 +220,6 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     ae_bytes = accounting["total_bytes"] / (t * k)
     budget = int(accounting["total_bytes"] // (t * k))
     window = mcfg["ssim_window"]
-    encode_mvox = inp.store.attrs.get("timing", {}).get("encode_mvox_s")
 
     def one_timestep(i: int) -> list[dict]:
         codecs = build_baselines(mcfg)  # per task: codecs keep no state, but do not share them
@@ -228,11 +233,8 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
                 decoded, seconds = joint_decoded[v], joint_seconds / k
             else:
                 decoded, seconds = timed(inp.store.decode_volume, i, v, "original")
-            ae = {"method": inp.store.method, "bytes": ae_bytes, "stored_bytes": ae_bytes,
-                  "bits_per_value": 8 * ae_bytes / voxels, "compress_mvox_s": encode_mvox,
-                  "decompress_mvox_s": voxels / seconds / 1e6,
-                  **error_metrics(ref, inp.unit(decoded, v), inp.span[v], window)}  # fmt: skip
-            rows.append(ae)
+            rows.append(_store_row(inp.store, inp.store.method, ae_bytes, voxels, seconds, ref, inp.unit(decoded, v),
+                                   inp.span[v], window))  # fmt: skip
             rows += [score_codec(c, ref, budget, inp.span[v], window) for c in codecs]
             for r in rows[-(len(codecs) + 1) :]:
                 r.update(timestep=i, variable=inp.names[v], ratio=voxels * 4 / r["bytes"])
