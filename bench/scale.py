@@ -35,6 +35,7 @@ import json
 import logging
 import shutil
 import time
+from pathlib import Path
 
 import zarr
 from common import OUT, ingested, write_json
@@ -71,6 +72,17 @@ def stage_of(job: str) -> str:
     return f"{label}, rerun" if job.endswith(RERUN) else label
 
 
+def commit() -> str:
+    """The checkout's commit (short), with '+changes' where its tracked files differ from it."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    run = {"cwd": root, "capture_output": True, "text": True}
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], **run).stdout.strip() or "an unknown commit"
+    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "cvr", "workflow", "Snakefile"], **run).returncode
+    return f"commit {head}" + ("+changes" if dirty else "")
+
+
 def big(args) -> None:
     """The whole DAG on config/scale_4gb.yaml, each stage's wall time and peak RSS from its log."""
     import re
@@ -100,8 +112,10 @@ def big(args) -> None:
     snakemake = Path(sys.executable).with_name("snakemake")
     command = [str(snakemake), "--profile", "profiles/local", "--cores", str(args.cores), "--configfile",
                "config/config.yaml", str(overlay.relative_to(root)), "--config", f"results={results}"]  # fmt: skip
-    if args.carry_on:  # jobs finished with earlier code or config are kept: only missing outputs are made
+    if args.carry_on or args.rerun_from:  # jobs finished with earlier code or config are kept
         command += ["--rerun-triggers", "mtime"]
+    if args.rerun_from:  # that rule and everything after it run again with today's code
+        command += ["--forcerun", args.rerun_from]
     if args.table_only:  # the figures of the run already made (a stage rerun by hand since, say)
         done = OUT / "scale_big.json"
         total = json.loads(done.read_text())["total_s"] if done.exists() else None
@@ -112,7 +126,14 @@ def big(args) -> None:
         total = time.perf_counter() - start
     usage = re.compile(r"(\S+) finished in ([0-9.]+) s; peak memory \(RSS\) ([0-9.]+) MB")
     jobs = {}
-    for log in sorted((d / "logs").glob("*.log")):
+    logs = sorted((d / "logs").glob("*.log"))
+    # a job's rerun by hand is stale once the job itself has run again since (--rerun-from)
+    def stale(log: Path) -> bool:
+        own = log.with_name(log.name.replace(RERUN, ""))
+        return log.stem.endswith(RERUN) and own.exists() and own.stat().st_mtime > log.stat().st_mtime
+
+    logs = [log for log in logs if not stale(log)]
+    for log in logs:
         found = [m for m in map(usage.search, log.read_text().splitlines()) if m]
         if found:
             jobs[log.stem] = {"seconds": float(found[-1].group(2)), "peak_rss_mb": float(found[-1].group(3))}
@@ -145,6 +166,9 @@ def big(args) -> None:
     if args.carry_on:
         took = (f"{total / 60:.1f} min for the jobs left" if total is not None else took) + \
             " (carried on: the jobs that had finished with earlier code were kept, not rerun)"
+    if args.rerun_from:
+        took = (f"{total / 60:.1f} min for {args.rerun_from} and the jobs after it" if total is not None else took) + \
+            f" (rerun from {args.rerun_from} with {commit()}: the jobs before it were kept from an earlier pass)"
     print(f"\nthe whole DAG, {t} x {k} x {z}x{y}x{x} float32 ({raw_gb:.2f} GB), blocks: {cfg['blocks']}, "
           f"{args.cores} cores: {took}")
     print(f"{'stage':<24}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}")
@@ -185,6 +209,9 @@ def main() -> None:
     parser.add_argument("--carry-on", action="store_true",
                         help="with --big: finish a run begun with earlier code (Snakemake's --rerun-triggers mtime: "
                              "finished jobs are kept though their code or config changed since; the page says so)")
+    parser.add_argument("--rerun-from", metavar="RULE",
+                        help="with --big: run that rule (e.g. encode_plan) and every job after it again with today's "
+                             "code, keeping the jobs before it (Snakemake's --forcerun); the page says so")
     parser.add_argument("--table-only", action="store_true",
                         help="with --big: table the run already under bench/out/scale_big/ from its logs")
     parser.add_argument("--edge", type=int, default=64)
