@@ -9,12 +9,12 @@ the worker machine's cores.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import dask
 import numpy as np
-import torch
 from dask.callbacks import Callback
 
 from cvr.errors import CvrError
@@ -79,8 +79,15 @@ class _TqdmCallback(Callback):
             self._bar.update(1)
 
 
+def _torch():
+    """torch where the work uses it (its module imported it), else None: stages that never
+    touch torch (ingest, normalise) do not pay the seconds of importing it."""
+    return sys.modules.get("torch")
+
+
 def _captured(fn: Callable[[int], Any], t: int, distributed: bool = False) -> tuple[bool, Any]:
-    if distributed:  # on a worker of a distributed cluster: its share of that machine's cores
+    torch = _torch()
+    if distributed and torch is not None:  # on a worker of a distributed cluster: its share of that machine's cores
         from distributed import get_worker
 
         worker = get_worker()
@@ -102,6 +109,9 @@ def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: di
     tasks = [dask.delayed(_captured, pure=False)(fn, t, remote) for t in timesteps]
     # torch's threads are the process's: workers x threads = the cores while the tasks run,
     # every core again for the serial work around them
+    torch = _torch()
+    if torch is None:
+        return _run(tasks, scheduler, remote, config, desc)
     before = torch.get_num_threads()
     if not remote:
         torch.set_num_threads(torch_threads(dask_workers(config, len(tasks))))

@@ -80,10 +80,14 @@ def cli(*args):
 
 
 def test_missing_inputs_of_each_stage_are_one_sentence(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
     cfg = json.dumps({"results": str(tmp_path), "dataset": "none"})
-    for stage, words in [("normalise", "raw.zarr"), ("train", "raw.zarr"), ("encode", "raw.zarr"),
-                         ("metrics", "raw.zarr"), ("render", "latent.zarr"), ("filters", "model.pt")]:  # fmt: skip
-        rc, lines = cli(stage, "--config", cfg)
+    cases = [("normalise", "raw.zarr"), ("train", "raw.zarr"), ("encode", "raw.zarr"), ("metrics", "raw.zarr"),
+             ("render", "latent.zarr"), ("filters", "model.pt")]  # fmt: skip
+    with ThreadPoolExecutor(2) as pool:  # the commands side by side: each is mostly its imports
+        answers = list(pool.map(lambda case: cli(case[0], "--config", cfg), cases))
+    for (stage, words), (rc, lines) in zip(cases, answers, strict=True):
         assert rc == 2, (stage, lines)
         assert len(lines) == 1 and lines[0].startswith("cvr: error:") and words in lines[0], (stage, lines)
     assert not any((tmp_path / "none").rglob("*.zarr"))

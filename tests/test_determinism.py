@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import zarr
@@ -26,7 +27,10 @@ def chunk_files(store):
 
 
 def test_two_runs_from_scratch_write_the_same_bytes(tmp_path):
-    a, b = run_pipeline(tmp_path / "a"), run_pipeline(tmp_path / "b")
+    # the two runs side by side, each process competing with the other for the cores: the
+    # bytes must not depend on the load either
+    with ThreadPoolExecutor(2) as pool:
+        a, b = pool.map(run_pipeline, [tmp_path / "a", tmp_path / "b"])
     files_a, files_b = chunk_files(a), chunk_files(b)
     assert files_a.keys() == files_b.keys()
     assert all(files_a[k] == files_b[k] for k in files_a), [k for k in files_a if files_a[k] != files_b[k]][:5]

@@ -20,25 +20,27 @@ STAGES = ["synth", "ingest", "normalise", "train", "encode", "metrics"]
 
 def config(root):
     return tiny_config(root, synthetic={"shape": [24, 32, 40], "timesteps": 6},
-                       train={"max_steps": 160, "eval_every": 20, "checkpoint_every": 20},
+                       train={"max_steps": 60, "eval_every": 20, "checkpoint_every": 20, "patience": 1000},
                        encode={"latent": "quantized"}, metrics={"baselines": ["sz3"], "wavelets": ["db1"]})  # fmt: skip
 
 
-def run(stage, cfg, kill_after=None):
-    """Run a stage; with kill_after, SIGKILL it that many seconds in (if it is still running)."""
+def run(stage, cfg, kill_after=None, kill_when=None):
+    """Run a stage and return what it logged; with kill_after, SIGKILL it that many seconds in
+    (if it is still running); with kill_when, as soon as that file exists."""
     cmd = [sys.executable, "-m", "cvr", stage, "--config", json.dumps(cfg)]
-    if kill_after is None:
+    if kill_after is None and kill_when is None:
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
-        return None
+        return proc.stderr
     with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as proc:
-        try:
-            proc.wait(timeout=kill_after)
+        deadline = time.monotonic() + (kill_after if kill_when is None else 600)
+        while proc.poll() is None and time.monotonic() < deadline and not (kill_when and kill_when.exists()):
+            time.sleep(0.005)
+        if proc.poll() is not None:
             return "finished first"
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGKILL)
-            proc.wait()
-            return "killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        return "killed"
 
 
 def outputs(d):
@@ -73,15 +75,19 @@ def test_each_stage_killed_part_way_then_rerun_ends_as_an_uninterrupted_run(tmp_
         run(stage, reference)
         durations[stage] = time.perf_counter() - start
     killed = config(tmp_path / "killed")
+    d = tmp_path / "killed" / "tiny"
     outcomes = {}
     for stage in STAGES:
-        # training at two points (between checkpoints, so it resumes), the others part way
-        for fraction in (0.4, 0.8) if stage == "train" else (0.6,):
-            outcomes[(stage, fraction)] = run(stage, killed, kill_after=durations[stage] * fraction)
-        d = tmp_path / "killed" / "tiny"
+        if stage == "train":  # as soon as its first checkpoint is written, so that the rerun resumes from it
+            outcomes[stage] = run(stage, killed, kill_when=d / "model" / "checkpoint.pt")
+            assert outcomes[stage] == "killed" and not (d / "model" / "model.pt").exists()
+        else:  # the others part way
+            outcomes[stage] = run(stage, killed, kill_after=durations[stage] * 0.6)
         assert not any(p.name.endswith(".tmp-0") for p in d.rglob("*"))
-        run(stage, killed)  # the rerun
-    assert "killed" in outcomes.values()
+        logged = run(stage, killed)  # the rerun
+        if stage == "train":
+            assert "resuming training" in logged, logged[-2000:]
+    assert list(outcomes.values()).count("killed") >= 2, outcomes
     a, b = outputs(tmp_path / "reference" / "tiny"), outputs(tmp_path / "killed" / "tiny")
     for key in a:
         assert same(a[key], b[key]), (key, outcomes)

@@ -68,34 +68,6 @@ def test_step_budget_and_seeded_determinism(tmp_path):
     assert (d / "one" / "training.png").stat().st_size > 1000
 
 
-def test_sigkill_during_training_then_rerun_gives_the_uninterrupted_weights(tmp_path):
-    import json
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    cfg, d = prepared(tmp_path, max_steps=150, eval_every=10, checkpoint_every=10, patience=1000)
-    train(cfg, d / "raw.zarr", d / "stats.json", d / "whole")
-    command = [sys.executable, "-m", "cvr", "train", "--config", json.dumps(cfg),
-               "--raw", str(d / "raw.zarr"), "--stats", str(d / "stats.json"), "--out", str(d / "killed")]  # fmt: skip
-    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while not (d / "killed" / "checkpoint.pt").exists() and time.time() < deadline:
-        time.sleep(0.01)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert not (d / "killed" / "model.pt").exists(), "training finished before the kill"
-    ckpt = torch.load(d / "killed" / "checkpoint.pt", weights_only=False)
-    assert 0 < ckpt["step"] < 150
-    done = subprocess.run(command, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    assert "resuming training" in done.stderr
-    a, b = weights(d / "whole" / "model.pt"), weights(d / "killed" / "model.pt")
-    assert all(torch.equal(a[k], b[k]) for k in a)
-
-
 def test_a_damaged_checkpoint_means_training_afresh(tmp_path):
     cfg, d = prepared(tmp_path, max_steps=4, eval_every=4)
     (d / "model").mkdir(parents=True)

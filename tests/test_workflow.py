@@ -49,15 +49,24 @@ def test_the_installed_wheel_works_from_another_folder(installed, tmp_path):
     assert config.stdout.strip() == "hydration", config.stderr
 
 
-@pytest.mark.slow
-def test_the_dag_runs_for_real_and_makes_its_report(tmp_path, installed):
-    # a results path with a space, a quote and a ';': every rule quotes what it hands the shell
+@pytest.fixture(scope="module")
+def ci_dag(tmp_path_factory, installed):
+    """The DAG of config/ci.yaml run once for this module, by the installed wheel from a folder
+    outside the checkout, into a results path with a space, a quote and a ';' (every rule
+    quotes what it hands the shell)."""
+    tmp_path = tmp_path_factory.mktemp("dag")
     results = tmp_path / "run dir;touch INJECTED;'q'"
     where = tmp_path / "results.yaml"
     where.write_text(yaml.safe_dump({"results": str(results)}))
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     proc = snakemake("--cores", "2", overlays=[where], cwd=elsewhere, python=installed)
+    return {"proc": proc, "tmp": tmp_path, "results": results, "where": where, "elsewhere": elsewhere}
+
+
+@pytest.mark.slow
+def test_the_dag_runs_for_real_and_makes_its_report(ci_dag, installed):
+    proc, tmp_path, results, where, elsewhere = (ci_dag[k] for k in ("proc", "tmp", "results", "where", "elsewhere"))
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert not list(ROOT.glob("INJECTED*")) and not list(tmp_path.rglob("INJECTED*"))
     d = results / "ci"
@@ -101,6 +110,8 @@ def test_the_dag_runs_for_real_and_makes_its_report(tmp_path, installed):
     proc = snakemake("--cores", "1", "--report", str(report), overlays=[where], cwd=elsewhere, python=installed)
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert report.stat().st_size > 10_000
+    # what the blocks test below copies is as the run left it
+    assert before == {p: (d / p).stat().st_mtime_ns for p in before}
 
 
 def test_a_bad_config_stops_snakemake_with_one_sentence(tmp_path):
@@ -115,21 +126,22 @@ def test_a_bad_config_stops_snakemake_with_one_sentence(tmp_path):
 
 
 @pytest.mark.slow
-def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(tmp_path):
+def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(ci_dag, tmp_path):
     """blocks: 2 runs encode and metrics as two jobs each (and a gather), and latent.zarr
-    holds the arrays of blocks: 1, value for value."""
+    holds the arrays of blocks: 1 (the module's DAG run), value for value."""
     import shutil
     import warnings
 
     import numpy as np
     import zarr
 
-    one = tmp_path / "one"
-    proc = snakemake("--cores", "2", f"{one}/ci/latent.zarr", "--config", f"results={one}")
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert ci_dag["proc"].returncode == 0, ci_dag["proc"].stderr[-4000:]
+    one = ci_dag["results"]
     two = tmp_path / "two"
-    shutil.copytree(one, two)  # the same raw.zarr and model, so that only the encode differs
-    shutil.rmtree(two / "ci" / "latent.zarr")
+    # the same input, raw.zarr, stats and model (times kept), so that only the encode differs
+    for name in ("input", "raw.zarr", "model"):
+        shutil.copytree(one / "ci" / name, two / "ci" / name)
+    shutil.copy2(one / "ci" / "stats.json", two / "ci" / "stats.json")
     dry = snakemake("-n", f"{two}/ci/metrics/summary.json", "--config", f"results={two}", "blocks=2")
     assert jobs(dry.stdout) == {"encode_plan": 1, "encode_block": 2, "encode_gather": 1, "metrics_block": 2,
                                 "metrics": 1}, dry.stdout  # fmt: skip
