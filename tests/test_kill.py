@@ -26,16 +26,16 @@ def config(root):
 
 def run(stage, cfg, kill_after=None, kill_when=None):
     """Run a stage and return what it logged; with kill_after, SIGKILL it that many seconds in
-    (if it is still running); with kill_when, as soon as that file exists."""
+    (if it is still running), or sooner, as soon as ``kill_when()`` is true."""
     cmd = [sys.executable, "-m", "cvr", stage, "--config", json.dumps(cfg)]
     if kill_after is None and kill_when is None:
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         return proc.stderr
     with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as proc:
-        deadline = time.monotonic() + (kill_after if kill_when is None else 600)
-        while proc.poll() is None and time.monotonic() < deadline and not (kill_when and kill_when.exists()):
-            time.sleep(0.005)
+        deadline = time.monotonic() + (kill_after or 600)
+        while proc.poll() is None and time.monotonic() < deadline and not (kill_when and kill_when()):
+            time.sleep(0.02)
         if proc.poll() is not None:
             return "finished first"
         proc.send_signal(signal.SIGKILL)
@@ -79,15 +79,17 @@ def test_each_stage_killed_part_way_then_rerun_ends_as_an_uninterrupted_run(tmp_
     outcomes = {}
     for stage in STAGES:
         if stage == "train":  # as soon as its first checkpoint is written, so that the rerun resumes from it
-            outcomes[stage] = run(stage, killed, kill_when=d / "model" / "checkpoint.pt")
+            outcomes[stage] = run(stage, killed, kill_when=(d / "model" / "checkpoint.pt").exists)
             assert outcomes[stage] == "killed" and not (d / "model" / "model.pt").exists()
-        else:  # the others part way
-            outcomes[stage] = run(stage, killed, kill_after=durations[stage] * 0.6)
-        assert not any(p.name.endswith(".tmp-0") for p in d.rglob("*"))
+        else:  # the others part way: once they write their output (under a temporary name), or 0.6 of their time
+            outcomes[stage] = run(stage, killed, kill_after=durations[stage] * 0.6,
+                                  kill_when=lambda: any(".tmp-" in p.name for p in d.rglob("*")))  # fmt: skip
         logged = run(stage, killed)  # the rerun
+        # it removed what the killed process left under temporary names
+        assert not [p for p in d.rglob("*") if ".tmp-" in p.name], (stage, outcomes[stage])
         if stage == "train":
             assert "resuming training" in logged, logged[-2000:]
-    assert list(outcomes.values()).count("killed") >= 2, outcomes
+    assert list(outcomes.values()).count("killed") >= 3, outcomes
     a, b = outputs(tmp_path / "reference" / "tiny"), outputs(tmp_path / "killed" / "tiny")
     for key in a:
         assert same(a[key], b[key]), (key, outcomes)
