@@ -8,6 +8,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CONFIG ?= config/config.yaml
 CORES ?= $(shell nproc)
+# make test runs the suite on this many pytest workers (pytest-xdist; 1 for one process)
+TEST_WORKERS ?= 2
 # Without a GPU, take the CPU build of torch first (on this project's machines it lies on disk);
 # the project's own range then installs nothing more. With a GPU, pip picks the CUDA build.
 TORCH_CPU ?= torch==2.13.0
@@ -33,7 +35,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check cvr tests bench
-	$(BIN)/python -m pytest --durations=15
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 # every bench, each writing its table to docs/benchmarks/ (hours on a 2-core CPU; see docs/benchmarks/README.md)
 BENCHES ?= commands baselines decode_speed render error_bound presets precision fine_tune train_budget ingest scale second_field rate_distortion view versus_sz3 sz3_search

@@ -65,6 +65,7 @@ def ci_dag(tmp_path_factory, installed):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ci_dag")  # with pytest -n: one worker runs the module's DAG once, for both tests
 def test_the_dag_runs_for_real_and_makes_its_report(ci_dag, installed):
     proc, tmp_path, results, where, elsewhere = (ci_dag[k] for k in ("proc", "tmp", "results", "where", "elsewhere"))
     assert proc.returncode == 0, proc.stderr[-4000:]
@@ -126,6 +127,7 @@ def test_a_bad_config_stops_snakemake_with_one_sentence(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ci_dag")
 def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(ci_dag, tmp_path):
     """blocks: 2 runs encode and metrics as two jobs each (and a gather), and latent.zarr
     holds the arrays of blocks: 1 (the module's DAG run), value for value."""
