@@ -7,7 +7,8 @@ the bisection's stream (the largest within budget, as cvr's SZ3 baseline gets it
 the stream with the highest PSNR within the same budget over each grid of factors of that
 bound and set of SZ3's predictors. It prints the mean and median PSNR gain over the
 bisection and the extra SZ3 calls a stream, per grid; cvr's default
-(`cvr.codecs.corrected.SEARCH_FACTORS` with every predictor) is marked.
+(`cvr.codecs.corrected.SEARCH_FACTORS` with every predictor) is marked, and the time of
+cvr's own search is set against the bisection's.
 
     .venv/bin/python bench/sz3_search.py
     .venv/bin/python bench/sz3_search.py --ratios 32 128
@@ -39,8 +40,15 @@ def main() -> None:
     p.add_argument("--kinds", nargs="+", default=list(KINDS), choices=list(KINDS))
     args = p.parse_args()
     algos = corrected.ALGORITHMS
+    f17 = np.geomspace(0.85, 1.2, 17)
+    # a grid: (factors, predictors) tried every one, or "two-stage": each predictor at the bound
+    # itself first, then the factors with the best of them alone (len(predictors) - 1 + factors calls)
+    own = corrected.SEARCH_FACTORS
     grids = {
-        "cvr: 17 factors 0.85..1.2, 3 predictors": (corrected.SEARCH_FACTORS, algos),
+        f"cvr (default): {len(own)} factors {own[0]:g}..{own[-1]:g}, 3 predictors": (own, algos),
+        "17 factors 0.85..1.2, 3 predictors": (f17, algos),
+        "two-stage: 3 predictors at the bound, then 17 factors 0.85..1.2 with the best": (f17, "two-stage"),
+        "17 factors 0.85..1.2, SZ3's default predictor": (f17, algos[:1]),
         "25 factors 0.7..1.4, 3 predictors": (np.geomspace(0.7, 1.4, 25), algos),
         "13 factors 0.8..1.25, 3 predictors": (np.geomspace(0.8, 1.25, 13), algos),
         "25 factors 0.7..1.4, SZ3's default predictor": (np.geomspace(0.7, 1.4, 25), algos[:1]),
@@ -49,6 +57,7 @@ def main() -> None:
     gains: dict[str, list[float]] = {g: [] for g in grids}
     start = time.perf_counter()
     streams = 0
+    seconds = {"bisection": 0.0, "search": 0.0}  # cvr's own fit_best, timed apart from the grids
     for kind in args.kinds:
         data = KINDS[kind]()[0]
         t = data.shape[0]
@@ -57,18 +66,28 @@ def main() -> None:
             unit = ((o - o.min()) / max(float(o.max() - o.min()), 1e-30)).astype(np.float32)
             for ratio in args.ratios:
                 budget = unit.size * 4 / ratio
+                t0 = time.perf_counter()
                 blob, bound = corrected.fit(lambda e, u=unit: corrected.sz3_compress(u, e), budget)
+                t1 = time.perf_counter()
+                corrected.fit_best(unit, budget)
+                seconds["bisection"] += t1 - t0
+                seconds["search"] += time.perf_counter() - t1
                 base = psnr_of(blob, unit)
                 seen: dict = {}
+                def at(a: str, f: float, seen=seen, unit=unit, bound=bound, budget=budget) -> float:
+                    key = (a, round(float(f), 9))
+                    if key not in seen:
+                        s = corrected.sz3_compress(unit, bound * float(f), a)
+                        seen[key] = psnr_of(s, unit) if len(s) <= budget else -np.inf
+                    return seen[key]
+
+                seen[(algos[0], 1.0)] = base
                 for g, (factors, predictors) in grids.items():
-                    best = base
-                    for a in predictors:
-                        for f in factors:
-                            key = (a, round(float(f), 9))
-                            if key not in seen:
-                                s = corrected.sz3_compress(unit, bound * float(f), a)
-                                seen[key] = psnr_of(s, unit) if len(s) <= budget else -np.inf
-                            best = max(best, seen[key])
+                    if predictors == "two-stage":
+                        first = max(algos, key=lambda a: at(a, 1.0))
+                        best = max([base, *(at(a, 1.0) for a in algos), *(at(first, f) for f in factors)])
+                    else:
+                        best = max([base, *(at(a, f) for a in predictors for f in factors)])
                     gains[g].append(best - base)
                 streams += 1
             print(f"{kind} t{i} v{v} done ({time.perf_counter() - start:.0f} s)", flush=True)
@@ -79,12 +98,17 @@ def main() -> None:
     rows = []
     for g, (factors, predictors) in grids.items():
         x = np.array(gains[g])
-        row = {"search": g, "calls": len(factors) * len(predictors), "mean_gain_db": float(x.mean()),
+        calls = len(algos) - 1 + len(factors) if predictors == "two-stage" else len(factors) * len(predictors)
+        row = {"search": g, "calls": calls, "mean_gain_db": float(x.mean()),
                "median_gain_db": float(np.median(x)), "improved": float(np.mean(x > 0.05))}  # fmt: skip
         rows.append(row)
         print(f"| {g} | {row['calls']} | {row['mean_gain_db']:.2f} | {row['median_gain_db']:.2f} "
               f"| {100 * row['improved']:.0f} % |")
-    write_json("sz3_search", {"ratios": args.ratios, "kinds": args.kinds, "streams": streams, "rows": rows})
+    slower = seconds["search"] / seconds["bisection"]
+    print(f"\ncvr's search (encode.sz3_search: true) took {seconds['search']:.0f} s for the {streams} streams, "
+          f"{slower:.1f} times the bisection alone ({seconds['bisection']:.0f} s, what sz3_search: false does)")
+    write_json("sz3_search", {"ratios": args.ratios, "kinds": args.kinds, "streams": streams, "rows": rows,
+                              "seconds": seconds, "search_over_bisection": slower})  # fmt: skip
 
 
 if __name__ == "__main__":

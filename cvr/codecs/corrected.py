@@ -251,11 +251,12 @@ def fit(encode: Callable[[float], bytes], budget: float, lo: float = 1e-12, hi: 
     return best
 
 
-#: bounds tried per SZ3 predictor around the bisection's: 0.85 to 1.2 times it, 2 % apart
-#: (``bench/sz3_search.py``, 60 streams of four kinds at 8 to 256:1: 0.93 dB mean gain over
-#: the bisection's stream, 68 % of streams improved, for 51 SZ3 calls a stream; the default
-#: predictor alone at 25 bounds gains 0.88 dB for 25 calls but improves 57 %)
-SEARCH_FACTORS = tuple(float(f) for f in np.geomspace(0.85, 1.2, 17))
+#: bounds tried per SZ3 predictor around the bisection's: 0.85 to 1.2 times it, 4 % apart
+#: (``bench/sz3_search.py``, 60 streams of four kinds at 8 to 256:1: 0.88 dB mean gain over
+#: the bisection's stream for 27 SZ3 calls a stream; 17 bounds 2 % apart gain 0.93 for 51
+#: calls, twice the encoding time on large volumes; the default predictor alone at 17 bounds
+#: 0.78)
+SEARCH_FACTORS = tuple(float(f) for f in np.geomspace(0.85, 1.2, 9))
 
 
 def fit_best(volume: np.ndarray, budget: float, search: bool = True) -> tuple[bytes, float]:

@@ -317,7 +317,7 @@ properties:
         default: true
         description: >
           corrected-sz3 at a ratio: each stream is the one nearest the data within its bytes among
-          SZ3's three predictors at 17 bounds, 0.85 to 1.2 times the bisection's (SZ3's size is not monotone in
+          SZ3's three predictors at 9 bounds, 0.85 to 1.2 times the bisection's (SZ3's size is not monotone in
           its bound); false: the bisection's stream alone, as the SZ3 baseline
       batch_slices: {type: integer, minimum: 1, default: 32}
       latent:
