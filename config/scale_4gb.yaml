@@ -10,6 +10,8 @@ synthetic:
   variables: 4
   timesteps: 16
 metrics:
+  candidates: false              # the autoencoder encode did not keep, encoded whole to be scored: 25 of the gather's
+                                 # 30 min on the run before (its row there: 22.27 dB at 115:1; SZ3 28.07 dB at 63:1)
   wavelets: [db1, bior2.4]       # the paper's best and its simplest; dmey's 62-tap filter alone would take an hour here
   paper_wavelet_rows: false
   curve:                         # one timestep at three ratios: the default 3 timesteps x 6 ratios x 4 codecs,
