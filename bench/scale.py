@@ -134,15 +134,18 @@ def big(args) -> None:
 
     logs = [log for log in logs if not stale(log)]
     for log in logs:
-        found = [m for m in map(usage.search, log.read_text().splitlines()) if m]
+        found = [(line, m) for line in log.read_text().splitlines() if (m := usage.search(line))]
         if found:
-            jobs[log.stem] = {"seconds": float(found[-1].group(2)), "peak_rss_mb": float(found[-1].group(3))}
+            line, m = found[-1]
+            when = line[:16] if re.match(r"\d{4}-\d\d-\d\d \d\d:\d\d", line) else ""  # the log's own clock
+            jobs[log.stem] = {"seconds": float(m.group(2)), "peak_rss_mb": float(m.group(3)), "finished": when}
     stages: dict[str, dict] = {}
     for job, r in jobs.items():
-        s = stages.setdefault(stage_of(job), {"jobs": 0, "seconds": 0.0, "peak_rss_mb": 0.0})
+        s = stages.setdefault(stage_of(job), {"jobs": 0, "seconds": 0.0, "peak_rss_mb": 0.0, "finished": ""})
         s["jobs"] += 1
         s["seconds"] += r["seconds"]
         s["peak_rss_mb"] = max(s["peak_rss_mb"], r["peak_rss_mb"])
+        s["finished"] = max(s["finished"], r["finished"])
 
     def size(path: Path) -> int:
         return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.exists() else 0
@@ -165,15 +168,16 @@ def big(args) -> None:
     took = f"{total / 60:.1f} min" if total is not None else "its wall time not recorded (tabled from its logs)"
     if args.carry_on:
         took = (f"{total / 60:.1f} min for the jobs left" if total is not None else took) + \
-            " (carried on: the jobs that had finished with earlier code were kept, not rerun)"
+            " (carried on: the jobs already finished, some with earlier code, were kept, not rerun; " \
+            "the last column says when)"
     if args.rerun_from:
         took = (f"{total / 60:.1f} min for {args.rerun_from} and the jobs after it" if total is not None else took) + \
             f" (rerun from {args.rerun_from} with {commit()}: the jobs before it were kept from an earlier pass)"
     print(f"\nthe whole DAG, {t} x {k} x {z}x{y}x{x} float32 ({raw_gb:.2f} GB), blocks: {cfg['blocks']}, "
           f"{args.cores} cores: {took}")
-    print(f"{'stage':<24}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}")
+    print(f"{'stage':<24}{'jobs':>5}{'wall s (sum of jobs)':>22}{'peak RSS MB':>13}  last job finished (UTC)")
     for stage, r in stages.items():
-        print(f"{stage:<24}{r['jobs']:>5}{r['seconds']:>22.1f}{r['peak_rss_mb']:>13.0f}")
+        print(f"{stage:<24}{r['jobs']:>5}{r['seconds']:>22.1f}{r['peak_rss_mb']:>13.0f}  {r['finished']}")
     if any(job.endswith(RERUN) for job in jobs):
         print("(a 'rerun' row: that job run again by hand on the same data, with code later than the first pass's, "
               "its output put in place of the first pass's; its log is logs/<job>_rerun.log)")
