@@ -26,6 +26,7 @@ from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.latent import (
     AUTOENCODER_CODEC,
+    CORRECTED_ARRAY,
     JOINT_DIMENSIONS,
     LATENT_DIMENSIONS,
     LatentStore,
@@ -539,8 +540,46 @@ class _CorrectedEncoder(_Base):
         group.create_array("sz3_bound", shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="float64", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
                            config=ARRAY_CONFIG)  # fmt: skip
+        # 1 where the correction is added to the stream (it brought that stream nearer the data), 0 where not
+        group.create_array(CORRECTED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
+                           dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
         self.create_mask(group)
         return group
+
+    def _correction_net(self, plan: dict):
+        """The plan's correction network as the store's reader will run it (float16-rounded weights), or None."""
+        if plan["correction"] is None:
+            return None
+        net = corrected.CorrectionNet(**plan["correction"]["network"])
+        net.load_state_dict({name: torch.tensor(np.array(values, dtype=np.float16).astype(np.float32))
+                             for name, values in plan["correction"]["weights"].items()})  # fmt: skip
+        return net.to(self.device).eval().for_inference()
+
+    def _worth_correcting(self, net, volume: np.ndarray, blobs: dict, bounds: np.ndarray, space: str) -> np.ndarray:
+        """(K, slabs) 1 where the correction brings a stream nearer the original ``volume``, as the
+        reader decodes it (SZ3's values of the slab and its halo, the correction within the bound).
+
+        The correction is trained on a sample; on the timesteps it did not see it can move values
+        the wrong way (on the 4.3 GB run, trained on timestep 0: +5 to 6 dB there on two variables,
+        -4 to -7.5 dB on them at timesteps 8 and 15). So each stream keeps it only where it helps,
+        and no stream is farther from the data than SZ3's own values."""
+        k, z = volume.shape[:2]
+        coded = np.empty(volume.shape, dtype=np.float32)
+        for (v, s), blob in blobs.items():
+            a, b = self.slabs[s]
+            coded[v, a:b] = corrected.sz3_decompress(blob, (b - a, *volume.shape[2:]))
+        flags = np.zeros((k, len(self.slabs)), dtype=np.uint8)
+        vmin, span = self.vmin.astype(np.float32), self.span.astype(np.float32)
+        for s, (a, b) in enumerate(self.slabs):
+            lo, hi = max(0, a - net.halo), min(z, b + net.halo)
+            fixed = corrected.correct(net, coded[:, lo:hi], vmin, span, bounds[:, s], self.device, self.precision,
+                                      unit=space == "unit")[:, a - lo : b - lo]  # fmt: skip
+            for v in range(k):
+                plain = from_unit(coded[v, a:b], vmin[v], span[v]) if space == "unit" else coded[v, a:b]
+                with_net = np.sum(np.square(fixed[v] - volume[v, a:b], dtype=np.float64))
+                flags[v, s] = with_net < np.sum(np.square(plain - volume[v, a:b], dtype=np.float64))
+        return flags
 
     def write(self, group: zarr.Group, plan: dict, timesteps) -> int:
         alloc = plan["allocation"]
@@ -557,19 +596,24 @@ class _CorrectedEncoder(_Base):
             blob, e = corrected.fit_best(unit, alloc["bytes_per_voxel"] * volume.size, self.search)
             return blob, e * span
 
+        net = self._correction_net(plan)
+
         def encode_timestep(i: int) -> int:
             volume = np.asarray(self.data[i], dtype=np.float32)
             if self.mask is not None:
                 group["mask"][i] = np.asarray(self.mask[i])
             bounds = np.zeros((self.shape[1], len(self.slabs)))
+            blobs = {}
             for v in range(self.shape[1]):
                 for s, (a, b) in enumerate(self.slabs):
-                    blob, bounds[v, s] = code(volume[v, a:b], v)
-                    stream = np.frombuffer(blob, dtype=np.uint8)
+                    blobs[v, s], bounds[v, s] = code(volume[v, a:b], v)
+                    stream = np.frombuffer(blobs[v, s], dtype=np.uint8)
                     sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape, dtype="uint8",
                                      chunks=stream.shape, compressors=with_checksum(),
                                      config=ARRAY_CONFIG)[...] = stream  # fmt: skip
             group["sz3_bound"][i] = bounds
+            group[CORRECTED_ARRAY][i] = (np.zeros(bounds.shape, dtype=np.uint8) if net is None else
+                                         self._worth_correcting(net, volume, blobs, bounds, plan["space"]))  # fmt: skip
             return 0
 
         return int(sum(map_timesteps(encode_timestep, list(timesteps), self.config, desc="encode")))
@@ -586,14 +630,14 @@ class _CorrectedEncoder(_Base):
                                      compressors=with_checksum(), config=ARRAY_CONFIG)[...] = arr  # fmt: skip
                 n_params += arr.size
         raw_bytes = 4 * t * k * z * y * x
-        stream_bytes = _chunk_bytes(path / "sz3") + _chunk_bytes(path / "sz3_bound")
+        stream_bytes = sum(_chunk_bytes(path / name) for name in ("sz3", "sz3_bound", CORRECTED_ARRAY))
         accounting = {
             "raw_bytes": raw_bytes, "latent_format": "sz3", "latent_bytes": stream_bytes,
             "decoder_parameters": n_params, "decoder_bytes": 2 * n_params, "total_bytes": stream_bytes + 2 * n_params,
             "ratio_with_decoder": raw_bytes / (stream_bytes + 2 * n_params),
             "ratio_without_decoder": raw_bytes / stream_bytes,
-            "note": "latent_bytes: SZ3's streams and their bounds as stored (CRC-32C included); decoder: the "
-                    "correction network's float16 weights",
+            "note": "latent_bytes: SZ3's streams, their bounds and where the correction is added, as stored "
+                    "(CRC-32C included); decoder: the correction network's float16 weights",
         }  # fmt: skip
         self.count_mask(path, accounting)
         raw_attrs = self.raw.attrs.asdict()
@@ -603,7 +647,9 @@ class _CorrectedEncoder(_Base):
                      "network": plan["correction"]["network"], "training": plan["correction"]["training"],
                      "precision": "bf16" if self.precision == torch.bfloat16 else "fp32",
                      "clamp": "each correction within its stream's SZ3 bound (array sz3_bound), so every value "
-                              "within twice that bound"},
+                              "within twice that bound",
+                     "where": f"added to the streams where array {CORRECTED_ARRAY} holds 1: those it brought nearer "
+                              "the data"},
                  "plan": {key: value for key, value in plan.items() if key not in ("correction", "allocation")},
                  "choice": choice}  # fmt: skip
         group.attrs.update(store_attrs(
@@ -771,6 +817,7 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
             for path in map(Path, block_paths):
                 _link_tree(path / "sz3", tmp / "sz3")
                 _link_tree(path / "sz3_bound", tmp / "sz3_bound")
+                _link_tree(path / CORRECTED_ARRAY, tmp / CORRECTED_ARRAY)
                 if enc.mask is not None:
                     _link_tree(path / "mask", tmp / "mask")
             accounting = _finish(enc, plan, tmp, None, 0, seconds)

@@ -53,14 +53,41 @@ def test_slices_and_slabs_decode_as_the_whole_volume(pipeline, kept):
     vmin, span = ranges(load_stats(pipeline["dir"] / "stats.json"))
     whole = np.concatenate([np.stack([store._sz3(1, v, s) for v in range(store.shape[1])], axis=0)
                             for s in range(len(store.slabs))], axis=1)  # fmt: skip
+    bounds = store.sz3_bounds(1) * store.corrected_streams(1)  # the correction where each stream keeps it
     reference = np.concatenate([corrected.correct(store.net, whole, store.vmin, store.span,
-                                                  store.sz3_bounds(1)[:, s], store.device, store.autocast)[:, a:b]
+                                                  bounds[:, s], store.device, store.autocast)[:, a:b]
                                 for s, (a, b) in enumerate(store.slabs)], axis=1)  # fmt: skip
     for v in range(store.shape[1]):
         volume = store.decode_volume(1, v)
         assert np.allclose(volume, reference[v], atol=1e-5 * float(span[v]))
         picked = [0, 7, 8, 15]  # both sides of the slab boundary
         assert np.allclose(store.decode_slices(1, v, picked), to_unit(volume[picked], vmin[v], span[v]), atol=1e-6)
+
+
+def test_the_correction_is_added_only_to_the_streams_it_brings_nearer_the_data(pipeline, kept, tmp_path):
+    """A correction trained for two steps (kept whatever it gains) moves some streams away from
+    the data; each stream keeps it only where it brings that stream nearer, so no stream of the
+    store is farther from the data than SZ3's own values, and where it is not kept the store
+    decodes to SZ3's values. (On the 4.3 GB run a correction trained on timestep 0 gained 5 to 6 dB
+    there and lost 4 to 7.5 at timesteps 8 and 15.)"""
+    raw = _raw(pipeline)
+    barely, _ = _encode(pipeline, tmp_path / "barely.zarr", target_ratio=8, slab_voxels=8 * 24 * 32,
+                        correction={"min_gain_db": -100, "channels": 4, "layers": 2, "steps": 2})  # fmt: skip
+    flags = {}
+    for name, store in (("barely", barely), ("kept", kept[0])):
+        assert store.joint and len(store.slabs) == 2
+        flags[name] = np.stack([store.corrected_streams(t) for t in range(raw.shape[0])])
+        for t in range(raw.shape[0]):
+            decoded = store.decode_timestep(t).astype(np.float64)
+            for k in range(raw.shape[1]):
+                for s, (a, b) in enumerate(store.slabs):
+                    alone = store._sz3(t, k, s).astype(np.float64)
+                    err = np.sum(np.square(decoded[k, a:b] - raw[t, k, a:b]))
+                    assert err <= np.sum(np.square(alone - raw[t, k, a:b])) * (1 + 1e-6) + 1e-12, (name, t, k, s)
+                    if not flags[name][t, k, s]:
+                        assert np.allclose(decoded[k, a:b], alone, rtol=0, atol=1e-6 * float(store.span[k]))
+    # both cases are seen: the two-step correction is dropped somewhere, the trained one kept somewhere
+    assert not flags["barely"].all() and flags["kept"].any()
 
 
 def striping(volume: np.ndarray) -> float:

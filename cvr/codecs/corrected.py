@@ -144,6 +144,8 @@ def correct(net: nn.Module, decoded: np.ndarray, vmin: np.ndarray, span: np.ndar
     u = x if unit else (x - lo) / scale
     # the original values, in torch (its threads, no numpy temporaries), then the correction added run by run
     out = torch.addcmul(lo, u, scale) if unit else x.clone()
+    if not np.any(bound):  # no stream here keeps the correction: SZ3's values alone
+        return out.cpu().numpy()
     dtype = torch.bfloat16 if precision == torch.bfloat16 else torch.float32
     z, plane = u.shape[1], u.shape[2] * u.shape[3]
     run, halo = max(1, PASS_VOXELS // max(1, plane)), int(net.halo)

@@ -36,13 +36,18 @@ from cvr.models import build_model
 from cvr.models.fold import for_inference
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
 
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
 # (integrity.seal) and the source's NaN/Inf positions kept (``mask``); 5: the codec named in the
-# attrs (``codec``), and stores of SZ3 with a learned correction (:class:`CorrectedSZ3Store`)
-READABLE_VERSIONS = (1, 2, 3, 4, 5)
+# attrs (``codec``), and stores of SZ3 with a learned correction (:class:`CorrectedSZ3Store`);
+# 6: a corrected-SZ3 store says per stream whether the correction is added (``CORRECTED_ARRAY``)
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6)
+
+#: (T, K, slabs) uint8 of a corrected-SZ3 store (format 6 on): 1 where the correction is added
+#: to that stream, 0 where SZ3's values stand alone (format 5: added to every stream)
+CORRECTED_ARRAY = "sz3_corrected"
 
 
 LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
@@ -530,6 +535,10 @@ class CorrectedSZ3Store(LatentStore):
             raise CvrError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
         self._check_shapes({"sz3_bound": ((t, k, len(self.slabs)), np.dtype("float64"))})
         self._bound_array, self._bounds = self.group["sz3_bound"], None
+        self._flag_array, self._flags = None, None
+        if self.attrs["format_version"] >= 6:
+            self._check_shapes({CORRECTED_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8"))})
+            self._flag_array = self.group[CORRECTED_ARRAY]
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
         self.net = None
         if self.correction is None:
@@ -564,6 +573,20 @@ class CorrectedSZ3Store(LatentStore):
                                "the store is damaged.")  # fmt: skip
             self._bounds = bounds
         return self._bounds[t]
+
+    def corrected_streams(self, t: int) -> np.ndarray:
+        """(K, slabs) 1 where timestep t's stream has the correction added (every one before format 6)."""
+        if self._flags is None:  # (T, K, slabs) uint8: small, read once
+            if self._flag_array is None:
+                flags = np.ones(self._bound_array.shape, dtype=np.uint8)
+            else:
+                flags = read_every_chunk(self._flag_array, str(self.path))
+                if not np.isin(flags, (0, 1)).all():
+                    bad = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=(1, 2)))[0])
+                    raise CvrError(f"{self.path}: array {CORRECTED_ARRAY} holds values other than 0 and 1 at "
+                                   f"timestep {bad}; the store is damaged.")  # fmt: skip
+            self._flags = flags
+        return self._flags[t]
 
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
@@ -621,7 +644,8 @@ class CorrectedSZ3Store(LatentStore):
         parts = [np.stack([decoded[v, j] for v in range(self.shape[1])]) for j in needed]
         first = self.slabs[needed[0]][0]
         values = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-        return values[:, lo - first : hi - first], lo, self.sz3_bounds(t)[:, s]
+        # the correction is scaled by the stream's bound, so a bound of 0 adds none where it is not kept
+        return values[:, lo - first : hi - first], lo, self.sz3_bounds(t)[:, s] * self.corrected_streams(t)[:, s]
 
     def _values(self, t: int, k: int, z: np.ndarray) -> np.ndarray:
         """(n, Y, X) original values of slices ``z`` (sorted or not) of variable k."""

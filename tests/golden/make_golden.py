@@ -2,8 +2,10 @@
 
 Format 4's store and later ones are of data with NaN and Inf (ingested with
 ``input.nonfinite: fill``), so they also pin the mask that puts them back. Format 5's is of
-its new codec, SZ3 with a learned correction (the correction kept), written by this script
-as it is now; format 4's was written by the commit before (an autoencoder's store).
+its new codec, SZ3 with a learned correction (the correction kept); format 6's the same
+config, where each stream says whether the correction is added (array sz3_corrected),
+written by this script as it is now; format 4's was written by the commit before (an
+autoencoder's store).
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
