@@ -33,10 +33,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import shutil
 import time
 from pathlib import Path
 
+import numpy as np
 import zarr
 from common import OUT, ingested, write_json
 from ingest import peak_rss_mb
@@ -206,6 +208,68 @@ def big(args) -> None:
                              "viewer_s": frames, "methods": metrics.get("methods", [])})  # fmt: skip
 
 
+_WORKER: dict = {}
+
+
+def _versus_one(job: tuple) -> list[dict]:
+    """cvr's store and SZ3 at the store's bytes a volume, every variable of timestep t (in a worker process)."""
+    cfg, raw, stats, store_path, t = job
+    os.environ["CVR_CORES"] = "1"  # a core a worker process
+    from cvr.codecs.sz3 import SZ3Codec
+    from cvr.metrics import _Inputs, score_codec
+    from cvr.quality import error_metrics
+
+    if _WORKER.get("store") != store_path:
+        _WORKER.update(store=store_path, inp=_Inputs(cfg, raw, stats, store_path))
+    inp = _WORKER["inp"]
+    budget = int(inp.store.bytes["total_bytes"] // (inp.t * inp.k))
+    volume, decoded = inp.data[t], inp.store.decode_timestep(t, "original")
+    rows = []
+    for v in range(inp.k):
+        ref = inp.unit(volume[v], v)
+        cvr = error_metrics(ref, inp.unit(decoded[v], v), inp.span[v])
+        sz3 = score_codec(SZ3Codec(), ref, budget, inp.span[v], None)
+        rows.append({"t": t, "v": v, "cvr_psnr": cvr["psnr"], "sz3_psnr": sz3["psnr"],
+                     "sz3_ratio": inp.voxels * 4 / sz3["bytes"]})  # fmt: skip
+    return rows
+
+
+def versus_sz3(args) -> None:
+    """The 4.3 GB run's store (and any other given) against SZ3 at its bytes, volume by volume, as
+    `cvr metrics` scores SZ3 (its PSNR and SZ3's only: no SSIM, ZFP or wavelets, minutes not an hour)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = cvr_config.load(yaml.safe_load((root / "config" / "config.yaml").read_text()))
+    d = OUT / "scale_big" / "scale_4gb"
+    stores = [Path(p).resolve() for p in args.versus_sz3] or [d / "latent.zarr"]
+    print(f"cvr's store against SZ3 at its bytes, every (timestep, variable) of {d / 'raw.zarr'}; mean PSNR (dB)")
+    results = {}
+    for store_path in stores:
+        from cvr.formats.latent import LatentStore
+
+        store = LatentStore(store_path, device="cpu")
+        t = store.shape[0]
+        jobs = [(cfg, str(d / "raw.zarr"), str(d / "stats.json"), str(store_path), i) for i in range(t)]
+        with ProcessPoolExecutor(args.cores, mp_context=multiprocessing.get_context("spawn")) as pool:
+            rows = [r for part in pool.map(_versus_one, jobs) for r in part]
+        cvr, sz3 = np.mean([r["cvr_psnr"] for r in rows]), np.mean([r["sz3_psnr"] for r in rows])
+        flags = store.group["sz3_corrected"][...] if "sz3_corrected" in store.group else None
+        kept = "every stream" if flags is None else f"{int(flags.sum())} of {flags.size} streams"
+        name = store_path.name
+        print(f"  {name} (format {store.attrs['format_version']}, {store.label}, correction on {kept}): "
+              f"ratio {store.bytes['ratio_with_decoder']:.2f}:1, cvr {cvr:.2f} dB, SZ3 {sz3:.2f} dB at "
+              f"{np.mean([r['sz3_ratio'] for r in rows]):.2f}:1, cvr - SZ3 {cvr - sz3:+.2f} dB")
+        worse = sum(r["cvr_psnr"] < r["sz3_psnr"] - 0.01 for r in rows)
+        print(f"    volumes where cvr is more than 0.01 dB under SZ3: {worse} of {len(rows)}")
+        results[name] = {"format": store.attrs["format_version"], "ratio": store.bytes["ratio_with_decoder"],
+                         "cvr_psnr": float(cvr), "sz3_psnr": float(sz3), "rows": rows}  # fmt: skip
+    write_json("scale_big_versus_sz3", results)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--big", action="store_true", help="the whole DAG on config/scale_4gb.yaml instead")
@@ -218,6 +282,9 @@ def main() -> None:
                              "code, keeping the jobs before it (Snakemake's --forcerun); the page says so")
     parser.add_argument("--table-only", action="store_true",
                         help="with --big: table the run already under bench/out/scale_big/ from its logs")
+    parser.add_argument("--versus-sz3", nargs="*", metavar="STORE",
+                        help="with --big: its store (or these stores of its data) against SZ3 at the store's "
+                             "bytes, every volume, PSNR only (bench/out/scale_big_versus_sz3.json)")  # fmt: skip
     parser.add_argument("--edge", type=int, default=64)
     parser.add_argument("--variables", type=int, default=4)
     parser.add_argument("--t-small", type=int, default=8)
@@ -227,7 +294,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    if args.big:
+    if args.big and args.versus_sz3 is not None:
+        versus_sz3(args)
+    elif args.big:
         big(args)
         return
     cfg, d = series(args.t_small, args)
