@@ -79,13 +79,24 @@ class _TqdmCallback(Callback):
             self._bar.update(1)
 
 
+def _zarr_empty_chunks() -> bool | None:
+    zarr = sys.modules.get("zarr")
+    return None if zarr is None else bool(zarr.config.get("array.write_empty_chunks"))
+
+
 def _torch():
     """torch where the work uses it (its module imported it), else None: stages that never
     touch torch (ingest, normalise) do not pay the seconds of importing it."""
     return sys.modules.get("torch")
 
 
-def _captured(fn: Callable[[int], Any], t: int, distributed: bool = False) -> tuple[bool, Any]:
+def _captured(fn: Callable[[int], Any], t: int, distributed: bool = False,
+              empty_chunks: bool | None = None) -> tuple[bool, Any]:  # fmt: skip
+    if distributed and empty_chunks is not None:  # the caller's zarr setting, in the worker's process too
+        import zarr
+
+        with zarr.config.set({"array.write_empty_chunks": empty_chunks}):
+            return _captured(fn, t, distributed)
     torch = _torch()
     if distributed and torch is not None:  # on a worker of a distributed cluster: its share of that machine's cores
         from distributed import get_worker
@@ -106,7 +117,10 @@ def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: di
     """
     scheduler = config["dask"]["scheduler"]
     remote = is_address(scheduler)
-    tasks = [dask.delayed(_captured, pure=False)(fn, t, remote) for t in timesteps]
+    # zarr's write_empty_chunks is a setting of the process (cvr's writers set it: every chunk on
+    # disk, so that a missing file is damage); a distributed worker is another process
+    empty = _zarr_empty_chunks() if remote else None
+    tasks = [dask.delayed(_captured, pure=False)(fn, t, remote, empty) for t in timesteps]
     # torch's threads are the process's: workers x threads = the cores while the tasks run,
     # every core again for the serial work around them
     torch = _torch()

@@ -75,6 +75,8 @@ def test_ingest_corrected_encode_and_metrics_on_a_distributed_cluster_match_thre
     assert streams == sorted(n for n, _ in gb["sz3"].arrays()) and streams
     for s in streams:
         assert np.array_equal(ga["sz3"][s][...], gb["sz3"][s][...])
+    # every chunk written by the workers too (an all-zero one of sz3_corrected included): the same bytes
+    assert ga.attrs["bytes"] == gb.attrs["bytes"]
     rows = [[{k: v for k, v in r.items() if "mvox" not in k and "seconds" not in k}
              for r in csv.DictReader((results[n] / "metrics" / "metrics.csv").read_text().splitlines())]
             for n in results]
