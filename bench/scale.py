@@ -296,7 +296,8 @@ def main() -> None:
     logging.basicConfig(level=logging.WARNING)
     if args.big and args.versus_sz3 is not None:
         versus_sz3(args)
-    elif args.big:
+        return
+    if args.big:
         big(args)
         return
     cfg, d = series(args.t_small, args)

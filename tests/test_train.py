@@ -186,27 +186,29 @@ def test_still_falling_reads_the_last_quarter_of_the_evaluations():
 
 def test_the_validation_sample_holds_one_volume_at_a_time(pipeline):
     """Reading the validation slices keeps one volume at a time, not every volume a slice came
-    from (a 4 GB run's training peaked at 4.1 GB so)."""
-    import tracemalloc
+    from (a 4 GB run's training peaked at 4.1 GB so). Measured in a process of its own, so that
+    no thread another test left behind allocates inside the window."""
+    import json
+    import subprocess
+    import sys
 
     import numpy as np
     import zarr
 
-    from cvr.formats.stats import load_stats
-    from cvr.slice_pool import validation_slices
-
     d = pipeline["dir"]
-    raw = zarr.open_group(d / "raw.zarr", mode="r")
-    stats = load_stats(d / "stats.json")
-    t, k, z = raw["data"].shape[:3]
+    t, k, z = zarr.open_group(d / "raw.zarr", mode="r")["data"].shape[:3]
     volume = z * 24 * 32 * 4  # a padded volume, float32
-    tracemalloc.start()
-    try:
-        sample = validation_slices(raw, stats, 8, 12, 0)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    code = ("import json, sys, tracemalloc, zarr\n"
+            "from cvr.formats.stats import load_stats\nfrom cvr.slice_pool import validation_slices\n"
+            "raw = zarr.open_group(sys.argv[1], mode='r'); stats = load_stats(sys.argv[2])\n"
+            "validation_slices(raw, stats, 8, 12, 0)\n"  # zarr's first read sets up what it keeps
+            "tracemalloc.start(); sample = validation_slices(raw, stats, 8, 12, 0)\n"
+            "print(json.dumps([tracemalloc.get_traced_memory()[1], sample.nbytes]))")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code, str(d / "raw.zarr"), str(d / "stats.json")],
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    peak, nbytes = json.loads(proc.stdout.splitlines()[-1])
     picks = np.random.default_rng([0, 99]).integers(0, [t, k, z], size=(12, 3))  # as validation_slices draws
     held = len({(int(a), int(b)) for a, b, _ in picks})
     assert held >= 5  # the sample's slices come from that many volumes, which the peak must not hold at once
-    assert peak < 2 * sample.nbytes + 3 * volume, (peak, sample.nbytes, volume)
+    assert peak < 2 * nbytes + 3 * volume, (peak, nbytes, volume)
