@@ -246,8 +246,20 @@ def versus_sz3(args) -> None:
     cfg = cvr_config.load(yaml.safe_load((root / "config" / "config.yaml").read_text()))
     d = OUT / "scale_big" / "scale_4gb"
     stores = [Path(p).resolve() for p in args.versus_sz3] or [d / "latent.zarr"]
-    print(f"cvr's store against SZ3 at its bytes, every (timestep, variable) of {d / 'raw.zarr'}; mean PSNR (dB)")
+    root_of = Path(__file__).resolve().parents[1]
+    print(f"cvr's store against SZ3 at its bytes, every (timestep, variable) of "
+          f"{(d / 'raw.zarr').relative_to(root_of)}; mean PSNR (dB)")
+    # the stores an earlier run measured and this one does not stay, under the date they were measured
+    earlier = root_of / "docs" / "benchmarks" / "scale_big_versus_sz3.json"
     results = {}
+    if earlier.exists():
+        before = json.loads(earlier.read_text())
+        for name, r in before["data"].items():
+            if name not in {p.name for p in stores}:
+                results[name] = {**r, "measured": r.get("measured", before["measured"])}
+                print(f"  {name} (format {r['format']}; measured {results[name]['measured']} by an earlier run): "
+                      f"ratio {r['ratio']:.2f}:1, cvr {r['cvr_psnr']:.2f} dB, SZ3 {r['sz3_psnr']:.2f} dB, "
+                      f"cvr - SZ3 {r['cvr_psnr'] - r['sz3_psnr']:+.2f} dB")
     for store_path in stores:
         from cvr.formats.latent import LatentStore
 
@@ -265,8 +277,11 @@ def versus_sz3(args) -> None:
               f"{np.mean([r['sz3_ratio'] for r in rows]):.2f}:1, cvr - SZ3 {cvr - sz3:+.2f} dB")
         worse = sum(r["cvr_psnr"] < r["sz3_psnr"] - 0.01 for r in rows)
         print(f"    volumes where cvr is more than 0.01 dB under SZ3: {worse} of {len(rows)}")
+        import datetime
+
+        now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         results[name] = {"format": store.attrs["format_version"], "ratio": store.bytes["ratio_with_decoder"],
-                         "cvr_psnr": float(cvr), "sz3_psnr": float(sz3), "rows": rows}  # fmt: skip
+                         "cvr_psnr": float(cvr), "sz3_psnr": float(sz3), "rows": rows, "measured": now}  # fmt: skip
     write_json("scale_big_versus_sz3", results)
 
 
