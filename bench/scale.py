@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 import zarr
-from common import OUT, ingested, write_json
+from common import DOCS, OUT, ROOT, ingested, write_json
 from ingest import peak_rss_mb
 
 from cvr import config as cvr_config
@@ -78,8 +78,7 @@ def commit() -> str:
     """The checkout's commit (short), with '+changes' where its tracked files differ from it."""
     import subprocess
 
-    root = Path(__file__).resolve().parents[1]
-    run = {"cwd": root, "capture_output": True, "text": True}
+    run = {"cwd": ROOT, "capture_output": True, "text": True}
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], **run).stdout.strip() or "an unknown commit"
     dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "cvr", "workflow", "Snakefile"], **run).returncode
     return f"commit {head}" + ("+changes" if dirty else "")
@@ -128,14 +127,11 @@ def big(args) -> None:
         total = time.perf_counter() - start
     usage = re.compile(r"(\S+) finished in ([0-9.]+) s; peak memory \(RSS\) ([0-9.]+) MB")
     jobs = {}
-    logs = sorted((d / "logs").glob("*.log"))
-    # a job's rerun by hand is stale once the job itself has run again since (--rerun-from)
-    def stale(log: Path) -> bool:
+    def stale(log: Path) -> bool:  # a job's rerun by hand, once the job itself has run again since (--rerun-from)
         own = log.with_name(log.name.replace(RERUN, ""))
         return log.stem.endswith(RERUN) and own.exists() and own.stat().st_mtime > log.stat().st_mtime
 
-    logs = [log for log in logs if not stale(log)]
-    for log in logs:
+    for log in [log for log in sorted((d / "logs").glob("*.log")) if not stale(log)]:
         found = [(line, m) for line in log.read_text().splitlines() if (m := usage.search(line))]
         if found:
             line, m = found[-1]
@@ -237,20 +233,21 @@ def _versus_one(job: tuple) -> list[dict]:
 def versus_sz3(args) -> None:
     """The 4.3 GB run's store (and any other given) against SZ3 at its bytes, volume by volume, as
     `cvr metrics` scores SZ3 (its PSNR and SZ3's only: no SSIM, ZFP or wavelets, minutes not an hour)."""
+    import datetime
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     import yaml
 
-    root = Path(__file__).resolve().parents[1]
-    cfg = cvr_config.load(yaml.safe_load((root / "config" / "config.yaml").read_text()))
+    from cvr.formats.latent import CORRECTED_ARRAY, LatentStore
+
+    cfg = cvr_config.load(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()))
     d = OUT / "scale_big" / "scale_4gb"
     stores = [Path(p).resolve() for p in args.versus_sz3] or [d / "latent.zarr"]
-    root_of = Path(__file__).resolve().parents[1]
     print(f"cvr's store against SZ3 at its bytes, every (timestep, variable) of "
-          f"{(d / 'raw.zarr').relative_to(root_of)}; mean PSNR (dB)")
+          f"{(d / 'raw.zarr').relative_to(ROOT)}; mean PSNR (dB)")
     # the stores an earlier run measured and this one does not stay, under the date they were measured
-    earlier = root_of / "docs" / "benchmarks" / "scale_big_versus_sz3.json"
+    earlier = DOCS / "scale_big_versus_sz3.json"
     results = {}
     if earlier.exists():
         before = json.loads(earlier.read_text())
@@ -261,15 +258,13 @@ def versus_sz3(args) -> None:
                       f"ratio {r['ratio']:.2f}:1, cvr {r['cvr_psnr']:.2f} dB, SZ3 {r['sz3_psnr']:.2f} dB, "
                       f"cvr - SZ3 {r['cvr_psnr'] - r['sz3_psnr']:+.2f} dB")
     for store_path in stores:
-        from cvr.formats.latent import LatentStore
-
         store = LatentStore(store_path, device="cpu")
         t = store.shape[0]
         jobs = [(cfg, str(d / "raw.zarr"), str(d / "stats.json"), str(store_path), i) for i in range(t)]
         with ProcessPoolExecutor(args.cores, mp_context=multiprocessing.get_context("spawn")) as pool:
             rows = [r for part in pool.map(_versus_one, jobs) for r in part]
         cvr, sz3 = np.mean([r["cvr_psnr"] for r in rows]), np.mean([r["sz3_psnr"] for r in rows])
-        flags = store.group["sz3_corrected"][...] if "sz3_corrected" in store.group else None
+        flags = store.group[CORRECTED_ARRAY][...] if CORRECTED_ARRAY in store.group else None
         kept = "every stream" if flags is None else f"{int(flags.sum())} of {flags.size} streams"
         name = store_path.name
         print(f"  {name} (format {store.attrs['format_version']}, {store.label}, correction on {kept}): "
@@ -277,8 +272,6 @@ def versus_sz3(args) -> None:
               f"{np.mean([r['sz3_ratio'] for r in rows]):.2f}:1, cvr - SZ3 {cvr - sz3:+.2f} dB")
         worse = sum(r["cvr_psnr"] < r["sz3_psnr"] - 0.01 for r in rows)
         print(f"    volumes where cvr is more than 0.01 dB under SZ3: {worse} of {len(rows)}")
-        import datetime
-
         now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         results[name] = {"format": store.attrs["format_version"], "ratio": store.bytes["ratio_with_decoder"],
                          "cvr_psnr": float(cvr), "sz3_psnr": float(sz3), "rows": rows, "measured": now}  # fmt: skip

@@ -8,6 +8,7 @@ the worker machine's cores.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -90,13 +91,17 @@ def _torch():
     return sys.modules.get("torch")
 
 
+def _zarr_setting(empty_chunks: bool | None):
+    """The caller's zarr write_empty_chunks, in a worker's process too (nothing where it had none)."""
+    if empty_chunks is None:
+        return contextlib.nullcontext()
+    import zarr
+
+    return zarr.config.set({"array.write_empty_chunks": empty_chunks})
+
+
 def _captured(fn: Callable[[int], Any], t: int, distributed: bool = False,
               empty_chunks: bool | None = None) -> tuple[bool, Any]:  # fmt: skip
-    if distributed and empty_chunks is not None:  # the caller's zarr setting, in the worker's process too
-        import zarr
-
-        with zarr.config.set({"array.write_empty_chunks": empty_chunks}):
-            return _captured(fn, t, distributed)
     torch = _torch()
     if distributed and torch is not None:  # on a worker of a distributed cluster: its share of that machine's cores
         from distributed import get_worker
@@ -104,7 +109,8 @@ def _captured(fn: Callable[[int], Any], t: int, distributed: bool = False,
         worker = get_worker()
         torch.set_num_threads(max(1, available_cores() // max(1, worker.state.nthreads)))
     try:
-        return True, fn(t)
+        with _zarr_setting(empty_chunks):
+            return True, fn(t)
     except Exception as e:  # re-raised below, once every task has stopped
         return False, e
 
