@@ -360,13 +360,10 @@ class _CorrectedEncoder(_Base):
         self.precision = resolve_precision(self.settings["precision"], self.device)
         self.search = bool(config["encode"]["sz3_search"])
 
-    def _sample(self) -> list[tuple[int, int]]:
-        """(timestep, slab) pairs spread over the dataset, about ``correction.sample_voxels`` voxels in all."""
-        t, k = self.shape[:2]
-        pairs = [(i, s) for i in range(t) for s in range(len(self.slabs))]
-        per_pair = k * self.slab * self.shape[3] * self.shape[4]
-        n = max(1, min(len(pairs), int(self.settings["sample_voxels"]) // per_pair))
-        return [pairs[int(j)] for j in np.unique(np.linspace(0, len(pairs) - 1, n).round())]
+    def _sample(self) -> list[corrected.Box]:
+        """Pieces of the dataset, about ``correction.sample_voxels`` voxels in all (corrected.sample_boxes)."""
+        return corrected.sample_boxes(self.shape, self.slab, int(self.settings["sample_voxels"]),
+                                      int(self.settings["crop"]))  # fmt: skip
 
     def _bound(self, relative: float) -> np.ndarray:
         return relative * self.span.astype(np.float64)
@@ -382,10 +379,14 @@ class _CorrectedEncoder(_Base):
         dataset."""
         cfg = self.settings
         k = self.shape[1]
-        pairs = self._sample()
-        originals = [np.stack([np.asarray(self.data[i, v, a:b], dtype=np.float32) for v in range(k)])
-                     for i, (a, b) in ((i, self.slabs[s]) for i, s in pairs)]  # fmt: skip
+        boxes = self._sample()
+        originals = [np.stack([np.asarray(self.data[i, v, zs, ys, xs], dtype=np.float32) for v in range(k)])
+                     for i, zs, ys, xs in boxes]  # fmt: skip
         fraction = sum(o.size for o in originals) / float(np.prod(self.shape))
+        sampled = sorted({i for i, *_ in boxes})
+        log.info("encode: the sample: %d pieces of %s voxels at %d of %d timesteps, %.1f %% of the dataset",
+                 len(boxes), "x".join(map(str, originals[0].shape[1:])), len(sampled), self.shape[0],
+                 100 * fraction)  # fmt: skip
         raw_bytes = 4 * float(np.prod(self.shape))
         n = len(originals)
         # SZ3 codes values in [0, 1], as the SZ3 baseline is given them; an error bound, the values themselves
@@ -479,7 +480,8 @@ class _CorrectedEncoder(_Base):
         weights = corrected.weight_bytes(net_config)
         lo, hi = 1e-7, 1.0  # fractions of the range; the SZ3 baseline searches up to 1.0 too
         out: dict = {"codec": corrected.NAME, "slab": self.slab, "mode": mode, "target": target, "space": space,
-                     "sample": {"blocks": n, "fraction": fraction}}  # fmt: skip
+                     "sample": {"blocks": n, "fraction": fraction, "timesteps": sampled,
+                                                        "box": list(originals[0].shape[1:])}}  # fmt: skip
         with_net = None
         if mode == "error_bound":  # SZ3 decodes the same everywhere; the margin only covers its float32 check
             alloc0 = {"kind": "bound", "bound": self.bound * (1.0 - 1e-5)}
@@ -510,14 +512,23 @@ class _CorrectedEncoder(_Base):
                                            self.span.astype(np.float32), with_net["sample"], cfg, self.device,
                                            self.precision, seed=self.config["seed"],
                                            on_step=lambda _: bar.update(1))  # fmt: skip
-        fixed = [self._corrected(net, d, b) for d, b in zip(inputs, with_net["sample"], strict=True)]
+        # as the writer does (format 6): the correction on the pieces' streams it brings nearer the data alone
+        fixed, helped = [], 0
+        for d, b, o in zip(inputs, with_net["sample"], originals, strict=True):
+            c = self._corrected(net, d, b)
+            better = [float(np.sum(np.square(c[v] - o[v], dtype=np.float64))) <
+                      float(np.sum(np.square(d[v] - o[v], dtype=np.float64))) for v in range(k)]  # fmt: skip
+            fixed.append(np.stack([c[v] if better[v] else d[v] for v in range(k)]))
+            helped += sum(better)
         psnr1 = mean_psnr(fixed)
+        log.info("encode: the correction brings %d of the sample's %d streams nearer the data", helped, n * k)
         bytes1 = nbytes(with_net["sample"]) + weights
         pays = (psnr1 > psnr0 + cfg["min_gain_db"]) if mode != "target_psnr" else (psnr1 >= target and bytes1 < bytes0)
         log.info("encode: SZ3 with the correction (%d steps, %.0f s): sample PSNR %.2f dB, estimated ratio %.2f:1; "
                  "%s", summary["steps"], summary["seconds"], psnr1, raw_bytes / bytes1,
                  "kept" if pays else "not kept: it does not pay for its weights")  # fmt: skip
         out["tried_correction"] = {"sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1,
+                                   "sample_streams_corrected": [helped, n * k],
                                    "allocation": described(with_net), "training": summary,
                                    "kept": bool(pays)}  # fmt: skip
         if pays:

@@ -292,11 +292,52 @@ def test_a_sample_of_part_of_the_dataset_spends_the_bytes_per_stream(pipeline, t
     raw = _raw(pipeline)
     per_timestep = raw[0].size
     assert raw.shape[0] >= 3
+    # crops of 8: the sample's pieces may be small enough to be spread over the timesteps
     store, accounting = _encode(pipeline, tmp_path / "part.zarr", target_ratio=10,
-                                correction={"sample_voxels": per_timestep, "enabled": False})  # fmt: skip
+                                correction={"sample_voxels": per_timestep, "enabled": False, "crop": 8})  # fmt: skip
     codec = store.attrs["codec"]
-    assert codec["plan"]["sample"]["fraction"] < 1.0
+    assert codec["plan"]["sample"]["fraction"] <= 1.0 / raw.shape[0] + 1e-9
+    assert codec["plan"]["sample"]["timesteps"] == list(range(raw.shape[0]))  # every timestep, not the first
     assert codec["allocation"]["kind"] == "stream"
     assert list(codec["allocation"]["compared"]) == ["stream"]  # one bound for all was not tried
     assert accounting["ratio_with_decoder"] == pytest.approx(10, rel=0.05)
 
+
+
+def _voxels(boxes, k: int) -> int:
+    return sum(k * (z.stop - z.start) * (y.stop - y.start) * (x.stop - x.start) for _, z, y, x in boxes)
+
+
+def test_a_sample_that_holds_the_whole_dataset_is_every_slab():
+    shape = (3, 2, 20, 16, 16)
+    boxes = corrected.sample_boxes(shape, slab=8, voxels=10**9, side=32)
+    assert [(i, z.start, z.stop) for i, z, _, _ in boxes] == [(i, a, b) for i in range(3)
+                                                             for a, b in ((0, 8), (8, 16), (16, 20))]  # fmt: skip
+    assert all((y.start, y.stop, x.start, x.stop) == (0, 16, 0, 16) for _, _, y, x in boxes)
+
+
+def test_a_sample_of_a_dataset_whose_timestep_is_larger_spans_its_timesteps_and_space():
+    """16 timesteps of 4 x 256^3 with the default sample (2^24 voxels, a quarter of a timestep):
+    whole slabs would be timestep 0 alone; the boxes are one a timestep, each at its own place."""
+    shape = (16, 4, 256, 256, 256)
+    voxels = 1 << 24
+    boxes = corrected.sample_boxes(shape, slab=256, voxels=voxels, side=32)
+    assert sorted(i for i, *_ in boxes) == list(range(16))
+    assert voxels // 2 < _voxels(boxes, 4) <= voxels
+    assert len({(z.start, y.start, x.start) for _, z, y, x in boxes}) == len(boxes)
+    for _, *box in boxes:
+        for r, extent in zip(box, shape[2:], strict=True):
+            assert r.start >= 0 and r.stop <= extent and r.stop - r.start >= 32
+
+
+@pytest.mark.parametrize("shape, slab", [((1, 1, 1024, 1024, 1024), 16), ((2, 3, 8, 2048, 2048), 8),
+                                         ((5, 1, 40, 40, 40), 40), ((1000, 2, 64, 64, 64), 64)])  # fmt: skip
+def test_a_sample_is_within_its_voxels_and_the_dataset(shape, slab):
+    voxels = 1 << 20
+    boxes = corrected.sample_boxes(shape, slab=slab, voxels=voxels, side=32)
+    assert boxes and all(0 <= i < shape[0] for i, *_ in boxes)
+    for _, *box in boxes:
+        for r, extent, most in zip(box, shape[2:], (slab, *shape[3:]), strict=True):
+            assert 0 <= r.start < r.stop <= extent and r.stop - r.start <= most
+    smallest = shape[1] * min(slab, shape[2], 32) * min(shape[3], 32) * min(shape[4], 32)
+    assert _voxels(boxes, shape[1]) <= max(voxels, smallest)  # one piece of the smallest size where none fits

@@ -116,6 +116,51 @@ def slabs(z: int, size: int) -> list[tuple[int, int]]:
     return [(a, min(z, a + size)) for a in range(0, z, size)]
 
 
+#: the pieces a sample of part of the dataset is made of, so that it spans the dataset's time and space
+SAMPLE_PIECES = 16
+
+#: the R3 sequence's steps (Roberts, 2018): offsets spread evenly over a box's three axes
+_R3 = tuple(1.0 / 1.2207440846057594 ** (d + 1) for d in range(3))
+
+Box = tuple[int, slice, slice, slice]
+
+
+def sample_boxes(shape: Sequence[int], slab: int, voxels: int, side: int) -> list[Box]:
+    """(timestep, z, y, x) pieces of a (T, K, Z, Y, X) dataset, about ``voxels`` voxels (all
+    variables) in all, that the encoder's plan codes with SZ3 and trains the correction on.
+
+    Whole slabs, evenly spaced, where they are the whole dataset or ``SAMPLE_PIECES`` of them
+    fit. Else, where a timestep is larger than the sample, boxes: ``SAMPLE_PIECES`` of them at
+    timesteps spread over the run, each at its own place in the volume, their sides halved
+    from a slab's (largest first, none below ``side`` or the volume's extent) until they fit.
+    A sample of whole slabs would there be one timestep, and a correction trained on it can
+    move other timesteps' values the wrong way."""
+    t, k, z, y, x = (int(s) for s in shape)
+    pairs = [(i, a, b) for i in range(t) for a, b in slabs(z, slab)]
+    n = max(1, min(len(pairs), int(voxels) // (k * slab * y * x)))
+    if n == len(pairs) or n >= SAMPLE_PIECES:
+        chosen = [pairs[int(j)] for j in np.unique(np.linspace(0, len(pairs) - 1, n).round())]
+        return [(i, slice(a, b), slice(0, y), slice(0, x)) for i, a, b in chosen]
+    extent = (min(slab, z), y, x)
+    smallest = [min(int(side), e) for e in extent]
+    box = list(extent)
+    per_box = int(voxels) // (k * SAMPLE_PIECES)
+    while math.prod(box) > per_box:
+        shrinkable = [d for d in range(3) if box[d] > smallest[d]]
+        if not shrinkable:
+            break
+        d = max(shrinkable, key=lambda d: box[d])
+        box[d] = max(smallest[d], -(-box[d] // 2))
+    n = max(1, min(SAMPLE_PIECES, int(voxels) // (k * math.prod(box))))
+    out = []
+    for j in range(n):
+        starts = [round(((0.5 + (j + 1) * _R3[d]) % 1.0) * (e - b))
+                  for d, (e, b) in enumerate(zip((z, y, x), box, strict=True))]  # fmt: skip
+        out.append((min(t - 1, (2 * j + 1) * t // (2 * n)),
+                    *(slice(s, s + b) for s, b in zip(starts, box, strict=True))))  # fmt: skip
+    return out
+
+
 def _autocast(device: torch.device, precision: torch.dtype):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == torch.bfloat16)
 
