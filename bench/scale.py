@@ -266,15 +266,18 @@ def versus_sz3(args) -> None:
         cvr, sz3 = np.mean([r["cvr_psnr"] for r in rows]), np.mean([r["sz3_psnr"] for r in rows])
         flags = store.group[CORRECTED_ARRAY][...] if CORRECTED_ARRAY in store.group else None
         kept = "every stream" if flags is None else f"{int(flags.sum())} of {flags.size} streams"
+        sampled = store.attrs.get("codec", {}).get("plan", {}).get("sample", {}).get("timesteps")
+        sample = f"sample of {len(sampled)} of {t} timesteps" if sampled else "sample not recorded (older store)"
         name = store_path.name
-        print(f"  {name} (format {store.attrs['format_version']}, {store.label}, correction on {kept}): "
+        print(f"  {name} (format {store.attrs['format_version']}, {store.label}, {sample}, correction on {kept}): "
               f"ratio {store.bytes['ratio_with_decoder']:.2f}:1, cvr {cvr:.2f} dB, SZ3 {sz3:.2f} dB at "
               f"{np.mean([r['sz3_ratio'] for r in rows]):.2f}:1, cvr - SZ3 {cvr - sz3:+.2f} dB")
         worse = sum(r["cvr_psnr"] < r["sz3_psnr"] - 0.01 for r in rows)
         print(f"    volumes where cvr is more than 0.01 dB under SZ3: {worse} of {len(rows)}")
         now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         results[name] = {"format": store.attrs["format_version"], "ratio": store.bytes["ratio_with_decoder"],
-                         "cvr_psnr": float(cvr), "sz3_psnr": float(sz3), "rows": rows, "measured": now}  # fmt: skip
+                         "cvr_psnr": float(cvr), "sz3_psnr": float(sz3), "rows": rows, "measured": now,
+                         "sample_timesteps": sampled}  # fmt: skip
     write_json("scale_big_versus_sz3", results)
 
 
