@@ -717,7 +717,8 @@ def choose(config: dict, raw_path, stats_path, model_path) -> tuple[dict, _Base]
         target = float(ecfg["target_ratio"]) if mode == "target_ratio" else float(ae_figures["estimated_ratio"])
         plan = cor.plan("target_ratio", target)
     candidates = [{"codec": corrected.NAME, "label": corrected.LABEL if plan["correction"] else corrected.PLAIN_LABEL,
-                   "sample_psnr": plan["sample_psnr"], "estimated_ratio": plan["estimated_ratio"]}]  # fmt: skip
+                   "sample_psnr": plan["sample_psnr"], "estimated_ratio": plan["estimated_ratio"],
+                   "sample": plan["sample"]}]  # fmt: skip
     if ae_figures is not None:
         candidates.insert(0, {"codec": AUTOENCODER_CODEC, "label": "CNN autoencoder", **ae_figures})
     choice = {"mode": "auto" if codec == "auto" else "encode.codec", "rate": mode, "candidates": candidates,

@@ -134,8 +134,14 @@ def _choice(attrs: dict) -> list[str]:
     rows = "".join(f"<tr><th>{html.escape(c['label'])}{' (chosen)' if c['codec'] == choice['chosen'] else ''}"
                    f"</th><td>{c['sample_psnr']:.2f}</td><td>{c['estimated_ratio']:.2f}:1</td></tr>"
                    for c in candidates)  # fmt: skip
+    sampled = ""
+    for c in candidates:  # the timesteps and boxes corrected SZ3 was judged on (stores since its sample was recorded)
+        if (sample := c.get("sample")) and sample.get("timesteps"):
+            sampled = (f" {html.escape(c['label'])}'s sample: {sample['blocks']} pieces of "
+                       f"{'x'.join(map(str, sample['box']))} voxels at {len(sample['timesteps'])} of "
+                       f"{attrs['shape'][0]} timesteps, {100 * sample['fraction']:.1f} % of the data.")  # fmt: skip
     return [f"<h2>Codec</h2><p>Chosen by {html.escape(choice['mode'])} ({html.escape(choice.get('rate', ''))}) "
-            "on a sample of the dataset.</p><table><tr><th>candidate</th><th>sample PSNR (dB)</th>"
+            f"on a sample of the dataset.{sampled}</p><table><tr><th>candidate</th><th>sample PSNR (dB)</th>"
             f"<th>estimated ratio</th></tr>{rows}</table>"]  # fmt: skip
 
 

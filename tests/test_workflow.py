@@ -79,6 +79,8 @@ def test_the_dag_runs_for_real_and_makes_its_report(ci_dag, installed):
     assert sorted(p.name for p in (d / "filters").glob("*.png")) == ["layer1.png", "layer2.png", "layer3.png"]
     report_html = (d / "report.html").read_text()
     assert "data:image/gif;base64" in report_html and "Learned filters" in report_html
+    # codec auto: the report says what corrected SZ3 was judged on (the whole of this small dataset)
+    assert "sample: 3 pieces of 24x30x36 voxels at 3 of 3 timesteps, 100.0 % of the data." in report_html
     # the wheel registers its xarray engine: the run's store opens in xarray as cvr decode gives it
     check = ("import sys, numpy as np, xarray as xr\nfrom cvr.formats.latent import LatentStore\n"
              "ds = xr.open_dataset(sys.argv[1], engine='cvr'); s = LatentStore(sys.argv[1])\n"
