@@ -339,6 +339,12 @@ class _Encoder(_Base):
         self.seal_and_verify(path)
         return accounting
 
+def _nearer(corrected_values: np.ndarray, plain: np.ndarray, original: np.ndarray) -> bool:
+    """Whether the correction brings a stream nearer the original than SZ3's own values (squared error)."""
+    return bool(np.sum(np.square(corrected_values - original, dtype=np.float64)) <
+                np.sum(np.square(plain - original, dtype=np.float64)))  # fmt: skip
+
+
 def _fractions(bound: np.ndarray, span: np.ndarray) -> str:
     return "/".join(f"{b / float(s):.3g}" for b, s in zip(bound, span, strict=True))
 
@@ -516,8 +522,7 @@ class _CorrectedEncoder(_Base):
         fixed, helped = [], 0
         for d, b, o in zip(inputs, with_net["sample"], originals, strict=True):
             c = self._corrected(net, d, b)
-            better = [float(np.sum(np.square(c[v] - o[v], dtype=np.float64))) <
-                      float(np.sum(np.square(d[v] - o[v], dtype=np.float64))) for v in range(k)]  # fmt: skip
+            better = [_nearer(c[v], d[v], o[v]) for v in range(k)]
             fixed.append(np.stack([c[v] if better[v] else d[v] for v in range(k)]))
             helped += sum(better)
         psnr1 = mean_psnr(fixed)
@@ -588,8 +593,7 @@ class _CorrectedEncoder(_Base):
                                       unit=space == "unit")[:, a - lo : b - lo]  # fmt: skip
             for v in range(k):
                 plain = from_unit(coded[v, a:b], vmin[v], span[v]) if space == "unit" else coded[v, a:b]
-                with_net = np.sum(np.square(fixed[v] - volume[v, a:b], dtype=np.float64))
-                flags[v, s] = with_net < np.sum(np.square(plain - volume[v, a:b], dtype=np.float64))
+                flags[v, s] = _nearer(fixed[v], plain, volume[v, a:b])
         return flags
 
     def write(self, group: zarr.Group, plan: dict, timesteps) -> int:

@@ -303,7 +303,6 @@ def test_a_sample_of_part_of_the_dataset_spends_the_bytes_per_stream(pipeline, t
     assert accounting["ratio_with_decoder"] == pytest.approx(10, rel=0.05)
 
 
-
 def _voxels(boxes, k: int) -> int:
     return sum(k * (z.stop - z.start) * (y.stop - y.start) * (x.stop - x.start) for _, z, y, x in boxes)
 
