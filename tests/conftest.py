@@ -13,6 +13,23 @@ from cvr import config as cvr_config
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 
+def skip_without_bf16() -> None:
+    """Skip the calling test, with the reason, where this CPU cannot run bf16 kernels (an
+    AVX2-only CPU, or CVR_NO_BF16 set: tests/test_portability.py runs every bf16 test so)."""
+    import torch
+
+    from cvr.device import bf16_runs
+
+    if not bf16_runs(torch.device("cpu")):
+        pytest.skip("this CPU cannot run bf16 kernels (no AVX-512 BW/VL/DQ or AVX-NE-CONVERT, or CVR_NO_BF16 set)")
+
+
+@pytest.fixture
+def needs_bf16():
+    """Asked for first by a test of bf16 arithmetic: skips it before any other fixture is built."""
+    skip_without_bf16()
+
+
 def tiny_config(results: Path, **overrides) -> dict:
     cfg = {
         "dataset": "tiny",

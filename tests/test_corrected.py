@@ -10,6 +10,7 @@ from cvr.encode import encode
 from cvr.errors import CvrError
 from cvr.formats.latent import CorrectedSZ3Store, LatentStore
 from cvr.formats.stats import load_stats, ranges, to_unit
+from tests.conftest import skip_without_bf16
 
 
 def _encode(pipeline, out, **keys):
@@ -224,12 +225,14 @@ def test_the_striping_measure_sees_slice_by_slice_errors(pipeline):
     assert striping(volume + error) > 1.1 * striping(volume)
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=pytest.mark.bf16)])
 def test_the_network_in_runs_of_slices_gives_what_one_pass_gives(monkeypatch, precision):
     """correct() runs the network over runs of z-slices with a halo (memory bounded on large
     slabs): the values of one pass over the whole slab."""
     import torch
 
+    if precision == "bf16":
+        skip_without_bf16()
     torch.manual_seed(0)
     net = corrected.CorrectionNet(3, 8, 3).eval()
     with torch.no_grad():

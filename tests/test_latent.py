@@ -172,7 +172,8 @@ def test_two_rate_targets_are_refused(pipeline, tmp_path):
     assert not (tmp_path / "x.zarr").exists()
 
 
-def test_bf16_decoding_is_close_to_fp32(pipeline):
+@pytest.mark.bf16
+def test_bf16_decoding_is_close_to_fp32(needs_bf16, pipeline):
     fp32 = LatentStore(pipeline["dir"] / "latent.zarr", device="cpu")
     bf16 = LatentStore(pipeline["dir"] / "latent.zarr", device="cpu", precision="bf16")
     a, b = fp32.decode_volume(1, 0, "unit"), bf16.decode_volume(1, 0, "unit")

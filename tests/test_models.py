@@ -1,8 +1,10 @@
 import pytest
 import torch
 
+from cvr.device import bf16_runs
 from cvr.errors import CvrError
 from cvr.models import MODELS, build_model
+from tests.conftest import skip_without_bf16
 
 
 def count(module):
@@ -77,6 +79,7 @@ def test_fast_presets_share_the_papers_latent_and_decode_with_less_work(preset):
 
 
 @pytest.mark.parametrize("preset", sorted(MODELS))
+@pytest.mark.bf16
 @pytest.mark.parametrize("fused", [True, False])
 def test_the_inference_rewrite_computes_what_the_networks_compute(preset, fused, monkeypatch):
     """cvr.models.fold: upsampling folded into the next convolution, ReLUs fused; same values
@@ -96,10 +99,13 @@ def test_the_inference_rewrite_computes_what_the_networks_compute(preset, fused,
             want, got = half(x), fast(x)
             assert got.shape == want.shape
             assert torch.allclose(got.float(), want.float(), atol=2e-5, rtol=1e-4)
+            if not bf16_runs(torch.device("cpu")):
+                continue  # bf16 is checked where it runs (skipped below)
             with torch.autocast("cpu", dtype=torch.bfloat16):
                 want, got = half(x).float(), fast(x).float()
             scale = want.abs().max()
             assert (got - want).abs().max() <= 0.05 * scale
+    skip_without_bf16()  # the fp32 half passed; the bf16 half could not run
 
 
 def test_the_rewritten_table_1_decoder_upsamples_nothing_and_does_a_quarter_fewer_multiply_adds():
