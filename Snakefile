@@ -25,6 +25,13 @@ validate(config, "workflow/schemas/config.schema.yaml")
 include: "workflow/rules/common.smk"
 
 
+if not config["overwrite"]:  # before Snakemake deletes any output to rerun its job
+    try:
+        check_dag_outputs(layout.paths(config), skip=("logs",) if config["synthetic"]["enabled"] else ("logs", "input"))
+    except CvrError as e:
+        sys.exit(f"cvr: error: {e}")
+
+
 rule all:
     input:
         P["report"],

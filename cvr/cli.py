@@ -11,6 +11,7 @@ import argparse
 import errno
 import logging
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -311,8 +312,7 @@ def _candidate_stores(cfg: dict, raw: Path, stats: Path, latent: Path, model: Pa
 
     if not cfg["metrics"]["candidates"]:
         return []
-    open_raw(raw)  # the stage's inputs refused in the stage's own order, the store's last
-    load_stats(stats)
+    load_stats(stats, open_raw(raw))  # the stage's inputs refused in the stage's own order, the store's last
     others = metrics.unkept_candidates(latent)
     if not others:
         return []
@@ -368,14 +368,45 @@ def peak_rss_mb() -> float:
     return max(own, children) / 1024
 
 
+#: the first line of a log file cvr wrote (the file handler's format below)
+_LOG_LINE = re.compile(rb"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} (DEBUG|INFO|WARNING|ERROR|CRITICAL) ")
+
+
+def _log_handler(path: Path) -> logging.FileHandler:
+    """A handler writing ``path`` anew, refused where that would destroy something that is not a
+    log cvr wrote: a folder, a file of a Zarr store, any other existing file."""
+    if path.is_dir():
+        raise CvrError(f"{path}: is a folder; --log-file takes the path of a file.")
+    for folder in [path.parent, *path.parent.parents]:
+        if (folder / "zarr.json").is_file() or path.name == "zarr.json":
+            raise CvrError(f"{path}: lies inside the Zarr store {folder}; choose a log file outside it.")
+    if path.exists() and path.stat().st_size:
+        try:
+            with open(path, "rb") as f:
+                first = f.readline(200)
+        except OSError as e:
+            raise CvrError(f"{path}: cannot be read to check it is a log ({e.strerror}).") from None
+        if not _LOG_LINE.match(first):
+            raise CvrError(f"{path}: exists and is not a log cvr wrote; choose another --log-file, or remove it.")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(path, mode="w")
+    except OSError as e:
+        raise CvrError(f"{path}: cannot write the log file ({e.strerror}).") from None
+    return handler
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="cvr: %(message)s", stream=sys.stderr, force=True)
     usage = logging.getLogger("cvr.usage")  # the log file's last line: what the stage cost
     usage.propagate = False
     if args.log_file:
-        args.log_file.parent.mkdir(parents=True, exist_ok=True)
-        handler = logging.FileHandler(args.log_file, mode="w")
+        try:
+            handler = _log_handler(args.log_file)
+        except CvrError as e:
+            log.error("error: %s", e)
+            return 2
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         logging.getLogger().addHandler(handler)
         usage.addHandler(handler)

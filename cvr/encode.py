@@ -100,7 +100,7 @@ class _Base:
     def __init__(self, config: dict, raw_path, stats_path):
         self.config, self.raw_path = config, raw_path
         self.raw = open_raw(raw_path)
-        self.stats = load_stats(stats_path)
+        self.stats = load_stats(stats_path, self.raw)
         self.data = self.raw["data"]
         t, k, z, y, x = self.data.shape
         self.shape = (t, k, z, y, x)

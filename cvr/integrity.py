@@ -71,7 +71,7 @@ def open_group(path: str | Path, mode: str = "r", check: bool = True) -> zarr.Gr
     path = Path(path)
     try:
         if path.suffix == ".zip" and path.is_file():
-            check_zip(path)
+            _check_zip_once(path)
             group = zarr.open_group(zarr.storage.ZipStore(path, mode="r"), mode="r")
         else:
             group = zarr.open_group(path, mode=mode)
@@ -98,43 +98,135 @@ def _reason(e: BaseException) -> str:
 SEAL = "integrity"
 
 
-def _digest(value) -> str:
+def digest(value) -> str:
+    """SHA-256 of a JSON value, keys sorted: the same for the same value wherever it is written."""
     return hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def _facts(array: zarr.Array) -> dict:
+_digest = digest
+
+
+#: the seal's version: 1 named each array's codecs; 2 (latent format 7 on) records their whole
+#: configuration and a SHA-256 of every chunk, so a chunk moved, swapped or rewritten with a
+#: valid CRC-32C, or a codec's setting edited (a byte order, say), is refused
+SEAL_VERSION = 2
+
+#: the part of a chunk's SHA-256 the seal keeps (128 bits, as hex)
+CHUNK_DIGEST_CHARS = 32
+
+
+def _facts(array: zarr.Array, version: int = SEAL_VERSION) -> dict:
     """What reading an array depends on: shape, type, chunking, codecs, names, its attrs."""
+    codecs = [c.to_dict() for c in array.metadata.codecs]
     return {
         "shape": list(array.shape),
         "dtype": str(array.dtype),
         "chunks": list(array.chunks),
-        "codecs": [c.to_dict()["name"] for c in array.metadata.codecs],
+        "codecs": codecs if version >= 2 else [c["name"] for c in codecs],
         "dimension_names": list(array.metadata.dimension_names or []),
         "attrs": _digest(array.attrs.asdict()),
     }
 
 
+def chunk_digest(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:CHUNK_DIGEST_CHARS]
+
+
+def _get(store, keys: list[str]) -> list[bytes | None]:
+    """The stored bytes of ``keys`` (None where absent), read side by side in zarr's event loop."""
+    import asyncio
+
+    from zarr.core.buffer import default_buffer_prototype
+
+    prototype = default_buffer_prototype()
+
+    async def one(key):
+        buf = await store.get(key, prototype=prototype)
+        return None if buf is None else buf.to_bytes()
+
+    async def every():
+        return await asyncio.gather(*(one(k) for k in keys))
+
+    return sync(every())
+
+
+def _chunk_keys(group: zarr.Group, name: str) -> list[str]:
+    """Every key stored under array ``name`` but its metadata: its chunk (or shard) files."""
+
+    async def listed():
+        return [k async for k in group.store.list_prefix(f"{name}/")]
+
+    return sorted(k for k in sync(listed()) if not k.endswith("zarr.json") and "/.snakemake" not in k)
+
+
+def _chunk_digests(group: zarr.Group, names: list[str]) -> dict[str, str]:
+    keys = [k for name in names for k in _chunk_keys(group, name)]
+    return {k: chunk_digest(data) for k, data in zip(keys, _get(group.store, keys), strict=True) if data is not None}
+
+
 def seal(path: str | Path) -> dict:
-    """Record in the root attrs a SHA-256 of every other attr and of every array's metadata.
+    """Record in the root attrs a SHA-256 of every other attr, of every array's metadata and
+    (seal version 2) of every chunk.
 
     Call it last, once everything else is written; :func:`check_seal` (in every read through
-    :func:`open_group`) then refuses a store whose attrs or array metadata were edited since.
+    :func:`open_group`) then refuses a store whose attrs or array metadata were edited since,
+    and :func:`read` (given :func:`sealed_chunks`) a chunk that differs from what was written.
     """
     group = zarr.open_group(path, mode="r+")
     attrs = {k: v for k, v in group.attrs.asdict().items() if k != SEAL}
+    arrays = dict(_arrays(group))
     record = {
         "algorithm": "sha256",
+        "version": SEAL_VERSION,
         "attrs": {k: _digest(v) for k, v in attrs.items()},
-        "arrays": {name: _facts(array) for name, array in _arrays(group)},
+        "arrays": {name: _facts(array) for name, array in arrays.items()},
+        "chunks": _chunk_digests(group, list(arrays)),
     }
-    record["sha256"] = _digest({"attrs": record["attrs"], "arrays": record["arrays"]})
+    record["sha256"] = _digest(_sealed_part(record))
     group.attrs[SEAL] = record
     return record
 
 
-def check_seal(group: zarr.Group, where: str, required: bool = False) -> None:
+def _sealed_part(record: dict) -> dict:
+    """What a seal's own SHA-256 covers: version 1, the attrs and arrays; version 2, the chunks too."""
+    if record.get("version", 1) == 1:
+        return {"attrs": record.get("attrs"), "arrays": record.get("arrays")}
+    return {k: record.get(k) for k in ("version", "attrs", "arrays", "chunks")}
+
+
+def seal_version(group: zarr.Group) -> int:
+    """0 for a store without a seal, else its seal's version."""
+    record = group.attrs.get(SEAL)
+    return int(record.get("version", 1)) if isinstance(record, dict) else 0
+
+
+def sealed_chunks(group: zarr.Group) -> dict[str, str] | None:
+    """The chunk digests of a store sealed at version 2 (key -> digest), for :func:`read`; None before."""
+    record = group.attrs.get(SEAL)
+    if isinstance(record, dict) and record.get("version", 1) >= 2:
+        return record["chunks"]
+    return None
+
+
+#: the only configurations of the codecs that change values on decoding that cvr ever wrote;
+#: a store sealed before version 2 recorded the codecs' names alone, so these are checked
+_VALUE_CODECS = {"bytes": lambda c: c.get("configuration", {}).get("endian", "little") == "little",
+                 "transpose": lambda c: False}  # fmt: skip
+
+
+def _check_codecs_as_written(name: str, array: zarr.Array, where: str) -> None:
+    for c in array.metadata.codecs:
+        c = c.to_dict()
+        ok = _VALUE_CODECS.get(c["name"])
+        if ok is not None and not ok(c) and not (c["name"] == "bytes" and array.dtype.itemsize == 1):
+            raise CvrError(f"{where}: array {name} has codec {c['name']} configured as {c.get('configuration')}, "
+                           "which cvr never writes; the store was altered.")  # fmt: skip
+
+
+def check_seal(group: zarr.Group, where: str, required: bool = False, min_version: int = 1) -> None:
     """Refuse, naming what, a store whose metadata differs from its seal (stores written
-    before seals were recorded pass unless ``required``)."""
+    before seals were recorded pass unless ``required``; a seal older than ``min_version``,
+    what the store's format version promises, is refused as a downgrade)."""
     try:
         attrs = group.attrs.asdict()
         record = attrs.get(SEAL)
@@ -142,9 +234,15 @@ def check_seal(group: zarr.Group, where: str, required: bool = False) -> None:
             if required:
                 raise CvrError(f"{where}: the store's integrity record is missing; its metadata cannot be trusted.")
             return
-        if not isinstance(record, dict) or _digest({"attrs": record.get("attrs"), "arrays": record.get("arrays")}) \
-                != record.get("sha256"):  # fmt: skip
+        if not isinstance(record, dict) or _digest(_sealed_part(record)) != record.get("sha256"):
             raise CvrError(f"{where}: the store's integrity record was altered; its metadata cannot be trusted.")
+        version = record.get("version", 1)
+        if version not in (1, 2):
+            raise CvrError(f"{where}: the store's integrity record is of version {version}, which this cvr does not "
+                           "know; its metadata cannot be trusted.")  # fmt: skip
+        if version < min_version:
+            raise CvrError(f"{where}: the store's integrity record is of version {version}, older than its format "
+                           f"allows ({min_version}); the store was altered.")  # fmt: skip
         sealed = record["attrs"]
         for key, value in attrs.items():
             if key == SEAL:
@@ -157,10 +255,16 @@ def check_seal(group: zarr.Group, where: str, required: bool = False) -> None:
             if key not in attrs:
                 raise CvrError(f"{where}: attribute {key!r} is missing; the store was altered.")
         present = dict(_arrays(group))
+        if version >= 2:
+            added = sorted(set(present) - set(record["arrays"]))
+            if added:
+                raise CvrError(f"{where}: array {added[0]} was added after the store was written.")
         for name, facts in record["arrays"].items():
             if name not in present:
                 raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
-            found = _facts(present[name])
+            if version < 2:
+                _check_codecs_as_written(name, present[name], where)
+            found = json.loads(json.dumps(_facts(present[name], version)))  # as the seal holds it: JSON
             for fact, value in facts.items():
                 if found.get(fact) != value:
                     raise CvrError(f"{where}: array {name} has {fact} {found.get(fact)}, {value} when written; "
@@ -176,11 +280,34 @@ def _chunk_key(array: zarr.Array, index: tuple[int, ...]) -> str:
     return f"{array.path}/{key}" if array.path else key
 
 
-def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str) -> np.ndarray:
-    """``array[selection]``, all of it inside chunk ``chunk``, refusing a missing or corrupt chunk."""
-    name = array.path or "(root)"
-    if not sync(array.store.exists(_chunk_key(array, chunk))):
+def _check_chunk(name: str, key: str, chunk, data: bytes | None, sealed: dict | None, where: str) -> None:
+    """Refuse a chunk that is missing, or (``sealed``: the store's chunk digests) not the one written there."""
+    if data is None:
         raise CvrError(f"{where}: array {name}, chunk {chunk} is missing; the store is damaged.")
+    if sealed is None:
+        return
+    expected = sealed.get(key)
+    if expected is None:
+        raise CvrError(f"{where}: array {name}, chunk {chunk} was not written with the store; the store was altered.")
+    if chunk_digest(data) != expected:
+        import google_crc32c
+
+        if len(data) < 4 or np.uint32(google_crc32c.value(data[:-4])).tobytes() != data[-4:]:
+            raise CvrError(f"{where}: array {name}, chunk {chunk} is corrupt (its CRC-32C does not match).")
+        raise CvrError(f"{where}: array {name}, chunk {chunk} is not the chunk written there (its SHA-256 differs "
+                       "from the seal's); the store was altered or its chunks moved.")  # fmt: skip
+
+
+def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str, sealed: dict | None = None) -> np.ndarray:
+    """``array[selection]``, all of it inside chunk ``chunk``, refusing a missing or corrupt chunk,
+    and with ``sealed`` (:func:`sealed_chunks`) one that is not the chunk written there."""
+    name = array.path or "(root)"
+    key = _chunk_key(array, chunk)
+    if sealed is None:
+        if not sync(array.store.exists(key)):
+            raise CvrError(f"{where}: array {name}, chunk {chunk} is missing; the store is damaged.")
+    else:
+        _check_chunk(name, key, chunk, _get(array.store, [key])[0], sealed, where)
     try:
         return np.asarray(array[selection])
     except zipfile.BadZipFile as e:
@@ -192,31 +319,28 @@ def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str) -> np
                        f"({_reason(e)}).") from None  # fmt: skip
 
 
-def read_every_chunk(array: zarr.Array, where: str) -> np.ndarray:
+def read_every_chunk(array: zarr.Array, where: str, sealed: dict | None = None) -> np.ndarray:
     """All of ``array``, refusing it as :func:`read` refuses a chunk if any chunk is missing or corrupt."""
-    import asyncio
     import itertools
 
     grid = [range(-(-s // c)) for s, c in zip(array.shape, array.chunks, strict=True)]
     keys = [(index, _chunk_key(array, index)) for index in itertools.product(*grid)]
-
-    async def every():
-        return await asyncio.gather(*(array.store.exists(k) for _, k in keys))
-
-    for (index, _), there in zip(keys, sync(every()), strict=True):
-        if not there:
-            raise CvrError(f"{where}: array {array.path or '(root)'}, chunk {index} is missing; the store is damaged.")
+    found = _get(array.store, [k for _, k in keys])
+    for (index, key), data in zip(keys, found, strict=True):
+        _check_chunk(array.path or "(root)", key, index, data, sealed, where)
     return read(array, (0,) * array.ndim, ..., where)
 
 
-def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | None = None) -> list[np.ndarray]:
+def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | None = None,
+               sealed: dict | None = None) -> list[np.ndarray]:  # fmt: skip
     """Every one-chunk array ``names`` of ``group`` read whole, side by side in zarr's event
     loop (one round trip, not two a name), each refused as :func:`read` refuses: missing,
     its chunk missing, or corrupt. ``handles``, where given, keeps the arrays opened (their
     metadata parsed) from one call to the next; then a uint8 array coded as cvr writes
     streams (bytes and a CRC-32C) in a store on the local disk is read from its file
     directly, its checksum verified as zarr verifies it: zarr's per-chunk machinery costs
-    a millisecond, 50 times the read of a small file."""
+    a millisecond, 50 times the read of a small file. With ``sealed`` (:func:`sealed_chunks`)
+    each chunk must be the one written there."""
     import asyncio
 
     async def one(name: str):
@@ -229,8 +353,17 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
             if handles is not None:
                 handles[name] = array
         key = _chunk_key(array, (0,) * array.ndim)
-        if not await array.store_path.store.exists(key):
-            return name, FileNotFoundError(key)
+        if sealed is None:
+            if not await array.store_path.store.exists(key):
+                return name, FileNotFoundError(key)
+        else:
+            from zarr.core.buffer import default_buffer_prototype
+
+            buf = await array.store_path.store.get(key, prototype=default_buffer_prototype())
+            try:
+                _check_chunk(name, key, (0,), None if buf is None else buf.to_bytes(), sealed, where)
+            except CvrError as e:
+                return name, e
         try:
             return name, await array.getitem(...)
         except Exception as e:
@@ -242,7 +375,7 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
     found: dict[str, object] = {}
     if handles is not None:
         for name in names:
-            direct = _read_stream_file(handles.get(name))
+            direct = _read_stream_file(handles.get(name), sealed, where)
             if direct is not None:
                 found[name] = direct
     todo = [n for n in names if n not in found]
@@ -251,6 +384,8 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
     out = []
     for name in names:
         value = found[name]
+        if isinstance(value, CvrError):
+            raise value
         if isinstance(value, KeyError):
             raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
         if isinstance(value, FileNotFoundError):
@@ -266,7 +401,7 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
     return out
 
 
-def _read_stream_file(array) -> object | None:
+def _read_stream_file(array, sealed: dict | None = None, where: str = "") -> object | None:
     """The values of a one-chunk uint8 ``array`` of codecs (bytes, crc32c) in a LocalStore, read
     from its file (or the exception zarr's read would meet); None where it is not such an array."""
     if array is None or array.metadata.zarr_format != 3 or array.dtype != np.uint8 or array.ndim != 1:
@@ -286,6 +421,11 @@ def _read_stream_file(array) -> object | None:
         data = path.read_bytes()
     except OSError as e:  # FileNotFoundError among them: named missing by the caller
         return e
+    if sealed is not None:
+        try:
+            _check_chunk(array.path, _chunk_key(array, (0,)), (0,), data, sealed, where)
+        except CvrError as e:
+            return e
     if len(data) < 4:
         return ValueError(f"the chunk is {len(data)} bytes, shorter than its checksum")
     if np.uint32(google_crc32c.value(data[:-4])).tobytes() != data[-4:]:
@@ -319,6 +459,13 @@ def verify(path: str | Path) -> dict:
     if path.suffix == ".zip":
         check_zip(path, hashes=True)
     arrays = chunks = unchecked = 0
+    sealed = sealed_chunks(group)
+    if sealed is not None:
+        members = dict(_arrays(group))
+        stored = {k for name in members for k in _chunk_keys(group, name)}
+        extra = sorted(stored - set(sealed))
+        if extra:
+            raise CvrError(f"{path}: {extra[0]} was not written with the store; the store was altered.")
     for _, array in _arrays(group):
         arrays += 1
         checked = has_checksum(array)
@@ -326,7 +473,7 @@ def verify(path: str | Path) -> dict:
         for index in np.ndindex(*array.cdata_shape):
             sel = tuple(slice(i * c, min((i + 1) * c, n)) for i, c, n in zip(index, array.chunks, array.shape,
                                                                                  strict=True))  # fmt: skip
-            read(array, index, sel, str(path))
+            read(array, index, sel, str(path), sealed)
             chunks += 1
     result = {"arrays": arrays, "chunks": chunks, "arrays_without_checksum": unchecked}
     if unchecked:
@@ -367,6 +514,19 @@ def pack(store: str | Path, out: str | Path) -> Path:
         z.writestr(MANIFEST, json.dumps(manifest, indent=1))
     log.info("wrote %s: %d files of %s", out, len(files), store)
     return out
+
+
+_ZIPS_CHECKED: dict[tuple, bool] = {}
+
+
+def _check_zip_once(path: Path) -> None:
+    """:func:`check_zip` with every file's SHA-256, once per process for a zip of this size and time
+    (a reader reopens it per timestep; a zip edited since is checked again)."""
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+    if key not in _ZIPS_CHECKED:
+        check_zip(path, hashes=True)
+        _ZIPS_CHECKED[key] = True
 
 
 def check_zip(path: Path, hashes: bool = False) -> None:

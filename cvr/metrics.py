@@ -122,7 +122,7 @@ class _Inputs:
         self.data = self.raw["data"]
         self.t, self.k, z, y, x = self.data.shape
         self.voxels = z * y * x
-        self.vmin, self.span = ranges(load_stats(stats_path))
+        self.vmin, self.span = ranges(load_stats(stats_path, self.raw))
         self.store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
         self.names = list(self.raw.attrs["variables"])
         torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers

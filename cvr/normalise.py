@@ -13,7 +13,8 @@ from pathlib import Path
 import dask.array as da
 import numpy as np
 
-from cvr.formats.raw import MASK_CODES, open_raw
+from cvr.formats.raw import MASK_CODES, open_raw, seal_of
+from cvr.formats.stats import bind
 from cvr.outputs import write_json
 from cvr.parallel import compute
 
@@ -69,7 +70,8 @@ def compute_stats(config: dict, raw: str | Path) -> dict:
 
 
 def normalise(config: dict, raw: str | Path, out: str | Path) -> dict:
-    stats = {"cvr_output": "stats", **compute_stats(config, raw)}  # the tag by which a rerun may replace it
+    # the tag by which a rerun may replace it; bound to raw.zarr's seal and to its own contents
+    stats = bind({"cvr_output": "stats", **compute_stats(config, raw)}, seal_of(open_raw(raw)))
     write_json(out, stats, "stats", [raw])
     log.info("wrote %s: min/max/mean/std of %d variables", out, len(stats["variables"]))
     return stats

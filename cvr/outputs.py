@@ -227,6 +227,25 @@ def claim(path: str | Path, kind: str, inputs: Iterable = (), own: Iterable[str]
                    "--force (overwrite: true) to replace it.")  # fmt: skip
 
 
+def check_dag_outputs(paths: dict[str, Path], skip: Iterable[str] = ()) -> None:
+    """Refuse, naming the first, an output path of the DAG that holds something cvr did not write.
+
+    Snakemake removes a job's outputs before it runs the job, so the check :func:`claim` makes
+    in each stage would come too late under Snakemake: the Snakefile calls this first, for
+    every path of the layout (``paths``, from :func:`cvr.layout.paths`; names in ``skip`` and
+    patterns with ``{block}`` left out). A path inside a folder cvr marked as its own is cvr's.
+    """
+    for name, path in paths.items():
+        if name in skip or "{" in str(path) or not (path.exists() or path.is_symlink()) or _is_empty_dir(path):
+            continue
+        if kind_of(path) is not None or any(kind_of(folder) is not None for folder in path.parents):
+            continue
+        what = "a folder" if path.is_dir() and not path.is_symlink() else "a file"
+        raise CvrError(f"{path}: exists and is {what} that cvr did not write, and the workflow would delete "
+                       "it to write its output there; move it, or set overwrite: true in the config to replace "
+                       "it.")  # fmt: skip
+
+
 def mark(folder: Path, kind: str) -> None:
     """Leave cvr's marker in an output folder, so that a later run may replace it."""
     tmp = folder / f"{MARKER}.tmp-{os.getpid()}"

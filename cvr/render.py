@@ -163,7 +163,7 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
     """Original / best wavelet / autoencoder side by side, with the transfer function."""
     claim(out, "png", [raw_path, stats_path, latent_path, summary_path])
     raw = open_raw(raw_path)
-    stats = load_stats(stats_path)
+    stats = load_stats(stats_path, raw)
     summary = read_json(summary_path, "metrics summary")
     store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
     tf = load_transfer_function(config)

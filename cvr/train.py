@@ -111,7 +111,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
     cfg = config["train"]
     out_dir = claim_folder(out_dir, "model", [raw_path, stats_path], MODEL_FILES)
     raw = open_raw(raw_path)
-    stats = load_stats(stats_path)
+    stats = load_stats(stats_path, raw)
     world, rank, local_rank = _distributed_env()
     device = resolve_device(cfg["device"])
     if world > 1:  # under torchrun: one process per GPU (or per CPU share), gradients all-reduced

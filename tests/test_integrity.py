@@ -99,7 +99,7 @@ def test_a_truncated_or_altered_zip_is_refused_by_name(copies, tmp_path):
             dst.writestr(item, data)
     with pytest.raises(CvrError, match=r"latent/c/0/0/0/0/0/0 differs from what was packed"):
         verify(altered)
-    with pytest.raises(CvrError, match="corrupt"):
+    with pytest.raises(CvrError, match=r"latent/c/0/0/0/0/0/0 differs from what was packed"):  # every read checks it
         LatentStore(altered, device="cpu").decode_volume(0, 0)
 
 

@@ -18,6 +18,7 @@ Decoding runs slice by slice and needs only this store. docs/formats.md is the s
 
 from __future__ import annotations
 
+import logging
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -31,19 +32,33 @@ from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
 from cvr.formats.stats import to_unit, unit_to_original
-from cvr.integrity import check_seal, open_group, read, read_every_chunk, read_whole
+from cvr.integrity import check_seal, open_group, read, read_every_chunk, read_whole, seal_version, sealed_chunks
 from cvr.models import build_model
 from cvr.models.fold import for_inference
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
 
-FORMAT_VERSION = 6
+log = logging.getLogger("cvr")
+
+FORMAT_VERSION = 7
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
 # (integrity.seal) and the source's NaN/Inf positions kept (``mask``); 5: the codec named in the
 # attrs (``codec``), and stores of SZ3 with a learned correction (:class:`CorrectedSZ3Store`);
-# 6: a corrected-SZ3 store says per stream whether the correction is added (``CORRECTED_ARRAY``)
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6)
+# 6: a corrected-SZ3 store says per stream whether the correction is added (``CORRECTED_ARRAY``);
+# 7: sealed at version 2 (every codec's configuration and every chunk's SHA-256: a chunk
+# moved, swapped or rewritten is refused), which a store of format 7 on must carry
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7)
+
+#: the first format whose stores are sealed (4), and whose seal binds every chunk (7)
+SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7
+
+#: what a store written before seals (formats 1 to 3) could hold: one that holds more claims an
+#: old format falsely (its seal removed), and is refused
+UNSEALED_ATTRS = {"bytes", "cvr_version", "error_bound", "format", "format_version", "model", "normalisation",
+                  "padding", "quantization", "shape", "slice_axis", "spacing", "timesteps", "timing", "training",
+                  "variables"}  # fmt: skip
+UNSEALED_ARRAYS = ("latent", "decoder/", "residual", "outliers/")
 
 #: (T, K, slabs) uint8 of a corrected-SZ3 store (format 6 on): 1 where the correction is added
 #: to that stream, 0 where SZ3's values stand alone (format 5: added to every stream)
@@ -147,6 +162,17 @@ def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, p
     }
 
 
+_WARNED: set[str] = set()
+
+
+def _warn_once(path: Path, version: int) -> None:
+    """Say, once per store and process, that an older store's chunks cannot be checked for place."""
+    if str(path) not in _WARNED:
+        _WARNED.add(str(path))
+        log.warning("%s: a store of format %d: its chunks are checked against their CRC-32C but not bound to their "
+                    "place (format %d on); encode it again to have that checked", path, version, CHUNKS_SEALED_FROM)
+
+
 def _codec_of(attrs: dict) -> str:
     return (attrs.get("codec") or {}).get("name", AUTOENCODER_CODEC)
 
@@ -192,10 +218,28 @@ class LatentStore:
                 f"{self.path}: latent format version {attrs.get('format_version')} is not "
                 f"supported by cvr {__version__} (it reads versions {', '.join(map(str, READABLE_VERSIONS))})."
             )
-        check_seal(self.group, str(self.path), required=attrs["format_version"] >= 4)
+        version = attrs["format_version"]
+        check_seal(self.group, str(self.path), required=version >= SEALED_FROM,
+                   min_version=2 if version >= CHUNKS_SEALED_FROM else 1)  # fmt: skip
+        if version < SEALED_FROM and seal_version(self.group) == 0:
+            self._check_unsealed_layout(attrs)
+        self.sealed = sealed_chunks(self.group)
+        if self.sealed is None:
+            _warn_once(self.path, version)
         self.attrs = attrs
         self._recent: dict[str, tuple] = {}
         return attrs
+
+    def _check_unsealed_layout(self, attrs: dict) -> None:
+        """A store of a format before seals holds only what such a store held, else it is a newer
+        store whose seal was removed and its version lowered."""
+        extra = sorted(set(attrs) - UNSEALED_ATTRS)
+        members = [name for name, _ in self.group.members(max_depth=None)]
+        arrays = sorted(n for n in members if not any(n == a.rstrip("/") or n.startswith(a) for a in UNSEALED_ARRAYS))
+        if extra or arrays:
+            what = f"attribute {extra[0]!r}" if extra else f"member {arrays[0]}"
+            raise CvrError(f"{self.path}: claims format {attrs['format_version']}, which was written without a seal, "
+                           f"but holds {what}, which that format never had; the store was altered.")  # fmt: skip
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
@@ -295,7 +339,7 @@ class LatentStore:
             if tuple(weights[name].shape) != tuple(tensor.shape):
                 raise CvrError(f"{self.path}: decoder weight {name} has shape {tuple(weights[name].shape)}, the model "
                                f"needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
-            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path)).astype(np.float32)
+            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
             if not np.isfinite(values).all():
                 raise CvrError(f"{self.path}: decoder weight {name} holds non-finite values; the store is damaged.")
             state[name] = torch.from_numpy(values)
@@ -337,7 +381,7 @@ class LatentStore:
         g = group_of(k, self.joint)[0]
 
         def load():
-            codes = read(self.latent, (t, g, 0, 0, 0, 0), (t, g), str(self.path))
+            codes = read(self.latent, (t, g, 0, 0, 0, 0), (t, g), str(self.path), self.sealed)
             return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
 
         return self._chunk("latent", (t, g), load)[z]
@@ -346,10 +390,10 @@ class LatentStore:
         """Error-bounded stores: the prediction (original units) plus the quantized residual."""
 
         def load():
-            codes = read(self.group["residual"], (t, k, 0, 0, 0), (t, k), str(self.path))
+            codes = read(self.group["residual"], (t, k, 0, 0, 0), (t, k), str(self.path), self.sealed)
             exact = np.zeros(0, np.float32)
             if f"{t}_{k}" in self.group["outliers"]:
-                exact = read(self.group["outliers"][f"{t}_{k}"], (0,), ..., str(self.path))
+                exact = read(self.group["outliers"][f"{t}_{k}"], (0,), ..., str(self.path), self.sealed)
             # the exact values are in C order over the volume: where each slice's begin
             per_slice = (codes == error_bound.ESCAPE).sum(axis=(1, 2))
             return codes, exact, np.concatenate([[0], np.cumsum(per_slice)])
@@ -395,18 +439,21 @@ class LatentStore:
 
     def _restore(self, t: int, k: int, volume: np.ndarray) -> np.ndarray:
         """NaN, +Inf and -Inf put back where the source had them."""
-        codes = read(self.mask, (t, k, 0, 0, 0), (t, k), str(self.path))
+        codes = self._mask_codes(t, k)
         if codes.any():
             for name, value in (("nan", np.nan), ("posinf", np.inf), ("neginf", -np.inf)):
                 volume[codes == MASK_CODES[name]] = value
         return volume
+
+    def _mask_codes(self, t: int, k: int) -> np.ndarray:
+        return read(self.mask, (t, k, 0, 0, 0), (t, k), str(self.path), self.sealed)
 
     def restore_slices(self, t: int, k: int, z: np.ndarray, values: np.ndarray) -> np.ndarray:
         """Slices ``z`` of (t, k) in original units with NaN and Inf put back (where the store
         restores them): what decode_volume gives of those slices."""
         if self.mask is None or not self.restore:
             return values
-        codes = self._chunk("mask", (t, k), lambda: read(self.mask, (t, k, 0, 0, 0), (t, k), str(self.path)))[z]
+        codes = self._chunk("mask", (t, k), lambda: self._mask_codes(t, k))[z]
         for name, value in (("nan", np.nan), ("posinf", np.inf), ("neginf", -np.inf)):
             values[codes == MASK_CODES[name]] = value
         return values
@@ -555,7 +602,7 @@ class CorrectedSZ3Store(LatentStore):
             if name not in weights or tuple(weights[name].shape) != tuple(tensor.shape):
                 raise CvrError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
                                "is damaged.")  # fmt: skip
-            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path)).astype(np.float32)
+            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
             if not np.isfinite(values).all():
                 raise CvrError(f"{self.path}: correction weight {name} holds non-finite values; the store is damaged.")
             state[name] = torch.from_numpy(values)
@@ -566,7 +613,7 @@ class CorrectedSZ3Store(LatentStore):
     def sz3_bounds(self, t: int) -> np.ndarray:
         """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
         if self._bounds is None:  # (T, K, slabs) float64: small, read once
-            bounds = read_every_chunk(self._bound_array, str(self.path))
+            bounds = read_every_chunk(self._bound_array, str(self.path), self.sealed)
             if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
                 bad = int(np.flatnonzero(~(np.isfinite(bounds) & (bounds >= 0)).all(axis=(1, 2)))[0])
                 raise CvrError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {bad}; "
@@ -580,7 +627,7 @@ class CorrectedSZ3Store(LatentStore):
             if self._flag_array is None:
                 flags = np.ones(self._bound_array.shape, dtype=np.uint8)
             else:
-                flags = read_every_chunk(self._flag_array, str(self.path))
+                flags = read_every_chunk(self._flag_array, str(self.path), self.sealed)
                 if not np.isin(flags, (0, 1)).all():
                     bad = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=(1, 2)))[0])
                     raise CvrError(f"{self.path}: array {CORRECTED_ARRAY} holds values other than 0 and 1 at "
@@ -596,7 +643,7 @@ class CorrectedSZ3Store(LatentStore):
         """SZ3's values of (variable, slab) ``streams`` of timestep t, read side by side: in
         original units, or in the store's ``space`` where ``as_coded``."""
         names = [sz3_array_name(t, k, s) for k, s in streams]
-        blobs = read_whole(self.group, names, str(self.path), self._handles)
+        blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed)
         return [self._sz3_values(name, blob, k, s, as_coded)
                 for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]  # fmt: skip
 

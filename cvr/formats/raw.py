@@ -25,6 +25,18 @@ RAW_FORMAT_VERSION = 2  # 1: before it was recorded; 2: the metadata sealed (int
 MASK_CODES = {"finite": 0, "nan": 1, "posinf": 2, "neginf": 3}
 
 
+def seal_of(group: zarr.Group) -> str:
+    """What identifies this raw store's contents: its seal's SHA-256 (format 1: its source files'
+    SHA-256s, which it records too)."""
+    attrs = group.attrs.asdict()
+    record = attrs.get("integrity")
+    if isinstance(record, dict) and isinstance(record.get("sha256"), str):
+        return record["sha256"]
+    from cvr.integrity import digest
+
+    return digest(attrs.get("source_files"))
+
+
 def open_raw(path: str | Path) -> zarr.Group:
     """raw.zarr, its seal checked (stores of format 2 on), its arrays' shapes checked."""
     path = Path(path)

@@ -5,12 +5,13 @@ Format 4's store and later ones are of data with NaN and Inf (ingested with
 its new codec, SZ3 with a learned correction (the correction kept); format 6's the same
 config, where each stream says whether the correction is added (array sz3_corrected),
 written by this script as it is now; format 4's was written by the commit before (an
-autoencoder's store).
+autoencoder's store). Format 7 (chunks sealed) has one store of each codec:
+``make_golden.py`` and ``make_golden.py autoencoder`` (``latent_v7_autoencoder.zarr``).
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
 
-    .venv/bin/python tests/golden/make_golden.py
+    .venv/bin/python tests/golden/make_golden.py [autoencoder]
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ from cvr.normalise import normalise  # noqa: E402
 from cvr.train import train  # noqa: E402
 
 
-def main() -> None:
-    out = HERE / f"latent_v{FORMAT_VERSION}.zarr"
+def main(codec: str = "corrected-sz3") -> None:
+    name = f"latent_v{FORMAT_VERSION}" if codec == "corrected-sz3" else f"latent_v{FORMAT_VERSION}_{codec}"
+    out = HERE / f"{name}.zarr"
     if out.exists():
         raise SystemExit(f"{out} exists; a format version's golden store is never rewritten.")
     with tempfile.TemporaryDirectory() as tmp:
@@ -45,7 +47,7 @@ def main() -> None:
             "train": {"batch_size": 4, "max_steps": 20, "eval_every": 10, "precision": "fp32", "device": "cpu"},
             # format 5's new codec, its correction kept (whatever it gains) and judged in fp32, so
             # that every CPU decodes the same values
-            "encode": {"codec": "corrected-sz3", "target_ratio": 6, "correction": {
+            "encode": {"codec": codec, "target_ratio": 6, "correction": {
                 "channels": 4, "layers": 2, "steps": 200, "min_gain_db": -100, "precision": "fp32"}},
         })  # fmt: skip
         d = cvr_config.dataset_dir(cfg)
@@ -62,9 +64,9 @@ def main() -> None:
         encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", d / "latent.zarr")
         shutil.copytree(d / "latent.zarr", out)
     store = LatentStore(out, device="cpu")
-    np.save(HERE / f"latent_v{FORMAT_VERSION}_decoded.npy", np.stack([store.decode_timestep(t) for t in range(2)]))
+    np.save(HERE / f"{name}_decoded.npy", np.stack([store.decode_timestep(t) for t in range(2)]))
     print(f"wrote {out}")
 
 
 if __name__ == "__main__":
-    main()
+    main(*sys.argv[1:])

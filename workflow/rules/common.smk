@@ -10,6 +10,7 @@ from pathlib import Path
 from cvr import layout
 from cvr.config import for_stage
 from cvr.inputs import input_paths
+from cvr.outputs import check_dag_outputs
 
 # every path under {results}/{dataset}/, from the one layout the CLI and the report use too
 P = {name: str(path) for name, path in layout.paths(config).items()}
