@@ -33,7 +33,8 @@ train:
 encode:
   codec: auto                # the better, on a sample, of the autoencoder and SZ3 + learned correction
   latent: quantized          # float32: the paper's store
-  max_psnr_loss: 0.1         # rate control's default; or set step, target_ratio or target_psnr
+  target_ratio: null         # null: auto aims at 64:1, the same target on every machine; or target_psnr
+  max_psnr_loss: 0.1         # codec autoencoder alone, without a target: its own rate control
   decoder_dtype: float16
   max_abs_error: null        # a number turns on error-bounded mode (see error_bound)
 

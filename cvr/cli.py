@@ -12,6 +12,7 @@ import errno
 import logging
 import os
 import re
+import signal
 import sys
 import time
 from pathlib import Path
@@ -183,11 +184,7 @@ def _run_store_command(args: argparse.Namespace) -> None:
         from cvr.integrity import open_group, verify
 
         verify(args.store)
-        if open_group(args.store).attrs.get("format") == "cvr-latent":  # every array its format requires
-            from cvr.formats.latent import LatentStore
-
-            LatentStore(args.store, device="cpu")
-            log.info("%s: every array the latent format requires is there, with its shape and type", args.store)
+        _verify_format(args.store, open_group(args.store).attrs.asdict())
         return
     if args.command == "pack":
         from cvr.integrity import pack
@@ -300,12 +297,29 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
         write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
 
 
+def _verify_format(store: Path, attrs: dict) -> None:
+    """After every chunk: the store opens as its format's reader opens it (what decoding refuses,
+    verify refuses), and it is a store cvr wrote."""
+    if attrs.get("format") == "cvr-latent":
+        from cvr.formats.latent import LatentStore
+
+        reader = LatentStore(store, device="cpu")
+        reader.check_tables()
+        log.info("%s: every array the latent format requires is there, with its shape and type", store)
+    elif attrs.get("format") == "cvr-raw" or attrs.get("stage") == "ingest":
+        from cvr.formats.raw import open_raw
+
+        open_raw(store)
+    elif attrs.get("cvr_output") not in ("decoded", "latent-block"):
+        raise CvrError(f"{store}: its chunks are sound, but it is not a store cvr wrote (no cvr format attribute).")
+
+
 def _candidate_stores(cfg: dict, raw: Path, stats: Path, latent: Path, model: Path, out: Path) -> list[Path]:
     """Each candidate ``encode.codec: auto`` tried and did not keep, encoded over the whole
     dataset as the encode stage would have (the same config, that codec) into the metrics
     folder, for the metrics table to score beside the kept store (``metrics.candidates``)."""
     from cvr import metrics
-    from cvr.encode import encode
+    from cvr.encode import encode, with_default_target
     from cvr.formats.raw import open_raw
     from cvr.formats.stats import load_stats
     from cvr.outputs import claim_folder
@@ -326,7 +340,8 @@ def _candidate_stores(cfg: dict, raw: Path, stats: Path, latent: Path, model: Pa
         where = metrics.candidate_path(out, c["codec"])
         where.parent.mkdir(exist_ok=True)
         log.info("metrics: encoding the candidate encode did not keep, %s, to %s", c["label"], where)
-        encode(cvr_config.for_stage({**cfg, "encode": {**cfg["encode"], "codec": c["codec"]}}, "encode"),
+        aimed = with_default_target(cfg)  # the candidate at the ratio the choice was made at
+        encode(cvr_config.for_stage({**aimed, "encode": {**aimed["encode"], "codec": c["codec"]}}, "encode"),
                raw, stats, model, where)  # fmt: skip
         stores.append(where)
     return stores
@@ -396,6 +411,15 @@ def _log_handler(path: Path) -> logging.FileHandler:
     return handler
 
 
+class Terminated(BaseException):
+    """Raised in the main thread by SIGTERM (a SLURM job's time limit, ``kill``)."""
+
+
+def _terminated(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="cvr: %(message)s", stream=sys.stderr, force=True)
@@ -411,6 +435,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger().addHandler(handler)
         usage.addHandler(handler)
     start = time.perf_counter()
+    signal.signal(signal.SIGTERM, _terminated)  # as Ctrl-C: temporaries removed, one sentence, no traceback
     try:
         run(args)
         usage.info("%s finished in %.1f s; peak memory (RSS) %.0f MB", args.command, time.perf_counter() - start,
@@ -421,10 +446,21 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # the machine's, not the data's: a full disk, a quota, a read-only or lost mount
         if e.errno not in DISK_ERRORS:
             raise
-        where = f"{e.filename}: " if e.filename else ""
+        out = getattr(args, "out", None)
+        where = f"{e.filename}: " if e.filename else f"{out}: while writing it, " if out else ""
         log.error("error: %s%s; nothing was written under the output's name.", where,
                   (e.strerror or os.strerror(e.errno)).lower())  # fmt: skip
         return 2
+    except Exception as e:  # zarr's CRC-32C codec on a damaged chunk of a stage's input: ValueError
+        if "computed checksum do not match" not in str(e):
+            raise
+        stores = [str(getattr(args, a)) for a in ("raw", "latent", "store") if getattr(args, a, None)]
+        log.error("error: a chunk read from %s is corrupt (its CRC-32C does not match); `cvr verify` names it.",
+                  " or ".join(stores) or "an input store")  # fmt: skip
+        return 2
+    except Terminated:
+        log.error("error: terminated (SIGTERM); nothing was written under the output's name.")
+        return 143
     except KeyboardInterrupt:
         log.error("interrupted")
         return 130

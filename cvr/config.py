@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import functools
 import json
+import math
 from importlib import resources
 from pathlib import Path
 
@@ -52,6 +53,30 @@ def _describe(error: jsonschema.ValidationError) -> str:
     return f"config key {where}: {error.message}"
 
 
+def _nonfinite_key(value, where: tuple = ()) -> str | None:
+    """The dotted key of the first NaN or infinite number in ``value`` (JSON Schema's number takes them)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return ".".join(map(str, where))
+    if isinstance(value, dict):
+        items = value.items()
+    elif isinstance(value, list):
+        items = enumerate(value)
+    else:
+        return None
+    for key, sub in items:
+        found = _nonfinite_key(sub, (*where, key))
+        if found is not None:
+            return found
+    return None
+
+
+def _value_at(config, dotted: str):
+    value = config
+    for key in dotted.split("."):
+        value = value[int(key)] if isinstance(value, list) else value[key]
+    return value
+
+
 def validate(config: dict, source: str = "config") -> dict:
     """Validate ``config`` in place, filling defaults; return it.
 
@@ -59,6 +84,9 @@ def validate(config: dict, source: str = "config") -> dict:
     """
     if not isinstance(config, dict):
         raise CvrError(f"{source}: the config must be a mapping of keys to values.")
+    bad = _nonfinite_key(config)
+    if bad is not None:
+        raise CvrError(f"{source}: config key {bad} is {_value_at(config, bad)}, not a finite number.")
     validator = _Validator(_schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
@@ -86,6 +114,8 @@ def load(source: str | Path | dict | None) -> dict:
             data = yaml.safe_load(f)
     except yaml.YAMLError as e:
         raise CvrError(f"{path}: not valid YAML ({str(e).splitlines()[0]}).") from None
+    except UnicodeDecodeError:
+        raise CvrError(f"{path}: the config file is not UTF-8 text.") from None
     return validate(data if data is not None else {}, str(path))
 
 

@@ -13,7 +13,7 @@ from cvr import __version__, export
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.integrity import ARRAY_CONFIG, seal, with_checksum, writes_stores
-from cvr.outputs import PVD_MARK, atomic_path, claim
+from cvr.outputs import NPY_MARK, PVD_MARK, atomic_path, claim, overwriting
 from cvr.progress import progress
 
 log = logging.getLogger("cvr")
@@ -44,6 +44,7 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
         t = store.timestep_index(timestep)
         with atomic_path(out, "decoded-npy", [path]) as tmp, open(tmp, "wb") as f:
             np.save(f, store.decode_timestep(t))
+            f.write(NPY_MARK)  # after the array, which np.load reads alone: how a rerun knows the file is cvr's
         log.info("wrote %s: timestep %s decoded to (K, Z, Y, X) %s", out, store.timesteps[t], store.shape[1:])
         return out
     steps = range(store.shape[0]) if timestep is None else [store.timestep_index(timestep)]
@@ -57,7 +58,8 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
         return out
     if fmt == "vti":
         series = out.with_suffix("")
-        claim(series, "decoded-vti", [path])
+        with overwriting(False):  # --force replaces the .pvd named, never a folder beside it that is not cvr's
+            claim(series, "decoded-vti", [path])
         with atomic_path(series, "decoded-vti", [path], folder_kind="decoded-vti") as tmp:
             tmp.mkdir()
             lines = export.write_vti_series(tmp.parent, tmp.name, store.variables, store.timesteps, spacing,

@@ -685,6 +685,24 @@ def _log_written(out: Path, accounting: dict) -> None:
     )  # fmt: skip
 
 
+#: the ratio ``auto`` and ``corrected-sz3`` aim at where the config names no target (no
+#: ``step``, ``target_ratio``, ``target_psnr`` nor ``max_abs_error``): a fixed one, so that one
+#: config gives one target on every machine (the autoencoder's own rate control, which only
+#: ``codec: autoencoder`` keeps, moves with how well the model trained: 64:1 on a CPU with AMX,
+#: 103:1 on an AVX2-only one that trained a tenth as many steps in the same minutes)
+DEFAULT_TARGET_RATIO = 64.0
+
+
+def with_default_target(config: dict) -> dict:
+    """``config`` with ``encode.target_ratio`` set to :data:`DEFAULT_TARGET_RATIO` where the codec
+    is not the autoencoder alone and the config names no target."""
+    ecfg = config["encode"]
+    untargeted = all(ecfg[k] is None for k in ("step", "target_ratio", "target_psnr", "max_abs_error"))
+    if ecfg["codec"] == AUTOENCODER_CODEC or not untargeted:
+        return config
+    return {**config, "encode": {**ecfg, "target_ratio": DEFAULT_TARGET_RATIO}}
+
+
 def choose(config: dict, raw_path, stats_path, model_path) -> tuple[dict, _Base]:
     """The codec (``encode.codec``) and its plan: what every block of an encode shares.
 
@@ -692,7 +710,9 @@ def choose(config: dict, raw_path, stats_path, model_path) -> tuple[dict, _Base]
     else the one the autoencoder's rate control reaches) the higher mean PSNR; at
     ``target_psnr`` the higher ratio. In error-bounded mode SZ3 codes at the bound itself
     (the autoencoder's residual coding took 20 to 30 % more bytes, bench/error_bound.py).
+    Without a target, ``auto`` and ``corrected-sz3`` aim at :data:`DEFAULT_TARGET_RATIO`.
     """
+    config = with_default_target(config)
     ecfg = config["encode"]
     codec = ecfg["codec"]
     bounded = ecfg["max_abs_error"] is not None
@@ -728,8 +748,14 @@ def choose(config: dict, raw_path, stats_path, model_path) -> tuple[dict, _Base]
     choice = {"mode": "auto" if codec == "auto" else "encode.codec", "rate": mode, "candidates": candidates,
               "note": "sample PSNR: mean over a sample of the dataset (MAX = 1); estimated ratio: weights counted"}
     if codec == "auto":
-        key = (lambda c: c["estimated_ratio"]) if mode == "target_psnr" else (lambda c: c["sample_psnr"])
-        best = max(candidates, key=key)
+        if mode == "target_psnr":
+            best = max(candidates, key=lambda c: c["estimated_ratio"])
+        else:  # the best PSNR among those that reach the ratio (an autoencoder whose weights alone exceed
+            # the bytes of a small dataset does not), else the nearest to it
+            reach = [c for c in candidates if c["estimated_ratio"] >= 0.98 * target]
+            best = max(reach, key=lambda c: c["sample_psnr"]) if reach else max(candidates,
+                                                                                key=lambda c: c["estimated_ratio"])
+            choice["target_ratio"] = target
         choice["chosen"] = best["codec"]
         log.info("encode: codec auto chose %s (%s)", best["label"], "; ".join(
             f"{c['label']}: {c['sample_psnr']:.2f} dB at {c['estimated_ratio']:.2f}:1" for c in candidates))
@@ -741,6 +767,7 @@ def choose(config: dict, raw_path, stats_path, model_path) -> tuple[dict, _Base]
 
 
 def _encoder(config: dict, raw_path, stats_path, model_path, plan: dict) -> _Base:
+    config = with_default_target(config)
     if plan.get("codec", AUTOENCODER_CODEC) == AUTOENCODER_CODEC:
         return _Encoder(config, raw_path, stats_path, model_path)
     return _CorrectedEncoder(config, raw_path, stats_path)

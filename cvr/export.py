@@ -21,11 +21,27 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from cvr import __version__
+from cvr.errors import CvrError
 
 
 def write_netcdf(path: Path, shape: Sequence[int], variables: list[str], labels: list, spacing: Sequence[float],
                  steps: Sequence[int], timestep: Callable[[int], np.ndarray], attrs: dict) -> None:  # fmt: skip
-    """``timestep(t)`` (K, Z, Y, X) for each t of ``steps`` into a CF NetCDF 4 file at ``path``."""
+    """``timestep(t)`` (K, Z, Y, X) for each t of ``steps`` into a CF NetCDF 4 file at ``path``.
+
+    The NetCDF library reports a full disk or a failed write as a RuntimeError of its own; it
+    comes back as the OSError (or the sentence) it stands for, naming the file."""
+    try:
+        _write_netcdf(path, shape, variables, labels, spacing, steps, timestep, attrs)
+    except RuntimeError as e:
+        import errno
+        import shutil
+
+        if shutil.disk_usage(Path(path).parent).free < 64 * 2**20:
+            raise OSError(errno.ENOSPC, "no space left on device", str(path)) from None
+        raise CvrError(f"{path}: the NetCDF library could not write the file ({e}).") from None
+
+
+def _write_netcdf(path, shape, variables, labels, spacing, steps, timestep, attrs) -> None:
     import netCDF4
 
     _, _, z, y, x = shape

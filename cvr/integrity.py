@@ -18,6 +18,7 @@ import functools
 import hashlib
 import json
 import logging
+import os
 import warnings
 import zipfile
 from pathlib import Path
@@ -436,6 +437,11 @@ def _read_stream_file(array, sealed: dict | None = None, where: str = "") -> obj
     return values
 
 
+def array_members(group: zarr.Group):
+    """(path, array) of every array in ``group`` and the groups under it, by path."""
+    return _arrays(group)
+
+
 def _arrays(group: zarr.Group, prefix: str = ""):
     with warnings.catch_warnings():  # Snakemake's .snakemake_timestamp in a store folder is not Zarr's
         warnings.simplefilter("ignore", zarr.errors.ZarrUserWarning)
@@ -504,6 +510,11 @@ def pack(store: str | Path, out: str | Path) -> Path:
         raise CvrError(f"{store}: not a Zarr v3 store folder (no zarr.json).")
     if out.suffix != ".zip":
         raise CvrError(f"{out}: the packed store must end in .zip.")
+    for dirpath, dirnames, filenames in os.walk(store):  # os.walk does not enter linked folders: they are named
+        for name in [*dirnames, *filenames]:
+            if (Path(dirpath) / name).is_symlink():
+                raise CvrError(f"{Path(dirpath) / name}: is a symbolic link; cvr packs only a store's own files, "
+                               "never what a link points to.")  # fmt: skip
     verify(store)
     files = sorted(p for p in store.rglob("*") if p.is_file() and not p.name.startswith(".snakemake"))
     entries = {str(p.relative_to(store)): {"bytes": p.stat().st_size, "sha256": sha256(p)} for p in files}

@@ -62,6 +62,11 @@ def overwriting(allowed: bool = True) -> Iterator[None]:
         _overwrite.reset(token)
 
 
+def _cvr_hidden(name: str) -> bool:
+    """A hidden name cvr or Snakemake leaves in an output folder: the marker, a temporary, a timestamp."""
+    return name in (MARKER, ".snakemake_timestamp") or (name.startswith(".") and (".tmp-" in name or ".old-" in name))
+
+
 def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
@@ -143,6 +148,8 @@ def zarr_kind(path: Path) -> str | None:
 
 #: the comment that marks a .pvd collection as cvr's
 PVD_MARK = "<!-- cvr_output: decoded-vti -->"
+#: the bytes after the array of a .npy that cvr decode wrote (np.load reads the array alone)
+NPY_MARK = b"\n#cvr_output: decoded-npy\n"
 
 
 def kind_of(path: Path) -> str | None:
@@ -176,6 +183,10 @@ def kind_of(path: Path) -> str | None:
 
             with netCDF4.Dataset(path) as nc:
                 return "decoded-netcdf" if getattr(nc, "cvr_output", None) == "decoded-netcdf" else None
+        if suffix == ".npy":
+            with open(path, "rb") as f:
+                f.seek(max(0, path.stat().st_size - len(NPY_MARK)))
+                return "decoded-npy" if f.read() == NPY_MARK else None
         if suffix == ".pvd":
             with open(path, "rb") as f:
                 return "decoded-vti" if PVD_MARK.encode() in f.read(4096) else None
@@ -219,7 +230,7 @@ def claim(path: str | Path, kind: str, inputs: Iterable = (), own: Iterable[str]
     if found == kind or _overwrite.get():
         return path
     if own and path.is_dir() and not path.is_symlink() and found is None and all(
-            p.name in set(own) or p.name.startswith(".") for p in path.iterdir()):  # fmt: skip
+            p.name in set(own) or _cvr_hidden(p.name) for p in path.iterdir()):  # fmt: skip
         return path
     what = "a folder" if path.is_dir() else "a file"
     made = f"cvr's {found} output" if found else f"{what} that cvr did not write"

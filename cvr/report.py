@@ -168,6 +168,10 @@ def _training_line(training: dict) -> str:
     line = (f"{training.get('steps', '?')} steps of {training.get('batch_size', '?')} {how}{epochs} in "
             f"{training.get('elapsed_s', '?')} s on {training.get('device', '?')} ({training.get('precision', '?')}); "
             f"stopped by {by}.")
+    if training.get("cut_by_wall_time"):
+        from cvr.models.summary import cut_sentence
+
+        return line[:-1] + "; it " + cut_sentence(training) + "."
     falling = training.get("val_mse_still_falling")
     if falling is not None:
         fall = 100 * training.get("val_mse_fall_last_quarter", 0.0)

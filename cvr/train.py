@@ -35,6 +35,7 @@ from cvr.formats.stats import load_stats
 from cvr.models import build_model
 from cvr.models.fold import for_inference
 from cvr.models.io import load_model
+from cvr.models.summary import WALL_TIME, cut_sentence, still_falling, wall_time_cut
 from cvr.outputs import atomic_path, claim_folder, write_csv
 from cvr.parallel import available_cores
 from cvr.plots import plot_training
@@ -243,7 +244,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
             stop_reason = step_budget
             break
         if world == 1 and elapsed >= budget_s:  # with several processes, rank 0 decides at evaluations
-            stop_reason = "wall-time budget"
+            stop_reason = WALL_TIME
             break
         t0 = time.perf_counter()
         batch = prefetch.batch() if prefetch else torch.from_numpy(source.batch(per_rank_batch))
@@ -271,7 +272,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
                     if stale >= cfg["patience"]:
                         stop_reason = EARLY_STOP
                 if world > 1 and stop_reason is None and elapsed >= budget_s:
-                    stop_reason = "wall-time budget"
+                    stop_reason = WALL_TIME
             if world > 1:
                 stop_reason = _shared_stop(stop_reason, device)
         if step % cfg["checkpoint_every"] == 0 and rank == 0:
@@ -302,6 +303,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         "epochs": round(step / source.epoch_steps(cfg["batch_size"]), 3),
         "processes": world,
         **still_falling(rows),
+        **wall_time_cut(stop_reason, step, max_steps, elapsed, rows, cfg["max_minutes"]),
     }
     state = {k: v.detach().cpu().contiguous() for k, v in best["state_dict"].items()}
     plot_training(out_dir / "train_log.csv", out_dir / "training.png")
@@ -311,24 +313,14 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         "stopped after %d steps (%s); best validation PSNR %.2f dB at step %d; wrote %s",
         step, stop_reason, summary["val_psnr"], best["step"], out_dir / "model.pt",
     )  # fmt: skip
+    if summary["cut_by_wall_time"]:
+        log.warning("training: %s", cut_sentence(summary))
     if world > 1:
         dist.destroy_process_group()
     return summary
 
 
-STOP_CODES = [None, EARLY_STOP, "wall-time budget"]
-
-
-def still_falling(rows: list[dict], share: float = 0.25, threshold: float = 0.01) -> dict:
-    """Whether the validation MSE was still falling when training stopped: its minimum over the
-    last ``share`` of the evaluations below the minimum before them by more than ``threshold``."""
-    mse = [r["val_mse"] for r in rows if math.isfinite(r["val_mse"])]
-    if len(mse) < 4:
-        return {"val_mse_still_falling": None, "val_mse_fall_last_quarter": None}
-    cut = max(1, round(len(mse) * (1 - share)))
-    before, recent = min(mse[:cut]), min(mse[cut:])
-    fall = max(0.0, 1.0 - recent / before)
-    return {"val_mse_still_falling": fall > threshold, "val_mse_fall_last_quarter": round(fall, 4)}
+STOP_CODES = [None, EARLY_STOP, WALL_TIME]
 
 
 def _distributed_env() -> tuple[int, int, int]:

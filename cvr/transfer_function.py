@@ -22,12 +22,17 @@ few transfer functions ready to use by name instead of a path.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from cvr.errors import CvrError
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _colour(value, where: str) -> list[float]:
@@ -82,7 +87,7 @@ class TransferFunction:
             raise CvrError(f"{source}: not a ParaView colour map (no RGBPoints).")
         rgb_points = entry["RGBPoints"]
         if (not isinstance(rgb_points, list) or len(rgb_points) < 8 or len(rgb_points) % 4
-                or not all(isinstance(v, int | float) for v in rgb_points)):  # fmt: skip
+                or not all(_number(v) for v in rgb_points)):  # fmt: skip
             raise CvrError(f"{source}: RGBPoints must be numbers x, r, g, b for at least two points.")
         table = np.array(rgb_points, dtype=np.float64).reshape(-1, 4)
         xs, colours = table[:, 0], np.clip(table[:, 1:], 0, 1)
@@ -92,7 +97,7 @@ class TransferFunction:
         opacity_x, opacity = np.array([lo, hi]), np.array([0.0, 1.0])
         if entry.get("Points"):
             points = entry["Points"]
-            if len(points) % 4 or not all(isinstance(v, int | float) for v in points):
+            if not isinstance(points, list) or len(points) % 4 or not all(_number(v) for v in points):
                 raise CvrError(f"{source}: Points must be numbers x, opacity, midpoint, sharpness.")
             o = np.array(points, dtype=np.float64).reshape(-1, 4)
             opacity_x, opacity = o[:, 0], np.clip(o[:, 1], 0, 1)

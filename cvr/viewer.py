@@ -38,6 +38,7 @@ log = logging.getLogger("cvr")
 STRIDES = (8, 4, 2, 1)
 MAX_BODY = 1 << 20  # bytes of a POSTed transfer function
 REQUEST_SECONDS = 10  # a client that sends nothing for this long is dropped
+BODY_SECONDS = 2  # a POST body that stops arriving for this long is answered 408
 
 
 def _number(q: dict, key: str, default: float, lo: float, hi: float) -> float:
@@ -152,8 +153,11 @@ def _handler(session: Session, port_of):
             self.send_header("Cache-Control", "no-store")
             for name, value in (headers or {}).items():
                 self.send_header(name, value)
-            self.end_headers()
-            self.wfile.write(body)
+            try:
+                self.end_headers()
+                self.wfile.write(body)
+            except (BrokenPipeError, ConnectionResetError):  # the client went away: nobody left to answer
+                self.close_connection = True
 
         def do_GET(self):
             if not self._host_ok():
@@ -188,7 +192,17 @@ def _handler(session: Session, port_of):
                 self._send(413, f"a transfer function is at most {MAX_BODY} bytes".encode(), "text/plain")
                 return
             try:
-                body = self.rfile.read(int(length))
+                self.connection.settimeout(BODY_SECONDS)
+                try:
+                    body = self.rfile.read(int(length))
+                except TimeoutError:
+                    self._send(408, b"the body ended before its Content-Length", "text/plain")
+                    self.close_connection = True
+                    return
+                if len(body) < int(length):
+                    self._send(400, b"the body is shorter than its Content-Length", "text/plain")
+                    self.close_connection = True
+                    return
                 try:
                     data = json.loads(body)
                 except RecursionError:
@@ -203,6 +217,18 @@ def _handler(session: Session, port_of):
     return Handler
 
 
+class _Server(ThreadingHTTPServer):
+    def handle_error(self, request, client_address):
+        """A client that disconnects mid-answer is the client's business: a debug line, no traceback."""
+        import sys
+
+        error = sys.exc_info()[1]
+        if isinstance(error, (BrokenPipeError, ConnectionResetError, TimeoutError)):
+            log.debug("view: %s from %s", type(error).__name__, client_address)
+            return
+        log.warning("view: %s from %s: %s", type(error).__name__, client_address, error)
+
+
 def serve(latent_path, config: dict, port: int = 8765, host: str = "127.0.0.1") -> ThreadingHTTPServer:
     """A server for ``latent_path`` on host:port (0: any free port); call ``serve_forever``."""
     if not 0 <= int(port) <= 65535:
@@ -210,7 +236,7 @@ def serve(latent_path, config: dict, port: int = 8765, host: str = "127.0.0.1") 
     session = Session(latent_path, config)
     holder: list[ThreadingHTTPServer] = []
     try:
-        server = ThreadingHTTPServer((host, port), _handler(session, lambda: holder[0].server_address[1]))
+        server = _Server((host, port), _handler(session, lambda: holder[0].server_address[1]))
         holder.append(server)
     except OSError as e:
         raise CvrError(f"port {port}: cannot listen there ({e.strerror}); choose another with --port.") from None

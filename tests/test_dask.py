@@ -54,6 +54,7 @@ def test_ingest_corrected_encode_and_metrics_on_a_distributed_cluster_match_thre
     from cvr import synth
     from cvr.ingest import ingest
     from cvr.metrics import compute_metrics
+    from cvr.normalise import normalise
 
     results = {}
     for name, dask_cfg in (("threads", {}), ("distributed", {"scheduler": cluster})):
@@ -65,8 +66,10 @@ def test_ingest_corrected_encode_and_metrics_on_a_distributed_cluster_match_thre
         ingest({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False},
                 "input": {**cfg["input"], "glob": str(tmp_path / name / "input" / "t*.npy"), "format": "npy",
                           "axis_order": "vzyx"}}, raw)  # fmt: skip
-        encode(cfg, raw, d / "stats.json", d / "model" / "model.pt", tmp_path / name / "latent.zarr")
-        compute_metrics(cfg, raw, d / "stats.json", tmp_path / name / "latent.zarr", tmp_path / name / "metrics")
+        stats = tmp_path / name / "stats.json"  # the statistics of this raw store (bound to it)
+        normalise(cfg, raw, stats)
+        encode(cfg, raw, stats, d / "model" / "model.pt", tmp_path / name / "latent.zarr")
+        compute_metrics(cfg, raw, stats, tmp_path / name / "latent.zarr", tmp_path / name / "metrics")
         results[name] = tmp_path / name
     a, b = (zarr.open_group(results[n] / "raw.zarr", mode="r")["data"][...] for n in results)
     assert np.array_equal(a, b)

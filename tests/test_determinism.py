@@ -1,6 +1,13 @@
-"""The same config and seed on a CPU give byte-identical latent.zarr arrays, run after run."""
+"""The same config and seed on a CPU give byte-identical latent.zarr arrays, run after run.
+
+What is deterministic by design is the same config, seed and number of threads: torch's
+reductions split over another number of threads round otherwise. So each run here has one
+thread (CVR_CORES=1), and the two run side by side, each loading the cores the other uses:
+the bytes must not depend on the load, nor on which run gets a core first.
+"""
 
 import json
+import os
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -15,8 +22,10 @@ def run_pipeline(root):
     cfg = tiny_config(root, encode={"latent": "quantized", "decoder_dtype": "float16"},
                       train={"precision": "auto"})  # fmt: skip
     text = json.dumps(cfg)
+    env = {**os.environ, "CVR_CORES": "1", "OMP_NUM_THREADS": "1"}
     for stage in ("synth", "ingest", "normalise", "train", "encode"):
-        proc = subprocess.run([sys.executable, "-m", "cvr", stage, "--config", text], capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-m", "cvr", stage, "--config", text], capture_output=True, text=True,
+                              env=env, stdin=subprocess.DEVNULL)  # fmt: skip
         assert proc.returncode == 0, proc.stderr[-3000:]
     return root / "tiny" / "latent.zarr"
 
@@ -27,8 +36,6 @@ def chunk_files(store):
 
 
 def test_two_runs_from_scratch_write_the_same_bytes(tmp_path):
-    # the two runs side by side, each process competing with the other for the cores: the
-    # bytes must not depend on the load either
     with ThreadPoolExecutor(2) as pool:
         a, b = pool.map(run_pipeline, [tmp_path / "a", tmp_path / "b"])
     files_a, files_b = chunk_files(a), chunk_files(b)

@@ -48,7 +48,8 @@ def outputs(d):
     out = {}
     raw = zarr.open_group(d / "raw.zarr", mode="r")
     out["raw"] = np.asarray(raw["data"][...])
-    out["stats"] = {k: v for k, v in json.loads((d / "stats.json").read_text()).items() if k != "source"}
+    out["stats"] = {k: v for k, v in json.loads((d / "stats.json").read_text()).items()
+                    if k not in ("source", "raw_seal", "sha256")}  # fmt: skip
     state = torch.load(d / "model" / "model.pt", weights_only=True)["state_dict"]
     out["model"] = {k: v.numpy() for k, v in state.items()}
     out["latent"] = np.asarray(zarr.open_group(d / "latent.zarr", mode="r")["latent"][...])

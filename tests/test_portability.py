@@ -30,12 +30,12 @@ def test_without_bf16_kernels_auto_is_fp32_and_an_explicit_bf16_is_one_sentence(
     with pytest.raises(CvrError, match=r"^precision bf16 was asked for, but cpu cannot run bf16 kernels here"):
         resolve_precision("bf16", CPU)
     with pytest.raises(CvrError, match="bf16"):
-        LatentStore(GOLDEN / "latent_v6.zarr", device="cpu", precision="bf16")
+        LatentStore(GOLDEN / "latent_v7.zarr", device="cpu", precision="bf16")
 
 
 def test_decode_with_bf16_on_a_cpu_without_it_is_one_sentence_and_exit_2(tmp_path):
     env = {**os.environ, NO_BF16_ENV: "1"}
-    out = subprocess.run([sys.executable, "-m", "cvr.cli", "decode", str(GOLDEN / "latent_v6.zarr"), "--timestep",
+    out = subprocess.run([sys.executable, "-m", "cvr.cli", "decode", str(GOLDEN / "latent_v7.zarr"), "--timestep",
                           "0", "--out", str(tmp_path / "t0.npy"), "--precision", "bf16"],
                          capture_output=True, text=True, env=env, stdin=subprocess.DEVNULL)  # fmt: skip
     assert out.returncode == 2, out.stderr

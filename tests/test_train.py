@@ -212,3 +212,24 @@ def test_the_validation_sample_holds_one_volume_at_a_time(pipeline):
     held = len({(int(a), int(b)) for a, b, _ in picks})
     assert held >= 5  # the sample's slices come from that many volumes, which the peak must not hold at once
     assert peak < 2 * nbytes + 3 * volume, (peak, nbytes, volume)
+
+
+def test_a_training_its_wall_time_net_cut_says_so_and_what_it_cost(tmp_path, caplog):
+    """The log and the report name the cut, the steps run of those asked for, the speed, and how
+    fast the validation PSNR was still rising (what the steps not run would have given)."""
+    from cvr.report import _training_line
+
+    cfg, d = prepared(tmp_path, max_steps=10**6, max_minutes=0.05, eval_every=2, patience=1000)
+    with caplog.at_level("WARNING", logger="cvr"):
+        summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+    assert summary["stop_reason"] == "wall-time budget" and summary["cut_by_wall_time"] is True
+    assert summary["max_steps"] == 10**6 and 0 < summary["steps"] < 10**6 and summary["steps_per_s"] > 0
+    assert f"after {summary['steps']} of the 1000000 steps asked for" in caplog.text
+    assert "train.max_minutes 0.05" in caplog.text
+    line = _training_line(summary)
+    assert "wall-time net" in line and "depends on this machine's speed" in line
+    if summary["val_psnr_gain_last_quarter_db"] is not None:
+        assert "validation PSNR rose" in line
+    budget = train(tiny_config(tmp_path, train={"max_steps": 4, "eval_every": 2}), d / "raw.zarr",
+                   d / "stats.json", tmp_path / "model2")  # fmt: skip
+    assert budget["cut_by_wall_time"] is False and "wall-time" not in _training_line(budget)

@@ -45,9 +45,9 @@ def test_a_selection_reads_and_decodes_only_what_it_needs(pipeline, monkeypatch)
     chunks, decoded = [], []
     read, decode_slices = latent.read, LatentStore.decode_slices
 
-    def counting_read(array, chunk, selection, where):
+    def counting_read(array, chunk, *args):
         chunks.append((array.path, chunk))
-        return read(array, chunk, selection, where)
+        return read(array, chunk, *args)
 
     def counting_decode(self, t, k, z):
         decoded.append((t, k, list(np.arange(self.shape[2])[z]) if isinstance(z, slice) else list(z)))

@@ -32,7 +32,16 @@ from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
 from cvr.formats.stats import to_unit, unit_to_original
-from cvr.integrity import check_seal, open_group, read, read_every_chunk, read_whole, seal_version, sealed_chunks
+from cvr.integrity import (
+    array_members,
+    check_seal,
+    open_group,
+    read,
+    read_every_chunk,
+    read_whole,
+    seal_version,
+    sealed_chunks,
+)
 from cvr.models import build_model
 from cvr.models.fold import for_inference
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
@@ -234,8 +243,8 @@ class LatentStore:
         """A store of a format before seals holds only what such a store held, else it is a newer
         store whose seal was removed and its version lowered."""
         extra = sorted(set(attrs) - UNSEALED_ATTRS)
-        members = [name for name, _ in self.group.members(max_depth=None)]
-        arrays = sorted(n for n in members if not any(n == a.rstrip("/") or n.startswith(a) for a in UNSEALED_ARRAYS))
+        arrays = sorted(n for n, _ in array_members(self.group) if not any(n == a.rstrip("/") or n.startswith(a)
+                                                                            for a in UNSEALED_ARRAYS))  # fmt: skip
         if extra or arrays:
             what = f"attribute {extra[0]!r}" if extra else f"member {arrays[0]}"
             raise CvrError(f"{self.path}: claims format {attrs['format_version']}, which was written without a seal, "
@@ -348,6 +357,9 @@ class LatentStore:
     @property
     def bytes(self) -> dict:
         return self.attrs["bytes"]
+
+    def check_tables(self) -> None:
+        """Read and check what decoding reads lazily of the whole store (nothing, for an autoencoder's)."""
 
     def variable_index(self, variable: int | str) -> int:
         if isinstance(variable, int) or str(variable).lstrip("-").isdigit():
@@ -609,6 +621,11 @@ class CorrectedSZ3Store(LatentStore):
         net.load_state_dict(state)
         self.net = net.to(self.device).eval()
         self.inference_net = self.net.for_inference()  # its leaky ReLUs fused, as the encoder judged it
+
+    def check_tables(self) -> None:
+        """Read and check SZ3's bounds and the per-stream flags, as decoding does on its first read."""
+        self.sz3_bounds(0)
+        self.corrected_streams(0)
 
     def sz3_bounds(self, t: int) -> np.ndarray:
         """(K, slabs) SZ3's bound of each stream of timestep t, original units."""

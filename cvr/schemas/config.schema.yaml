@@ -339,7 +339,10 @@ properties:
         type: [number, "null"]
         exclusiveMinimum: 1
         default: null
-        description: compression ratio to reach, raw float32 bytes / (stored latents + decoder weights)
+        description: >
+          compression ratio to reach, raw float32 bytes / (stored latents + decoder weights);
+          null with no other target: codec auto and corrected-sz3 aim at 64 (a fixed target,
+          the same on every machine), codec autoencoder uses its own rate control (max_psnr_loss)
       target_psnr:
         type: [number, "null"]
         default: null
