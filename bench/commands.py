@@ -35,6 +35,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", action="store_true", help="also time make run (about 10 minutes more)")
     parser.add_argument("--keep", action="store_true", help="keep the clone")
+    parser.add_argument("--no-bf16", action="store_true",
+                        help="run both as on a CPU without bf16 kernels (CVR_NO_BF16=1), as an AVX2-only CPU")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="cvr-fresh-"))
     clone = work / "cvr"
@@ -43,6 +45,9 @@ def main() -> None:
                           text=True).stdout.strip()  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH")}
     env["CI"] = "true"
+    if args.no_bf16:
+        env["CVR_NO_BF16"] = "1"
+        os.environ["CVR_NO_BF16"] = "1"  # and the page says so
     rows = {}
     seconds, rc, text = timed(["bash", ".ci/run"], clone, env, work / "make_test.log")
     summary = re.findall(r"=+ (.*(?:passed|failed).*) in [\d.]+s", text)
@@ -69,7 +74,7 @@ def main() -> None:
                 rows["make run"] = run
                 print(f"make run (measured earlier, on commit {run['commit']}): {run['seconds'] / 60:5.1f} min, "
                       f"exit {run['status']}")
-    write_json("commands", {"commit": head, "rows": rows})
+    write_json("commands", {"commit": head, "rows": rows, "no_bf16": args.no_bf16})
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
     if any(r["status"] for r in rows.values()):

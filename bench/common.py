@@ -68,8 +68,15 @@ def machine() -> dict:
     except (OSError, StopIteration):
         pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    from cvr.device import NO_BF16_ENV, bf16_fast, bf16_runs, cpu_has_amx
+
+    cpu_device = torch.device("cpu")
+    bf16 = ("disabled (CVR_NO_BF16=1)" if os.environ.get(NO_BF16_ENV, "") not in ("", "0") else
+            "fast (AMX)" if bf16_fast(cpu_device) else "runs, not fast (no AMX)" if bf16_runs(cpu_device) else
+            "cannot run")  # fmt: skip
     return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(), "gpu": gpu,
-            "torch": torch.__version__, "python": platform.python_version()}  # fmt: skip
+            "torch": torch.__version__, "python": platform.python_version(), "cpu_bf16": bf16,
+            "amx": cpu_has_amx()}  # fmt: skip
 
 
 def prepare(name: str, overrides: dict | None = None) -> tuple[dict, Path]:
@@ -134,7 +141,8 @@ def write_json(name: str, data: dict) -> Path:
     command = "python bench/" + Path(sys.argv[0]).name + "".join(f" {a}" for a in sys.argv[1:])
     (DOCS / f"{name}.json").write_text(json.dumps({"command": command, "measured": when, "machine": where,
                                                    "data": data}, indent=2) + "\n")  # fmt: skip
-    on = f"{where['cpu']}, {where['cores']} cores" + (f", {where['gpu']}" if where["gpu"] else ", no GPU")
+    on = f"{where['cpu']}, {where['cores']} cores, bf16 on the CPU: {where['cpu_bf16']}" + (
+        f", {where['gpu']}" if where["gpu"] else ", no GPU")
     printed = "".join(_printed.text).rstrip()
     (DOCS / f"{name}.md").write_text(
         f"# {name}\n\nWritten by `{command}` on {when} ({on}; torch {where['torch']}). What the bench "

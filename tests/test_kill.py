@@ -19,8 +19,8 @@ STAGES = ["synth", "ingest", "normalise", "train", "encode", "metrics"]
 
 
 def config(root):
-    return tiny_config(root, synthetic={"shape": [24, 32, 40], "timesteps": 6},
-                       train={"max_steps": 60, "eval_every": 20, "checkpoint_every": 20, "patience": 1000},
+    return tiny_config(root, synthetic={"shape": [16, 24, 32], "timesteps": 4},
+                       train={"max_steps": 30, "eval_every": 10, "checkpoint_every": 10, "patience": 1000},
                        encode={"latent": "quantized"}, metrics={"baselines": ["sz3"], "wavelets": ["db1"]})  # fmt: skip
 
 

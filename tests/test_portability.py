@@ -50,8 +50,11 @@ def test_every_bf16_test_of_the_suite_skips_with_its_reason_where_bf16_cannot_ru
     an AVX2-only CPU: none fails, each one that needs bf16 says why it skipped."""
     env = {**os.environ, NO_BF16_ENV: "1"}
     env.pop("PYTEST_XDIST_WORKER", None)
+    # the files that hold a test marked bf16 (collecting the whole suite takes 20 s more)
+    files = [str(p) for p in sorted((ROOT / "tests").glob("test_*.py")) if "mark.bf16" in p.read_text()]
+    assert len(files) >= 3
     out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0", "-m",
-                          "bf16", "-rs", str(ROOT / "tests")], capture_output=True, text=True, env=env,
+                          "bf16", "-rs", *files], capture_output=True, text=True, env=env,
                          cwd=ROOT, stdin=subprocess.DEVNULL)  # fmt: skip
     assert out.returncode == 0, out.stdout[-3000:]
     skips = [line for line in out.stdout.splitlines() if line.startswith("SKIPPED")]

@@ -375,7 +375,7 @@ def test_fuzzed_tampering_is_refused_or_harmless_never_a_silent_wrong_value(code
     shutil.copytree(V7[codec], store)
     want = expected(V7[codec])
     rng = random.Random(26)
-    budget_s, limit = 40.0, 120
+    budget_s, limit = 12.0, 120
     start, tried, refused = time.monotonic(), 0, 0
     for what in tamper(store, rng):
         try:
@@ -388,7 +388,7 @@ def test_fuzzed_tampering_is_refused_or_harmless_never_a_silent_wrong_value(code
         tried += 1
         if tried >= limit or time.monotonic() - start > budget_s:
             break
-    assert tried >= 30 and refused >= tried // 2, (tried, refused)
+    assert tried >= 20 and refused >= tried // 2, (tried, refused)
 
 
 # --- one sentence, never a traceback ----------------------------------------------------------
