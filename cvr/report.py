@@ -140,7 +140,8 @@ def _choice(attrs: dict) -> list[str]:
             sampled = (f" {html.escape(c['label'])}'s sample: {sample['blocks']} pieces of "
                        f"{'x'.join(map(str, sample['box']))} voxels at {len(sample['timesteps'])} of "
                        f"{attrs['shape'][0]} timesteps, {100 * sample['fraction']:.1f} % of the data.")  # fmt: skip
-    return [f"<h2>Codec</h2><p>Chosen by {html.escape(choice['mode'])} ({html.escape(choice.get('rate', ''))}) "
+    aim = f" at {choice['target_ratio']:g}:1" if choice.get("target_ratio") else ""
+    return [f"<h2>Codec</h2><p>Chosen by {html.escape(choice['mode'])} ({html.escape(choice.get('rate', ''))}{aim}) "
             f"on a sample of the dataset.{sampled}</p><table><tr><th>candidate</th><th>sample PSNR (dB)</th>"
             f"<th>estimated ratio</th></tr>{rows}</table>"]  # fmt: skip
 

@@ -3,7 +3,7 @@
 One test per finding of the abuse run of issue 26 (most severe first), then a bounded fuzz
 of the format-7 golden stores over the edits a checksum per chunk cannot see: codec
 settings, chunks swapped within and across arrays, chunks rewritten with a valid CRC-32C,
-zips edited after packing, and format downgrades. Every edit must be refused in one
+and format downgrades; and of their packed zips, read by decode and by xarray. Every edit must be refused in one
 sentence, or decode to the golden values exactly: never a silent wrong value.
 """
 
@@ -369,6 +369,59 @@ def tamper(store: Path, rng: random.Random):
             p.write_bytes(data)
 
 
+def zip_tamper(store: Path, tmp_path: Path, rng: random.Random):
+    """Yield (description, zip) after each random edit of the store packed: entries swapped,
+    a byte flipped, the root metadata edited (each entry's own CRC-32 valid)."""
+    packed = tmp_path / "packed.zip"
+    assert main(["pack", str(store), "--out", str(packed)]) == 0
+    with zipfile.ZipFile(packed) as z:
+        entries = {i.filename: z.read(i.filename) for i in z.infolist()}
+    names = [n for n in entries if n != "cvr-manifest.json"]
+    for i in range(10_000):
+        edited = dict(entries)
+        kind = rng.choice(["swap", "flip", "attr"])
+        if kind == "swap":
+            a, b = rng.sample(names, 2)
+            if entries[a] == entries[b]:  # two identical chunks (of an all-zero mask, say): no edit at all
+                continue
+            edited[a], edited[b] = entries[b], entries[a]
+            what = f"zip: {a} <-> {b}"
+        elif kind == "flip":
+            name = rng.choice(names)
+            data = bytearray(entries[name])
+            j = rng.randrange(len(data))
+            data[j] ^= 1 << rng.randrange(8)
+            edited[name] = bytes(data)
+            what = f"zip: {name} byte {j} flipped"
+        else:
+            meta = json.loads(entries["zarr.json"])
+            meta["attributes"]["normalisation"]["min"][0] -= 1
+            edited["zarr.json"] = json.dumps(meta).encode()
+            what = "zip: zarr.json's normalisation edited"
+        out = tmp_path / f"edited{i}.zip"
+        with zipfile.ZipFile(out, "w") as z:
+            for name, data in edited.items():
+                z.writestr(name, data)
+        yield what, out
+        out.unlink()
+
+
+@pytest.mark.parametrize("codec", sorted(V7))
+def test_fuzzed_zip_edits_are_refused_by_decode_and_xarray(codec, tmp_path):
+    import xarray as xr
+
+    rng = random.Random(27)
+    for n, (what, edited) in enumerate(zip_tamper(V7[codec], tmp_path, rng)):
+        with pytest.raises(CvrError):
+            decode_all(edited)
+            pytest.fail(f"decoded after: {what}")
+        with pytest.raises(CvrError):
+            xr.open_dataset(edited, engine="cvr").load()
+            pytest.fail(f"xarray read after: {what}")
+        if n >= 15:
+            break
+
+
 @pytest.mark.parametrize("codec", sorted(V7))
 def test_fuzzed_tampering_is_refused_or_harmless_never_a_silent_wrong_value(codec, tmp_path):
     store = tmp_path / "latent.zarr"
@@ -420,6 +473,14 @@ def test_a_corrupt_chunk_of_raw_zarr_is_one_sentence_in_every_stage(pipeline, tm
     cfg.write_text(json.dumps(pipeline["config"]))
     line = one_sentence(["normalise", "--config", cfg, "--raw", raw, "--out", tmp_path / "s.json"], capsys)
     assert "corrupt" in line and str(raw) in line and not (tmp_path / "s.json").exists()
+    # train and encode read it with the statistics of the sound store (bound to its seal, which is the same)
+    d = pipeline["dir"]
+    for argv in (["train", "--config", cfg, "--raw", raw, "--stats", d / "stats.json", "--out", tmp_path / "m"],
+                 ["encode", "--config", cfg, "--raw", raw, "--stats", d / "stats.json", "--model",
+                  d / "model" / "model.pt", "--out", tmp_path / "l.zarr"]):  # fmt: skip
+        line = one_sentence(argv, capsys)
+        assert "corrupt" in line and str(raw) in line, argv[0]
+    assert not (tmp_path / "l.zarr").exists() and not (tmp_path / "m" / "model.pt").exists()
 
 
 def test_an_endian_edited_residual_is_refused(pipeline, tmp_path, capsys):
