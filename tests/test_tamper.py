@@ -25,6 +25,7 @@ from cvr.cli import main
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.integrity import verify
+from tests.test_safety import one_sentence_exit_2 as one_sentence
 from tests.test_workflow import snakemake
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
@@ -46,15 +47,6 @@ def same_values(decoded: np.ndarray, want: np.ndarray) -> bool:
 def decode_all(path: Path) -> np.ndarray:
     store = LatentStore(path, device="cpu")
     return np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
-
-
-def one_sentence(argv, capsys) -> str:
-    assert main([str(a) for a in argv]) == 2
-    err = capsys.readouterr().err
-    assert "Traceback" not in err
-    lines = [line for line in err.splitlines() if "error:" in line]
-    assert len(lines) == 1, err
-    return lines[0]
 
 
 @pytest.fixture(params=sorted(V7))
