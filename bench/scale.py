@@ -239,7 +239,8 @@ def versus_sz3(args) -> None:
 
     import yaml
 
-    from cvr.formats.latent import CORRECTED_ARRAY, LatentStore
+    from cvr.codecs.corrected_sz3.reader import CORRECTED_ARRAY
+    from cvr.formats.latent import LatentStore
 
     cfg = cvr_config.load(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()))
     d = OUT / "scale_big" / "scale_4gb"

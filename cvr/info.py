@@ -19,12 +19,8 @@ def describe(path) -> dict:
     store = LatentStore(Path(path), device="cpu")
     a = store.attrs
     b = a["bytes"]
-    codec = a.get("codec") or {"name": "autoencoder", "label": "CNN autoencoder"}
-    settings = {key: codec[key] for key in ("allocation", "slab") if key in codec}
-    if codec["name"] == "autoencoder":
-        settings = {"model": a.get("model"), "latent": b.get("latent_format"), "quantization": a.get("quantization")}
-    elif codec.get("correction"):
-        settings["correction"] = {key: codec["correction"][key] for key in ("network", "precision")}
+    codec = a.get("codec") or {}
+    settings = store.settings()
     t, k, z, y, x = store.shape
     verified = a.get("verified") or {}
     eb = a.get("error_bound")
@@ -32,7 +28,7 @@ def describe(path) -> dict:
     return {
         "path": str(store.path),
         "format": a["format"], "format_version": a["format_version"], "cvr_version": a.get("cvr_version"),
-        "codec": codec["name"], "label": store.label, "settings": settings,
+        "codec": store.method, "label": store.label, "settings": settings,
         "choice": codec.get("choice"),
         "variables": store.variables, "timesteps": store.timesteps,
         "shape": {"time": t, "variable": k, "z": z, "y": y, "x": x},

@@ -26,7 +26,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from cvr.codecs import build_baselines
 from cvr.codecs.base import timed
@@ -35,7 +34,7 @@ from cvr.formats.latent import LatentStore
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.outputs import atomic_path, claim_folder, read_json, write_csv, write_json
-from cvr.parallel import available_cores, block_timesteps, map_timesteps
+from cvr.parallel import block_timesteps, map_timesteps, use_all_cores
 from cvr.plots import label_of, plot_curve, plot_psnr
 from cvr.quality import error_metrics, psnr
 
@@ -125,7 +124,7 @@ class _Inputs:
         self.vmin, self.span = ranges(load_stats(stats_path, self.raw))
         self.store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
         self.names = list(self.raw.attrs["variables"])
-        torch.set_num_threads(available_cores())  # map_timesteps shares them out among its workers
+        use_all_cores()  # map_timesteps shares them out among its workers
 
     def unit(self, volume: np.ndarray, v: int) -> np.ndarray:
         return to_unit(volume, self.vmin[v], self.span[v])

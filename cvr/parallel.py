@@ -115,6 +115,14 @@ def _captured(fn: Callable[[int], Any], t: int, distributed: bool = False,
         return False, e
 
 
+def use_all_cores(share: int = 1) -> None:
+    """torch's threads: this job's cores (divided among ``share`` processes, as under torchrun).
+    The one place cvr sets them, with :func:`map_timesteps`' share per Dask worker."""
+    import torch
+
+    torch.set_num_threads(max(1, available_cores() // max(1, share)))
+
+
 def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: dict, desc: str) -> list:
     """Run ``fn(t)`` for every timestep with Dask and return the results in order.
 

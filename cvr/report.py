@@ -15,7 +15,7 @@ from pathlib import Path
 
 from cvr import __version__, layout
 from cvr.errors import CvrError
-from cvr.integrity import open_group
+from cvr.formats.latent import LatentStore
 from cvr.outputs import HTML_GENERATOR, atomic_path, read_json
 
 log = logging.getLogger("cvr")
@@ -115,16 +115,6 @@ def _curve_table(curve: dict) -> list[str]:
     return parts
 
 
-def _codec_line(attrs: dict) -> str:
-    codec = attrs.get("codec") or {"name": "autoencoder"}
-    if codec["name"] == "autoencoder":
-        return f"autoencoder, model {attrs['model']['preset']}"
-    alloc = codec["allocation"]
-    spent = {"one": "one bound for all variables", "shared": "the bytes shared equally among the variables",
-             "stream": "the bytes shared equally among all streams", "bound": "the error bound"}[alloc["kind"]]
-    return f"{codec['label']}: SZ3's bytes spent on {spent}; slabs of {codec['slab']} z-slices"
-
-
 def _choice(attrs: dict) -> list[str]:
     """How encode chose the codec: each candidate's figures on the sample."""
     choice = (attrs.get("codec") or {}).get("choice") or {}
@@ -187,7 +177,8 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     summary = read_json(where["summary"], "metrics summary")
     if not (where["latent"]).exists():
         raise CvrError(f"{where['latent']}: latent store not found; run `cvr encode` first.")
-    attrs = open_group(where["latent"]).attrs.asdict()  # its seal checked
+    store = LatentStore(where["latent"], device="cpu")  # its seal checked; its codec's reader
+    attrs = store.attrs
     b = attrs["bytes"]
     training = attrs.get("training") or _training_summary(where["model"])
     t, k, z, y, x = attrs["shape"]
@@ -201,7 +192,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         f"<h1>cvr report: {html.escape(Path(dataset_dir).name)}</h1>",
         f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(attrs['variables']))}) "
         f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
-        f"codec <code>{html.escape(_codec_line(attrs))}</code>; cvr {__version__}.</p>",
+        f"codec <code>{html.escape(store.codec_line())}</code>; cvr {__version__}.</p>",
         *_choice(attrs),
         "<h2>Size</h2><table>",
         f"<tr><th>raw float32</th><td>{b['raw_bytes']:,} B</td></tr>",

@@ -37,7 +37,7 @@ from cvr.models.fold import for_inference
 from cvr.models.io import load_model
 from cvr.models.summary import WALL_TIME, cut_sentence, still_falling, wall_time_cut
 from cvr.outputs import atomic_path, claim_folder, write_csv
-from cvr.parallel import available_cores
+from cvr.parallel import use_all_cores
 from cvr.plots import plot_training
 from cvr.progress import progress
 from cvr.quality import psnr
@@ -122,7 +122,7 @@ def train(config: dict, raw_path: str | Path, stats_path: str | Path, out_dir: s
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         if cfg["batch_size"] % world:
             raise CvrError(f"train.batch_size {cfg['batch_size']} is not a multiple of the {world} processes.")
-    torch.set_num_threads(max(1, available_cores() // int(os.environ.get("LOCAL_WORLD_SIZE", "1"))))
+    use_all_cores(int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
     amp_dtype = resolve_precision(cfg["precision"], device)
     torch.manual_seed(config["seed"])
     rng = np.random.default_rng([config["seed"], 1] if rank == 0 else [config["seed"], 1, rank])

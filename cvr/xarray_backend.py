@@ -69,7 +69,7 @@ def dataset_attrs(store: LatentStore) -> dict:
     b = a["bytes"]
     verified = a.get("verified") or {}
     eb = a.get("error_bound") or {}
-    codec = a.get("codec") or {"name": "autoencoder", "label": "CNN autoencoder"}
+    codec = {"name": store.method, "label": (a.get("codec") or {}).get("label", store.label)}
     out = {
         "title": f"decoded from {store.path.name} (cvr {a.get('cvr_version', '?')} store, format "
                  f"{a['format_version']})",

@@ -5,10 +5,11 @@ import pytest
 import zarr
 
 from cvr.codecs import corrected
+from cvr.codecs.corrected_sz3 import CorrectedSZ3Store
 from cvr.config import load
 from cvr.encode import encode
 from cvr.errors import CvrError
-from cvr.formats.latent import CorrectedSZ3Store, LatentStore
+from cvr.formats.latent import LatentStore
 from cvr.formats.stats import load_stats, ranges, to_unit
 from tests.conftest import skip_without_bf16
 

@@ -124,9 +124,11 @@ def test_a_store_that_decodes_beyond_its_bound_is_never_completed(pipeline, tmp_
 
     d = pipeline["dir"]
     cfg = tiny_config(tmp_path, encode={"latent": "quantized", "max_abs_error": 0.01, "error_bound": "relative"})
-    real = LatentStore._correct
+    from cvr.codecs.autoencoder import AutoencoderStore
+
+    real = AutoencoderStore._correct
     # a fault only the reader has (a decoder bug, say): encoding's own checks pass, the store's decode does not
-    monkeypatch.setattr(LatentStore, "_correct", lambda self, *a: real(self, *a) + 1.0)
+    monkeypatch.setattr(AutoencoderStore, "_correct", lambda self, *a: real(self, *a) + 1.0)
     with pytest.raises(CvrError, match=r"beyond the bound .* nothing was written"):
         encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", tmp_path / "latent.zarr")
     assert not (tmp_path / "latent.zarr").exists()

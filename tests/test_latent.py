@@ -133,8 +133,8 @@ def test_quantized_latents_are_integers_far_smaller_at_nearly_the_same_psnr(pipe
 
 
 def test_rate_control_meets_a_target_ratio_and_a_target_psnr(pipeline, tmp_path):
+    from cvr.codecs.autoencoder.encoder import _sample
     from cvr.config import load
-    from cvr.encode import _sample
     from cvr.quantize import S_MAX, RateControl, choose_step
     from cvr.slices import groups
 

@@ -80,11 +80,77 @@ def test_nothing_imports_in_a_circle():
 
 def test_every_on_disk_format_is_opened_by_its_owner_only():
     """Only the format modules (and the checksummed open itself) call zarr.open_group to read."""
+    from cvr.codecs.abc import BUILTIN
+
     owners = {"cvr.formats.raw", "cvr.formats.latent", "cvr.integrity", "cvr.outputs"}
     for name, path in modules().items():
         text = path.read_text()
-        if name in owners:
-            continue
+        if name in owners or any(name.startswith(f"{package}.") for package in BUILTIN.values()):
+            continue  # a store codec's package writes and reads its part of latent.zarr
         for line in text.splitlines():
             if "zarr.open_group(" in line and 'mode="r")' in line:
                 raise AssertionError(f"{name} opens a store raw: {line.strip()}")
+
+
+def _literals(path: Path) -> set[str]:
+    """Every string constant of a module but its docstrings (prose may name anything)."""
+    tree = ast.parse(path.read_text())
+    docs = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant)}
+    return {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+            and id(n) not in docs}  # fmt: skip
+
+
+def _member_names(path: Path) -> set[str]:
+    """The string constants a module uses to reach into a Zarr group: ``group["name"]``,
+    ``"name" in group``, ``group.create_array("name", ...)`` (and create_group, open_array)."""
+    found = set()
+    for n in ast.walk(ast.parse(path.read_text())):
+        if isinstance(n, ast.Subscript) and isinstance(n.slice, ast.Constant):
+            found.add(n.slice.value)
+        elif isinstance(n, ast.Compare) and isinstance(n.left, ast.Constant) and isinstance(n.ops[0],
+                                                                                           ast.In | ast.NotIn):
+            found.add(n.left.value)
+        elif (isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute) and n.args
+              and n.func.attr in ("create_array", "create_group", "open_array", "require_group")
+              and isinstance(n.args[0], ast.Constant)):  # fmt: skip
+            found.add(n.args[0].value)
+    return {v for v in found if isinstance(v, str)}
+
+
+def _codec_arrays() -> dict[str, set[str]]:
+    """Each store codec's package and the names of the arrays and groups its stores hold."""
+    from cvr.codecs.abc import BUILTIN, registered
+
+    return {BUILTIN[name]: {a.rstrip("/") for a in cls.reader.ARRAYS} for name, cls in registered().items()}
+
+
+#: names of a codec's arrays that are also other things' names elsewhere, so a literal does not
+#: tell which is meant: "latent" (the layout's name of latent.zarr, the kind of output it is),
+#: "outliers" (the error bound's attr: how many values were kept exactly)
+AMBIGUOUS = {"latent", "outliers"}
+
+
+def test_only_a_codecs_package_names_its_arrays():
+    """A module outside a store codec's package that named one of its arrays would be a second
+    statement of that codec's layout (the one declaration is its reader's ARRAYS)."""
+    for package, arrays in _codec_arrays().items():
+        assert arrays, package
+        for name, path in modules().items():
+            if name == package or name.startswith(f"{package}."):
+                continue
+            named = sorted(v for v in _member_names(path) for a in arrays - AMBIGUOUS
+                           if v == a or v.startswith(f"{a}/"))  # fmt: skip
+            assert not named, f"{name} names {package}'s arrays {named}"
+
+
+def test_the_encode_stage_names_no_codec():
+    from cvr.codecs.abc import BUILTIN
+
+    path = modules()["cvr.encode"]
+    named = sorted(set(BUILTIN) & _literals(path))
+    assert not named, f"cvr.encode names the codecs {named}: it must reach them through the registry"
+    reached = sorted(m for m in GRAPH["cvr.encode"] if any(m.startswith(p) for p in BUILTIN.values())
+                     or m == "cvr.codecs.corrected")  # fmt: skip
+    assert not reached, f"cvr.encode imports {reached}"
+    assert not any(isinstance(n, ast.Call) and getattr(n.func, "id", "") == "isinstance"
+                   for n in ast.walk(ast.parse(path.read_text()))), "cvr.encode dispatches with isinstance"

@@ -262,7 +262,9 @@ def test_encode_interrupted_over_an_old_store_leaves_the_old_store_sound(pipelin
     def interrupted(self, *args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(encode._Encoder, "finish", interrupted)
+    from cvr.codecs.autoencoder import AutoencoderCodec
+
+    monkeypatch.setattr(AutoencoderCodec, "finish", interrupted)
     with pytest.raises(KeyboardInterrupt):
         encode.encode(pipeline["config"], d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", out)
     verify(out)

@@ -582,10 +582,10 @@ def test_sigterm_removes_the_temporary_and_says_so(tmp_path):
     import sys
 
     out = tmp_path / "all.zarr"
-    proc = subprocess.Popen([sys.executable, "-c", "import time, sys; from cvr import decode as d\n"
-                             "slow = d.LatentStore.decode_timestep\n"
+    proc = subprocess.Popen([sys.executable, "-c", "import time, sys; from cvr.codecs.autoencoder import reader\n"
+                             "slow = reader.AutoencoderStore.decode_timestep\n"
                              "def wait(self, t, *a): time.sleep(30); return slow(self, t, *a)\n"
-                             "d.LatentStore.decode_timestep = wait\n"
+                             "reader.AutoencoderStore.decode_timestep = wait\n"
                              "from cvr.cli import main; sys.exit(main(sys.argv[1:]))",
                              "decode", str(V7["autoencoder"]), "--out", str(out)],
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)  # fmt: skip

@@ -8,8 +8,8 @@ import xarray as xr
 
 import cvr
 from cvr import config as cvr_config
+from cvr.codecs.autoencoder import reader as latent
 from cvr.encode import encode
-from cvr.formats import latent
 from cvr.formats.latent import LatentStore
 from cvr.ingest import ingest
 from cvr.integrity import pack
@@ -43,7 +43,7 @@ def test_a_selection_reads_and_decodes_only_what_it_needs(pipeline, monkeypatch)
     ds = cvr.open_dataset(path)  # Dask-backed
     name = list(ds.data_vars)[1]
     chunks, decoded = [], []
-    read, decode_slices = latent.read, LatentStore.decode_slices
+    read, decode_slices = latent.read, latent.AutoencoderStore.decode_slices
 
     def counting_read(array, chunk, *args):
         chunks.append((array.path, chunk))
@@ -54,7 +54,7 @@ def test_a_selection_reads_and_decodes_only_what_it_needs(pipeline, monkeypatch)
         return decode_slices(self, t, k, z)
 
     monkeypatch.setattr(latent, "read", counting_read)
-    monkeypatch.setattr(LatentStore, "decode_slices", counting_decode)
+    monkeypatch.setattr(latent.AutoencoderStore, "decode_slices", counting_decode)
     part = ds[name].isel(time=2, z=slice(5, 8)).compute()
     assert part.shape == (3, *ds[name].shape[2:])
     assert decoded == [(2, 1, [5, 6, 7])]  # those slices of that timestep and variable only

@@ -1,50 +1,35 @@
-"""``latent.zarr``, written by ``cvr encode``: its format constants and its reader.
+"""``latent.zarr``, written by ``cvr encode``: the container every store codec's store is.
 
-``latent.zarr`` is a Zarr v3 group that holds everything decoding needs:
-
-- ``latent``: (T, G, Z, C, h, w), the encoder's output for every z-slice of every group of
-  variables and timestep, h = (Y + pad_y) / f and w = (X + pad_x) / f, one chunk per
-  (t, g): G = K groups of one variable (the paper's way), or one group of all K when they
-  are coded jointly (``model.joint``; the axis is then named ``variable_group``). float32,
-  or integers of a quantization step per channel, zstd-coded;
-- ``decoder/<parameter>``: the decoder's weights, one array per tensor;
-- ``residual`` and ``outliers/`` in error-bounded mode; ``mask`` where the source had NaN/Inf;
-- attrs: format version, model config, per-variable min and max (normalisation), the
-  original (T, K, Z, Y, X) shape and the padding, the byte accounting, and (format 4)
-  the seal over all of them.
-
-Decoding runs slice by slice and needs only this store. docs/formats.md is the spec.
+This module owns what every store shares, whichever codec wrote it: the format version and
+its rules (which versions are read, which must be sealed and how), the root attrs
+(:func:`store_attrs`: shape, variables, timesteps, normalisation, the error bound, the byte
+accounting, the codec's name and how it was chosen), the non-finite ``mask``, and
+:class:`LatentStore`, the base of every codec's reader: ``LatentStore(path)`` opens any store,
+checks it as a container, and hands back the reader of its codec through the registry
+(:mod:`cvr.codecs.abc`). What each codec stores beside, and how it decodes, is in its package:
+``cvr/codecs/autoencoder/`` (latents and the decoder's weights), ``cvr/codecs/corrected_sz3/``
+(SZ3's streams and the correction's weights). docs/formats.md is the spec.
 """
 
 from __future__ import annotations
 
 import logging
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from cvr import __version__, error_bound
-from cvr import quantize as quantize_mod
-from cvr.codecs import corrected
-from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
-from cvr.formats.stats import to_unit, unit_to_original
+from cvr.formats.stats import unit_to_original
 from cvr.integrity import (
     array_members,
     check_seal,
     open_group,
     read,
-    read_every_chunk,
-    read_whole,
     seal_version,
     sealed_chunks,
 )
-from cvr.models import build_model
-from cvr.models.fold import for_inference
-from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
 
 log = logging.getLogger("cvr")
 
@@ -67,11 +52,8 @@ SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7
 UNSEALED_ATTRS = {"bytes", "cvr_version", "error_bound", "format", "format_version", "model", "normalisation",
                   "padding", "quantization", "shape", "slice_axis", "spacing", "timesteps", "timing", "training",
                   "variables"}  # fmt: skip
-UNSEALED_ARRAYS = ("latent", "decoder/", "residual", "outliers/")
+#: (formats 1 to 3 were all the autoencoder's: its reader's ARRAYS are what such a store holds)
 
-#: (T, K, slabs) uint8 of a corrected-SZ3 store (format 6 on): 1 where the correction is added
-#: to that stream, 0 where SZ3's values stand alone (format 5: added to every stream)
-CORRECTED_ARRAY = "sz3_corrected"
 
 
 LATENT_DIMENSIONS = ("time", "variable", "z", "channel", "latent_y", "latent_x")
@@ -186,7 +168,27 @@ def _codec_of(attrs: dict) -> str:
     return (attrs.get("codec") or {}).get("name", AUTOENCODER_CODEC)
 
 
+def _reader_of_codec(name: str) -> type:
+    from cvr.codecs.abc import get_codec
+
+    return get_codec(name, "latent store").reader
+
+
+def _reader_of(path) -> type:
+    """The reader class of the store's codec, through the registry (:mod:`cvr.codecs.abc`); the
+    container's own where the store cannot say (its reader then says what is wrong, in one sentence)."""
+    from cvr.codecs.abc import registered
+
+    try:
+        name = _codec_of(open_group(Path(path), check=False).attrs.asdict())
+    except Exception:  # whatever is wrong with it, __init__ says in one sentence
+        return LatentStore
+    codec = registered().get(name) if isinstance(name, str) else None
+    return codec.reader if codec is not None else LatentStore
+
+
 AUTOENCODER_CODEC = "autoencoder"
+AUTOENCODER_LABEL = "CNN autoencoder"
 
 
 class LatentStore:
@@ -196,18 +198,15 @@ class LatentStore:
     of SZ3 with a learned correction (a :class:`CorrectedSZ3Store` comes back).
     """
 
-    #: the row name and label of this store's codec in the metrics
-    method = AUTOENCODER_CODEC
-    label = "CNN autoencoder"
+    #: the row name and label of this store's codec in the metrics (each codec's reader sets them)
+    method: str = ""
+    label: str = ""
+    #: the arrays and groups (ending in /) a store of the codec holds beside the container's mask
+    ARRAYS: tuple[str, ...] = ()
 
     def __new__(cls, path: str | Path | None = None, *args, **kwargs):
         if cls is LatentStore and path is not None:  # (None: unpickled, on a Dask worker)
-            try:
-                group = open_group(Path(path), check=False)
-                if _codec_of(group.attrs.asdict()) == CORRECTED_CODEC:
-                    cls = CorrectedSZ3Store
-            except Exception:  # whatever is wrong with it, __init__ says in one sentence
-                pass
+            cls = _reader_of(path)
         return super().__new__(cls)
 
     def _open(self, path, nonfinite: str) -> dict:
@@ -243,8 +242,9 @@ class LatentStore:
         """A store of a format before seals holds only what such a store held, else it is a newer
         store whose seal was removed and its version lowered."""
         extra = sorted(set(attrs) - UNSEALED_ATTRS)
+        owned = _reader_of_codec(AUTOENCODER_CODEC).ARRAYS
         arrays = sorted(n for n, _ in array_members(self.group) if not any(n == a.rstrip("/") or n.startswith(a)
-                                                                            for a in UNSEALED_ARRAYS))  # fmt: skip
+                                                                            for a in owned))  # fmt: skip
         if extra or arrays:
             what = f"attribute {extra[0]!r}" if extra else f"member {arrays[0]}"
             raise CvrError(f"{self.path}: claims format {attrs['format_version']}, which was written without a seal, "
@@ -252,40 +252,9 @@ class LatentStore:
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
-        """``precision``: fp32 (an autoencoder's default), bf16, or auto (bf16 where the device
-        has fast bf16, a corrected-SZ3 store's default).
-
-        bf16 decodes the paper's model about 4x faster on a CPU with AMX and cost 0.004 dB
-        on the default run; an error-bounded store always decodes in fp32, the precision
-        its residuals were computed against.
-
-        ``nonfinite``: where the source had NaN or Inf (a store of data ingested with
-        ``input.nonfinite: fill``), ``restore`` puts them back in original units; ``fill``
-        gives the decoded stand-in, as metrics and rendering compare and draw.
-        """
+        """A store whose codec no registered reader decodes (each codec's reader is a subclass)."""
         attrs = self._open(path, nonfinite)
-        precision = precision or "fp32"
-        self.device = resolve_device(device)
-        try:
-            model = self._read_attrs(attrs)
-            state = self._check_arrays(model)
-        except CvrError:
-            raise
-        except Exception as e:  # attrs of the wrong shape or type, in a store before seals
-            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
-        self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
-        model.decoder.load_state_dict(state)
-        # the decoder rewritten for inference (cvr.models.fold), as the encoder judged it
-        self.decoder = for_inference(model.decoder.to(self.device).eval())
-
-    def _read_attrs(self, attrs: dict):
-        """What decoding needs from the attrs, each checked for type and size; the model."""
-        self._read_layout(attrs)
-        q = attrs.get("quantization")
-        self.steps = None if not q else np.array(q["steps"], dtype=np.float32)
-        model = build_model(**attrs["model"])
-        self.joint = model.channels > 1
-        return model
+        raise CvrError(f"{self.path}: its codec {_codec_of(attrs)!r} is not one cvr {__version__} reads.")
 
     def _read_layout(self, attrs: dict) -> None:
         """Shape, variables, timesteps, normalisation, error bounds and the non-finite mask's
@@ -323,43 +292,23 @@ class LatentStore:
             raise CvrError(f"{self.path}: attribute {name} is not {self.shape[1]} finite numbers.")
         return out
 
-    def _check_arrays(self, model) -> dict:
-        """Every array the format requires, with the shape and type the attrs imply; the weights."""
-        t, k, z, y, x = self.shape
-        f, c = model.downsample, model.latent_channels
-        pad = padding(y, x, f)
-        n_groups = len(groups(k, self.joint))
-        latent_dtype = np.dtype("float32" if self.steps is None else self.attrs["quantization"]["dtype"])
-        wanted = {"latent": ((t, n_groups, z, c, (y + pad[0]) // f, (x + pad[1]) // f), latent_dtype)}
-        if self.bounds is not None:
-            wanted["residual"] = ((t, k, z, y, x), np.dtype("int16"))
-        if self.masked:
-            wanted["mask"] = ((t, k, z, y, x), np.dtype("uint8"))
-        self._check_shapes(wanted)
-        self.latent = self.group["latent"]
-        self.mask = self.group["mask"] if self.masked else None
-        if "decoder" not in self.group:
-            raise CvrError(f"{self.path}: the decoder's weights (group decoder) are missing; the store is damaged.")
-        weights = self.group["decoder"]
-        state = {}
-        for name, tensor in model.decoder.state_dict().items():
-            if name not in weights:
-                raise CvrError(f"{self.path}: decoder weight {name} is missing; the store is damaged.")
-            if tuple(weights[name].shape) != tuple(tensor.shape):
-                raise CvrError(f"{self.path}: decoder weight {name} has shape {tuple(weights[name].shape)}, the model "
-                               f"needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
-            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
-            if not np.isfinite(values).all():
-                raise CvrError(f"{self.path}: decoder weight {name} holds non-finite values; the store is damaged.")
-            state[name] = torch.from_numpy(values)
-        return state
-
     @property
     def bytes(self) -> dict:
         return self.attrs["bytes"]
 
     def check_tables(self) -> None:
-        """Read and check what decoding reads lazily of the whole store (nothing, for an autoencoder's)."""
+        """Read and check what decoding reads lazily of the whole store (a codec's reader says what)."""
+
+    def close(self) -> None:
+        """Let go of what the reader holds beyond the arrays (a codec's reader says what)."""
+
+    def settings(self) -> dict:
+        """What ``cvr info`` says of the codec's settings."""
+        return {}
+
+    def codec_line(self) -> str:
+        """The report's line on the codec."""
+        return self.label
 
     def variable_index(self, variable: int | str) -> int:
         if isinstance(variable, int) or str(variable).lstrip("-").isdigit():
@@ -376,9 +325,6 @@ class LatentStore:
             raise CvrError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
         return t % self.shape[0]
 
-    def _precision(self):
-        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast == torch.bfloat16)
-
     def _chunk(self, name: str, key: tuple[int, int], load):
         """The last chunk read of an array, kept: slice-by-slice reads of one (t, k), as the
         progressive and reduced-resolution decodes make, read and decompress it once."""
@@ -387,67 +333,6 @@ class LatentStore:
             cached = (key, load())
             self._recent[name] = cached  # one assignment: threads decoding other volumes only miss
         return cached[1]
-
-    def _latents(self, t: int, k: int, z) -> np.ndarray:
-        """The latents of the slices z of variable k's group (one decode gives all its variables)."""
-        g = group_of(k, self.joint)[0]
-
-        def load():
-            codes = read(self.latent, (t, g, 0, 0, 0, 0), (t, g), str(self.path), self.sealed)
-            return codes if self.steps is None else quantize_mod.dequantize(codes, self.steps)
-
-        return self._chunk("latent", (t, g), load)[z]
-
-    def _correct(self, t: int, k: int, z: slice | list | np.ndarray, prediction: np.ndarray) -> np.ndarray:
-        """Error-bounded stores: the prediction (original units) plus the quantized residual."""
-
-        def load():
-            codes = read(self.group["residual"], (t, k, 0, 0, 0), (t, k), str(self.path), self.sealed)
-            exact = np.zeros(0, np.float32)
-            if f"{t}_{k}" in self.group["outliers"]:
-                exact = read(self.group["outliers"][f"{t}_{k}"], (0,), ..., str(self.path), self.sealed)
-            # the exact values are in C order over the volume: where each slice's begin
-            per_slice = (codes == error_bound.ESCAPE).sum(axis=(1, 2))
-            return codes, exact, np.concatenate([[0], np.cumsum(per_slice)])
-
-        codes_all, exact_all, offsets = self._chunk("residual", (t, k), load)
-        chosen = np.arange(codes_all.shape[0])[z]
-        exact = (np.concatenate([exact_all[offsets[i] : offsets[i + 1]] for i in chosen]) if exact_all.size
-                 else exact_all)  # fmt: skip
-        return error_bound.reconstruct(prediction, codes_all[z], error_bound.step_of(float(self.bounds[k])), exact)
-
-    def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
-        """Slices ``z`` of variable k at timestep t as (n, Y, X) in [0, 1]."""
-        _, _, _, y, x = self.shape
-        with self._precision():
-            unit = predict_slices(self.decoder, self._latents(t, k, z), self.device, y, x)
-        unit = unit[:, group_of(k, self.joint)[1]]
-        if self.bounds is None:
-            return unit
-        orig = self._correct(t, k, z, unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k]))
-        return to_unit(orig, self.vmin[k], self.span[k])
-
-    def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
-        """The (Z, Y, X) volume of variable k at timestep t, decoded ``batch`` slices at a time."""
-        t, k = self.timestep_index(t), self.variable_index(k)
-        y, x = self.shape[3:]
-        with self._precision():
-            unit = predict_volume(self.decoder, self._latents(t, k, slice(None)), self.device, y, x, batch,
-                                  channel=group_of(k, self.joint)[1])  # fmt: skip
-        return self._finish(t, k, unit, units)
-
-    def _finish(self, t: int, k: int, unit: np.ndarray, units: str) -> np.ndarray:
-        """A decoded (Z, Y, X) volume in [0, 1] to ``units``, its residual added where bounded."""
-        if self.bounds is None and units == "unit":
-            return unit
-        orig = unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k])
-        if self.bounds is not None:
-            orig = self._correct(t, k, slice(None), orig)
-            if units == "unit":
-                return to_unit(orig, self.vmin[k], self.span[k])
-        if self.mask is not None and self.restore:
-            orig = self._restore(t, k, orig)
-        return orig
 
     def _restore(self, t: int, k: int, volume: np.ndarray) -> np.ndarray:
         """NaN, +Inf and -Inf put back where the source had them."""
@@ -523,225 +408,5 @@ class LatentStore:
         return unit_to_original(out, self.vmin[k], self.vmax[k], self.span[k])
 
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
-        """(K, Z, Y, X) of timestep t; jointly coded variables come from one pass of the decoder."""
-        if not self.joint:
-            return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
-        t = self.timestep_index(t)
-        y, x = self.shape[3:]
-        with self._precision():
-            unit = predict_volume(self.decoder, self._latents(t, 0, slice(None)), self.device, y, x)
-        return np.stack([self._finish(t, k, np.ascontiguousarray(unit[:, k]), units) for k in range(self.shape[1])])
-
-
-CORRECTED_CODEC = corrected.NAME
-
-#: reads and SZ3-decodes the next timestep's slab while the network corrects this one's
-_AHEAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cvr-sz3-ahead")
-
-
-def sz3_array_name(t: int, k: int, s: int) -> str:
-    """The array of SZ3's stream of timestep t, variable k, slab s of z-slices."""
-    return f"sz3/t{t}_v{k}_s{s}"
-
-
-class CorrectedSZ3Store(LatentStore):
-    """A store of SZ3 streams per (timestep, variable, slab of z-slices), and the weights of a
-    correction network where it paid (:mod:`cvr.codecs.corrected`).
-
-    A slab decodes on its own: SZ3 of every variable over the slab and ``halo`` slices of its
-    neighbours, then the network over all variables at once, so the store is ``joint`` where
-    it has a correction. The last slab decoded is kept, all its variables.
-    """
-
-    method = CORRECTED_CODEC
-
-    def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
-                 nonfinite: str = "restore"):  # fmt: skip
-        attrs = self._open(path, nonfinite)
-        self.device = resolve_device(device)
-        try:
-            self._read_codec(attrs)
-        except CvrError:
-            raise
-        except Exception as e:
-            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
-        # by default the precision the encoder judged the correction in: bf16 where the device has it fast
-        evaluated = (self.correction or {}).get("precision", "bf16")
-        self.autocast = resolve_precision(precision or ("fp32" if evaluated == "fp32" else "auto"), self.device)
-        self._ahead = None
-        self._check_arrays()
-
-    def _read_codec(self, attrs: dict) -> None:
-        self._read_layout(attrs)
-        codec = attrs["codec"]
-        self.slab = int(codec["slab"])
-        self.space = codec.get("space", "original")
-        if self.space not in ("original", "unit"):
-            raise CvrError(f"{self.path}: attribute codec.space {self.space!r} is not original or unit.")
-        if not 1 <= self.slab <= self.shape[2]:
-            raise CvrError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
-        self.slabs = corrected.slabs(self.shape[2], self.slab)
-        self.correction = codec.get("correction")
-        self.joint = self.correction is not None
-        self.label = corrected.LABEL if self.joint else corrected.PLAIN_LABEL
-
-    def _check_arrays(self) -> None:
-        t, k = self.shape[:2]
-        if self.masked:
-            self._check_shapes({"mask": (self.shape, np.dtype("uint8"))})
-        self.mask = self.group["mask"] if self.masked else None
-        if "sz3" not in self.group:
-            raise CvrError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
-        self._check_shapes({"sz3_bound": ((t, k, len(self.slabs)), np.dtype("float64"))})
-        self._bound_array, self._bounds = self.group["sz3_bound"], None
-        self._flag_array, self._flags = None, None
-        if self.attrs["format_version"] >= 6:
-            self._check_shapes({CORRECTED_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8"))})
-            self._flag_array = self.group[CORRECTED_ARRAY]
-        self._handles: dict = {}  # the SZ3 streams' arrays, opened once
-        self.net = None
-        if self.correction is None:
-            return
-        net = corrected.CorrectionNet(**self.correction["network"])
-        if net.variables != k:
-            raise CvrError(f"{self.path}: the correction network codes {net.variables} variables, the shape {k}.")
-        if "correction" not in self.group:
-            raise CvrError(f"{self.path}: the correction's weights (group correction) are missing; the store is "
-                           "damaged.")  # fmt: skip
-        weights = self.group["correction"]
-        state = {}
-        for name, tensor in net.state_dict().items():
-            if name not in weights or tuple(weights[name].shape) != tuple(tensor.shape):
-                raise CvrError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
-                               "is damaged.")  # fmt: skip
-            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
-            if not np.isfinite(values).all():
-                raise CvrError(f"{self.path}: correction weight {name} holds non-finite values; the store is damaged.")
-            state[name] = torch.from_numpy(values)
-        net.load_state_dict(state)
-        self.net = net.to(self.device).eval()
-        self.inference_net = self.net.for_inference()  # its leaky ReLUs fused, as the encoder judged it
-
-    def check_tables(self) -> None:
-        """Read and check SZ3's bounds and the per-stream flags, as decoding does on its first read."""
-        self.sz3_bounds(0)
-        self.corrected_streams(0)
-
-    def sz3_bounds(self, t: int) -> np.ndarray:
-        """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
-        if self._bounds is None:  # (T, K, slabs) float64: small, read once
-            bounds = read_every_chunk(self._bound_array, str(self.path), self.sealed)
-            if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
-                bad = int(np.flatnonzero(~(np.isfinite(bounds) & (bounds >= 0)).all(axis=(1, 2)))[0])
-                raise CvrError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {bad}; "
-                               "the store is damaged.")  # fmt: skip
-            self._bounds = bounds
-        return self._bounds[t]
-
-    def corrected_streams(self, t: int) -> np.ndarray:
-        """(K, slabs) 1 where timestep t's stream has the correction added (every one before format 6)."""
-        if self._flags is None:  # (T, K, slabs) uint8: small, read once
-            if self._flag_array is None:
-                flags = np.ones(self._bound_array.shape, dtype=np.uint8)
-            else:
-                flags = read_every_chunk(self._flag_array, str(self.path), self.sealed)
-                if not np.isin(flags, (0, 1)).all():
-                    bad = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=(1, 2)))[0])
-                    raise CvrError(f"{self.path}: array {CORRECTED_ARRAY} holds values other than 0 and 1 at "
-                                   f"timestep {bad}; the store is damaged.")  # fmt: skip
-            self._flags = flags
-        return self._flags[t]
-
-    def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
-        """SZ3's (slab, Y, X) values of variable k, original units."""
-        return self._sz3_many(t, [(k, s)])[0]
-
-    def _sz3_many(self, t: int, streams: list[tuple[int, int]], as_coded: bool = False) -> list[np.ndarray]:
-        """SZ3's values of (variable, slab) ``streams`` of timestep t, read side by side: in
-        original units, or in the store's ``space`` where ``as_coded``."""
-        names = [sz3_array_name(t, k, s) for k, s in streams]
-        blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed)
-        return [self._sz3_values(name, blob, k, s, as_coded)
-                for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]  # fmt: skip
-
-    def _sz3_values(self, name: str, stream: np.ndarray, k: int, s: int, as_coded: bool = False) -> np.ndarray:
-        a, b = self.slabs[s]
-        try:
-            values = corrected.sz3_decompress(stream, (b - a, *self.shape[3:]))
-            if self.space == "unit" and not as_coded:  # min + span u, in place
-                values *= self.span[k]
-                values += self.vmin[k]
-            return values
-        except Exception as e:
-            raise CvrError(f"{self.path}: array {name} does not decode as SZ3 ({type(e).__name__}); the store is "
-                           "damaged.") from None  # fmt: skip
-
-    def _slab_values(self, t: int, s: int, k: int) -> np.ndarray:
-        """Slab s decoded, original units: (K, n, Y, X) of every variable with a correction, else (1, n, Y, X)."""
-        if self.net is None:
-            return self._chunk("slab", (t, s, k), lambda: self._sz3(t, k, s)[None])
-
-        def load():
-            a, b = self.slabs[s]
-            ahead, self._ahead = self._ahead, None
-            values, lo, bounds = ahead[1].result() if ahead is not None and ahead[0] == (t, s) else \
-                self._uncorrected(t, s)  # fmt: skip
-            # SZ3 of the next timestep's slab while the network runs on this one, on a GPU (on a CPU the
-            # two would share the cores, and pysz holds the GIL while it decodes: measured no faster)
-            if t + 1 < self.shape[0] and self.device.type != "cpu":
-                self._ahead = ((t + 1, s), _AHEAD.submit(self._uncorrected, t + 1, s))
-            out = corrected.correct(self.inference_net, values, self.vmin, self.span, bounds, self.device,
-                                    self.autocast, unit=self.space == "unit")  # fmt: skip
-            return out[:, a - lo : b - lo]
-
-        return self._chunk("slab", (t, s), load)
-
-    def _uncorrected(self, t: int, s: int) -> tuple[np.ndarray, int, np.ndarray]:
-        """SZ3's values of slab s with the network's halo, every variable, in the store's
-        ``space``; the first slice's index; the slab's bounds."""
-        a, b = self.slabs[s]
-        h = self.net.halo
-        lo, hi = max(0, a - h), min(self.shape[2], b + h)
-        needed = [j for j, (c, d) in enumerate(self.slabs) if c < hi and d > lo]
-        streams = [(v, j) for j in needed for v in range(self.shape[1])]
-        decoded = dict(zip(streams, self._sz3_many(t, streams, as_coded=True), strict=True))
-        parts = [np.stack([decoded[v, j] for v in range(self.shape[1])]) for j in needed]
-        first = self.slabs[needed[0]][0]
-        values = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-        # the correction is scaled by the stream's bound, so a bound of 0 adds none where it is not kept
-        return values[:, lo - first : hi - first], lo, self.sz3_bounds(t)[:, s] * self.corrected_streams(t)[:, s]
-
-    def _values(self, t: int, k: int, z: np.ndarray) -> np.ndarray:
-        """(n, Y, X) original values of slices ``z`` (sorted or not) of variable k."""
-        out = np.empty((z.size, *self.shape[3:]), dtype=np.float32)
-        for s, (a, b) in enumerate(self.slabs):
-            inside = (z >= a) & (z < b)
-            if inside.any():
-                values = self._slab_values(t, s, k)
-                out[inside] = values[k if self.net is not None else 0][z[inside] - a]
-        return out
-
-    def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
-        z_idx = np.arange(self.shape[2])[z] if isinstance(z, slice) else np.asarray(z, dtype=int).reshape(-1)
-        return to_unit(self._values(t, k, z_idx), self.vmin[k], self.span[k])
-
-    def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
-        t, k = self.timestep_index(t), self.variable_index(k)
-        orig = self._values(t, k, np.arange(self.shape[2]))
-        if units == "unit":
-            return to_unit(orig, self.vmin[k], self.span[k])
-        if self.mask is not None and self.restore:
-            orig = self._restore(t, k, orig)
-        return orig
-
-    def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
-        t = self.timestep_index(t)
-        if self.net is None or units != "original":
-            return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
-        out = np.empty(self.shape[1:], dtype=np.float32)  # every variable of a slab comes from one pass
-        for s, (a, b) in enumerate(self.slabs):
-            out[:, a:b] = self._slab_values(t, s, 0)
-        if self.mask is not None and self.restore:
-            for k in range(self.shape[1]):
-                out[k] = self._restore(t, k, out[k])
-        return out
+        """(K, Z, Y, X) of timestep t, a variable at a time (a codec's reader may do it in one pass)."""
+        return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])

@@ -1,0 +1,271 @@
+"""SZ3 with a learned correction: its reader, slab by slab (see docs/formats.md).
+
+``LatentStore(path)`` gives a :class:`CorrectedSZ3Store` for a store of this codec (through
+the registry, :mod:`cvr.codecs.abc`).
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cvr.codecs import corrected
+from cvr.device import resolve_device, resolve_precision
+from cvr.errors import CvrError
+from cvr.formats.latent import LatentStore
+from cvr.formats.stats import to_unit
+from cvr.integrity import read, read_every_chunk, read_whole
+
+#: (T, K, slabs) uint8 of a corrected-SZ3 store (format 6 on): 1 where the correction is added
+#: to that stream, 0 where SZ3's values stand alone (format 5: added to every stream)
+CORRECTED_ARRAY = "sz3_corrected"
+
+
+def sz3_array_name(t: int, k: int, s: int) -> str:
+    """The array of SZ3's stream of timestep t, variable k, slab s of z-slices."""
+    return f"sz3/t{t}_v{k}_s{s}"
+
+
+class CorrectedSZ3Store(LatentStore):
+    """A store of SZ3 streams per (timestep, variable, slab of z-slices), and the weights of a
+    correction network where it paid (:mod:`cvr.codecs.corrected`).
+
+    A slab decodes on its own: SZ3 of every variable over the slab and ``halo`` slices of its
+    neighbours, then the network over all variables at once, so the store is ``joint`` where
+    it has a correction. The last slab decoded is kept, all its variables.
+    """
+
+    method = corrected.NAME
+    label = corrected.LABEL
+    ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, "correction/")
+
+    def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
+                 nonfinite: str = "restore"):  # fmt: skip
+        attrs = self._open(path, nonfinite)
+        self.device = resolve_device(device)
+        try:
+            self._read_codec(attrs)
+        except CvrError:
+            raise
+        except Exception as e:
+            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
+        # by default the precision the encoder judged the correction in: bf16 where the device has it fast
+        evaluated = (self.correction or {}).get("precision", "bf16")
+        self.autocast = resolve_precision(precision or ("fp32" if evaluated == "fp32" else "auto"), self.device)
+        self._ahead = None
+        self._check_arrays()
+
+    def _read_codec(self, attrs: dict) -> None:
+        self._read_layout(attrs)
+        codec = attrs["codec"]
+        self.slab = int(codec["slab"])
+        self.space = codec.get("space", "original")
+        if self.space not in ("original", "unit"):
+            raise CvrError(f"{self.path}: attribute codec.space {self.space!r} is not original or unit.")
+        if not 1 <= self.slab <= self.shape[2]:
+            raise CvrError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
+        self.slabs = corrected.slabs(self.shape[2], self.slab)
+        self.correction = codec.get("correction")
+        self.joint = self.correction is not None
+        self.label = corrected.LABEL if self.joint else corrected.PLAIN_LABEL
+
+    def _check_arrays(self) -> None:
+        t, k = self.shape[:2]
+        if self.masked:
+            self._check_shapes({"mask": (self.shape, np.dtype("uint8"))})
+        self.mask = self.group["mask"] if self.masked else None
+        if "sz3" not in self.group:
+            raise CvrError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
+        self._check_shapes({"sz3_bound": ((t, k, len(self.slabs)), np.dtype("float64"))})
+        self._bound_array, self._bounds = self.group["sz3_bound"], None
+        self._flag_array, self._flags = None, None
+        if self.attrs["format_version"] >= 6:
+            self._check_shapes({CORRECTED_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8"))})
+            self._flag_array = self.group[CORRECTED_ARRAY]
+        self._handles: dict = {}  # the SZ3 streams' arrays, opened once
+        self.net = None
+        if self.correction is None:
+            return
+        net = corrected.CorrectionNet(**self.correction["network"])
+        if net.variables != k:
+            raise CvrError(f"{self.path}: the correction network codes {net.variables} variables, the shape {k}.")
+        if "correction" not in self.group:
+            raise CvrError(f"{self.path}: the correction's weights (group correction) are missing; the store is "
+                           "damaged.")  # fmt: skip
+        weights = self.group["correction"]
+        state = {}
+        for name, tensor in net.state_dict().items():
+            if name not in weights or tuple(weights[name].shape) != tuple(tensor.shape):
+                raise CvrError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
+                               "is damaged.")  # fmt: skip
+            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
+            if not np.isfinite(values).all():
+                raise CvrError(f"{self.path}: correction weight {name} holds non-finite values; the store is damaged.")
+            state[name] = torch.from_numpy(values)
+        net.load_state_dict(state)
+        self.net = net.to(self.device).eval()
+        self.inference_net = self.net.for_inference()  # its leaky ReLUs fused, as the encoder judged it
+
+    def settings(self) -> dict:
+        codec = self.attrs["codec"]
+        out = {key: codec[key] for key in ("allocation", "slab") if key in codec}
+        if codec.get("correction"):
+            out["correction"] = {key: codec["correction"][key] for key in ("network", "precision")}
+        return out
+
+    def codec_line(self) -> str:
+        codec = self.attrs["codec"]
+        spent = {"one": "one bound for all variables", "shared": "the bytes shared equally among the variables",
+                 "stream": "the bytes shared equally among all streams",
+                 "bound": "the error bound"}[codec["allocation"]["kind"]]  # fmt: skip
+        return f"{codec['label']}: SZ3's bytes spent on {spent}; slabs of {codec['slab']} z-slices"
+
+    def _prefetcher(self) -> ThreadPoolExecutor:
+        """The reader's own thread that SZ3-decodes the next timestep's slab while the network
+        corrects this one's (made on the first use, on a GPU only; :meth:`close` ends it)."""
+        if getattr(self, "_pool", None) is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cvr-sz3-ahead")
+        return self._pool
+
+    def close(self) -> None:
+        pool, self._pool = getattr(self, "_pool", None), None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def __del__(self):
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def __getstate__(self) -> dict:  # a Dask worker's copy makes its own thread
+        return {k: v for k, v in self.__dict__.items() if k not in ("_pool", "_ahead")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _pool=None, _ahead=None)
+
+    def check_tables(self) -> None:
+        """Read and check SZ3's bounds and the per-stream flags, as decoding does on its first read."""
+        self.sz3_bounds(0)
+        self.corrected_streams(0)
+
+    def sz3_bounds(self, t: int) -> np.ndarray:
+        """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
+        if self._bounds is None:  # (T, K, slabs) float64: small, read once
+            bounds = read_every_chunk(self._bound_array, str(self.path), self.sealed)
+            if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
+                bad = int(np.flatnonzero(~(np.isfinite(bounds) & (bounds >= 0)).all(axis=(1, 2)))[0])
+                raise CvrError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {bad}; "
+                               "the store is damaged.")  # fmt: skip
+            self._bounds = bounds
+        return self._bounds[t]
+
+    def corrected_streams(self, t: int) -> np.ndarray:
+        """(K, slabs) 1 where timestep t's stream has the correction added (every one before format 6)."""
+        if self._flags is None:  # (T, K, slabs) uint8: small, read once
+            if self._flag_array is None:
+                flags = np.ones(self._bound_array.shape, dtype=np.uint8)
+            else:
+                flags = read_every_chunk(self._flag_array, str(self.path), self.sealed)
+                if not np.isin(flags, (0, 1)).all():
+                    bad = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=(1, 2)))[0])
+                    raise CvrError(f"{self.path}: array {CORRECTED_ARRAY} holds values other than 0 and 1 at "
+                                   f"timestep {bad}; the store is damaged.")  # fmt: skip
+            self._flags = flags
+        return self._flags[t]
+
+    def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
+        """SZ3's (slab, Y, X) values of variable k, original units."""
+        return self._sz3_many(t, [(k, s)])[0]
+
+    def _sz3_many(self, t: int, streams: list[tuple[int, int]], as_coded: bool = False) -> list[np.ndarray]:
+        """SZ3's values of (variable, slab) ``streams`` of timestep t, read side by side: in
+        original units, or in the store's ``space`` where ``as_coded``."""
+        names = [sz3_array_name(t, k, s) for k, s in streams]
+        blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed)
+        return [self._sz3_values(name, blob, k, s, as_coded)
+                for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]  # fmt: skip
+
+    def _sz3_values(self, name: str, stream: np.ndarray, k: int, s: int, as_coded: bool = False) -> np.ndarray:
+        a, b = self.slabs[s]
+        try:
+            values = corrected.sz3_decompress(stream, (b - a, *self.shape[3:]))
+            if self.space == "unit" and not as_coded:  # min + span u, in place
+                values *= self.span[k]
+                values += self.vmin[k]
+            return values
+        except Exception as e:
+            raise CvrError(f"{self.path}: array {name} does not decode as SZ3 ({type(e).__name__}); the store is "
+                           "damaged.") from None  # fmt: skip
+
+    def _slab_values(self, t: int, s: int, k: int) -> np.ndarray:
+        """Slab s decoded, original units: (K, n, Y, X) of every variable with a correction, else (1, n, Y, X)."""
+        if self.net is None:
+            return self._chunk("slab", (t, s, k), lambda: self._sz3(t, k, s)[None])
+
+        def load():
+            a, b = self.slabs[s]
+            ahead, self._ahead = self._ahead, None
+            values, lo, bounds = ahead[1].result() if ahead is not None and ahead[0] == (t, s) else \
+                self._uncorrected(t, s)  # fmt: skip
+            # SZ3 of the next timestep's slab while the network runs on this one, on a GPU (on a CPU the
+            # two would share the cores, and pysz holds the GIL while it decodes: measured no faster)
+            if t + 1 < self.shape[0] and self.device.type != "cpu":
+                self._ahead = ((t + 1, s), self._prefetcher().submit(self._uncorrected, t + 1, s))
+            out = corrected.correct(self.inference_net, values, self.vmin, self.span, bounds, self.device,
+                                    self.autocast, unit=self.space == "unit")  # fmt: skip
+            return out[:, a - lo : b - lo]
+
+        return self._chunk("slab", (t, s), load)
+
+    def _uncorrected(self, t: int, s: int) -> tuple[np.ndarray, int, np.ndarray]:
+        """SZ3's values of slab s with the network's halo, every variable, in the store's
+        ``space``; the first slice's index; the slab's bounds."""
+        a, b = self.slabs[s]
+        h = self.net.halo
+        lo, hi = max(0, a - h), min(self.shape[2], b + h)
+        needed = [j for j, (c, d) in enumerate(self.slabs) if c < hi and d > lo]
+        streams = [(v, j) for j in needed for v in range(self.shape[1])]
+        decoded = dict(zip(streams, self._sz3_many(t, streams, as_coded=True), strict=True))
+        parts = [np.stack([decoded[v, j] for v in range(self.shape[1])]) for j in needed]
+        first = self.slabs[needed[0]][0]
+        values = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        # the correction is scaled by the stream's bound, so a bound of 0 adds none where it is not kept
+        return values[:, lo - first : hi - first], lo, self.sz3_bounds(t)[:, s] * self.corrected_streams(t)[:, s]
+
+    def _values(self, t: int, k: int, z: np.ndarray) -> np.ndarray:
+        """(n, Y, X) original values of slices ``z`` (sorted or not) of variable k."""
+        out = np.empty((z.size, *self.shape[3:]), dtype=np.float32)
+        for s, (a, b) in enumerate(self.slabs):
+            inside = (z >= a) & (z < b)
+            if inside.any():
+                values = self._slab_values(t, s, k)
+                out[inside] = values[k if self.net is not None else 0][z[inside] - a]
+        return out
+
+    def decode_slices(self, t: int, k: int, z: slice | list | np.ndarray) -> np.ndarray:
+        z_idx = np.arange(self.shape[2])[z] if isinstance(z, slice) else np.asarray(z, dtype=int).reshape(-1)
+        return to_unit(self._values(t, k, z_idx), self.vmin[k], self.span[k])
+
+    def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
+        t, k = self.timestep_index(t), self.variable_index(k)
+        orig = self._values(t, k, np.arange(self.shape[2]))
+        if units == "unit":
+            return to_unit(orig, self.vmin[k], self.span[k])
+        if self.mask is not None and self.restore:
+            orig = self._restore(t, k, orig)
+        return orig
+
+    def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
+        t = self.timestep_index(t)
+        if self.net is None or units != "original":
+            return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
+        out = np.empty(self.shape[1:], dtype=np.float32)  # every variable of a slab comes from one pass
+        for s, (a, b) in enumerate(self.slabs):
+            out[:, a:b] = self._slab_values(t, s, 0)
+        if self.mask is not None and self.restore:
+            for k in range(self.shape[1]):
+                out[k] = self._restore(t, k, out[k])
+        return out
