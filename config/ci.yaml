@@ -25,6 +25,7 @@ encode:
 metrics:
   wavelets: [db1, db2, db3, dmey, bior2.4]
   level: 2
+  curve: {ratios: [8, 32, 128], timesteps: [0, -1]}   # three ratios of the six, two timesteps: seconds
 
 render:
   timesteps: [0, -1]

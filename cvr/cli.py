@@ -204,6 +204,112 @@ def _run_store_command(args: argparse.Namespace) -> None:
             log.info("wrote %s", transfer_function_plot(tf, args.plot))
 
 
+def _synth(args, cfg, path, paths) -> None:
+    from cvr import synth
+
+    synth.write(cvr_config.for_stage(cfg, "synth"), path("out", "input"))
+
+
+def _ingest(args, cfg, path, paths) -> None:
+    from cvr.ingest import ingest
+
+    ingest(cvr_config.for_stage(cfg, "ingest"), path("out", "raw"))
+
+
+def _normalise(args, cfg, path, paths) -> None:
+    from cvr.normalise import normalise
+
+    normalise(cvr_config.for_stage(cfg, "normalise"), path("raw", "raw"), path("out", "stats"))
+
+
+def _train(args, cfg, path, paths) -> None:
+    from cvr.train import train
+
+    train(cvr_config.for_stage(cfg, "train"), path("raw", "raw"), path("stats", "stats"), path("out", "model_dir"))
+
+
+def _encode(args, cfg, path, paths) -> None:
+    from cvr import encode
+
+    inputs = (path("raw", "raw"), path("stats", "stats"), path("model", "model"))
+    cfg = cvr_config.for_stage(cfg, "encode")
+    if args.plan_only:
+        encode.encode_plan(cfg, *inputs, args.out or paths["encode_plan"])
+    elif args.block is not None or args.gather:
+        if args.plan is None or args.out is None:
+            raise CvrError("--block and --gather need --plan and --out.")
+        if args.gather:
+            encode.encode_gather(cfg, *inputs, args.plan, args.gather, args.out)
+        else:
+            encode.encode_block(cfg, *inputs, args.plan, args.block, args.out)
+    else:
+        encode.encode(cfg, *inputs, path("out", "latent"))
+
+
+def _metrics(args, cfg, path, paths) -> None:
+    from cvr import metrics
+
+    inputs = (path("raw", "raw"), path("stats", "stats"), path("latent", "latent"))
+    cfg = cvr_config.for_stage(cfg, "metrics")
+    if args.block is not None:
+        if args.out is None:
+            raise CvrError("--block needs --out (the block's JSON file).")
+        metrics.metrics_block(cfg, *inputs, args.block, args.out)
+    elif args.curve:
+        metrics.compute_curve(cfg, *inputs, path("out", "metrics"))
+    else:
+        out = path("out", "metrics")
+        stores = metrics.candidate_stores(cfg, *inputs, path("model", "model"), out)
+        if args.gather:
+            metrics.metrics_gather(cfg, *inputs, args.gather, out, stores)
+        else:
+            metrics.compute_metrics(cfg, *inputs, out, stores)
+
+
+def _render(args, cfg, path, paths) -> None:
+    from cvr import render
+
+    _camera_overrides(args, cfg)
+    latent = path("latent", "latent")
+    full, cfg = cfg, cvr_config.for_stage(cfg, "render")
+    if args.image:
+        if args.out is None or args.out.suffix.lower() != ".png":
+            raise CvrError("--image needs --out ending in .png.")
+        variable = args.variable if args.variable is not None else cfg["render"]["variables"][0]
+        render.render_image(cfg, latent, args.out, args.timestep or 0, variable)
+        return
+    if args.progressive:
+        render.progressive(cfg, latent, path("out", "progressive"))
+        return
+    if args.animation:
+        render.animation(cfg, latent, path("out", "animations"))
+        return
+    if not args.comparison_only:
+        render.previews(cfg, latent, path("out", "previews"))
+    if not args.no_comparison:
+        render.comparison(cvr_config.for_stage(full, "comparison"), path("raw", "raw"), path("stats", "stats"),
+                          latent, path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
+
+
+def _filters(args, cfg, path, paths) -> None:
+    from cvr.filters import visualise
+
+    visualise(cvr_config.for_stage(cfg, "filters"), path("model", "model"), path("out", "filters"))
+
+
+def _report(args, cfg, path, paths) -> None:
+    from cvr.report import write_report
+
+    if args.recompute or not paths["summary"].exists():
+        _regenerate(cfg, paths)
+    write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
+
+
+#: each stage's subcommand and what runs it (``args``, the config, and its paths)
+STAGE_COMMANDS = {"synth": _synth, "ingest": _ingest, "normalise": _normalise, "train": _train, "encode": _encode,
+                  "metrics": _metrics, "render": _render, "filters": _filters, "report": _report}  # fmt: skip
+
+
 def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
     """The stages of the pipeline: paths default to the config's results layout."""
     paths = layout.paths(cfg)
@@ -212,89 +318,7 @@ def _run_stage(args: argparse.Namespace, cfg: dict) -> None:
         value = getattr(args, name, None)
         return value if value is not None else paths[default]
 
-    if args.command == "synth":
-        from cvr import synth
-
-        synth.write(cvr_config.for_stage(cfg, "synth"), path("out", "input"))
-    elif args.command == "ingest":
-        from cvr.ingest import ingest
-
-        ingest(cvr_config.for_stage(cfg, "ingest"), path("out", "raw"))
-    elif args.command == "normalise":
-        from cvr.normalise import normalise
-
-        normalise(cvr_config.for_stage(cfg, "normalise"), path("raw", "raw"), path("out", "stats"))
-    elif args.command == "train":
-        from cvr.train import train
-
-        train(cvr_config.for_stage(cfg, "train"), path("raw", "raw"), path("stats", "stats"), path("out", "model_dir"))
-    elif args.command == "encode":
-        from cvr import encode
-
-        inputs = (path("raw", "raw"), path("stats", "stats"), path("model", "model"))
-        cfg = cvr_config.for_stage(cfg, "encode")
-        if args.plan_only:
-            encode.encode_plan(cfg, *inputs, args.out or paths["encode_plan"])
-        elif args.block is not None or args.gather:
-            if args.plan is None or args.out is None:
-                raise CvrError("--block and --gather need --plan and --out.")
-            if args.gather:
-                encode.encode_gather(cfg, *inputs, args.plan, args.gather, args.out)
-            else:
-                encode.encode_block(cfg, *inputs, args.plan, args.block, args.out)
-        else:
-            encode.encode(cfg, *inputs, path("out", "latent"))
-    elif args.command == "metrics":
-        from cvr import metrics
-
-        inputs = (path("raw", "raw"), path("stats", "stats"), path("latent", "latent"))
-        cfg = cvr_config.for_stage(cfg, "metrics")
-        if args.block is not None:
-            if args.out is None:
-                raise CvrError("--block needs --out (the block's JSON file).")
-            metrics.metrics_block(cfg, *inputs, args.block, args.out)
-        elif args.curve:
-            metrics.compute_curve(cfg, *inputs, path("out", "metrics"))
-        else:
-            out = path("out", "metrics")
-            stores = _candidate_stores(cfg, *inputs, path("model", "model"), out)
-            if args.gather:
-                metrics.metrics_gather(cfg, *inputs, args.gather, out, stores)
-            else:
-                metrics.compute_metrics(cfg, *inputs, out, stores)
-    elif args.command == "render":
-        from cvr import render
-
-        _camera_overrides(args, cfg)
-        latent = path("latent", "latent")
-        full, cfg = cfg, cvr_config.for_stage(cfg, "render")
-        if args.image:
-            if args.out is None or args.out.suffix.lower() != ".png":
-                raise CvrError("--image needs --out ending in .png.")
-            variable = args.variable if args.variable is not None else cfg["render"]["variables"][0]
-            render.render_image(cfg, latent, args.out, args.timestep or 0, variable)
-            return
-        if args.progressive:
-            render.progressive(cfg, latent, path("out", "progressive"))
-            return
-        if args.animation:
-            render.animation(cfg, latent, path("out", "animations"))
-            return
-        if not args.comparison_only:
-            render.previews(cfg, latent, path("out", "previews"))
-        if not args.no_comparison:
-            render.comparison(cvr_config.for_stage(full, "comparison"), path("raw", "raw"), path("stats", "stats"),
-                              latent, path("summary", "summary"), path("comparison", "comparison"))  # fmt: skip
-    elif args.command == "filters":
-        from cvr.filters import visualise
-
-        visualise(cvr_config.for_stage(cfg, "filters"), path("model", "model"), path("out", "filters"))
-    elif args.command == "report":
-        from cvr.report import write_report
-
-        if args.recompute or not paths["summary"].exists():
-            _regenerate(cfg, paths)
-        write_report(cvr_config.dataset_dir(cfg), path("out", "report"))
+    STAGE_COMMANDS[args.command](args, cfg, path, paths)
 
 
 def _verify_format(store: Path, attrs: dict) -> None:
@@ -314,46 +338,13 @@ def _verify_format(store: Path, attrs: dict) -> None:
         raise CvrError(f"{store}: its chunks are sound, but it is not a store cvr wrote (no cvr format attribute).")
 
 
-def _candidate_stores(cfg: dict, raw: Path, stats: Path, latent: Path, model: Path, out: Path) -> list[Path]:
-    """Each candidate ``encode.codec: auto`` tried and did not keep, encoded over the whole
-    dataset as the encode stage would have (the same config, that codec) into the metrics
-    folder, for the metrics table to score beside the kept store (``metrics.candidates``)."""
-    from cvr import metrics
-    from cvr.encode import encode, with_default_target
-    from cvr.formats.raw import open_raw
-    from cvr.formats.stats import load_stats
-    from cvr.outputs import claim_folder
-
-    if not cfg["metrics"]["candidates"]:
-        return []
-    load_stats(stats, open_raw(raw))  # the stage's inputs refused in the stage's own order, the store's last
-    others = metrics.unkept_candidates(latent)
-    if not others:
-        return []
-    if not model.exists():
-        log.warning("metrics: %s is missing, so the candidates encode did not keep (%s) are not scored",
-                    model, ", ".join(c["label"] for c in others))  # fmt: skip
-        return []
-    claim_folder(out, "metrics", [raw, stats, latent], metrics.METRICS_FILES)  # before anything is written in it
-    stores = []
-    for c in others:
-        where = metrics.candidate_path(out, c["codec"])
-        where.parent.mkdir(exist_ok=True)
-        log.info("metrics: encoding the candidate encode did not keep, %s, to %s", c["label"], where)
-        aimed = with_default_target(cfg)  # the candidate at the ratio the choice was made at
-        encode(cvr_config.for_stage({**aimed, "encode": {**aimed["encode"], "codec": c["codec"]}}, "encode"),
-               raw, stats, model, where)  # fmt: skip
-        stores.append(where)
-    return stores
-
-
 def _regenerate(config: dict, paths: dict) -> None:
     """Metrics, the rate-distortion curve and the comparison again, from the stores on disk."""
-    from cvr.metrics import compute_curve, compute_metrics
+    from cvr.metrics import candidate_stores, compute_curve, compute_metrics
     from cvr.render import comparison
 
     args = (cvr_config.for_stage(config, "metrics"), paths["raw"], paths["stats"], paths["latent"], paths["metrics"])
-    compute_metrics(*args, _candidate_stores(args[0], *args[1:4], paths["model"], paths["metrics"]))
+    compute_metrics(*args, candidate_stores(args[0], *args[1:4], paths["model"], paths["metrics"]))
     compute_curve(*args)
     comparison(cvr_config.for_stage(config, "comparison"), paths["raw"], paths["stats"], paths["latent"],
                paths["summary"], paths["comparison"])  # fmt: skip

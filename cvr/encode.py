@@ -18,9 +18,17 @@ from pathlib import Path
 
 import zarr
 
-from cvr import quantize as quantize_mod
-from cvr.codecs.abc import Plan, StoreCodec, Target, get_codec, registered
-from cvr.codecs.context import log_written
+from cvr.codecs.abc import (
+    Plan,
+    StoreCodec,
+    Target,
+    get_codec,
+    log_written,
+    registered,
+    target_of,
+    with_default_target,
+    write_store,
+)
 from cvr.errors import CvrError
 from cvr.integrity import open_group, writes_stores
 from cvr.outputs import atomic_path, claim, read_json, write_json
@@ -28,33 +36,7 @@ from cvr.parallel import block_timesteps
 
 log = logging.getLogger("cvr")
 
-#: the ratio a codec other than the autoencoder alone aims at where the config names no target
-#: (no ``step``, ``target_ratio``, ``target_psnr`` nor ``max_abs_error``): a fixed one, so that
-#: one config gives one target on every machine (the autoencoder's own rate control, which
-#: ``codec: autoencoder`` keeps, moves with how well the model trained: 64:1 on a CPU with AMX,
-#: 103:1 on an AVX2-only one that trained a tenth as many steps in the same minutes)
-DEFAULT_TARGET_RATIO = 64.0
-
 _NOTE = "sample PSNR: mean over a sample of the dataset (MAX = 1); estimated ratio: weights counted"
-
-
-def with_default_target(config: dict) -> dict:
-    """``config`` with ``encode.target_ratio`` set to :data:`DEFAULT_TARGET_RATIO` where the config
-    names no target and its codec has no rate control of its own (:attr:`StoreCodec.own_rate_control`)."""
-    ecfg = config["encode"]
-    untargeted = all(ecfg[k] is None for k in ("step", "target_ratio", "target_psnr", "max_abs_error"))
-    if not untargeted or (ecfg["codec"] != "auto" and get_codec(ecfg["codec"]).own_rate_control):
-        return config
-    return {**config, "encode": {**ecfg, "target_ratio": DEFAULT_TARGET_RATIO}}
-
-
-def target_of(encode_config: dict) -> Target:
-    """What the ``encode`` section asks for: a bound, or a rate mode and its number."""
-    if encode_config["max_abs_error"] is not None:
-        return Target("error_bound")
-    mode = quantize_mod.rate_mode(encode_config)
-    return Target(mode, None if mode == "max_psnr_loss" else float(encode_config[mode]))
-
 
 def _candidate(codec: StoreCodec, body, measure: bool) -> dict | None:
     figures = codec.figures(body, measure=measure)
@@ -116,12 +98,7 @@ def encode(config: dict, raw_path, stats_path, model_path, out) -> dict:
     """Encode every slice of ``raw.zarr`` into ``out`` (latent.zarr); return the byte accounting."""
     out = claim(out, "latent", [raw_path, stats_path, model_path])
     plan, codec = choose(config, raw_path, stats_path, model_path)
-    with atomic_path(out, "latent", [raw_path, stats_path, model_path]) as tmp:
-        start = time.perf_counter()
-        written = codec.write(tmp, plan.body, range(codec.shape[0]))
-        accounting = codec.finish(tmp, plan.body, written, time.perf_counter() - start, plan.choice)
-    log_written(out, accounting)
-    return accounting
+    return write_store(codec, plan, out, [raw_path, stats_path, model_path])
 
 
 def encode_plan(config: dict, raw_path, stats_path, model_path, out) -> dict:

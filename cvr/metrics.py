@@ -28,12 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from cvr.codecs import build_baselines
+from cvr.codecs.abc import Plan, get_codec, target_of, with_default_target, write_store
 from cvr.codecs.base import timed
+from cvr.config import for_stage
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, to_unit
-from cvr.outputs import atomic_path, claim_folder, read_json, write_csv, write_json
+from cvr.outputs import atomic_path, claim, claim_folder, read_json, write_csv, write_json
 from cvr.parallel import block_timesteps, map_timesteps, use_all_cores
 from cvr.plots import label_of, plot_curve, plot_psnr
 from cvr.quality import error_metrics, psnr
@@ -146,6 +148,37 @@ def unkept_candidates(latent_path) -> list[dict]:
     (``codec``, ``label`` and their sample figures); none where there was no choice."""
     choice = (LatentStore(latent_path, device="cpu").attrs.get("codec") or {}).get("choice") or {}
     return [c for c in choice.get("candidates", []) if c["codec"] != choice.get("chosen")]
+
+
+def candidate_stores(cfg: dict, raw: Path, stats: Path, latent: Path, model: Path, out: Path) -> list[Path]:
+    """Each candidate ``encode.codec: auto`` tried and did not keep, encoded over the whole
+    dataset through the codec registry, at the target the choice was made at (the same config,
+    that codec), into the metrics folder, for the table to score beside the kept store
+    (``metrics.candidates``)."""
+    if not cfg["metrics"]["candidates"]:
+        return []
+    load_stats(stats, open_raw(raw))  # the stage's inputs refused in the stage's own order, the store's last
+    others = unkept_candidates(latent)
+    if not others:
+        return []
+    if not Path(model).exists():
+        log.warning("metrics: %s is missing, so the candidates encode did not keep (%s) are not scored",
+                    model, ", ".join(c["label"] for c in others))  # fmt: skip
+        return []
+    claim_folder(out, "metrics", [raw, stats, latent], METRICS_FILES)  # before anything is written in it
+    aimed = with_default_target(cfg)  # the candidate at the ratio the choice was made at
+    stores = []
+    for c in others:
+        where = candidate_path(out, c["codec"])
+        where.parent.mkdir(exist_ok=True)
+        log.info("metrics: encoding the candidate encode did not keep, %s, to %s", c["label"], where)
+        config = for_stage({**aimed, "encode": {**aimed["encode"], "codec": c["codec"]}}, "encode")
+        codec = get_codec(c["codec"], f"{latent}: candidate")(config, raw, stats, model)
+        plan = Plan(codec.name, codec.plan(target_of(config["encode"])), {"mode": "candidate of auto, not kept",
+                                                                          "chosen": codec.name})  # fmt: skip
+        write_store(codec, plan, claim(where, "latent", [raw, stats, model]), [raw, stats, model])
+        stores.append(where)
+    return stores
 
 
 def candidate_path(out_dir, codec: str) -> Path:

@@ -23,10 +23,13 @@ def run_pipeline(root):
                       train={"precision": "auto"})  # fmt: skip
     text = json.dumps(cfg)
     env = {**os.environ, "CVR_CORES": "1", "OMP_NUM_THREADS": "1"}
-    for stage in ("synth", "ingest", "normalise", "train", "encode"):
-        proc = subprocess.run([sys.executable, "-m", "cvr", stage, "--config", text], capture_output=True, text=True,
-                              env=env, stdin=subprocess.DEVNULL)  # fmt: skip
-        assert proc.returncode == 0, proc.stderr[-3000:]
+    # every stage from scratch, one after the other, in one fresh process (a process each cost 3 s more a stage)
+    script = ("import sys\nfrom cvr.cli import main\n"
+              "for stage in ('synth', 'ingest', 'normalise', 'train', 'encode'):\n"
+              "    if main([stage, '--config', sys.argv[1]]):\n        sys.exit(stage)\n")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", script, text], capture_output=True, text=True, env=env,
+                          stdin=subprocess.DEVNULL)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
     return root / "tiny" / "latent.zarr"
 
 

@@ -27,11 +27,13 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import logging
 from pathlib import Path
 from typing import Any, ClassVar
 
 import zarr
 
+from cvr import quantize as quantize_mod
 from cvr.errors import CvrError
 
 #: the version of :class:`Plan`'s JSON (1: ``{"codec", "quantization" | "corrected", "choice"}``
@@ -164,3 +166,54 @@ def get_codec(name: str, where: str = "encode.codec") -> type[StoreCodec]:
     if name not in codecs:
         raise CvrError(f"{where}: no store codec {name!r}; there are {', '.join(codecs)}.")
     return codecs[name]
+
+
+#: the ratio a codec other than the autoencoder alone aims at where the config names no target
+#: (no ``step``, ``target_ratio``, ``target_psnr`` nor ``max_abs_error``): a fixed one, so that
+#: one config gives one target on every machine (the autoencoder's own rate control, which
+#: ``codec: autoencoder`` keeps, moves with how well the model trained: 64:1 on a CPU with AMX,
+#: 103:1 on an AVX2-only one that trained a tenth as many steps in the same minutes)
+DEFAULT_TARGET_RATIO = 64.0
+
+
+
+def with_default_target(config: dict) -> dict:
+    """``config`` with ``encode.target_ratio`` set to :data:`DEFAULT_TARGET_RATIO` where the config
+    names no target and its codec has no rate control of its own (:attr:`StoreCodec.own_rate_control`)."""
+    ecfg = config["encode"]
+    untargeted = all(ecfg[k] is None for k in ("step", "target_ratio", "target_psnr", "max_abs_error"))
+    if not untargeted or (ecfg["codec"] != "auto" and get_codec(ecfg["codec"]).own_rate_control):
+        return config
+    return {**config, "encode": {**ecfg, "target_ratio": DEFAULT_TARGET_RATIO}}
+
+
+def target_of(encode_config: dict) -> Target:
+    """What the ``encode`` section asks for: a bound, or a rate mode and its number."""
+    if encode_config["max_abs_error"] is not None:
+        return Target("error_bound")
+    mode = quantize_mod.rate_mode(encode_config)
+    return Target(mode, None if mode == "max_psnr_loss" else float(encode_config[mode]))
+
+
+def write_store(codec: StoreCodec, plan: Plan, out, inputs) -> dict:
+    """``codec``'s store of every timestep at ``out`` under ``plan``, written under a temporary
+    name and renamed when whole (:func:`cvr.outputs.atomic_path`); its byte accounting. The
+    encode stage writes its store so, and the metrics stage the candidates ``auto`` did not keep."""
+    import time
+
+    from cvr.integrity import writing
+    from cvr.outputs import atomic_path
+
+    with writing(), atomic_path(out, "latent", inputs) as tmp:
+        start = time.perf_counter()
+        written = codec.write(tmp, plan.body, range(codec.shape[0]))
+        accounting = codec.finish(tmp, plan.body, written, time.perf_counter() - start, plan.choice)
+    log_written(out, accounting)
+    return accounting
+
+
+def log_written(out: Path, accounting: dict) -> None:
+    logging.getLogger("cvr").info(
+        "wrote %s: ratio %.2f:1 with the decoder's weights, %.2f:1 without",
+        out, accounting["ratio_with_decoder"], accounting["ratio_without_decoder"],
+    )  # fmt: skip

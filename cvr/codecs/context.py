@@ -118,12 +118,3 @@ class EncodeContext:
         return {"mode": mode, "volumes": len(pairs), "mean_psnr": float(np.mean(finite)) if finite else None,
                 "max_abs_error_normalised": worst,
                 "note": "decoded from the written store, checksums read, against raw.zarr"}  # fmt: skip
-
-
-
-
-def log_written(out: Path, accounting: dict) -> None:
-    log.info(
-        "wrote %s: ratio %.2f:1 with the decoder's weights, %.2f:1 without",
-        out, accounting["ratio_with_decoder"], accounting["ratio_without_decoder"],
-    )  # fmt: skip
