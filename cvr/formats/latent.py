@@ -90,6 +90,32 @@ def byte_accounting(shape, latent_shape, decoder_parameters: int, stored_latent_
     }
 
 
+def _bound_attrs(bound: dict) -> dict:
+    return {
+        "mode": bound["mode"],
+        "max_abs_error": bound["max_abs_error"],
+        "per_variable": [float(b) for b in bound["per_variable"]],
+        "requested_per_variable": [float(b) for b in bound["requested_per_variable"]],
+        "source_rounding": [float(r) for r in bound["source_rounding"]],
+        "margin": error_bound.MARGIN,
+        "outliers": bound["outliers"],
+        "verified": True,
+        "note": "every value was checked within per_variable x (1 - margin) of raw.zarr before "
+        "writing; per_variable is the requested bound less source_rounding, the most float32 "
+        "rounding moved a value of the source files, so the requested bound holds against them",
+    }
+
+
+def _nonfinite_attrs(raw_attrs: dict) -> dict:
+    return {
+        "mask": "mask",
+        "codes": MASK_CODES,
+        "fill_value": raw_attrs.get("fill_value"),
+        "note": "mask marks where the source had NaN or Inf; decoding puts them back there "
+        "(cvr decode --fill gives fill_value's decoded stand-in instead)",
+    }
+
+
 def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, pad, stats: dict, span,
                 accounting: dict, rate: dict | None, bound: dict | None, masked: bool, timing: dict,
                 codec: dict) -> dict:  # fmt: skip
@@ -125,30 +151,8 @@ def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, p
         },
         "bytes": accounting,
         "quantization": rate,
-        "error_bound": None
-        if bound is None
-        else {
-            "mode": bound["mode"],
-            "max_abs_error": bound["max_abs_error"],
-            "per_variable": [float(b) for b in bound["per_variable"]],
-            "requested_per_variable": [float(b) for b in bound["requested_per_variable"]],
-            "source_rounding": [float(r) for r in bound["source_rounding"]],
-            "margin": error_bound.MARGIN,
-            "outliers": bound["outliers"],
-            "verified": True,
-            "note": "every value was checked within per_variable x (1 - margin) of raw.zarr before "
-            "writing; per_variable is the requested bound less source_rounding, the most float32 "
-            "rounding moved a value of the source files, so the requested bound holds against them",
-        },
-        "nonfinite": None
-        if not masked
-        else {
-            "mask": "mask",
-            "codes": MASK_CODES,
-            "fill_value": raw_attrs.get("fill_value"),
-            "note": "mask marks where the source had NaN or Inf; decoding puts them back there "
-            "(cvr decode --fill gives fill_value's decoded stand-in instead)",
-        },
+        "error_bound": None if bound is None else _bound_attrs(bound),
+        "nonfinite": None if not masked else _nonfinite_attrs(raw_attrs),
         "timing": {**timing, "note": "wall time of reading, normalising, encoding and writing every slice"},
     }
 
