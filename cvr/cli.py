@@ -75,6 +75,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--block", type=int, help="the rows of block B of the config's blocks, to a JSON file --out")
     p.add_argument("--gather", type=Path, nargs="+", metavar="BLOCK_JSON",
                    help="the table, summary and plot (to --out) from every block's rows")  # fmt: skip
+    _render_parser(sub)
+    p = _stage(sub, "filters", "what the encoder's first convolution layers respond to (the paper's Fig. 7)",
+               "model", "out")  # fmt: skip
+    tf_help = "plot a transfer function, or convert one (e.g. from ParaView) to cvr's JSON"
+    t = sub.add_parser("tf", help=tf_help, description=tf_help)
+    t.add_argument("source", help="a JSON file (cvr's or a ParaView colour-map export) or a preset name")
+    t.add_argument("--plot", type=Path, help="write the colour bar and opacity curve to this PNG")
+    t.add_argument("--save", type=Path, help="write it as cvr's JSON to this file")
+    _force(t)
+    p = _stage(sub, "report", "an HTML report of a dataset's results", "out")
+    p.add_argument("--recompute", action="store_true",
+                   help="first recompute the metrics, the curve and the comparison from the existing "
+                   "raw.zarr and latent.zarr (no training, no encoding); also done when they are missing")  # fmt: skip
+    _store_parsers(sub)
+    return parser
+
+
+def _render_parser(sub) -> None:
     p = _stage(sub, "render", "previews from latent.zarr and the original/wavelet/autoencoder "
                "comparison", "latent", "out", "raw", "stats", "summary", "comparison")  # fmt: skip
     which = p.add_mutually_exclusive_group()
@@ -99,18 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     cam.add_argument("--resolution", type=int, help="decode at 1/N resolution")
     cam.add_argument("--transfer-function", dest="transfer_function",
                      help="a JSON file (cvr's or a ParaView export) or a preset name")  # fmt: skip
-    p = _stage(sub, "filters", "what the encoder's first convolution layers respond to (the paper's Fig. 7)",
-               "model", "out")  # fmt: skip
-    tf_help = "plot a transfer function, or convert one (e.g. from ParaView) to cvr's JSON"
-    t = sub.add_parser("tf", help=tf_help, description=tf_help)
-    t.add_argument("source", help="a JSON file (cvr's or a ParaView colour-map export) or a preset name")
-    t.add_argument("--plot", type=Path, help="write the colour bar and opacity curve to this PNG")
-    t.add_argument("--save", type=Path, help="write it as cvr's JSON to this file")
-    _force(t)
-    p = _stage(sub, "report", "an HTML report of a dataset's results", "out")
-    p.add_argument("--recompute", action="store_true",
-                   help="first recompute the metrics, the curve and the comparison from the existing "
-                   "raw.zarr and latent.zarr (no training, no encoding); also done when they are missing")  # fmt: skip
+
+
+def _store_parsers(sub) -> None:
+    """The commands that take a store: view, info, verify, pack, decode."""
     w = sub.add_parser("view", help="explore latent.zarr in a web browser (a local server)",
                        description="serve a page on localhost that renders from latent.zarr: time slider, "
                        "variables, rotate and zoom, a transfer-function editor")  # fmt: skip
@@ -149,7 +159,6 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--precision", default=None, choices=["fp32", "bf16", "auto"],
                    help="decoder arithmetic; auto: bf16 where the device has fast bf16 (default: the store's: fp32 "
                         "for an autoencoder's, the precision its correction was judged in for corrected SZ3)")
-    return parser
 
 
 def run(args: argparse.Namespace) -> None:

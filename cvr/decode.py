@@ -41,36 +41,49 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
     if fmt == "npy":
         if timestep is None:
             raise CvrError(f"{out}: a .npy output holds one timestep; give --timestep or a .zarr output.")
-        t = store.timestep_index(timestep)
-        with atomic_path(out, "decoded-npy", [path]) as tmp, open(tmp, "wb") as f:
-            np.save(f, store.decode_timestep(t))
-            f.write(NPY_MARK)  # after the array, which np.load reads alone: how a rerun knows the file is cvr's
-        log.info("wrote %s: timestep %s decoded to (K, Z, Y, X) %s", out, store.timesteps[t], store.shape[1:])
+        _write_npy(store, path, out, store.timestep_index(timestep))
         return out
     steps = range(store.shape[0]) if timestep is None else [store.timestep_index(timestep)]
-    spacing = [float(s) for s in store.attrs.get("spacing", [1.0, 1.0, 1.0])]
-    if fmt == "netcdf":
-        with atomic_path(out, kind, [path]) as tmp:
-            export.write_netcdf(tmp, store.shape, store.variables, store.timesteps, spacing,
-                                list(progress(steps, desc="decode", unit="timestep")), store.decode_timestep,
-                                {"cvr_output": "decoded-netcdf", "decoded_from": str(path)})  # fmt: skip
-        log.info("wrote %s: %d decoded timesteps (NetCDF 4, CF)", out, len(steps))
-        return out
-    if fmt == "vti":
-        series = out.with_suffix("")
-        with overwriting(False):  # --force replaces the .pvd named, never a folder beside it that is not cvr's
-            claim(series, "decoded-vti", [path])
-        with atomic_path(series, "decoded-vti", [path], folder_kind="decoded-vti") as tmp:
-            tmp.mkdir()
-            lines = export.write_vti_series(tmp.parent, tmp.name, store.variables, store.timesteps, spacing,
-                                            progress(steps, desc="decode", unit="timestep"),
-                                            store.decode_timestep)  # fmt: skip
-        text = "\n".join(lines).replace(f"{tmp.name}/", f"{series.name}/")
-        text = text.replace("<VTKFile", f"{PVD_MARK}\n<VTKFile", 1)
-        with atomic_path(out, "decoded-vti", [path]) as tmp:
-            tmp.write_text(text)
-        log.info("wrote %s and %s/: %d timesteps as VTK ImageData (.vti), for ParaView", out, series, len(steps))
-        return out
+    {"netcdf": _write_netcdf, "vti": _write_vti, "zarr": _write_zarr}[fmt](store, path, out, steps)
+    return out
+
+
+def _spacing(store) -> list[float]:
+    return [float(s) for s in store.attrs.get("spacing", [1.0, 1.0, 1.0])]
+
+
+def _write_npy(store, path, out: Path, t: int) -> None:
+    with atomic_path(out, "decoded-npy", [path]) as tmp, open(tmp, "wb") as f:
+        np.save(f, store.decode_timestep(t))
+        f.write(NPY_MARK)  # after the array, which np.load reads alone: how a rerun knows the file is cvr's
+    log.info("wrote %s: timestep %s decoded to (K, Z, Y, X) %s", out, store.timesteps[t], store.shape[1:])
+
+
+def _write_netcdf(store, path, out: Path, steps) -> None:
+    with atomic_path(out, "decoded-netcdf", [path]) as tmp:
+        export.write_netcdf(tmp, store.shape, store.variables, store.timesteps, _spacing(store),
+                            list(progress(steps, desc="decode", unit="timestep")), store.decode_timestep,
+                            {"cvr_output": "decoded-netcdf", "decoded_from": str(path)})  # fmt: skip
+    log.info("wrote %s: %d decoded timesteps (NetCDF 4, CF)", out, len(steps))
+
+
+def _write_vti(store, path, out: Path, steps) -> None:
+    series = out.with_suffix("")
+    with overwriting(False):  # --force replaces the .pvd named, never a folder beside it that is not cvr's
+        claim(series, "decoded-vti", [path])
+    with atomic_path(series, "decoded-vti", [path], folder_kind="decoded-vti") as tmp:
+        tmp.mkdir()
+        lines = export.write_vti_series(tmp.parent, tmp.name, store.variables, store.timesteps, _spacing(store),
+                                        progress(steps, desc="decode", unit="timestep"),
+                                        store.decode_timestep)  # fmt: skip
+    text = "\n".join(lines).replace(f"{tmp.name}/", f"{series.name}/")
+    text = text.replace("<VTKFile", f"{PVD_MARK}\n<VTKFile", 1)
+    with atomic_path(out, "decoded-vti", [path]) as tmp:
+        tmp.write_text(text)
+    log.info("wrote %s and %s/: %d timesteps as VTK ImageData (.vti), for ParaView", out, series, len(steps))
+
+
+def _write_zarr(store, path, out: Path, steps) -> None:
     with atomic_path(out, "decoded", [path]) as tmp:
         group = zarr.open_group(tmp, mode="w")
         _, k, z, y, x = store.shape
@@ -87,4 +100,3 @@ def decode(path, out, timestep: int | None = None, device: str = "auto", precisi
         )  # fmt: skip
         seal(tmp)
     log.info("wrote %s: %d decoded timesteps", out, len(steps))
-    return out

@@ -131,6 +131,45 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
 
 
 @writes_stores
+def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards) -> dict:
+    """raw.zarr's root attrs: what was read from where, and what converting it to float32 did."""
+    counts = np.concatenate([r["counts"] for r in results]).sum(axis=0)
+    moved = np.concatenate([r["moved"] for r in results]).max(axis=0)
+    hashes = {f: h for r in results for f, h in r["hashes"].items()}
+    fill = inp["nonfinite"] == "fill"
+    return {
+        "cvr_output": "raw",
+        "format": "cvr-raw",
+        "format_version": RAW_FORMAT_VERSION,
+        "cvr_version": __version__,
+        "stage": "ingest",
+        "variables": p.names,
+        "source_variables": p.source_names,
+        "timesteps": p.labels,
+        "spacing": spacing(config),
+        "sliced_along": "z",
+        "source_dtype": {n: d.name for n, d in zip(p.names, p.dtypes, strict=True)},
+        "source_files": [
+            {"file": str(f.resolve()), "bytes": _size(f), "sha256": hashes[str(f)]} for f in p.files
+        ],
+        "reader": {
+            "format": p.fmt,
+            "axis_order": p.axis_order,
+            **{key: inp[key] for key in ("glob", "files", "dataset", "variables", "rename")},
+            **p.reader.provenance(),
+        },
+        "nonfinite_policy": inp["nonfinite"],
+        "fill_value": float(inp["fill_value"]) if fill else None,
+        "nonfinite_and_rounded": {
+            n: {**dict(zip(("nan", "posinf", "neginf", "rounded"), map(int, counts[j]), strict=True)),
+                "max_abs_rounding": float(moved[j])}
+            for j, n in enumerate(p.names)
+        },
+        "chunks": list(chunks),
+        "shards": list(shards) if shards else None,
+    }
+
+
 def ingest(config: dict, out: str | Path) -> Path:
     """Read the timesteps named by the config into the Zarr store ``out``."""
     inp = input_section(config)
@@ -186,42 +225,7 @@ def ingest(config: dict, out: str | Path) -> Path:
             return {"counts": counts, "moved": moved, "hashes": hashes}
 
         results = map_timesteps(write_block, range(-(-t // block)), config, desc="ingest")
-        counts = np.concatenate([r["counts"] for r in results]).sum(axis=0)
-        moved = np.concatenate([r["moved"] for r in results]).max(axis=0)
-        hashes = {f: h for r in results for f, h in r["hashes"].items()}
-        group.attrs.update(
-            {
-                "cvr_output": "raw",
-                "format": "cvr-raw",
-                "format_version": RAW_FORMAT_VERSION,
-                "cvr_version": __version__,
-                "stage": "ingest",
-                "variables": p.names,
-                "source_variables": p.source_names,
-                "timesteps": p.labels,
-                "spacing": spacing(config),
-                "sliced_along": "z",
-                "source_dtype": {n: d.name for n, d in zip(p.names, p.dtypes, strict=True)},
-                "source_files": [
-                    {"file": str(f.resolve()), "bytes": _size(f), "sha256": hashes[str(f)]} for f in p.files
-                ],
-                "reader": {
-                    "format": p.fmt,
-                    "axis_order": p.axis_order,
-                    **{key: inp[key] for key in ("glob", "files", "dataset", "variables", "rename")},
-                    **p.reader.provenance(),
-                },
-                "nonfinite_policy": inp["nonfinite"],
-                "fill_value": float(inp["fill_value"]) if fill else None,
-                "nonfinite_and_rounded": {
-                    n: {**dict(zip(("nan", "posinf", "neginf", "rounded"), map(int, counts[j]), strict=True)),
-                        "max_abs_rounding": float(moved[j])}
-                    for j, n in enumerate(p.names)
-                },
-                "chunks": list(chunks),
-                "shards": list(shards) if shards else None,
-            }
-        )
+        group.attrs.update(_raw_attrs(config, p, inp, results, chunks, shards))
         seal(tmp)
         with warnings.catch_warnings():  # consolidated metadata is not (yet) in the v3 spec; xarray reads it
             warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)

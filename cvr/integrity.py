@@ -382,24 +382,25 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
     todo = [n for n in names if n not in found]
     if todo:
         found.update(sync(every(todo)))
-    out = []
-    for name in names:
-        value = found[name]
-        if isinstance(value, CvrError):
-            raise value
-        if isinstance(value, KeyError):
-            raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
-        if isinstance(value, FileNotFoundError):
-            raise CvrError(f"{where}: array {name}, chunk {(0,)} is missing; the store is damaged.")
-        if isinstance(value, zipfile.BadZipFile):
-            raise CvrError(f"{where}: array {name}, chunk (0,) is damaged in the zip ({value}).")
-        if isinstance(value, Exception):
-            if "checksum" in str(value):
-                raise CvrError(f"{where}: array {name}, chunk (0,) is corrupt (its CRC-32C does not match).")
-            raise CvrError(f"{where}: array {name}, chunk (0,) cannot be decoded; the store is damaged "
-                           f"({_reason(value)}).")  # fmt: skip
-        out.append(np.asarray(value))
-    return out
+    return [_value_or_refusal(name, found[name], where) for name in names]
+
+
+def _value_or_refusal(name: str, value, where: str) -> np.ndarray:
+    """What :func:`read_whole` read of array ``name``, or the sentence for what went wrong."""
+    if isinstance(value, CvrError):
+        raise value
+    if isinstance(value, KeyError):
+        raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
+    if isinstance(value, FileNotFoundError):
+        raise CvrError(f"{where}: array {name}, chunk {(0,)} is missing; the store is damaged.")
+    if isinstance(value, zipfile.BadZipFile):
+        raise CvrError(f"{where}: array {name}, chunk (0,) is damaged in the zip ({value}).")
+    if isinstance(value, Exception):
+        if "checksum" in str(value):
+            raise CvrError(f"{where}: array {name}, chunk (0,) is corrupt (its CRC-32C does not match).")
+        raise CvrError(f"{where}: array {name}, chunk (0,) cannot be decoded; the store is damaged "
+                       f"({_reason(value)}).")  # fmt: skip
+    return np.asarray(value)
 
 
 def _read_stream_file(array, sealed: dict | None = None, where: str = "") -> object | None:

@@ -116,6 +116,41 @@ def _device(device) -> torch.device:
     return torch.device(device)
 
 
+def _grid_volume(volume: np.ndarray, spacing: np.ndarray, shading: bool, dev) -> torch.Tensor:
+    """(1, C, Z, Y, X) on ``dev``: the values, and with ``shading`` the gradient in world units per
+    axis (z, y, x); none across an axis one voxel thin."""
+    channels = [np.asarray(volume, dtype=np.float32)]
+    if shading:
+        channels += [np.gradient(channels[0], h, axis=a) if n > 1 else np.zeros_like(channels[0])
+                     for a, (n, h) in enumerate(zip(channels[0].shape, spacing, strict=True))]  # fmt: skip
+    return torch.from_numpy(np.stack(channels)[None]).to(dev)
+
+
+def _shade(rgb: torch.Tensor, gradient: torch.Tensor, light: torch.Tensor) -> torch.Tensor:
+    """Samples lit by a headlight along their gradient (3, S, A as z, y, x), Phong-style."""
+    g = gradient.flip(0)  # (3, S, A) as (x, y, z)
+    norm = g.norm(dim=0, keepdim=True)
+    cos = ((g / norm.clamp_min(1e-12)) * light.T[:, None, :]).sum(0, keepdim=True).abs()
+    lit = rgb * (0.3 + 0.7 * cos) + 0.25 * cos**24
+    return torch.where(norm > 1e-6, lit.clamp(0, 1), rgb)
+
+
+def _rays(origins: np.ndarray, directions: np.ndarray, extent: np.ndarray, delta: float, dev):
+    """Each ray in grid_sample's coordinates: start + k * advance at sample plane k, for k from
+    its first plane inside the box (k0) to its last (k1); the rays that meet the box; the light."""
+    t_in, t_out = _box_interval(origins, directions, extent)
+    first = np.ceil(np.maximum(t_in, 0.0) / delta)  # index of each ray's first sample plane
+    last = np.floor(t_out / delta)
+    # world (x, y, z) to grid_sample's (x, y, z) in [-1, 1] (align_corners: -1 and 1 are the end voxels)
+    scale = torch.from_numpy(np.where(extent > 0, 2.0 / np.where(extent > 0, extent, 1), 0.0)).float().to(dev)
+    active = torch.from_numpy(np.flatnonzero(t_in <= t_out)).to(dev)
+    o = torch.from_numpy(origins).float().to(dev)
+    d = torch.from_numpy(directions).float().to(dev)
+    k0 = torch.from_numpy(first).float().to(dev)
+    k1 = torch.from_numpy(last).float().to(dev)
+    return o * scale - 1, d * scale * delta, k0, k1, active, -d  # headlight: light comes from the eye
+
+
 def render(
     volume: np.ndarray,
     tf: TransferFunction,
@@ -144,30 +179,12 @@ def render(
     dev = _device(device)
     spacing = np.asarray(spacing, dtype=np.float64)
     origins, directions, extent = camera_rays(volume.shape, spacing, camera)
-    t_in, t_out = _box_interval(origins, directions, extent)
-    delta = step * spacing.min()
     n = origins.shape[0]
     colour = torch.zeros((n, 3), dtype=torch.float32, device=dev)
     transmit = torch.ones(n, dtype=torch.float32, device=dev)
-    hit = t_in <= t_out
-    first = np.ceil(np.maximum(t_in, 0.0) / delta)  # index of each ray's first sample plane
-    last = np.floor(t_out / delta)
-    channels = [np.asarray(volume, dtype=np.float32)]
-    if shading:  # the gradient in world units, per axis (z, y, x); none across an axis one voxel thin
-        channels += [np.gradient(channels[0], h, axis=a) if n > 1 else np.zeros_like(channels[0])
-                     for a, (n, h) in enumerate(zip(channels[0].shape, spacing, strict=True))]  # fmt: skip
-    grid_volume = torch.from_numpy(np.stack(channels)[None]).to(dev)  # (1, C, Z, Y, X)
+    grid_volume = _grid_volume(volume, spacing, shading, dev)
     lut = _lut(tf, dev)
-    # world (x, y, z) to grid_sample's (x, y, z) in [-1, 1] (align_corners: -1 and 1 are the end voxels)
-    scale = torch.from_numpy(np.where(extent > 0, 2.0 / np.where(extent > 0, extent, 1), 0.0)).float().to(dev)
-    active = torch.from_numpy(np.flatnonzero(hit)).to(dev)
-    # each ray in grid coordinates: start + k * advance at sample plane k
-    o = torch.from_numpy(origins).float().to(dev)
-    d = torch.from_numpy(directions).float().to(dev)
-    start, advance = o * scale - 1, d * scale * delta
-    k0 = torch.from_numpy(first).float().to(dev)
-    k1 = torch.from_numpy(last).float().to(dev)
-    light = -d  # headlight: light comes from the eye
+    start, advance, k0, k1, active, light = _rays(origins, directions, extent, step * spacing.min(), dev)
     offset = 0
     while active.numel():
         steps = torch.arange(offset, offset + chunk, device=dev, dtype=torch.float32)
@@ -180,11 +197,7 @@ def render(
         rgb, a = rgba[:3], rgba[3]
         a = torch.where(inside, 1.0 - (1.0 - a) ** step, 0.0)
         if shading:
-            g = samples[1:].flip(0)  # (3, S, A) as (x, y, z)
-            norm = g.norm(dim=0, keepdim=True)
-            cos = ((g / norm.clamp_min(1e-12)) * light[active].T[:, None, :]).sum(0, keepdim=True).abs()
-            lit = rgb * (0.3 + 0.7 * cos) + 0.25 * cos**24
-            rgb = torch.where(norm > 1e-6, lit.clamp(0, 1), rgb)
+            rgb = _shade(rgb, samples[1:], light[active])
         # front to back: each sample weighted by what is left of the ray before it
         before = torch.cumprod(torch.cat([torch.ones_like(a[:1]), 1 - a[:-1]]), dim=0) * transmit[active][None]
         colour.index_add_(0, active, (rgb * (before * a)[None]).sum(1).T)

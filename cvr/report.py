@@ -172,6 +172,52 @@ def _training_line(training: dict) -> str:
     return line
 
 
+def _figures(where: dict, root: Path, training: dict) -> list[str]:
+    """The plots with their captions, then the previews, animations and learned filters."""
+    parts: list[str] = []
+    figures = [
+        (where["psnr_plot"], "PSNR against timestep per variable, one line per method.",
+         [where["metrics_table"], where["summary"]]),
+        (where["curve_plot"], "Rate-distortion: mean PSNR against compression ratio for "
+         "every baseline; cvr's store is the one point it holds.", [where["curve_table"], where["curve"]]),
+        (where["comparison"], "Volume renderings of an intermediate timestep from the original, "
+         "the best wavelet and cvr's store at equal bytes, with the transfer function.", [where["summary"]]),
+        (where["training_plot"], "Training: validation PSNR and training loss against step. "
+         + _training_line(training), [where["train_log"]]),
+    ]  # fmt: skip
+    for path, caption, data in figures:
+        if path.is_file():
+            links = ", ".join(f"<a href='{html.escape(str(p.relative_to(root)))}'>{html.escape(p.name)}</a>"
+                              for p in data if p.is_file())  # fmt: skip
+            data_note = f" Data: {links}." if links else ""
+            parts.append(f"<figure>{_img(path, path.name)}<figcaption>{html.escape(caption)}{data_note}"
+                         "</figcaption></figure>")  # fmt: skip
+    previews = sorted((where["previews"]).glob("*.png"))
+    if previews:
+        parts.append("<h2>Previews from latent.zarr</h2><div>")
+        for p in previews:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
+                         f"<figcaption>{html.escape(p.stem)}</figcaption></figure>")  # fmt: skip
+        parts.append("</div>")
+    animations = sorted((where["animations"]).glob("*.gif"))
+    if animations:
+        parts.append("<h2>Over time</h2><div>")
+        for p in animations:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
+                         f"<figcaption>{html.escape(p.stem)}: every timestep, decoded from latent.zarr"
+                         "</figcaption></figure>")  # fmt: skip
+        parts.append("</div>")
+    filters = sorted((where["filters"]).glob("layer*.png"))
+    if filters:
+        parts.append("<h2>Learned filters (the paper's Fig. 7)</h2><p>For each filter of the encoder's first "
+                     "convolution layers, the input that maximises its mean response (regularised gradient "
+                     "ascent from noise); each tile scaled to its own range.</p><div>")  # fmt: skip
+        for p in filters:
+            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}</figure>")
+        parts.append("</div>")
+    return parts
+
+
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     where = layout.under(dataset_dir)
     summary = read_json(where["summary"], "metrics summary")
@@ -215,47 +261,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     curve = read_json(curve_path, "rate-distortion points") if curve_path.is_file() else None
     if curve:
         parts += _curve_table(curve)
-    figures = [
-        (where["psnr_plot"], "PSNR against timestep per variable, one line per method.",
-         [where["metrics_table"], where["summary"]]),
-        (where["curve_plot"], "Rate-distortion: mean PSNR against compression ratio for "
-         "every baseline; cvr's store is the one point it holds.", [where["curve_table"], where["curve"]]),
-        (where["comparison"], "Volume renderings of an intermediate timestep from the original, "
-         "the best wavelet and cvr's store at equal bytes, with the transfer function.", [where["summary"]]),
-        (where["training_plot"], "Training: validation PSNR and training loss against step. "
-         + _training_line(training), [where["train_log"]]),
-    ]  # fmt: skip
-    root = Path(dataset_dir)
-    for path, caption, data in figures:
-        if path.is_file():
-            links = ", ".join(f"<a href='{html.escape(str(p.relative_to(root)))}'>{html.escape(p.name)}</a>"
-                              for p in data if p.is_file())  # fmt: skip
-            data_note = f" Data: {links}." if links else ""
-            parts.append(f"<figure>{_img(path, path.name)}<figcaption>{html.escape(caption)}{data_note}"
-                         "</figcaption></figure>")  # fmt: skip
-    previews = sorted((where["previews"]).glob("*.png"))
-    if previews:
-        parts.append("<h2>Previews from latent.zarr</h2><div>")
-        for p in previews:
-            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
-                         f"<figcaption>{html.escape(p.stem)}</figcaption></figure>")  # fmt: skip
-        parts.append("</div>")
-    animations = sorted((where["animations"]).glob("*.gif"))
-    if animations:
-        parts.append("<h2>Over time</h2><div>")
-        for p in animations:
-            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}"
-                         f"<figcaption>{html.escape(p.stem)}: every timestep, decoded from latent.zarr"
-                         "</figcaption></figure>")  # fmt: skip
-        parts.append("</div>")
-    filters = sorted((where["filters"]).glob("layer*.png"))
-    if filters:
-        parts.append("<h2>Learned filters (the paper's Fig. 7)</h2><p>For each filter of the encoder's first "
-                     "convolution layers, the input that maximises its mean response (regularised gradient "
-                     "ascent from noise); each tile scaled to its own range.</p><div>")  # fmt: skip
-        for p in filters:
-            parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}</figure>")
-        parts.append("</div>")
+    parts += _figures(where, Path(dataset_dir), training)
     parts.append("</body></html>")
     with atomic_path(out, "report") as tmp:
         tmp.write_text("\n".join(parts))

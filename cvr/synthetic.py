@@ -81,6 +81,34 @@ def _radius_factor(dirs, u, w, amplitude=0.12):
     return 1 + amplitude * (p2 @ w)
 
 
+def _place(c, r_vox: float, u, w, reach: float, voxel_um: float, p: int, fields) -> int | None:
+    """Particle ``p`` of radius ``r_vox`` voxels (shaped by ``u``, ``w``) centred at ``c``, in the
+    periodic box of the ``fields`` (occupied, nearest, rho, local radius) that it updates; the
+    voxels it fills, or None where it would touch another (one voxel of clearance)."""
+    occupied, nearest, rho, local_r = fields
+    (iz, dz), (iy, dy), (ix, dx) = _periodic_offsets(occupied.shape, c, reach)
+    dist = np.sqrt(dz[:, None, None] ** 2 + dy[None, :, None] ** 2 + dx[None, None, :] ** 2)
+    dirs = np.stack(np.broadcast_arrays(dz[:, None, None], dy[None, :, None], dx[None, None, :]), -1)
+    dirs = dirs / np.maximum(dist, 1e-6)[..., None]
+    r_local = r_vox * _radius_factor(dirs, u, w)
+    inside = dist <= r_local
+    halo = dist <= r_local + 1.0  # one voxel of clearance keeps particles apart
+    sub = np.ix_(iz, iy, ix)
+    if occupied[sub][halo].any():
+        return None
+    block = occupied[sub]
+    block |= inside
+    occupied[sub] = block
+    ratio = (dist / r_local).astype(np.float32)
+    closer = ratio < rho[sub]
+    rho_b, near_b, lr_b = rho[sub], nearest[sub], local_r[sub]
+    rho_b[closer] = ratio[closer]
+    near_b[closer] = p
+    lr_b[closer] = (r_local * voxel_um)[closer]
+    rho[sub], nearest[sub], local_r[sub] = rho_b, near_b, lr_b
+    return int(inside.sum())
+
+
 def park_particles(shape, volume_fraction, voxel_um, diameter_um, rng) -> Particles:
     """Park particles at random, largest first, without overlap, to the volume fraction."""
     shape = tuple(int(s) for s in shape)
@@ -96,8 +124,6 @@ def park_particles(shape, volume_fraction, voxel_um, diameter_um, rng) -> Partic
             f"{voxel_um} um in a box of {shape}; change voxel_size_um or diameter_um."
         )
     diameters = _sample_diameters(rng, lo, hi, dmode, volume_fraction * box_um3)
-    grid = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1)
-    del grid
     occupied = np.zeros(shape, dtype=bool)
     nearest = np.full(shape, -1, dtype=np.int32)
     rho = np.full(shape, np.inf, dtype=np.float32)
@@ -113,29 +139,10 @@ def park_particles(shape, volume_fraction, voxel_um, diameter_um, rng) -> Partic
         reach = r_vox * 1.5 + 2
         for _ in range(200):
             c = rng.uniform(0, shape)
-            (iz, dz), (iy, dy), (ix, dx) = _periodic_offsets(shape, c, reach)
-            dist = np.sqrt(dz[:, None, None] ** 2 + dy[None, :, None] ** 2 + dx[None, None, :] ** 2)
-            dirs = np.stack(np.broadcast_arrays(dz[:, None, None], dy[None, :, None], dx[None, None, :]), -1)
-            dirs = dirs / np.maximum(dist, 1e-6)[..., None]
-            r_local = r_vox * _radius_factor(dirs, u, w)
-            inside = dist <= r_local
-            # one voxel of clearance keeps particles apart
-            halo = dist <= r_local + 1.0
-            sub = np.ix_(iz, iy, ix)
-            if occupied[sub][halo].any():
+            placed = _place(c, r_vox, u, w, reach, voxel_um, len(centers), (occupied, nearest, rho, local_r))
+            if placed is None:
                 continue
-            block = occupied[sub]
-            block |= inside
-            occupied[sub] = block
-            solid += int(inside.sum())
-            p = len(centers)
-            ratio = (dist / r_local).astype(np.float32)
-            closer = ratio < rho[sub]
-            rho_b, near_b, lr_b = rho[sub], nearest[sub], local_r[sub]
-            rho_b[closer] = ratio[closer]
-            near_b[closer] = p
-            lr_b[closer] = (r_local * voxel_um)[closer]
-            rho[sub], nearest[sub], local_r[sub] = rho_b, near_b, lr_b
+            solid += placed
             centers.append(c)
             radii.append(0.5 * d)
             break

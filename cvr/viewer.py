@@ -120,101 +120,110 @@ class Session:
             self.tf = tf
 
 
+class _Handler(BaseHTTPRequestHandler):
+    """The viewer's requests; :func:`_handler` makes one for a session (its page, the port it is on)."""
+
+    session: Session
+    page: str
+
+    def port_of(self) -> int:
+        raise NotImplementedError
+
+    def log_message(self, fmt, *args):  # requests at debug level, not on the console
+        log.debug("view: " + fmt, *args)
+
+    def _host_ok(self) -> bool:
+        """Only pages served from this address: a web page elsewhere whose name is made to
+        resolve here (DNS rebinding) sends its own Host, and is refused."""
+        port = self.port_of()
+        allowed = {f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}"}
+        if self.headers.get("Host", "") in allowed:
+            return True
+        self._send(403, b"forbidden: this viewer answers only to 127.0.0.1 and localhost", "text/plain")
+        return False
+
+    def _fail(self, e: Exception) -> None:
+        if isinstance(e, (CvrError, ValueError)):
+            self._send(400, str(e).encode(), "text/plain")
+        else:  # a fault of the server's, not the request's: say so, and stay up
+            log.warning("view: %s on %s: %s", type(e).__name__, self.path[:200], e)
+            self._send(500, b"internal error; see the cvr view log", "text/plain")
+
+    def _send(self, code: int, body: bytes, kind: str, headers: dict | None = None) -> None:
+        self.send_response(code)
+        self.send_header("Content-Type", kind)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        for name, value in (headers or {}).items():
+            self.send_header(name, value)
+        try:
+            self.end_headers()
+            self.wfile.write(body)
+        except (BrokenPipeError, ConnectionResetError):  # the client went away: nobody left to answer
+            self.close_connection = True
+
+    def do_GET(self):
+        if not self._host_ok():
+            return
+        url = urlparse(self.path)
+        q = {k: v[-1] for k, v in parse_qs(url.query).items()}
+        try:
+            if url.path == "/":
+                self._send(200, self.page.encode(), "text/html; charset=utf-8")
+            elif url.path == "/info":
+                self._send(200, json.dumps(self.session.info()).encode(), "application/json")
+            elif url.path == "/frame":
+                png, stride, seconds = self.session.frame(q)
+                self._send(200, png, "image/png", {"X-Stride": str(stride), "X-Complete": str(int(stride == 1)),
+                                                   "X-Seconds": f"{seconds:.4f}"})  # fmt: skip
+            else:
+                self._send(404, b"not found", "text/plain")
+        except Exception as e:  # any request answers, and the server stays up
+            self._fail(e)
+
+    def do_POST(self):
+        if not self._host_ok():
+            return
+        if urlparse(self.path).path != "/tf":
+            self._send(404, b"not found", "text/plain")
+            return
+        length = self.headers.get("Content-Length", "")
+        if not length.isdigit():
+            self._send(411, b"a POST needs a Content-Length of 0 or more bytes", "text/plain")
+            return
+        if int(length) > MAX_BODY:
+            self._send(413, f"a transfer function is at most {MAX_BODY} bytes".encode(), "text/plain")
+            return
+        try:
+            self.connection.settimeout(BODY_SECONDS)
+            try:
+                body = self.rfile.read(int(length))
+            except TimeoutError:
+                self._send(408, b"the body ended before its Content-Length", "text/plain")
+                self.close_connection = True
+                return
+            if len(body) < int(length):
+                self._send(400, b"the body is shorter than its Content-Length", "text/plain")
+                self.close_connection = True
+                return
+            try:
+                data = json.loads(body)
+            except RecursionError:
+                raise ValueError("the JSON body is nested too deeply") from None
+            except UnicodeDecodeError:
+                raise ValueError("the body is not UTF-8 JSON") from None
+            self.session.set_tf(data)
+            self._send(200, b"{}", "application/json")
+        except Exception as e:
+            self._fail(e)
+
+
+
 def _handler(session: Session, port_of):
     page = resources.files("cvr").joinpath("viewer.html").read_text()
-
-    class Handler(BaseHTTPRequestHandler):
-        timeout = REQUEST_SECONDS  # a stalled client does not hold a thread for ever
-
-        def log_message(self, fmt, *args):  # requests at debug level, not on the console
-            log.debug("view: " + fmt, *args)
-
-        def _host_ok(self) -> bool:
-            """Only pages served from this address: a web page elsewhere whose name is made to
-            resolve here (DNS rebinding) sends its own Host, and is refused."""
-            port = port_of()
-            allowed = {f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}"}
-            if self.headers.get("Host", "") in allowed:
-                return True
-            self._send(403, b"forbidden: this viewer answers only to 127.0.0.1 and localhost", "text/plain")
-            return False
-
-        def _fail(self, e: Exception) -> None:
-            if isinstance(e, (CvrError, ValueError)):
-                self._send(400, str(e).encode(), "text/plain")
-            else:  # a fault of the server's, not the request's: say so, and stay up
-                log.warning("view: %s on %s: %s", type(e).__name__, self.path[:200], e)
-                self._send(500, b"internal error; see the cvr view log", "text/plain")
-
-        def _send(self, code: int, body: bytes, kind: str, headers: dict | None = None) -> None:
-            self.send_response(code)
-            self.send_header("Content-Type", kind)
-            self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
-            for name, value in (headers or {}).items():
-                self.send_header(name, value)
-            try:
-                self.end_headers()
-                self.wfile.write(body)
-            except (BrokenPipeError, ConnectionResetError):  # the client went away: nobody left to answer
-                self.close_connection = True
-
-        def do_GET(self):
-            if not self._host_ok():
-                return
-            url = urlparse(self.path)
-            q = {k: v[-1] for k, v in parse_qs(url.query).items()}
-            try:
-                if url.path == "/":
-                    self._send(200, page.encode(), "text/html; charset=utf-8")
-                elif url.path == "/info":
-                    self._send(200, json.dumps(session.info()).encode(), "application/json")
-                elif url.path == "/frame":
-                    png, stride, seconds = session.frame(q)
-                    self._send(200, png, "image/png", {"X-Stride": str(stride), "X-Complete": str(int(stride == 1)),
-                                                       "X-Seconds": f"{seconds:.4f}"})  # fmt: skip
-                else:
-                    self._send(404, b"not found", "text/plain")
-            except Exception as e:  # any request answers, and the server stays up
-                self._fail(e)
-
-        def do_POST(self):
-            if not self._host_ok():
-                return
-            if urlparse(self.path).path != "/tf":
-                self._send(404, b"not found", "text/plain")
-                return
-            length = self.headers.get("Content-Length", "")
-            if not length.isdigit():
-                self._send(411, b"a POST needs a Content-Length of 0 or more bytes", "text/plain")
-                return
-            if int(length) > MAX_BODY:
-                self._send(413, f"a transfer function is at most {MAX_BODY} bytes".encode(), "text/plain")
-                return
-            try:
-                self.connection.settimeout(BODY_SECONDS)
-                try:
-                    body = self.rfile.read(int(length))
-                except TimeoutError:
-                    self._send(408, b"the body ended before its Content-Length", "text/plain")
-                    self.close_connection = True
-                    return
-                if len(body) < int(length):
-                    self._send(400, b"the body is shorter than its Content-Length", "text/plain")
-                    self.close_connection = True
-                    return
-                try:
-                    data = json.loads(body)
-                except RecursionError:
-                    raise ValueError("the JSON body is nested too deeply") from None
-                except UnicodeDecodeError:
-                    raise ValueError("the body is not UTF-8 JSON") from None
-                session.set_tf(data)
-                self._send(200, b"{}", "application/json")
-            except Exception as e:
-                self._fail(e)
-
-    return Handler
+    return type("Handler", (_Handler,), {"session": session, "page": page, "port_of": lambda self: port_of(),
+                                         # a stalled client does not hold a thread for ever
+                                         "timeout": REQUEST_SECONDS})  # fmt: skip
 
 
 class _Server(ThreadingHTTPServer):
