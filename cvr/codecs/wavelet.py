@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import struct
+import threading
 import time
 import warnings
 
@@ -38,6 +39,10 @@ PAPER_WAVELETS = {
 
 def _position_bytes(n_kept: int, n_total: int) -> int:
     return min(4 * n_kept, (n_total + 7) // 8)
+
+
+#: held while pywt runs under a warnings filter of its own (see WaveletCodec._transform)
+_QUIET = threading.Lock()
 
 
 class WaveletCodec(Codec):
@@ -67,9 +72,10 @@ class WaveletCodec(Codec):
         return struct.pack("<H", len(meta)) + meta
 
     def _transform(self, volume):
-        with warnings.catch_warnings():
-            # long filters (dmey) on short axes: every coefficient sees the boundary,
-            # which periodization handles exactly; the warning says nothing more
+        # long filters (dmey) on short axes: every coefficient sees the boundary, which
+        # periodization handles exactly; the warning says nothing more. warnings' filters are
+        # the process's: one thread's context ending would drop another's, so one at a time
+        with _QUIET, warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Level value of .* is too high")
             coeffs = pywt.wavedecn(volume.astype(np.float64), self.wavelet, mode="periodization",
                                    level=self.level)  # fmt: skip
