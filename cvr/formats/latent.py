@@ -21,7 +21,7 @@ import numpy as np
 from cvr import __version__, error_bound
 from cvr.errors import CvrError
 from cvr.formats.raw import MASK_CODES
-from cvr.formats.stats import unit_to_original
+from cvr.formats.stats import to_unit, unit_to_original
 from cvr.integrity import (
     array_members,
     check_seal,
@@ -345,6 +345,15 @@ class LatentStore:
             for name, value in (("nan", np.nan), ("posinf", np.inf), ("neginf", -np.inf)):
                 volume[codes == MASK_CODES[name]] = value
         return volume
+
+    def _in_units(self, t: int, k: int, orig: np.ndarray, units: str) -> np.ndarray:
+        """A decoded (Z, Y, X) volume in original units to ``units``: [0, 1], or original units with
+        NaN and Inf put back where the source had them (where the store restores them)."""
+        if units == "unit":
+            return to_unit(orig, self.vmin[k], self.span[k])
+        if self.mask is not None and self.restore:
+            orig = self._restore(t, k, orig)
+        return orig
 
     def _mask_codes(self, t: int, k: int) -> np.ndarray:
         return read(self.mask, (t, k, 0, 0, 0), (t, k), str(self.path), self.sealed)

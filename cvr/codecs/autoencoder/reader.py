@@ -167,11 +167,7 @@ class AutoencoderStore(LatentStore):
         orig = unit_to_original(unit, self.vmin[k], self.vmax[k], self.span[k])
         if self.bounds is not None:
             orig = self._correct(t, k, slice(None), orig)
-            if units == "unit":
-                return to_unit(orig, self.vmin[k], self.span[k])
-        if self.mask is not None and self.restore:
-            orig = self._restore(t, k, orig)
-        return orig
+        return self._in_units(t, k, orig, units)
 
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
         """(K, Z, Y, X) of timestep t; jointly coded variables come from one pass of the decoder."""

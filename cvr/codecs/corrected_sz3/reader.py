@@ -251,12 +251,7 @@ class CorrectedSZ3Store(LatentStore):
 
     def decode_volume(self, t: int, k: int, units: str = "original", batch: int = 16) -> np.ndarray:
         t, k = self.timestep_index(t), self.variable_index(k)
-        orig = self._values(t, k, np.arange(self.shape[2]))
-        if units == "unit":
-            return to_unit(orig, self.vmin[k], self.span[k])
-        if self.mask is not None and self.restore:
-            orig = self._restore(t, k, orig)
-        return orig
+        return self._in_units(t, k, self._values(t, k, np.arange(self.shape[2])), units)
 
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
         t = self.timestep_index(t)
