@@ -33,6 +33,7 @@ import logging
 import os
 import shutil
 import signal
+import sys
 import zipfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -343,6 +344,10 @@ def atomic_path(path: str | Path, kind: str | None = None, inputs: Iterable = ()
             tmp.mkdir(exist_ok=True)
             mark(tmp, folder_kind)
     except BaseException:
+        if "zarr" in sys.modules:  # a signal can interrupt zarr's wait, not the write it waits on
+            from cvr import storage
+
+            storage.settle()
         _remove(tmp)
         raise
     _replace(tmp, path)

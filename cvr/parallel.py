@@ -12,6 +12,7 @@ import contextlib
 import os
 import sys
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import dask
@@ -50,7 +51,15 @@ def compute(tasks: list, config: dict, n_tasks: int):
     if is_address(scheduler):
         with _client(scheduler, config["dask"]["connect_timeout_s"]) as client:
             return tuple(client.gather(client.compute(list(tasks))))
-    return dask.compute(*tasks, scheduler=scheduler, num_workers=dask_workers(config, n_tasks))
+    if scheduler != "threads":
+        return dask.compute(*tasks, scheduler=scheduler, num_workers=dask_workers(config, n_tasks))
+    from dask import threaded
+
+    pool = getattr(threaded, "ContextAwareThreadPoolExecutor", ThreadPoolExecutor)(dask_workers(config, n_tasks))
+    try:
+        return dask.compute(*tasks, scheduler="threads", pool=pool)
+    finally:  # a signal in this thread leaves the workers running: they finish before the caller cleans up
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _client(address: str, timeout_s: float):

@@ -12,12 +12,35 @@ import numpy as np
 import zarr
 from zarr.core.sync import sync
 
-__all__ = ["chunk_file", "exists", "get", "get_many", "list_keys", "member", "run", "store_of"]
+__all__ = ["chunk_file", "exists", "get", "get_many", "list_keys", "member", "run", "settle", "store_of"]
 
 
 def run(coroutine):
     """Run ``coroutine`` in zarr's own event loop (as zarr's synchronous API does) and return its result."""
     return sync(coroutine)
+
+
+async def _others() -> None:
+    me = asyncio.current_task()
+    while pending := [t for t in asyncio.all_tasks() if t is not me and not t.done()]:
+        await asyncio.wait(pending)
+
+
+def settle(timeout: float = 30.0) -> None:
+    """Wait until zarr's event loop has finished every write in flight.
+
+    zarr's synchronous calls wait on a coroutine in zarr's own IO thread; a signal that
+    interrupts the wait (SIGTERM, Ctrl-C) leaves the coroutine running, and it would write
+    into a folder after the folder was removed. Call this before removing a half-written store.
+    """
+    from concurrent.futures import wait
+
+    from zarr.core import sync as zsync
+
+    loop = zsync.loop[0]
+    if loop is None or loop.is_closed() or not loop.is_running():
+        return
+    wait([asyncio.run_coroutine_threadsafe(_others(), loop)], timeout=timeout)
 
 
 def store_of(array) -> object:

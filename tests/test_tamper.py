@@ -576,18 +576,25 @@ def test_pack_refuses_a_link_out_of_the_store(tmp_path, capsys):
     assert not (tmp_path / "s.zip").exists()
 
 
-def test_sigterm_removes_the_temporary_and_says_so(tmp_path):
+SLOW_DECODE = ("import time\nfrom cvr.codecs.autoencoder import reader\n"
+               "slow = reader.AutoencoderStore.decode_timestep\n"
+               "def wait(self, t, *a): time.sleep(30); return slow(self, t, *a)\n"
+               "reader.AutoencoderStore.decode_timestep = wait\n")
+# zarr writes in its own IO thread: a signal interrupts the main thread's wait, not the write
+SLOW_WRITE = ("import time\nfrom zarr.storage import _local\nslow = _local._put\n"
+              "def late(*a, **k):\n    time.sleep(3)\n    return slow(*a, **k)\n"
+              "_local._put = late\n")  # fmt: skip
+
+
+@pytest.mark.parametrize("slow", [SLOW_DECODE, SLOW_WRITE], ids=["in-decode", "in-zarr-write"])
+def test_sigterm_removes_the_temporary_and_says_so(tmp_path, slow):
     import signal
     import subprocess
     import sys
 
     out = tmp_path / "all.zarr"
-    proc = subprocess.Popen([sys.executable, "-c", "import time, sys; from cvr.codecs.autoencoder import reader\n"
-                             "slow = reader.AutoencoderStore.decode_timestep\n"
-                             "def wait(self, t, *a): time.sleep(30); return slow(self, t, *a)\n"
-                             "reader.AutoencoderStore.decode_timestep = wait\n"
-                             "from cvr.cli import main; sys.exit(main(sys.argv[1:]))",
-                             "decode", str(V7["autoencoder"]), "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-c", slow + "import sys\nfrom cvr.cli import main\n"
+                             "sys.exit(main(sys.argv[1:]))", "decode", str(V7["autoencoder"]), "--out", str(out)],
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)  # fmt: skip
     deadline = time.monotonic() + 60
     while not any(p.name.startswith(".all.zarr.tmp") for p in tmp_path.iterdir()) and time.monotonic() < deadline:
