@@ -65,6 +65,30 @@ def sperr_decompress(stream, shape: Sequence[int]) -> np.ndarray:
         return np.asarray(dset[...], dtype=np.float32)
 
 
+def sperr_fit(volume: np.ndarray, budget: float) -> tuple[bytes | None, float]:
+    """SPERR's stream of ``volume`` in rate mode, the largest found within ``budget`` bytes (or
+    the smallest tried, where none fits; None where its filter refuses the volume), and the
+    seconds its one encode took."""
+    vol = np.ascontiguousarray(volume, dtype=np.float32)
+    rate = min(MAX_RATE, 8.0 * max(budget, 0.0) / vol.size)
+    smallest, seconds = None, 0.0
+    for _ in range(8):  # the overshoot is the header and rounding: one or two tries in practice
+        start = time.perf_counter()
+        try:
+            stream = sperr_compress(vol, rate=max(rate, MIN_RATE))
+        except RuntimeError:  # the filter refused the rate (or the shape)
+            break
+        took = time.perf_counter() - start
+        if len(stream) <= budget:
+            return stream, took
+        if smallest is None or len(stream) < len(smallest):
+            smallest, seconds = stream, took
+        if rate <= MIN_RATE:
+            break
+        rate *= 0.995 * budget / len(stream)
+    return smallest, seconds
+
+
 class SPERRCodec(Codec):
     name = "sperr"
     label = "SPERR"
@@ -75,25 +99,10 @@ class SPERRCodec(Codec):
 
     def compress(self, volume: np.ndarray, budget_bytes: int) -> bytes:
         vol = np.ascontiguousarray(volume, dtype=np.float32)
-        rate = min(MAX_RATE, 8.0 * budget_bytes / vol.size)
-        smallest = None
-        for _ in range(8):  # the overshoot is the header and rounding: one or two tries in practice
-            start = time.perf_counter()
-            try:
-                blob = self.encode(vol, max(rate, MIN_RATE))
-            except RuntimeError:  # the filter refused the rate (or the shape)
-                break
-            self.encode_seconds = time.perf_counter() - start
-            if len(blob) <= budget_bytes:
-                return blob
-            if smallest is None or len(blob) < len(smallest):
-                smallest = blob
-            if rate <= MIN_RATE:
-                break
-            rate *= 0.995 * budget_bytes / len(blob)
-        if smallest is None:
+        stream, self.encode_seconds = sperr_fit(vol, budget_bytes - _HEADER.size)
+        if stream is None:
             raise CvrError(f"SPERR cannot code a volume of shape {vol.shape} (its filter refused it).")
-        return smallest  # cannot fit: the smallest tried (the metrics show its true size)
+        return _HEADER.pack(1, *vol.shape) + stream
 
     def decompress(self, blob: bytes) -> np.ndarray:
         _, *shape = _HEADER.unpack_from(blob)

@@ -33,7 +33,7 @@ from cvr.integrity import (
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 7
+FORMAT_VERSION = 8
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
@@ -41,8 +41,9 @@ FORMAT_VERSION = 7
 # attrs (``codec``), and stores of SZ3 with a learned correction (:class:`CorrectedSZ3Store`);
 # 6: a corrected-SZ3 store says per stream whether the correction is added (``CORRECTED_ARRAY``);
 # 7: sealed at version 2 (every codec's configuration and every chunk's SHA-256: a chunk
-# moved, swapped or rewritten is refused), which a store of format 7 on must carry
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7)
+# moved, swapped or rewritten is refused), which a store of format 7 on must carry; 8: a
+# corrected store codes each stream with its own base codec, SZ3, SPERR or ZFP (``BASE_ARRAY``)
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8)
 
 #: the first format whose stores are sealed (4), and whose seal binds every chunk (7)
 SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7

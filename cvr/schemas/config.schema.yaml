@@ -319,6 +319,16 @@ properties:
           corrected-sz3 at a ratio: each stream is the one nearest the data within its bytes among
           SZ3's three predictors at 9 bounds, 0.85 to 1.2 times the bisection's (SZ3's size is not monotone in
           its bound); false: the bisection's stream alone, as the SZ3 baseline
+      bases:
+        type: array
+        items: {enum: [sz3, sperr, zfp]}
+        minItems: 1
+        uniqueItems: true
+        default: [sz3, sperr, zfp]
+        description: >
+          corrected-sz3: the base codecs each stream (a timestep's slab of one variable) is coded
+          with; the one nearest the data at the stream's bytes is kept (under an error bound, the
+          smallest within it), and the store records which (format 8). [sz3]: SZ3 alone, as format 7
       batch_slices: {type: integer, minimum: 1, default: 32}
       latent:
         type: string

@@ -7,6 +7,8 @@ config, where each stream says whether the correction is added (array sz3_correc
 written by this script as it is now; format 4's was written by the commit before (an
 autoencoder's store). Format 7 (chunks sealed) has one store of each codec:
 ``make_golden.py`` and ``make_golden.py autoencoder`` (``latent_v7_autoencoder.zarr``).
+Format 8's (each stream its own base codec, array stream_base) is the same config with the
+default bases: two of its streams are SZ3's, two SPERR's.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.

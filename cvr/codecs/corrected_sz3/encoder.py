@@ -14,12 +14,12 @@ import numpy as np
 import torch
 import zarr
 
-from cvr.codecs import corrected
+from cvr.codecs import bases, corrected
 from cvr.codecs.abc import StoreCodec, Target, register_codec
 from cvr.codecs.context import EncodeContext, chunk_bytes
 from cvr.codecs.corrected_sz3.plan import Planner, nearer
-from cvr.codecs.corrected_sz3.reader import CORRECTED_ARRAY, CorrectedSZ3Store, sz3_array_name
-from cvr.codecs.sz3 import sz3_compress, sz3_decompress, sz3_smallest
+from cvr.codecs.corrected_sz3.reader import BASE_ARRAY, CORRECTED_ARRAY, CorrectedSZ3Store, label_of, sz3_array_name
+from cvr.codecs.sz3 import sz3_compress
 from cvr.device import resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.latent import store_attrs
@@ -51,6 +51,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         self.slabs = corrected.slabs(self.shape[2], self.slab)
         self.precision = resolve_precision(self.settings["precision"], self.device)
         self.search = bool(config["encode"]["sz3_search"])
+        self.bases = tuple(config["encode"]["bases"])
 
     def _sample(self) -> list[corrected.Box]:
         """Pieces of the dataset, about ``correction.sample_voxels`` voxels in all (corrected.sample_boxes)."""
@@ -66,7 +67,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         return self.plan_for(target.mode, target.value)
 
     def figures(self, plan: dict, measure: bool = True) -> dict:
-        return {"label": corrected.LABEL if plan["correction"] else corrected.PLAIN_LABEL,
+        return {"label": label_of(self.bases, plan["correction"] is not None),
                 "sample_psnr": plan["sample_psnr"], "estimated_ratio": plan["estimated_ratio"],
                 "sample": plan["sample"]}  # fmt: skip
 
@@ -82,7 +83,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                  self.span.astype(np.float32), bound, self.device, self.precision)  # fmt: skip
 
     def block_arrays(self, plan: dict, written: dict) -> list[str]:
-        return ["sz3", "sz3_bound", CORRECTED_ARRAY]
+        return ["sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY]
 
     def create(self, path: Path, plan: dict | None = None, written: dict | None = None) -> zarr.Group:
         t, k = self.shape[:2]
@@ -93,6 +94,10 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                            config=ARRAY_CONFIG)  # fmt: skip
         # 1 where the correction is added to the stream (it brought that stream nearer the data), 0 where not
         group.create_array(CORRECTED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
+                           dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
+        # each stream's base codec: an index into the attribute codec.bases
+        group.create_array(BASE_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
         self.create_mask(group)
@@ -109,7 +114,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
     def _worth_correcting(self, net, volume: np.ndarray, blobs: dict, bounds: np.ndarray, space: str) -> np.ndarray:
         """(K, slabs) 1 where the correction brings a stream nearer the original ``volume``, as the
-        reader decodes it (SZ3's values of the slab and its halo, the correction within the bound).
+        reader decodes it (the base's values of the slab and its halo, the correction within the bound).
 
         The correction is trained on a sample; on the timesteps it did not see it can move values
         the wrong way (on the 4.3 GB run, trained on timestep 0: +5 to 6 dB there on two variables,
@@ -117,9 +122,9 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         and no stream is farther from the data than SZ3's own values."""
         k, z = volume.shape[:2]
         coded = np.empty(volume.shape, dtype=np.float32)
-        for (v, s), blob in blobs.items():
+        for (v, s), (base, blob) in blobs.items():
             a, b = self.slabs[s]
-            coded[v, a:b] = sz3_decompress(blob, (b - a, *volume.shape[2:]))
+            coded[v, a:b] = bases.decode(base, blob, (b - a, *volume.shape[2:]))
         flags = np.zeros((k, len(self.slabs)), dtype=np.uint8)
         vmin, span = self.vmin.astype(np.float32), self.span.astype(np.float32)
         for s, (a, b) in enumerate(self.slabs):
@@ -138,16 +143,17 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         alloc = plan["allocation"]
         sz3 = group["sz3"]
 
-        def code(volume: np.ndarray, v: int) -> tuple[bytes, float]:
-            """The stream of one slab of variable v and its bound in original units."""
-            if alloc["kind"] == "bound":  # error-bounded: only the bound matters, so SZ3's smallest stream
-                return sz3_smallest(volume, alloc["bound"][v]), alloc["bound"][v]
+        def code(volume: np.ndarray, v: int) -> tuple[str, bytes, float]:
+            """The stream of one slab of variable v, its base and its bound in original units."""
+            if alloc["kind"] == "bound":  # error-bounded: only the bound matters, so the smallest stream
+                return (*bases.smallest_at_bound(volume, alloc["bound"][v], self.bases), alloc["bound"][v])
             span = float(self.span[v])
             unit = to_unit(volume, self.vmin[v], self.span[v])
             if alloc["kind"] != "stream":
-                return sz3_compress(unit, alloc["bound"][v] / span), alloc["bound"][v]
-            blob, e = corrected.fit_best(unit, alloc["bytes_per_voxel"] * volume.size, self.search)
-            return blob, e * span
+                return "sz3", sz3_compress(unit, alloc["bound"][v] / span), alloc["bound"][v]
+            base, blob, e = bases.nearest_at_budget(unit, alloc["bytes_per_voxel"] * volume.size, self.bases,
+                                                    self.search)  # fmt: skip
+            return base, blob, e * span
 
         net = self._correction_net(plan)
 
@@ -156,20 +162,29 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             if self.mask is not None:
                 group["mask"][i] = np.asarray(self.mask[i])
             bounds = np.zeros((self.shape[1], len(self.slabs)))
+            which = np.zeros(bounds.shape, dtype=np.uint8)
             blobs = {}
             for v in range(self.shape[1]):
                 for s, (a, b) in enumerate(self.slabs):
-                    blobs[v, s], bounds[v, s] = code(volume[v, a:b], v)
-                    stream = np.frombuffer(blobs[v, s], dtype=np.uint8)
+                    base, blob, bounds[v, s] = code(volume[v, a:b], v)
+                    blobs[v, s], which[v, s] = (base, blob), self.bases.index(base)
+                    stream = np.frombuffer(blob, dtype=np.uint8)
                     sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape, dtype="uint8",
                                      chunks=stream.shape, compressors=with_checksum(),
                                      config=ARRAY_CONFIG)[...] = stream  # fmt: skip
             group["sz3_bound"][i] = bounds
+            group[BASE_ARRAY][i] = which
             group[CORRECTED_ARRAY][i] = (np.zeros(bounds.shape, dtype=np.uint8) if net is None else
                                          self._worth_correcting(net, volume, blobs, bounds, plan["space"]))  # fmt: skip
             return 0
 
         return int(sum(map_timesteps(encode_timestep, list(timesteps), self.config, desc="encode")))
+
+    def _streams_by_base(self, path: Path) -> dict[str, int]:
+        """How many of the store's streams each base codes."""
+        counts = np.bincount(np.asarray(zarr.open_array(path / BASE_ARRAY, mode="r")[...]).ravel(),
+                             minlength=len(self.bases))  # fmt: skip
+        return {base: int(n) for base, n in zip(self.bases, counts, strict=False)}
 
     def finish(self, path: Path, plan: dict, written: dict, encode_seconds: float, choice: dict) -> dict:
         t, k, z, y, x = self.shape
@@ -183,24 +198,27 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                      compressors=with_checksum(), config=ARRAY_CONFIG)[...] = arr  # fmt: skip
                 n_params += arr.size
         raw_bytes = 4 * t * k * z * y * x
-        stream_bytes = sum(chunk_bytes(path / name) for name in ("sz3", "sz3_bound", CORRECTED_ARRAY))
+        stream_bytes = sum(chunk_bytes(path / name) for name in ("sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY))
         accounting = {
             "raw_bytes": raw_bytes, "latent_format": "sz3", "latent_bytes": stream_bytes,
             "decoder_parameters": n_params, "decoder_bytes": 2 * n_params, "total_bytes": stream_bytes + 2 * n_params,
             "ratio_with_decoder": raw_bytes / (stream_bytes + 2 * n_params),
             "ratio_without_decoder": raw_bytes / stream_bytes,
-            "note": "latent_bytes: SZ3's streams, their bounds and where the correction is added, as stored "
+            "note": "latent_bytes: the base codecs' streams, their bases and bounds and where the correction is "
+                    "added, as stored "
                     "(CRC-32C included); decoder: the correction network's float16 weights",
         }  # fmt: skip
         self.count_mask(path, accounting)
         raw_attrs = self.raw.attrs.asdict()
-        codec = {"name": corrected.NAME, "label": corrected.LABEL if plan["correction"] else corrected.PLAIN_LABEL,
+        codec = {"name": corrected.NAME, "label": label_of(self.bases, plan["correction"] is not None),
                  "allocation": plan["allocation"], "slab": self.slab, "space": plan["space"],
+                 "bases": list(self.bases), "streams_by_base": self._streams_by_base(path),
                  "correction": None if plan["correction"] is None else {
                      "network": plan["correction"]["network"], "training": plan["correction"]["training"],
                      "precision": "bf16" if self.precision == torch.bfloat16 else "fp32",
-                     "clamp": "each correction within its stream's SZ3 bound (array sz3_bound), so every value "
-                              "within twice that bound",
+                     "clamp": "each correction within its stream's bound (array sz3_bound: SZ3's error bound, "
+                              "or the stream's largest error where its base has none), so every value within "
+                              "twice that bound",
                      "where": f"added to the streams where array {CORRECTED_ARRAY} holds 1: those it brought nearer "
                               "the data"},
                  "plan": {key: value for key, value in plan.items() if key not in ("correction", "allocation")},

@@ -1,13 +1,15 @@
-"""Corrected SZ3's plan: SZ3's bytes and bounds chosen on a sample of the dataset, and the
-correction trained on that sample and kept where it pays (:class:`Planner`)."""
+"""Corrected SZ3's plan: the base codecs' bytes and bounds chosen on a sample of the dataset
+(SZ3, SPERR, ZFP: :mod:`cvr.codecs.bases`), and the correction trained on that sample and
+kept where it pays (:class:`Planner`)."""
 
 from __future__ import annotations
 
 import logging
+from collections import Counter
 
 import numpy as np
 
-from cvr.codecs import corrected, sz3
+from cvr.codecs import bases, corrected, sz3
 from cvr.formats.stats import from_unit, to_unit
 from cvr.progress import progress
 from cvr.quality import psnr
@@ -29,7 +31,7 @@ def nearer(corrected_values: np.ndarray, plain: np.ndarray, original: np.ndarray
 
 
 class Planner:
-    """The sample's pieces (original values, and in [0, 1]), their SZ3 streams by bound (cached),
+    """The sample's pieces (original values, and in [0, 1]), their streams by bound (cached),
     and the ways to spend bytes on them, for one plan of ``codec`` (a CorrectedSZ3Codec).
 
     Bytes are spent in whichever of three ways gives the sample the higher mean PSNR: one
@@ -56,9 +58,10 @@ class Planner:
         self.space = "original" if mode == "error_bound" else "unit"
         self.vmin, self.span = codec.vmin, codec.span
         self.units = [np.stack([to_unit(o[v], self.vmin[v], self.span[v]) for v in range(k)]) for o in self.originals]
-        self.cache: dict[tuple, bytes] = {}
+        self.bases = tuple(codec.bases)
+        self.cache: dict[tuple, tuple[str, bytes]] = {}  # (base, stream) by (piece, variable, bound)
 
-    # SZ3's streams of the sample
+    # the base codecs' streams of the sample
 
     @staticmethod
     def _key(i: int, v: int, bound: float) -> tuple:
@@ -67,29 +70,37 @@ class Planner:
     def span_of(self, v: int) -> float:
         return float(self.span[v])
 
-    def stream(self, i: int, v: int, bound: float) -> bytes:
+    def stream(self, i: int, v: int, bound: float) -> tuple[str, bytes]:
+        """A piece's stream of variable v at ``bound`` (original units) and its base: under an
+        error bound the smallest of the bases' within it, as the writer codes; else SZ3's."""
         key = self._key(i, v, bound)
         if key not in self.cache:
-            self.cache[key] = (sz3.sz3_compress(self.originals[i][v], bound) if self.space == "original" else
-                               sz3.sz3_compress(self.units[i][v], bound / self.span_of(v)))  # fmt: skip
+            self.cache[key] = (bases.smallest_at_bound(self.originals[i][v], bound, self.bases)
+                               if self.space == "original" else
+                               ("sz3", sz3.sz3_compress(self.units[i][v], bound / self.span_of(v))))  # fmt: skip
         return self.cache[key]
 
     def fitted(self, i: int, v: int, budget: float) -> float:
-        """A stream's bound (original units) for the largest stream within ``budget``, as the baseline."""
-        blob, e = corrected.fit_best(self.units[i][v], budget, self.codec.search)
+        """A stream's bound (original units) for the stream nearest the data within ``budget``
+        among the bases (:func:`cvr.codecs.bases.nearest_at_budget`, as the writer codes)."""
+        base, blob, e = bases.nearest_at_budget(self.units[i][v], budget, self.bases, self.codec.search)
         bound = e * self.span_of(v)
-        self.cache[self._key(i, v, bound)] = blob
+        self.cache[self._key(i, v, bound)] = (base, blob)
         return bound
+
+    def bases_of(self, alloc: list[np.ndarray]) -> dict[str, int]:
+        """How many of the sample's streams each base codes under ``alloc``."""
+        return dict(Counter(self.stream(i, v, alloc[i][v])[0] for i in range(self.n) for v in range(self.k)))
 
     def nbytes(self, alloc: list[np.ndarray]) -> float:
         """Estimated bytes of the whole dataset's streams, per-block per-variable bounds."""
-        return sum(len(self.stream(i, v, alloc[i][v])) for i in range(self.n) for v in range(self.k)) / self.fraction
+        return sum(len(self.stream(i, v, alloc[i][v])[1]) for i in range(self.n) for v in range(self.k)) / self.fraction
 
     def decoded(self, alloc: list[np.ndarray]) -> list[np.ndarray]:
-        """As the store's reader decodes: SZ3, then from [0, 1] to original units where coded so."""
+        """As the store's reader decodes: each stream's base, then from [0, 1] to original units where coded so."""
         out = []
         for i, o in enumerate(self.originals):
-            values = [sz3.sz3_decompress(self.stream(i, v, alloc[i][v]), o.shape[1:]) for v in range(self.k)]
+            values = [bases.decode(*self.stream(i, v, alloc[i][v]), o.shape[1:]) for v in range(self.k)]
             if self.space == "unit":
                 values = [from_unit(u, self.vmin[v], self.span[v]) for v, u in enumerate(values)]
             out.append(np.stack(values))
@@ -122,7 +133,7 @@ class Planner:
             found.append({"kind": "one", "bound": self._bound(rel)})
             if k > 1:
                 shared = [corrected.bisect_bound(
-                    lambda e, v=v: sum(len(self.stream(i, v, e * self.span_of(v))) for i in range(self.n)),
+                    lambda e, v=v: sum(len(self.stream(i, v, e * self.span_of(v))[1]) for i in range(self.n)),
                     budget / k, LO, HI) * self.span_of(v) for v in range(k)]  # fmt: skip
                 found.append({"kind": "shared", "bound": np.array(shared)})
         density = budget / float(np.prod(self.codec.shape))  # bytes a voxel
@@ -136,8 +147,9 @@ class Planner:
         best = max(found, key=lambda f: f["psnr"])
         if best["psnr"] < found[-1]["psnr"] + PREFER_MARGIN_DB:
             best = found[-1]
-        log.info("encode: SZ3's bytes spent %s (sample PSNR %s)", best["kind"],
-                 ", ".join(f"{f['kind']} {f['psnr']:.2f} dB" for f in found))  # fmt: skip
+        log.info("encode: bytes spent %s (sample PSNR %s); the sample's streams coded with %s", best["kind"],
+                 ", ".join(f"{f['kind']} {f['psnr']:.2f} dB" for f in found),
+                 ", ".join(f"{bases.LABELS[b]} {n}" for b, n in self.bases_of(best["sample"]).items()))  # fmt: skip
         return {**best, "compared": {f["kind"]: float(f["psnr"]) for f in found}}
 
     @staticmethod
@@ -187,7 +199,8 @@ class Planner:
         psnr0 = self.mean_psnr(self.decoded(alone["sample"]))
         out.update(allocation=self.described(alone), correction=None, sample_psnr=psnr0, sample_psnr_sz3=psnr0,
                    estimated_bytes=bytes0, estimated_ratio=self.raw_bytes / bytes0)  # fmt: skip
-        log.info("encode: SZ3 alone: sample PSNR %.2f dB, estimated ratio %.2f:1", psnr0, self.raw_bytes / bytes0)
+        log.info("encode: the base codecs alone: sample PSNR %.2f dB, estimated ratio %.2f:1", psnr0,
+                 self.raw_bytes / bytes0)  # fmt: skip
         if with_net is not None:
             self._try_correction(out, with_net, net_config, weights, psnr0, bytes0)
         return out
@@ -215,7 +228,7 @@ class Planner:
         raw_bytes = self.raw_bytes
         pays = ((psnr1 > psnr0 + cfg["min_gain_db"]) if self.mode != "target_psnr" else
                 (psnr1 >= self.target and bytes1 < bytes0))  # fmt: skip
-        log.info("encode: SZ3 with the correction (%d steps, %.0f s): sample PSNR %.2f dB, estimated ratio %.2f:1; "
+        log.info("encode: with the correction (%d steps, %.0f s): sample PSNR %.2f dB, estimated ratio %.2f:1; "
                  "%s", summary["steps"], summary["seconds"], psnr1, raw_bytes / bytes1,
                  "kept" if pays else "not kept: it does not pay for its weights")  # fmt: skip
         out["tried_correction"] = {"sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1,

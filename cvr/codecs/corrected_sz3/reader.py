@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cvr.codecs import corrected
-from cvr.codecs.sz3 import sz3_decompress
+from cvr.codecs import bases, corrected
 from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
@@ -23,6 +22,17 @@ from cvr.integrity import read, read_every_chunk, read_whole
 #: (T, K, slabs) uint8 of a corrected-SZ3 store (format 6 on): 1 where the correction is added
 #: to that stream, 0 where SZ3's values stand alone (format 5: added to every stream)
 CORRECTED_ARRAY = "sz3_corrected"
+#: (T, K, slabs) uint8 of a corrected store (format 8 on): each stream's base codec, an index
+#: into the attribute ``codec.bases`` (before format 8: SZ3 for every stream)
+BASE_ARRAY = "stream_base"
+
+
+def label_of(used: list[str] | tuple[str, ...], correction: bool) -> str:
+    """The store's label: SZ3's as before format 8 where SZ3 is the one base, else the bases'."""
+    if tuple(used) == ("sz3",):
+        return corrected.LABEL if correction else corrected.PLAIN_LABEL
+    names = "/".join(bases.LABELS[b] for b in used)
+    return f"{names} per stream + learned correction" if correction else f"{names} per stream (cvr store)"
 
 
 def sz3_array_name(t: int, k: int, s: int) -> str:
@@ -41,7 +51,7 @@ class CorrectedSZ3Store(LatentStore):
 
     method = corrected.NAME
     label = corrected.LABEL
-    ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, "correction/")
+    ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, "correction/")
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
@@ -69,9 +79,14 @@ class CorrectedSZ3Store(LatentStore):
         if not 1 <= self.slab <= self.shape[2]:
             raise CvrError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
         self.slabs = corrected.slabs(self.shape[2], self.slab)
+        self.bases = codec.get("bases", ["sz3"]) if self.attrs["format_version"] >= 8 else ["sz3"]
+        if (not isinstance(self.bases, list) or not self.bases or len(self.bases) > 255
+                or any(b not in bases.BASES for b in self.bases)):  # fmt: skip
+            raise CvrError(f"{self.path}: attribute codec.bases {self.bases!r} is not a list of the base codecs "
+                           f"{', '.join(bases.BASES)}.")  # fmt: skip
         self.correction = codec.get("correction")
         self.joint = self.correction is not None
-        self.label = corrected.LABEL if self.joint else corrected.PLAIN_LABEL
+        self.label = label_of(self.bases, self.joint)
 
     def _check_arrays(self) -> None:
         t, k = self.shape[:2]
@@ -86,6 +101,10 @@ class CorrectedSZ3Store(LatentStore):
         if self.attrs["format_version"] >= 6:
             self._check_shapes({CORRECTED_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8"))})
             self._flag_array = self.group[CORRECTED_ARRAY]
+        self._base_array, self._bases = None, None
+        if self.attrs["format_version"] >= 8:
+            self._check_shapes({BASE_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8"))})
+            self._base_array = self.group[BASE_ARRAY]
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
         self.net = None
         if self.correction is None:
@@ -119,10 +138,13 @@ class CorrectedSZ3Store(LatentStore):
 
     def codec_line(self) -> str:
         codec = self.attrs["codec"]
-        spent = {"one": "one bound for all variables", "shared": "the bytes shared equally among the variables",
+        spent = {"one": "SZ3 at one bound for all variables", "shared": "the bytes shared equally among the variables",
                  "stream": "the bytes shared equally among all streams",
-                 "bound": "the error bound"}[codec["allocation"]["kind"]]  # fmt: skip
-        return f"{codec['label']}: SZ3's bytes spent on {spent}; slabs of {codec['slab']} z-slices"
+                 "bound": "every value within the error bound"}[codec["allocation"]["kind"]]  # fmt: skip
+        counts = codec.get("streams_by_base") or {}
+        coded = ", ".join(f"{bases.LABELS[b]} {n}" for b, n in counts.items() if n and b in bases.LABELS)
+        return (f"{codec['label']}: {spent}; slabs of {codec['slab']} z-slices"
+                + (f"; streams coded with {coded}" if coded else ""))
 
     def _prefetcher(self) -> ThreadPoolExecutor:
         """The reader's own thread that SZ3-decodes the next timestep's slab while the network
@@ -148,9 +170,10 @@ class CorrectedSZ3Store(LatentStore):
         self.__dict__.update(state, _pool=None, _ahead=None)
 
     def check_tables(self) -> None:
-        """Read and check SZ3's bounds and the per-stream flags, as decoding does on its first read."""
+        """Read and check the bounds, the per-stream flags and bases, as decoding does on its first read."""
         self.sz3_bounds(0)
         self.corrected_streams(0)
+        self.stream_bases(0)
 
     def sz3_bounds(self, t: int) -> np.ndarray:
         """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
@@ -177,6 +200,21 @@ class CorrectedSZ3Store(LatentStore):
             self._flags = flags
         return self._flags[t]
 
+    def stream_bases(self, t: int) -> list[list[str]]:
+        """[variable][slab] the base codec of each of timestep t's streams (SZ3's before format 8)."""
+        if self._bases is None:  # (T, K, slabs) uint8: small, read once
+            if self._base_array is None:
+                which = np.zeros(self._bound_array.shape, dtype=np.uint8)
+            else:
+                which = read_every_chunk(self._base_array, str(self.path), self.sealed)
+                if not (which < len(self.bases)).all():
+                    bad = int(np.flatnonzero(~(which < len(self.bases)).all(axis=(1, 2)))[0])
+                    raise CvrError(f"{self.path}: array {BASE_ARRAY} names a base codec that attribute codec.bases "
+                                   f"does not hold at timestep {bad}; the store is damaged.")  # fmt: skip
+            names = np.array(self.bases, dtype=object)
+            self._bases = names[which]
+        return self._bases[t]
+
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
         return self._sz3_many(t, [(k, s)])[0]
@@ -186,20 +224,22 @@ class CorrectedSZ3Store(LatentStore):
         original units, or in the store's ``space`` where ``as_coded``."""
         names = [sz3_array_name(t, k, s) for k, s in streams]
         blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed)
-        return [self._sz3_values(name, blob, k, s, as_coded)
+        which = self.stream_bases(t)
+        return [self._sz3_values(name, blob, which[k][s], k, s, as_coded)
                 for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]  # fmt: skip
 
-    def _sz3_values(self, name: str, stream: np.ndarray, k: int, s: int, as_coded: bool = False) -> np.ndarray:
+    def _sz3_values(self, name: str, stream: np.ndarray, base: str, k: int, s: int,
+                    as_coded: bool = False) -> np.ndarray:  # fmt: skip
         a, b = self.slabs[s]
         try:
-            values = sz3_decompress(stream, (b - a, *self.shape[3:]))
+            values = bases.decode(base, stream, (b - a, *self.shape[3:]))
             if self.space == "unit" and not as_coded:  # min + span u, in place
                 values *= self.span[k]
                 values += self.vmin[k]
             return values
         except Exception as e:
-            raise CvrError(f"{self.path}: array {name} does not decode as SZ3 ({type(e).__name__}); the store is "
-                           "damaged.") from None  # fmt: skip
+            raise CvrError(f"{self.path}: array {name} does not decode as {bases.LABELS[base]} "
+                           f"({type(e).__name__}); the store is damaged.") from None  # fmt: skip
 
     def _slab_values(self, t: int, s: int, k: int) -> np.ndarray:
         """Slab s decoded, original units: (K, n, Y, X) of every variable with a correction, else (1, n, Y, X)."""

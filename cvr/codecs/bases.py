@@ -1,0 +1,138 @@
+"""The base codecs a corrected store codes each stream with: SZ3, SPERR and ZFP (format 8 on).
+
+Neither base wins everywhere (issue 28's measurements): SPERR's wavelets are 3 to 12 dB
+ahead of SZ3 at equal bytes on smooth fields, SZ3's prediction far ahead on fields that are
+mostly empty with sharp edges, and ZFP's blocks rarely first but cheap to try. So each
+stream (a timestep's slab of one variable) is coded with every base the config lists, and
+the one nearest the data at the stream's bytes is kept (:func:`nearest_at_budget`); under
+an error bound, the smallest stream whose every value is within the bound
+(:func:`smallest_at_bound`). The store records each stream's base (array ``stream_base``,
+an index into the attribute ``codec.bases``).
+
+A stream's *bound* is what the correction is scaled by and clamped to: SZ3's absolute
+error bound as it was given, and for SPERR in rate mode and ZFP at a byte budget, where no
+bound is given, the stream's own largest error, measured when it is coded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from cvr.errors import CvrError
+
+#: every base a store may name, in the order the config's default lists them
+BASES = ("sz3", "sperr", "zfp")
+LABELS = {"sz3": "SZ3", "sperr": "SPERR", "zfp": "ZFP"}
+
+
+def decode(base: str, stream, shape: Sequence[int]) -> np.ndarray:
+    """The (Z, Y, X) float32 values of a stream of ``base``."""
+    shape = tuple(int(s) for s in shape)
+    if base == "sz3":
+        from cvr.codecs.sz3 import sz3_decompress
+
+        return sz3_decompress(stream, shape)
+    if base == "sperr":
+        from cvr.codecs.sperr import sperr_decompress
+
+        return sperr_decompress(stream, shape)
+    if base == "zfp":
+        from cvr.codecs.zfp import ZFPCodec
+
+        values = ZFPCodec().decompress(bytes(stream))
+        if values.shape != shape:
+            raise ValueError(f"a ZFP stream of shape {values.shape} where {shape} was expected")
+        return values
+    raise CvrError(f"unknown base codec {base!r}; cvr knows {', '.join(BASES)}.")
+
+
+def _max_error(decoded: np.ndarray, volume: np.ndarray) -> float:
+    return float(np.max(np.abs(decoded.astype(np.float64) - volume))) if volume.size else 0.0
+
+
+def _sse(decoded: np.ndarray, volume: np.ndarray) -> float:
+    return float(np.sum(np.square(decoded - volume, dtype=np.float64)))
+
+
+def at_budget(base: str, volume: np.ndarray, budget: float, search: bool = True) -> tuple[bytes, float] | None:
+    """``base``'s stream of ``volume`` within ``budget`` bytes and its bound (see the module's
+    note), or None where the base cannot code it there (a shape SPERR refuses, a stream that
+    cannot fit)."""
+    vol = np.ascontiguousarray(volume, dtype=np.float32)
+    if base == "sz3":
+        from cvr.codecs.corrected import fit_best
+
+        return fit_best(vol, budget, search)
+    if base == "sperr":
+        from cvr.codecs.sperr import sperr_fit
+
+        stream = sperr_fit(vol, budget)[0]
+    elif base == "zfp":
+        from cvr.codecs.zfp import ZFPCodec
+
+        stream = ZFPCodec()._search(vol, int(budget))
+    else:
+        raise CvrError(f"unknown base codec {base!r}; cvr knows {', '.join(BASES)}.")
+    if stream is None or len(stream) > budget:
+        return None
+    return stream, _max_error(decode(base, stream, vol.shape), vol)
+
+
+def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], search: bool = True,
+                      ) -> tuple[str, bytes, float]:  # fmt: skip
+    """Of ``bases``' streams of ``volume`` within ``budget`` bytes, the one nearest the data
+    (squared error): its base, its stream and its bound. The first base's stream stands where
+    none fits (its true size then shows in the store's bytes)."""
+    vol = np.ascontiguousarray(volume, dtype=np.float32)
+    best = None
+    for base in bases:
+        found = at_budget(base, vol, budget, search)
+        if found is None:
+            continue
+        stream, bound = found
+        if len(stream) > budget and best is not None:
+            continue
+        err = _sse(decode(base, stream, vol.shape), vol)
+        if best is None or (len(best[2]) > budget and len(stream) <= budget) or err < best[0]:
+            best = (err, base, stream, bound)
+    if best is None:
+        raise CvrError(f"none of the base codecs {', '.join(bases)} can code a volume of shape {vol.shape}.")
+    return best[1], best[2], best[3]
+
+
+def at_bound(base: str, volume: np.ndarray, bound: float) -> bytes | None:
+    """``base``'s stream of ``volume`` with every value within ``bound`` (checked on its decode
+    where the base's own guarantee is not SZ3's), or None where it cannot."""
+    vol = np.ascontiguousarray(volume, dtype=np.float32)
+    if base == "sz3":
+        from cvr.codecs.sz3 import sz3_smallest
+
+        return sz3_smallest(vol, bound)
+    try:
+        if base == "sperr":
+            from cvr.codecs.sperr import sperr_compress
+
+            stream = sperr_compress(vol, absolute=float(bound))
+        elif base == "zfp":
+            from cvr.codecs.zfp import ZFPCodec
+
+            if bound <= 0:
+                return None
+            stream = ZFPCodec().encode(vol, math.floor(math.log2(bound)))
+        else:
+            raise CvrError(f"unknown base codec {base!r}; cvr knows {', '.join(BASES)}.")
+    except RuntimeError:  # SPERR's filter refused the volume
+        return None
+    return stream if _max_error(decode(base, stream, vol.shape), vol) <= bound else None
+
+
+def smallest_at_bound(volume: np.ndarray, bound: float, bases: Sequence[str]) -> tuple[str, bytes]:
+    """Of ``bases``' streams of ``volume`` within ``bound`` everywhere, the smallest, and its base."""
+    found = [(base, s) for base in bases if (s := at_bound(base, volume, bound)) is not None]
+    if not found:
+        raise CvrError(f"none of the base codecs {', '.join(bases)} can code a volume of shape "
+                       f"{np.shape(volume)} within the bound {bound:g}.")  # fmt: skip
+    return min(found, key=lambda f: len(f[1]))

@@ -1,0 +1,148 @@
+"""The base codecs of a corrected store (SZ3, SPERR, ZFP: cvr.codecs.bases), and a store that
+codes each stream with the one nearest the data (format 8)."""
+
+import numpy as np
+import pytest
+import zarr
+
+from cvr import config as cvr_config
+from cvr.codecs import bases
+from cvr.codecs.corrected_sz3 import CorrectedSZ3Store
+from cvr.encode import encode
+from cvr.errors import CvrError
+from cvr.formats.latent import LatentStore
+from cvr.ingest import ingest
+from cvr.integrity import verify
+from cvr.normalise import normalise
+from tests.conftest import tiny_config
+
+
+def smooth(shape=(32, 32, 32), seed=0) -> np.ndarray:
+    """A smooth random field in [0, 1] (a power-law spectrum): where SPERR's wavelets lead."""
+    rng = np.random.default_rng(seed)
+    k = np.sqrt(sum(f**2 for f in np.meshgrid(*[np.fft.fftfreq(n) for n in shape], indexing="ij", sparse=True)))
+    field = np.real(np.fft.ifftn(np.fft.fftn(rng.normal(size=shape)) / np.maximum(k, 1 / 16) ** 2.5))
+    return ((field - field.min()) / np.ptp(field)).astype(np.float32)
+
+
+def sharp(shape=(32, 32, 32), seed=0) -> np.ndarray:
+    """Mostly empty, with thin flat sheets and lines: where SZ3's prediction leads."""
+    rng = np.random.default_rng(seed)
+    out = np.zeros(shape, dtype=np.float32)
+    for _ in range(4):
+        z, y = int(rng.integers(shape[0])), int(rng.integers(shape[1]))
+        out[z, :, : shape[2] // 2] = rng.uniform(0.3, 1.0)
+        out[:, y, shape[2] // 3] = rng.uniform(0.3, 1.0)
+    return out
+
+
+def _sse(a, b) -> float:
+    return float(np.sum(np.square(a.astype(np.float64) - b)))
+
+
+@pytest.mark.parametrize("field", [smooth, sharp], ids=["smooth", "sharp"])
+def test_the_nearest_base_fits_its_budget_and_is_nearest_of_all(field):
+    volume = field()
+    budget = volume.nbytes / 32
+    chosen, stream, bound = bases.nearest_at_budget(volume, budget, bases.BASES, search=False)
+    assert len(stream) <= budget
+    decoded = bases.decode(chosen, stream, volume.shape)
+    errors = {}
+    for base in bases.BASES:
+        found = bases.at_budget(base, volume, budget, search=False)
+        if found is not None and len(found[0]) <= budget:
+            errors[base] = _sse(bases.decode(base, found[0], volume.shape), volume)
+    assert _sse(decoded, volume) == min(errors.values())
+    # a bound is what the correction is clamped to: SZ3's as given, else the stream's own largest error
+    assert np.abs(decoded.astype(np.float64) - volume).max() <= bound * (1 + 1e-6)
+
+
+def test_each_base_leads_somewhere():
+    """Neither base wins everywhere: SPERR on the smooth field, SZ3 on the sharp one."""
+    assert bases.nearest_at_budget(smooth(), smooth().nbytes / 32, ("sz3", "sperr"), search=False)[0] == "sperr"
+    assert bases.nearest_at_budget(sharp(), sharp().nbytes / 32, ("sz3", "sperr"), search=False)[0] == "sz3"
+
+
+@pytest.mark.parametrize("bound", [1e-2, 1e-3])
+@pytest.mark.parametrize("field", [smooth, sharp], ids=["smooth", "sharp"])
+def test_the_smallest_stream_at_a_bound_holds_it_everywhere(field, bound):
+    volume = field()
+    chosen, stream = bases.smallest_at_bound(volume, bound, bases.BASES)
+    assert np.abs(bases.decode(chosen, stream, volume.shape).astype(np.float64) - volume).max() <= bound
+    sizes = [len(s) for b in bases.BASES if (s := bases.at_bound(b, volume, bound)) is not None]
+    assert len(stream) == min(sizes)
+
+
+def test_a_volume_sperr_refuses_is_left_to_the_others():
+    volume = np.random.default_rng(0).random((1, 1, 8)).astype(np.float32)  # SPERR's filter refuses a line
+    assert bases.at_budget("sperr", volume, volume.nbytes / 4) is None
+    assert bases.nearest_at_budget(volume, volume.nbytes / 4, ("sperr", "sz3"), search=False)[0] == "sz3"
+    with pytest.raises(CvrError, match="none of the base codecs sperr"):
+        bases.nearest_at_budget(volume, volume.nbytes / 4, ("sperr",), search=False)
+
+
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory):
+    """A dataset of a smooth and a sharp variable, ingested from .npy files, and two stores of
+    it at 16:1 without the correction: every base, and SZ3 alone."""
+    root = tmp_path_factory.mktemp("bases")
+    folder = root / "input"
+    folder.mkdir()
+    data = np.stack([np.stack([smooth(seed=t), sharp(seed=t)]) for t in range(2)])
+    for t, step in enumerate(data):
+        np.save(folder / f"step{t:03d}.npy", step)
+    cfg = tiny_config(root, synthetic={"enabled": False},
+                      input={"format": "npy", "glob": str(folder / "step*.npy"), "axis_order": "vzyx"},
+                      encode={"codec": "corrected-sz3", "target_ratio": 16, "sz3_search": False,
+                              "correction": {"enabled": False}})  # fmt: skip
+    d = cvr_config.dataset_dir(cfg)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    stores = {}
+    for name, which in (("every", ["sz3", "sperr", "zfp"]), ("sz3", ["sz3"])):
+        c = cvr_config.load({**cfg, "encode": {**cfg["encode"], "bases": which}})
+        accounting = encode(c, d / "raw.zarr", d / "stats.json", None, root / f"{name}.zarr")
+        stores[name] = (LatentStore(root / f"{name}.zarr", device="cpu"), accounting)
+    return data, stores
+
+
+def test_a_store_codes_each_stream_with_its_nearest_base_and_records_which(mixed):
+    data, stores = mixed
+    store, accounting = stores["every"]
+    assert isinstance(store, CorrectedSZ3Store) and store.attrs["format_version"] == 8
+    assert store.bases == ["sz3", "sperr", "zfp"]
+    which = np.array([store.stream_bases(t) for t in range(data.shape[0])])
+    # the smooth variable's streams in SPERR, the sharp one's in SZ3
+    assert (which[:, 0] == "sperr").all() and (which[:, 1] == "sz3").all()
+    assert store.attrs["codec"]["streams_by_base"] == {"sz3": 2, "sperr": 2, "zfp": 0}
+    assert "SPERR 2" in store.codec_line() and "SPERR" in store.label
+    decoded = np.stack([store.decode_timestep(t) for t in range(data.shape[0])])
+    alone = np.stack([stores["sz3"][0].decode_timestep(t) for t in range(data.shape[0])])
+    # at no more bytes, nearer the data than SZ3 alone on the smooth variable and as near on the sharp one
+    assert accounting["total_bytes"] <= stores["sz3"][1]["total_bytes"] * 1.02
+    assert _sse(decoded[:, 0], data[:, 0]) < 0.8 * _sse(alone[:, 0], data[:, 0])  # SPERR 1.6 dB ahead here
+    assert _sse(decoded[:, 1], data[:, 1]) == pytest.approx(_sse(alone[:, 1], data[:, 1]), rel=1e-6, abs=1e-9)
+    assert verify(store.path)["arrays_without_checksum"] == 0
+
+
+def test_a_store_of_sz3_alone_names_sz3_for_every_stream(mixed):
+    store = mixed[1]["sz3"][0]
+    assert store.bases == ["sz3"] and store.label == "SZ3 (cvr store)"
+    assert (np.array([store.stream_bases(t) for t in range(store.shape[0])]) == "sz3").all()
+
+
+def test_a_stream_base_rewritten_is_refused(mixed, tmp_path):
+    """The bases are sealed: a stream's base rewritten (with a valid CRC) would decode SPERR's
+    bytes as SZ3's, so the store is refused."""
+    import shutil
+
+    src = mixed[1]["every"][0].path
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(src, copy)
+    array = zarr.open_array(copy / "stream_base", mode="r+")
+    values = array[...]
+    values[0, 0, 0] = 0  # SPERR's stream named SZ3's
+    array[...] = values
+    with pytest.raises(CvrError, match="stream_base"):
+        store = LatentStore(copy, device="cpu")
+        store.decode_timestep(0)
