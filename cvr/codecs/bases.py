@@ -82,20 +82,23 @@ def at_budget(base: str, volume: np.ndarray, budget: float, search: bool = True)
 
 
 def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], search: bool = True,
-                      ) -> tuple[str, bytes, float]:  # fmt: skip
+                      memo: dict | None = None) -> tuple[str, bytes, float]:  # fmt: skip
     """Of ``bases``' streams of ``volume`` within ``budget`` bytes, the one nearest the data
     (squared error): its base, its stream and its bound. The first base's stream stands where
-    none fits (its true size then shows in the store's bytes)."""
+    none fits (its true size then shows in the store's bytes). ``memo``: each base's stream,
+    bound and error, kept for a later call on the same volume and budget."""
     vol = np.ascontiguousarray(volume, dtype=np.float32)
+    memo = {} if memo is None else memo
     best = None
     for base in bases:
-        found = at_budget(base, vol, budget, search)
-        if found is None:
+        if base not in memo:
+            found = at_budget(base, vol, budget, search)
+            memo[base] = None if found is None else (*found, _sse(decode(base, found[0], vol.shape), vol))
+        if memo[base] is None:
             continue
-        stream, bound = found
+        stream, bound, err = memo[base]
         if len(stream) > budget and best is not None:
             continue
-        err = _sse(decode(base, stream, vol.shape), vol)
         if best is None or (len(best[2]) > budget and len(stream) <= budget) or err < best[0]:
             best = (err, base, stream, bound)
     if best is None:

@@ -67,7 +67,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         return self.plan_for(target.mode, target.value)
 
     def figures(self, plan: dict, measure: bool = True) -> dict:
-        return {"label": label_of(self.bases, plan["correction"] is not None),
+        return {"label": label_of(plan["allocation"].get("bases", self.bases), plan["correction"] is not None),
                 "sample_psnr": plan["sample_psnr"], "estimated_ratio": plan["estimated_ratio"],
                 "sample": plan["sample"]}  # fmt: skip
 
@@ -141,17 +141,18 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
     def _write_streams(self, group: zarr.Group, plan: dict, timesteps) -> int:
         alloc = plan["allocation"]
+        use = tuple(alloc.get("bases", self.bases))  # the plan's: SZ3 alone where the correction pays most on it
         sz3 = group["sz3"]
 
         def code(volume: np.ndarray, v: int) -> tuple[str, bytes, float]:
             """The stream of one slab of variable v, its base and its bound in original units."""
             if alloc["kind"] == "bound":  # error-bounded: only the bound matters, so the smallest stream
-                return (*bases.smallest_at_bound(volume, alloc["bound"][v], self.bases), alloc["bound"][v])
+                return (*bases.smallest_at_bound(volume, alloc["bound"][v], use), alloc["bound"][v])
             span = float(self.span[v])
             unit = to_unit(volume, self.vmin[v], self.span[v])
             if alloc["kind"] != "stream":
                 return "sz3", sz3_compress(unit, alloc["bound"][v] / span), alloc["bound"][v]
-            base, blob, e = bases.nearest_at_budget(unit, alloc["bytes_per_voxel"] * volume.size, self.bases,
+            base, blob, e = bases.nearest_at_budget(unit, alloc["bytes_per_voxel"] * volume.size, use,
                                                     self.search)  # fmt: skip
             return base, blob, e * span
 
@@ -210,7 +211,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         }  # fmt: skip
         self.count_mask(path, accounting)
         raw_attrs = self.raw.attrs.asdict()
-        codec = {"name": corrected.NAME, "label": label_of(self.bases, plan["correction"] is not None),
+        codec = {"name": corrected.NAME,
+                 "label": label_of(plan["allocation"].get("bases", self.bases), plan["correction"] is not None),
                  "allocation": plan["allocation"], "slab": self.slab, "space": plan["space"],
                  "bases": list(self.bases), "streams_by_base": self._streams_by_base(path),
                  "correction": None if plan["correction"] is None else {

@@ -60,6 +60,8 @@ class Planner:
         self.units = [np.stack([to_unit(o[v], self.vmin[v], self.span[v]) for v in range(k)]) for o in self.originals]
         self.bases = tuple(codec.bases)
         self.cache: dict[tuple, tuple[str, bytes]] = {}  # (base, stream) by (piece, variable, bound)
+        self.fits: dict[tuple, dict] = {}  # each base's stream by (piece, variable, budget)
+        self.sz3_alone: dict | None = None
 
     # the base codecs' streams of the sample
 
@@ -80,10 +82,11 @@ class Planner:
                                ("sz3", sz3.sz3_compress(self.units[i][v], bound / self.span_of(v))))  # fmt: skip
         return self.cache[key]
 
-    def fitted(self, i: int, v: int, budget: float) -> float:
+    def fitted(self, i: int, v: int, budget: float, use: tuple[str, ...]) -> float:
         """A stream's bound (original units) for the stream nearest the data within ``budget``
-        among the bases (:func:`cvr.codecs.bases.nearest_at_budget`, as the writer codes)."""
-        base, blob, e = bases.nearest_at_budget(self.units[i][v], budget, self.bases, self.codec.search)
+        among the bases ``use`` (:func:`cvr.codecs.bases.nearest_at_budget`, as the writer codes)."""
+        memo = self.fits.setdefault((i, v, float(budget)), {})
+        base, blob, e = bases.nearest_at_budget(self.units[i][v], budget, use, self.codec.search, memo)
         bound = e * self.span_of(v)
         self.cache[self._key(i, v, bound)] = (base, blob)
         return bound
@@ -119,13 +122,17 @@ class Planner:
 
     # the ways to spend bytes
 
-    def allocate(self, budget: float) -> dict:
-        """The best of the three ways to spend ``budget`` (bytes of the whole dataset). Where the
+    def allocate(self, budget: float, use: tuple[str, ...]) -> dict:
+        """The best of the three ways to spend ``budget`` (bytes of the whole dataset), each stream
+        of the per-stream way in the nearest of the bases ``use`` (one bound, or bytes shared by
+        variable, are SZ3's: a bound means the same for every stream only within one base). Where the
         sample is part of the dataset, bytes per stream alone: a bound found on a part says
         little of the bytes it takes elsewhere (on 16 timesteps of 256^3, one sampled, one bound
         took 1.8 times the budget), while a budget per stream is met by every stream."""
         found, k = [], self.k
-        if self.fraction < 1.0:
+        if "sz3" not in use:
+            pass
+        elif self.fraction < 1.0:
             log.info("encode: the sample is %.1f %% of the dataset, so SZ3's bytes are spent per stream",
                      100 * self.fraction)  # fmt: skip
         else:
@@ -137,7 +144,7 @@ class Planner:
                     budget / k, LO, HI) * self.span_of(v) for v in range(k)]  # fmt: skip
                 found.append({"kind": "shared", "bound": np.array(shared)})
         density = budget / float(np.prod(self.codec.shape))  # bytes a voxel
-        per_stream = [np.array([self.fitted(i, v, density * self.originals[i][v].size) for v in range(k)])
+        per_stream = [np.array([self.fitted(i, v, density * self.originals[i][v].size, use) for v in range(k)])
                       for i in range(self.n)]  # fmt: skip
         found.append({"kind": "stream", "bytes_per_voxel": density, "blocks": per_stream})
         for f in found:
@@ -147,46 +154,65 @@ class Planner:
         best = max(found, key=lambda f: f["psnr"])
         if best["psnr"] < found[-1]["psnr"] + PREFER_MARGIN_DB:
             best = found[-1]
-        log.info("encode: bytes spent %s (sample PSNR %s); the sample's streams coded with %s", best["kind"],
+        log.info("encode: %s: bytes spent %s (sample PSNR %s); the sample's streams coded with %s",
+                 "/".join(bases.LABELS[b] for b in use), best["kind"],
                  ", ".join(f"{f['kind']} {f['psnr']:.2f} dB" for f in found),
                  ", ".join(f"{bases.LABELS[b]} {n}" for b, n in self.bases_of(best["sample"]).items()))  # fmt: skip
-        return {**best, "compared": {f["kind"]: float(f["psnr"]) for f in found}}
+        return {**best, "bases": list(use), "compared": {f["kind"]: float(f["psnr"]) for f in found}}
 
     @staticmethod
     def described(alloc: dict) -> dict:
         out = {"kind": alloc["kind"], **({"compared": alloc["compared"]} if "compared" in alloc else {})}
+        if "bases" in alloc:
+            out["bases"] = list(alloc["bases"])
         if alloc["kind"] == "stream":
             out["bytes_per_voxel"] = float(alloc["bytes_per_voxel"])
         else:
             out["bound"] = [float(b) for b in alloc["bound"]]
         return out
 
-    def allocations(self, weights: int, enabled: bool) -> tuple[dict, dict | None]:
-        """SZ3's allocation alone, and the one to try the correction with (None: no correction to try)."""
+    def allocations(self, weights: int, enabled: bool) -> tuple[dict, list]:
+        """The allocation of the bases alone, and the allocations to try the correction with, in
+        order, each a function that finds it (empty: no correction to try)."""
         mode, target = self.mode, self.target
         if mode == "error_bound":  # SZ3 decodes the same everywhere; the margin only covers its float32 check
-            alone = {"kind": "bound", "bound": self.codec.bound * (1.0 - 1e-5)}
+            alone = {"kind": "bound", "bound": self.codec.bound * (1.0 - 1e-5), "bases": list(self.bases)}
             alone["sample"] = self.uniform(alone["bound"])
-            return alone, None
+            return alone, []
         if mode == "target_ratio":
             budget = self.raw_bytes / target
-            alone = self.allocate(budget)
-            return alone, (self.allocate(budget - weights) if budget > weights and enabled else None)
-        # target_psnr: the loosest bound that keeps it, then a looser one with the network
+            alone = self.allocate(budget, self.bases)
+            if "sz3" in self.bases and tuple(self.bases) != ("sz3",):  # SZ3 alone, for the record (cached streams)
+                self.sz3_alone = self.allocate(budget, ("sz3",))
+            if not (enabled and budget > weights):
+                return alone, []
+            # SZ3's errors are the ones a correction learns best (NeurLZ's +2 dB on the turbulence at
+            # 32:1; on SPERR's +0.05): SZ3 with it first, then the nearest bases with it
+            uses = [u for u in (("sz3",), self.bases) if "sz3" in u] if "sz3" in self.bases else [self.bases]
+            uses = list(dict.fromkeys(uses))
+            return alone, [lambda use=use: self.allocate(budget - weights, use) for use in uses]
+        # target_psnr: SZ3's loosest bound that keeps it, then a looser one with the network
         rel0 = corrected.bisect_bound(
             lambda e: 0 if self.mean_psnr(self.decoded(self.uniform(self._bound(e)))) >= target else 1, 0.5, LO, HI)
-        alone = {"kind": "one", "bound": self._bound(rel0)}
+        alone = {"kind": "one", "bound": self._bound(rel0), "bases": ["sz3"]}
         alone["sample"] = self.uniform(alone["bound"])
         if not enabled:
-            return alone, None
-        with_net = {"kind": "one", "bound": self._bound(rel0 * 1.5)}
-        with_net["sample"] = self.uniform(with_net["bound"])
-        return alone, with_net
+            return alone, []
+
+        def looser() -> dict:
+            with_net = {"kind": "one", "bound": self._bound(rel0 * 1.5), "bases": ["sz3"]}
+            with_net["sample"] = self.uniform(with_net["bound"])
+            return with_net
+
+        return alone, [looser]
 
     # the plan
 
     def plan(self) -> dict:
-        """SZ3's bounds and the correction (see CorrectedSZ3Codec.plan_for)."""
+        """The bases' bytes and bounds, and the correction (see CorrectedSZ3Codec.plan_for).
+
+        The correction is tried first on SZ3's streams, then, only where that does not beat the
+        nearest bases alone, on the nearest bases' streams; the better that pays is kept."""
         cfg, codec = self.codec.settings, self.codec
         net_config = {"variables": self.k, "channels": cfg["channels"], "layers": cfg["layers"]}
         weights = corrected.weight_bytes(net_config)
@@ -194,20 +220,36 @@ class Planner:
                      "space": self.space, "sample": {"blocks": self.n, "fraction": self.fraction,
                                                      "timesteps": self.sampled,
                                                      "box": list(self.originals[0].shape[1:])}}  # fmt: skip
-        alone, with_net = self.allocations(weights, cfg["enabled"])
+        alone, tries = self.allocations(weights, cfg["enabled"])
         bytes0 = self.nbytes(alone["sample"])
         psnr0 = self.mean_psnr(self.decoded(alone["sample"]))
-        out.update(allocation=self.described(alone), correction=None, sample_psnr=psnr0, sample_psnr_sz3=psnr0,
-                   estimated_bytes=bytes0, estimated_ratio=self.raw_bytes / bytes0)  # fmt: skip
+        out.update(allocation=self.described(alone), correction=None, sample_psnr=psnr0, sample_psnr_alone=psnr0,
+                   sample_psnr_sz3=psnr0,
+                   estimated_bytes=bytes0, estimated_ratio=self.raw_bytes / bytes0,
+                   sample_streams_by_base=self.bases_of(alone["sample"]))  # fmt: skip
         log.info("encode: the base codecs alone: sample PSNR %.2f dB, estimated ratio %.2f:1", psnr0,
                  self.raw_bytes / bytes0)  # fmt: skip
-        if with_net is not None:
-            self._try_correction(out, with_net, net_config, weights, psnr0, bytes0)
+        if self.sz3_alone is not None:
+            out["sample_psnr_sz3"] = self.sz3_alone["psnr"]
+        best, tried = None, []
+        for find in tries:
+            if best is not None and best["sample_psnr"] > psnr0:
+                break  # the correction on SZ3 beats the nearest bases alone
+            tried.append(self._try_correction(find(), net_config, weights, psnr0, bytes0))
+            if tried[-1]["pays"] and (best is None or tried[-1]["sample_psnr"] > best["sample_psnr"]):
+                best = tried[-1]
+        if tried:
+            out["tried_corrections"] = [{**{k: v for k, v in t.items() if k != "correction"}, "kept": t is best}
+                                        for t in tried]  # fmt: skip
+            out["tried_correction"] = out["tried_corrections"][tried.index(best) if best is not None else -1]
+        if best is not None:
+            out.update(allocation=best["allocation"], sample_psnr=best["sample_psnr"],
+                       estimated_bytes=best["estimated_bytes"], estimated_ratio=best["estimated_ratio"],
+                       correction=best["correction"])  # fmt: skip
         return out
 
-    def _try_correction(self, out: dict, with_net: dict, net_config: dict, weights: int, psnr0: float,
-                        bytes0: float) -> None:
-        """Train the correction on the sample at ``with_net``'s bounds; into ``out`` where it pays."""
+    def _try_correction(self, with_net: dict, net_config: dict, weights: int, psnr0: float, bytes0: float) -> dict:
+        """The correction trained on the sample at ``with_net``'s bounds: what it gives, and whether it pays."""
         cfg, codec, k = self.codec.settings, self.codec, self.k
         inputs = self.decoded(with_net["sample"])
         with progress(total=int(cfg["steps"]), desc="correction", unit="step") as bar:
@@ -228,16 +270,14 @@ class Planner:
         raw_bytes = self.raw_bytes
         pays = ((psnr1 > psnr0 + cfg["min_gain_db"]) if self.mode != "target_psnr" else
                 (psnr1 >= self.target and bytes1 < bytes0))  # fmt: skip
-        log.info("encode: with the correction (%d steps, %.0f s): sample PSNR %.2f dB, estimated ratio %.2f:1; "
-                 "%s", summary["steps"], summary["seconds"], psnr1, raw_bytes / bytes1,
-                 "kept" if pays else "not kept: it does not pay for its weights")  # fmt: skip
-        out["tried_correction"] = {"sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1,
-                                   "sample_streams_corrected": [helped, self.n * k],
-                                   "allocation": self.described(with_net), "training": summary,
-                                   "kept": bool(pays)}  # fmt: skip
-        if pays:
-            out.update(allocation=self.described(with_net), sample_psnr=psnr1, estimated_bytes=bytes1,
-                       estimated_ratio=raw_bytes / bytes1,
-                       correction={"network": net_config, "training": summary,
-                                   "weights": {n: w.detach().cpu().float().numpy().tolist()
-                                               for n, w in net.state_dict().items()}})  # fmt: skip
+        used = "/".join(bases.LABELS[b] for b in with_net.get("bases", ["sz3"]))
+        log.info("encode: %s with the correction (%d steps, %.0f s): sample PSNR %.2f dB, estimated ratio %.2f:1; "
+                 "%s", used, summary["steps"], summary["seconds"], psnr1, raw_bytes / bytes1,
+                 "it pays" if pays else "not kept: it does not pay for its weights")  # fmt: skip
+        return {"sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1, "estimated_bytes": bytes1,
+                "sample_streams_corrected": [helped, self.n * k], "allocation": self.described(with_net),
+                "sample_streams_by_base": self.bases_of(with_net["sample"]), "training": summary,
+                "pays": bool(pays),
+                "correction": {"network": net_config, "training": summary,
+                               "weights": {n: w.detach().cpu().float().numpy().tolist()
+                                           for n, w in net.state_dict().items()}}}  # fmt: skip

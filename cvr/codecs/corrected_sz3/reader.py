@@ -86,7 +86,9 @@ class CorrectedSZ3Store(LatentStore):
                            f"{', '.join(bases.BASES)}.")  # fmt: skip
         self.correction = codec.get("correction")
         self.joint = self.correction is not None
-        self.label = label_of(self.bases, self.joint)
+        used = codec.get("allocation", {}).get("bases", self.bases)
+        self.label = label_of(used if isinstance(used, list) and set(used) <= set(self.bases) else self.bases,
+                              self.joint)  # fmt: skip
 
     def _check_arrays(self) -> None:
         t, k = self.shape[:2]

@@ -1,4 +1,4 @@
-"""cvr's codec against SZ3, ZFP and the best wavelet at equal bytes, on several kinds of data.
+"""cvr's codec against SZ3, SPERR, ZFP and the best wavelet at equal bytes, on several kinds of data.
 
 For each kind of simulation output (bench/kinds.py: hydration, power-law, turbulence,
 flame) the data go through the README's user-data path (one .npy a timestep, ingest,
@@ -7,10 +7,10 @@ normalise) and are encoded with ``encode.codec: corrected-sz3`` at each target r
 byte needed to decode counted: SZ3's streams, the correction's weights). Decode speed is
 the store's, all timesteps, on this machine's torch threads; SZ3's is pysz's.
 
-    .venv/bin/python bench/versus_sz3.py                    # every kind, 8..256:1, and the size sweep
-    .venv/bin/python bench/versus_sz3.py --kinds flame --ratios 32 --no-sweep
+    .venv/bin/python bench/versus_baselines.py                    # every kind, 8..256:1, and the size sweep
+    .venv/bin/python bench/versus_baselines.py --kinds flame --ratios 32 --no-sweep
 
-Prints one table a kind and writes docs/benchmarks/versus_sz3.{md,json}.
+Prints one table a kind and writes docs/benchmarks/versus_baselines.{md,json}.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from kinds import KINDS, powerlaw, write_npy
 
 from cvr import config as cvr_config
 from cvr.codecs import SZ3Codec
+from cvr.codecs.sperr import sperr_compress, sperr_decompress
 from cvr.codecs.sz3 import sz3_compress, sz3_decompress
 from cvr.encode import encode
 from cvr.formats.latent import LatentStore
@@ -36,7 +37,7 @@ from cvr.ingest import ingest
 from cvr.metrics import compute_metrics
 from cvr.normalise import normalise
 
-WORK = OUT / "versus_sz3"
+WORK = OUT / "versus_baselines"
 
 
 def dataset(kind: str, data: np.ndarray, names: list[str], args) -> tuple[dict, object]:
@@ -91,7 +92,8 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
     methods = {m["method"]: m for m in summary["methods"]}
     mine = summary["methods"][0]
     wavelet = methods[summary["best_wavelet"]]
-    tried = store.attrs["codec"]["plan"].get("tried_correction") or {}
+    plan = store.attrs["codec"]["plan"]
+    tried = plan.get("tried_correction") or {}
     row = {
         "target_ratio": ratio, "codec": mine["label"], "ratio": mine["ratio"], "psnr": mine["mean_psnr"],
         "ssim": mine["mean_ssim"], "max_error": mine["max_abs_error"],
@@ -100,13 +102,18 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
         "sperr": ({k: methods["sperr"][k] for k in ("ratio", "mean_psnr", "mean_ssim", "max_abs_error")}
                   if "sperr" in methods else None),
         "wavelet": {"name": wavelet["method"], **{k: wavelet[k] for k in ("ratio", "mean_psnr", "mean_ssim")}},
-        "correction_kept": store.joint, "correction_gain_on_sample": (tried.get("sample_psnr", np.nan)
-                                                                    - store.attrs["codec"]["plan"]["sample_psnr_sz3"]),
+        "correction_kept": store.joint, "correction_gain_on_sample": (tried.get("sample_psnr", np.nan) - plan.get(
+            "sample_psnr_alone", plan["sample_psnr_sz3"])),
+        "streams_by_base": store.attrs["codec"].get("streams_by_base"),
         "weights_share": store.bytes["decoder_bytes"] / store.bytes["total_bytes"],
         "encode_s": seconds, "decode_mvox_s": decode_speed(store, data.size),
         "sz3_decode_mvox_s": sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])),
     }  # fmt: skip
     row["delta_db"] = row["psnr"] - row["sz3"]["mean_psnr"]
+    others = {"SZ3": row["sz3"], "ZFP": row["zfp"], "SPERR": row["sperr"], row["wavelet"]["name"]: row["wavelet"]}
+    name, best = max(((n, m) for n, m in others.items() if m), key=lambda nm: nm[1]["mean_psnr"])
+    row["best_baseline"] = {"name": name, "mean_psnr": best["mean_psnr"], "ratio": best["ratio"]}
+    row["delta_best_db"] = row["psnr"] - best["mean_psnr"]
     return row
 
 
@@ -119,7 +126,7 @@ def bounded(cfg: dict, d, data: np.ndarray, e: float) -> dict:
     encode(cfg, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
     store = LatentStore(out, device="cpu")
     spans = (data.max(axis=(0, 2, 3, 4)).astype(np.float64) - data.min(axis=(0, 2, 3, 4)))
-    worst, sz3_bytes, sz3_worst = 0.0, 0, 0.0
+    worst, sz3_bytes, sz3_worst, sperr_bytes, sperr_worst = 0.0, 0, 0.0, 0, 0.0
     for t in range(data.shape[0]):
         decoded = store.decode_timestep(t)
         for k in range(data.shape[1]):
@@ -128,8 +135,15 @@ def bounded(cfg: dict, d, data: np.ndarray, e: float) -> dict:
             sz3_bytes += len(blob)
             back = SZ3Codec().decompress(blob)
             sz3_worst = max(sz3_worst, float(np.abs(back.astype(np.float64) - data[t, k]).max() / spans[k]))
+            # SPERR's point-wise error mode, its stream and the same 13-byte header
+            stream = sperr_compress(data[t, k], absolute=e * spans[k])
+            sperr_bytes += len(stream) + 13
+            back = sperr_decompress(stream, data.shape[2:])
+            sperr_worst = max(sperr_worst, float(np.abs(back.astype(np.float64) - data[t, k]).max() / spans[k]))
     return {"bound": e, "codec": store.label, "ratio": store.bytes["ratio_with_decoder"], "worst": worst,
-            "sz3_ratio": data.size * 4 / sz3_bytes, "sz3_worst": sz3_worst}  # fmt: skip
+            "sz3_ratio": data.size * 4 / sz3_bytes, "sz3_worst": sz3_worst,
+            "sperr_ratio": data.size * 4 / sperr_bytes, "sperr_worst": sperr_worst,
+            "streams_by_base": store.attrs["codec"].get("streams_by_base")}  # fmt: skip
 
 
 def print_kind(kind: str, res: dict) -> None:
@@ -141,11 +155,19 @@ def print_kind(kind: str, res: dict) -> None:
     if res.get("bounded"):
         print(f"\n{title}, error-bounded (encode.max_abs_error relative to each variable's range, codec auto); "
               "worst: the largest error over every voxel, as a fraction of the range\n")
-        print("| bound | cvr codec | cvr ratio | cvr worst | SZ3 ratio | SZ3 worst | cvr / SZ3 |")
-        print("| ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+        print("| bound | cvr codec | cvr ratio | cvr worst | SZ3 ratio | SZ3 worst | SPERR ratio | SPERR worst "
+              "| cvr / the better |")
+        print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for r in res["bounded"]:
+            sperr = (f"{r['sperr_ratio']:.2f} | {r['sperr_worst']:.3g}" if "sperr_ratio" in r else "- | -")
             print(f"| {r['bound']:g} | {r['codec']} | {r['ratio']:.2f} | {r['worst']:.3g} | {r['sz3_ratio']:.2f} "
-                  f"| {r['sz3_worst']:.3g} | {r['ratio'] / r['sz3_ratio']:.4f} |", flush=True)  # fmt: skip
+                  f"| {r['sz3_worst']:.3g} | {sperr} | {r['ratio'] / _better_bounded(r):.4f} |",
+                  flush=True)  # fmt: skip
+
+
+def _better_bounded(r: dict) -> float:
+    """The better of SZ3's and SPERR's ratios at a bound (SZ3's alone in runs before SPERR)."""
+    return max(r["sz3_ratio"], r.get("sperr_ratio", 0.0))
 
 
 def print_sweep(sweep: list[dict]) -> None:
@@ -164,7 +186,7 @@ def reprint(results: dict, args) -> None:
         meta, m = results["measured_by"], results["measured_by"]["machine"]
         print(f"Measured by `{meta['command']}` on {meta['measured']} ({m['cpu']}, {m['cores']} cores, torch "
               f"{m['torch']}); the tables below are that run's, printed again from its JSON.")
-    print(f"cvr (encode.codec: corrected-sz3) against SZ3, ZFP and the best wavelet at the store's bytes; mean "
+    print(f"cvr (encode.codec: corrected-sz3) against SZ3, SPERR, ZFP and the best wavelet at the store's bytes; mean "
           f"PSNR (dB, MAX = 1) over every (timestep, variable); {results['torch_threads']} torch threads.")
     separate = OUT / f"{args.name}_error_bound.json"
     if separate.exists():  # error-bounded mode measured on its own page: its rows replace these
@@ -184,17 +206,19 @@ def reprint(results: dict, args) -> None:
 def table(title: str, rows: list[dict]) -> None:
     print(f"\n## {title}\n")
     print("| target | cvr codec | cvr ratio | cvr PSNR | SZ3 ratio | SZ3 PSNR | cvr - SZ3 (dB) | SPERR PSNR | "
-          "cvr - SPERR (dB) | ZFP PSNR | best wavelet PSNR | cvr SSIM | SZ3 SSIM | cvr max err | weights' share "
-          "| decode Mvox/s (cvr / SZ3) |")
+          "cvr - SPERR (dB) | ZFP PSNR | best wavelet PSNR | cvr - best baseline (dB) | cvr SSIM | SZ3 SSIM "
+          "| cvr max err | weights' share | decode Mvox/s (cvr / SZ3) |")
     print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
-          "| ---: |")
+          "| ---: | ---: |")
     for r in rows:
         sperr = r.get("sperr")  # runs before SPERR was a baseline have none
         print(f"| {r['target_ratio']:g}:1 | {r['codec']} | {r['ratio']:.1f} | {r['psnr']:.2f} "
               f"| {r['sz3']['ratio']:.1f} | {r['sz3']['mean_psnr']:.2f} | {r['delta_db']:+.2f} "
               + (f"| {sperr['mean_psnr']:.2f} | {r['psnr'] - sperr['mean_psnr']:+.2f} " if sperr else "| - | - ")
               + f"| {r['zfp']['mean_psnr']:.2f} "
-              f"| {r['wavelet']['mean_psnr']:.2f} ({r['wavelet']['name']}) | {r['ssim']:.3f} "
+              f"| {r['wavelet']['mean_psnr']:.2f} ({r['wavelet']['name']}) "
+              + (f"| {r['delta_best_db']:+.2f} ({r['best_baseline']['name']}) " if "delta_best_db" in r else "| - ")
+              + f"| {r['ssim']:.3f} "
               f"| {r['sz3']['mean_ssim']:.3f} | {r['max_error']:.3g} | {100 * r['weights_share']:.1f} % "
               f"| {r['decode_mvox_s']:.0f} / {r['sz3_decode_mvox_s']:.0f} |", flush=True)  # fmt: skip
 
@@ -208,7 +232,7 @@ def main() -> None:
     p.add_argument("--no-sweep", action="store_true", help="leave out the size sweep")
     p.add_argument("--bounds", nargs="*", type=float, default=[1e-2, 1e-3, 1e-4],
                    help="error bounds (fractions of each variable's range) for error-bounded mode")
-    p.add_argument("--name", default="versus_sz3", help="the docs/benchmarks/ page to write")
+    p.add_argument("--name", default="versus_baselines", help="the docs/benchmarks/ page to write")
     p.add_argument("--tables-from", type=Path, default=None,
                    help="print the tables and verdicts again from a run's bench/out/<name>.json, measuring nothing")
     args = p.parse_args()
@@ -255,8 +279,10 @@ def fewer_bytes(row: dict, rows: list[dict]) -> float | None:
 
 
 def verdicts(results: dict) -> list[dict]:
-    """Issue 16's measures, per kind: never below SZ3; 1 dB above it (or 25 % fewer bytes for
-    SZ3's PSNR) at every ratio from 32:1; error-bounded ratios at least SZ3's."""
+    """Issue 28's measures, per kind: at or above the best baseline (SZ3, SPERR, ZFP, the
+    wavelets) at every ratio, 1 dB above it at every ratio from 32:1; error-bounded ratios at
+    least the better of SZ3's and SPERR's (and 1.15 times it), every voxel within the bound.
+    Issue 16's against SZ3 alone beside them."""
     out = []
     print()
     for kind, res in results["kinds"].items():
@@ -267,18 +293,24 @@ def verdicts(results: dict) -> list[dict]:
             high = [r for r in rows if r["target_ratio"] >= 32]
             for r in high:
                 r["fewer_bytes_at_cvr_psnr"] = fewer_bytes(r, rows)
-            v["ahead_at_32_and_above"] = bool(high) and all(
-                r["delta_db"] >= 1.0 or (r["fewer_bytes_at_cvr_psnr"] or 0) >= 0.25 for r in high)
+            if all("delta_best_db" in r for r in rows):
+                v["never_below_best_baseline"] = all(r["delta_best_db"] >= -1e-9 for r in rows)
+                v["1_db_above_best_from_32"] = bool(high) and all(r["delta_best_db"] >= 1.0 for r in high)
+                print(f"{kind}: at or above the best baseline at every ratio: {v['never_below_best_baseline']} ("
+                      + ", ".join(f"{r['target_ratio']:g}:1 {r['delta_best_db']:+.2f} dB against "
+                                  f"{r['best_baseline']['name']}" for r in rows)
+                      + f"); 1 dB above it at every ratio from 32:1: {v['1_db_above_best_from_32']}")  # fmt: skip
             savings = ", ".join(f"{r['target_ratio']:g}:1 {r['delta_db']:+.2f} dB / "
                                 + ("-" if r["fewer_bytes_at_cvr_psnr"] is None else
                                    f"{100 * r['fewer_bytes_at_cvr_psnr']:.0f} %") for r in high)  # fmt: skip
             print(f"{kind}: at or above SZ3's PSNR at every ratio: {v['never_below_sz3']}; from 32:1 (dB above SZ3 "
-                  f"/ fewer bytes than SZ3 needs for cvr's PSNR): {savings}; 1 dB or 25 % at each: "
-                  f"{v['ahead_at_32_and_above']}")  # fmt: skip
+                  f"/ fewer bytes than SZ3 needs for cvr's PSNR): {savings}")  # fmt: skip
         if eb:
-            v["bounded_ratio_at_least_sz3"] = all(r["ratio"] >= r["sz3_ratio"] for r in eb)
+            v["bounded_ratio_at_least_the_better"] = all(r["ratio"] >= _better_bounded(r) for r in eb)
+            v["bounded_1_15_times_the_better"] = all(r["ratio"] >= 1.15 * _better_bounded(r) for r in eb)
             v["bounded_within_bound"] = all(r["worst"] <= r["bound"] for r in eb)
-            print(f"{kind}: error-bounded ratio at least SZ3's at every bound: {v['bounded_ratio_at_least_sz3']}; "
+            print(f"{kind}: error-bounded ratio at least the better of SZ3's and SPERR's at every bound: "
+                  f"{v['bounded_ratio_at_least_the_better']} (1.15 times it: {v['bounded_1_15_times_the_better']}); "
                   f"every voxel within the bound: {v['bounded_within_bound']}")
         out.append(v)
     if results.get("sweep"):
