@@ -110,7 +110,12 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
         "sz3_decode_mvox_s": sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])),
     }  # fmt: skip
     row["delta_db"] = row["psnr"] - row["sz3"]["mean_psnr"]
-    others = {"SZ3": row["sz3"], "ZFP": row["zfp"], "SPERR": row["sperr"], row["wavelet"]["name"]: row["wavelet"]}
+    return with_best_baseline(row)
+
+
+def with_best_baseline(row: dict) -> dict:
+    """The row with the best of its baselines (SZ3, SPERR, ZFP, the best wavelet) by PSNR, and cvr's lead on it."""
+    others = {"SZ3": row["sz3"], "ZFP": row["zfp"], "SPERR": row.get("sperr"), row["wavelet"]["name"]: row["wavelet"]}
     name, best = max(((n, m) for n, m in others.items() if m), key=lambda nm: nm[1]["mean_psnr"])
     row["best_baseline"] = {"name": name, "mean_psnr": best["mean_psnr"], "ratio": best["ratio"]}
     row["delta_best_db"] = row["psnr"] - best["mean_psnr"]
@@ -196,8 +201,10 @@ def reprint(results: dict, args) -> None:
                 results["kinds"][kind]["bounded"] = []
                 results["kinds"][kind]["bounded_on_its_own_page"] = res["bounded"]
     for kind, res in results["kinds"].items():
+        res["rows"] = [with_best_baseline(r) for r in res["rows"]]
         print_kind(kind, res)
     if results.get("sweep"):
+        results["sweep"] = [with_best_baseline(r) for r in results["sweep"]]
         print_sweep(results["sweep"])
     results["verdict"] = verdicts(results)
     write_json(args.name, results)

@@ -146,3 +146,28 @@ def test_a_stream_base_rewritten_is_refused(mixed, tmp_path):
     with pytest.raises(CvrError, match="stream_base"):
         store = LatentStore(copy, device="cpu")
         store.decode_timestep(0)
+
+
+def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3_does_not_lead(mixed, tmp_path):
+    store = mixed[1]["every"][0]
+    d = store.path.parent
+    cfg = tiny_config(d, synthetic={"enabled": False},
+                      input={"format": "npy", "glob": str(d / "input" / "step*.npy"), "axis_order": "vzyx"},
+                      encode={"codec": "corrected-sz3", "target_ratio": 16, "sz3_search": False,
+                              "correction": {"steps": 8, "crop": 16, "channels": 4, "layers": 2, "min_gain_db": -100,
+                                             "precision": "fp32"}})  # fmt: skip
+    data_dir = cvr_config.dataset_dir(cfg)
+    encode(cfg, data_dir / "raw.zarr", data_dir / "stats.json", None, tmp_path / "corrected.zarr")
+    plan = zarr.open_group(tmp_path / "corrected.zarr", mode="r").attrs["codec"]["plan"]
+    tried = plan["tried_corrections"]
+    assert tried[0]["allocation"]["bases"] == ["sz3"]
+    if len(tried) == 2:  # SZ3 with the correction did not beat the nearest bases alone
+        assert tried[0]["sample_psnr"] <= plan["sample_psnr_alone"]
+        assert tried[1]["allocation"]["bases"] == ["sz3", "sperr", "zfp"]
+    else:
+        assert tried[0]["sample_psnr"] > plan["sample_psnr_alone"]
+    kept = max(tried, key=lambda t: t["sample_psnr"])
+    assert [t["kept"] for t in tried] == [t is kept for t in tried]
+    assert plan["sample_psnr"] == kept["sample_psnr"]
+    codec = zarr.open_group(tmp_path / "corrected.zarr", mode="r").attrs["codec"]
+    assert codec["allocation"]["bases"] == kept["allocation"]["bases"]

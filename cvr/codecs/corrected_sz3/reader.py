@@ -133,7 +133,7 @@ class CorrectedSZ3Store(LatentStore):
 
     def settings(self) -> dict:
         codec = self.attrs["codec"]
-        out = {key: codec[key] for key in ("allocation", "slab") if key in codec}
+        out = {key: codec[key] for key in ("allocation", "slab", "streams_by_base") if key in codec}
         if codec.get("correction"):
             out["correction"] = {key: codec["correction"][key] for key in ("network", "precision")}
         return out
