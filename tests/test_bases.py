@@ -171,3 +171,21 @@ def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3
     assert plan["sample_psnr"] == kept["sample_psnr"]
     codec = zarr.open_group(tmp_path / "corrected.zarr", mode="r").attrs["codec"]
     assert codec["allocation"]["bases"] == kept["allocation"]["bases"]
+
+
+def test_every_reader_path_decodes_a_store_of_several_bases(mixed, tmp_path):
+    """The xarray engine, `cvr decode` and the slices the viewer asks for give the store's values."""
+    import xarray as xr
+
+    from cvr.cli import main
+
+    store = mixed[1]["every"][0]
+    whole = np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
+    ds = xr.open_dataset(store.path, engine="cvr")
+    for k, name in enumerate(store.variables):
+        assert np.array_equal(ds[name].values, whole[:, k])
+    assert main(["decode", str(store.path), "--timestep", "1", "--out", str(tmp_path / "t1.npy")]) == 0
+    assert np.array_equal(np.load(tmp_path / "t1.npy"), whole[1])
+    picked = [0, 13, 31]
+    unit = (whole[1, 0, picked] - store.vmin[0]) / store.span[0]
+    assert np.allclose(store.decode_slices(1, 0, picked), unit, atol=1e-6)
