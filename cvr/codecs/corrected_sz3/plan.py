@@ -158,7 +158,8 @@ class Planner:
                  "/".join(bases.LABELS[b] for b in use), best["kind"],
                  ", ".join(f"{f['kind']} {f['psnr']:.2f} dB" for f in found),
                  ", ".join(f"{bases.LABELS[b]} {n}" for b, n in self.bases_of(best["sample"]).items()))  # fmt: skip
-        return {**best, "bases": list(use), "compared": {f["kind"]: float(f["psnr"]) for f in found}}
+        return {**best, "bases": list(use) if best["kind"] == "stream" else ["sz3"],
+                "compared": {f["kind"]: float(f["psnr"]) for f in found}}
 
     @staticmethod
     def described(alloc: dict) -> dict:
@@ -186,8 +187,8 @@ class Planner:
                 self.sz3_alone = self.allocate(budget, ("sz3",))
             if not (enabled and budget > weights):
                 return alone, []
-            # SZ3's errors are the ones a correction learns best (NeurLZ's +2 dB on the turbulence at
-            # 32:1; on SPERR's +0.05): SZ3 with it first, then the nearest bases with it
+            # SZ3's errors are the ones the correction learns best (on the turbulence kind several dB
+            # over SZ3's streams, hundredths over SPERR's): SZ3 with it first, then the nearest bases with it
             uses = [u for u in (("sz3",), self.bases) if "sz3" in u] if "sz3" in self.bases else [self.bases]
             uses = list(dict.fromkeys(uses))
             return alone, [lambda use=use: self.allocate(budget - weights, use) for use in uses]
