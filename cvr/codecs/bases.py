@@ -57,15 +57,13 @@ def _sse(decoded: np.ndarray, volume: np.ndarray) -> float:
     return float(np.sum(np.square(decoded - volume, dtype=np.float64)))
 
 
-def at_budget(base: str, volume: np.ndarray, budget: float, search: bool = True) -> tuple[bytes, float] | None:
-    """``base``'s stream of ``volume`` within ``budget`` bytes and its bound (see the module's
-    note), or None where the base cannot code it there (a shape SPERR refuses, a stream that
-    cannot fit)."""
-    vol = np.ascontiguousarray(volume, dtype=np.float32)
+def _fit(base: str, vol: np.ndarray, budget: float, search: bool) -> tuple[bytes, float, np.ndarray] | None:
+    """:func:`at_budget`'s stream and bound, with the stream's decoded values (decoded once)."""
     if base == "sz3":
         from cvr.codecs.corrected import fit_best
 
-        return fit_best(vol, budget, search)
+        stream, bound = fit_best(vol, budget, search)
+        return stream, bound, decode(base, stream, vol.shape)
     if base == "sperr":
         from cvr.codecs.sperr import sperr_fit
 
@@ -73,12 +71,21 @@ def at_budget(base: str, volume: np.ndarray, budget: float, search: bool = True)
     elif base == "zfp":
         from cvr.codecs.zfp import ZFPCodec
 
-        stream = ZFPCodec()._search(vol, int(budget))
+        stream = ZFPCodec().fit(vol, int(budget))
     else:
         raise CvrError(f"unknown base codec {base!r}; cvr knows {', '.join(BASES)}.")
     if stream is None or len(stream) > budget:
         return None
-    return stream, _max_error(decode(base, stream, vol.shape), vol)
+    decoded = decode(base, stream, vol.shape)
+    return stream, _max_error(decoded, vol), decoded
+
+
+def at_budget(base: str, volume: np.ndarray, budget: float, search: bool = True) -> tuple[bytes, float] | None:
+    """``base``'s stream of ``volume`` within ``budget`` bytes and its bound (see the module's
+    note), or None where the base cannot code it there (a shape SPERR refuses, a stream that
+    cannot fit)."""
+    found = _fit(base, np.ascontiguousarray(volume, dtype=np.float32), budget, search)
+    return None if found is None else found[:2]
 
 
 def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], search: bool = True,
@@ -92,8 +99,8 @@ def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], s
     best = None
     for base in bases:
         if base not in memo:
-            found = at_budget(base, vol, budget, search)
-            memo[base] = None if found is None else (*found, _sse(decode(base, found[0], vol.shape), vol))
+            found = _fit(base, vol, budget, search)
+            memo[base] = None if found is None else (found[0], found[1], _sse(found[2], vol))
         if memo[base] is None:
             continue
         stream, bound, err = memo[base]

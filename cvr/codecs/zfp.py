@@ -46,14 +46,15 @@ class ZFPCodec(Codec):
         return self._pack(vol, cut, self._stream(vol[:cut], exponent - 1), self._stream(vol[cut:], exponent))
 
     def compress(self, volume: np.ndarray, budget_bytes: int) -> bytes:
-        blob = self._search(np.asarray(volume, dtype=np.float32), budget_bytes)
+        blob = self.fit(np.asarray(volume, dtype=np.float32), budget_bytes)
         _, _, _, _, cut, _, _ = _HEADER.unpack_from(blob)
         start = time.perf_counter()  # time one encode with the knobs found
         self.encode(volume, self._exponent, cut)
         self.encode_seconds = time.perf_counter() - start
         return blob
 
-    def _search(self, vol: np.ndarray, budget_bytes: int) -> bytes:
+    def fit(self, vol: np.ndarray, budget_bytes: int) -> bytes:
+        """The largest blob within ``budget_bytes`` (tolerance, then fine planes), or the smallest there is."""
         sizes: dict[int, int] = {}
 
         def size(e: int) -> int:

@@ -61,7 +61,6 @@ class Planner:
         self.bases = tuple(codec.bases)
         self.cache: dict[tuple, tuple[str, bytes]] = {}  # (base, stream) by (piece, variable, bound)
         self.fits: dict[tuple, dict] = {}  # each base's stream by (piece, variable, budget)
-        self.sz3_alone: dict | None = None
 
     # the base codecs' streams of the sample
 
@@ -130,12 +129,10 @@ class Planner:
         little of the bytes it takes elsewhere (on 16 timesteps of 256^3, one sampled, one bound
         took 1.8 times the budget), while a budget per stream is met by every stream."""
         found, k = [], self.k
-        if "sz3" not in use:
-            pass
-        elif self.fraction < 1.0:
+        if "sz3" in use and self.fraction < 1.0:
             log.info("encode: the sample is %.1f %% of the dataset, so SZ3's bytes are spent per stream",
                      100 * self.fraction)  # fmt: skip
-        else:
+        elif "sz3" in use:
             rel = corrected.bisect_bound(lambda e: self.nbytes(self.uniform(self._bound(e))), budget, LO, HI)
             found.append({"kind": "one", "bound": self._bound(rel)})
             if k > 1:
@@ -183,14 +180,11 @@ class Planner:
         if mode == "target_ratio":
             budget = self.raw_bytes / target
             alone = self.allocate(budget, self.bases)
-            if "sz3" in self.bases and tuple(self.bases) != ("sz3",):  # SZ3 alone, for the record (cached streams)
-                self.sz3_alone = self.allocate(budget, ("sz3",))
             if not (enabled and budget > weights):
                 return alone, []
             # SZ3's errors are the ones the correction learns best (on the turbulence kind several dB
             # over SZ3's streams, hundredths over SPERR's): SZ3 with it first, then the nearest bases with it
-            uses = [u for u in (("sz3",), self.bases) if "sz3" in u] if "sz3" in self.bases else [self.bases]
-            uses = list(dict.fromkeys(uses))
+            uses = list(dict.fromkeys([("sz3",), self.bases] if "sz3" in self.bases else [self.bases]))
             return alone, [lambda use=use: self.allocate(budget - weights, use) for use in uses]
         # target_psnr: SZ3's loosest bound that keeps it, then a looser one with the network
         rel0 = corrected.bisect_bound(
@@ -230,8 +224,9 @@ class Planner:
                    sample_streams_by_base=self.bases_of(alone["sample"]))  # fmt: skip
         log.info("encode: the base codecs alone: sample PSNR %.2f dB, estimated ratio %.2f:1", psnr0,
                  self.raw_bytes / bytes0)  # fmt: skip
-        if self.sz3_alone is not None:
-            out["sample_psnr_sz3"] = self.sz3_alone["psnr"]
+        if self.mode == "target_ratio" and "sz3" in self.bases and self.bases != ("sz3",):
+            # SZ3 alone, for the record: its streams are cached from the bases' search
+            out["sample_psnr_sz3"] = self.allocate(self.raw_bytes / self.target, ("sz3",))["psnr"]
         best, tried = None, []
         for find in tries:
             if best is not None and best["sample_psnr"] > psnr0:
