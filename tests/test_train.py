@@ -184,10 +184,12 @@ def test_still_falling_reads_the_last_quarter_of_the_evaluations():
     assert "still falling" in line
 
 
-def test_the_validation_sample_holds_one_volume_at_a_time(pipeline):
+def test_the_validation_sample_holds_one_volume_at_a_time(tmp_path):
     """Reading the validation slices keeps one volume at a time, not every volume a slice came
     from (a 4 GB run's training peaked at 4.1 GB so). Measured in a process of its own, so that
-    no thread another test left behind allocates inside the window."""
+    no thread another test left behind allocates inside the window, on volumes of 1 MiB, so that
+    what zarr itself allocates per read (a few hundred KB, and not the same on every machine:
+    CI's peak on 48 KB volumes was 60 KB above this machine's) is small beside what is measured."""
     import json
     import subprocess
     import sys
@@ -195,23 +197,28 @@ def test_the_validation_sample_holds_one_volume_at_a_time(pipeline):
     import numpy as np
     import zarr
 
-    d = pipeline["dir"]
-    t, k, z = zarr.open_group(d / "raw.zarr", mode="r")["data"].shape[:3]
-    volume = z * 24 * 32 * 4  # a padded volume, float32
+    t, k, z, y, x = 4, 2, 16, 128, 128
+    data = zarr.open_group(tmp_path / "raw.zarr", mode="w").create_array(
+        "data", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x), dtype="float32")  # fmt: skip
+    data[:] = np.random.default_rng(0).random(data.shape, dtype=np.float32)
+    volume = z * y * x * 4  # one variable's volume, float32; 128 is a multiple of 8, so no padding
     code = ("import json, sys, tracemalloc, zarr\n"
-            "from cvr.formats.stats import load_stats\nfrom cvr.slice_pool import validation_slices\n"
-            "raw = zarr.open_group(sys.argv[1], mode='r'); stats = load_stats(sys.argv[2])\n"
+            "from cvr.slice_pool import validation_slices\n"
+            "raw = zarr.open_group(sys.argv[1], mode='r')\n"
+            "stats = {'variables': [{'min': 0.0, 'max': 1.0}] * int(sys.argv[2])}\n"
             "validation_slices(raw, stats, 8, 12, 0)\n"  # zarr's first read sets up what it keeps
             "tracemalloc.start(); sample = validation_slices(raw, stats, 8, 12, 0)\n"
             "print(json.dumps([tracemalloc.get_traced_memory()[1], sample.nbytes]))")  # fmt: skip
-    proc = subprocess.run([sys.executable, "-c", code, str(d / "raw.zarr"), str(d / "stats.json")],
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "raw.zarr"), str(k)],
                           capture_output=True, text=True)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
     peak, nbytes = json.loads(proc.stdout.splitlines()[-1])
+    assert nbytes == 12 * y * x * 4
     picks = np.random.default_rng([0, 99]).integers(0, [t, k, z], size=(12, 3))  # as validation_slices draws
     held = len({(int(a), int(b)) for a, b, _ in picks})
     assert held >= 5  # the sample's slices come from that many volumes, which the peak must not hold at once
-    assert peak < 2 * nbytes + 3 * volume, (peak, nbytes, volume)
+    # reading one volume holds its compressed chunk, the decoded volume and the normalised copy
+    assert peak < 2 * nbytes + 3 * volume < nbytes + held * volume, (peak, nbytes, volume)
 
 
 def test_a_training_its_wall_time_net_cut_says_so_and_what_it_cost(tmp_path, caplog):
