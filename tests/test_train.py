@@ -216,9 +216,10 @@ def test_the_validation_sample_holds_one_volume_at_a_time(tmp_path):
     assert nbytes == 12 * y * x * 4
     picks = np.random.default_rng([0, 99]).integers(0, [t, k, z], size=(12, 3))  # as validation_slices draws
     held = len({(int(a), int(b)) for a, b, _ in picks})
-    assert held >= 5  # the sample's slices come from that many volumes, which the peak must not hold at once
-    # reading one volume holds its compressed chunk, the decoded volume and the normalised copy
-    assert peak < 2 * nbytes + 3 * volume < nbytes + held * volume, (peak, nbytes, volume)
+    # one read holds its compressed chunk, the decoded chunk, the array zarr returns and the normalised
+    # copy, and under load zarr's IO thread can still hold the read before's chunks (peaks of 3.6 and
+    # 5.5 MiB measured here, beside two busy processes): six volumes, where holding all would be more
+    assert held >= 7 and peak < 2 * nbytes + 6 * volume < nbytes + (held + 1) * volume, (peak, nbytes, volume)
 
 
 def test_a_training_its_wall_time_net_cut_says_so_and_what_it_cost(tmp_path, caplog):
