@@ -173,6 +173,21 @@ def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3
     assert codec["allocation"]["bases"] == kept["allocation"]["bases"]
 
 
+def test_where_the_nearest_bases_are_sz3_for_every_stream_the_correction_is_trained_once(pipeline, tmp_path):
+    """The second try (the correction on the nearest bases' streams) would train on the very
+    streams the first did: it is not run (on the default run's data it cost a second 2 minutes)."""
+    from cvr.config import load
+
+    d = pipeline["dir"]
+    never_pays = {"steps": 8, "precision": "fp32", "min_gain_db": 100}  # so a second try is due
+    cfg = load({**pipeline["config"], "encode": {"codec": "corrected-sz3", "target_ratio": 12,
+                                                  "correction": never_pays}})  # fmt: skip
+    encode(cfg, d / "raw.zarr", d / "stats.json", None, tmp_path / "c.zarr")
+    plan = zarr.open_group(tmp_path / "c.zarr", mode="r").attrs["codec"]["plan"]
+    assert list(plan["sample_streams_by_base"]) == ["sz3"]  # the smooth tiny data: SZ3 nearest on every stream
+    assert [t["allocation"]["bases"] for t in plan["tried_corrections"]] == [["sz3"]]
+
+
 def test_every_reader_path_decodes_a_store_of_several_bases(mixed, tmp_path):
     """The xarray engine, `cvr decode` and the slices the viewer asks for give the store's values."""
     import xarray as xr

@@ -94,6 +94,10 @@ class Planner:
         """How many of the sample's streams each base codes under ``alloc``."""
         return dict(Counter(self.stream(i, v, alloc[i][v])[0] for i in range(self.n) for v in range(self.k)))
 
+    def streams_of(self, alloc: list[np.ndarray]) -> list[tuple[str, bytes]]:
+        """The sample's streams under ``alloc``, each with its base."""
+        return [self.stream(i, v, alloc[i][v]) for i in range(self.n) for v in range(self.k)]
+
     def nbytes(self, alloc: list[np.ndarray]) -> float:
         """Estimated bytes of the whole dataset's streams, per-block per-variable bounds."""
         return sum(len(self.stream(i, v, alloc[i][v])[1]) for i in range(self.n) for v in range(self.k)) / self.fraction
@@ -227,11 +231,18 @@ class Planner:
         if self.mode == "target_ratio" and "sz3" in self.bases and self.bases != ("sz3",):
             # SZ3 alone, for the record: its streams are cached from the bases' search
             out["sample_psnr_sz3"] = self.allocate(self.raw_bytes / self.target, ("sz3",))["psnr"]
-        best, tried = None, []
+        best, tried, seen = None, [], []
         for find in tries:
             if best is not None and best["sample_psnr"] > psnr0:
                 break  # the correction on SZ3 beats the nearest bases alone
-            tried.append(self._try_correction(find(), net_config, weights, psnr0, bytes0))
+            with_net = find()
+            streams = self.streams_of(with_net["sample"])
+            if streams in seen:  # the nearest bases chose SZ3 for every stream: the same training again
+                log.info("encode: the nearest bases code the sample's streams as SZ3 alone does; the "
+                         "correction's try on SZ3's streams stands for both")  # fmt: skip
+                continue
+            seen.append(streams)
+            tried.append(self._try_correction(with_net, net_config, weights, psnr0, bytes0))
             if tried[-1]["pays"] and (best is None or tried[-1]["sample_psnr"] > best["sample_psnr"]):
                 best = tried[-1]
         if tried:
