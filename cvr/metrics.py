@@ -341,26 +341,24 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
     window = mcfg["ssim_window"]
     raw_volume_bytes = inp.voxels * 4
 
-    def one_timestep(i: int) -> list[dict]:
+    def one_volume(tv: tuple[int, int]) -> list[dict]:
+        i, v = tv
         codecs = build_baselines(mcfg, paper_rows=False)
-        rows = []
-        volume = inp.data[i]
-        for v in range(inp.k):
-            ref = inp.unit(volume[v], v)
-            decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
-            ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
-            rows.append({"target_ratio": raw_volume_bytes / ae_bytes, "method": inp.store.method, "bytes": ae_bytes,
-                         **error_metrics(ref, decoded, inp.span[v], window)})  # fmt: skip
-            for target in ratios:
-                budget = int(raw_volume_bytes / target)
-                rows += [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window)} for c in codecs]
-            for r in rows:
-                r.setdefault("timestep", i)
-                r.setdefault("variable", inp.names[v])
-                r["ratio"] = raw_volume_bytes / r["bytes"]
+        ref = inp.unit(np.asarray(inp.data[i, v]), v)
+        decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
+        ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
+        rows = [{"target_ratio": raw_volume_bytes / ae_bytes, "method": inp.store.method, "bytes": ae_bytes,
+                 **error_metrics(ref, decoded, inp.span[v], window)}]  # fmt: skip
+        for target in ratios:
+            budget = int(raw_volume_bytes / target)
+            rows += [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window)} for c in codecs]
+        for r in rows:
+            r.update(timestep=i, variable=inp.names[v], ratio=raw_volume_bytes / r["bytes"])
         return rows
 
-    rows = [r for part in map_timesteps(one_timestep, steps, config, desc="curve") for r in part]
+    # a task a volume, not a timestep: three timesteps on two cores were two rounds of work
+    volumes = [(i, v) for i in steps for v in range(inp.k)]
+    rows = [r for part in map_timesteps(one_volume, volumes, config, desc="curve", unit="volume") for r in part]
     labels = {inp.store.method: inp.store.label, **{c.name: c.label for c in build_baselines(mcfg, paper_rows=False)}}
     points = []
     for method in dict.fromkeys(r["method"] for r in rows):

@@ -132,8 +132,10 @@ def use_all_cores(share: int = 1) -> None:
     torch.set_num_threads(max(1, available_cores() // max(1, share)))
 
 
-def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: dict, desc: str) -> list:
-    """Run ``fn(t)`` for every timestep with Dask and return the results in order.
+def map_timesteps(fn: Callable[[Any], Any], timesteps: Sequence, config: dict, desc: str,
+                  unit: str = "timestep") -> list:  # fmt: skip
+    """Run ``fn(t)`` for every timestep (or other item: ``unit`` names it in the progress bar)
+    with Dask and return the results in order.
 
     Errors are held until every task has finished, so no task is still writing into a
     temporary store while the caller removes it; then the first error (by timestep) is raised.
@@ -148,18 +150,18 @@ def map_timesteps(fn: Callable[[int], Any], timesteps: Sequence[int], config: di
     # every core again for the serial work around them
     torch = _torch()
     if torch is None:
-        return _run(tasks, scheduler, remote, config, desc)
+        return _run(tasks, scheduler, remote, config, desc, unit)
     before = torch.get_num_threads()
     if not remote:
         torch.set_num_threads(torch_threads(dask_workers(config, len(tasks))))
     try:
-        return _run(tasks, scheduler, remote, config, desc)
+        return _run(tasks, scheduler, remote, config, desc, unit)
     finally:
         torch.set_num_threads(before)
 
 
-def _run(tasks, scheduler, remote, config, desc) -> list:
-    with progress(total=len(tasks), desc=desc, unit="timestep") as bar:
+def _run(tasks, scheduler, remote, config, desc, unit="timestep") -> list:
+    with progress(total=len(tasks), desc=desc, unit=unit) as bar:
         if remote:
             from distributed import as_completed
 

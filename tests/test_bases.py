@@ -16,6 +16,8 @@ from cvr.integrity import verify
 from cvr.normalise import normalise
 from tests.conftest import tiny_config
 
+pytestmark = pytest.mark.xdist_group("bases")  # with pytest -n: the stores are built on one worker, once
+
 
 def smooth(shape=(32, 32, 32), seed=0) -> np.ndarray:
     """A smooth random field in [0, 1] (a power-law spectrum): where SPERR's wavelets lead."""
@@ -166,6 +168,9 @@ def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3
         assert tried[1]["allocation"]["bases"] == ["sz3", "sperr", "zfp"]
     else:
         assert tried[0]["sample_psnr"] > plan["sample_psnr_alone"]
+    # the nearest bases are not all SZ3 here: the two tries share correction.minutes
+    assert set(plan["sample_streams_by_base"]) != {"sz3"}
+    assert [t["training"]["minutes"] for t in tried] == [cfg["encode"]["correction"]["minutes"] / 2] * len(tried)
     kept = max(tried, key=lambda t: t["sample_psnr"])
     assert [t["kept"] for t in tried] == [t is kept for t in tried]
     assert plan["sample_psnr"] == kept["sample_psnr"]
@@ -186,6 +191,7 @@ def test_where_the_nearest_bases_are_sz3_for_every_stream_the_correction_is_trai
     plan = zarr.open_group(tmp_path / "c.zarr", mode="r").attrs["codec"]["plan"]
     assert list(plan["sample_streams_by_base"]) == ["sz3"]  # the smooth tiny data: SZ3 nearest on every stream
     assert [t["allocation"]["bases"] for t in plan["tried_corrections"]] == [["sz3"]]
+    assert plan["tried_corrections"][0]["training"]["minutes"] == cfg["encode"]["correction"]["minutes"]
 
 
 def test_every_reader_path_decodes_a_store_of_several_bases(mixed, tmp_path):

@@ -23,6 +23,8 @@ from cvr.formats.latent import LatentStore
 from cvr.integrity import verify, writing
 from tests.conftest import tiny_config
 
+pytestmark = pytest.mark.xdist_group("contract")  # with pytest -n: the dataset is built on one worker, once
+
 GOLDEN = Path(__file__).resolve().parent / "golden"
 CODECS = sorted(registered())
 

@@ -35,6 +35,7 @@ def _raw(pipeline):
     return zarr.open_group(pipeline["dir"] / "raw.zarr", mode="r")["data"][:]
 
 
+@pytest.mark.xdist_group("kept")  # with pytest -n: the store is built on one worker, once
 def test_a_kept_correction_moves_no_value_beyond_twice_the_sz3_bound(pipeline, kept):
     store, accounting = kept
     assert isinstance(store, CorrectedSZ3Store) and store.joint and len(store.slabs) == 2
@@ -50,6 +51,7 @@ def test_a_kept_correction_moves_no_value_beyond_twice_the_sz3_bound(pipeline, k
     assert accounting["ratio_with_decoder"] == pytest.approx(raw.size * 4 / accounting["total_bytes"])
 
 
+@pytest.mark.xdist_group("kept")  # with pytest -n: the store is built on one worker, once
 def test_slices_and_slabs_decode_as_the_whole_volume(pipeline, kept):
     """A slab decodes with its neighbours' halo: the same values as the network over the whole volume."""
     store, _ = kept
@@ -67,6 +69,7 @@ def test_slices_and_slabs_decode_as_the_whole_volume(pipeline, kept):
         assert np.allclose(store.decode_slices(1, v, picked), to_unit(volume[picked], vmin[v], span[v]), atol=1e-6)
 
 
+@pytest.mark.xdist_group("kept")  # with pytest -n: the store is built on one worker, once
 def test_the_correction_is_added_only_to_the_streams_it_brings_nearer_the_data(pipeline, kept, tmp_path):
     """A correction trained for two steps (kept whatever it gains) moves some streams away from
     the data; each stream keeps it only where it brings that stream nearer, so no stream of the
@@ -101,6 +104,7 @@ def striping(volume: np.ndarray) -> float:
     return float(dz / plane)
 
 
+@pytest.mark.xdist_group("kept")  # with pytest -n: the store is built on one worker, once
 @pytest.mark.parametrize("slabs", [1, 2])
 def test_decoded_volumes_show_no_inter_slice_striping(pipeline, kept, tmp_path, slabs):
     """The inter-slice statistics of a decoded volume are the original's, within 10 %, in one
@@ -184,6 +188,7 @@ def test_metrics_score_the_candidate_auto_did_not_keep(pipeline, tmp_path):
     assert not (tmp_path / "m3" / "candidates").exists()
 
 
+@pytest.mark.xdist_group("kept")  # with pytest -n: the store is built on one worker, once
 @pytest.mark.parametrize("damage", ["flipped", "truncated", "missing", "bounds missing"])
 def test_a_damaged_stream_is_named(pipeline, kept, tmp_path, damage):
     """Streams are read from their files directly (cvr.integrity.read_whole): each damage

@@ -13,6 +13,9 @@ from tests.conftest import tiny_config
 distributed = pytest.importorskip("distributed")
 
 
+pytestmark = pytest.mark.xdist_group("dask")  # with pytest -n: the LocalCluster is started on one worker, once
+
+
 @pytest.fixture(scope="module")
 def cluster():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",

@@ -45,6 +45,7 @@ def test_the_defaults_are_still_the_papers_table_1():
     assert sum(p.numel() for p in paper.encoder.parameters()) == 99_036
 
 
+@pytest.mark.xdist_group("joint")  # with pytest -n: the model is trained on one worker, once
 def test_a_joint_store_has_one_latent_group_and_decodes_every_variable(joint):
     out = joint["root"] / "latent.zarr"
     accounting = encode(joint["config"], joint["dir"] / "raw.zarr", joint["dir"] / "stats.json",
@@ -73,6 +74,7 @@ def test_a_joint_store_has_one_latent_group_and_decodes_every_variable(joint):
         assert np.array_equal(store.decode_slices(1, v, [3, 7]), store.decode_volume(1, v, units="unit")[[3, 7]])
 
 
+@pytest.mark.xdist_group("joint")  # with pytest -n: the model is trained on one worker, once
 def test_a_joint_store_keeps_an_error_bound_on_every_variable(joint):
     cfg = tiny_config(joint["root"], model=joint["config"]["model"],
                       encode={"latent": "quantized", "max_abs_error": 0.01, "error_bound": "relative"})  # fmt: skip
@@ -88,6 +90,7 @@ def test_a_joint_store_keeps_an_error_bound_on_every_variable(joint):
             assert np.abs(decoded[v].astype(np.float64) - raw[t, v]).max() <= bound
 
 
+@pytest.mark.xdist_group("joint")  # with pytest -n: the model is trained on one worker, once
 def test_a_joint_model_cannot_encode_data_with_another_number_of_variables(joint, tmp_path):
     model = build_model("shuffle", channels=3)
     path = tmp_path / "model.pt"
@@ -97,6 +100,7 @@ def test_a_joint_model_cannot_encode_data_with_another_number_of_variables(joint
     assert not (tmp_path / "x.zarr").exists()
 
 
+@pytest.mark.xdist_group("joint")  # with pytest -n: the model is trained on one worker, once
 def test_a_joint_store_reads_through_the_xarray_engine_as_cvr_decode(joint, tmp_path):
     import xarray as xr
 

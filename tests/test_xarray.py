@@ -75,7 +75,7 @@ def long_store(tmp_path_factory):
     cfg = cvr_config.load({"dataset": "long", "results": str(root), "synthetic": {"enabled": False},
                            "input": {"glob": str(root / "s*.npy"), "format": "npy", "axis_order": "vzyx"},
                            "encode": {"codec": "corrected-sz3", "target_ratio": 20, "correction": {"enabled": False},
-                                      "sz3_search": False},
+                                      "sz3_search": False, "bases": ["sz3"]},
                            "dask": {"workers": 2}})  # fmt: skip
     d = cvr_config.dataset_dir(cfg)
     ingest(cfg, d / "raw.zarr")
@@ -84,6 +84,7 @@ def long_store(tmp_path_factory):
     return d / "latent.zarr"
 
 
+@pytest.mark.xdist_group("long_store")  # with pytest -n: the store is built on one worker, once
 def test_a_mean_over_time_streams_under_a_memory_cap(long_store):
     ds = cvr.open_dataset(long_store)
     name = next(iter(ds.data_vars))
@@ -102,6 +103,7 @@ def test_a_mean_over_time_streams_under_a_memory_cap(long_store):
     assert np.allclose(mean.values, expected, atol=1e-5)
 
 
+@pytest.mark.xdist_group("long_store")
 def test_open_array_is_the_dataset_stacked(long_store):
     arr = cvr.open_array(long_store)
     assert arr.shape == LatentStore(long_store, device="cpu").shape and arr.chunksize[:2] == (1, 1)
@@ -127,6 +129,7 @@ def test_quantized_error_bounded_stores_read_as_cvr_decode(pipeline, tmp_path):
     assert ds.attrs["error_bound_mode"] == "relative" and ds.attrs["error_bound_max_abs_error"] == 0.01
 
 
+@pytest.mark.xdist_group("long_store")
 def test_a_corrupt_chunk_raises_the_sentence_cvr_decode_raises(long_store, tmp_path):
     import shutil
 

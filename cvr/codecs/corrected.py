@@ -234,7 +234,7 @@ def train(decoded: list[np.ndarray], original: list[np.ndarray], vmin: np.ndarra
             p.copy_(p.half().float())
     tail = losses[-max(1, len(losses) // 10):]
     return net, {"steps": done, "seconds": time.perf_counter() - start,
-                 "stopped_by": "steps" if done >= steps else "minutes",
+                 "stopped_by": "steps" if done >= steps else "minutes", "minutes": limit / 60.0,
                  "final_loss": float(np.mean(tail)) if tail else None}  # fmt: skip
 
 

@@ -295,7 +295,13 @@ properties:
           channels: {type: integer, minimum: 1, default: 8, description: width of the network's hidden layers}
           layers: {type: integer, minimum: 1, default: 3, description: "3x3x3 convolutions; the halo a slab needs"}
           steps: {type: integer, minimum: 1, default: 800, description: training steps (the reproducible budget)}
-          minutes: {type: number, exclusiveMinimum: 0, default: 2.0, description: a safety net on training time}
+          minutes:
+            type: number
+            exclusiveMinimum: 0
+            default: 2.0
+            description: >-
+              a safety net on the plan's training time, shared by its tries (on SZ3's streams, then on
+              the nearest bases' where they are not SZ3's)
           crop: {type: integer, minimum: 4, default: 32, description: side of the random training crops}
           batch: {type: integer, minimum: 1, default: 8, description: crops a step}
           learning_rate: {type: number, exclusiveMinimum: 0, default: 0.003}

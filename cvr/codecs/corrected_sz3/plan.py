@@ -231,6 +231,11 @@ class Planner:
         if self.mode == "target_ratio" and "sz3" in self.bases and self.bases != ("sz3",):
             # SZ3 alone, for the record: its streams are cached from the bases' search
             out["sample_psnr_sz3"] = self.allocate(self.raw_bytes / self.target, ("sz3",))["psnr"]
+        # one budget of training time for the plan: where the nearest bases are SZ3 on every stream the
+        # try on SZ3's streams is the only one, else the two share it (on the default run's data the
+        # second try doubled the encode's training, 2 minutes more of a 15-minute run)
+        only_sz3 = set(out["sample_streams_by_base"]) == {"sz3"}
+        share = 1.0 if only_sz3 else 1.0 / max(1, len(tries))
         best, tried, seen = None, [], []
         for find in tries:
             if best is not None and best["sample_psnr"] > psnr0:
@@ -242,7 +247,7 @@ class Planner:
                          "correction's try on SZ3's streams stands for both")  # fmt: skip
                 continue
             seen.append(streams)
-            tried.append(self._try_correction(with_net, net_config, weights, psnr0, bytes0))
+            tried.append(self._try_correction(with_net, net_config, weights, psnr0, bytes0, share))
             if tried[-1]["pays"] and (best is None or tried[-1]["sample_psnr"] > best["sample_psnr"]):
                 best = tried[-1]
         if tried:
@@ -255,9 +260,12 @@ class Planner:
                        correction=best["correction"])  # fmt: skip
         return out
 
-    def _try_correction(self, with_net: dict, net_config: dict, weights: int, psnr0: float, bytes0: float) -> dict:
-        """The correction trained on the sample at ``with_net``'s bounds: what it gives, and whether it pays."""
+    def _try_correction(self, with_net: dict, net_config: dict, weights: int, psnr0: float, bytes0: float,
+                        share: float = 1.0) -> dict:  # fmt: skip
+        """The correction trained on the sample at ``with_net``'s bounds, for ``share`` of
+        ``correction.minutes``: what it gives, and whether it pays."""
         cfg, codec, k = self.codec.settings, self.codec, self.k
+        cfg = {**cfg, "minutes": float(cfg["minutes"]) * share}
         inputs = self.decoded(with_net["sample"])
         with progress(total=int(cfg["steps"]), desc="correction", unit="step") as bar:
             net, summary = corrected.train(inputs, self.originals, self.vmin.astype(np.float32),
