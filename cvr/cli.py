@@ -420,9 +420,19 @@ def _terminated(signum, frame):
     raise Terminated
 
 
+def _not_asyncio(record: logging.LogRecord) -> bool:
+    """False for asyncio's own records: zarr gathers reads as asyncio tasks, and where one fails
+    (a damaged store, which cvr names in one sentence) the others' errors, never awaited, are
+    logged with a traceback ("Task exception was never retrieved") when the tasks are freed.
+    They still reach a --log-file."""
+    return not record.name.startswith("asyncio")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="cvr: %(message)s", stream=sys.stderr, force=True)
+    for handler in logging.getLogger().handlers:  # one sentence on the console, nothing else's tracebacks
+        handler.addFilter(_not_asyncio)
     usage = logging.getLogger("cvr.usage")  # the log file's last line: what the stage cost
     usage.propagate = False
     if args.log_file:

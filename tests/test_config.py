@@ -94,3 +94,19 @@ def test_a_stage_gets_its_declared_sections_and_no_others():
 def test_the_rules_take_the_stage_sections_from_the_package():
     common = (Path(__file__).resolve().parents[1] / "workflow" / "rules" / "common.smk").read_text()
     assert "for_stage(config, stage)" in common and "STAGE_SECTIONS = {" not in common
+
+
+def test_asyncio_s_own_tracebacks_stay_off_the_console(capsys):
+    """zarr's reads are asyncio tasks: where one fails on a damaged store, the others' errors are
+    logged by asyncio with a traceback when freed ("Task exception was never retrieved"), after
+    cvr's one sentence. The console shows cvr's lines alone."""
+    import logging
+
+    from cvr.cli import main
+
+    golden = Path(__file__).resolve().parent / "golden" / "latent_v8.zarr"
+    assert main(["info", str(golden)]) == 0
+    logging.getLogger("asyncio").error("Task exception was never retrieved")
+    logging.getLogger("cvr").info("still here")
+    err = capsys.readouterr().err
+    assert "never retrieved" not in err and "cvr: still here" in err

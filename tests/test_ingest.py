@@ -470,3 +470,27 @@ def test_a_killed_writers_temporary_output_is_cleaned_up(tmp_path):
         tmp.write_text("{}")
     assert not stale.exists()
     assert (tmp_path / "out.json").read_text() == "{}"
+
+
+def test_numpy_headers_are_parsed_one_at_a_time(tmp_path, monkeypatch):
+    """NumPy parses a header with ast.literal_eval, which CPython 3.11 cannot run in two threads at
+    once (gh-106905: a SystemError seen in ingest's threads): every parse holds the reader's lock."""
+    import ast
+
+    from cvr.readers import npy
+
+    np.save(tmp_path / "a.npy", np.arange(24, dtype=np.float32).reshape(2, 3, 4))
+    np.savez(tmp_path / "b.npz", rho=np.ones((2, 3), dtype=np.float32))
+    parses, literal_eval = [], ast.literal_eval
+
+    def checked(text):
+        parses.append(npy._HEADERS.locked())
+        return literal_eval(text)
+
+    monkeypatch.setattr(ast, "literal_eval", checked)
+    reader = npy.NpyReader({})
+    assert reader.arrays(tmp_path / "a.npy")[None][0] == (2, 3, 4)
+    assert reader.arrays(tmp_path / "b.npz")["rho"][0] == (2, 3)
+    assert np.array_equal(reader.read(tmp_path / "a.npy", None, (1,)), np.arange(12, 24).reshape(3, 4))
+    assert reader.read(tmp_path / "b.npz", "rho", (0,)).tolist() == [1.0, 1.0, 1.0]
+    assert len(parses) == 4 and all(parses)
