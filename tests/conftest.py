@@ -9,8 +9,22 @@ import pytest
 
 from cvr import config as cvr_config
 
-# keep torch and BLAS from oversubscribing the CI machine's cores
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+def _cores_per_worker() -> int:
+    """The machine's cores shared among pytest-xdist's workers (PYTEST_XDIST_WORKER_COUNT)."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores // max(1, workers))
+
+
+# each worker its share of the cores, for cvr (CVR_CORES: its torch and Dask threads) and OpenMP:
+# two workers of two threads each on two cores, oversubscribed, took a fifth more CPU time for
+# the same tests (pytest -n 2 here: 1047 CPU-s and 545 s; with a core each, 852 CPU-s and 450 s)
+os.environ.setdefault("CVR_CORES", str(_cores_per_worker()))
+os.environ.setdefault("OMP_NUM_THREADS", str(_cores_per_worker()))
 
 
 def skip_without_bf16() -> None:
