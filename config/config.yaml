@@ -24,8 +24,8 @@ model:
 train:
   batch_size: 16
   max_steps: 4000            # about 3.5 minutes on 2 CPU cores with AMX (bf16); see bench/train_budget.py
-  max_minutes: 4.0           # the net on CPUs without bf16 (fp32: about 560 steps here, 310 on an AVX2-only
-                             # EPYC): make run within 15 minutes; the report says when it cut training
+  max_minutes: 3.5           # the net on CPUs without bf16 (fp32: 500 to 800 steps here, 310 in 4 minutes on
+                             # an AVX2-only EPYC): make run within 15 minutes; the report says when it cut training
   eval_every: 250
   patience: 10               # evaluations without a new minimum of validation MSE
   precision: auto
