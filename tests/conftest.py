@@ -23,8 +23,11 @@ def _cores_per_worker() -> int:
 # each worker its share of the cores, for cvr (CVR_CORES: its torch and Dask threads) and OpenMP:
 # two workers of two threads each on two cores, oversubscribed, took a fifth more CPU time for
 # the same tests (pytest -n 2 here: 1047 CPU-s and 545 s; with a core each, 852 CPU-s and 450 s)
-os.environ.setdefault("CVR_CORES", str(_cores_per_worker()))
-os.environ.setdefault("OMP_NUM_THREADS", str(_cores_per_worker()))
+# Set in the workers alone: they inherit the controller's environment, so values the controller set
+# would stand in for the user's.
+if "PYTEST_XDIST_WORKER" in os.environ:
+    os.environ.setdefault("CVR_CORES", str(_cores_per_worker()))
+    os.environ.setdefault("OMP_NUM_THREADS", str(_cores_per_worker()))
 
 
 def skip_without_bf16() -> None:
