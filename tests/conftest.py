@@ -11,13 +11,11 @@ from cvr import config as cvr_config
 
 
 def _cores_per_worker() -> int:
-    """The machine's cores shared among pytest-xdist's workers (PYTEST_XDIST_WORKER_COUNT)."""
+    """cvr's cores (:func:`cvr.parallel.available_cores`) shared among pytest-xdist's workers."""
+    from cvr.parallel import available_cores
+
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores // max(1, workers))
+    return max(1, available_cores() // max(1, workers))
 
 
 # each worker its share of the cores, for cvr (CVR_CORES: its torch and Dask threads) and OpenMP:
@@ -26,8 +24,9 @@ def _cores_per_worker() -> int:
 # Set in the workers alone: they inherit the controller's environment, so values the controller set
 # would stand in for the user's.
 if "PYTEST_XDIST_WORKER" in os.environ:
-    os.environ.setdefault("CVR_CORES", str(_cores_per_worker()))
-    os.environ.setdefault("OMP_NUM_THREADS", str(_cores_per_worker()))
+    share = str(_cores_per_worker())
+    os.environ.setdefault("OMP_NUM_THREADS", share)
+    os.environ.setdefault("CVR_CORES", share)
 
 
 def skip_without_bf16() -> None:

@@ -92,7 +92,7 @@ class Planner:
 
     def bases_of(self, alloc: list[np.ndarray]) -> dict[str, int]:
         """How many of the sample's streams each base codes under ``alloc``."""
-        return dict(Counter(self.stream(i, v, alloc[i][v])[0] for i in range(self.n) for v in range(self.k)))
+        return dict(Counter(base for base, _ in self.streams_of(alloc)))
 
     def streams_of(self, alloc: list[np.ndarray]) -> list[tuple[str, bytes]]:
         """The sample's streams under ``alloc``, each with its base."""
@@ -100,7 +100,7 @@ class Planner:
 
     def nbytes(self, alloc: list[np.ndarray]) -> float:
         """Estimated bytes of the whole dataset's streams, per-block per-variable bounds."""
-        return sum(len(self.stream(i, v, alloc[i][v])[1]) for i in range(self.n) for v in range(self.k)) / self.fraction
+        return sum(len(blob) for _, blob in self.streams_of(alloc)) / self.fraction
 
     def decoded(self, alloc: list[np.ndarray]) -> list[np.ndarray]:
         """As the store's reader decodes: each stream's base, then from [0, 1] to original units where coded so."""
