@@ -34,6 +34,7 @@ def test_dry_run_lists_every_stage(tmp_path):
         assert re.search(rf"^{stage}\s+1$", proc.stdout, re.M), (stage, proc.stdout)
 
 
+@pytest.mark.xdist_group("ci_dag")  # the wheel is built once, on the worker that runs the DAG with it
 def test_the_installed_wheel_works_from_another_folder(installed, tmp_path):
     run = {"cwd": tmp_path, "capture_output": True, "text": True}
     where = subprocess.run([str(installed), "-c", "import cvr; print(cvr.__file__)"], **run).stdout
