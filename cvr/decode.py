@@ -13,6 +13,7 @@ from cvr import __version__, export
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.integrity import ARRAY_CONFIG, seal, with_checksum, writes_stores
+from cvr.metadata import grid
 from cvr.outputs import NPY_MARK, PVD_MARK, atomic_path, claim, overwriting
 from cvr.progress import progress
 
@@ -61,9 +62,16 @@ def _write_npy(store, path, out: Path, t: int) -> None:
 
 def _write_netcdf(store, path, out: Path, steps) -> None:
     with atomic_path(out, "decoded-netcdf", [path]) as tmp:
-        export.write_netcdf(tmp, store.shape, store.variables, store.timesteps, _spacing(store),
-                            list(progress(steps, desc="decode", unit="timestep")), store.decode_timestep,
-                            {"cvr_output": "decoded-netcdf", "decoded_from": str(path)})  # fmt: skip
+        bar = progress(total=len(steps), desc="decode", unit="timestep")
+
+        def timestep(t: int) -> np.ndarray:
+            values = store.decode_timestep(t)
+            bar.update(1)
+            return values
+
+        with bar:
+            export.write_netcdf(tmp, store, steps, timestep, {"cvr_output": "decoded-netcdf",
+                                                              "decoded_from": str(path)})  # fmt: skip
     log.info("wrote %s: %d decoded timesteps (NetCDF 4, CF)", out, len(steps))
 
 
@@ -73,9 +81,17 @@ def _write_vti(store, path, out: Path, steps) -> None:
         claim(series, "decoded-vti", [path])
     with atomic_path(series, "decoded-vti", [path], folder_kind="decoded-vti") as tmp:
         tmp.mkdir()
-        lines = export.write_vti_series(tmp.parent, tmp.name, store.variables, store.timesteps, _spacing(store),
-                                        progress(steps, desc="decode", unit="timestep"),
-                                        store.decode_timestep)  # fmt: skip
+        axes = grid(store.metadata, store.shape[2:], _spacing(store))
+        uneven = [a for a in "zyx" if axes[a]["spacing"] is None]
+        if uneven:
+            raise CvrError(f"{out}: the store's {uneven[0]} coordinates are unevenly spaced, which VTK ImageData "
+                           "cannot hold; decode to .nc (NetCDF keeps every coordinate) instead.")  # fmt: skip
+        time = store.metadata.get("time")
+        lines = export.write_vti_series(tmp.parent, tmp.name, store.variables, store.timesteps,
+                                        [axes[a]["spacing"] for a in "zyx"],
+                                        progress(steps, desc="decode", unit="timestep"), store.decode_timestep,
+                                        origin=[axes[a]["origin"] for a in "zyx"],
+                                        times=None if not time else time["values"])  # fmt: skip
     text = "\n".join(lines).replace(f"{tmp.name}/", f"{series.name}/")
     text = text.replace("<VTKFile", f"{PVD_MARK}\n<VTKFile", 1)
     with atomic_path(out, "decoded-vti", [path]) as tmp:

@@ -1,9 +1,10 @@
 """Decoded volumes in the formats ParaView, VisIt and the NetCDF tools read.
 
-- NetCDF 4 (CF conventions): dims (time, z, y, x), a coordinate per axis from the voxel
-  spacing, the timestep labels in ``timestep_label``, one float32 variable per simulation
-  variable, chunked a timestep at a time and zlib-coded; ParaView's NetCDF CF reader and
-  xarray open it.
+- NetCDF 4 (CF conventions), written by xarray's CF encoding: dims (time, z, y, x), the
+  source's coordinates, times (CF units and calendar), units and attrs where the store has
+  them (else coordinates from the voxel spacing and the timestep's index), the timestep
+  labels in ``timestep_label``, one float32 variable per simulation variable, chunked a
+  timestep at a time and zlib-coded; ParaView's NetCDF CF reader and xarray open it.
 - VTK ImageData (``.vti``, XML, raw appended binary), one file per timestep with one point
   array per variable and the spacing, plus a ``.pvd`` collection that makes them a time
   series in ParaView.
@@ -24,14 +25,17 @@ from cvr import __version__
 from cvr.errors import CvrError
 
 
-def write_netcdf(path: Path, shape: Sequence[int], variables: list[str], labels: list, spacing: Sequence[float],
-                 steps: Sequence[int], timestep: Callable[[int], np.ndarray], attrs: dict) -> None:  # fmt: skip
-    """``timestep(t)`` (K, Z, Y, X) for each t of ``steps`` into a CF NetCDF 4 file at ``path``.
+def write_netcdf(path: Path, store, steps: Sequence[int], timestep: Callable[[int], np.ndarray],
+                 attrs: dict) -> None:  # fmt: skip
+    """``timestep(t)`` (K, Z, Y, X) for each t of ``steps`` into a CF NetCDF 4 file at ``path``,
+    through xarray's CF encoding (:func:`cvr.xarray_backend.store_dataset`: the source's
+    coordinates, times, units and attrs where the store has them), one timestep decoded at a
+    time.
 
     The NetCDF library reports a full disk or a failed write as a RuntimeError of its own; it
     comes back as the OSError (or the sentence) it stands for, naming the file."""
     try:
-        _write_netcdf(path, shape, variables, labels, spacing, steps, timestep, attrs)
+        _write_netcdf(path, store, steps, timestep, attrs)
     except RuntimeError as e:
         import errno
         import shutil
@@ -41,43 +45,38 @@ def write_netcdf(path: Path, shape: Sequence[int], variables: list[str], labels:
         raise CvrError(f"{path}: the NetCDF library could not write the file ({e}).") from None
 
 
-def _write_netcdf(path, shape, variables, labels, spacing, steps, timestep, attrs) -> None:
-    import netCDF4
+def _write_netcdf(path, store, steps, timestep, attrs) -> None:
+    import dask
+    import dask.array as da
 
-    _, _, z, y, x = shape
-    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
-        nc.Conventions = "CF-1.8"
-        nc.history = f"decoded by cvr {__version__}"
-        for key, value in attrs.items():
-            setattr(nc, key, value)
-        nc.createDimension("time", None)
-        for name, n in (("z", z), ("y", y), ("x", x)):
-            nc.createDimension(name, n)
-        time = nc.createVariable("time", "i4", ("time",))
-        time.long_name = "timestep index"
-        time.axis = "T"
-        label = nc.createVariable("timestep_label", str, ("time",))
-        label.long_name = "timestep label of the source"
-        for name, n, d in (("z", z, spacing[0]), ("y", y, spacing[1]), ("x", x, spacing[2])):
-            coord = nc.createVariable(name, "f8", (name,))
-            coord[:] = np.arange(n) * float(d)
-            coord.axis = name.upper()
-            coord.long_name = f"{name} (voxel spacing {float(d):g})"
-        arrays = []
-        for name in variables:
-            v = nc.createVariable(name, "f4", ("time", "z", "y", "x"), zlib=True, complevel=1,
-                                  chunksizes=(1, z, y, x))  # fmt: skip
-            v.long_name = name
-            arrays.append(v)
-        for j, t in enumerate(steps):
-            values = timestep(t)
-            time[j] = t
-            label[j] = str(labels[t])
-            for k, v in enumerate(arrays):
-                v[j] = values[k]
+    from cvr.xarray_backend import store_dataset
+
+    _, k, z, y, x = store.shape
+    steps = list(steps)
+    decoded = [da.from_delayed(dask.delayed(timestep)(t), shape=(k, z, y, x), dtype=np.float32) for t in steps]
+    values = da.stack(decoded)  # (T, K, Z, Y, X), a timestep a chunk: decoded once for all its variables
+    ds = store_dataset(store, {name: values[:, i] for i, name in enumerate(store.variables)}, steps)
+    ds.attrs.update(attrs)
+    ds.attrs["history"] += f" {__version__}"
+    encoding = {name: {"zlib": True, "complevel": 1, "chunksizes": (1, z, y, x), "dtype": "float32",
+                       "_FillValue": None} for name in store.variables}  # fmt: skip
+    for axis in "zyx":
+        encoding[axis] = {"_FillValue": None}
+    if "timestep_label" in ds.coords:  # CF has no variable-length strings: a char array
+        encoding["timestep_label"] = {"dtype": "S1"}
+        encoding["time"] = {"_FillValue": None, "dtype": "float64"}
+    else:  # no times in the store: the timestep's index, dimensionless, and its label beside it
+        ds = ds.assign_coords(timestep_label=("time", ds.time.values, {"long_name": "timestep label"}),
+                              time=("time", np.asarray(steps, dtype=np.int32),
+                                    {"long_name": "timestep index", "units": "1"}))  # fmt: skip
+        encoding["timestep_label"] = {"dtype": "S1"}
+        encoding["time"] = {"_FillValue": None}
+    with dask.config.set(scheduler="synchronous"):  # one timestep in memory at a time
+        ds.to_netcdf(path, format="NETCDF4", engine="netcdf4", encoding=encoding, unlimited_dims=["time"])
 
 
-def _vti_bytes(values: np.ndarray, variables: list[str], spacing: Sequence[float]) -> bytes:
+def _vti_bytes(values: np.ndarray, variables: list[str], spacing: Sequence[float],
+               origin: Sequence[float] = (0.0, 0.0, 0.0)) -> bytes:  # fmt: skip
     """One (K, Z, Y, X) timestep as VTK XML ImageData, the arrays appended raw (x fastest)."""
     _, z, y, x = values.shape
     extent = f"0 {x - 1} 0 {y - 1} 0 {z - 1}"
@@ -89,10 +88,11 @@ def _vti_bytes(values: np.ndarray, variables: list[str], spacing: Sequence[float
         blobs.append(struct.pack("<Q", len(data)) + data)
         offset += 8 + len(data)
     dz, dy, dx = (float(s) for s in spacing)
+    oz, oy, ox = (float(o) for o in origin)
     head = (
         '<?xml version="1.0"?>\n'
         '<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
-        f'  <ImageData WholeExtent="{extent}" Origin="0 0 0" Spacing="{dx:g} {dy:g} {dz:g}">\n'
+        f'  <ImageData WholeExtent="{extent}" Origin="{ox!r} {oy!r} {oz!r}" Spacing="{dx!r} {dy!r} {dz!r}">\n'
         f'    <Piece Extent="{extent}">\n'
         f"      <PointData Scalars={quoteattr(variables[0])}>\n" + "\n".join(arrays) + "\n"
         "      </PointData>\n    </Piece>\n  </ImageData>\n"
@@ -102,14 +102,18 @@ def _vti_bytes(values: np.ndarray, variables: list[str], spacing: Sequence[float
 
 
 def write_vti_series(folder: Path, stem: str, variables: list[str], labels: list, spacing: Sequence[float],
-                     steps: Sequence[int], timestep: Callable[[int], np.ndarray]) -> list[str]:  # fmt: skip
-    """``folder/<stem>/t<index>.vti`` for each timestep and the ``.pvd`` text that lists them."""
+                     steps: Sequence[int], timestep: Callable[[int], np.ndarray],
+                     origin: Sequence[float] = (0.0, 0.0, 0.0),
+                     times: Sequence[float] | None = None) -> list[str]:  # fmt: skip
+    """``folder/<stem>/t<index>.vti`` for each timestep and the ``.pvd`` text that lists them:
+    each file's time the source's (``times``, a number a timestep) where given, else its index."""
     (folder / stem).mkdir(parents=True, exist_ok=True)
     entries = []
     for t in steps:
         name = f"{stem}/t{t:04d}.vti"
-        (folder / name).write_bytes(_vti_bytes(timestep(t), variables, spacing))
-        entries.append(f'    <DataSet timestep="{t}" group="" part="0" file={quoteattr(name)} '
+        (folder / name).write_bytes(_vti_bytes(timestep(t), variables, spacing, origin))
+        when = t if times is None else repr(float(times[t]))
+        entries.append(f'    <DataSet timestep="{when}" group="" part="0" file={quoteattr(name)} '
                        f"name={quoteattr(str(labels[t]))}/>")  # fmt: skip
     return ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
             "  <Collection>", *entries, "  </Collection>", "</VTKFile>", ""]  # fmt: skip

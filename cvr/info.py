@@ -1,6 +1,7 @@
 """``cvr info STORE``: what a compressed store holds, as ``ncdump -h`` says of a NetCDF file.
 
-Format and version, the codec and its settings, variables, timesteps, shape and spacing,
+Format and version, the codec and its settings, variables (with their units), timesteps
+(the source's times where it had them), shape, spacing and coordinates, the source's attrs,
 bytes and ratios (with and without the network's weights), the verified PSNR or error
 bound, and the source files it was made from; ``--json`` for scripts. Reads the attrs
 only (their seal checked), decodes nothing.
@@ -11,7 +12,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from cvr.formats.latent import LatentStore
+from cvr.metadata import grid
 
 
 def describe(path) -> dict:
@@ -43,28 +47,69 @@ def describe(path) -> dict:
         "nonfinite_restored": bool(a.get("nonfinite")),
         "source_files": provenance.get("source_files", []),
         "reader": provenance.get("reader"),
+        "units": {name: store.metadata.get("variables", {}).get(name, {}).get("units") for name in store.variables},
+        "times": _times(store.metadata.get("time")),
+        "coords": {axis: {"origin": g["origin"], "spacing": g["spacing"], "units": g["attrs"].get("units")}
+                   for axis, g in grid(store.metadata, (z, y, x), a.get("spacing", [1.0] * 3)).items()},
+        "attrs": store.metadata.get("global", {}),
     }  # fmt: skip
+
+
+def _times(time: dict | None) -> list | None:
+    """The source's times as ISO 8601 text where their CF units are dates, else as numbers."""
+    if not time:
+        return None
+    units, calendar = time["attrs"].get("units"), time["attrs"].get("calendar", "standard")
+    if units and " since " in units:
+        try:
+            from xarray.coding.times import decode_cf_datetime
+
+            dates = decode_cf_datetime(np.asarray(time["values"]), units, calendar)
+            if dates.dtype.kind == "M":
+                return [str(v) for v in np.datetime_as_string(dates, unit="s")]
+            return [v.isoformat() for v in dates]  # cftime's dates, of a calendar NumPy has not
+        except Exception:  # units xarray cannot decode: the numbers, with their units
+            pass
+    return [f"{v} {units}" if units else v for v in time["values"]]
+
+
+def _axis(axis: str, c: dict) -> str:
+    step = f" by {c['spacing']:g}" if c["spacing"] else " (uneven)"
+    return f"{axis} from {c['origin']:g}{step}" + (f" {c['units']}" if c["units"] else "")
+
+
+def _setting(value) -> str:
+    """A setting as a line: a mapping as key: value pairs, long lists shortened, numbers to 4 digits."""
+    if isinstance(value, dict):
+        return ", ".join(f"{k}: {_setting(v)}" for k, v in value.items())
+    if isinstance(value, (list, tuple)):
+        shown = ", ".join(_setting(v) for v in value[:4])
+        return f"[{shown}{', ...' if len(value) > 4 else ''}]"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
 
 
 def text(d: dict) -> str:
     """The description for a person to read."""
     s = d["shape"]
     b = d["bytes"]
+    times = d["times"] or d["timesteps"]
     lines = [
         f"{d['path']}: {d['format']} version {d['format_version']} (written by cvr {d['cvr_version']})",
         f"  codec      {d['codec']}: {d['label']}",
     ]
     for key, value in d["settings"].items():
-        lines.append(f"             {key}: {json.dumps(value, default=str)[:200]}")
+        lines.append(f"             {key}: {_setting(value)[:200]}")
     if d.get("choice") and d["choice"].get("candidates"):
         picked = ", ".join(f"{c['label']} {c['sample_psnr']:.2f} dB at {c['estimated_ratio']:.1f}:1"
                            for c in d["choice"]["candidates"])  # fmt: skip
         lines.append(f"  chosen by  {d['choice']['mode']} among: {picked}")
     lines += [
-        f"  variables  {', '.join(d['variables'])}",
-        f"  timesteps  {s['time']}: {', '.join(map(str, d['timesteps'][:6]))}{' ...' if s['time'] > 6 else ''}",
-        f"  shape      (time, variable, z, y, x) = ({s['time']}, {s['variable']}, {s['z']}, {s['y']}, {s['x']}), "
-        f"spacing {d['spacing']}",
+        "  variables  " + ", ".join(f"{n} ({u})" if u else n for n, u in d["units"].items()),
+        f"  timesteps  {s['time']}: {', '.join(map(str, times[:6]))}{' ...' if s['time'] > 6 else ''}",
+        f"  shape      (time, variable, z, y, x) = ({s['time']}, {s['variable']}, {s['z']}, {s['y']}, {s['x']})",
+        "  coords     " + ", ".join(_axis(a, c) for a, c in d["coords"].items()),
         f"  bytes      {b['stored']:,} of {b['raw']:,} raw float32: {b['ratio_with_weights']:.2f}:1 "
         f"({b['ratio_without_weights']:.2f}:1 without the {b['weights']:,} bytes of weights)",
     ]
@@ -78,6 +123,8 @@ def text(d: dict) -> str:
         lines.append(f"  bound      {e['mode']} {e['max_abs_error']:g}, every voxel checked")
     if d["nonfinite_restored"]:
         lines.append("  nonfinite  NaN and Inf of the source come back where they were")
+    if d["attrs"]:
+        lines.append("  attrs      " + "; ".join(f"{k}: {v}" for k, v in list(d["attrs"].items())[:6])[:200])
     files = d["source_files"]
     if files:
         lines.append(f"  sources    {len(files)} files, e.g. {files[0]['file']} (sha256 {files[0]['sha256'][:12]}...)")

@@ -3,7 +3,8 @@
 The store is a Zarr v3 group with one array ``data`` of shape (T, K, Z, Y, X), float32,
 dimension names (time, variable, z, y, x). Slices for the autoencoder are taken along z,
 so a slice is a (Y, X) image. Attributes record the variable names, timestep labels, voxel
-spacing, the reader and its options, and every source file's name, size and SHA-256.
+spacing, the reader and its options, every source file's name, size and SHA-256, and what
+the files say about their values (units, coordinates, times: :mod:`cvr.metadata`).
 
 Ingest runs in two steps. :func:`plan` reads only headers: it finds the files, tells which
 array of which file is which (timestep, variable), and checks shapes and dtypes of all of
@@ -28,6 +29,7 @@ from cvr.errors import CvrError
 from cvr.formats.raw import DIMENSIONS, MASK_CODES, RAW_FORMAT_VERSION
 from cvr.inputs import _Planner, input_section, read_volume, spacing
 from cvr.integrity import ARRAY_CONFIG, seal, sha256, with_checksum, writes_stores
+from cvr.metadata import gather
 from cvr.outputs import atomic_path, claim
 from cvr.parallel import map_timesteps
 
@@ -131,7 +133,7 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
 
 
 @writes_stores
-def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards) -> dict:
+def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, metadata: dict) -> dict:
     """raw.zarr's root attrs: what was read from where, and what converting it to float32 did."""
     counts = np.concatenate([r["counts"] for r in results]).sum(axis=0)
     moved = np.concatenate([r["moved"] for r in results]).max(axis=0)
@@ -167,6 +169,7 @@ def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards) 
         },
         "chunks": list(chunks),
         "shards": list(shards) if shards else None,
+        "metadata": metadata,
     }
 
 
@@ -174,6 +177,7 @@ def ingest(config: dict, out: str | Path) -> Path:
     """Read the timesteps named by the config into the Zarr store ``out``."""
     inp = input_section(config)
     p = _Planner(inp).plan()
+    metadata = gather(p, inp)  # headers alone, before anything is written
     out = claim(out, "raw", p.files)
     t, k, (z, y, x) = p.t, p.k, p.shape
     chunks, shards, block = _store_layout(config, t, k, p.shape)
@@ -204,7 +208,7 @@ def ingest(config: dict, out: str | Path) -> Path:
 
         write = _BlockWriter(p, inp, data, mask, block, first_use)
         results = map_timesteps(write, range(-(-t // block)), config, desc="ingest")
-        group.attrs.update(_raw_attrs(config, p, inp, results, chunks, shards))
+        group.attrs.update(_raw_attrs(config, p, inp, results, chunks, shards, metadata))
         seal(tmp)
         with warnings.catch_warnings():  # consolidated metadata is not (yet) in the v3 spec; xarray reads it
             warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)

@@ -28,7 +28,7 @@ import zarr
 from zarr.codecs import Crc32cCodec
 
 from cvr import storage
-from cvr.errors import CvrError
+from cvr.errors import CvrError, StoreError, StoreNotFoundError
 from cvr.outputs import atomic_path
 
 log = logging.getLogger("cvr")
@@ -79,11 +79,11 @@ def open_group(path: str | Path, mode: str = "r", check: bool = True) -> zarr.Gr
     except CvrError:
         raise
     except zipfile.BadZipFile as e:
-        raise CvrError(f"{path}: not a readable zip; it is truncated or damaged ({e}).") from None
+        raise StoreError(f"{path}: not a readable zip; it is truncated or damaged ({e}).") from None
     except FileNotFoundError:
-        raise CvrError(f"{path}: not a Zarr store (no zarr.json).") from None
+        raise StoreError(f"{path}: not a Zarr store (no zarr.json).") from None
     except Exception as e:  # damaged metadata raises whatever the parser meets
-        raise CvrError(f"{path}: not a readable Zarr store; its metadata is damaged ({_reason(e)}).") from None
+        raise StoreError(f"{path}: not a readable Zarr store; its metadata is damaged ({_reason(e)}).") from None
     if mode == "r" and check:
         check_seal(group, str(path))
     return group
@@ -200,8 +200,8 @@ def _check_codecs_as_written(name: str, array: zarr.Array, where: str) -> None:
         c = c.to_dict()
         ok = _VALUE_CODECS.get(c["name"])
         if ok is not None and not ok(c) and not (c["name"] == "bytes" and array.dtype.itemsize == 1):
-            raise CvrError(f"{where}: array {name} has codec {c['name']} configured as {c.get('configuration')}, "
-                           "which cvr never writes; the store was altered.")  # fmt: skip
+            raise StoreError(f"{where}: array {name} has codec {c['name']} configured as {c.get('configuration')}, "
+                             "which cvr never writes; the store was altered.")  # fmt: skip
 
 
 def check_seal(group: zarr.Group, where: str, required: bool = False, min_version: int = 1) -> None:
@@ -213,47 +213,47 @@ def check_seal(group: zarr.Group, where: str, required: bool = False, min_versio
         record = attrs.get(SEAL)
         if record is None:
             if required:
-                raise CvrError(f"{where}: the store's integrity record is missing; its metadata cannot be trusted.")
+                raise StoreError(f"{where}: the store's integrity record is missing; its metadata cannot be trusted.")
             return
         if not isinstance(record, dict) or _digest(_sealed_part(record)) != record.get("sha256"):
-            raise CvrError(f"{where}: the store's integrity record was altered; its metadata cannot be trusted.")
+            raise StoreError(f"{where}: the store's integrity record was altered; its metadata cannot be trusted.")
         version = record.get("version", 1)
         if version not in (1, 2):
-            raise CvrError(f"{where}: the store's integrity record is of version {version}, which this cvr does not "
-                           "know; its metadata cannot be trusted.")  # fmt: skip
+            raise StoreError(f"{where}: the store's integrity record is of version {version}, which this cvr does not "
+                             "know; its metadata cannot be trusted.")  # fmt: skip
         if version < min_version:
-            raise CvrError(f"{where}: the store's integrity record is of version {version}, older than its format "
-                           f"allows ({min_version}); the store was altered.")  # fmt: skip
+            raise StoreError(f"{where}: the store's integrity record is of version {version}, older than its format "
+                             f"allows ({min_version}); the store was altered.")  # fmt: skip
         sealed = record["attrs"]
         for key, value in attrs.items():
             if key == SEAL:
                 continue
             if key not in sealed:
-                raise CvrError(f"{where}: attribute {key!r} was added after the store was written.")
+                raise StoreError(f"{where}: attribute {key!r} was added after the store was written.")
             if _digest(value) != sealed[key]:
-                raise CvrError(f"{where}: attribute {key!r} differs from what was written; the store was altered.")
+                raise StoreError(f"{where}: attribute {key!r} differs from what was written; the store was altered.")
         for key in sealed:
             if key not in attrs:
-                raise CvrError(f"{where}: attribute {key!r} is missing; the store was altered.")
+                raise StoreError(f"{where}: attribute {key!r} is missing; the store was altered.")
         present = dict(_arrays(group))
         if version >= 2:
             added = sorted(set(present) - set(record["arrays"]))
             if added:
-                raise CvrError(f"{where}: array {added[0]} was added after the store was written.")
+                raise StoreError(f"{where}: array {added[0]} was added after the store was written.")
         for name, facts in record["arrays"].items():
             if name not in present:
-                raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
+                raise StoreError(f"{where}: array {name} is missing; the store is damaged.")
             if version < 2:
                 _check_codecs_as_written(name, present[name], where)
             found = json.loads(json.dumps(_facts(present[name], version)))  # as the seal holds it: JSON
             for fact, value in facts.items():
                 if found.get(fact) != value:
-                    raise CvrError(f"{where}: array {name} has {fact} {found.get(fact)}, {value} when written; "
-                                   "the store was altered.")  # fmt: skip
+                    raise StoreError(f"{where}: array {name} has {fact} {found.get(fact)}, {value} when written; "
+                                     "the store was altered.")  # fmt: skip
     except CvrError:
         raise
     except Exception as e:  # a damaged member's metadata raises whatever the parser meets
-        raise CvrError(f"{where}: the store's metadata is damaged ({_reason(e)}).") from None
+        raise StoreError(f"{where}: the store's metadata is damaged ({_reason(e)}).") from None
 
 
 def _chunk_key(array: zarr.Array, index: tuple[int, ...]) -> str:
@@ -264,19 +264,19 @@ def _chunk_key(array: zarr.Array, index: tuple[int, ...]) -> str:
 def _check_chunk(name: str, key: str, chunk, data: bytes | None, sealed: dict | None, where: str) -> None:
     """Refuse a chunk that is missing, or (``sealed``: the store's chunk digests) not the one written there."""
     if data is None:
-        raise CvrError(f"{where}: array {name}, chunk {chunk} is missing; the store is damaged.")
+        raise StoreError(f"{where}: array {name}, chunk {chunk} is missing; the store is damaged.")
     if sealed is None:
         return
     expected = sealed.get(key)
     if expected is None:
-        raise CvrError(f"{where}: array {name}, chunk {chunk} was not written with the store; the store was altered.")
+        raise StoreError(f"{where}: array {name}, chunk {chunk} was not written with the store; the store was altered.")
     if chunk_digest(data) != expected:
         import google_crc32c
 
         if len(data) < 4 or np.uint32(google_crc32c.value(data[:-4])).tobytes() != data[-4:]:
-            raise CvrError(f"{where}: array {name}, chunk {chunk} is corrupt (its CRC-32C does not match).")
-        raise CvrError(f"{where}: array {name}, chunk {chunk} is not the chunk written there (its SHA-256 differs "
-                       "from the seal's); the store was altered or its chunks moved.")  # fmt: skip
+            raise StoreError(f"{where}: array {name}, chunk {chunk} is corrupt (its CRC-32C does not match).")
+        raise StoreError(f"{where}: array {name}, chunk {chunk} is not the chunk written there (its SHA-256 differs "
+                         "from the seal's); the store was altered or its chunks moved.")  # fmt: skip
 
 
 def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str, sealed: dict | None = None) -> np.ndarray:
@@ -286,18 +286,18 @@ def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str, seale
     key = _chunk_key(array, chunk)
     if sealed is None:
         if not storage.run(storage.exists(array.store, key)):
-            raise CvrError(f"{where}: array {name}, chunk {chunk} is missing; the store is damaged.")
+            raise StoreError(f"{where}: array {name}, chunk {chunk} is missing; the store is damaged.")
     else:
         _check_chunk(name, key, chunk, storage.get_many(array.store, [key])[0], sealed, where)
     try:
         return np.asarray(array[selection])
     except zipfile.BadZipFile as e:
-        raise CvrError(f"{where}: array {name}, chunk {chunk} is damaged in the zip ({e}).") from None
+        raise StoreError(f"{where}: array {name}, chunk {chunk} is damaged in the zip ({e}).") from None
     except Exception as e:  # whatever a damaged chunk makes its codecs raise
         if "checksum" in str(e):
-            raise CvrError(f"{where}: array {name}, chunk {chunk} is corrupt (its CRC-32C does not match).") from None
-        raise CvrError(f"{where}: array {name}, chunk {chunk} cannot be decoded; the store is damaged "
-                       f"({_reason(e)}).") from None  # fmt: skip
+            raise StoreError(f"{where}: array {name}, chunk {chunk} is corrupt (its CRC-32C does not match).") from None
+        raise StoreError(f"{where}: array {name}, chunk {chunk} cannot be decoded; the store is damaged "
+                         f"({_reason(e)}).") from None  # fmt: skip
 
 
 def read_every_chunk(array: zarr.Array, where: str, sealed: dict | None = None) -> np.ndarray:
@@ -368,16 +368,16 @@ def _value_or_refusal(name: str, value, where: str) -> np.ndarray:
     if isinstance(value, CvrError):
         raise value
     if isinstance(value, KeyError):
-        raise CvrError(f"{where}: array {name} is missing; the store is damaged.")
+        raise StoreError(f"{where}: array {name} is missing; the store is damaged.")
     if isinstance(value, FileNotFoundError):
-        raise CvrError(f"{where}: array {name}, chunk {(0,)} is missing; the store is damaged.")
+        raise StoreError(f"{where}: array {name}, chunk {(0,)} is missing; the store is damaged.")
     if isinstance(value, zipfile.BadZipFile):
-        raise CvrError(f"{where}: array {name}, chunk (0,) is damaged in the zip ({value}).")
+        raise StoreError(f"{where}: array {name}, chunk (0,) is damaged in the zip ({value}).")
     if isinstance(value, Exception):
         if "checksum" in str(value):
-            raise CvrError(f"{where}: array {name}, chunk (0,) is corrupt (its CRC-32C does not match).")
-        raise CvrError(f"{where}: array {name}, chunk (0,) cannot be decoded; the store is damaged "
-                       f"({_reason(value)}).")  # fmt: skip
+            raise StoreError(f"{where}: array {name}, chunk (0,) is corrupt (its CRC-32C does not match).")
+        raise StoreError(f"{where}: array {name}, chunk (0,) cannot be decoded; the store is damaged "
+                         f"({_reason(value)}).")  # fmt: skip
     return np.asarray(value)
 
 
@@ -430,11 +430,13 @@ def verify(path: str | Path) -> dict:
     """Read every chunk of every array of a store; raise CvrError at the first bad one."""
     path = Path(path)
     if not path.exists():
-        raise CvrError(f"{path}: store not found.")
+        raise StoreNotFoundError(f"{path}: store not found.")
     try:
         group = open_group(path)
+    except CvrError:
+        raise
     except (FileNotFoundError, ValueError, KeyError) as e:
-        raise CvrError(f"{path}: not a Zarr store ({e}).") from None
+        raise StoreError(f"{path}: not a Zarr store ({e}).") from None
     if path.suffix == ".zip":
         check_zip(path, hashes=True)
     arrays = chunks = unchecked = 0
@@ -444,7 +446,7 @@ def verify(path: str | Path) -> dict:
         stored = {k for name in members for k in _chunk_keys(group, name)}
         extra = sorted(stored - set(sealed))
         if extra:
-            raise CvrError(f"{path}: {extra[0]} was not written with the store; the store was altered.")
+            raise StoreError(f"{path}: {extra[0]} was not written with the store; the store was altered.")
     for _, array in _arrays(group):
         arrays += 1
         checked = has_checksum(array)
@@ -480,14 +482,14 @@ def pack(store: str | Path, out: str | Path) -> Path:
     """The store folder as one zip (stored, not recompressed) with a manifest of its files."""
     store, out = Path(store), Path(out)
     if not (store / "zarr.json").is_file():
-        raise CvrError(f"{store}: not a Zarr v3 store folder (no zarr.json).")
+        raise StoreError(f"{store}: not a Zarr v3 store folder (no zarr.json).")
     if out.suffix != ".zip":
-        raise CvrError(f"{out}: the packed store must end in .zip.")
+        raise StoreError(f"{out}: the packed store must end in .zip.")
     for dirpath, dirnames, filenames in os.walk(store):  # os.walk does not enter linked folders: they are named
         for name in [*dirnames, *filenames]:
             if (Path(dirpath) / name).is_symlink():
-                raise CvrError(f"{Path(dirpath) / name}: is a symbolic link; cvr packs only a store's own files, "
-                               "never what a link points to.")  # fmt: skip
+                raise StoreError(f"{Path(dirpath) / name}: is a symbolic link; cvr packs only a store's own files, "
+                                 "never what a link points to.")  # fmt: skip
     verify(store)
     files = sorted(p for p in store.rglob("*") if p.is_file() and not p.name.startswith(".snakemake"))
     entries = {str(p.relative_to(store)): {"bytes": p.stat().st_size, "sha256": sha256(p)} for p in files}
@@ -521,25 +523,25 @@ def check_zip(path: Path, hashes: bool = False) -> None:
         with zipfile.ZipFile(path) as z:
             names = set(z.namelist())
             if MANIFEST not in names:
-                raise CvrError(f"{path}: not a store packed by cvr (no {MANIFEST}).")
+                raise StoreError(f"{path}: not a store packed by cvr (no {MANIFEST}).")
             try:
                 manifest = json.loads(z.read(MANIFEST))
                 files = manifest["files"]
                 if not isinstance(files, dict):
                     raise TypeError("files is not a mapping")
             except (ValueError, KeyError, TypeError) as e:
-                raise CvrError(f"{path}: its manifest {MANIFEST} is damaged ({_reason(e)}).") from None
+                raise StoreError(f"{path}: its manifest {MANIFEST} is damaged ({_reason(e)}).") from None
             if set(names) - set(files) - {MANIFEST}:
                 extra = sorted(set(names) - set(files) - {MANIFEST})[0]
-                raise CvrError(f"{path}: {extra} was not packed; the zip was altered.")
+                raise StoreError(f"{path}: {extra} was not packed; the zip was altered.")
             for name, info in files.items():
                 if name not in names:
-                    raise CvrError(f"{path}: {name} is missing from the zip; it arrived incomplete.")
+                    raise StoreError(f"{path}: {name} is missing from the zip; it arrived incomplete.")
                 if z.getinfo(name).file_size != info["bytes"]:
-                    raise CvrError(f"{path}: {name} has {z.getinfo(name).file_size} bytes, {info['bytes']} were "
-                                   "packed; the zip was altered.")  # fmt: skip
+                    raise StoreError(f"{path}: {name} has {z.getinfo(name).file_size} bytes, {info['bytes']} were "
+                                     "packed; the zip was altered.")  # fmt: skip
                 metadata = name == "zarr.json" or name.endswith("/zarr.json")
                 if (hashes or metadata) and hashlib.sha256(z.read(name)).hexdigest() != info["sha256"]:
-                    raise CvrError(f"{path}: {name} differs from what was packed; the zip was altered.")
+                    raise StoreError(f"{path}: {name} differs from what was packed; the zip was altered.")
     except zipfile.BadZipFile as e:
-        raise CvrError(f"{path}: not a readable zip; it is truncated or damaged ({e}).") from None
+        raise StoreError(f"{path}: not a readable zip; it is truncated or damaged ({e}).") from None

@@ -1,10 +1,12 @@
 """cvr's stores as xarray Datasets and Dask arrays, decoded lazily (``engine="cvr"``).
 
 ``xr.open_dataset("latent.zarr", engine="cvr")`` (or a packed ``.zip``) gives one variable
-per simulation variable, dims (time, z, y, x), in original units, with the timestep labels
-and the voxel spacing as coordinates and the store's provenance and achieved quality in
-attrs. Nothing is decoded until values are asked for, and then only the z-slices asked
-for: a selection of one timestep and a few slices decodes those slices of that timestep.
+per simulation variable, dims (time, z, y, x), in original units, with the source's
+coordinates, times (decoded by xarray's CF decoding) and attrs where the store has them
+(:mod:`cvr.metadata`; else the timestep labels and the voxel spacing), and the store's
+provenance and achieved quality in attrs. Nothing is decoded until values are asked for,
+and then only the z-slices asked for: a selection of one timestep and a few slices decodes
+those slices of that timestep.
 With ``chunks={}`` (what :func:`open_dataset` passes) every variable is a Dask array of one
 chunk per timestep, so reductions over time stream with bounded memory.
 
@@ -91,27 +93,61 @@ def dataset_attrs(store: LatentStore) -> dict:
     return out
 
 
-def open_store_dataset(path, drop_variables=None, device: str = "cpu"):
-    """The store at ``path`` as an xarray Dataset of lazily decoded variables."""
+#: xarray's decoder keywords, passed on to :func:`xarray.decode_cf` (cvr's values are decoded
+#: float32 already: mask_and_scale and concat_characters change nothing; decode_times and
+#: use_cftime decode the source's CF times where the store has them)
+DECODERS = ("mask_and_scale", "decode_times", "concat_characters", "decode_coords", "use_cftime",
+            "decode_timedelta")  # fmt: skip
+
+
+def open_store_dataset(path, drop_variables=None, device: str = "cpu", **decoders):
+    """The store at ``path`` as an xarray Dataset of lazily decoded variables, with the
+    source's coordinates, times and attrs where the store has them (:mod:`cvr.metadata`)."""
     store = _store(path, device)
     z, y, x = store.shape[2:]
-    dz, dy, dx = (float(s) for s in store.attrs.get("spacing", [1.0, 1.0, 1.0]))
-    coords = {
-        "time": ("time", np.array(store.timesteps), {"long_name": "timestep label"}),
-        "z": ("z", np.arange(z) * dz, {"long_name": "z", "axis": "Z"}),
-        "y": ("y", np.arange(y) * dy, {"long_name": "y", "axis": "Y"}),
-        "x": ("x", np.arange(x) * dx, {"long_name": "x", "axis": "X"}),
-    }
-    variables = {}
     lock = threading.Lock()
     drop = set(drop_variables or ())
-    for i, name in enumerate(store.variables):
-        if name in drop:
-            continue
-        data = indexing.LazilyIndexedArray(StoreVariable(store, i, lock))
-        variables[name] = xr.Variable(("time", "z", "y", "x"), data, attrs={"long_name": name},
-                                      encoding={"preferred_chunks": {"time": 1, "z": z, "y": y, "x": x}})  # fmt: skip
-    return xr.Dataset(variables, coords=coords, attrs=dataset_attrs(store))
+    data = {name: indexing.LazilyIndexedArray(StoreVariable(store, i, lock))
+            for i, name in enumerate(store.variables) if name not in drop}  # fmt: skip
+    ds = store_dataset(store, data, encoding={"preferred_chunks": {"time": 1, "z": z, "y": y, "x": x}})
+    return xr.decode_cf(ds, **{k: v for k, v in decoders.items() if k in DECODERS and v is not None})
+
+
+def store_dataset(store: LatentStore, data: dict, steps=None, encoding: dict | None = None) -> xr.Dataset:
+    """The Dataset of ``data`` (each variable's (T, Z, Y, X) values by name, of timesteps
+    ``steps``, all by default) with the store's coordinates, times and attrs, times not yet
+    decoded (CF numbers with their units, for :func:`xarray.decode_cf`)."""
+    from cvr.metadata import grid
+
+    meta = store.metadata
+    steps = list(range(store.shape[0])) if steps is None else list(steps)
+    axes = grid(meta, store.shape[2:], store.attrs.get("spacing", [1.0, 1.0, 1.0]))
+    coords = {axis: (axis, axes[axis]["values"], {"long_name": axis, "axis": axis.upper(), **axes[axis]["attrs"]})
+              for axis in "zyx"}  # fmt: skip
+    labels = np.array([str(store.timesteps[t]) for t in steps])
+    time = meta.get("time")
+    if time:  # the source's times, as its files hold them (CF units and calendar): decode_cf decodes them
+        coords["time"] = ("time", np.asarray(time["values"])[steps], {"axis": "T", **time["attrs"]})
+        coords["timestep_label"] = ("time", labels, {"long_name": "timestep label"})
+    else:
+        coords["time"] = ("time", labels, {"long_name": "timestep label"})
+    variables = {}
+    for name, values in data.items():
+        attrs = {"long_name": name, **meta.get("variables", {}).get(name, {})}
+        variables[name] = xr.Variable(("time", "z", "y", "x"), values, attrs=attrs, encoding=dict(encoding or {}))
+    return xr.Dataset(variables, coords=coords, attrs=global_attrs(store))
+
+
+def global_attrs(store: LatentStore) -> dict:
+    """The source's global attrs, then cvr's (:func:`dataset_attrs`); the source's title and
+    history are kept, cvr's decode appended to the history."""
+    source = dict(store.metadata.get("global", {}))
+    ours = dataset_attrs(store)
+    history = f"decoded by cvr from {store.path.name}"
+    out = {**source, **{k: v for k, v in ours.items() if k not in source or k.startswith(("cvr_", "compress"))}}
+    out["history"] = f"{source['history']}\n{history}" if source.get("history") else history
+    out["Conventions"] = "CF-1.8"
+    return out
 
 
 def _is_store(path) -> bool:
@@ -128,10 +164,16 @@ class CvrBackendEntrypoint(BackendEntrypoint):
 
     description = "cvr compressed volume stores (latent.zarr), decoded lazily"
     url = "https://github.com/cvr/cvr/blob/main/docs/formats.md"
-    open_dataset_parameters = ("filename_or_obj", "drop_variables")
+    open_dataset_parameters = ("filename_or_obj", "drop_variables", *DECODERS)
 
-    def open_dataset(self, filename_or_obj, *, drop_variables=None):
-        return open_store_dataset(filename_or_obj, drop_variables)
+    def open_dataset(self, filename_or_obj, *, drop_variables=None, mask_and_scale=None, decode_times=None,
+                     concat_characters=None, decode_coords=None, use_cftime=None, decode_timedelta=None):  # fmt: skip
+        """xarray's decoder keywords as :data:`DECODERS` says; a missing store is a FileNotFoundError,
+        one cvr cannot read a ValueError (:mod:`cvr.errors`), each with its one sentence."""
+        return open_store_dataset(filename_or_obj, drop_variables, mask_and_scale=mask_and_scale,
+                                  decode_times=decode_times, concat_characters=concat_characters,
+                                  decode_coords=decode_coords, use_cftime=use_cftime,
+                                  decode_timedelta=decode_timedelta)  # fmt: skip
 
     def guess_can_open(self, filename_or_obj) -> bool:
         if not isinstance(filename_or_obj, (str, Path)):

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cvr import __version__, error_bound
-from cvr.errors import CvrError
+from cvr.errors import StoreError, StoreNotFoundError
 from cvr.formats.raw import MASK_CODES
 from cvr.formats.stats import to_unit, unit_to_original
 from cvr.integrity import (
@@ -141,6 +141,7 @@ def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, p
         "variables": raw_attrs["variables"],
         "timesteps": raw_attrs["timesteps"],
         "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
+        "metadata": raw_attrs.get("metadata"),  # cvr.metadata: units, coordinates, times of the source
         "provenance": {"source_files": raw_attrs.get("source_files", []), "reader": raw_attrs.get("reader")},
         "shape": [t, k, z, y, x],
         "padding": None if pad is None else {"y": [0, pad[0]], "x": [0, pad[1]]},
@@ -218,16 +219,16 @@ class LatentStore:
         """The checks every store's reader makes first: there, cvr's, a version it reads, sealed."""
         self.path = Path(path)
         if nonfinite not in ("restore", "fill"):
-            raise CvrError(f"nonfinite must be restore or fill, got {nonfinite!r}.")
+            raise StoreError(f"nonfinite must be restore or fill, got {nonfinite!r}.")
         self.restore = nonfinite == "restore"
         if not self.path.exists():
-            raise CvrError(f"{self.path}: latent store not found; run `cvr encode` first.")
+            raise StoreNotFoundError(f"{self.path}: latent store not found; run `cvr encode` first.")
         self.group = open_group(self.path, check=False)  # the version first: a newer format is named as such
         attrs = self.group.attrs.asdict()
         if attrs.get("format") != "cvr-latent":
-            raise CvrError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
+            raise StoreError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
         if attrs.get("format_version") not in READABLE_VERSIONS:
-            raise CvrError(
+            raise StoreError(
                 f"{self.path}: latent format version {attrs.get('format_version')} is not "
                 f"supported by cvr {__version__} (it reads versions {', '.join(map(str, READABLE_VERSIONS))})."
             )
@@ -252,49 +253,70 @@ class LatentStore:
                                                                             for a in owned))  # fmt: skip
         if extra or arrays:
             what = f"attribute {extra[0]!r}" if extra else f"member {arrays[0]}"
-            raise CvrError(f"{self.path}: claims format {attrs['format_version']}, which was written without a seal, "
-                           f"but holds {what}, which that format never had; the store was altered.")  # fmt: skip
+            raise StoreError(f"{self.path}: claims format {attrs['format_version']}, which was written without a seal, "
+                             f"but holds {what}, which that format never had; the store was altered.")  # fmt: skip
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
         """A store whose codec no registered reader decodes (each codec's reader is a subclass)."""
         attrs = self._open(path, nonfinite)
-        raise CvrError(f"{self.path}: its codec {_codec_of(attrs)!r} is not one cvr {__version__} reads.")
+        raise StoreError(f"{self.path}: its codec {_codec_of(attrs)!r} is not one cvr {__version__} reads.")
 
     def _read_layout(self, attrs: dict) -> None:
         """Shape, variables, timesteps, normalisation, error bounds and the non-finite mask's
         presence, as every codec's store has them, checked."""
         self.shape = tuple(int(n) for n in attrs["shape"])
         if len(self.shape) != 5 or min(self.shape) < 1:
-            raise CvrError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
-                           "(T, K, Z, Y, X).")  # fmt: skip
+            raise StoreError(f"{self.path}: attribute shape {list(self.shape)} is not five positive sizes "
+                             "(T, K, Z, Y, X).")  # fmt: skip
         t, k = self.shape[:2]
         self.variables = [str(v) for v in attrs["variables"]]
         self.timesteps = list(attrs["timesteps"])
         if len(self.variables) != k or len(self.timesteps) != t:
-            raise CvrError(f"{self.path}: the attributes name {len(self.variables)} variables and "
-                           f"{len(self.timesteps)} timesteps, the shape {k} and {t}.")  # fmt: skip
+            raise StoreError(f"{self.path}: the attributes name {len(self.variables)} variables and "
+                             f"{len(self.timesteps)} timesteps, the shape {k} and {t}.")  # fmt: skip
         norm = attrs["normalisation"]
         self.vmin, self.vmax, self.span = (self._per_variable(norm[key], f"normalisation.{key}", np.float32)
                                            for key in ("min", "max", "span_used"))  # fmt: skip
         eb = attrs.get("error_bound")
         self.bounds = None if not eb else self._per_variable(eb["per_variable"], "error_bound.per_variable", np.float64)
         self.masked = bool(attrs.get("nonfinite"))
+        self.metadata = self._metadata(attrs.get("metadata"))
+
+    def _metadata(self, meta) -> dict:
+        """The source's attrs, coordinates and times (:mod:`cvr.metadata`; {} in stores before
+        them), their sizes checked against the shape."""
+        if meta is None:
+            return {}
+        t, _, *zyx = self.shape
+        ok = isinstance(meta, dict) and all(isinstance(meta.get(key, {}), dict) for key in ("global", "variables",
+                                                                                               "coords"))  # fmt: skip
+        time = meta.get("time") if ok else None
+        if ok and time is not None:
+            ok = isinstance(time, dict) and isinstance(time.get("values"), list) and len(time["values"]) == t
+        if ok:
+            for axis, c in meta.get("coords", {}).items():
+                ok = ok and axis in "zyx" and len(axis) == 1 and isinstance(c, dict) \
+                    and len(c.get("values") or []) == zyx["zyx".index(axis)]
+        if not ok:
+            raise StoreError(f"{self.path}: attribute metadata does not match the store's shape {list(self.shape)}; "
+                             "the store is damaged.")  # fmt: skip
+        return meta
 
     def _check_shapes(self, wanted: dict[str, tuple[tuple, np.dtype]]) -> None:
         """Each array ``name`` of ``wanted`` present, of its (shape, dtype); else the store is damaged."""
         for name, (shape, dtype) in wanted.items():
             if name not in self.group:
-                raise CvrError(f"{self.path}: array {name} is missing; the store is damaged.")
+                raise StoreError(f"{self.path}: array {name} is missing; the store is damaged.")
             array = self.group[name]
             if tuple(array.shape) != tuple(shape) or array.dtype != dtype:
-                raise CvrError(f"{self.path}: array {name} is {array.dtype} {tuple(array.shape)}, the attrs need "
-                               f"{dtype} {tuple(shape)}; the store is damaged.")  # fmt: skip
+                raise StoreError(f"{self.path}: array {name} is {array.dtype} {tuple(array.shape)}, the attrs need "
+                                 f"{dtype} {tuple(shape)}; the store is damaged.")  # fmt: skip
 
     def _per_variable(self, values, name: str, dtype) -> np.ndarray:
         out = np.array(values, dtype=dtype)
         if out.shape != (self.shape[1],) or not np.isfinite(out).all():
-            raise CvrError(f"{self.path}: attribute {name} is not {self.shape[1]} finite numbers.")
+            raise StoreError(f"{self.path}: attribute {name} is not {self.shape[1]} finite numbers.")
         return out
 
     @property
@@ -319,15 +341,15 @@ class LatentStore:
         if isinstance(variable, int) or str(variable).lstrip("-").isdigit():
             i = int(variable)
             if not -len(self.variables) <= i < len(self.variables):
-                raise CvrError(f"{self.path}: variable index {i} is out of range.")
+                raise StoreError(f"{self.path}: variable index {i} is out of range.")
             return i % len(self.variables)
         if variable not in self.variables:
-            raise CvrError(f"{self.path}: no variable {variable!r}; it has {', '.join(self.variables)}.")
+            raise StoreError(f"{self.path}: no variable {variable!r}; it has {', '.join(self.variables)}.")
         return self.variables.index(variable)
 
     def timestep_index(self, t: int) -> int:
         if not -self.shape[0] <= t < self.shape[0]:
-            raise CvrError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
+            raise StoreError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
         return t % self.shape[0]
 
     def _chunk(self, name: str, key: tuple[int, int], load):

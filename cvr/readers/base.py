@@ -35,6 +35,13 @@ class Reader(abc.ABC):
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
         """Part ``index`` of array ``key`` of ``path``."""
 
+    def describe(self, path: Path, key: str | None) -> dict:
+        """What the file says about array ``key`` beside its values (:mod:`cvr.metadata`), each
+        part optional: ``attrs`` (the array's own: units, standard_name, ...), ``global`` (the
+        file's), ``dims`` (a name per axis) and ``coords`` (by dim name: ``values`` and
+        ``attrs``). A format that has none gives ``{}``."""
+        return {}
+
     def provenance(self) -> dict:
         """The reader's own options that decide what was read, recorded in the store's attrs."""
         return {}

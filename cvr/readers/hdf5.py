@@ -38,6 +38,11 @@ class Hdf5Reader(Reader):
             f.visititems(visit)
         return found
 
+    def describe(self, path: Path, key: str | None) -> dict:
+        """The dataset's attrs and the root group's (HDF5 has no coordinates of its own)."""
+        with _open(path) as f:
+            return {"attrs": dict(f[key].attrs), "global": dict(f.attrs)}
+
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
         with _open(path) as f:
             try:

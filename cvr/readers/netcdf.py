@@ -2,7 +2,9 @@
 
 Values are read as xarray decodes them: ``scale_factor``/``add_offset`` are applied and
 ``_FillValue`` becomes NaN (which ``input.nonfinite`` then refuses or fills). Times are
-not decoded. The netCDF C library is not thread-safe, so calls take a lock.
+not decoded: their numbers and CF ``units``/``calendar`` are kept as the file has them
+(``describe``), with each variable's attrs, the file's and its coordinates'. The netCDF C
+library is not thread-safe, so calls take a lock.
 """
 
 from __future__ import annotations
@@ -41,6 +43,21 @@ class NetcdfReader(Reader):
     def arrays(self, path: Path) -> dict[str | None, ArrayInfo]:
         with self.lock, _open(path) as ds:
             return {str(name): (tuple(var.shape), var.dtype) for name, var in ds.data_vars.items()}
+
+    def describe(self, path: Path, key: str | None) -> dict:
+        with self.lock, _open(path) as ds:
+            var = ds[key]
+            coords = {}
+            for dim in var.dims:
+                if dim in ds.variables:
+                    c = ds.variables[dim]
+                    coords[str(dim)] = {"values": np.asarray(c.values), "attrs": dict(c.attrs)}
+            for name, c in ds.coords.items():  # a scalar time coordinate: one timestep a file
+                if c.ndim == 0 and str(name) not in coords:
+                    coords[str(name)] = {"values": np.asarray(c.values).reshape(1), "attrs": dict(c.attrs),
+                                         "scalar": True}  # fmt: skip
+            return {"attrs": dict(var.attrs), "global": dict(ds.attrs), "dims": [str(d) for d in var.dims],
+                    "coords": coords}  # fmt: skip
 
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
         with self.lock, _open(path) as ds:

@@ -36,6 +36,18 @@ class ZarrReader(Reader):
             if isinstance(member, zarr.Array)
         }
 
+    def describe(self, path: Path, key: str | None) -> dict:
+        """The array's attrs and the group's (the root's), and its dimension names where it has them."""
+        node = _open(path)
+        array = node if key is None else node[key]
+        out = {"attrs": {k: v for k, v in array.attrs.asdict().items() if k != "_ARRAY_DIMENSIONS"}}
+        if key is not None:
+            out["global"] = node.attrs.asdict()
+        names = getattr(array.metadata, "dimension_names", None) or array.attrs.get("_ARRAY_DIMENSIONS")
+        if names and all(names):
+            out["dims"] = [str(n) for n in names]
+        return out
+
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
         node = _open(path)
         try:

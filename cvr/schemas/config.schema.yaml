@@ -127,6 +127,41 @@ properties:
         maxItems: 3
         default: [1.0, 1.0, 1.0]
         description: voxel spacing (z, y, x)
+      metadata:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          what the files cannot say about their values (npy, raw), or what overrides what they
+          say (NetCDF, HDF5 and Zarr attrs, coordinates and times are kept by themselves); the
+          store records it and the xarray engine, cvr info and the exports give it back. See
+          docs/inputs.md.
+        properties:
+          attrs:
+            type: object
+            default: {}
+            description: "global attrs, e.g. {institution: ..., source: ...}"
+          variables:
+            type: object
+            additionalProperties: {type: object}
+            default: {}
+            description: "each variable's attrs by its name in cvr, e.g. {theta: {units: K, standard_name: air_potential_temperature}}"
+          time:
+            type: object
+            additionalProperties: false
+            description: >
+              the timesteps' times: one number a timestep, with CF units ("days since
+              2000-01-01") and calendar; xarray decodes them to datetime64
+            properties:
+              values: {type: array, items: {type: number}}
+              units: {type: string, minLength: 1}
+              calendar: {type: string, minLength: 1}
+          origin:
+            type: array
+            items: {type: number}
+            minItems: 3
+            maxItems: 3
+            description: the (z, y, x) coordinates of the first voxel (0, 0, 0 unless given)
   ingest:
     type: object
     additionalProperties: false

@@ -15,7 +15,7 @@ import torch
 from cvr import error_bound
 from cvr import quantize as quantize_mod
 from cvr.device import resolve_device, resolve_precision
-from cvr.errors import CvrError
+from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import AUTOENCODER_CODEC, AUTOENCODER_LABEL, LatentStore
 from cvr.formats.stats import to_unit, unit_to_original
 from cvr.integrity import read
@@ -63,7 +63,7 @@ class AutoencoderStore(LatentStore):
         except CvrError:
             raise
         except Exception as e:  # attrs of the wrong shape or type, in a store before seals
-            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
+            raise StoreError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
         self.autocast = resolve_precision(precision, self.device) if self.bounds is None else torch.float32
         model.decoder.load_state_dict(state)
         # the decoder rewritten for inference (cvr.models.fold), as the encoder judged it
@@ -94,18 +94,18 @@ class AutoencoderStore(LatentStore):
         self.latent = self.group["latent"]
         self.mask = self.group["mask"] if self.masked else None
         if "decoder" not in self.group:
-            raise CvrError(f"{self.path}: the decoder's weights (group decoder) are missing; the store is damaged.")
+            raise StoreError(f"{self.path}: the decoder's weights (group decoder) are missing; the store is damaged.")
         weights = self.group["decoder"]
         state = {}
         for name, tensor in model.decoder.state_dict().items():
             if name not in weights:
-                raise CvrError(f"{self.path}: decoder weight {name} is missing; the store is damaged.")
+                raise StoreError(f"{self.path}: decoder weight {name} is missing; the store is damaged.")
             if tuple(weights[name].shape) != tuple(tensor.shape):
-                raise CvrError(f"{self.path}: decoder weight {name} has shape {tuple(weights[name].shape)}, the model "
-                               f"needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
+                raise StoreError(f"{self.path}: decoder weight {name} has shape {tuple(weights[name].shape)}, the "
+                                 f"model needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
             values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
             if not np.isfinite(values).all():
-                raise CvrError(f"{self.path}: decoder weight {name} holds non-finite values; the store is damaged.")
+                raise StoreError(f"{self.path}: decoder weight {name} holds non-finite values; the store is damaged.")
             state[name] = torch.from_numpy(values)
         return state
 

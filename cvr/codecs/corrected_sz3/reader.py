@@ -14,7 +14,7 @@ import torch
 
 from cvr.codecs import bases, corrected
 from cvr.device import resolve_device, resolve_precision
-from cvr.errors import CvrError
+from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import LatentStore
 from cvr.formats.stats import to_unit
 from cvr.integrity import read, read_every_chunk, read_whole
@@ -62,7 +62,7 @@ class CorrectedSZ3Store(LatentStore):
         except CvrError:
             raise
         except Exception as e:
-            raise CvrError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
+            raise StoreError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
         # by default the precision the encoder judged the correction in: bf16 where the device has it fast
         evaluated = (self.correction or {}).get("precision", "bf16")
         self.autocast = resolve_precision(precision or ("fp32" if evaluated == "fp32" else "auto"), self.device)
@@ -75,15 +75,15 @@ class CorrectedSZ3Store(LatentStore):
         self.slab = int(codec["slab"])
         self.space = codec.get("space", "original")
         if self.space not in ("original", "unit"):
-            raise CvrError(f"{self.path}: attribute codec.space {self.space!r} is not original or unit.")
+            raise StoreError(f"{self.path}: attribute codec.space {self.space!r} is not original or unit.")
         if not 1 <= self.slab <= self.shape[2]:
-            raise CvrError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
+            raise StoreError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
         self.slabs = corrected.slabs(self.shape[2], self.slab)
         self.bases = codec.get("bases", ["sz3"]) if self.attrs["format_version"] >= 8 else ["sz3"]
         if (not isinstance(self.bases, list) or not self.bases or len(self.bases) > 255
                 or any(b not in bases.BASES for b in self.bases)):  # fmt: skip
-            raise CvrError(f"{self.path}: attribute codec.bases {self.bases!r} is not a list of the base codecs "
-                           f"{', '.join(bases.BASES)}.")  # fmt: skip
+            raise StoreError(f"{self.path}: attribute codec.bases {self.bases!r} is not a list of the base codecs "
+                             f"{', '.join(bases.BASES)}.")  # fmt: skip
         self.correction = codec.get("correction")
         self.joint = self.correction is not None
         used = codec.get("allocation", {}).get("bases", self.bases)
@@ -96,7 +96,7 @@ class CorrectedSZ3Store(LatentStore):
             self._check_shapes({"mask": (self.shape, np.dtype("uint8"))})
         self.mask = self.group["mask"] if self.masked else None
         if "sz3" not in self.group:
-            raise CvrError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
+            raise StoreError(f"{self.path}: the SZ3 streams (group sz3) are missing; the store is damaged.")
         self._check_shapes({"sz3_bound": ((t, k, len(self.slabs)), np.dtype("float64"))})
         self._bound_array, self._bounds = self.group["sz3_bound"], None
         self._flag_array, self._flags = None, None
@@ -113,19 +113,20 @@ class CorrectedSZ3Store(LatentStore):
             return
         net = corrected.CorrectionNet(**self.correction["network"])
         if net.variables != k:
-            raise CvrError(f"{self.path}: the correction network codes {net.variables} variables, the shape {k}.")
+            raise StoreError(f"{self.path}: the correction network codes {net.variables} variables, the shape {k}.")
         if "correction" not in self.group:
-            raise CvrError(f"{self.path}: the correction's weights (group correction) are missing; the store is "
-                           "damaged.")  # fmt: skip
+            raise StoreError(f"{self.path}: the correction's weights (group correction) are missing; the store is "
+                             "damaged.")  # fmt: skip
         weights = self.group["correction"]
         state = {}
         for name, tensor in net.state_dict().items():
             if name not in weights or tuple(weights[name].shape) != tuple(tensor.shape):
-                raise CvrError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
-                               "is damaged.")  # fmt: skip
+                raise StoreError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
+                                 "is damaged.")  # fmt: skip
             values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
             if not np.isfinite(values).all():
-                raise CvrError(f"{self.path}: correction weight {name} holds non-finite values; the store is damaged.")
+                raise StoreError(f"{self.path}: correction weight {name} holds non-finite values; the store is "
+                                 "damaged.")
             state[name] = torch.from_numpy(values)
         net.load_state_dict(state)
         self.net = net.to(self.device).eval()
@@ -183,8 +184,8 @@ class CorrectedSZ3Store(LatentStore):
             bounds = read_every_chunk(self._bound_array, str(self.path), self.sealed)
             if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
                 bad = int(np.flatnonzero(~(np.isfinite(bounds) & (bounds >= 0)).all(axis=(1, 2)))[0])
-                raise CvrError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {bad}; "
-                               "the store is damaged.")  # fmt: skip
+                raise StoreError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {bad}; "
+                                 "the store is damaged.")  # fmt: skip
             self._bounds = bounds
         return self._bounds[t]
 
@@ -197,8 +198,8 @@ class CorrectedSZ3Store(LatentStore):
                 flags = read_every_chunk(self._flag_array, str(self.path), self.sealed)
                 if not np.isin(flags, (0, 1)).all():
                     bad = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=(1, 2)))[0])
-                    raise CvrError(f"{self.path}: array {CORRECTED_ARRAY} holds values other than 0 and 1 at "
-                                   f"timestep {bad}; the store is damaged.")  # fmt: skip
+                    raise StoreError(f"{self.path}: array {CORRECTED_ARRAY} holds values other than 0 and 1 at "
+                                     f"timestep {bad}; the store is damaged.")  # fmt: skip
             self._flags = flags
         return self._flags[t]
 
@@ -211,8 +212,8 @@ class CorrectedSZ3Store(LatentStore):
                 which = read_every_chunk(self._base_array, str(self.path), self.sealed)
                 if not (which < len(self.bases)).all():
                     bad = int(np.flatnonzero(~(which < len(self.bases)).all(axis=(1, 2)))[0])
-                    raise CvrError(f"{self.path}: array {BASE_ARRAY} names a base codec that attribute codec.bases "
-                                   f"does not hold at timestep {bad}; the store is damaged.")  # fmt: skip
+                    raise StoreError(f"{self.path}: array {BASE_ARRAY} names a base codec that attribute codec.bases "
+                                     f"does not hold at timestep {bad}; the store is damaged.")  # fmt: skip
             names = np.array(self.bases, dtype=object)
             self._bases = names[which]
         return self._bases[t]
@@ -240,8 +241,8 @@ class CorrectedSZ3Store(LatentStore):
                 values += self.vmin[k]
             return values
         except Exception as e:
-            raise CvrError(f"{self.path}: array {name} does not decode as {bases.LABELS[base]} "
-                           f"({type(e).__name__}); the store is damaged.") from None  # fmt: skip
+            raise StoreError(f"{self.path}: array {name} does not decode as {bases.LABELS[base]} "
+                             f"({type(e).__name__}); the store is damaged.") from None  # fmt: skip
 
     def _slab_values(self, t: int, s: int, k: int) -> np.ndarray:
         """Slab s decoded, original units: (K, n, Y, X) of every variable with a correction, else (1, n, Y, X)."""
