@@ -50,6 +50,10 @@ def plot_training(log_csv: str | Path, out: str | Path) -> None:
         fig.savefig(tmp, dpi=100, format="png", metadata=PNG_METADATA)
 
 
+def _finite_or(value, ceiling: float) -> float:
+    return ceiling if value is None or not math.isfinite(float(value)) else float(value)
+
+
 def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels: dict, path: Path) -> None:
     """PSNR against timestep, one panel per variable (at most 8), one line per method."""
     shown = variables[:8]
@@ -57,11 +61,24 @@ def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels
     nrows = math.ceil(len(shown) / cols)
     fig = Figure(figsize=(4 * cols, 3 * nrows))
     axes = fig.subplots(nrows, cols, squeeze=False, sharex=True)
+    from matplotlib.ticker import MaxNLocator
+
     for ax, var in zip(axes.flat, shown, strict=False):
+        here = [r for r in rows if r["variable"] == var and r["method"] in methods]
+        finite = [float(r["psnr"]) for r in here if r["psnr"] is not None and math.isfinite(float(r["psnr"]))]
+        # a lossless volume (PSNR infinite) is drawn at a ceiling above every finite point, marked
+        ceiling = (max(finite) if finite else 100.0) + 5.0
+        exact = False
         for m in methods:
-            pts = sorted((r["timestep"], r["psnr"]) for r in rows if r["variable"] == var and r["method"] == m)
+            pts = sorted((r["timestep"], _finite_or(r["psnr"], ceiling)) for r in here if r["method"] == m)
+            exact |= any(y == ceiling for _, y in pts)
             ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", ms=3, label=label_of(m, labels),
                     **style_of(m))  # fmt: skip
+        if exact:
+            ax.axhline(ceiling, color="grey", lw=0.6, ls=":")
+            ax.annotate("lossless (PSNR infinite)", (0.01, ceiling), xycoords=("axes fraction", "data"),
+                        fontsize=7, color="grey", va="bottom")  # fmt: skip
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(var)
         ax.set_xlabel("timestep")
         ax.set_ylabel("PSNR (dB)")

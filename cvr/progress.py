@@ -40,6 +40,9 @@ def _is_terminal(stream) -> bool:
 def progress(iterable=None, *, total: int | None = None, file=None, **kwargs) -> tqdm:
     """``tqdm(iterable, ...)``, shaped for the stream it writes to (stderr by default)."""
     stream = file if file is not None else sys.stderr
+    unit = kwargs.get("unit")
+    if unit and not unit.startswith(" "):  # "4.20 timestep/s", not "4.20timestep/s"
+        kwargs["unit"] = " " + unit
     if total is None and iterable is not None and hasattr(iterable, "__len__"):
         total = len(iterable)
     if _is_terminal(stream):

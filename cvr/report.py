@@ -28,10 +28,11 @@ def _img(path: Path, alt: str) -> str:
 
 
 def _fmt(v, digits=3):
+    """A figure for a table; None or infinite (a PSNR of values decoded exactly) as "lossless"."""
     if v is None:
-        return "inf"
+        return "lossless"
     if isinstance(v, float):
-        return f"{v:.{digits}f}" if math.isfinite(v) else "inf"
+        return f"{v:.{digits}f}" if math.isfinite(v) else "lossless"
     return html.escape(str(v))
 
 
@@ -68,6 +69,13 @@ def _quality_tables(summary: dict) -> list[str]:
     ]  # fmt: skip
     parts += [_row(m) for m in real]
     parts.append("</table>")
+    budget = methods[0]["bytes"]
+    short = [m for m in real[1:] if m["bytes"] < 0.9 * budget and not m["method"].startswith("candidate-")]
+    if short:
+        parts.append("<p>Each method is given at most the store's bytes; "
+                     + ", ".join(f"{html.escape(m['label'])} ({m['bytes']:,} B)" for m in short)
+                     + " reached its finest setting (or no larger stream fit) with fewer, so its row is at its own "
+                     "bytes, not the store's.</p>")  # fmt: skip
     if summary.get("candidates"):
         parts.append("<p>Rows marked <i>candidate, not kept</i>: the codec encode tried and did not choose, "
                      "encoded over the whole dataset with the same config and scored on every volume; it is at "
@@ -173,7 +181,7 @@ def _training_line(training: dict) -> str:
     return line
 
 
-def _figures(where: dict, root: Path, training: dict) -> list[str]:
+def _figures(where: dict, root: Path, training: dict, method: str = "autoencoder") -> list[str]:
     """The plots with their captions, then the previews, animations and learned filters."""
     parts: list[str] = []
     figures = [
@@ -210,9 +218,12 @@ def _figures(where: dict, root: Path, training: dict) -> list[str]:
         parts.append("</div>")
     filters = sorted((where["filters"]).glob("layer*.png"))
     if filters:
-        parts.append("<h2>Learned filters (the paper's Fig. 7)</h2><p>For each filter of the encoder's first "
-                     "convolution layers, the input that maximises its mean response (regularised gradient "
-                     "ascent from noise); each tile scaled to its own range.</p><div>")  # fmt: skip
+        unkept = ("" if method == "autoencoder" else " The store was not coded by the autoencoder (its codec is "
+                  f"{html.escape(method)}): these are the filters of the autoencoder trained as encode's other "
+                  "candidate, which decodes nothing in this store.")  # fmt: skip
+        parts.append("<h2>Learned filters (the paper's Fig. 7)</h2><p>For each filter of the autoencoder "
+                     "encoder's first convolution layers, the input that maximises its mean response (regularised "
+                     f"gradient ascent from noise); each tile scaled to its own range.{unkept}</p><div>")  # fmt: skip
         for p in filters:
             parts.append(f"<figure style='display:inline-block;width:32%'>{_img(p, p.name)}</figure>")
         parts.append("</div>")
@@ -262,7 +273,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     curve = read_json(curve_path, "rate-distortion points") if curve_path.is_file() else None
     if curve:
         parts += _curve_table(curve)
-    parts += _figures(where, Path(dataset_dir), training)
+    parts += _figures(where, Path(dataset_dir), training, store.method)
     parts.append("</body></html>")
     with atomic_path(out, "report") as tmp:
         tmp.write_text("\n".join(parts))

@@ -1,6 +1,7 @@
 # Helpers shared by the rules. Each stage receives only the config sections it reads
 # (cvr.config.STAGE_SECTIONS, which `cvr <stage>` uses too), so changing, say, the render
 # settings reruns render and report, not training.
+import functools
 import json
 import math
 import shlex
@@ -56,7 +57,8 @@ BLOCKS = config["blocks"]
 
 def timestep_mb():
     """Megabytes of one timestep (all variables, float32): from raw.zarr once it exists,
-    else from the synthetic shape; what the memory requests below scale with."""
+    else from the synthetic shape, else from the input files' headers (what ingest will
+    read); what the memory requests below scale with."""
     meta = Path(P["raw"]) / "data" / "zarr.json"
     if meta.is_file():
         shape = json.loads(meta.read_text())["shape"]
@@ -64,7 +66,21 @@ def timestep_mb():
     if config["synthetic"]["enabled"]:
         s = config["synthetic"]
         return 4 * s["variables"] * math.prod(s["shape"]) / 2**20
-    return 1024.0
+    return _input_timestep_mb()
+
+
+@functools.cache
+def _input_timestep_mb():
+    """One timestep of the user's files as ingest's plan finds it (headers alone), or, where the
+    plan fails (ingest itself then says why, in one sentence), the files' size, at most 1 GB."""
+    from cvr.inputs import plan
+
+    try:
+        p = plan(config)
+        return 4 * p.k * math.prod(p.shape) / 2**20
+    except Exception:
+        sizes = [Path(f).stat().st_size for f in input_paths(config) if Path(f).is_file()]
+        return min(1024.0, sum(sizes) / 2**20) if sizes else 1024.0
 
 
 def mem_mb(base, per_timestep):

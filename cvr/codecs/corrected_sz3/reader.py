@@ -141,8 +141,9 @@ class CorrectedSZ3Store(LatentStore):
 
     def codec_line(self) -> str:
         codec = self.attrs["codec"]
-        spent = {"one": "SZ3 at one bound for all variables", "shared": "the bytes shared equally among the variables",
-                 "stream": "the bytes shared equally among all streams",
+        spent = {"one": "one error bound (a fraction of each variable's range) for every stream",
+                 "shared": "bytes shared equally among the variables",
+                 "stream": "bytes shared equally among all streams, each at its own bound",
                  "bound": "every value within the error bound"}[codec["allocation"]["kind"]]  # fmt: skip
         counts = codec.get("streams_by_base") or {}
         coded = ", ".join(f"{bases.LABELS[b]} {n}" for b, n in counts.items() if n and b in bases.LABELS)
