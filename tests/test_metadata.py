@@ -4,6 +4,8 @@ from a CF NetCDF input through ingest and encode to the xarray engine and `cvr i
 import json
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -176,3 +178,19 @@ def test_the_netcdf_and_paraview_exports_keep_them(cf_store, tmp_path):
     image = reader.GetOutput()
     assert image.GetOrigin() == (1000.0, -3000.0, 500.0) and image.GetSpacing() == (250.0, 250.0, 25.0)
     assert 'timestep="6.5"' in (tmp_path / "d.pvd").read_text()
+
+
+@pytest.mark.xdist_group("cf_store")
+def test_a_store_without_a_network_reads_without_torch_or_snakemake(cf_store):
+    """xarray's engine, cvr.open_dataset, decode and info on an SZ3-only store import neither."""
+    code = ("import sys, xarray as xr, cvr\n"
+            "ds = xr.open_dataset(sys.argv[1], engine='cvr'); ds.theta.values\n"
+            "cvr.open_dataset(sys.argv[1]).qv.mean().compute()\n"
+            "from cvr.decode import decode; decode(sys.argv[1], sys.argv[2], timestep=1)\n"
+            "from cvr.info import describe; describe(sys.argv[1])\n"
+            "print(sorted(m for m in ('torch', 'snakemake') if m in sys.modules))")  # fmt: skip
+    with tempfile.TemporaryDirectory() as where:
+        out = subprocess.run([sys.executable, "-c", code, str(cf_store["store"]), str(Path(where) / "t1.npy")],
+                             capture_output=True, text=True)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]", out.stdout

@@ -33,7 +33,6 @@ from typing import Any, ClassVar
 
 import zarr
 
-from cvr import quantize as quantize_mod
 from cvr.errors import CvrError
 
 #: the version of :class:`Plan`'s JSON (1: ``{"codec", "quantization" | "corrected", "choice"}``
@@ -137,7 +136,11 @@ class StoreCodec(abc.ABC):
 #: the store codecs cvr ships, by name, and the package that registers each when imported
 #: (on first use, as numcodecs' entry points: the container's reader asks for a codec by name
 #: without importing every codec at its top). The order is the order ``auto`` measures them.
-BUILTIN = {"autoencoder": "cvr.codecs.autoencoder", "corrected-sz3": "cvr.codecs.corrected_sz3"}
+BUILTIN = {"autoencoder": "cvr.codecs.autoencoder.encoder", "corrected-sz3": "cvr.codecs.corrected_sz3.encoder"}
+#: the reader of each of cvr's store codecs, imported alone where a store is read: a corrected
+#: store without a network then reads without torch (its encoder imports torch)
+READERS = {"autoencoder": ("cvr.codecs.autoencoder.reader", "AutoencoderStore"),
+           "corrected-sz3": ("cvr.codecs.corrected_sz3.reader", "CorrectedSZ3Store")}  # fmt: skip
 
 _REGISTRY: dict[str, type[StoreCodec]] = {}
 
@@ -158,6 +161,18 @@ def registered() -> dict[str, type[StoreCodec]]:
         if name not in _REGISTRY:
             importlib.import_module(module)
     return {**{name: _REGISTRY[name] for name in BUILTIN}, **_REGISTRY}
+
+
+def reader_of(name: str) -> type | None:
+    """The store class that reads codec ``name`` (:data:`READERS` for cvr's own, importing the
+    reader alone; else the registered codec's ``reader``), or None where no codec has the name."""
+    import importlib
+
+    if name in READERS:
+        module, cls = READERS[name]
+        return getattr(importlib.import_module(module), cls)
+    codec = registered().get(name)
+    return None if codec is None else codec.reader
 
 
 def get_codec(name: str, where: str = "encode.codec") -> type[StoreCodec]:
@@ -191,6 +206,8 @@ def target_of(encode_config: dict) -> Target:
     """What the ``encode`` section asks for: a bound, or a rate mode and its number."""
     if encode_config["max_abs_error"] is not None:
         return Target("error_bound")
+    from cvr import quantize as quantize_mod  # torch's: not imported where a store is only read
+
     mode = quantize_mod.rate_mode(encode_config)
     return Target(mode, None if mode == "max_psnr_loss" else float(encode_config[mode]))
 

@@ -26,15 +26,13 @@ import torch
 from torch import nn
 
 from cvr.codecs.base import fit_budget
+from cvr.codecs.corrected_layout import LABEL, NAME, PLAIN_LABEL, slab_size, slabs  # noqa: F401 (re-exported)
 from cvr.codecs.sz3 import ALGORITHMS, sz3_compress, sz3_decompress
 from cvr.models.fold import for_inference
 from cvr.optim import Adam
 
 log = logging.getLogger("cvr")
 
-NAME = "corrected-sz3"
-LABEL = "SZ3 + learned correction"
-PLAIN_LABEL = "SZ3 (cvr store)"
 
 
 class CorrectionNet(nn.Module):
@@ -77,16 +75,6 @@ class _Clamped(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.body(x), -1.0, 1.0)
-
-
-def slab_size(shape: Sequence[int], voxels: int = 1 << 24) -> int:
-    """z-slices per slab: the whole volume up to ``voxels`` (64 MiB of float32), else at least 8 slices."""
-    z, y, x = (int(s) for s in shape)
-    return min(z, max(8, voxels // max(1, y * x)))
-
-
-def slabs(z: int, size: int) -> list[tuple[int, int]]:
-    return [(a, min(z, a + size)) for a in range(0, z, size)]
 
 
 #: the pieces a sample of part of the dataset is made of, so that it spans the dataset's time and space

@@ -175,22 +175,22 @@ def _codec_of(attrs: dict) -> str:
 
 
 def _reader_of_codec(name: str) -> type:
-    from cvr.codecs.abc import get_codec
+    from cvr.codecs.abc import reader_of
 
-    return get_codec(name, "latent store").reader
+    return reader_of(name)
 
 
 def _reader_of(path) -> type:
     """The reader class of the store's codec, through the registry (:mod:`cvr.codecs.abc`); the
     container's own where the store cannot say (its reader then says what is wrong, in one sentence)."""
-    from cvr.codecs.abc import registered
+    from cvr.codecs.abc import reader_of
 
     try:
         name = _codec_of(open_group(Path(path), check=False).attrs.asdict())
     except Exception:  # whatever is wrong with it, __init__ says in one sentence
         return LatentStore
-    codec = registered().get(name) if isinstance(name, str) else None
-    return codec.reader if codec is not None else LatentStore
+    reader = reader_of(name) if isinstance(name, str) else None
+    return reader if reader is not None else LatentStore
 
 
 AUTOENCODER_CODEC = "autoencoder"

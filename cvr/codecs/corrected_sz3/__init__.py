@@ -1,6 +1,19 @@
-"""SZ3 with a learned correction as a store codec: see :mod:`.encoder`."""
+"""SZ3 with a learned correction as a store codec: see :mod:`.encoder`.
 
-from cvr.codecs.corrected_sz3.encoder import CorrectedSZ3Codec
-from cvr.codecs.corrected_sz3.reader import CorrectedSZ3Store, sz3_array_name
+The encoder and the reader are imported on first use (PEP 562): reading a store imports the
+reader alone (:data:`cvr.codecs.abc.READERS`).
+"""
 
-__all__ = ["CorrectedSZ3Codec", "CorrectedSZ3Store", "sz3_array_name"]
+from __future__ import annotations
+
+import importlib
+
+_WHERE = {"CorrectedSZ3Codec": "encoder", "CorrectedSZ3Store": "reader", "sz3_array_name": "reader"}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -10,10 +10,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from cvr.codecs import bases, corrected
-from cvr.device import resolve_device, resolve_precision
+from cvr.codecs import bases
+from cvr.codecs import corrected_layout as layout
 from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import LatentStore
 from cvr.formats.stats import to_unit
@@ -30,7 +29,7 @@ BASE_ARRAY = "stream_base"
 def label_of(used: list[str] | tuple[str, ...], correction: bool) -> str:
     """The store's label: SZ3's as before format 8 where SZ3 is the one base, else the bases'."""
     if tuple(used) == ("sz3",):
-        return corrected.LABEL if correction else corrected.PLAIN_LABEL
+        return layout.LABEL if correction else layout.PLAIN_LABEL
     names = "/".join(bases.LABELS[b] for b in used)
     return f"{names} per stream + learned correction" if correction else f"{names} per stream (cvr store)"
 
@@ -49,23 +48,27 @@ class CorrectedSZ3Store(LatentStore):
     it has a correction. The last slab decoded is kept, all its variables.
     """
 
-    method = corrected.NAME
-    label = corrected.LABEL
+    method = layout.NAME
+    label = layout.LABEL
     ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, "correction/")
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
         attrs = self._open(path, nonfinite)
-        self.device = resolve_device(device)
         try:
             self._read_codec(attrs)
         except CvrError:
             raise
         except Exception as e:
             raise StoreError(f"{self.path}: the store's attributes are damaged ({type(e).__name__}: {e}).") from None
-        # by default the precision the encoder judged the correction in: bf16 where the device has it fast
-        evaluated = (self.correction or {}).get("precision", "bf16")
-        self.autocast = resolve_precision(precision or ("fp32" if evaluated == "fp32" else "auto"), self.device)
+        self.device = self.autocast = None  # torch's, where the store has a network: else it is not imported
+        if self.correction is not None:
+            from cvr.device import resolve_device, resolve_precision
+
+            self.device = resolve_device(device)
+            # by default the precision the encoder judged the correction in: bf16 where the device has it fast
+            evaluated = self.correction.get("precision", "bf16")
+            self.autocast = resolve_precision(precision or ("fp32" if evaluated == "fp32" else "auto"), self.device)
         self._ahead = None
         self._check_arrays()
 
@@ -78,7 +81,7 @@ class CorrectedSZ3Store(LatentStore):
             raise StoreError(f"{self.path}: attribute codec.space {self.space!r} is not original or unit.")
         if not 1 <= self.slab <= self.shape[2]:
             raise StoreError(f"{self.path}: attribute codec.slab {self.slab} is not 1..{self.shape[2]} slices.")
-        self.slabs = corrected.slabs(self.shape[2], self.slab)
+        self.slabs = layout.slabs(self.shape[2], self.slab)
         self.bases = codec.get("bases", ["sz3"]) if self.attrs["format_version"] >= 8 else ["sz3"]
         if (not isinstance(self.bases, list) or not self.bases or len(self.bases) > 255
                 or any(b not in bases.BASES for b in self.bases)):  # fmt: skip
@@ -111,6 +114,10 @@ class CorrectedSZ3Store(LatentStore):
         self.net = None
         if self.correction is None:
             return
+        import torch
+
+        from cvr.codecs import corrected
+
         net = corrected.CorrectionNet(**self.correction["network"])
         if net.variables != k:
             raise StoreError(f"{self.path}: the correction network codes {net.variables} variables, the shape {k}.")
@@ -259,6 +266,8 @@ class CorrectedSZ3Store(LatentStore):
             # two would share the cores, and pysz holds the GIL while it decodes: measured no faster)
             if t + 1 < self.shape[0] and self.device.type != "cpu":
                 self._ahead = ((t + 1, s), self._prefetcher().submit(self._uncorrected, t + 1, s))
+            from cvr.codecs import corrected
+
             out = corrected.correct(self.inference_net, values, self.vmin, self.span, bounds, self.device,
                                     self.autocast, unit=self.space == "unit")  # fmt: skip
             return out[:, a - lo : b - lo]
