@@ -116,16 +116,20 @@ def plot_curve(result: dict, path: Path) -> None:
         fig.savefig(tmp, dpi=110, format="png", metadata=PNG_METADATA)
 
 
-def plot_transfer_function(ax, tf: TransferFunction) -> None:
-    """Colour bar of the interpolated colours with the opacity curve over it (Fig. 6g-h)."""
+def plot_transfer_function(ax, tf: TransferFunction, values: tuple[float, float] | None = None,
+                           label: str | None = None) -> None:  # fmt: skip
+    """Colour bar of the interpolated colours with the opacity curve over it (Fig. 6g-h); on an
+    axis of the data's ``values`` (the window's ends, in the data's units, named by ``label``)
+    where given, else of the intensity 0-255."""
+    lo, hi = values if values is not None else (0.0, 255.0)
     s = np.linspace(0, 1, 256)
     rgb, alpha = tf(s)
-    ax.imshow(rgb[None], extent=(0, 255, 0, 1), aspect="auto")
-    ax.plot(s * 255, alpha, color="black", lw=1.5)
-    ax.plot(tf.intensity, tf.opacity, "o", color="white", mec="black", ms=5)
-    ax.set_xlim(0, 255)
+    ax.imshow(rgb[None], extent=(lo, hi, 0, 1), aspect="auto")
+    ax.plot(lo + s * (hi - lo), alpha, color="black", lw=1.5)
+    ax.plot(lo + tf.intensity / 255.0 * (hi - lo), tf.opacity, "o", color="white", mec="black", ms=5)
+    ax.set_xlim(lo, hi)
     ax.set_ylim(0, 1)
-    ax.set_xlabel("intensity")
+    ax.set_xlabel(label if values is not None and label else "intensity")
     ax.set_ylabel("opacity")
 
 

@@ -8,11 +8,22 @@ unknown), so a log stays short and reads from top to bottom.
 from __future__ import annotations
 
 import math
+import re
 import sys
 
 from tqdm.auto import tqdm
 
 STEPS_PER_LOG = 20  # lines a finished bar leaves in a log
+
+
+class _Bar(tqdm):
+    """tqdm with a space between a rate and its unit: "4.20 timestep/s", "1.48 s/timestep"."""
+
+    @staticmethod
+    def format_meter(*args, **kwargs):
+        text = tqdm.format_meter(*args, **kwargs)
+        unit = kwargs.get("unit", "it")
+        return re.sub(rf"([\d?]){re.escape(unit)}/s\b", rf"\1 {unit}/s", text).replace(f"s/{unit}", f" s/{unit}")
 
 
 class _Lines:
@@ -40,17 +51,14 @@ def _is_terminal(stream) -> bool:
 def progress(iterable=None, *, total: int | None = None, file=None, **kwargs) -> tqdm:
     """``tqdm(iterable, ...)``, shaped for the stream it writes to (stderr by default)."""
     stream = file if file is not None else sys.stderr
-    unit = kwargs.get("unit")
-    if unit and not unit.startswith(" "):  # "4.20 timestep/s", not "4.20timestep/s"
-        kwargs["unit"] = " " + unit
     if total is None and iterable is not None and hasattr(iterable, "__len__"):
         total = len(iterable)
     if _is_terminal(stream):
-        return tqdm(iterable, total=total, file=stream, **kwargs)
+        return _Bar(iterable, total=total, file=stream, **kwargs)
     # maxinterval: tqdm's monitor thread would otherwise drop miniters to 1 once a print is
     # 10 s late, and a slow loop would log every step from then on
     if total:
         kwargs.update(mininterval=0, miniters=max(1, math.ceil(total / STEPS_PER_LOG)), maxinterval=math.inf)
     else:
         kwargs.update(mininterval=60, maxinterval=math.inf)
-    return tqdm(iterable, total=total, file=_Lines(stream), ascii=True, dynamic_ncols=False, ncols=100, **kwargs)
+    return _Bar(iterable, total=total, file=_Lines(stream), ascii=True, dynamic_ncols=False, ncols=100, **kwargs)

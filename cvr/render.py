@@ -54,8 +54,82 @@ def _render(volume: np.ndarray, tf: TransferFunction, config: dict, spacing, siz
     )  # fmt: skip
 
 
-def _save_png(image: np.ndarray, path: Path) -> None:
-    Image.fromarray(to_uint8(image)).save(path, format="PNG", pnginfo=png_info())
+#: percentiles of a variable's values that the transfer function's ends are put at (render.window: fit)
+WINDOW_PERCENTILES = (0.5, 99.5)
+#: voxels a window is measured on, at most (evenly strided): a percentile needs no more
+WINDOW_SAMPLE = 1 << 20
+
+
+def fitted_window(unit: np.ndarray, mode: str = "fit") -> tuple[float, float]:
+    """The part [lo, hi] of [0, 1] (the dataset's min to max) that the transfer function's 0-255
+    spans: all of it for ``range``; for ``fit`` the 0.5th to 99.5th percentile of ``unit``'s
+    values, or, where one value (an empty background) fills nearly all of it, of the others."""
+    if mode == "range":
+        return 0.0, 1.0
+    flat = np.asarray(unit, dtype=np.float32).ravel()
+    sample = flat[:: max(1, flat.size // WINDOW_SAMPLE)]
+    sample = sample[np.isfinite(sample)]
+    if sample.size == 0:
+        return 0.0, 1.0
+    lo, hi = (float(v) for v in np.percentile(sample, WINDOW_PERCENTILES))
+    if hi - lo < 0.01:  # mostly one value: the structures are the rest
+        background = float(np.median(sample))
+        rest = sample[np.abs(sample - background) > 1e-6]
+        if rest.size:
+            lo, hi = (float(v) for v in np.percentile(rest, WINDOW_PERCENTILES))
+            lo, hi = min(lo, background), max(hi, background)
+    if not hi - lo > 1e-6:
+        return 0.0, 1.0
+    return max(0.0, lo), min(1.0, hi)
+
+
+def windowed(unit: np.ndarray, window: tuple[float, float]) -> np.ndarray:
+    """``unit`` rescaled so that ``window`` spans [0, 1] (beyond it: the transfer function's ends)."""
+    lo, hi = window
+    if (lo, hi) == (0.0, 1.0):
+        return unit
+    return np.clip((unit - np.float32(lo)) / np.float32(hi - lo), 0.0, 1.0).astype(np.float32)
+
+
+def legend_text(store: LatentStore, k: int, window: tuple[float, float]) -> tuple[float, float, str]:
+    """The colour bar's left and right values in the data's units, and its title (name and units)."""
+    lo, hi = (float(store.vmin[k]) + w * float(store.span[k]) for w in window)
+    units = store.metadata.get("variables", {}).get(store.variables[k], {}).get("units")
+    title = f"{store.variables[k]} ({units})" if units else store.variables[k]
+    return lo, hi, title
+
+
+#: the least image height (pixels) that gets a colour bar: below it the bar would cover the volume
+LEGEND_MIN_HEIGHT = 96
+
+
+def with_legend(image: np.ndarray, tf: TransferFunction, legend: tuple[float, float, str] | None) -> Image.Image:
+    """The (H, W, 3) image with a colour bar over its bottom rows (the volume fits the frame's
+    bounding sphere, so they are the background's; the image keeps its size): the transfer
+    function's colours from the window's low end to its high, each end's value in the data's
+    units, and the variable with its units. Images under :data:`LEGEND_MIN_HEIGHT` get none."""
+    picture = Image.fromarray(to_uint8(image))
+    w, h = picture.size
+    if legend is None or h < LEGEND_MIN_HEIGHT:
+        return picture
+    bar, band = 6, 20
+    draw = ImageDraw.Draw(picture)
+    draw.rectangle((0, h - band, w, h), fill=(255, 255, 255))
+    rgb, _ = tf(np.linspace(0.0, 1.0, max(2, w - 8)))
+    picture.paste(Image.fromarray(to_uint8(np.repeat(rgb[None], bar, axis=0))), (4, h - band + 1))
+    low, high, title = f"{legend[0]:.4g}", f"{legend[1]:.4g}", legend[2]
+    y = h - band + bar + 2
+    draw.text((4, y), low, fill=(0, 0, 0))
+    draw.text((max(4, w - 4 - int(draw.textlength(high))), y), high, fill=(0, 0, 0))
+    middle = int(draw.textlength(title))
+    if middle < w - 16 - draw.textlength(low) - draw.textlength(high):
+        draw.text(((w - middle) // 2, y), title, fill=(0, 0, 0))
+    return picture
+
+
+def _save_png(image: np.ndarray, path: Path, tf: TransferFunction | None = None, legend=None) -> None:
+    picture = with_legend(image, tf, legend) if tf is not None else Image.fromarray(to_uint8(image))
+    picture.save(path, format="PNG", pnginfo=png_info())
 
 
 def _jobs(config: dict, store: LatentStore) -> list[tuple[int, int]]:
@@ -78,13 +152,16 @@ def previews(config: dict, latent_path, out_dir) -> list[Path]:
     tf = load_transfer_function(config)
     out_dir = Path(out_dir)
     factor = config["render"]["resolution"]
-    written = []
+    written, windows = [], {}
     with atomic_path(out_dir, "previews", [latent_path], folder_kind="previews") as tmp:
         tmp.mkdir(parents=True)
         for t, k in progress(_jobs(config, store), desc="render", unit="image"):
             unit = _decode(store, t, k, factor)
+            # one window a variable, from the first timestep it is rendered at: the previews compare
+            window = windows.setdefault(k, fitted_window(unit, config["render"]["window"]))
             name = f"t{t:04d}_{store.variables[k]}.png"
-            _save_png(_render(unit, tf, config, _spacing(store, factor)), tmp / name)
+            _save_png(_render(windowed(unit, window), tf, config, _spacing(store, factor)), tmp / name, tf,
+                      legend_text(store, k, window))  # fmt: skip
             written.append(out_dir / name)
     log.info("wrote %d previews to %s", len(written), out_dir)
     return written
@@ -96,9 +173,11 @@ def render_image(config: dict, latent_path, out, timestep: int, variable) -> Pat
     t, k = store.timestep_index(timestep), store.variable_index(variable)
     factor = config["render"]["resolution"]
     unit = _decode(store, t, k, factor)
-    image = _render(unit, load_transfer_function(config), config, _spacing(store, factor))
+    tf = load_transfer_function(config)
+    window = fitted_window(unit, config["render"]["window"])
+    image = _render(windowed(unit, window), tf, config, _spacing(store, factor))
     with atomic_path(out, "png", [latent_path]) as tmp:
-        _save_png(image, tmp)
+        _save_png(image, tmp, tf, legend_text(store, k, window))
     log.info("wrote %s: %s at timestep %s", out, store.variables[k], store.timesteps[t])
     return Path(out)
 
@@ -115,10 +194,13 @@ def progressive(config: dict, latent_path, out_dir) -> list[Path]:
         for t, k in _jobs(config, store):
             start = time.perf_counter()
             passes = store.decode_progressive(t, k, strides)
+            window = None
             for i, (stride, unit) in enumerate(progress(passes, total=len(set(strides)), desc="progressive",
                                                     unit="pass")):  # fmt: skip
+                window = window or fitted_window(unit, config["render"]["window"])  # the first pass's, held
                 name = f"t{t:04d}_{store.variables[k]}_pass{i + 1}_stride{stride}.png"
-                _save_png(_render(unit, tf, config, _spacing(store)), tmp / name)
+                _save_png(_render(windowed(unit, window), tf, config, _spacing(store)), tmp / name, tf,
+                          legend_text(store, k, window))  # fmt: skip
                 timings.append({"timestep": t, "variable": store.variables[k], "pass": i + 1, "stride": stride,
                                 "seconds_since_switch": time.perf_counter() - start})  # fmt: skip
                 written.append(out_dir / name)
@@ -142,11 +224,12 @@ def animation(config: dict, latent_path, out_dir) -> list[Path]:
     with atomic_path(out_dir, "animations", [latent_path], folder_kind="animations") as tmp:
         tmp.mkdir(parents=True)
         for k in variables:
-            frames = []
+            frames, window = [], None
             for t in progress(steps, desc=f"animation {store.variables[k]}", unit="frame"):
-                image = to_uint8(_render(store.decode_volume(t, k, "unit", batch=1), tf, config,
-                                         _spacing(store), size=a["image_size"]))  # fmt: skip
-                frame = Image.fromarray(image)
+                unit = store.decode_volume(t, k, "unit", batch=1)
+                window = window or fitted_window(unit, config["render"]["window"])  # the first frame's, held
+                image = _render(windowed(unit, window), tf, config, _spacing(store), size=a["image_size"])
+                frame = with_legend(image, tf, legend_text(store, k, window))
                 ImageDraw.Draw(frame).text((4, 2), f"{store.variables[k]}  t = {store.timesteps[t]}", fill=(0, 0, 0))
                 frames.append(frame)
             name = f"{store.variables[k]}.gif"
@@ -183,6 +266,7 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
         (store.label, auto, error_metrics(original, auto)),
     ]
     ratio = original.nbytes / len(blob)
+    window = fitted_window(original, config["render"]["window"])  # the original's, for all three panels
     from matplotlib.figure import Figure  # here, not at the top: previews and animations need none of it (1.5 s)
 
     from cvr.plots import plot_transfer_function
@@ -191,11 +275,12 @@ def comparison(config: dict, raw_path, stats_path, latent_path, summary_path, ou
     grid = fig.add_gridspec(2, 3, height_ratios=[5, 1], hspace=0.12)
     for i, (title, vol, m) in enumerate(progress(panels, desc="comparison", unit="image")):
         ax = fig.add_subplot(grid[0, i])
-        ax.imshow(_render(vol, tf, config, spacing))
+        ax.imshow(_render(windowed(vol, window), tf, config, spacing))
         sub = "" if m is None else f"\nPSNR {m['psnr']:.2f} dB, max error {m['max_abs_error']:.3f}"
         ax.set_title(f"({'abc'[i]}) {title}{sub}", fontsize=10)
         ax.axis("off")
-    plot_transfer_function(fig.add_subplot(grid[1, :]), tf)
+    low, high, title = legend_text(store, k, window)
+    plot_transfer_function(fig.add_subplot(grid[1, :]), tf, (low, high) if high > low else None, title)
     fig.suptitle(
         f"{store.variables[k]}, timestep {store.timesteps[t]}: compressed panels at {ratio:.1f}:1",
         fontsize=11,

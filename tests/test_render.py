@@ -142,3 +142,40 @@ def test_the_command_line_renders_one_image_with_its_camera_options(pipeline, tm
     assert TransferFunction.load(tmp_path / "tf.json").name == "cool-warm"
     with Image.open(tmp_path / "tf.png") as png:
         assert png.size[0] > 200
+
+
+def test_a_sparse_fields_structures_span_the_fitted_transfer_function():
+    """Structures in the bottom tenth of the range (one outlier sets the max) fill the picture
+    under render.window: fit, and are all but invisible under range."""
+    from cvr.render import fitted_window, windowed
+
+    rng = np.random.default_rng(0)
+    unit = np.zeros((32, 32, 32), np.float32)
+    unit[10:22, 8:24, 8:24] = 0.04 + 0.05 * rng.random((12, 16, 16))
+    unit[0, 0, 0] = 1.0
+    lo, hi = fitted_window(unit)
+    assert lo == 0.0 and 0.08 < hi <= 0.09
+    assert fitted_window(unit, "range") == (0.0, 1.0)
+    assert fitted_window(np.full((4, 4, 4), 0.3, np.float32)) == (0.0, 1.0)  # one value: nothing to fit
+    tf = TransferFunction.load("hydration")  # the default
+
+    def seen(volume):  # how far the picture is from the empty background, on average
+        image = render(volume, tf, size=(64, 64), background=(1.0, 1.0, 1.0), shading=False)
+        return float(np.mean(np.abs(image - 1.0)))
+
+    assert seen(windowed(unit, (lo, hi))) > 3 * seen(unit)
+
+
+def test_an_image_of_96_pixels_or_more_carries_its_colour_bar():
+    from cvr.render import with_legend
+
+    tf = TransferFunction.load("viridis")
+    image = np.ones((128, 160, 3), np.float32)
+    out = np.asarray(with_legend(image, tf, (280.5, 310.25, "theta (K)")))
+    assert out.shape == (128, 160, 3)  # the image keeps its size
+    row = out[128 - 20 + 3]  # the bar, from the window's low end to its high
+    ends = (np.asarray(tf(np.array([0.0, 1.0]))[0]) * 255).round()
+    assert np.abs(row[4].astype(int) - ends[0]).max() <= 2 and np.abs(row[155].astype(int) - ends[1]).max() <= 2
+    assert not np.array_equal(out[-5], np.full_like(out[-5], 255))  # the values' text under it
+    small = np.asarray(with_legend(np.ones((48, 48, 3), np.float32), tf, (0.0, 1.0, "x")))
+    assert (small == 255).all()  # too small for a bar: left as rendered

@@ -531,6 +531,16 @@ properties:
         minItems: 3
         maxItems: 3
         default: [1.0, 1.0, 1.0]
+      window:
+        type: string
+        enum: [fit, range]
+        default: fit
+        description: >
+          the values the transfer function's 0-255 spans: fit, from the 0.5th to the 99.5th
+          percentile of the variable's values where they are rendered (of the values apart from
+          the background where one value fills almost all the volume), so that a sparse field's
+          structures are seen whatever its outliers; range, its whole range over the dataset
+          (min to max). Each image's colour bar says the values in the data's units.
       transfer_function:
         type: string
         default: hydration
