@@ -135,17 +135,37 @@ def flame(n=64, timesteps=6, seed=0, lewis=0.5, beta=10.0, alpha=0.8, dx=0.5):
 KINDS = {"hydration": hydration, "powerlaw": powerlaw, "turbulence": turbulence, "flame": flame}
 
 
-def write_npy(data: np.ndarray, folder: Path) -> Path:
+def write_npy(data: np.ndarray, folder: Path, stem: str = "step") -> Path:
     """One (K, Z, Y, X) .npy a timestep, as a simulation would leave them."""
     folder.mkdir(parents=True, exist_ok=True)
     for i, volume in enumerate(data):
-        np.save(folder / f"step{i:04d}.npy", volume)
+        np.save(folder / f"{stem}{i:04d}.npy", volume)
     return folder
 
 
 if __name__ == "__main__":
+    import argparse
     import time
 
+    p = argparse.ArgumentParser(description="Make each kind and print its shape and ranges; with a kind and "
+                                            "--out, write that kind as one .npy a timestep (step_0000.npy, ...)")
+    p.add_argument("kind", nargs="?", choices=list(KINDS))
+    p.add_argument("--out", type=Path, help="the folder to write the kind's timesteps into")
+    p.add_argument("--size", type=int, default=64, help="voxels along each axis (default 64)")
+    p.add_argument("--timesteps", type=int, default=6)
+    args = p.parse_args()
+    if args.out is not None:
+        if args.kind is None:
+            p.error("--out needs a kind")
+        import inspect
+
+        make = KINDS[args.kind]
+        sized = {"n": args.size} if "n" in inspect.signature(make).parameters else {"shape": (args.size,) * 3}
+        data, names = make(timesteps=args.timesteps, **sized)
+        write_npy(data, args.out, stem="step_")
+        print(f"wrote {len(data)} timesteps of {args.kind} ({', '.join(names)}, {'x'.join(map(str, data.shape[2:]))}) "
+              f"to {args.out}/step_*.npy")
+        raise SystemExit(0)
     for name, make in KINDS.items():
         start = time.perf_counter()
         data, names = make()

@@ -411,6 +411,15 @@ def _log_handler(path: Path) -> logging.FileHandler:
     return handler
 
 
+class _FileFormatter(logging.Formatter):
+    """The log file's lines: time, level, message; an error's "error: " (the console's
+    "cvr: error: ...") is said once there, by its level ("ERROR ...", not "ERROR error: ...")."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        return text.replace(" ERROR error: ", " ERROR ", 1) if record.levelno == logging.ERROR else text
+
+
 class Terminated(BaseException):
     """Raised in the main thread by SIGTERM (a SLURM job's time limit, ``kill``)."""
 
@@ -441,7 +450,7 @@ def main(argv: list[str] | None = None) -> int:
         except CvrError as e:
             log.error("error: %s", e)
             return 2
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        handler.setFormatter(_FileFormatter("%(asctime)s %(levelname)s %(message)s"))
         logging.getLogger().addHandler(handler)
         usage.addHandler(handler)
     start = time.perf_counter()

@@ -85,7 +85,7 @@ def test_every_on_disk_format_is_opened_by_its_owner_only():
     owners = {"cvr.formats.raw", "cvr.formats.latent", "cvr.integrity", "cvr.outputs"}
     for name, path in modules().items():
         text = path.read_text()
-        if name in owners or any(name.startswith(f"{package}.") for package in BUILTIN.values()):
+        if name in owners or any(name.startswith(f"{module.rpartition('.')[0]}.") for module in BUILTIN.values()):
             continue  # a store codec's package writes and reads its part of latent.zarr
         for line in text.splitlines():
             if "zarr.open_group(" in line and 'mode="r")' in line:
@@ -121,7 +121,9 @@ def _codec_arrays() -> dict[str, set[str]]:
     """Each store codec's package and the names of the arrays and groups its stores hold."""
     from cvr.codecs.abc import BUILTIN, registered
 
-    return {BUILTIN[name]: {a.rstrip("/") for a in cls.reader.ARRAYS} for name, cls in registered().items()}
+    # BUILTIN names each codec's encoder module; its package is the codec's
+    return {BUILTIN[name].rpartition(".")[0]: {a.rstrip("/") for a in cls.reader.ARRAYS}
+            for name, cls in registered().items()}  # fmt: skip
 
 
 #: names of a codec's arrays that are also other things' names elsewhere, so a literal does not
