@@ -39,6 +39,12 @@ def input_section(config: dict) -> dict:
             "dataset": "{variable}",
             "axis_order": "vzyx",
             "nonfinite": "error",
+            # what the synthetic files cannot say: dimensionless concentration-like fields on a
+            # grid of micrometres
+            "metadata": {"attrs": {"source": "cvr synthetic Ca3SiO5 hydration series (cvr.synthetic)"},
+                         "variables": {name: {"units": "1", "long_name": f"{name}, concentration-like field"}
+                                       for name in synthetic.variable_names(k)},
+                         "axis_units": "um"},
         }
     return config["input"]
 

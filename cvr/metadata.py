@@ -14,8 +14,9 @@ beside its values, and keeps, in raw.zarr's attrs and then the latent store's (b
   that holds one.
 
 ``input.metadata`` in the config names what a format cannot say (npy, raw), or overrides
-what the files say. The xarray engine, ``cvr info``, the NetCDF and ParaView exports read
-it back through :func:`grid` and the store's ``metadata`` attr. See docs/formats.md.
+what the files say (``axis_units``: the units of coordinates built from ``input.spacing``).
+The xarray engine, ``cvr info``, the NetCDF and ParaView exports read it back through
+:func:`grid` and the store's ``metadata`` attr. See docs/formats.md.
 """
 
 from __future__ import annotations
@@ -164,6 +165,8 @@ def with_config(meta: dict, inp: dict, p) -> dict:
     if origin:
         for axis, o in zip("zyx", origin, strict=True):
             meta.setdefault("origin", {})[axis] = float(o)
+    if given.get("axis_units"):
+        meta["axis_units"] = str(given["axis_units"])
     return meta
 
 
@@ -184,5 +187,6 @@ def grid(meta: dict | None, shape, spacing) -> dict:
                          "spacing": (float(steps[0]) if n > 1 else d) if even else None}  # fmt: skip
         else:
             origin = float(meta.get("origin", {}).get(axis, 0.0))
-            out[axis] = {"values": origin + np.arange(n) * d, "attrs": {}, "origin": origin, "spacing": d}
+            attrs = {"units": meta["axis_units"]} if meta.get("axis_units") else {}
+            out[axis] = {"values": origin + np.arange(n) * d, "attrs": attrs, "origin": origin, "spacing": d}
     return out

@@ -123,7 +123,7 @@ def test_the_config_names_what_a_npy_file_cannot_say(tmp_path):
                                      "metadata": {"attrs": {"source": "a solver"},
                                                   "variables": {"rho": {"units": "kg m-3"}},
                                                   "time": {"values": [0.0, 1.5], "units": "s since 2000-01-01"},
-                                                  "origin": [10, 20, 30]}},
+                                                  "origin": [10, 20, 30], "axis_units": "m"}},
                            "encode": {"codec": "corrected-sz3", "target_ratio": 4, "correction": {"enabled": False},
                                       "sz3_search": False, "bases": ["sz3"]}})  # fmt: skip
     d = cvr_config.dataset_dir(cfg)
@@ -133,6 +133,7 @@ def test_the_config_names_what_a_npy_file_cannot_say(tmp_path):
     ds = xr.open_dataset(d / "latent.zarr", engine="cvr")
     assert ds.rho.attrs["units"] == "kg m-3" and ds.attrs["source"] == "a solver"
     assert list(ds.z.values) == [10, 12, 14, 16, 18, 20] and ds.x.values[1] == 34
+    assert ds.z.attrs["units"] == ds.x.attrs["units"] == "m"
     assert ds.time.values[1] - ds.time.values[0] == np.timedelta64(1500, "ms")
     bad = {**cfg, "input": {**cfg["input"], "metadata": {"variables": {"nope": {"units": "m"}}}}}
     with pytest.raises(CvrError, match=r"input\.metadata\.variables names 'nope'"):

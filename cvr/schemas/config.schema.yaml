@@ -162,6 +162,10 @@ properties:
             minItems: 3
             maxItems: 3
             description: the (z, y, x) coordinates of the first voxel (0, 0, 0 unless given)
+          axis_units:
+            type: string
+            minLength: 1
+            description: the units of the z, y and x coordinates (and of input.spacing), e.g. m or um
   ingest:
     type: object
     additionalProperties: false
