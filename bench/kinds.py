@@ -6,7 +6,9 @@
   (periodic box, RK2, 2/3 dealiasing): u, v, w and the vorticity magnitude;
 - ``flame``: a premixed flame front from a reaction-diffusion solver (one-step Arrhenius
   kinetics, Lewis number 0.5, so that the front breaks into cells): temperature, fuel
-  and the reaction rate (a thin, sharp sheet).
+  and the reaction rate (a thin, sharp sheet);
+- ``nbody``: clumps of particles collapsing under gravity (REBOUND, from PyPI), deposited
+  on the grid: mostly empty space with thin streams and dense knots.
 
 Each returns (T, K, Z, Y, X) float32 and the variables' names; ``write_npy`` puts one .npy a
 timestep into a folder, the README's user-data path.
@@ -132,7 +134,39 @@ def flame(n=64, timesteps=6, seed=0, lewis=0.5, beta=10.0, alpha=0.8, dx=0.5):
     return out, ["temperature", "fuel", "reaction_rate"]
 
 
-KINDS = {"hydration": hydration, "powerlaw": powerlaw, "turbulence": turbulence, "flame": flame}
+def nbody(n=64, timesteps=6, seed=0, particles=10_000, clumps=8):
+    """Clumps of particles falling together under their own gravity (REBOUND's tree code,
+    leapfrog), deposited on the grid: mostly empty space with thin, sharp streams and dense
+    knots. ``density`` counts the particles a voxel holds (of unit total mass), ``momentum``
+    the magnitude of their summed momentum. ``pip install rebound`` (the bench extra)."""
+    try:
+        import rebound
+    except ImportError:
+        raise SystemExit("the nbody kind needs REBOUND: pip install rebound (or pip install -e '.[bench]')") from None
+    rng = np.random.default_rng(seed)
+    sim = rebound.Simulation()
+    sim.root_size, sim.boundary, sim.gravity = 24.0, "open", "tree"
+    sim.integrator, sim.softening, sim.opening_angle2, sim.dt = "leapfrog", 0.01, 0.5, 0.01
+    centers = rng.uniform(-2.0, 2.0, size=(clumps, 3))
+    pos = np.concatenate([c + rng.normal(size=(particles // clumps, 3)) * 0.25 for c in centers])
+    vel = rng.normal(size=pos.shape) * 0.05
+    mass = 1.0 / len(pos)
+    for (x, y, z), (vx, vy, vz) in zip(pos, vel, strict=True):
+        sim.add(m=mass, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz)
+    edges = [np.linspace(-3.0, 3.0, n + 1)] * 3
+    out = np.empty((timesteps, 2, n, n, n), dtype=np.float32)
+    state = np.zeros((len(pos), 6))
+    for i, t in enumerate(np.linspace(0.5, 3.0, timesteps)):
+        sim.integrate(float(t))
+        sim.serialize_particle_data(xyzvxvyvz=state)
+        zyx = state[:, [2, 1, 0]]
+        out[i, 0] = np.histogramdd(zyx, bins=edges)[0] * mass
+        momentum = [np.histogramdd(zyx, bins=edges, weights=state[:, 3 + a] * mass)[0] for a in range(3)]
+        out[i, 1] = np.sqrt(sum(m**2 for m in momentum))
+    return out, ["density", "momentum"]
+
+
+KINDS = {"hydration": hydration, "powerlaw": powerlaw, "turbulence": turbulence, "flame": flame, "nbody": nbody}
 
 
 def write_npy(data: np.ndarray, folder: Path, stem: str = "step") -> Path:
