@@ -32,7 +32,7 @@ from cvr.outputs import PNG_METADATA, atomic_path, claim, png_info, read_json
 from cvr.progress import progress
 from cvr.quality import error_metrics
 from cvr.raycast import render, to_uint8
-from cvr.transfer_function import TransferFunction, load_transfer_function
+from cvr.transfer_function import TransferFunction, fitted_window, load_transfer_function, windowed
 
 log = logging.getLogger("cvr")
 
@@ -52,43 +52,6 @@ def _render(volume: np.ndarray, tf: TransferFunction, config: dict, spacing, siz
         size=image_size(r, size), step=r["step"], background=r["background"], projection=r["projection"],
         fov=r["fov"], shading=r["shading"], device=device,
     )  # fmt: skip
-
-
-#: percentiles of a variable's values that the transfer function's ends are put at (render.window: fit)
-WINDOW_PERCENTILES = (0.5, 99.5)
-#: voxels a window is measured on, at most (evenly strided): a percentile needs no more
-WINDOW_SAMPLE = 1 << 20
-
-
-def fitted_window(unit: np.ndarray, mode: str = "fit") -> tuple[float, float]:
-    """The part [lo, hi] of [0, 1] (the dataset's min to max) that the transfer function's 0-255
-    spans: all of it for ``range``; for ``fit`` the 0.5th to 99.5th percentile of ``unit``'s
-    values, or, where one value (an empty background) fills nearly all of it, of the others."""
-    if mode == "range":
-        return 0.0, 1.0
-    flat = np.asarray(unit, dtype=np.float32).ravel()
-    sample = flat[:: max(1, flat.size // WINDOW_SAMPLE)]
-    sample = sample[np.isfinite(sample)]
-    if sample.size == 0:
-        return 0.0, 1.0
-    lo, hi = (float(v) for v in np.percentile(sample, WINDOW_PERCENTILES))
-    if hi - lo < 0.01:  # mostly one value: the structures are the rest
-        background = float(np.median(sample))
-        rest = sample[np.abs(sample - background) > 1e-6]
-        if rest.size:
-            lo, hi = (float(v) for v in np.percentile(rest, WINDOW_PERCENTILES))
-            lo, hi = min(lo, background), max(hi, background)
-    if not hi - lo > 1e-6:
-        return 0.0, 1.0
-    return max(0.0, lo), min(1.0, hi)
-
-
-def windowed(unit: np.ndarray, window: tuple[float, float]) -> np.ndarray:
-    """``unit`` rescaled so that ``window`` spans [0, 1] (beyond it: the transfer function's ends)."""
-    lo, hi = window
-    if (lo, hi) == (0.0, 1.0):
-        return unit
-    return np.clip((unit - np.float32(lo)) / np.float32(hi - lo), 0.0, 1.0).astype(np.float32)
 
 
 def legend_text(store: LatentStore, k: int, window: tuple[float, float]) -> tuple[float, float, str]:

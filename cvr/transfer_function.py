@@ -16,7 +16,8 @@ or the colour-map editor's "Save to JSON"): a list of maps, each with ``RGBPoint
 sharpness, ...). Its x range is mapped onto 0-255; colours are interpolated in RGB (ParaView
 may interpolate in Lab or diverging space, so a diverging map's middle can differ
 slightly); a map without ``Points`` gets an opacity ramp from 0 to 1. ``PRESETS`` names a
-few transfer functions ready to use by name instead of a path.
+few transfer functions ready to use by name instead of a path. :func:`fitted_window` says which
+values the intensity axis spans (``render.window``), :func:`windowed` puts them on it.
 """
 
 from __future__ import annotations
@@ -182,3 +183,40 @@ PRESETS: dict[str, dict] = {
 def load_transfer_function(config: dict) -> TransferFunction:
     """``render.transfer_function``: a preset's name, a cvr JSON file or a ParaView export."""
     return TransferFunction.load(config["render"]["transfer_function"])
+
+
+#: percentiles of a variable's values that the transfer function's ends are put at (render.window: fit)
+WINDOW_PERCENTILES = (0.5, 99.5)
+#: voxels a window is measured on, at most (evenly strided): a percentile needs no more
+WINDOW_SAMPLE = 1 << 20
+
+
+def fitted_window(unit: np.ndarray, mode: str = "fit") -> tuple[float, float]:
+    """The part [lo, hi] of [0, 1] (the dataset's min to max) that the transfer function's 0-255
+    spans: all of it for ``range``; for ``fit`` the 0.5th to 99.5th percentile of ``unit``'s
+    values, or, where one value (an empty background) fills nearly all of it, of the others."""
+    if mode == "range":
+        return 0.0, 1.0
+    flat = np.asarray(unit, dtype=np.float32).ravel()
+    sample = flat[:: max(1, flat.size // WINDOW_SAMPLE)]
+    sample = sample[np.isfinite(sample)]
+    if sample.size == 0:
+        return 0.0, 1.0
+    lo, hi = (float(v) for v in np.percentile(sample, WINDOW_PERCENTILES))
+    if hi - lo < 0.01:  # mostly one value: the structures are the rest
+        background = float(np.median(sample))
+        rest = sample[np.abs(sample - background) > 1e-6]
+        if rest.size:
+            lo, hi = (float(v) for v in np.percentile(rest, WINDOW_PERCENTILES))
+            lo, hi = min(lo, background), max(hi, background)
+    if not hi - lo > 1e-6:
+        return 0.0, 1.0
+    return max(0.0, lo), min(1.0, hi)
+
+
+def windowed(unit: np.ndarray, window: tuple[float, float]) -> np.ndarray:
+    """``unit`` rescaled so that ``window`` spans [0, 1] (beyond it: the transfer function's ends)."""
+    lo, hi = window
+    if (lo, hi) == (0.0, 1.0):
+        return unit
+    return np.clip((unit - np.float32(lo)) / np.float32(hi - lo), 0.0, 1.0).astype(np.float32)

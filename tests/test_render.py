@@ -147,7 +147,7 @@ def test_the_command_line_renders_one_image_with_its_camera_options(pipeline, tm
 def test_a_sparse_fields_structures_span_the_fitted_transfer_function():
     """Structures in the bottom tenth of the range (one outlier sets the max) fill the picture
     under render.window: fit, and are all but invisible under range."""
-    from cvr.render import fitted_window, windowed
+    from cvr.transfer_function import fitted_window, windowed
 
     rng = np.random.default_rng(0)
     unit = np.zeros((32, 32, 32), np.float32)
