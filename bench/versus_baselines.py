@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import shutil
 import time
 from pathlib import Path
@@ -109,6 +110,10 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
         "encode_s": seconds, "decode_mvox_s": decode_speed(store, data.size),
         "sz3_decode_mvox_s": sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])),
     }  # fmt: skip
+    for part in (row, row["sz3"], row["zfp"], row["sperr"], row["wavelet"]):  # a lossless stream: PSNR None in JSON
+        for key in ("psnr", "mean_psnr"):
+            if part is not None and key in part and part[key] is None:
+                part[key] = math.inf
     row["delta_db"] = row["psnr"] - row["sz3"]["mean_psnr"]
     return with_best_baseline(row)
 
