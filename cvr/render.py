@@ -32,7 +32,13 @@ from cvr.outputs import PNG_METADATA, atomic_path, claim, png_info, read_json
 from cvr.progress import progress
 from cvr.quality import error_metrics
 from cvr.raycast import render, to_uint8
-from cvr.transfer_function import TransferFunction, fitted_window, load_transfer_function, windowed
+from cvr.transfer_function import (
+    TransferFunction,
+    fitted_window,
+    load_transfer_function,
+    variable_window,
+    windowed,
+)
 
 log = logging.getLogger("cvr")
 
@@ -120,8 +126,9 @@ def previews(config: dict, latent_path, out_dir) -> list[Path]:
         tmp.mkdir(parents=True)
         for t, k in progress(_jobs(config, store), desc="render", unit="image"):
             unit = _decode(store, t, k, factor)
-            # one window a variable, from the first timestep it is rendered at: the previews compare
-            window = windows.setdefault(k, fitted_window(unit, config["render"]["window"]))
+            if k not in windows:  # one window a variable, from its first, middle and last timesteps
+                windows[k] = variable_window(store, k, config["render"]["window"])
+            window = windows[k]
             name = f"t{t:04d}_{store.variables[k]}.png"
             _save_png(_render(windowed(unit, window), tf, config, _spacing(store, factor)), tmp / name, tf,
                       legend_text(store, k, window))  # fmt: skip
@@ -137,7 +144,7 @@ def render_image(config: dict, latent_path, out, timestep: int, variable) -> Pat
     factor = config["render"]["resolution"]
     unit = _decode(store, t, k, factor)
     tf = load_transfer_function(config)
-    window = fitted_window(unit, config["render"]["window"])
+    window = variable_window(store, k, config["render"]["window"])  # as the previews and the animation draw it
     image = _render(windowed(unit, window), tf, config, _spacing(store, factor))
     with atomic_path(out, "png", [latent_path]) as tmp:
         _save_png(image, tmp, tf, legend_text(store, k, window))
@@ -157,10 +164,9 @@ def progressive(config: dict, latent_path, out_dir) -> list[Path]:
         for t, k in _jobs(config, store):
             start = time.perf_counter()
             passes = store.decode_progressive(t, k, strides)
-            window = None
+            window = variable_window(store, k, config["render"]["window"])
             for i, (stride, unit) in enumerate(progress(passes, total=len(set(strides)), desc="progressive",
                                                     unit="pass")):  # fmt: skip
-                window = window or fitted_window(unit, config["render"]["window"])  # the first pass's, held
                 name = f"t{t:04d}_{store.variables[k]}_pass{i + 1}_stride{stride}.png"
                 _save_png(_render(windowed(unit, window), tf, config, _spacing(store)), tmp / name, tf,
                           legend_text(store, k, window))  # fmt: skip
@@ -187,10 +193,9 @@ def animation(config: dict, latent_path, out_dir) -> list[Path]:
     with atomic_path(out_dir, "animations", [latent_path], folder_kind="animations") as tmp:
         tmp.mkdir(parents=True)
         for k in variables:
-            frames, window = [], None
+            frames, window = [], variable_window(store, k, config["render"]["window"])  # every frame's
             for t in progress(steps, desc=f"animation {store.variables[k]}", unit="frame"):
                 unit = store.decode_volume(t, k, "unit", batch=1)
-                window = window or fitted_window(unit, config["render"]["window"])  # the first frame's, held
                 image = _render(windowed(unit, window), tf, config, _spacing(store), size=a["image_size"])
                 frame = with_legend(image, tf, legend_text(store, k, window))
                 ImageDraw.Draw(frame).text((4, 2), f"{store.variables[k]}  t = {store.timesteps[t]}", fill=(0, 0, 0))

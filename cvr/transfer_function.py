@@ -191,14 +191,16 @@ WINDOW_PERCENTILES = (0.5, 99.5)
 WINDOW_SAMPLE = 1 << 20
 
 
-def fitted_window(unit: np.ndarray, mode: str = "fit") -> tuple[float, float]:
+def fitted_window(unit, mode: str = "fit") -> tuple[float, float]:
     """The part [lo, hi] of [0, 1] (the dataset's min to max) that the transfer function's 0-255
     spans: all of it for ``range``; for ``fit`` the 0.5th to 99.5th percentile of ``unit``'s
-    values, or, where one value (an empty background) fills nearly all of it, of the others."""
+    values (an array, or a list of them: their values together), or, where one value (an empty
+    background) fills nearly all of them, of the others."""
     if mode == "range":
         return 0.0, 1.0
-    flat = np.asarray(unit, dtype=np.float32).ravel()
-    sample = flat[:: max(1, flat.size // WINDOW_SAMPLE)]
+    parts = [np.asarray(u, dtype=np.float32).ravel() for u in (unit if isinstance(unit, list) else [unit])]
+    total = sum(p.size for p in parts)
+    sample = np.concatenate([p[:: max(1, total // WINDOW_SAMPLE)] for p in parts]) if parts else np.zeros(0)
     sample = sample[np.isfinite(sample)]
     if sample.size == 0:
         return 0.0, 1.0
@@ -212,6 +214,22 @@ def fitted_window(unit: np.ndarray, mode: str = "fit") -> tuple[float, float]:
     if not hi - lo > 1e-6:
         return 0.0, 1.0
     return max(0.0, lo), min(1.0, hi)
+
+
+#: z-slices of each timestep a variable's window is fitted on (evenly spaced)
+WINDOW_SLICES = 16
+
+
+def variable_window(store, k: int, mode: str = "fit") -> tuple[float, float]:
+    """The window of variable ``k`` of a store (:class:`cvr.formats.latent.LatentStore`), one for
+    every image of it: fitted on up to :data:`WINDOW_SLICES` z-slices of its first, middle and
+    last timesteps together, so that a field which grows over the run (nothing but noise at its
+    first timestep) is seen at its last, and every timestep is drawn on the same scale."""
+    if mode == "range":
+        return 0.0, 1.0
+    t, _, z = store.shape[:3]
+    zs = np.arange(0, z, max(1, z // WINDOW_SLICES))
+    return fitted_window([store.decode_slices(i, k, zs) for i in sorted({0, t // 2, t - 1})], mode)
 
 
 def windowed(unit: np.ndarray, window: tuple[float, float]) -> np.ndarray:

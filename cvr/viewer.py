@@ -31,7 +31,7 @@ from PIL import Image
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.raycast import render, to_uint8
-from cvr.transfer_function import TransferFunction, fitted_window, load_transfer_function, windowed
+from cvr.transfer_function import TransferFunction, load_transfer_function, variable_window, windowed
 
 log = logging.getLogger("cvr")
 
@@ -75,7 +75,7 @@ class Session:
         self.lock = threading.Lock()
         self.passes: dict[tuple[int, int], object] = {}  # (t, k) -> its progressive generator
         self.volumes: dict[tuple[int, int], tuple[int, np.ndarray]] = {}  # (t, k) -> (stride, volume)
-        self.windows: dict[int, tuple[float, float]] = {}  # k -> render.window's span, from its first volume
+        self.windows: dict[int, tuple[float, float]] = {}  # k -> render.window's span (variable_window)
 
     def info(self) -> dict:
         r = self.config["render"]
@@ -94,7 +94,9 @@ class Session:
                     self.passes.pop(oldest)
                     self.volumes.pop(oldest, None)
             stride, vol = next(self.passes[key])
-            window = self.windows.setdefault(key[1], fitted_window(vol, self.config["render"]["window"]))
+            if key[1] not in self.windows:  # as the previews draw it: one window a variable
+                self.windows[key[1]] = variable_window(self.store, key[1], self.config["render"]["window"])
+            window = self.windows[key[1]]
             self.volumes[key] = (stride, windowed(vol, window))
         return self.volumes[key]
 
