@@ -541,10 +541,11 @@ properties:
         default: fit
         description: >
           the values the transfer function's 0-255 spans: fit, from the 0.5th to the 99.5th
-          percentile of the variable's values where they are rendered (of the values apart from
-          the background where one value fills almost all the volume), so that a sparse field's
-          structures are seen whatever its outliers; range, its whole range over the dataset
-          (min to max). Each image's colour bar says the values in the data's units.
+          percentile of the variable's values on 16 z-slices of its first, middle and last
+          timesteps (of the values apart from the background where one value fills almost all
+          the volume), one window a variable, so that a sparse field's structures are seen
+          whatever its outliers; range, its whole range over the dataset (min to max). Each
+          image's colour bar says the values in the data's units.
       transfer_function:
         type: string
         default: hydration
