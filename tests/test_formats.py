@@ -114,6 +114,8 @@ def test_the_example_config_runs_through_the_dag(tmp_path, name):
     cfg["results"] = str(tmp_path / "results")
     if name == "npy":  # training's few steps are enough to have a model to encode with
         cfg["train"] = {"max_steps": 6, "eval_every": 3, "checkpoint_every": 3}
+        # the candidate encode did not keep is scored by the CI DAG's test; here it would be encoded again
+        cfg["metrics"] = {"candidates": False}
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
     d = tmp_path / "results" / cfg["dataset"]
     target = d / ("metrics/summary.json" if name == "npy" else "stats.json")
