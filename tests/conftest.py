@@ -73,6 +73,24 @@ def tiny_config(results: Path, **overrides) -> dict:
     return cvr_config.load(cfg)
 
 
+def sz3_store(settings: dict, target_ratio: float) -> Path:
+    """``settings`` (a config dict for cvr.config.load: dataset, results, input, ...) ingested,
+    normalised and encoded into an SZ3-only store (no network, no model: seconds) at
+    ``target_ratio``; its latent.zarr."""
+    from cvr.encode import encode
+    from cvr.ingest import ingest
+    from cvr.normalise import normalise
+
+    encode_settings = {"codec": "corrected-sz3", "target_ratio": target_ratio, "correction": {"enabled": False},
+                       "sz3_search": False, "bases": ["sz3"]}  # fmt: skip
+    cfg = cvr_config.load({**settings, "synthetic": {"enabled": False}, "encode": encode_settings})
+    d = cvr_config.dataset_dir(cfg)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", d / "latent.zarr")
+    return d / "latent.zarr"
+
+
 @pytest.fixture(scope="session")
 def pipeline(tmp_path_factory):
     """synth -> ingest -> normalise -> train -> encode, once for the whole session."""

@@ -14,10 +14,9 @@ import xarray as xr
 
 import cvr
 from cvr import config as cvr_config
-from cvr.encode import encode
 from cvr.errors import CvrError, StoreError, StoreNotFoundError
 from cvr.ingest import ingest
-from cvr.normalise import normalise
+from tests.conftest import sz3_store
 
 T, Z, Y, X = 3, 8, 12, 16
 
@@ -52,16 +51,9 @@ def cf_source(path):
 def cf_store(tmp_path_factory):
     root = tmp_path_factory.mktemp("cf")
     source = cf_source(root / "case.nc")
-    cfg = cvr_config.load({"dataset": "cf", "results": str(root), "synthetic": {"enabled": False},
-                           "input": {"files": [str(root / "case.nc")], "format": "netcdf"},
-                           "encode": {"codec": "corrected-sz3", "target_ratio": 8, "correction": {"enabled": False},
-                                      "sz3_search": False, "bases": ["sz3"]},
-                           "dask": {"workers": 1}})  # fmt: skip
-    d = cvr_config.dataset_dir(cfg)
-    ingest(cfg, d / "raw.zarr")
-    normalise(cfg, d / "raw.zarr", d / "stats.json")
-    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", d / "latent.zarr")
-    return {"source": source, "store": d / "latent.zarr", "dir": d}
+    store = sz3_store({"dataset": "cf", "results": str(root), "dask": {"workers": 1},
+                       "input": {"files": [str(root / "case.nc")], "format": "netcdf"}}, target_ratio=8)  # fmt: skip
+    return {"source": source, "store": store, "dir": store.parent}
 
 
 @pytest.mark.xdist_group("cf_store")
@@ -117,24 +109,18 @@ def test_the_config_names_what_a_npy_file_cannot_say(tmp_path):
     rng = np.random.default_rng(0)
     for t in range(2):
         np.save(tmp_path / f"s{t}.npy", rng.normal(size=(1, 6, 8, 10)).astype(np.float32))
-    cfg = cvr_config.load({"dataset": "n", "results": str(tmp_path / "r"), "synthetic": {"enabled": False},
-                           "input": {"glob": str(tmp_path / "s*.npy"), "axis_order": "vzyx", "spacing": [2, 3, 4],
-                                     "rename": {"var0": "rho"},
-                                     "metadata": {"attrs": {"source": "a solver"},
-                                                  "variables": {"rho": {"units": "kg m-3"}},
-                                                  "time": {"values": [0.0, 1.5], "units": "s since 2000-01-01"},
-                                                  "origin": [10, 20, 30], "axis_units": "m"}},
-                           "encode": {"codec": "corrected-sz3", "target_ratio": 4, "correction": {"enabled": False},
-                                      "sz3_search": False, "bases": ["sz3"]}})  # fmt: skip
-    d = cvr_config.dataset_dir(cfg)
-    ingest(cfg, d / "raw.zarr")
-    normalise(cfg, d / "raw.zarr", d / "stats.json")
-    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", d / "latent.zarr")
-    ds = xr.open_dataset(d / "latent.zarr", engine="cvr")
+    settings = {"dataset": "n", "results": str(tmp_path / "r"),
+                "input": {"glob": str(tmp_path / "s*.npy"), "axis_order": "vzyx", "spacing": [2, 3, 4],
+                          "rename": {"var0": "rho"},
+                          "metadata": {"attrs": {"source": "a solver"}, "variables": {"rho": {"units": "kg m-3"}},
+                                       "time": {"values": [0.0, 1.5], "units": "s since 2000-01-01"},
+                                       "origin": [10, 20, 30], "axis_units": "m"}}}  # fmt: skip
+    ds = xr.open_dataset(sz3_store(settings, target_ratio=4), engine="cvr")
     assert ds.rho.attrs["units"] == "kg m-3" and ds.attrs["source"] == "a solver"
     assert list(ds.z.values) == [10, 12, 14, 16, 18, 20] and ds.x.values[1] == 34
     assert ds.z.attrs["units"] == ds.x.attrs["units"] == "m"
     assert ds.time.values[1] - ds.time.values[0] == np.timedelta64(1500, "ms")
+    cfg = cvr_config.load({**settings, "synthetic": {"enabled": False}})
     bad = {**cfg, "input": {**cfg["input"], "metadata": {"variables": {"nope": {"units": "m"}}}}}
     with pytest.raises(CvrError, match=r"input\.metadata\.variables names 'nope'"):
         ingest(bad, tmp_path / "other.zarr")

@@ -184,26 +184,17 @@ def test_an_image_of_96_pixels_or_more_carries_its_colour_bar():
 def test_a_variables_window_sees_a_field_that_grows_over_the_run(tmp_path):
     """Noise alone at the first timestep, a solid phase at the last: the window spans the phase
     (fitted on the first timestep alone it would span the noise and burn the phase out)."""
-    from cvr import config as cvr_config
-    from cvr.encode import encode
-    from cvr.ingest import ingest
-    from cvr.normalise import normalise
     from cvr.transfer_function import fitted_window, variable_window
+    from tests.conftest import sz3_store
 
     rng = np.random.default_rng(0)
     for t in range(3):
         field = 0.02 * rng.normal(size=(16, 20, 24))
         field[4:12, 5:15, 6:18] += t / 2  # grows from nothing
         np.save(tmp_path / f"s{t}.npy", field.astype(np.float32)[None])
-    cfg = cvr_config.load({"dataset": "grow", "results": str(tmp_path / "r"), "synthetic": {"enabled": False},
-                           "input": {"glob": str(tmp_path / "s*.npy"), "axis_order": "vzyx"},
-                           "encode": {"codec": "corrected-sz3", "target_ratio": 8, "correction": {"enabled": False},
-                                      "sz3_search": False, "bases": ["sz3"]}})  # fmt: skip
-    d = cvr_config.dataset_dir(cfg)
-    ingest(cfg, d / "raw.zarr")
-    normalise(cfg, d / "raw.zarr", d / "stats.json")
-    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", d / "latent.zarr")
-    store = LatentStore(d / "latent.zarr", device="cpu")
+    latent = sz3_store({"dataset": "grow", "results": str(tmp_path / "r"),
+                        "input": {"glob": str(tmp_path / "s*.npy"), "axis_order": "vzyx"}}, target_ratio=8)  # fmt: skip
+    store = LatentStore(latent, device="cpu")
     lo, hi = variable_window(store, 0)
     assert hi > 0.9 and lo < 0.1, (lo, hi)
     assert fitted_window(store.decode_volume(0, 0, "unit"))[1] < 0.2  # the first timestep's alone

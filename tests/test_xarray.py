@@ -11,9 +11,8 @@ from cvr import config as cvr_config
 from cvr.codecs.autoencoder import reader as latent
 from cvr.encode import encode
 from cvr.formats.latent import LatentStore
-from cvr.ingest import ingest
 from cvr.integrity import pack
-from cvr.normalise import normalise
+from tests.conftest import sz3_store
 
 
 def test_the_engine_gives_every_variable_in_original_units_as_cvr_decode(pipeline):
@@ -72,16 +71,9 @@ def long_store(tmp_path_factory):
     for t in range(96):
         field = np.sin(z + 0.2 * t) * np.cos(y) + 0.5 * np.sin(2 * x - 0.1 * t) + 0.01 * rng.normal(size=z.shape)
         np.save(root / f"s{t:02d}.npy", field.astype(np.float32)[None])
-    cfg = cvr_config.load({"dataset": "long", "results": str(root), "synthetic": {"enabled": False},
-                           "input": {"glob": str(root / "s*.npy"), "format": "npy", "axis_order": "vzyx"},
-                           "encode": {"codec": "corrected-sz3", "target_ratio": 20, "correction": {"enabled": False},
-                                      "sz3_search": False, "bases": ["sz3"]},
-                           "dask": {"workers": 2}})  # fmt: skip
-    d = cvr_config.dataset_dir(cfg)
-    ingest(cfg, d / "raw.zarr")
-    normalise(cfg, d / "raw.zarr", d / "stats.json")
-    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", d / "latent.zarr")
-    return d / "latent.zarr"
+    return sz3_store({"dataset": "long", "results": str(root), "dask": {"workers": 2},
+                      "input": {"glob": str(root / "s*.npy"), "format": "npy", "axis_order": "vzyx"}},
+                     target_ratio=20)  # fmt: skip
 
 
 @pytest.mark.xdist_group("long_store")  # with pytest -n: the store is built on one worker, once
