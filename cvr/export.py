@@ -21,7 +21,6 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from cvr import __version__
 from cvr.errors import CvrError
 
 
@@ -57,19 +56,17 @@ def _write_netcdf(path, store, steps, timestep, attrs) -> None:
     values = da.stack(decoded)  # (T, K, Z, Y, X), a timestep a chunk: decoded once for all its variables
     ds = store_dataset(store, {name: values[:, i] for i, name in enumerate(store.variables)}, steps)
     ds.attrs.update(attrs)
-    ds.attrs["history"] += f" {__version__}"
     encoding = {name: {"zlib": True, "complevel": 1, "chunksizes": (1, z, y, x), "dtype": "float32",
                        "_FillValue": None} for name in store.variables}  # fmt: skip
     for axis in "zyx":
         encoding[axis] = {"_FillValue": None}
-    if "timestep_label" in ds.coords:  # CF has no variable-length strings: a char array
-        encoding["timestep_label"] = {"dtype": "S1"}
+    encoding["timestep_label"] = {"dtype": "S1"}  # CF has no variable-length strings: a char array
+    if "timestep_label" in ds.coords:  # the source's times
         encoding["time"] = {"_FillValue": None, "dtype": "float64"}
     else:  # no times in the store: the timestep's index, dimensionless, and its label beside it
         ds = ds.assign_coords(timestep_label=("time", ds.time.values, {"long_name": "timestep label"}),
                               time=("time", np.asarray(steps, dtype=np.int32),
                                     {"long_name": "timestep index", "units": "1"}))  # fmt: skip
-        encoding["timestep_label"] = {"dtype": "S1"}
         encoding["time"] = {"_FillValue": None}
     with dask.config.set(scheduler="synchronous"):  # one timestep in memory at a time
         ds.to_netcdf(path, format="NETCDF4", engine="netcdf4", encoding=encoding, unlimited_dims=["time"])

@@ -484,7 +484,7 @@ def pack(store: str | Path, out: str | Path) -> Path:
     if not (store / "zarr.json").is_file():
         raise StoreError(f"{store}: not a Zarr v3 store folder (no zarr.json).")
     if out.suffix != ".zip":
-        raise StoreError(f"{out}: the packed store must end in .zip.")
+        raise CvrError(f"{out}: the packed store must end in .zip.")
     for dirpath, dirnames, filenames in os.walk(store):  # os.walk does not enter linked folders: they are named
         for name in [*dirnames, *filenames]:
             if (Path(dirpath) / name).is_symlink():

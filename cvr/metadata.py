@@ -100,16 +100,16 @@ def gather(p, inp: dict) -> dict:
             values = None if c is None else _numbers(c["values"])
             if values is not None and len(values) == p.shape["zyx".index(axis)]:
                 out["coords"][axis] = {"name": name, "values": values, "attrs": clean_attrs(c["attrs"])}
-    out["time"] = _times(p)
+    out["time"] = _times(p, {first[0].path: described[0]})
     return with_config(out, inp, p)
 
 
-def _times(p) -> dict | None:
+def _times(p, seen: dict) -> dict | None:
     """One number a timestep and the time coordinate's attrs, where the files have them: the
     values along a file's t axis, or each file's own time coordinate (a scalar, or an axis of
-    length one) where a file holds one timestep."""
+    length one) where a file holds one timestep. ``seen``: the files described already (each
+    row's first variable's array), by path; the others are added to it."""
     order = p.axis_order
-    seen: dict = {}
     found, attrs, name = [], None, None
     for row in p.entries:
         e = row[0]

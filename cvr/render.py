@@ -15,6 +15,7 @@ autoencoder, side by side, with the transfer function plotted under them.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import time
@@ -96,9 +97,13 @@ def with_legend(image: np.ndarray, tf: TransferFunction, legend: tuple[float, fl
     return picture
 
 
-def _save_png(image: np.ndarray, path: Path, tf: TransferFunction | None = None, legend=None) -> None:
-    picture = with_legend(image, tf, legend) if tf is not None else Image.fromarray(to_uint8(image))
-    picture.save(path, format="PNG", pnginfo=png_info())
+def _save_png(image: np.ndarray, path: Path, tf: TransferFunction, legend: tuple[float, float, str]) -> None:
+    with_legend(image, tf, legend).save(path, format="PNG", pnginfo=png_info())
+
+
+def _windows(store: LatentStore, config: dict):
+    """Variable k's window (:func:`~cvr.transfer_function.variable_window`), fitted once a variable."""
+    return functools.cache(lambda k: variable_window(store, k, config["render"]["window"]))
 
 
 def _jobs(config: dict, store: LatentStore) -> list[tuple[int, int]]:
@@ -121,14 +126,12 @@ def previews(config: dict, latent_path, out_dir) -> list[Path]:
     tf = load_transfer_function(config)
     out_dir = Path(out_dir)
     factor = config["render"]["resolution"]
-    written, windows = [], {}
+    written, window_of = [], _windows(store, config)
     with atomic_path(out_dir, "previews", [latent_path], folder_kind="previews") as tmp:
         tmp.mkdir(parents=True)
         for t, k in progress(_jobs(config, store), desc="render", unit="image"):
             unit = _decode(store, t, k, factor)
-            if k not in windows:  # one window a variable, from its first, middle and last timesteps
-                windows[k] = variable_window(store, k, config["render"]["window"])
-            window = windows[k]
+            window = window_of(k)  # one a variable, from its first, middle and last timesteps
             name = f"t{t:04d}_{store.variables[k]}.png"
             _save_png(_render(windowed(unit, window), tf, config, _spacing(store, factor)), tmp / name, tf,
                       legend_text(store, k, window))  # fmt: skip
@@ -158,13 +161,13 @@ def progressive(config: dict, latent_path, out_dir) -> list[Path]:
     tf = load_transfer_function(config)
     out_dir = Path(out_dir)
     strides = config["render"]["progressive_strides"]
-    written, timings = [], []
+    written, timings, window_of = [], [], _windows(store, config)
     with atomic_path(out_dir, "progressive", [latent_path], folder_kind="progressive") as tmp:
         tmp.mkdir(parents=True)
         for t, k in _jobs(config, store):
             start = time.perf_counter()
             passes = store.decode_progressive(t, k, strides)
-            window = variable_window(store, k, config["render"]["window"])
+            window = window_of(k)
             for i, (stride, unit) in enumerate(progress(passes, total=len(set(strides)), desc="progressive",
                                                     unit="pass")):  # fmt: skip
                 name = f"t{t:04d}_{store.variables[k]}_pass{i + 1}_stride{stride}.png"

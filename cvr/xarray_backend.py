@@ -24,6 +24,7 @@ import xarray as xr
 from xarray.backends import BackendArray, BackendEntrypoint
 from xarray.core import indexing
 
+from cvr import __version__
 from cvr.formats.latent import LatentStore
 from cvr.formats.stats import unit_to_original
 
@@ -143,7 +144,7 @@ def global_attrs(store: LatentStore) -> dict:
     history are kept, cvr's decode appended to the history."""
     source = dict(store.metadata.get("global", {}))
     ours = dataset_attrs(store)
-    history = f"decoded by cvr from {store.path.name}"
+    history = f"decoded by cvr {__version__} from {store.path.name}"
     out = {**source, **{k: v for k, v in ours.items() if k not in source or k.startswith(("cvr_", "compress"))}}
     out["history"] = f"{source['history']}\n{history}" if source.get("history") else history
     out["Conventions"] = "CF-1.8"

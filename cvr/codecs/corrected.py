@@ -34,7 +34,6 @@ from cvr.optim import Adam
 log = logging.getLogger("cvr")
 
 
-
 class CorrectionNet(nn.Module):
     """(N, K, Z, Y, X) SZ3-decoded volumes in [0, 1] to SZ3's error in units of the bound, in [-1, 1]."""
 

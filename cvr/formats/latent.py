@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cvr import __version__, error_bound
-from cvr.errors import StoreError, StoreNotFoundError
+from cvr.errors import CvrError, StoreError, StoreNotFoundError
 from cvr.formats.raw import MASK_CODES
 from cvr.formats.stats import to_unit, unit_to_original
 from cvr.integrity import (
@@ -219,7 +219,7 @@ class LatentStore:
         """The checks every store's reader makes first: there, cvr's, a version it reads, sealed."""
         self.path = Path(path)
         if nonfinite not in ("restore", "fill"):
-            raise StoreError(f"nonfinite must be restore or fill, got {nonfinite!r}.")
+            raise CvrError(f"nonfinite must be restore or fill, got {nonfinite!r}.")
         self.restore = nonfinite == "restore"
         if not self.path.exists():
             raise StoreNotFoundError(f"{self.path}: latent store not found; run `cvr encode` first.")
@@ -341,15 +341,15 @@ class LatentStore:
         if isinstance(variable, int) or str(variable).lstrip("-").isdigit():
             i = int(variable)
             if not -len(self.variables) <= i < len(self.variables):
-                raise StoreError(f"{self.path}: variable index {i} is out of range.")
+                raise CvrError(f"{self.path}: variable index {i} is out of range.")
             return i % len(self.variables)
         if variable not in self.variables:
-            raise StoreError(f"{self.path}: no variable {variable!r}; it has {', '.join(self.variables)}.")
+            raise CvrError(f"{self.path}: no variable {variable!r}; it has {', '.join(self.variables)}.")
         return self.variables.index(variable)
 
     def timestep_index(self, t: int) -> int:
         if not -self.shape[0] <= t < self.shape[0]:
-            raise StoreError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
+            raise CvrError(f"{self.path}: timestep {t} is outside 0..{self.shape[0] - 1}.")
         return t % self.shape[0]
 
     def _chunk(self, name: str, key: tuple[int, int], load):

@@ -54,8 +54,7 @@ class NetcdfReader(Reader):
                     coords[str(dim)] = {"values": np.asarray(c.values), "attrs": dict(c.attrs)}
             for name, c in ds.coords.items():  # a scalar time coordinate: one timestep a file
                 if c.ndim == 0 and str(name) not in coords:
-                    coords[str(name)] = {"values": np.asarray(c.values).reshape(1), "attrs": dict(c.attrs),
-                                         "scalar": True}  # fmt: skip
+                    coords[str(name)] = {"values": np.asarray(c.values).reshape(1), "attrs": dict(c.attrs)}
             return {"attrs": dict(var.attrs), "global": dict(ds.attrs), "dims": [str(d) for d in var.dims],
                     "coords": coords}  # fmt: skip
 
