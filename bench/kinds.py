@@ -48,8 +48,10 @@ def powerlaw(shape=(64, 64, 64), variables=3, timesteps=6, slope=11 / 3, seed=0)
     return out, [f"f{k}" for k in range(variables)]
 
 
-def turbulence(n=64, timesteps=6, seed=0, reynolds=400.0, turnovers=2.0):
-    """Decaying turbulence in a (2 pi)^3 box from a random solenoidal field with its energy at k ~ 4."""
+def turbulence(n=64, timesteps=6, seed=0, reynolds=400.0, turnovers=2.0, every=None):
+    """Decaying turbulence in a (2 pi)^3 box from a random solenoidal field with its energy at k ~ 4:
+    ``timesteps`` dumps spread over the last three quarters of ``turnovers`` eddy turnovers, or
+    with ``every``, one dump every that many solver steps from a quarter of them on (time-dense)."""
     rng = np.random.default_rng(seed)
     k1 = np.fft.fftfreq(n, 1.0 / n)
     kr = np.fft.rfftfreq(n, 1.0 / n)
@@ -79,16 +81,18 @@ def turbulence(n=64, timesteps=6, seed=0, reynolds=400.0, turnovers=2.0):
 
     dx = 2 * np.pi / n
     t_end = turnovers * 2 * np.pi / 4.0  # eddy turnovers of the energetic scale (u_rms = 1)
-    outputs = np.linspace(0.25 * t_end, t_end, timesteps)
+    outputs = np.linspace(0.25 * t_end, t_end, timesteps) if every is None else np.full(timesteps, np.inf)
     out = np.empty((timesteps, 4, n, n, n), dtype=np.float32)
-    t, i = 0.0, 0
+    t, i, steps = 0.0, 0, -1  # steps: solver steps since the first dump (time-dense), -1 before it
     while i < timesteps:
         u = np.fft.irfftn(u_hat, s=(n, n, n), axes=(1, 2, 3))
-        dt = min(0.4 * dx / max(np.abs(u).max(), 1e-6), outputs[i] - t)
+        dt = min(0.4 * dx / max(np.abs(u).max(), 1e-6), (0.25 * t_end if steps < 0 else np.inf) - t, outputs[i] - t)
         half = u_hat + 0.5 * dt * rhs(u_hat)
         u_hat = u_hat + dt * rhs(half)
         t += dt
-        if t >= outputs[i] - 1e-9:
+        if every is not None:
+            steps = 0 if steps < 0 and t >= 0.25 * t_end - 1e-9 else steps + (steps >= 0)
+        if t >= outputs[i] - 1e-9 or (every is not None and steps >= 0 and steps % every == 0):
             u = np.fft.irfftn(u_hat, s=(n, n, n), axes=(1, 2, 3))
             w = np.fft.irfftn(1j * np.cross(kvec, u_hat, axis=0), s=(n, n, n), axes=(1, 2, 3))
             out[i, :3] = u
@@ -97,8 +101,10 @@ def turbulence(n=64, timesteps=6, seed=0, reynolds=400.0, turnovers=2.0):
     return out, ["u", "v", "w", "vorticity"]
 
 
-def flame(n=64, timesteps=6, seed=0, lewis=0.5, beta=10.0, alpha=0.8, dx=0.5):
-    """A premixed flame travelling along z into fresh gas, its front wrinkled at the start."""
+def flame(n=64, timesteps=6, seed=0, lewis=0.5, beta=10.0, alpha=0.8, dx=0.5, every=None):
+    """A premixed flame travelling along z into fresh gas, its front wrinkled at the start:
+    ``timesteps`` dumps spread over its crossing, or with ``every``, one dump every that many
+    solver steps from a fifth of it on (time-dense)."""
     rng = np.random.default_rng(seed)
     z = np.arange(n)[:, None, None] * dx  # lengths in flame thicknesses
     bumps = np.zeros((n, n))
@@ -112,6 +118,8 @@ def flame(n=64, timesteps=6, seed=0, lewis=0.5, beta=10.0, alpha=0.8, dx=0.5):
     dt = 0.5 * dx**2 / (6 * max(1.0, 1.0 / lewis))  # half the explicit scheme's limit
     t_end = 0.45 * n * dx  # the flame speed is about 1
     outputs = np.linspace(0.2 * t_end, t_end, timesteps)
+    if every is not None:  # the first dump a fifth of the way, then one every `every` steps
+        outputs = 0.2 * t_end + dt * every * np.arange(timesteps)
 
     def laplacian(f):
         g = np.pad(f, ((1, 1), (0, 0), (0, 0)), mode="edge")  # no flux through the z walls
@@ -166,7 +174,20 @@ def nbody(n=64, timesteps=6, seed=0, particles=10_000, clumps=8):
     return out, ["density", "momentum"]
 
 
-KINDS = {"hydration": hydration, "powerlaw": powerlaw, "turbulence": turbulence, "flame": flame, "nbody": nbody}
+def turbulence_dense(n=64, timesteps=16, seed=0):
+    """``turbulence`` dumped every 4 solver steps: consecutive timesteps share most of their structure."""
+    return turbulence(n=n, timesteps=timesteps, seed=seed, every=4)
+
+
+def flame_dense(n=64, timesteps=16, seed=0):
+    """``flame`` dumped every 40 solver steps (its explicit diffusion step is small): time-dense."""
+    return flame(n=n, timesteps=timesteps, seed=seed, every=40)
+
+
+KINDS = {"hydration": hydration, "powerlaw": powerlaw, "turbulence": turbulence, "flame": flame, "nbody": nbody,
+         "turbulence_dense": turbulence_dense, "flame_dense": flame_dense}
+#: the kinds dumped every few solver steps (issue 29's), beside the sparse dumps above
+TIME_DENSE = ("turbulence_dense", "flame_dense")
 
 
 def write_npy(data: np.ndarray, folder: Path, stem: str = "step") -> Path:

@@ -111,7 +111,7 @@ def mixed(tmp_path_factory):
 def test_a_store_codes_each_stream_with_its_nearest_base_and_records_which(mixed):
     data, stores = mixed
     store, accounting = stores["every"]
-    assert isinstance(store, CorrectedSZ3Store) and store.attrs["format_version"] == 8
+    assert isinstance(store, CorrectedSZ3Store) and store.attrs["format_version"] >= 8
     assert store.bases == ["sz3", "sperr", "zfp"]
     which = np.array([store.stream_bases(t) for t in range(data.shape[0])])
     # the smooth variable's streams in SPERR, the sharp one's in SZ3

@@ -33,7 +33,7 @@ from cvr.integrity import (
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 8
+FORMAT_VERSION = 9
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
@@ -42,8 +42,9 @@ FORMAT_VERSION = 8
 # 6: a corrected-SZ3 store says per stream whether the correction is added (``CORRECTED_ARRAY``);
 # 7: sealed at version 2 (every codec's configuration and every chunk's SHA-256: a chunk
 # moved, swapped or rewritten is refused), which a store of format 7 on must carry; 8: a
-# corrected store codes each stream with its own base codec, SZ3, SPERR or ZFP (``BASE_ARRAY``)
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8)
+# corrected store codes each stream with its own base codec, SZ3, SPERR or ZFP (``BASE_ARRAY``);
+# 9: a corrected store's stream may be coded from the timesteps before it (cvr.codecs.temporal)
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9)
 
 #: the first format whose stores are sealed (4), and whose seal binds every chunk (7)
 SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7

@@ -324,6 +324,24 @@ properties:
           error-bounded mode SZ3 at the bound. The choice and both candidates' figures go in the
           store's attrs and the report. autoencoder: the paper's codec alone (as cvr before
           format 5); corrected-sz3: SZ3 with the correction, see docs/codec.md
+      temporal:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          corrected-sz3: time (format 9). Each stream (a timestep's slab of one variable) is coded
+          both on its own and as its residual against a prediction from the same slab's decoded
+          values at the one or two timesteps before, and keeps the better (the fewer bytes within
+          the bound, the nearer the data at its bytes); see docs/codec.md
+        properties:
+          keyframe_every:
+            type: integer
+            minimum: 1
+            default: 8
+            description: >
+              every this many timesteps (and at the first of each block) a keyframe, coded on its
+              own: decoding one timestep decodes at most this many minus one others. 1: no time
+              (every stream coded on its own, as before format 9)
       correction:
         type: object
         additionalProperties: false

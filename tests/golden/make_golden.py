@@ -8,7 +8,10 @@ written by this script as it is now; format 4's was written by the commit before
 autoencoder's store). Format 7 (chunks sealed) has one store of each codec:
 ``make_golden.py`` and ``make_golden.py autoencoder`` (``latent_v7_autoencoder.zarr``).
 Format 8's (each stream its own base codec, array stream_base) is the same config with the
-default bases: two of its streams are SZ3's, two SPERR's.
+default bases: two of its streams are SZ3's, two SPERR's. Format 9's (a stream coded from the
+timesteps before it, arrays stream_pred and stream_coef) is the same config over three
+timesteps, the second and third the first drifted a little (scaled, shifted, a fraction of
+the next timestep's change mixed in), so that they have streams predicted from the ones before.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
@@ -45,7 +48,8 @@ def main(codec: str = "corrected-sz3") -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = cvr_config.load({
             "dataset": "golden", "results": tmp,
-            "synthetic": {"shape": [8, 16, 24], "variables": 2, "timesteps": 2, "seed": 1},
+            "synthetic": {"shape": [8, 16, 24], "variables": 2, "timesteps": 3 if FORMAT_VERSION >= 9 else 2,
+                          "seed": 1},
             "train": {"batch_size": 4, "max_steps": 20, "eval_every": 10, "precision": "fp32", "device": "cpu"},
             # format 5's new codec, its correction kept (whatever it gains) and judged in fp32, so
             # that every CPU decodes the same values
@@ -55,6 +59,11 @@ def main(codec: str = "corrected-sz3") -> None:
         d = cvr_config.dataset_dir(cfg)
         synth.write(cfg, d / "input")
         first = np.load(d / "input" / "t0000.npy")
+        if FORMAT_VERSION >= 9:  # time-dense: each timestep a small drift of the one before
+            for t in (1, 2):
+                step = np.load(d / "input" / f"t{t:04d}.npy")
+                np.save(d / "input" / f"t{t:04d}.npy", ((1 + 0.02 * t) * first + 0.05 * t * (step - first)
+                                                        + 0.01 * t).astype(np.float32))  # fmt: skip
         first[0, 0, 0, :3] = [np.nan, np.inf, -np.inf]
         np.save(d / "input" / "t0000.npy", first)
         cfg = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False}, "input": {
@@ -66,7 +75,7 @@ def main(codec: str = "corrected-sz3") -> None:
         encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", d / "latent.zarr")
         shutil.copytree(d / "latent.zarr", out)
     store = LatentStore(out, device="cpu")
-    np.save(HERE / f"{name}_decoded.npy", np.stack([store.decode_timestep(t) for t in range(2)]))
+    np.save(HERE / f"{name}_decoded.npy", np.stack([store.decode_timestep(t) for t in range(store.shape[0])]))
     print(f"wrote {out}")
 
 

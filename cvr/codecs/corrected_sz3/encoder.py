@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import zarr
 
-from cvr.codecs import bases, corrected
+from cvr.codecs import bases, corrected, temporal
 from cvr.codecs.abc import StoreCodec, Target, register_codec
 from cvr.codecs.context import EncodeContext, chunk_bytes
 from cvr.codecs.corrected_sz3.plan import Planner, nearer
@@ -83,7 +83,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                  self.span.astype(np.float32), bound, self.device, self.precision)  # fmt: skip
 
     def block_arrays(self, plan: dict, written: dict) -> list[str]:
-        return ["sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY]
+        return ["sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY]
 
     def create(self, path: Path, plan: dict | None = None, written: dict | None = None) -> zarr.Group:
         t, k = self.shape[:2]
@@ -100,6 +100,15 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         group.create_array(BASE_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
+        # each stream coded on its own (0) or from the timesteps before it (1, 2), and the prediction's
+        # coefficients (cvr.codecs.temporal)
+        group.create_array(temporal.PRED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
+                           dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
+        group.create_array(temporal.COEF_ARRAY, shape=(t, k, len(self.slabs), 3), chunks=(1, k, len(self.slabs), 3),
+                           dtype="float32", compressors=self.zstd,
+                           dimension_names=("time", "variable", "slab", "coefficient"), fill_value=0.0,
+                           config=ARRAY_CONFIG)  # fmt: skip
         self.create_mask(group)
         return group
 
@@ -112,19 +121,17 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                              for name, values in plan["correction"]["weights"].items()})  # fmt: skip
         return net.to(self.device).eval().for_inference()
 
-    def _worth_correcting(self, net, volume: np.ndarray, blobs: dict, bounds: np.ndarray, space: str) -> np.ndarray:
+    def _worth_correcting(self, net, volume: np.ndarray, coded: np.ndarray, bounds: np.ndarray,
+                          space: str) -> np.ndarray:  # fmt: skip
         """(K, slabs) 1 where the correction brings a stream nearer the original ``volume``, as the
-        reader decodes it (the base's values of the slab and its halo, the correction within the bound).
+        reader decodes it (``coded``: the base's values of every stream, prediction added, in the
+        store's space; the correction of a slab sees its halo, and stays within the bound).
 
         The correction is trained on a sample; on the timesteps it did not see it can move values
         the wrong way (on the 4.3 GB run, trained on timestep 0: +5 to 6 dB there on two variables,
         -4 to -7.5 dB on them at timesteps 8 and 15). So each stream keeps it only where it helps,
         and no stream is farther from the data than SZ3's own values."""
         k, z = volume.shape[:2]
-        coded = np.empty(volume.shape, dtype=np.float32)
-        for (v, s), (base, blob) in blobs.items():
-            a, b = self.slabs[s]
-            coded[v, a:b] = bases.decode(base, blob, (b - a, *volume.shape[2:]))
         flags = np.zeros((k, len(self.slabs)), dtype=np.uint8)
         vmin, span = self.vmin.astype(np.float32), self.span.astype(np.float32)
         for s, (a, b) in enumerate(self.slabs):
@@ -137,55 +144,123 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         return flags
 
     def write(self, path: Path, plan: dict, timesteps) -> dict:
-        return {"exact_values": self._write_streams(self.create(path), plan, timesteps)}
+        return self._write_streams(self.create(path), plan, timesteps)
 
-    def _write_streams(self, group: zarr.Group, plan: dict, timesteps) -> int:
+    def merge(self, written: list[dict]) -> dict:
+        """The blocks' figures summed: exact values, and what time saved per variable."""
+        out = {"exact_values": sum(int(w.get("exact_values", 0)) for w in written)}
+        per = [w["temporal"] for w in written if w.get("temporal")]
+        if per:
+            out["temporal"] = [{key: sum(p[v][key] for p in per) for key in per[0][v]} for v in range(len(per[0]))]
+        return out
+
+    def _write_streams(self, group: zarr.Group, plan: dict, timesteps) -> dict:
         alloc = plan["allocation"]
         use = tuple(alloc.get("bases", self.bases))  # the plan's: SZ3 alone where the correction pays most on it
         sz3 = group["sz3"]
+        kind = alloc["kind"]
+        every = int(self.config["encode"]["temporal"]["keyframe_every"])
 
-        def code(volume: np.ndarray, v: int) -> tuple[str, bytes, float]:
-            """The stream of one slab of variable v, its base and its bound in original units."""
-            if alloc["kind"] == "bound":  # error-bounded: only the bound matters, so the smallest stream
-                return (*bases.smallest_at_bound(volume, alloc["bound"][v], use), alloc["bound"][v])
+        def code(values: np.ndarray, v: int, budget: float) -> tuple[str, bytes, float, np.ndarray]:
+            """The stream of ``values`` (a slab of variable v, or its residual, in the store's
+            space), its base, its bound in original units and its decoded values."""
+            if kind == "bound":  # error-bounded: only the bound matters, so the smallest stream
+                base, blob = bases.smallest_at_bound(values, alloc["bound"][v], use)
+                return base, blob, alloc["bound"][v], bases.decode(base, blob, values.shape)
             span = float(self.span[v])
-            unit = to_unit(volume, self.vmin[v], self.span[v])
-            if alloc["kind"] != "stream":
-                return "sz3", sz3_compress(unit, alloc["bound"][v] / span), alloc["bound"][v]
-            base, blob, e = bases.nearest_at_budget(unit, alloc["bytes_per_voxel"] * volume.size, use,
-                                                    self.search)  # fmt: skip
-            return base, blob, e * span
+            if kind != "stream":
+                blob = sz3_compress(values, alloc["bound"][v] / span)
+                return "sz3", blob, alloc["bound"][v], bases.decode("sz3", blob, values.shape)
+            base, blob, e = bases.nearest_at_budget(values, budget, use, self.search)
+            return base, blob, e * span, bases.decode(base, blob, values.shape)
+
+        def better(new: tuple, old: tuple, target: np.ndarray, v: int) -> bool:
+            """Whether the predicted stream ``new`` beats ``old`` (each: bytes, decoded values)."""
+            if kind == "stream":  # at the same bytes: the nearer the data
+                return float(np.sum(np.square(new[1] - target, dtype=np.float64))) < \
+                    float(np.sum(np.square(old[1] - target, dtype=np.float64)))  # fmt: skip
+            # under a bound: every value within it, checked as the reader adds them up
+            if kind == "bound" and float(np.max(np.abs(new[1].astype(np.float64) - target))) > alloc["bound"][v]:
+                return False
+            return new[0] < old[0]
 
         net = self._correction_net(plan)
+        k, nslabs = self.shape[1], len(self.slabs)
 
-        def encode_timestep(i: int) -> int:
-            volume = np.asarray(self.data[i], dtype=np.float32)
-            if self.mask is not None:
-                group["mask"][i] = np.asarray(self.mask[i])
-            bounds = np.zeros((self.shape[1], len(self.slabs)))
-            which = np.zeros(bounds.shape, dtype=np.uint8)
-            blobs = {}
-            for v in range(self.shape[1]):
-                for s, (a, b) in enumerate(self.slabs):
-                    base, blob, bounds[v, s] = code(volume[v, a:b], v)
-                    blobs[v, s], which[v, s] = (base, blob), self.bases.index(base)
-                    stream = np.frombuffer(blob, dtype=np.uint8)
-                    sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape, dtype="uint8",
-                                     chunks=stream.shape, compressors=with_checksum(),
-                                     config=ARRAY_CONFIG)[...] = stream  # fmt: skip
-            group["sz3_bound"][i] = bounds
-            group[BASE_ARRAY][i] = which
-            group[CORRECTED_ARRAY][i] = (np.zeros(bounds.shape, dtype=np.uint8) if net is None else
-                                         self._worth_correcting(net, volume, blobs, bounds, plan["space"]))  # fmt: skip
-            return 0
+        def encode_group(steps: list[int]) -> dict:
+            history: dict = {}  # (v, s): the decoded values of the last two timesteps, newest first
+            saved = [{"bytes": 0, "bytes_without_time": 0, "sse": 0.0, "sse_without_time": 0.0} for _ in range(k)]
+            for i in steps:
+                volume = np.asarray(self.data[i], dtype=np.float32)
+                if self.mask is not None:
+                    group["mask"][i] = np.asarray(self.mask[i])
+                bounds = np.zeros((k, nslabs))
+                which = np.zeros(bounds.shape, dtype=np.uint8)
+                pred = np.zeros(bounds.shape, dtype=np.uint8)
+                coef = np.zeros((k, nslabs, 3), dtype=np.float32)
+                coded = np.empty(volume.shape, dtype=np.float32)
+                for v in range(k):
+                    target_all = volume[v] if kind == "bound" or plan["space"] != "unit" else \
+                        to_unit(volume[v], self.vmin[v], self.span[v])  # fmt: skip
+                    for s, (a, b) in enumerate(self.slabs):
+                        target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
+                        budget = alloc.get("bytes_per_voxel", 0.0) * target.size
+                        base, blob, bounds[v, s], values = code(target, v, budget)
+                        own = (len(blob), values)
+                        past = history.get((v, s), [])
+                        if past:
+                            c = temporal.fit(past, target)
+                            guess = temporal.predict(past, c)
+                            p_base, p_blob, p_bound, residual = code(target - guess, v, budget - temporal.COEF_BYTES)
+                            guess += residual  # what the reader adds up
+                            if better((len(p_blob) + temporal.COEF_BYTES, guess), own, target, v):
+                                base, blob, bounds[v, s], values = p_base, p_blob, p_bound, guess
+                                pred[v, s], coef[v, s] = len(past), c
+                        err = float(np.sum(np.square(values - target, dtype=np.float64)))
+                        err_own = float(np.sum(np.square(own[1] - target, dtype=np.float64)))
+                        saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES if pred[v, s] else 0)
+                        saved[v]["bytes_without_time"] += own[0]
+                        saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
+                        saved[v]["sse_without_time"] += err_own
+                        history[v, s] = [values, *past][:2]
+                        coded[v, a:b] = values
+                        which[v, s] = self.bases.index(base)
+                        stream = np.frombuffer(blob, dtype=np.uint8)
+                        sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape,
+                                         dtype="uint8", chunks=stream.shape, compressors=with_checksum(),
+                                         config=ARRAY_CONFIG)[...] = stream  # fmt: skip
+                group["sz3_bound"][i] = bounds
+                group[BASE_ARRAY][i] = which
+                group[temporal.PRED_ARRAY][i] = pred
+                group[temporal.COEF_ARRAY][i] = coef
+                group[CORRECTED_ARRAY][i] = np.zeros(bounds.shape, dtype=np.uint8) if net is None else \
+                    self._worth_correcting(net, volume, coded, bounds, plan["space"])  # fmt: skip
+            return {"saved": saved}
 
-        return int(sum(map_timesteps(encode_timestep, list(timesteps), self.config, desc="encode")))
+        done = map_timesteps(encode_group, temporal.groups(list(timesteps), every), self.config, desc="encode",
+                             unit="group")  # fmt: skip
+        per = [{key: sum(d["saved"][v][key] for d in done) for key in done[0]["saved"][v]} for v in range(k)] \
+            if done else []  # fmt: skip
+        return {"exact_values": 0, "temporal": per}
 
     def _streams_by_base(self, path: Path) -> dict[str, int]:
         """How many of the store's streams each base codes."""
         counts = np.bincount(np.asarray(zarr.open_array(path / BASE_ARRAY, mode="r")[...]).ravel(),
                              minlength=len(self.bases))  # fmt: skip
         return {base: int(n) for base, n in zip(self.bases, counts, strict=False)}
+
+    def _temporal_attrs(self, path: Path, written: dict) -> dict:
+        """Time in the store: the keyframe interval, how many streams are predicted, and per
+        variable what time saved (bytes within the bound, or dB at the same bytes)."""
+        pred = np.asarray(zarr.open_array(path / temporal.PRED_ARRAY, mode="r")[...])
+        out = {"keyframe_every": int(self.config["encode"]["temporal"]["keyframe_every"]),
+               "predicted_streams": int((pred > 0).sum()), "streams": int(pred.size), "per_variable": {}}
+        for name, fig in zip(self.raw.attrs["variables"], written.get("temporal") or [], strict=False):
+            both = fig["sse"] > 0 and fig["sse_without_time"] > 0
+            db = 10 * np.log10(fig["sse_without_time"] / fig["sse"]) if both else 0.0
+            out["per_variable"][name] = {"bytes": int(fig["bytes"]), "db_gained": round(float(db), 4),
+                                         "bytes_without_time": int(fig["bytes_without_time"])}  # fmt: skip
+        return out
 
     def finish(self, path: Path, plan: dict, written: dict, encode_seconds: float, choice: dict) -> dict:
         t, k, z, y, x = self.shape
@@ -199,7 +274,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                      compressors=with_checksum(), config=ARRAY_CONFIG)[...] = arr  # fmt: skip
                 n_params += arr.size
         raw_bytes = 4 * t * k * z * y * x
-        stream_bytes = sum(chunk_bytes(path / name) for name in ("sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY))
+        stream_bytes = sum(chunk_bytes(path / name) for name in ("sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY,
+                                                                 temporal.PRED_ARRAY, temporal.COEF_ARRAY))
         accounting = {
             "raw_bytes": raw_bytes, "latent_format": "sz3", "latent_bytes": stream_bytes,
             "decoder_parameters": n_params, "decoder_bytes": 2 * n_params, "total_bytes": stream_bytes + 2 * n_params,
@@ -215,6 +291,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                  "label": label_of(plan["allocation"].get("bases", self.bases), plan["correction"] is not None),
                  "allocation": plan["allocation"], "slab": self.slab, "space": plan["space"],
                  "bases": list(self.bases), "streams_by_base": self._streams_by_base(path),
+                 "temporal": self._temporal_attrs(path, written),
                  "correction": None if plan["correction"] is None else {
                      "network": plan["correction"]["network"], "training": plan["correction"]["training"],
                      "precision": "bf16" if self.precision == torch.bfloat16 else "fp32",

@@ -6,12 +6,14 @@ the registry, :mod:`cvr.codecs.abc`).
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from cvr.codecs import bases
+from cvr.codecs import bases, temporal
 from cvr.codecs import corrected_layout as layout
 from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import LatentStore
@@ -50,7 +52,12 @@ class CorrectedSZ3Store(LatentStore):
 
     method = layout.NAME
     label = layout.LABEL
-    ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, "correction/")
+    ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY,
+              "correction/")
+    #: the decoded streams kept for the predictions of the timesteps after them (format 9 on): at
+    #: most this many timesteps of each (variable, slab), the ones used last (a pass over time
+    #: needs two; two threads at other timesteps, two more)
+    HISTORY_PER_STREAM = 4
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
@@ -89,6 +96,13 @@ class CorrectedSZ3Store(LatentStore):
                              f"{', '.join(bases.BASES)}.")  # fmt: skip
         self.correction = codec.get("correction")
         self.joint = self.correction is not None
+        self.keyframe_every = 1
+        if self.attrs["format_version"] >= 9:
+            every = (codec.get("temporal") or {}).get("keyframe_every")
+            if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+                raise StoreError(f"{self.path}: attribute codec.temporal.keyframe_every {every!r} is not a whole "
+                                 "number of timesteps of at least 1.")  # fmt: skip
+            self.keyframe_every = every
         used = codec.get("allocation", {}).get("bases", self.bases)
         self.label = label_of(used if isinstance(used, list) and set(used) <= set(self.bases) else self.bases,
                               self.joint)  # fmt: skip
@@ -110,6 +124,13 @@ class CorrectedSZ3Store(LatentStore):
         if self.attrs["format_version"] >= 8:
             self._check_shapes({BASE_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8"))})
             self._base_array = self.group[BASE_ARRAY]
+        self._pred_array = self._coef_array = self._pred = self._coef = None
+        if self.attrs["format_version"] >= 9:
+            self._check_shapes({temporal.PRED_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8")),
+                                temporal.COEF_ARRAY: ((t, k, len(self.slabs), 3), np.dtype("float32"))})  # fmt: skip
+            self._pred_array, self._coef_array = self.group[temporal.PRED_ARRAY], self.group[temporal.COEF_ARRAY]
+        self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
+        self._history_lock = threading.Lock()
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
         self.net = None
         if self.correction is None:
@@ -154,8 +175,12 @@ class CorrectedSZ3Store(LatentStore):
                  "bound": "every value within the error bound"}[codec["allocation"]["kind"]]  # fmt: skip
         counts = codec.get("streams_by_base") or {}
         coded = ", ".join(f"{bases.LABELS[b]} {n}" for b, n in counts.items() if n and b in bases.LABELS)
+        timed = codec.get("temporal") or {}
+        predicted = (f"; {timed['predicted_streams']} of {timed['streams']} streams coded from the timesteps "
+                     f"before them (a keyframe every {timed['keyframe_every']})") if timed.get("predicted_streams") \
+            else ""  # fmt: skip
         return (f"{codec['label']}: {spent}; slabs of {codec['slab']} z-slices"
-                + (f"; streams coded with {coded}" if coded else ""))
+                + (f"; streams coded with {coded}" if coded else "") + predicted)
 
     def _prefetcher(self) -> ThreadPoolExecutor:
         """The reader's own thread that SZ3-decodes the next timestep's slab while the network
@@ -175,16 +200,17 @@ class CorrectedSZ3Store(LatentStore):
             pool.shutdown(wait=False, cancel_futures=True)
 
     def __getstate__(self) -> dict:  # a Dask worker's copy makes its own thread
-        return {k: v for k, v in self.__dict__.items() if k not in ("_pool", "_ahead")}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_pool", "_ahead", "_history", "_history_lock")}
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state, _pool=None, _ahead=None)
+        self.__dict__.update(state, _pool=None, _ahead=None, _history={}, _history_lock=threading.Lock())
 
     def check_tables(self) -> None:
         """Read and check the bounds, the per-stream flags and bases, as decoding does on its first read."""
         self.sz3_bounds(0)
         self.corrected_streams(0)
         self.stream_bases(0)
+        self.predictions()
 
     def sz3_bounds(self, t: int) -> np.ndarray:
         """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
@@ -226,28 +252,78 @@ class CorrectedSZ3Store(LatentStore):
             self._bases = names[which]
         return self._bases[t]
 
+    def predictions(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(T, K, slabs) how each stream is predicted (0: not, 1: from t-1, 2: from t-1 and t-2) and
+        (T, K, slabs, 3) the coefficients (cvr.codecs.temporal); None before format 9."""
+        if self._pred_array is None:
+            return None
+        if self._pred is None:  # small, read once
+            pred = read_every_chunk(self._pred_array, str(self.path), self.sealed)
+            coef = read_every_chunk(self._coef_array, str(self.path), self.sealed)
+            wrong = temporal.check_predictions(pred, coef, self.keyframe_every)
+            if wrong:
+                raise StoreError(f"{self.path}: array {temporal.PRED_ARRAY} {wrong}; the store is damaged.")
+            self._pred, self._coef = pred, coef
+        return self._pred, self._coef
+
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
         return self._sz3_many(t, [(k, s)])[0]
 
     def _sz3_many(self, t: int, streams: list[tuple[int, int]], as_coded: bool = False) -> list[np.ndarray]:
-        """SZ3's values of (variable, slab) ``streams`` of timestep t, read side by side: in
-        original units, or in the store's ``space`` where ``as_coded``."""
+        """The base's values of (variable, slab) ``streams`` of timestep t (their predictions
+        added), read side by side: in original units, or in the store's ``space`` where ``as_coded``."""
+        found = self.predictions()
+        if found is None or not found[0].any():
+            coded = self._decoded(t, streams)
+        else:  # copies: the streams kept for later predictions are not to be changed
+            coded = [values.copy() for values in self._predicted(t, streams, *found)]
+        if self.space == "unit" and not as_coded:  # min + span u, in place
+            for (k, _), values in zip(streams, coded, strict=True):
+                values *= self.span[k]
+                values += self.vmin[k]
+        return coded
+
+    def _decoded(self, t: int, streams: list[tuple[int, int]]) -> list[np.ndarray]:
+        """The base codecs' values of ``streams`` of timestep t as stored, in the store's space."""
         names = [sz3_array_name(t, k, s) for k, s in streams]
         blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed)
         which = self.stream_bases(t)
-        return [self._sz3_values(name, blob, which[k][s], k, s, as_coded)
-                for name, blob, (k, s) in zip(names, blobs, streams, strict=True)]  # fmt: skip
+        return [self._sz3_values(name, blob, which[k][s], s) for name, blob, (k, s) in zip(names, blobs, streams,
+                                                                                          strict=True)]  # fmt: skip
 
-    def _sz3_values(self, name: str, stream: np.ndarray, base: str, k: int, s: int,
-                    as_coded: bool = False) -> np.ndarray:  # fmt: skip
+    def _predicted(self, t: int, streams: list[tuple[int, int]], pred: np.ndarray, coef: np.ndarray) -> list:
+        """:meth:`_decoded` with each stream's prediction from the timesteps before it added (at
+        most ``keyframe_every - 1`` of them decoded), the last ones kept for the next timestep's."""
+        out: list = [None] * len(streams)
+        with self._history_lock:
+            for i, (k, s) in enumerate(streams):
+                kept = self._history.get((k, s))
+                if kept is not None and t in kept:
+                    kept.move_to_end(t)
+                    out[i] = kept[t]
+        missing = [i for i, v in enumerate(out) if v is None]
+        for i, values in zip(missing, self._decoded(t, [streams[i] for i in missing]), strict=True):
+            k, s = streams[i]
+            order = int(pred[t, k, s])
+            if order:  # check_predictions: the timesteps before are in this one's group
+                history = [self._predicted(t - j, [(k, s)], pred, coef)[0] for j in range(1, order + 1)]
+                guess = temporal.predict(history, coef[t, k, s])
+                guess += values  # as the encoder added them up
+                values = guess
+            out[i] = values
+            with self._history_lock:
+                kept = self._history.setdefault((k, s), OrderedDict())
+                kept[t] = values
+                kept.move_to_end(t)
+                while len(kept) > self.HISTORY_PER_STREAM:
+                    kept.popitem(last=False)
+        return out
+
+    def _sz3_values(self, name: str, stream: np.ndarray, base: str, s: int) -> np.ndarray:
         a, b = self.slabs[s]
         try:
-            values = bases.decode(base, stream, (b - a, *self.shape[3:]))
-            if self.space == "unit" and not as_coded:  # min + span u, in place
-                values *= self.span[k]
-                values += self.vmin[k]
-            return values
+            return bases.decode(base, stream, (b - a, *self.shape[3:]))
         except Exception as e:
             raise StoreError(f"{self.path}: array {name} does not decode as {bases.LABELS[base]} "
                              f"({type(e).__name__}); the store is damaged.") from None  # fmt: skip

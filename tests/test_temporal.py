@@ -1,0 +1,193 @@
+"""Time in the default codec (format 9): streams coded from the timesteps before them, keyframes
+that bound random access, blocks that each start at one, and a store whose predictions are
+damaged refused."""
+
+import shutil
+
+import numpy as np
+import pytest
+import zarr
+
+from cvr import config as cvr_config
+from cvr.codecs import temporal
+from cvr.codecs.corrected_sz3.reader import CorrectedSZ3Store
+from cvr.encode import encode, encode_block, encode_gather, encode_plan
+from cvr.errors import CvrError
+from cvr.formats.latent import LatentStore
+from cvr.ingest import ingest
+from cvr.normalise import normalise
+from tests.conftest import tiny_config
+
+T = 12
+pytestmark = pytest.mark.xdist_group("temporal")  # with pytest -n: the module's stores are written once, on one worker
+
+
+@pytest.fixture(scope="module")
+def dense(tmp_path_factory):
+    """12 timesteps of two fields drifting a little from one dump to the next (time-dense output),
+    ingested and normalised; the config of an SZ3/SPERR store without a network."""
+    root = tmp_path_factory.mktemp("dense")
+    rng = np.random.default_rng(0)
+    z, y, x = np.meshgrid(*[np.linspace(0, 2 * np.pi, n) for n in (16, 24, 32)], indexing="ij")
+    data = np.empty((T, 2, *z.shape), dtype=np.float32)
+    grains = rng.normal(size=z.shape)  # a fixed fine structure the spatial predictors cannot guess
+    for t in range(T):
+        data[t, 0] = np.sin(z + 0.05 * t) * np.cos(y - 0.03 * t) + 0.3 * grains
+        data[t, 1] = np.where(np.sin(2 * x + 0.04 * t) > 0.3, 1.0, 0.0) + 0.2 * grains * (1 + 0.01 * t)
+    folder = root / "input"
+    folder.mkdir()
+    for t in range(T):
+        np.save(folder / f"step{t:03d}.npy", data[t])
+    cfg = tiny_config(root, synthetic={"enabled": False},
+                      input={"format": "npy", "glob": str(folder / "step*.npy"), "axis_order": "vzyx"},
+                      encode={"codec": "corrected-sz3", "sz3_search": False, "bases": ["sz3", "sperr"],
+                              "correction": {"enabled": False}})  # fmt: skip
+    d = cvr_config.dataset_dir(cfg)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    return data, cfg, d
+
+
+def _bound(data):
+    return 1e-2 * float(data[:, 0].max() - data[:, 0].min())
+
+
+STORES = {"bound_alone": lambda data: {"max_abs_error": _bound(data), "temporal": {"keyframe_every": 1}},
+          "bound_timed": lambda data: {"max_abs_error": _bound(data), "temporal": {"keyframe_every": 4}},
+          "ratio_alone": lambda data: {"target_ratio": 16, "temporal": {"keyframe_every": 1}},
+          "ratio_timed": lambda data: {"target_ratio": 16, "temporal": {"keyframe_every": 4}}}
+
+
+def _store(dense, name):
+    data, cfg, d = dense
+    encode_settings = STORES[name](data)
+    out = d / f"{name}.zarr"
+    if not out.exists():
+        c = cvr_config.load({**cfg, "encode": {**cfg["encode"], **encode_settings}})
+        encode(c, d / "raw.zarr", d / "stats.json", None, out)
+    return LatentStore(out, device="cpu")
+
+
+def _decoded(store):
+    return np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
+
+
+def _psnr(decoded, data):
+    span = data.max(axis=(0, 2, 3, 4)) - data.min(axis=(0, 2, 3, 4))
+    mse = np.mean((decoded.astype(np.float64) - data) ** 2, axis=(0, 2, 3, 4))
+    return 10 * np.log10(span**2 / mse)
+
+
+def test_under_a_bound_time_takes_fewer_bytes_and_every_value_stays_within_it(dense):
+    data = dense[0]
+    bound = _bound(data)
+    alone, timed = _store(dense, "bound_alone"), _store(dense, "bound_timed")
+    assert not alone.predictions()[0].any() and timed.predictions()[0].any()
+    for store in (alone, timed):
+        assert np.abs(_decoded(store) - data).max() <= bound
+    ratio = timed.attrs["bytes"]["ratio_with_decoder"] / alone.attrs["bytes"]["ratio_with_decoder"]
+    assert ratio > 1.2, ratio
+    saved = timed.attrs["codec"]["temporal"]["per_variable"]
+    assert sum(v["bytes"] for v in saved.values()) < sum(v["bytes_without_time"] for v in saved.values())
+
+
+def test_at_a_ratio_time_brings_the_store_nearer_the_data_at_the_same_bytes(dense):
+    data = dense[0]
+    alone, timed = _store(dense, "ratio_alone"), _store(dense, "ratio_timed")
+    a, b = (s.attrs["bytes"]["total_bytes"] for s in (alone, timed))
+    assert abs(a - b) <= 0.02 * a
+    gain = _psnr(_decoded(timed), data) - _psnr(_decoded(alone), data)
+    assert (gain > 0.5).all(), gain
+    reported = timed.attrs["codec"]["temporal"]["per_variable"]
+    assert all(v["db_gained"] > 0.5 for v in reported.values()), reported
+    assert "from the timesteps before" in timed.codec_line()
+
+
+def test_decoding_one_timestep_decodes_only_its_group(dense, monkeypatch):
+    """keyframe_every 4: timestep 7 needs timesteps 4 to 6 at most, and gives what decoding every
+    timestep in order gives."""
+    store = _store(dense, "bound_timed")
+    expected = _decoded(store)
+    fresh = LatentStore(store.path, device="cpu")
+    seen = []
+    real = CorrectedSZ3Store._decoded
+
+    def counting(self, t, streams):
+        seen.append(t)
+        return real(self, t, streams)
+
+    monkeypatch.setattr(CorrectedSZ3Store, "_decoded", counting)
+    assert np.array_equal(fresh.decode_timestep(7), expected[7])
+    assert set(seen) <= {4, 5, 6, 7} and 7 in seen
+    pred = store.predictions()[0]
+    assert not pred[[0, 4, 8]].any()  # the keyframes
+
+
+def test_each_block_starts_at_a_keyframe_and_the_gathered_store_decodes_as_one_encode(dense, tmp_path):
+    _, cfg, d = dense
+    c = cvr_config.load({**cfg, "blocks": 2, "encode": {**cfg["encode"], "target_ratio": 16,
+                                                       "temporal": {"keyframe_every": 4}}})  # fmt: skip
+    plan = tmp_path / "plan.json"
+    encode_plan(c, d / "raw.zarr", d / "stats.json", None, plan)
+    blocks = [encode_block(c, d / "raw.zarr", d / "stats.json", None, plan, b, tmp_path / f"b{b}.zarr") for b in (0, 1)]
+    encode_gather(c, d / "raw.zarr", d / "stats.json", None, plan, blocks, tmp_path / "latent.zarr")
+    store = LatentStore(tmp_path / "latent.zarr", device="cpu")
+    pred = store.predictions()[0]
+    assert not pred[[0, 4, 6, 8]].any() and pred.any()  # the blocks are timesteps 0-5 and 6-11
+    assert store.attrs["codec"]["temporal"]["per_variable"]
+    fresh = LatentStore(tmp_path / "latent.zarr", device="cpu")
+    assert np.array_equal(fresh.decode_timestep(11), _decoded(store)[11])
+
+
+def test_no_time_when_every_timestep_is_a_keyframe(dense):
+    store = _store(dense, "ratio_alone")
+    assert store.attrs["codec"]["temporal"]["predicted_streams"] == 0
+    assert "from the timesteps before" not in store.codec_line()
+
+
+@pytest.mark.parametrize("edit", ["at_timestep_0", "chain_too_long", "not_a_mode"])
+def test_damaged_predictions_are_refused(dense, tmp_path, edit):
+    """Beyond the seal (a rewritten chunk is refused by its SHA-256 first), the reader checks the
+    predictions themselves: one at timestep 0, a chain longer than the keyframes allow, a mode
+    that is none."""
+    src = _store(dense, "bound_timed").path
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(src, copy)
+    array = zarr.open_array(copy / temporal.PRED_ARRAY, mode="r+")
+    values = array[...]
+    if edit == "at_timestep_0":
+        values[0, 0, 0] = 1
+    elif edit == "chain_too_long":
+        values[1:8, 0, 0] = 1
+    else:
+        values[3, 1, 0] = 7
+    array[...] = values
+    with pytest.raises(CvrError, match=temporal.PRED_ARRAY):
+        LatentStore(copy, device="cpu").decode_timestep(5)
+
+
+def test_the_check_of_predictions_names_what_is_wrong():
+    pred = np.zeros((6, 1, 2), dtype=np.uint8)
+    coef = np.zeros((6, 1, 2, 3), dtype=np.float32)
+    assert temporal.check_predictions(pred, coef, 4) is None
+    pred[1], pred[2], pred[3] = 1, 2, 2
+    assert temporal.check_predictions(pred, coef, 4) is None  # depths 1, 2, 3
+    pred[4] = 1
+    assert "more than 3 timesteps" in temporal.check_predictions(pred, coef, 4)
+    pred[4] = 0
+    pred[2, 0, 1] = 0  # t-1 coded on its own: t=3 still needs t=1 through its t-2
+    assert temporal.check_predictions(pred, coef, 4) is None
+    coef[3, 0, 0, 0] = np.nan
+    assert "non-finite" in temporal.check_predictions(pred, coef, 4)
+    assert temporal.groups(range(3, 13), 4) == [[3], [4, 5, 6, 7], [8, 9, 10, 11], [12]]
+
+
+def test_the_prediction_is_the_fit_the_encoder_made():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(2, 4, 5, 6)).astype(np.float32)
+    target = (0.7 * a + 0.2 * b + 0.1).astype(np.float32)
+    coef = temporal.fit([a, b], target)
+    assert np.allclose(coef, [0.7, 0.2, 0.1], atol=1e-5)
+    assert np.abs(temporal.predict([a, b], coef) - target).max() < 1e-5
+    one = temporal.fit([a], target)
+    assert one[1] == 0 and np.isfinite(one).all()
