@@ -38,6 +38,7 @@ encode:
   max_psnr_loss: 0.1         # codec autoencoder alone, without a target: its own rate control
   decoder_dtype: float16
   max_abs_error: null        # a number turns on error-bounded mode (see error_bound)
+  temporal: {keyframe_every: 8}   # streams coded from the timesteps before where it pays; 1: no time
 
 metrics:
   baselines: [sz3, sperr, zfp]

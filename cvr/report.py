@@ -230,6 +230,31 @@ def _figures(where: dict, root: Path, training: dict, method: str = "autoencoder
     return parts
 
 
+def _time_table(attrs: dict) -> list[str]:
+    """What coding streams from the timesteps before them saved, per variable (format 9 on)."""
+    timed = (attrs.get("codec") or {}).get("temporal") or {}
+    per = timed.get("per_variable") or {}
+    if not per:
+        return []
+    bounded = (attrs["codec"].get("allocation") or {}).get("kind") in ("bound", "one", "shared")
+    if bounded:  # the quality is the bound's: time saves bytes
+        head = "<th>bytes</th><th>without time</th><th>saved</th>"
+        rows = "".join(f"<tr><th>{html.escape(name)}</th><td>{v['bytes']:,} B</td><td>{v['bytes_without_time']:,} B"
+                       f"</td><td>{100 * (1 - v['bytes'] / max(1, v['bytes_without_time'])):.1f} %</td></tr>"
+                       for name, v in per.items())  # fmt: skip
+        how = "each stream's bytes within its bound, against the stream coded on its own"
+    else:  # the bytes are the budget's: time brings the values nearer the data
+        head = "<th>bytes</th><th>PSNR gained</th>"
+        rows = "".join(f"<tr><th>{html.escape(name)}</th><td>{v['bytes']:,} B</td>"
+                       f"<td>{v['db_gained']:+.2f} dB</td></tr>" for name, v in per.items())  # fmt: skip
+        how = "the PSNR gained at each stream's bytes, against the stream coded on its own"
+    every = int(timed.get("keyframe_every", 1))
+    return [f"<h2>Time</h2><p>{timed.get('predicted_streams', 0)} of {timed.get('streams', 0)} streams are coded "
+            f"from the timesteps before them (a keyframe every {every} timesteps, so decoding one timestep decodes "
+            f"at most {max(0, every - 1)} others); what that saved per variable ({how}):</p><table><tr>"
+            f"<th>variable</th>{head}</tr>{rows}</table>"]
+
+
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     where = layout.under(dataset_dir)
     summary = read_json(where["summary"], "metrics summary")
@@ -268,6 +293,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
            f"chosen by {q['mode']}</td></tr>"] if (q := attrs.get("quantization")) else []),
         "</table>",
     ]
+    parts += _time_table(attrs)
     parts += _quality_tables(summary)
     curve_path = where["curve"]
     curve = read_json(curve_path, "rate-distortion points") if curve_path.is_file() else None

@@ -163,6 +163,9 @@ class CorrectedSZ3Store(LatentStore):
     def settings(self) -> dict:
         codec = self.attrs["codec"]
         out = {key: codec[key] for key in ("allocation", "slab", "streams_by_base") if key in codec}
+        if codec.get("temporal"):
+            out["temporal"] = {key: codec["temporal"][key] for key in ("keyframe_every", "predicted_streams", "streams")
+                               if key in codec["temporal"]}  # fmt: skip
         if codec.get("correction"):
             out["correction"] = {key: codec["correction"][key] for key in ("network", "precision")}
         return out

@@ -1,0 +1,189 @@
+"""Time in the default codec (format 9) against the same codec without it (issue 29).
+
+For each kind of bench/kinds.py (by default the two time-dense ones, dumped every few solver
+steps, and two sparse ones), written and ingested as a user's files are, the default codec
+(corrected-sz3, its bases per stream, the config's defaults) is encoded with time
+(``encode.temporal.keyframe_every``, default 8) and without it (``keyframe_every: 1``):
+
+- at each target ratio: both stores' mean PSNR (MAX = each variable's range, over every
+  timestep and variable) at the same bytes, and the bytes the store without time needs for the
+  PSNR the store with time reaches (the store without time encoded again at that
+  ``target_psnr``; its ratio at exactly that PSNR interpolated, log-linearly in the ratio,
+  between its two points), so "x bytes" is how many times fewer bytes time needs at equal PSNR;
+- at each error bound (a fraction of each variable's range): both ratios, every voxel checked
+  within the bound;
+- decoding: every timestep in order (Mvox/s), and one timestep from a freshly opened store
+  (the viewer's first frame on a timestep switch: the last timestep, the farthest from its
+  keyframe), both stores.
+
+The learned correction is off by default (``--correction`` turns it on): it is the same in
+both stores and takes most of the encode time; what is measured is what time adds.
+
+    .venv/bin/python bench/temporal.py
+    .venv/bin/python bench/temporal.py --kinds turbulence_dense --ratios 32 --bounds 1e-2
+
+Writes bench/out/temporal.json and docs/benchmarks/temporal.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import OUT, ROOT, write_json
+from kinds import KINDS, TIME_DENSE, write_npy
+
+from cvr import config as cvr_config
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
+from cvr.ingest import ingest
+from cvr.normalise import normalise
+
+WORK = OUT / "temporal"
+
+
+def dataset(kind: str, data: np.ndarray, names: list[str], correction: bool) -> tuple[dict, Path]:
+    folder = WORK / "input" / kind
+    if folder.exists():
+        shutil.rmtree(folder)
+    write_npy(data, folder)
+    cfg = cvr_config.load(ROOT / "config" / "config.yaml")
+    cfg.update({"results": str(WORK), "dataset": kind})
+    cfg["synthetic"]["enabled"] = False
+    cfg["input"].update({"glob": str(folder / "step*.npy"), "axis_order": "vzyx",
+                         "rename": {f"var{i}": n for i, n in enumerate(names)}})  # fmt: skip
+    cfg["encode"].update({"codec": "corrected-sz3"})
+    if not correction:
+        cfg["encode"]["correction"] = {"enabled": False}
+    cfg = cvr_config.load(cfg)
+    d = cvr_config.dataset_dir(cfg)
+    if d.exists():
+        shutil.rmtree(d)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    return cfg, d
+
+
+def store_of(cfg: dict, d: Path, name: str, every: int, **target) -> tuple[LatentStore, float]:
+    c = cvr_config.load({**cfg, "encode": {**{k: v for k, v in cfg["encode"].items()
+                                                if k not in ("target_ratio", "target_psnr", "max_abs_error")},
+                                             **target, "temporal": {"keyframe_every": every}}})  # fmt: skip
+    start = time.perf_counter()
+    encode(c, d / "raw.zarr", d / "stats.json", d / "no-model.pt", d / f"{name}.zarr")
+    return LatentStore(d / f"{name}.zarr", device="cpu"), time.perf_counter() - start
+
+
+def scores(store: LatentStore, data: np.ndarray) -> dict:
+    spans = data.max(axis=(0, 2, 3, 4)).astype(np.float64) - data.min(axis=(0, 2, 3, 4))
+    start = time.perf_counter()
+    decoded = np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
+    seconds = time.perf_counter() - start
+    err = decoded.astype(np.float64) - data
+    psnr = [10 * math.log10(spans[k] ** 2 / max(float(np.mean(err[t, k] ** 2)), 1e-300))
+            for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
+    fresh = LatentStore(store.path, device="cpu")
+    start = time.perf_counter()
+    fresh.decode_timestep(store.shape[0] - 1)
+    one = time.perf_counter() - start
+    return {"ratio": store.bytes["ratio_with_decoder"], "bytes": store.bytes["total_bytes"],
+            "psnr": float(np.mean(psnr)), "worst": float(max(np.abs(err[:, k]).max() / spans[k]
+                                                             for k in range(data.shape[1]))),
+            "decode_mvox_s": data.size / seconds / 1e6, "last_timestep_s": one,
+            "predicted": (store.attrs["codec"].get("temporal") or {}).get("predicted_streams", 0),
+            "streams": (store.attrs["codec"].get("temporal") or {}).get("streams", 0)}  # fmt: skip
+
+
+def ratio_at(points: list[tuple[float, float]], psnr: float) -> float:
+    """The ratio at ``psnr`` on the line through two (ratio, PSNR) points, log-linear in the ratio."""
+    (r0, p0), (r1, p1) = points
+    if abs(p1 - p0) < 1e-9:
+        return r0
+    return math.exp(math.log(r0) + (psnr - p0) * (math.log(r1) - math.log(r0)) / (p1 - p0))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--kinds", nargs="+", default=[*TIME_DENSE, "turbulence", "hydration"], choices=list(KINDS))
+    p.add_argument("--ratios", nargs="+", type=float, default=[32, 128])
+    p.add_argument("--bounds", nargs="+", type=float, default=[1e-2, 1e-3])
+    p.add_argument("--keyframe-every", type=int, default=None, help="default: the config's")
+    p.add_argument("--correction", action="store_true", help="the learned correction on, in both stores")
+    args = p.parse_args()
+    every = args.keyframe_every or cvr_config.load({})["encode"]["temporal"]["keyframe_every"]
+    print(f"the default codec with time (a keyframe every {every} timesteps) and without (every timestep a "
+          f"keyframe); learned correction {'on' if args.correction else 'off'} in both\n", flush=True)
+    results = {}
+    for kind in args.kinds:
+        start = time.perf_counter()
+        data, names = KINDS[kind]()
+        cfg, d = dataset(kind, data, names, args.correction)
+        rows, bounds = [], []
+        for ratio in args.ratios:
+            timed, s_t = store_of(cfg, d, f"time_{ratio:g}", every, target_ratio=ratio)
+            alone, s_a = store_of(cfg, d, f"alone_{ratio:g}", 1, target_ratio=ratio)
+            a, b = scores(timed, data), scores(alone, data)
+            again, _ = store_of(cfg, d, f"alone_psnr_{ratio:g}", 1, target_psnr=a["psnr"])
+            c = scores(again, data)
+            equal = ratio_at([(b["ratio"], b["psnr"]), (c["ratio"], c["psnr"])], a["psnr"])
+            rows.append({"target": ratio, "time": a, "alone": b, "alone_at_psnr": c, "alone_ratio_at_psnr": equal,
+                         "fewer_bytes": a["ratio"] / equal, "encode_s": [s_t, s_a]})  # fmt: skip
+        for rel in args.bounds:
+            timed, _ = store_of(cfg, d, f"time_b{rel:g}", every, max_abs_error=rel, error_bound="relative")
+            alone, _ = store_of(cfg, d, f"alone_b{rel:g}", 1, max_abs_error=rel, error_bound="relative")
+            a, b = scores(timed, data), scores(alone, data)
+            bounds.append({"bound": rel, "time": a, "alone": b, "gain": a["ratio"] / b["ratio"]})
+        results[kind] = {"shape": list(data.shape), "rows": rows, "bounds": bounds,
+                         "seconds": time.perf_counter() - start}  # fmt: skip
+        t, k = data.shape[:2]
+        print(f"## {kind}: {t} timesteps x {k} variables x {'x'.join(map(str, data.shape[2:]))} "
+              f"({time.perf_counter() - start:.0f} s)\n")
+        print("| target | ratio | PSNR with time | PSNR without | dB gained | ratio without time at the same PSNR "
+              "| x fewer bytes | streams predicted |")
+        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        for r in rows:
+            a, b, c = r["time"], r["alone"], r["alone_at_psnr"]
+            print(f"| {r['target']:g}:1 | {a['ratio']:.1f} | {a['psnr']:.2f} | {b['psnr']:.2f} | "
+                  f"{a['psnr'] - b['psnr']:+.2f} | {r['alone_ratio_at_psnr']:.1f} (encoded: {c['ratio']:.1f} at "
+                  f"{c['psnr']:.2f} dB) | {r['fewer_bytes']:.3f} | {a['predicted']} of {a['streams']} |")
+        print("\n| bound | ratio with time | without | x ratio | worst with time | worst without |")
+        print("| ---: | ---: | ---: | ---: | ---: | ---: |")
+        for r in bounds:
+            a, b = r["time"], r["alone"]
+            print(f"| {r['bound']:g} | {a['ratio']:.2f} | {b['ratio']:.2f} | {r['gain']:.3f} | {a['worst']:.3g} | "
+                  f"{b['worst']:.3g} |")
+        first = rows[0] if rows else (bounds[0] if bounds else None)
+        if first:
+            a, b = first["time"], first["alone"]
+            slower = a["last_timestep_s"] / b["last_timestep_s"]
+            print(f"\ndecode: every timestep in order {a['decode_mvox_s']:.1f} Mvox/s with time, "
+                  f"{b['decode_mvox_s']:.1f} without; the last timestep from a freshly opened store "
+                  f"{a['last_timestep_s']:.3f} s with time, {b['last_timestep_s']:.3f} s without ({slower:.2f}x)\n",
+                  flush=True)  # fmt: skip
+    print("verdicts (issue 29):")
+    for kind, res in results.items():
+        high = [r for r in res["rows"] if r["target"] >= 32]
+        fewer = ", ".join(f"{r['fewer_bytes']:.2f}" for r in high)
+        gains = ", ".join(f"{b['gain']:.3f}" for b in res["bounds"])
+        if kind in TIME_DENSE:
+            print(f"  {kind} (time-dense): at least 1.5x fewer bytes at equal PSNR at every ratio from 32:1: "
+                  f"{all(r['fewer_bytes'] >= 1.5 for r in high)} ({fewer}); at least 1.25x the ratio at every "
+                  f"bound: {all(b['gain'] >= 1.25 for b in res['bounds'])} ({gains})")  # fmt: skip
+        else:
+            never = all(r["time"]["psnr"] >= r["alone"]["psnr"] - 0.1 for r in res["rows"]) and \
+                all(b["gain"] >= 0.999 for b in res["bounds"])  # fmt: skip
+            print(f"  {kind}: never worse than without time (within 0.1 dB at each ratio, no lower ratio at each "
+                  f"bound): {never} (x fewer bytes {fewer}; x ratio {gains})")
+        print(f"  {kind}: every voxel within the bound: "
+              f"{all(b['time']['worst'] <= b['bound'] * (1 + 1e-6) for b in res['bounds'])}")
+    write_json("temporal", {"keyframe_every": every, "correction": args.correction, "kinds": results})
+
+
+if __name__ == "__main__":
+    main()
