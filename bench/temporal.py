@@ -7,9 +7,10 @@ steps, and two sparse ones), written and ingested as a user's files are, the def
 
 - at each target ratio: both stores' mean PSNR (MAX = each variable's range, over every
   timestep and variable) at the same bytes, and the bytes the store without time needs for the
-  PSNR the store with time reaches (the store without time encoded again at that
-  ``target_psnr``; its ratio at exactly that PSNR interpolated, log-linearly in the ratio,
-  between its two points), so "x bytes" is how many times fewer bytes time needs at equal PSNR;
+  PSNR the store with time reaches: the store without time is encoded at each target ratio and
+  at half of it, and its ratio at that PSNR interpolated on that curve, log-linearly in the
+  ratio (extrapolated from its two nearest points where the PSNR is above the curve, marked
+  ">"), so "x fewer bytes" is how many times fewer bytes time needs at equal PSNR;
 - at each error bound (a fraction of each variable's range): both ratios, every voxel checked
   within the bound;
 - decoding: every timestep in order (Mvox/s), and one timestep from a freshly opened store
@@ -28,6 +29,7 @@ Writes bench/out/temporal.json and docs/benchmarks/temporal.md.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import shutil
 import sys
@@ -49,11 +51,12 @@ from cvr.normalise import normalise
 WORK = OUT / "temporal"
 
 
-def dataset(kind: str, data: np.ndarray, names: list[str], correction: bool) -> tuple[dict, Path]:
+def dataset(kind: str, data: np.ndarray, names: list[str], correction: bool, reuse: bool) -> tuple[dict, Path]:
     folder = WORK / "input" / kind
-    if folder.exists():
+    if folder.exists() and not reuse:
         shutil.rmtree(folder)
-    write_npy(data, folder)
+    if not folder.exists():
+        write_npy(data, folder)
     cfg = cvr_config.load(ROOT / "config" / "config.yaml")
     cfg.update({"results": str(WORK), "dataset": kind})
     cfg["synthetic"]["enabled"] = False
@@ -64,6 +67,8 @@ def dataset(kind: str, data: np.ndarray, names: list[str], correction: bool) -> 
         cfg["encode"]["correction"] = {"enabled": False}
     cfg = cvr_config.load(cfg)
     d = cvr_config.dataset_dir(cfg)
+    if reuse and (d / "stats.json").is_file():
+        return cfg, d
     if d.exists():
         shutil.rmtree(d)
     ingest(cfg, d / "raw.zarr")
@@ -71,7 +76,12 @@ def dataset(kind: str, data: np.ndarray, names: list[str], correction: bool) -> 
     return cfg, d
 
 
+REUSE = False
+
+
 def store_of(cfg: dict, d: Path, name: str, every: int, **target) -> tuple[LatentStore, float]:
+    if REUSE and (d / f"{name}.zarr").is_dir():  # --reuse: a store the same code wrote before
+        return LatentStore(d / f"{name}.zarr", device="cpu"), float("nan")
     c = cvr_config.load({**cfg, "encode": {**{k: v for k, v in cfg["encode"].items()
                                                 if k not in ("target_ratio", "target_psnr", "max_abs_error")},
                                              **target, "temporal": {"keyframe_every": every}}})  # fmt: skip
@@ -100,12 +110,16 @@ def scores(store: LatentStore, data: np.ndarray) -> dict:
             "streams": (store.attrs["codec"].get("temporal") or {}).get("streams", 0)}  # fmt: skip
 
 
-def ratio_at(points: list[tuple[float, float]], psnr: float) -> float:
-    """The ratio at ``psnr`` on the line through two (ratio, PSNR) points, log-linear in the ratio."""
-    (r0, p0), (r1, p1) = points
+def ratio_at(curve: list[tuple[float, float]], psnr: float) -> tuple[float, bool]:
+    """The ratio at ``psnr`` on a curve of (ratio, PSNR) points, log-linear in the ratio between
+    the two points around it (or the two nearest, extrapolated: then True)."""
+    curve = sorted(curve)
+    pairs = list(itertools.pairwise(curve))
+    inside = [(a, b) for a, b in pairs if min(a[1], b[1]) <= psnr <= max(a[1], b[1])]
+    (r0, p0), (r1, p1) = inside[0] if inside else (pairs[0] if psnr > curve[0][1] else pairs[-1])
     if abs(p1 - p0) < 1e-9:
-        return r0
-    return math.exp(math.log(r0) + (psnr - p0) * (math.log(r1) - math.log(r0)) / (p1 - p0))
+        return r0, not inside
+    return math.exp(math.log(r0) + (psnr - p0) * (math.log(r1) - math.log(r0)) / (p1 - p0)), not inside
 
 
 def main() -> None:
@@ -115,7 +129,10 @@ def main() -> None:
     p.add_argument("--bounds", nargs="+", type=float, default=[1e-2, 1e-3])
     p.add_argument("--keyframe-every", type=int, default=None, help="default: the config's")
     p.add_argument("--correction", action="store_true", help="the learned correction on, in both stores")
+    p.add_argument("--reuse", action="store_true", help="keep the stores a run before wrote (same code)")
     args = p.parse_args()
+    global REUSE
+    REUSE = args.reuse
     every = args.keyframe_every or cvr_config.load({})["encode"]["temporal"]["keyframe_every"]
     print(f"the default codec with time (a keyframe every {every} timesteps) and without (every timestep a "
           f"keyframe); learned correction {'on' if args.correction else 'off'} in both\n", flush=True)
@@ -123,17 +140,18 @@ def main() -> None:
     for kind in args.kinds:
         start = time.perf_counter()
         data, names = KINDS[kind]()
-        cfg, d = dataset(kind, data, names, args.correction)
+        cfg, d = dataset(kind, data, names, args.correction, args.reuse)
         rows, bounds = [], []
+        curve = {}  # the store without time at each target ratio and half of it
+        for ratio in sorted({r for t in args.ratios for r in (t, t / 2)}):
+            curve[ratio] = scores(store_of(cfg, d, f"alone_{ratio:g}", 1, target_ratio=ratio)[0], data)
+        points = [(c["ratio"], c["psnr"]) for c in curve.values()]
         for ratio in args.ratios:
             timed, s_t = store_of(cfg, d, f"time_{ratio:g}", every, target_ratio=ratio)
-            alone, s_a = store_of(cfg, d, f"alone_{ratio:g}", 1, target_ratio=ratio)
-            a, b = scores(timed, data), scores(alone, data)
-            again, _ = store_of(cfg, d, f"alone_psnr_{ratio:g}", 1, target_psnr=a["psnr"])
-            c = scores(again, data)
-            equal = ratio_at([(b["ratio"], b["psnr"]), (c["ratio"], c["psnr"])], a["psnr"])
-            rows.append({"target": ratio, "time": a, "alone": b, "alone_at_psnr": c, "alone_ratio_at_psnr": equal,
-                         "fewer_bytes": a["ratio"] / equal, "encode_s": [s_t, s_a]})  # fmt: skip
+            a, b = scores(timed, data), curve[ratio]
+            equal, outside = ratio_at(points, a["psnr"])
+            rows.append({"target": ratio, "time": a, "alone": b, "alone_ratio_at_psnr": equal,
+                         "extrapolated": outside, "fewer_bytes": a["ratio"] / equal, "encode_s": s_t})  # fmt: skip
         for rel in args.bounds:
             timed, _ = store_of(cfg, d, f"time_b{rel:g}", every, max_abs_error=rel, error_bound="relative")
             alone, _ = store_of(cfg, d, f"alone_b{rel:g}", 1, max_abs_error=rel, error_bound="relative")
@@ -144,14 +162,15 @@ def main() -> None:
         t, k = data.shape[:2]
         print(f"## {kind}: {t} timesteps x {k} variables x {'x'.join(map(str, data.shape[2:]))} "
               f"({time.perf_counter() - start:.0f} s)\n")
-        print("| target | ratio | PSNR with time | PSNR without | dB gained | ratio without time at the same PSNR "
+        print("without time: " + ", ".join(f"{c['ratio']:.1f}:1 {c['psnr']:.2f} dB" for c in curve.values()))
+        print("\n| target | ratio | PSNR with time | PSNR without | dB gained | ratio without time at the same PSNR "
               "| x fewer bytes | streams predicted |")
         print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for r in rows:
-            a, b, c = r["time"], r["alone"], r["alone_at_psnr"]
+            a, b, mark = r["time"], r["alone"], "> " if r["extrapolated"] else ""
             print(f"| {r['target']:g}:1 | {a['ratio']:.1f} | {a['psnr']:.2f} | {b['psnr']:.2f} | "
-                  f"{a['psnr'] - b['psnr']:+.2f} | {r['alone_ratio_at_psnr']:.1f} (encoded: {c['ratio']:.1f} at "
-                  f"{c['psnr']:.2f} dB) | {r['fewer_bytes']:.3f} | {a['predicted']} of {a['streams']} |")
+                  f"{a['psnr'] - b['psnr']:+.2f} | {r['alone_ratio_at_psnr']:.1f} | {mark}{r['fewer_bytes']:.3f} | "
+                  f"{a['predicted']} of {a['streams']} |")
         print("\n| bound | ratio with time | without | x ratio | worst with time | worst without |")
         print("| ---: | ---: | ---: | ---: | ---: | ---: |")
         for r in bounds:

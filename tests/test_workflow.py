@@ -149,7 +149,10 @@ def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(ci_dag, tmp_p
         == {"encode_plan": 1, "encode_block": 2, "encode_gather": 1, "metrics_block": 2, "metrics": 1}, counts
     assert "encode" not in counts
     d = ci_dag["results"] / "ci"
-    cfg = cvr_config.load({**yaml.safe_load((ROOT / "config" / "ci.yaml").read_text()), "results": str(tmp_path)})
+    settings = yaml.safe_load((ROOT / "config" / "ci.yaml").read_text())
+    # each block starts at a keyframe (timesteps 0-1 and 2): one encode with a keyframe every 2 has the same
+    settings["encode"] = {**settings.get("encode", {}), "temporal": {"keyframe_every": 2}}
+    cfg = cvr_config.load({**settings, "results": str(tmp_path)})
     encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", tmp_path / "one.zarr")
     a, b = (zarr.open_group(p, mode="r") for p in (d / "latent.zarr", tmp_path / "one.zarr"))
     with warnings.catch_warnings():  # Snakemake's .snakemake_timestamp in the folder is not Zarr's

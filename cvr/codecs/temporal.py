@@ -11,7 +11,9 @@ store's coding space), so the encoder predicts from what the reader will have an
 not accumulate. The coefficients are the least-squares fit of the stream to its history (12
 bytes a stream, stored). Each stream is coded both ways and keeps the better (the fewer bytes
 within the bound, or the nearer the data at the same bytes): where time does not pay, a
-stream is coded on its own, as before format 9.
+stream is coded on its own, as before format 9. The second coding is tried only where a probe
+says it may pay (:func:`promising`: SZ3's residual stream smaller than its stream of the values
+at the stream's bound), which keeps encoding sparse dumps about as fast as without time.
 
 **Random access stays bounded**: every ``keyframe_every``-th timestep (and the first of each
 block of timesteps a cluster job codes) is a keyframe, coded on its own, so decoding any
@@ -70,6 +72,18 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
         out += history[1].astype(np.float32) * c[1]
     out += c[2]
     return out
+
+
+def promising(values: np.ndarray, guess: np.ndarray, bound: float) -> bool:
+    """Whether coding ``values`` as their residual against ``guess`` may pay: SZ3's stream of the
+    residual at ``bound`` (the stream's own) is smaller than its stream of the values at the same
+    bound. Two SZ3 calls, so that a stream where time does not pay (sparse dumps: most of them)
+    is not coded a second time with every base and SZ3's stream search."""
+    if not bound > 0:
+        return True
+    from cvr.codecs.sz3 import sz3_compress
+
+    return len(sz3_compress(values - guess, bound)) < len(sz3_compress(values, bound))
 
 
 def check_predictions(pred: np.ndarray, coef: np.ndarray, every: int) -> str | None:

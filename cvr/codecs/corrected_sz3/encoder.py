@@ -211,6 +211,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         if past:
                             c = temporal.fit(past, target)
                             guess = temporal.predict(past, c)
+                            probe = bounds[v, s] / (1.0 if kind == "bound" else float(self.span[v]))
+                        if past and temporal.promising(target, guess, probe):
                             p_base, p_blob, p_bound, residual = code(target - guess, v, budget - temporal.COEF_BYTES)
                             guess += residual  # what the reader adds up
                             if better((len(p_blob) + temporal.COEF_BYTES, guess), own, target, v):
