@@ -185,9 +185,17 @@ def test_the_check_of_predictions_names_what_is_wrong():
 def test_the_prediction_is_the_fit_the_encoder_made():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(2, 4, 5, 6)).astype(np.float32)
-    target = (0.7 * a + 0.2 * b + 0.1).astype(np.float32)
+    target = (0.7 * a + 0.2 * b + 0.5 * temporal.smooth(a) + 0.1).astype(np.float32)
     coef = temporal.fit([a, b], target)
-    assert np.allclose(coef, [0.7, 0.2, 0.1], atol=1e-5)
+    assert np.allclose(coef, [0.7, 0.2, 0.5, 0.1], atol=1e-5)
     assert np.abs(temporal.predict([a, b], coef) - target).max() < 1e-5
     one = temporal.fit([a], target)
     assert one[1] == 0 and np.isfinite(one).all()
+
+
+def test_the_smoothing_is_a_box_mean_with_its_edges_repeated():
+    v = np.arange(2 * 3 * 4, dtype=np.float32).reshape(2, 3, 4)
+    padded = np.pad(v.astype(np.float64), 1, mode="edge")
+    box = sum(padded[i:i + 2, j:j + 3, k:k + 4] for i in range(3) for j in range(3) for k in range(3)) / 27
+    assert np.allclose(temporal.smooth(v), box, atol=1e-5)
+    assert temporal.smooth(v).dtype == np.float32 and temporal.smooth(v[:1]).shape == (1, 3, 4)

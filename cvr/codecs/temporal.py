@@ -4,12 +4,14 @@ Consecutive dumps of a simulation share most of their structure, so a stream (a 
 slab of one variable) may be coded as its *residual* against a prediction from the same
 slab's decoded values at the one or two timesteps before it:
 
-    prediction = c1 x(t-1) + c2 x(t-2) + c0          (c2 = 0 for a prediction from t-1 alone)
+    prediction = c1 x(t-1) + c2 x(t-2) + c3 B(x(t-1)) + c0    (c2 = 0 from t-1 alone)
 
 with x the values the reader decodes (the base codec's, before the learned correction, in the
 store's coding space), so the encoder predicts from what the reader will have and errors do
-not accumulate. The coefficients are the least-squares fit of the stream to its history (12
-bytes a stream, stored). Each stream is coded both ways and keeps the better (the fewer bytes
+not accumulate, and B the 3x3x3 box mean (:func:`smooth`): x(t-1) carries its own coding
+error, and the fit weighs the smoothed copy against it (on the time-dense turbulence at 32:1,
++0.7 dB over the fit without it). The coefficients are the least-squares fit of the stream to
+its history (16 bytes a stream, stored). Each stream is coded both ways and keeps the better (the fewer bytes
 within the bound, or the nearer the data at the same bytes): where time does not pay, a
 stream is coded on its own, as before format 9. The second coding is tried only where a probe
 says it may pay (:func:`promising`: SZ3's residual stream smaller than its stream of the values
@@ -31,10 +33,11 @@ import numpy as np
 #: array (T, K, slabs) uint8: 0 a stream coded on its own, 1 its residual against a prediction
 #: from timestep t-1, 2 from t-1 and t-2
 PRED_ARRAY = "stream_pred"
-#: array (T, K, slabs, 3) float32: each predicted stream's coefficients c1, c2, c0
+#: array (T, K, slabs, 4) float32: each predicted stream's coefficients c1, c2, c3, c0
 COEF_ARRAY = "stream_coef"
-#: the coefficients' bytes a predicted stream costs (float32 x 3)
-COEF_BYTES = 12
+#: the coefficients a predicted stream has, and their bytes (float32)
+COEFS = 4
+COEF_BYTES = 4 * COEFS
 
 
 def groups(timesteps: Sequence[int], every: int) -> list[list[int]]:
@@ -48,29 +51,48 @@ def groups(timesteps: Sequence[int], every: int) -> list[list[int]]:
     return out
 
 
+def smooth(values: np.ndarray) -> np.ndarray:
+    """The 3x3x3 box mean of a (Z, Y, X) float32 slab, its edges repeated: one axis at a time, in
+    float32, the same bits on every machine (numpy's elementwise sums, in a fixed order)."""
+    out = np.asarray(values, dtype=np.float32)
+    third = np.float32(1.0 / 3.0)
+    for axis in range(out.ndim):
+        if out.shape[axis] == 1:
+            continue
+        padded = np.concatenate([np.take(out, [0], axis=axis), out, np.take(out, [-1], axis=axis)], axis=axis)
+        n = out.shape[axis]
+        part = [np.take(padded, np.arange(i, i + n), axis=axis) for i in range(3)]
+        out = ((part[0] + part[1]) + part[2]) * third
+    return out
+
+
 def fit(history: Sequence[np.ndarray], values: np.ndarray) -> np.ndarray:
-    """The float32 coefficients (c1, c2, c0) of the least-squares prediction of ``values`` from
-    ``history`` (the decoded values at t-1, then t-2 where there is one)."""
-    columns = [h.reshape(-1).astype(np.float64) for h in history[:2]]
-    a = np.stack([*columns, np.ones(values.size)], axis=1)
+    """The float32 coefficients (c1, c2, c3, c0) of the least-squares prediction of ``values``
+    from ``history`` (the decoded values at t-1, then t-2 where there is one)."""
+    two = len(history) > 1
+    columns = [history[0], *([history[1]] if two else []), smooth(history[0])]
+    a = np.stack([c.reshape(-1).astype(np.float64) for c in columns] + [np.ones(values.size)], axis=1)
     coef, *_ = np.linalg.lstsq(a, values.reshape(-1).astype(np.float64), rcond=None)
+    out = np.zeros(COEFS, dtype=np.float32)
     if not np.isfinite(coef).all():
-        coef = np.array([1.0, *([0.0] * len(columns))])
-    out = np.zeros(3, dtype=np.float32)
+        out[0] = 1.0
+        return out
     out[0] = coef[0]
-    if len(columns) == 2:
+    if two:
         out[1] = coef[1]
-    out[2] = coef[-1]
+    out[2], out[3] = coef[-2], coef[-1]
     return out
 
 
 def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
-    """The prediction ``c1 x(t-1) [+ c2 x(t-2)] + c0``, float32, as encoder and reader compute it."""
+    """The prediction ``c1 x(t-1) [+ c2 x(t-2)] + c3 B(x(t-1)) + c0``, float32, as encoder and
+    reader compute it."""
     c = np.asarray(coef, dtype=np.float32)
     out = history[0].astype(np.float32) * c[0]
     if len(history) > 1:
         out += history[1].astype(np.float32) * c[1]
-    out += c[2]
+    out += smooth(history[0]) * c[2]
+    out += c[3]
     return out
 
 

@@ -105,7 +105,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         group.create_array(temporal.PRED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
-        group.create_array(temporal.COEF_ARRAY, shape=(t, k, len(self.slabs), 3), chunks=(1, k, len(self.slabs), 3),
+        group.create_array(temporal.COEF_ARRAY, shape=(t, k, len(self.slabs), temporal.COEFS),
+                           chunks=(1, k, len(self.slabs), temporal.COEFS),
                            dtype="float32", compressors=self.zstd,
                            dimension_names=("time", "variable", "slab", "coefficient"), fill_value=0.0,
                            config=ARRAY_CONFIG)  # fmt: skip
@@ -197,7 +198,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 bounds = np.zeros((k, nslabs))
                 which = np.zeros(bounds.shape, dtype=np.uint8)
                 pred = np.zeros(bounds.shape, dtype=np.uint8)
-                coef = np.zeros((k, nslabs, 3), dtype=np.float32)
+                coef = np.zeros((k, nslabs, temporal.COEFS), dtype=np.float32)
                 coded = np.empty(volume.shape, dtype=np.float32)
                 for v in range(k):
                     target_all = volume[v] if kind == "bound" or plan["space"] != "unit" else \

@@ -126,8 +126,9 @@ class CorrectedSZ3Store(LatentStore):
             self._base_array = self.group[BASE_ARRAY]
         self._pred_array = self._coef_array = self._pred = self._coef = None
         if self.attrs["format_version"] >= 9:
-            self._check_shapes({temporal.PRED_ARRAY: ((t, k, len(self.slabs)), np.dtype("uint8")),
-                                temporal.COEF_ARRAY: ((t, k, len(self.slabs), 3), np.dtype("float32"))})  # fmt: skip
+            n = len(self.slabs)
+            self._check_shapes({temporal.PRED_ARRAY: ((t, k, n), np.dtype("uint8")),
+                                temporal.COEF_ARRAY: ((t, k, n, temporal.COEFS), np.dtype("float32"))})  # fmt: skip
             self._pred_array, self._coef_array = self.group[temporal.PRED_ARRAY], self.group[temporal.COEF_ARRAY]
         self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
         self._history_lock = threading.Lock()
@@ -257,7 +258,7 @@ class CorrectedSZ3Store(LatentStore):
 
     def predictions(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(T, K, slabs) how each stream is predicted (0: not, 1: from t-1, 2: from t-1 and t-2) and
-        (T, K, slabs, 3) the coefficients (cvr.codecs.temporal); None before format 9."""
+        (T, K, slabs, 4) the coefficients (cvr.codecs.temporal); None before format 9."""
         if self._pred_array is None:
             return None
         if self._pred is None:  # small, read once
