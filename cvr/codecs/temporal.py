@@ -55,14 +55,17 @@ def smooth(values: np.ndarray) -> np.ndarray:
     """The 3x3x3 box mean of a (Z, Y, X) float32 slab, its edges repeated: one axis at a time, in
     float32, the same bits on every machine (numpy's elementwise sums, in a fixed order)."""
     out = np.asarray(values, dtype=np.float32)
-    third = np.float32(1.0 / 3.0)
-    for axis in range(out.ndim):
-        if out.shape[axis] == 1:
-            continue
-        padded = np.concatenate([np.take(out, [0], axis=axis), out, np.take(out, [-1], axis=axis)], axis=axis)
+    third, ndim = np.float32(1.0 / 3.0), out.ndim
+    for axis in range(ndim):
         n = out.shape[axis]
-        part = [np.take(padded, np.arange(i, i + n), axis=axis) for i in range(3)]
-        out = ((part[0] + part[1]) + part[2]) * third
+        if n == 1:
+            continue
+
+        def cut(a: int, b: int, axis: int = axis) -> tuple:
+            return tuple(slice(a, b) if i == axis else slice(None) for i in range(ndim))
+
+        padded = np.concatenate([out[cut(0, 1)], out, out[cut(n - 1, n)]], axis=axis)
+        out = ((padded[cut(0, n)] + padded[cut(1, n + 1)]) + padded[cut(2, n + 2)]) * third
     return out
 
 
