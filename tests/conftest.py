@@ -65,8 +65,12 @@ def tiny_config(results: Path, **overrides) -> dict:
         "render": {"image_size": 48, "variables": [0], "timesteps": [0, -1]},
         "dask": {"workers": 2},
         # the paper's store: the autoencoder, float32 latents and weights; tests of cvr's own
-        # codecs (quantized latents, corrected SZ3, auto) encode their own
-        "encode": {"codec": "autoencoder", "latent": "float32", "decoder_dtype": "float32"},
+        # codecs (quantized latents, corrected SZ3, auto) encode their own. No time (every
+        # timestep a keyframe), which codes each stream a second time where it may pay: the
+        # suite's budget; tests/test_temporal.py, the golden store of format 9 and the DAGs of
+        # config/ci.yaml and config/examples/ run the default's time
+        "encode": {"codec": "autoencoder", "latent": "float32", "decoder_dtype": "float32",
+                   "temporal": {"keyframe_every": 1}},
     }  # fmt: skip
     for key, value in overrides.items():
         cfg[key] = {**cfg.get(key, {}), **value} if isinstance(value, dict) else value
