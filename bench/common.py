@@ -90,6 +90,17 @@ def prepare(name: str, overrides: dict | None = None) -> tuple[dict, Path]:
     return cfg, ingested(cfg)
 
 
+def npy_config(work: Path, kind: str, folder: Path, names: list[str]) -> dict:
+    """The default config (config/config.yaml) reading a kind's one .npy a timestep in ``folder``
+    (bench/kinds.py's write_npy) as a user's files, its variables named, results under ``work``."""
+    cfg = cvr_config.load(ROOT / "config" / "config.yaml")
+    cfg.update({"results": str(work), "dataset": kind})
+    cfg["synthetic"]["enabled"] = False
+    cfg["input"].update({"glob": str(folder / "step*.npy"), "axis_order": "vzyx",
+                         "rename": {f"var{i}": n for i, n in enumerate(names)}})  # fmt: skip
+    return cfg
+
+
 def ingested(cfg: dict, keep_input: bool = True) -> Path:
     """The dataset folder of a synthetic config, written, ingested and normalised once."""
     d = cvr_config.dataset_dir(cfg)

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import OUT, ROOT, write_json
+from common import OUT, npy_config, write_json
 from kinds import KINDS, TIME_DENSE, write_npy
 
 from cvr import config as cvr_config
@@ -57,11 +57,7 @@ def dataset(kind: str, data: np.ndarray, names: list[str], correction: bool, reu
         shutil.rmtree(folder)
     if not folder.exists():
         write_npy(data, folder)
-    cfg = cvr_config.load(ROOT / "config" / "config.yaml")
-    cfg.update({"results": str(WORK), "dataset": kind})
-    cfg["synthetic"]["enabled"] = False
-    cfg["input"].update({"glob": str(folder / "step*.npy"), "axis_order": "vzyx",
-                         "rename": {f"var{i}": n for i, n in enumerate(names)}})  # fmt: skip
+    cfg = npy_config(WORK, kind, folder, names)
     cfg["encode"].update({"codec": "corrected-sz3"})
     if not correction:
         cfg["encode"]["correction"] = {"enabled": False}

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import DOCS, OUT, ROOT, write_json
+from common import DOCS, OUT, npy_config, write_json
 from kinds import KINDS, powerlaw, write_npy
 
 from cvr import config as cvr_config
@@ -47,11 +47,7 @@ def dataset(kind: str, data: np.ndarray, names: list[str], args) -> tuple[dict, 
     if folder.exists():
         shutil.rmtree(folder)
     write_npy(data, folder)
-    cfg = cvr_config.load(ROOT / "config" / "config.yaml")
-    cfg.update({"results": str(WORK), "dataset": kind})
-    cfg["synthetic"]["enabled"] = False
-    cfg["input"].update({"glob": str(folder / "step*.npy"), "axis_order": "vzyx",
-                         "rename": {f"var{i}": n for i, n in enumerate(names)}})  # fmt: skip
+    cfg = npy_config(WORK, kind, folder, names)
     cfg["metrics"].update({"wavelets": args.wavelets, "paper_wavelet_rows": False})
     cfg["encode"].update({"codec": "corrected-sz3", "max_psnr_loss": 0.1})
     cfg["encode"]["correction"] = {"steps": args.steps}

@@ -53,7 +53,7 @@ def _max_error(decoded: np.ndarray, volume: np.ndarray) -> float:
     return float(np.max(np.abs(decoded.astype(np.float64) - volume))) if volume.size else 0.0
 
 
-def _sse(decoded: np.ndarray, volume: np.ndarray) -> float:
+def sse(decoded: np.ndarray, volume: np.ndarray) -> float:
     return float(np.sum(np.square(decoded - volume, dtype=np.float64)))
 
 
@@ -100,7 +100,7 @@ def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], s
     for base in bases:
         if base not in memo:
             found = _fit(base, vol, budget, search)
-            memo[base] = None if found is None else (found[0], found[1], _sse(found[2], vol))
+            memo[base] = None if found is None else (found[0], found[1], sse(found[2], vol))
         if memo[base] is None:
             continue
         stream, bound, err = memo[base]

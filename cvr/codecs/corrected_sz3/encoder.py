@@ -29,6 +29,11 @@ from cvr.parallel import map_timesteps
 
 log = logging.getLogger("cvr")
 
+
+def _summed(per: list[list[dict]]) -> list[dict]:
+    """Per variable, the figures of several groups of timesteps (or blocks) summed key by key."""
+    return [{key: sum(p[v][key] for p in per) for key in per[0][v]} for v in range(len(per[0]))]
+
 @register_codec
 class CorrectedSZ3Codec(EncodeContext, StoreCodec):
     """SZ3 per (timestep, variable, slab) and, where it pays, a correction network (cvr.codecs.corrected).
@@ -152,7 +157,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         out = {"exact_values": sum(int(w.get("exact_values", 0)) for w in written)}
         per = [w["temporal"] for w in written if w.get("temporal")]
         if per:
-            out["temporal"] = [{key: sum(p[v][key] for p in per) for key in per[0][v]} for v in range(len(per[0]))]
+            out["temporal"] = _summed(per)
         return out
 
     def _write_streams(self, group: zarr.Group, plan: dict, timesteps) -> dict:
@@ -176,10 +181,10 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             return base, blob, e * span, bases.decode(base, blob, values.shape)
 
         def better(new: tuple, old: tuple, target: np.ndarray, v: int) -> bool:
-            """Whether the predicted stream ``new`` beats ``old`` (each: bytes, decoded values)."""
+            """Whether the predicted stream ``new`` beats ``old`` (each: bytes, decoded values,
+            squared error)."""
             if kind == "stream":  # at the same bytes: the nearer the data
-                return float(np.sum(np.square(new[1] - target, dtype=np.float64))) < \
-                    float(np.sum(np.square(old[1] - target, dtype=np.float64)))  # fmt: skip
+                return new[2] < old[2]
             # under a bound: every value within it, checked as the reader adds them up
             if kind == "bound" and float(np.max(np.abs(new[1].astype(np.float64) - target))) > alloc["bound"][v]:
                 return False
@@ -207,7 +212,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
                         budget = alloc.get("bytes_per_voxel", 0.0) * target.size
                         base, blob, bounds[v, s], values = code(target, v, budget)
-                        own = (len(blob), values)
+                        own = (len(blob), values, bases.sse(values, target))
+                        err = own[2]
                         past = history.get((v, s), [])
                         if past:
                             c = temporal.fit(past, target)
@@ -216,15 +222,14 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         if past and temporal.promising(target, guess, probe):
                             p_base, p_blob, p_bound, residual = code(target - guess, v, budget - temporal.COEF_BYTES)
                             guess += residual  # what the reader adds up
-                            if better((len(p_blob) + temporal.COEF_BYTES, guess), own, target, v):
-                                base, blob, bounds[v, s], values = p_base, p_blob, p_bound, guess
+                            new = (len(p_blob) + temporal.COEF_BYTES, guess, bases.sse(guess, target))
+                            if better(new, own, target, v):
+                                base, blob, bounds[v, s], values, err = p_base, p_blob, p_bound, guess, new[2]
                                 pred[v, s], coef[v, s] = len(past), c
-                        err = float(np.sum(np.square(values - target, dtype=np.float64)))
-                        err_own = float(np.sum(np.square(own[1] - target, dtype=np.float64)))
                         saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES if pred[v, s] else 0)
                         saved[v]["bytes_without_time"] += own[0]
                         saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
-                        saved[v]["sse_without_time"] += err_own
+                        saved[v]["sse_without_time"] += own[2]
                         history[v, s] = [values, *past][:2]
                         coded[v, a:b] = values
                         which[v, s] = self.bases.index(base)
@@ -238,13 +243,11 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 group[temporal.COEF_ARRAY][i] = coef
                 group[CORRECTED_ARRAY][i] = np.zeros(bounds.shape, dtype=np.uint8) if net is None else \
                     self._worth_correcting(net, volume, coded, bounds, plan["space"])  # fmt: skip
-            return {"saved": saved}
+            return saved
 
         done = map_timesteps(encode_group, temporal.groups(list(timesteps), every), self.config, desc="encode",
                              unit="group")  # fmt: skip
-        per = [{key: sum(d["saved"][v][key] for d in done) for key in done[0]["saved"][v]} for v in range(k)] \
-            if done else []  # fmt: skip
-        return {"exact_values": 0, "temporal": per}
+        return {"exact_values": 0, "temporal": _summed(done) if done else []}
 
     def _streams_by_base(self, path: Path) -> dict[str, int]:
         """How many of the store's streams each base codes."""
@@ -277,8 +280,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                      compressors=with_checksum(), config=ARRAY_CONFIG)[...] = arr  # fmt: skip
                 n_params += arr.size
         raw_bytes = 4 * t * k * z * y * x
-        stream_bytes = sum(chunk_bytes(path / name) for name in ("sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY,
-                                                                 temporal.PRED_ARRAY, temporal.COEF_ARRAY))
+        stream_bytes = sum(chunk_bytes(path / name) for name in self.block_arrays(plan, written))
         accounting = {
             "raw_bytes": raw_bytes, "latent_format": "sz3", "latent_bytes": stream_bytes,
             "decoder_parameters": n_params, "decoder_bytes": 2 * n_params, "total_bytes": stream_bytes + 2 * n_params,

@@ -278,11 +278,10 @@ class CorrectedSZ3Store(LatentStore):
         """The base's values of (variable, slab) ``streams`` of timestep t (their predictions
         added), read side by side: in original units, or in the store's ``space`` where ``as_coded``."""
         found = self.predictions()
-        if found is None or not found[0].any():
-            coded = self._decoded(t, streams)
-        else:  # copies: the streams kept for later predictions are not to be changed
-            coded = [values.copy() for values in self._predicted(t, streams, *found)]
-        if self.space == "unit" and not as_coded:  # min + span u, in place
+        kept = found is not None and found[0].any()  # then the values are also the history's
+        coded = self._predicted(t, streams, *found) if kept else self._decoded(t, streams)
+        if self.space == "unit" and not as_coded:  # min + span u, in place (on a copy of the history's)
+            coded = [values.copy() for values in coded] if kept else coded
             for (k, _), values in zip(streams, coded, strict=True):
                 values *= self.span[k]
                 values += self.vmin[k]
