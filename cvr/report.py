@@ -8,9 +8,12 @@ report beside it, with a caption per figure.
 from __future__ import annotations
 
 import base64
+import collections
 import html
 import logging
 import math
+import pickle
+import zipfile
 from pathlib import Path
 
 from cvr import __version__, layout
@@ -145,14 +148,42 @@ def _choice(attrs: dict) -> list[str]:
             f"<th>estimated ratio</th></tr>{rows}</table>"]  # fmt: skip
 
 
+class _SummaryUnpickler(pickle.Unpickler):
+    """model.pt's pickle read without torch: its tensors become None (the summary holds none),
+    and nothing but torch's own rebuild functions and OrderedDict is looked up."""
+
+    def find_class(self, module: str, name: str):
+        if module == "collections" and name == "OrderedDict":
+            return collections.OrderedDict
+        if module == "torch" or module.startswith("torch."):
+            return _nothing
+        raise pickle.UnpicklingError(f"{module}.{name} is not part of a cvr model file")
+
+    def persistent_load(self, pid):
+        return None
+
+
+def _nothing(*args, **kwargs) -> None:
+    return None
+
+
+def read_summary(path) -> dict:
+    """The ``summary`` a model.pt (``torch.save``'s zip) holds, read without importing torch
+    (3 s a process): the report describes training, it runs no network."""
+    with zipfile.ZipFile(path) as archive:
+        name = next(n for n in archive.namelist() if n.endswith("/data.pkl") or n == "data.pkl")
+        with archive.open(name) as f:
+            saved = _SummaryUnpickler(f).load()
+    summary = saved.get("summary", {}) if isinstance(saved, dict) else {}
+    return summary if isinstance(summary, dict) else {}
+
+
 def _training_summary(model_path: Path) -> dict:
     """The autoencoder's training summary from model.pt, where the store holds none (another codec was chosen)."""
     if not model_path.is_file():
         return {}
     try:
-        import torch
-
-        return torch.load(model_path, map_location="cpu", weights_only=True).get("summary", {})
+        return read_summary(model_path)
     except Exception:  # the report only describes it; a damaged model.pt is encode's and train's to refuse
         return {}
 

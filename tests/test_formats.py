@@ -1,6 +1,7 @@
 """Each example config of config/examples (linked from docs/inputs.md) runs the whole DAG on a
 user's data of its format, and raw.zarr holds the source values exactly."""
 
+import json
 import re
 import subprocess
 import sys
@@ -97,28 +98,66 @@ def test_every_example_has_a_writer_and_is_in_the_inputs_page():
         assert f"](../config/examples/{name}.yaml)" in page, f"docs/inputs.md does not link config/examples/{name}.yaml"
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", EXAMPLES)
-def test_the_example_config_runs_through_the_dag(tmp_path, name):
-    """Every format through Snakemake's ingest and normalise (what differs between formats);
-    the npy example on through training, encoding and the metrics, each one job (blocks: 1),
-    and decoded back (the stages after encode read latent.zarr alone, whatever the input's
-    format: the CI DAG test runs them to the report, over blocks)."""
+def merged_over(base: dict, overlay: dict) -> dict:
+    """``overlay`` over ``base``, key by key into nested dicts, as Snakemake merges --configfile files."""
+    out = dict(base)
+    for key, value in overlay.items():
+        out[key] = merged_over(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def example(tmp_path: Path, name: str) -> tuple[dict, np.ndarray]:
+    """config/examples/<name>.yaml with its relative paths under ``tmp_path``, where its data is
+    written; the values raw.zarr must hold."""
     cfg = yaml.safe_load((ROOT / "config" / "examples" / f"{name}.yaml").read_text())
     inp = cfg["input"]
     expected = WRITERS[name](tmp_path, inp)
-    # the example's relative paths, under the test's folder
     if inp.get("glob"):
         inp["glob"] = str(tmp_path / inp["glob"])
     inp["files"] = [str(tmp_path / f) for f in inp.get("files", [])]
     cfg["results"] = str(tmp_path / "results")
-    if name == "npy":  # training's few steps are enough to have a model to encode with
-        cfg["train"] = {"max_steps": 6, "eval_every": 3, "checkpoint_every": 3}
-        # the candidate encode did not keep is scored by the CI DAG's test; here it would be encoded again
-        cfg["metrics"] = {"candidates": False}
+    return cfg, expected
+
+
+@pytest.mark.parametrize("name", [n for n in EXAMPLES if n != "npy"])
+def test_the_example_config_ingests_its_format(tmp_path, name):
+    """Every other format through `cvr ingest` and `cvr normalise` (what differs between formats),
+    with config/ci.yaml under the example as the DAG has it, and the files the ingest rule
+    waits for (cvr.inputs.input_paths) are the files written. The stages' shell commands and
+    the rest of the DAG are the same for every format: the npy example runs them."""
+    from cvr import config as cvr_config
+    from cvr.cli import main
+    from cvr.inputs import input_paths
+
+    cfg, expected = example(tmp_path, name)
+    merged = cvr_config.load(merged_over(yaml.safe_load((ROOT / "config" / "ci.yaml").read_text()), cfg))
+    listed = input_paths(merged)
+    written = [p for p in (tmp_path / "data").rglob("*") if p.is_file()]
+    assert listed and all(Path(f).exists() for f in listed)
+    assert all(any(p == Path(f) or Path(f) in p.parents for f in listed) for p in written), (listed, written)
+    d = cvr_config.dataset_dir(merged)
+    text = json.dumps(merged)
+    assert main(["ingest", "--config", text, "--out", str(d / "raw.zarr")]) == 0
+    assert main(["normalise", "--config", text, "--raw", str(d / "raw.zarr"), "--out", str(d / "stats.json")]) == 0
+    raw = zarr.open_group(d / "raw.zarr", mode="r")
+    assert np.array_equal(raw["data"][:], expected)
+    assert raw.attrs["reader"]["format"] == name
+    assert (d / "stats.json").is_file()
+
+
+@pytest.mark.slow
+def test_the_npy_example_runs_through_the_dag(tmp_path):
+    """The npy example through Snakemake's ingest, normalise, training, encoding and the metrics,
+    each one job (blocks: 1), and decoded back (the stages after encode read latent.zarr alone,
+    whatever the input's format: the CI DAG test runs them to the report, over blocks)."""
+    cfg, expected = example(tmp_path, "npy")
+    # training's few steps are enough to have a model to encode with
+    cfg["train"] = {"max_steps": 6, "eval_every": 3, "checkpoint_every": 3}
+    # the candidate encode did not keep is scored by the CI DAG's test; here it would be encoded again
+    cfg["metrics"] = {"candidates": False}
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
     d = tmp_path / "results" / cfg["dataset"]
-    target = d / ("metrics/summary.json" if name == "npy" else "stats.json")
+    target = d / "metrics/summary.json"
     exe = Path(sys.executable).with_name("snakemake")
     proc = subprocess.run([str(exe), str(target), "--nolock", "--cores", "2", "--configfile", "config/ci.yaml",
                            str(tmp_path / "config.yaml")], cwd=ROOT, capture_output=True, text=True)  # fmt: skip
@@ -126,13 +165,13 @@ def test_the_example_config_runs_through_the_dag(tmp_path, name):
     assert target.exists()
     raw = zarr.open_group(d / "raw.zarr", mode="r")
     assert np.array_equal(raw["data"][:], expected)
-    assert raw.attrs["reader"]["format"] == name
-    if name == "npy":  # the constant variable comes back exactly from latent.zarr alone
-        table = proc.stdout + proc.stderr
-        assert all(re.search(rf"^{rule}\s+1$", table, re.M) for rule in ("train", "encode", "metrics")), table[-3000:]
-        out = tmp_path / "decoded.npy"
-        subprocess.run([sys.executable, "-m", "cvr", "decode", str(d / "latent.zarr"), "--out", str(out),
-                        "--timestep", "1"], check=True, capture_output=True)  # fmt: skip
-        decoded = np.load(out)
-        assert np.array_equal(decoded[1], expected[1, 1])
-        assert raw.attrs["variables"] == ["density", "pressure"]
+    assert raw.attrs["reader"]["format"] == "npy"
+    table = proc.stdout + proc.stderr
+    assert all(re.search(rf"^{rule}\s+1$", table, re.M) for rule in ("ingest", "normalise", "train", "encode",
+                                                                      "metrics")), table[-3000:]  # fmt: skip
+    out = tmp_path / "decoded.npy"
+    subprocess.run([sys.executable, "-m", "cvr", "decode", str(d / "latent.zarr"), "--out", str(out),
+                    "--timestep", "1"], check=True, capture_output=True)  # fmt: skip
+    decoded = np.load(out)
+    assert np.array_equal(decoded[1], expected[1, 1])  # the constant variable comes back exactly
+    assert raw.attrs["variables"] == ["density", "pressure"]

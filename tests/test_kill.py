@@ -2,7 +2,9 @@
 outputs of a run never interrupted (stages write under a temporary name and rename when
 complete; training resumes from its checkpoint)."""
 
+import io
 import json
+import logging
 import signal
 import subprocess
 import sys
@@ -26,22 +28,28 @@ def config(root):
                        encode={"latent": "quantized"}, metrics={"baselines": ["sz3"], "wavelets": ["db1"]})  # fmt: skip
 
 
-def run_here(stage, cfg):
-    """The stage as ``cvr <stage>`` runs it (the CLI's own parser and dispatch), in this process:
-    the uninterrupted reference, without a process start per stage."""
+def run_here(stage, cfg) -> str:
+    """The stage as ``cvr <stage>`` runs it (the CLI's own parser and dispatch), in this process,
+    without a process start per stage (3 s of Python and torch); what it logged."""
     from cvr import cli
 
-    cli.run(cli.build_parser().parse_args([stage, "--config", json.dumps(cfg)]))
+    logged = io.StringIO()
+    handler = logging.StreamHandler(logged)
+    logger = logging.getLogger("cvr")
+    logger.addHandler(handler)
+    level, logger.level = logger.level, logging.INFO
+    try:
+        cli.run(cli.build_parser().parse_args([stage, "--config", json.dumps(cfg)]))
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    return logged.getvalue()
 
 
-def run(stage, cfg, kill_after=None, kill_when=None):
-    """Run a stage and return what it logged; with kill_after, SIGKILL it that many seconds in
-    (if it is still running), or sooner, as soon as ``kill_when()`` is true."""
+def run_killed(stage, cfg, kill_after=None, kill_when=None) -> str:
+    """Run a stage in a process of its own and SIGKILL it ``kill_after`` seconds in (if it is still
+    running), or sooner, as soon as ``kill_when()`` is true; "killed" or "finished first"."""
     cmd = [sys.executable, "-m", "cvr", stage, "--config", json.dumps(cfg)]
-    if kill_after is None and kill_when is None:
-        proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        return proc.stderr
     with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as proc:
         deadline = time.monotonic() + (kill_after or 600)
         while proc.poll() is None and time.monotonic() < deadline and not (kill_when and kill_when()):
@@ -90,12 +98,12 @@ def test_each_stage_killed_part_way_then_rerun_ends_as_an_uninterrupted_run(tmp_
     outcomes = {}
     for stage in STAGES:
         if stage == "train":  # as soon as its first checkpoint is written, so that the rerun resumes from it
-            outcomes[stage] = run(stage, killed, kill_when=(d / "model" / "checkpoint.pt").exists)
+            outcomes[stage] = run_killed(stage, killed, kill_when=(d / "model" / "checkpoint.pt").exists)
             assert outcomes[stage] == "killed" and not (d / "model" / "model.pt").exists()
         else:  # the others part way: once they write their output (under a temporary name), or 0.6 of their time
-            outcomes[stage] = run(stage, killed, kill_after=durations[stage] * 0.6,
+            outcomes[stage] = run_killed(stage, killed, kill_after=durations[stage] * 0.6,
                                   kill_when=lambda: any(".tmp-" in p.name for p in d.rglob("*")))  # fmt: skip
-        logged = run(stage, killed)  # the rerun
+        logged = run_here(stage, killed)  # the rerun, as a fresh process would (what it reads is on disk)
         # it removed what the killed process left under temporary names
         assert not [p for p in d.rglob("*") if ".tmp-" in p.name], (stage, outcomes[stage])
         if stage == "train":

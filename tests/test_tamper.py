@@ -582,7 +582,7 @@ SLOW_DECODE = ("import time\nfrom cvr.codecs.autoencoder import reader\n"
                "reader.AutoencoderStore.decode_timestep = wait\n")
 # zarr writes in its own IO thread: a signal interrupts the main thread's wait, not the write
 SLOW_WRITE = ("import time\nfrom zarr.storage import _local\nslow = _local._put\n"
-              "def late(*a, **k):\n    time.sleep(3)\n    return slow(*a, **k)\n"
+              "def late(*a, **k):\n    time.sleep(1)\n    return slow(*a, **k)\n"
               "_local._put = late\n")  # fmt: skip
 
 

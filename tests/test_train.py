@@ -241,3 +241,27 @@ def test_a_training_its_wall_time_net_cut_says_so_and_what_it_cost(tmp_path, cap
     budget = train(tiny_config(tmp_path, train={"max_steps": 4, "eval_every": 2}), d / "raw.zarr",
                    d / "stats.json", tmp_path / "model2")  # fmt: skip
     assert budget["cut_by_wall_time"] is False and "wall-time" not in _training_line(budget)
+
+
+def test_the_report_reads_a_model_s_training_summary_without_torch(pipeline, tmp_path):
+    """read_summary (what the report reads, in a process that never imports torch) gives the
+    summary torch.load gives, and refuses a pickle that names anything else."""
+    import pickle
+    import subprocess
+    import sys
+    import zipfile
+
+    from cvr.report import read_summary
+
+    model = pipeline["dir"] / "model" / "model.pt"
+    expected = torch.load(model, map_location="cpu", weights_only=True)["summary"]
+    assert read_summary(model) == expected and expected["steps"] > 0
+    check = ("import sys\nfrom cvr.report import _training_summary\nfrom pathlib import Path\n"
+             "s = _training_summary(Path(sys.argv[1]))\nassert 'torch' not in sys.modules\nprint(s['steps'])")
+    proc = subprocess.run([sys.executable, "-c", check, str(model)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == str(expected["steps"]), proc.stderr
+    evil = tmp_path / "evil.pt"
+    with zipfile.ZipFile(evil, "w") as archive:
+        archive.writestr("evil/data.pkl", pickle.dumps({"summary": {"steps": 1}, "x": subprocess.Popen}))
+    with pytest.raises(pickle.UnpicklingError, match=r"subprocess\.Popen is not part of a cvr model file"):
+        read_summary(evil)
