@@ -12,7 +12,7 @@ from zarr.codecs import ZstdCodec
 from cvr import __version__, export
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
-from cvr.integrity import ARRAY_CONFIG, seal, with_checksum, writes_stores
+from cvr.integrity import ARRAY_CONFIG, consolidate, seal, with_checksum, writes_stores
 from cvr.metadata import grid
 from cvr.outputs import NPY_MARK, PVD_MARK, atomic_path, claim, overwriting
 from cvr.progress import progress
@@ -115,4 +115,5 @@ def _write_zarr(store, path, out: Path, steps) -> None:
              "decoded_from": str(path), "cvr_version": __version__}
         )  # fmt: skip
         seal(tmp)
+        consolidate(tmp)
     log.info("wrote %s: %d decoded timesteps", out, len(steps))

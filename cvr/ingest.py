@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import re
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,7 @@ from cvr import __version__
 from cvr.errors import CvrError
 from cvr.formats.raw import DIMENSIONS, MASK_CODES, RAW_FORMAT_VERSION
 from cvr.inputs import _Planner, input_section, read_volume, spacing
-from cvr.integrity import ARRAY_CONFIG, seal, sha256, with_checksum, writes_stores
+from cvr.integrity import ARRAY_CONFIG, consolidate, seal, sha256, with_checksum, writes_stores
 from cvr.metadata import gather
 from cvr.outputs import atomic_path, claim
 from cvr.parallel import map_timesteps
@@ -210,9 +209,7 @@ def ingest(config: dict, out: str | Path) -> Path:
         results = map_timesteps(write, range(-(-t // block)), config, desc="ingest")
         group.attrs.update(_raw_attrs(config, p, inp, results, chunks, shards, metadata))
         seal(tmp)
-        with warnings.catch_warnings():  # consolidated metadata is not (yet) in the v3 spec; xarray reads it
-            warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
-            zarr.consolidate_metadata(tmp)
+        consolidate(tmp)
     log.info("wrote %s: %d timesteps x %d variables x %s voxels", out, t, k, p.shape)
     return out
 

@@ -168,6 +168,35 @@ def seal(path: str | Path) -> dict:
     return record
 
 
+def consolidate(path: str | Path) -> None:
+    """Every array's metadata copied into the root zarr.json (Zarr's consolidated metadata):
+    a store then opens with one read, ``xarray.open_zarr`` opens it without a warning, and no
+    reader lists the folder (where Snakemake leaves its ``.snakemake_timestamp``). Call it
+    after the last :func:`seal`: the copy is what cvr's readers read, checked against the seal
+    as the arrays' own files are, and :func:`verify` refuses a store where the two differ."""
+    with warnings.catch_warnings():  # consolidated metadata is not (yet) in the v3 spec; zarr and xarray read it
+        warnings.filterwarnings("ignore", message="Consolidated metadata", category=UserWarning)
+        zarr.consolidate_metadata(str(path))
+
+
+def _check_consolidated(path: Path, group: zarr.Group) -> None:
+    """The consolidated copy of the arrays' metadata (what cvr reads) is what their own zarr.json
+    files say (what a reader that ignores the copy reads), array by array."""
+    if getattr(group.metadata, "consolidated_metadata", None) is None or path.suffix == ".zip":
+        return
+    try:
+        plain = zarr.open_group(path, mode="r", use_consolidated=False)
+        own = {name: a.metadata.to_dict() for name, a in _arrays(plain)}
+    except Exception as e:
+        raise StoreError(f"{path}: an array's own metadata is unreadable ({_reason(e)}); the store was altered.") \
+            from None  # fmt: skip
+    copy = {name: a.metadata.to_dict() for name, a in _arrays(group)}
+    for name in sorted(set(own) | set(copy)):
+        if own.get(name) != copy.get(name):
+            raise StoreError(f"{path}: the metadata of array {name} differs from its copy in the root zarr.json "
+                             "(consolidated metadata); the store was altered.")  # fmt: skip
+
+
 def _sealed_part(record: dict) -> dict:
     """What a seal's own SHA-256 covers: version 1, the attrs and arrays; version 2, the chunks too."""
     if record.get("version", 1) == 1:
@@ -439,6 +468,7 @@ def verify(path: str | Path) -> dict:
         raise StoreError(f"{path}: not a Zarr store ({e}).") from None
     if path.suffix == ".zip":
         check_zip(path, hashes=True)
+    _check_consolidated(path, group)
     arrays = chunks = unchecked = 0
     sealed = sealed_chunks(group)
     if sealed is not None:

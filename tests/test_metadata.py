@@ -181,3 +181,31 @@ def test_a_store_without_a_network_reads_without_torch_or_snakemake(cf_store):
                              capture_output=True, text=True)  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "[]", out.stdout
+
+
+@pytest.mark.xdist_group("cf_store")
+def test_a_store_is_consolidated_and_a_snakemake_timestamp_in_it_warns_nothing(cf_store, tmp_path):
+    """latent.zarr carries consolidated metadata: plain Zarr and xarray.open_zarr open it without a
+    warning, and a .snakemake_timestamp file that Snakemake leaves in the folder is never listed
+    (opening, decoding and verify warn nothing)."""
+    import shutil
+    import warnings
+
+    import zarr
+
+    from cvr.formats.latent import LatentStore
+    from cvr.integrity import verify
+
+    store = tmp_path / "latent.zarr"
+    shutil.copytree(cf_store["store"], store)
+    (store / ".snakemake_timestamp").touch()
+    meta = json.loads((store / "zarr.json").read_text())
+    assert "sz3_bound" in meta["consolidated_metadata"]["metadata"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plain = xr.open_zarr(store)
+        assert "sz3_bound" in plain.variables
+        group = zarr.open_group(store, mode="r")
+        assert sorted(group.array_keys())
+        LatentStore(store, device="cpu").decode_timestep(0)
+        verify(store)

@@ -483,10 +483,22 @@ def test_an_endian_edited_residual_is_refused(pipeline, tmp_path, capsys):
     assert main(["encode", "--config", str(cfg), "--raw", str(d / "raw.zarr"), "--stats", str(d / "stats.json"),
                  "--model", str(d / "model" / "model.pt"), "--out", str(tmp_path / "eb.zarr")]) == 0  # fmt: skip
     capsys.readouterr()
-    edit_json(tmp_path / "eb.zarr" / "residual" / "zarr.json",
-              lambda m: m["codecs"][0].setdefault("configuration", {}).__setitem__("endian", "big"))
-    assert "residual has codecs" in one_sentence(["decode", tmp_path / "eb.zarr", "--out", tmp_path / "d.npy",
-                                                  "--timestep", 0], capsys)  # fmt: skip
+    store = tmp_path / "eb.zarr"
+    want = decode_all(store)
+
+    def big_endian(m):
+        m["codecs"][0].setdefault("configuration", {})["endian"] = "big"
+
+    # the array's own zarr.json alone: cvr reads the consolidated copy in the root zarr.json, so decode gives
+    # the values written, and verify refuses the store, whose two copies now differ
+    edit_json(store / "residual" / "zarr.json", big_endian)
+    assert same_values(decode_all(store), want)
+    with pytest.raises(CvrError, match=r"the metadata of array residual differs from its copy in the root zarr\.json"):
+        verify(store)
+    # both copies: the codec configuration is not the one sealed
+    edit_json(store / "zarr.json", lambda m: big_endian(m["consolidated_metadata"]["metadata"]["residual"]))
+    assert "residual has codecs" in one_sentence(["decode", store, "--out", tmp_path / "d.npy", "--timestep", 0],
+                                                 capsys)  # fmt: skip
 
 
 def test_a_full_disk_names_the_file(tmp_path, monkeypatch, capsys):

@@ -134,8 +134,6 @@ def test_a_bad_config_stops_snakemake_with_one_sentence(tmp_path):
 def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(ci_dag, tmp_path):
     """blocks: 2 ran encode and metrics as two jobs each (and a gather), and latent.zarr holds
     the arrays that one encode of the same raw.zarr, stats and model gives, value for value."""
-    import warnings
-
     import numpy as np
     import zarr
 
@@ -155,10 +153,10 @@ def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(ci_dag, tmp_p
     cfg = cvr_config.load({**settings, "results": str(tmp_path)})
     encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", tmp_path / "one.zarr")
     a, b = (zarr.open_group(p, mode="r") for p in (d / "latent.zarr", tmp_path / "one.zarr"))
-    with warnings.catch_warnings():  # Snakemake's .snakemake_timestamp in the folder is not Zarr's
-        warnings.simplefilter("ignore", zarr.errors.ZarrUserWarning)
-        arrays = {n: m for n, m in a.members(max_depth=None) if isinstance(m, zarr.Array)}
-        others = {n: m for n, m in b.members(max_depth=None) if isinstance(m, zarr.Array)}
+    # consolidated metadata: Snakemake's .snakemake_timestamp in the folder is never listed (nor warned of)
+    assert (d / "latent.zarr" / ".snakemake_timestamp").exists()
+    arrays = {n: m for n, m in a.members(max_depth=None) if isinstance(m, zarr.Array)}
+    others = {n: m for n, m in b.members(max_depth=None) if isinstance(m, zarr.Array)}
     assert sorted(arrays) == sorted(others) and arrays
     assert a.attrs["codec"]["name"] == b.attrs["codec"]["name"]
     for name, array in arrays.items():

@@ -16,7 +16,7 @@ from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges
-from cvr.integrity import ARRAY_CONFIG, seal, with_checksum
+from cvr.integrity import ARRAY_CONFIG, consolidate, seal, with_checksum
 from cvr.parallel import dask_workers, use_all_cores
 from cvr.progress import progress
 from cvr.quality import psnr
@@ -90,6 +90,7 @@ class EncodeContext:
         if mode != "off":
             zarr.open_group(path, mode="r+").attrs["verified"] = self.verify_written(path, mode)
             seal(path)
+        consolidate(path)
 
     def verify_written(self, path: Path, mode: str) -> dict:
         """Decode the store as a reader will (checksums included) and compare with the original."""
