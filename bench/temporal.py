@@ -22,6 +22,10 @@ both stores and takes most of the encode time; what is measured is what time add
 
     .venv/bin/python bench/temporal.py
     .venv/bin/python bench/temporal.py --kinds turbulence_dense --ratios 32 --bounds 1e-2
+    .venv/bin/python bench/temporal.py --kinds turbulence_dense --ratios 32 --bounds 1e-3 --sweep 2 4 8 16
+
+``--sweep`` measures the keyframe interval's trade instead (what chose the default): the gain
+at the first ratio and bound against the seconds to decode one timestep of a fresh store.
 
 Writes bench/out/temporal.json and docs/benchmarks/temporal.md.
 """
@@ -126,9 +130,13 @@ def main() -> None:
     p.add_argument("--keyframe-every", type=int, default=None, help="default: the config's")
     p.add_argument("--correction", action="store_true", help="the learned correction on, in both stores")
     p.add_argument("--reuse", action="store_true", help="keep the stores a run before wrote (same code)")
+    p.add_argument("--sweep", nargs="+", type=int, default=None, metavar="N",
+                   help="instead: each keyframe interval N on the first kind, at the first ratio and bound")
     args = p.parse_args()
     global REUSE
     REUSE = args.reuse
+    if args.sweep:
+        return sweep(args)
     every = args.keyframe_every or cvr_config.load({})["encode"]["temporal"]["keyframe_every"]
     print(f"the default codec with time (a keyframe every {every} timesteps) and without (every timestep a "
           f"keyframe); learned correction {'on' if args.correction else 'off'} in both\n", flush=True)
@@ -198,6 +206,52 @@ def main() -> None:
         print(f"  {kind}: every voxel within the bound: "
               f"{all(b['time']['worst'] <= b['bound'] * (1 + 1e-6) for b in res['bounds'])}")
     write_json("temporal", {"keyframe_every": every, "correction": args.correction, "kinds": results})
+
+
+def random_access(store: LatentStore) -> float:
+    """Mean seconds to decode one timestep of a freshly opened store, over every timestep."""
+    seconds = []
+    for t in range(store.shape[0]):
+        fresh = LatentStore(store.path, device="cpu")
+        start = time.perf_counter()
+        fresh.decode_timestep(t)
+        seconds.append(time.perf_counter() - start)
+    return float(np.mean(seconds))
+
+
+def sweep(args) -> None:
+    """The keyframe interval's trade: bytes saved against the cost of decoding one timestep alone."""
+    kind, ratio, rel = args.kinds[0], args.ratios[0], args.bounds[0]
+    data, names = KINDS[kind]()
+    cfg, d = dataset(kind, data, names, args.correction, args.reuse)
+    curve = {r: scores(store_of(cfg, d, f"alone_{r:g}", 1, target_ratio=r)[0], data) for r in (ratio / 2, ratio)}
+    points = [(c["ratio"], c["psnr"]) for c in curve.values()]
+    alone_b = store_of(cfg, d, f"alone_b{rel:g}", 1, max_abs_error=rel, error_bound="relative")[0]
+    base = {"ratio": scores(alone_b, data)["ratio"], "access_s": random_access(alone_b)}
+    rows = []
+    for every in args.sweep:
+        timed = store_of(cfg, d, f"sweep{every}_{ratio:g}", every, target_ratio=ratio)[0]
+        a = scores(timed, data)
+        equal, outside = ratio_at(points, a["psnr"])
+        bounded = store_of(cfg, d, f"sweep{every}_b{rel:g}", every, max_abs_error=rel, error_bound="relative")[0]
+        b = scores(bounded, data)
+        rows.append({"keyframe_every": every, "psnr": a["psnr"], "fewer_bytes": a["ratio"] / equal,
+                     "extrapolated": outside, "bound_gain": b["ratio"] / base["ratio"], "worst": b["worst"],
+                     "access_s": random_access(bounded), "last_timestep_s": b["last_timestep_s"]})  # fmt: skip
+    print(f"## {kind}: the keyframe interval, at {ratio:g}:1 and at a bound of {rel:g} of the range "
+          f"(learned correction {'on' if args.correction else 'off'})\n")
+    print("| keyframe every | x fewer bytes at equal PSNR | x ratio at the bound | one timestep from a fresh store, "
+          "mean (x without time) | the last timestep (x) |")
+    print("| ---: | ---: | ---: | ---: | ---: |")
+    for r in rows:
+        mark = "> " if r["extrapolated"] else ""
+        print(f"| {r['keyframe_every']} | {mark}{r['fewer_bytes']:.3f} | {r['bound_gain']:.3f} | "
+              f"{r['access_s']:.3f} s ({r['access_s'] / base['access_s']:.2f}x) | {r['last_timestep_s']:.3f} s "
+              f"({r['last_timestep_s'] / base['access_s']:.2f}x) |")
+    print(f"\nwithout time: one timestep from a fresh store {base['access_s']:.3f} s (mean); every voxel within "
+          f"the bound at every interval: {all(r['worst'] <= rel * (1 + 1e-6) for r in rows)}")
+    write_json("temporal_sweep", {"kind": kind, "ratio": ratio, "bound": rel, "correction": args.correction,
+                                  "without_time": base, "rows": rows})  # fmt: skip
 
 
 if __name__ == "__main__":
