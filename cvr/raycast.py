@@ -128,11 +128,14 @@ def _grid_volume(volume: np.ndarray, spacing: np.ndarray, shading: bool, dev) ->
 
 def _shade(rgb: torch.Tensor, gradient: torch.Tensor, light: torch.Tensor) -> torch.Tensor:
     """Samples lit by a headlight along their gradient (3, S, A as z, y, x), Phong-style."""
-    g = gradient.flip(0)  # (3, S, A) as (x, y, z)
-    norm = g.norm(dim=0, keepdim=True)
-    cos = ((g / norm.clamp_min(1e-12)) * light.T[:, None, :]).sum(0, keepdim=True).abs()
+    gz, gy, gx = gradient  # (S, A) each
+    # element by element: torch's norm over the first axis of a (3, S, A) tensor took 40 % of a frame on a CPU
+    norm = torch.sqrt(gx * gx + gy * gy + gz * gz)
+    inv = 1.0 / norm.clamp_min(1e-12)
+    lx, ly, lz = light.T[:, None, :]  # (1, A) each, light as (x, y, z)
+    cos = ((gx * inv) * lx + (gy * inv) * ly + (gz * inv) * lz).abs()[None]
     lit = rgb * (0.3 + 0.7 * cos) + 0.25 * cos**24
-    return torch.where(norm > 1e-6, lit.clamp(0, 1), rgb)
+    return torch.where(norm[None] > 1e-6, lit.clamp(0, 1), rgb)
 
 
 def _rays(origins: np.ndarray, directions: np.ndarray, extent: np.ndarray, delta: float, dev):
