@@ -20,7 +20,10 @@ export PATH := $(abspath $(BIN)):$(PATH)
 .PHONY: run test lint dry-run clean bench-docs
 
 # pip compiles every module it installs one file at a time; --no-compile and then compileall on
-# every core does the same work in less time (timed by hand on a 2-core machine: 130 s against 159 s)
+# every core does the same work in less time (timed by hand on a 2-core machine: 130 s against 159 s).
+# The packages' own tests/ folders, sympy and networkx (which no cvr stage imports) are left to be
+# compiled if ever imported: a fifth of the source, 65 s -> 47 s of compiling on 2 cores.
+COMPILE_SKIP := /tests/|/site-packages/(sympy|networkx)/
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -28,7 +31,7 @@ ifneq ($(HAS_GPU),yes)
 	$(BIN)/python -m pip install --quiet --no-compile "$(TORCH_CPU)"
 endif
 	$(BIN)/python -m pip install --quiet --no-compile -e ".[dev]"
-	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib >/dev/null 2>&1 || true  # a few files of test data do not compile
+	$(BIN)/python -m compileall -q -j 0 -x '$(COMPILE_SKIP)' $(VENV)/lib >/dev/null 2>&1 || true  # a few files do not compile
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -54,6 +54,13 @@ def pytest_runtest_setup(item):
         skip_without_bf16()
 
 
+def pytest_collection_modifyitems(config, items):
+    """The slow tests (a whole DAG, every stage killed and rerun) first, the rest in their order:
+    with pytest -n, a worker then takes a DAG at the start, not at the end while the other waits
+    (the CI DAG's group alone is a quarter of the suite's time, and its module sorts last)."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 def tiny_config(results: Path, **overrides) -> dict:
     cfg = {
         "dataset": "tiny",
