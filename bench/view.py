@@ -18,21 +18,15 @@ import json
 import logging
 import threading
 import time
-import urllib.request
 
 import torch
 from common import write_json
 from render import dataset
+from view_time import get, switch
 
 from cvr import config as cvr_config
 from cvr.parallel import available_cores
 from cvr.viewer import serve
-
-
-def get(url: str) -> dict:
-    with urllib.request.urlopen(url) as r:
-        r.read()
-        return dict(r.headers)
 
 
 def main() -> None:
@@ -53,25 +47,17 @@ def main() -> None:
         threading.Thread(target=server.serve_forever, daemon=True).start()
         base = f"http://127.0.0.1:{server.server_address[1]}/frame?k=0&size={args.size}"
         get(f"{base}&t=0")  # warm up: the first timestep, the decoder, the renderer
-        switch = []
-        for t in (1, 2):  # as the page asks: quick coarse passes, the last one in full
-            start = time.perf_counter()
-            headers = get(f"{base}&t={t}&quick=1")
-            first = time.perf_counter() - start
-            while int(headers["X-Stride"]) > 2:
-                headers = get(f"{base}&t={t}&refine=1&quick=1")
-            get(f"{base}&t={t}&refine=1")
-            switch.append((first, time.perf_counter() - start))
+        switches = [switch(base, t) for t in (1, 2)]  # as the page asks: quick coarse passes, the last in full
         start = time.perf_counter()
         for i in range(args.rotate_frames):
             get(f"{base}&t=2&quick=1&az={35 + 3 * i}")
         fps = args.rotate_frames / (time.perf_counter() - start)
         server.shutdown()
         server.server_close()
-        first = min(s[0] for s in switch)
-        full = min(s[1] for s in switch)
+        first = min(s[0] for s in switches)
+        full = min(s[1] for s in switches)
         results["presets"][preset] = {"first_frame_s": first, "full_frame_s": full, "rotate_fps": fps,
-                                      "switches": switch}  # fmt: skip
+                                      "switches": switches}  # fmt: skip
         print(f"{preset:<10}{first:>23.2f}{full:>15.2f}{fps:>20.1f}")
     write_json("view", results)
     print(json.dumps(results["presets"]))
