@@ -99,14 +99,10 @@ def big(args) -> None:
     results = OUT / "scale_big"
     overlay = root / "config" / "scale_4gb.yaml"
     import yaml
+    from snakemake.utils import update_config
 
-    def merged(base: dict, over: dict) -> dict:  # as Snakemake merges several --configfile
-        out = dict(base)
-        for key, value in over.items():
-            out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
-        return out
-
-    cfg = merged(yaml.safe_load((root / "config" / "config.yaml").read_text()), yaml.safe_load(overlay.read_text()))
+    cfg = yaml.safe_load((root / "config" / "config.yaml").read_text())
+    update_config(cfg, yaml.safe_load(overlay.read_text()))  # as Snakemake merges several --configfile
     cfg = cvr_config.load(cfg)
     cfg["results"] = str(results)
     d = cvr_config.dataset_dir(cfg)

@@ -120,9 +120,10 @@ def main() -> None:
     info, paths = stores(args.reuse)
     timesteps = info["shape"][0]
     results = {name: measure(path, args.size, timesteps) for name, path in paths.items()}
+    here = machine()
     lines = ["# The viewer's timestep switch with time and without (bench/view_time.py)\n",
-             f"Written by `.venv/bin/python bench/view_time.py` on {machine()['cpu']} "
-             f"({machine()['cores']} cores): the default dataset ({' x '.join(map(str, info['shape']))}), "
+             f"Written by `.venv/bin/python bench/view_time.py` on {here['cpu']} "
+             f"({here['cores']} cores): the default dataset ({' x '.join(map(str, info['shape']))}), "
              f"the default codec with a keyframe every {info['keyframe_every']} timesteps and without time, "
              f"{args.size}-pixel frames through the viewer's HTTP server. Medians over the switches "
              f"(worst first frame in brackets).\n",

@@ -98,14 +98,6 @@ def test_every_example_has_a_writer_and_is_in_the_inputs_page():
         assert f"](../config/examples/{name}.yaml)" in page, f"docs/inputs.md does not link config/examples/{name}.yaml"
 
 
-def merged_over(base: dict, overlay: dict) -> dict:
-    """``overlay`` over ``base``, key by key into nested dicts, as Snakemake merges --configfile files."""
-    out = dict(base)
-    for key, value in overlay.items():
-        out[key] = merged_over(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
-    return out
-
-
 def example(tmp_path: Path, name: str) -> tuple[dict, np.ndarray]:
     """config/examples/<name>.yaml with its relative paths under ``tmp_path``, where its data is
     written; the values raw.zarr must hold."""
@@ -125,12 +117,16 @@ def test_the_example_config_ingests_its_format(tmp_path, name):
     with config/ci.yaml under the example as the DAG has it, and the files the ingest rule
     waits for (cvr.inputs.input_paths) are the files written. The stages' shell commands and
     the rest of the DAG are the same for every format: the npy example runs them."""
+    from snakemake.utils import update_config
+
     from cvr import config as cvr_config
     from cvr.cli import main
     from cvr.inputs import input_paths
 
     cfg, expected = example(tmp_path, name)
-    merged = cvr_config.load(merged_over(yaml.safe_load((ROOT / "config" / "ci.yaml").read_text()), cfg))
+    merged = yaml.safe_load((ROOT / "config" / "ci.yaml").read_text())
+    update_config(merged, cfg)  # as Snakemake merges its --configfile files
+    merged = cvr_config.load(merged)
     listed = input_paths(merged)
     written = [p for p in (tmp_path / "data").rglob("*") if p.is_file()]
     assert listed and all(Path(f).exists() for f in listed)
