@@ -19,11 +19,12 @@ export PATH := $(abspath $(BIN)):$(PATH)
 
 .PHONY: run test lint dry-run clean bench-docs
 
-# pip compiles every module it installs one file at a time; --no-compile and then compileall on
-# every core does the same work in less time (timed by hand on a 2-core machine: 130 s against 159 s).
-# The packages' own tests/ folders, sympy and networkx (which no cvr stage imports) are left to be
-# compiled if ever imported: a fifth of the source, 65 s -> 47 s of compiling on 2 cores.
-COMPILE_SKIP := /tests/|/site-packages/(sympy|networkx)/
+# Bytecode: pip installs with --no-compile, and Python writes each module's bytecode the first
+# time a process imports it (PYTHONDONTWRITEBYTECODE cleared for make's commands, where a machine
+# sets it), into .venv/pycache rather than beside the sources. Compiling only what is imported,
+# when it is first imported, costs less than compiling every installed module up front.
+export PYTHONDONTWRITEBYTECODE :=
+export PYTHONPYCACHEPREFIX := $(abspath $(VENV))/pycache
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -31,7 +32,6 @@ ifneq ($(HAS_GPU),yes)
 	$(BIN)/python -m pip install --quiet --no-compile "$(TORCH_CPU)"
 endif
 	$(BIN)/python -m pip install --quiet --no-compile -e ".[dev]"
-	$(BIN)/python -m compileall -q -j 0 -x '$(COMPILE_SKIP)' $(VENV)/lib >/dev/null 2>&1 || true  # a few files do not compile
 	touch $(STAMP)
 
 run: $(STAMP)

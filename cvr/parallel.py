@@ -56,8 +56,8 @@ def compute(tasks: list, config: dict, n_tasks: int):
     from dask import threaded
 
     pool = getattr(threaded, "ContextAwareThreadPoolExecutor", ThreadPoolExecutor)(dask_workers(config, n_tasks))
-    try:
-        return dask.compute(*tasks, scheduler="threads", pool=pool)
+    try:  # threaded.get itself, not the name: a name makes dask import distributed to look for a client (0.5 s)
+        return dask.compute(*tasks, scheduler=threaded.get, pool=pool)
     finally:  # a signal in this thread leaves the workers running: they finish before the caller cleans up
         pool.shutdown(wait=True, cancel_futures=True)
 

@@ -11,11 +11,18 @@ import math
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from cvr.codecs import BASELINES, STORE_METHODS
 from cvr.outputs import PNG_METADATA, atomic_path
 from cvr.transfer_function import TransferFunction
+
+
+def _figure(figsize: tuple[float, float]):
+    """A matplotlib Figure, imported when a plot is drawn (a second of import a stage that only
+    labels its methods does not pay)."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize)
 
 
 def read_training_log(path: str | Path) -> list[dict]:
@@ -26,7 +33,7 @@ def read_training_log(path: str | Path) -> list[dict]:
 def plot_training(log_csv: str | Path, out: str | Path) -> None:
     """Validation PSNR and training loss against step, with wall time on a second axis."""
     rows = read_training_log(log_csv)
-    fig = Figure(figsize=(10, 3.4))
+    fig = _figure(figsize=(10, 3.4))
     ax = fig.subplots(1, 2)
     steps = [r["step"] for r in rows]
     ax[0].plot(steps, [r["val_psnr"] for r in rows], marker="o", ms=3, color="black")
@@ -59,7 +66,7 @@ def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels
     shown = variables[:8]
     cols = min(4, len(shown))
     nrows = math.ceil(len(shown) / cols)
-    fig = Figure(figsize=(4 * cols, 3 * nrows))
+    fig = _figure(figsize=(4 * cols, 3 * nrows))
     axes = fig.subplots(nrows, cols, squeeze=False, sharex=True)
     from matplotlib.ticker import MaxNLocator
 
@@ -94,7 +101,7 @@ def plot_psnr(rows: list[dict], methods: list[str], variables: list[str], labels
 
 def plot_curve(result: dict, path: Path) -> None:
     """Mean PSNR against compression ratio (log axis), one line per method."""
-    fig = Figure(figsize=(7.5, 4.8))
+    fig = _figure(figsize=(7.5, 4.8))
     ax = fig.subplots()
     methods = list(dict.fromkeys(p["method"] for p in result["points"]))
     for m in methods:
@@ -135,7 +142,7 @@ def plot_transfer_function(ax, tf: TransferFunction, values: tuple[float, float]
 
 def transfer_function_plot(tf: TransferFunction, out) -> Path:
     """The colour bar with the opacity curve over it, as the paper's Fig. 5 and 6g-h."""
-    fig = Figure(figsize=(6, 1.6))
+    fig = _figure(figsize=(6, 1.6))
     ax = fig.subplots()
     plot_transfer_function(ax, tf)
     ax.set_title(tf.name or "transfer function", fontsize=10)

@@ -85,8 +85,9 @@ def test_the_dag_refuses_a_users_file_at_an_output_path_and_keeps_it(tmp_path, w
     assert "Traceback" not in err
     assert (target / "notes.txt").read_text() == "mine\n" if target.is_dir() else \
         target.read_text() == '{"my": "own statistics"}\n'  # fmt: skip
-    forced = snakemake("-n", "--config", f"results={tmp_path}", "overwrite=True")
-    assert forced.returncode == 0, forced.stderr[-2000:]
+    if what == "raw.zarr":  # overwrite: true lets the DAG replace it (one dry run says so for both)
+        forced = snakemake("-n", "--config", f"results={tmp_path}", "overwrite=True")
+        assert forced.returncode == 0, forced.stderr[-2000:]
 
 
 # --- 2: --log-file truncates only a log cvr wrote ----------------------------------------
