@@ -60,9 +60,14 @@ def _write_netcdf(path, store, steps, timestep, attrs) -> None:
                        "_FillValue": None} for name in store.variables}  # fmt: skip
     for axis in "zyx":
         encoding[axis] = {"_FillValue": None}
+        if "units" not in ds[axis].attrs:  # CF asks coordinates for units: an index times the spacing has none
+            ds[axis].attrs.update(units="1", comment="the voxel index times the store's spacing (the source named "
+                                                     "no coordinates or units)")  # fmt: skip
     encoding["timestep_label"] = {"dtype": "S1"}  # CF has no variable-length strings: a char array
     if "timestep_label" in ds.coords:  # the source's times
         encoding["time"] = {"_FillValue": None, "dtype": "float64"}
+        # CF asks every variable for a standard_name or long_name: the source's where it had them
+        ds["time"].attrs = {"standard_name": "time", "long_name": "time", **ds["time"].attrs}
     else:  # no times in the store: the timestep's index, dimensionless, and its label beside it
         ds = ds.assign_coords(timestep_label=("time", ds.time.values, {"long_name": "timestep label"}),
                               time=("time", np.asarray(steps, dtype=np.int32),

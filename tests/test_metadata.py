@@ -167,6 +167,38 @@ def test_the_netcdf_and_paraview_exports_keep_them(cf_store, tmp_path):
     assert 'timestep="6.5"' in (tmp_path / "d.pvd").read_text()
 
 
+def cf_checker():
+    """cfchecker's checker with the tables shipped in tests/cf/ (no network), or a skip that says
+    why: its units library, cfunits, loads the UDUNITS-2 C library (Debian: libudunits2-0,
+    which .ci/run installs where it can)."""
+    try:
+        from cfchecker.cfchecks import CFChecker
+    except (ImportError, OSError) as e:
+        pytest.skip(f"cfchecker cannot run here ({e}); it needs the udunits2 library (Debian: libudunits2-0)")
+    tables = Path(__file__).parent / "cf"
+    return CFChecker(cfStandardNamesXML=str(tables / "cf-standard-name-table.xml"),
+                     cfAreaTypesXML=str(tables / "area-type-table.xml"),
+                     cfRegionNamesXML=str(tables / "standardized-region-list.xml"), silent=True)  # fmt: skip
+
+
+@pytest.mark.xdist_group("cf_store")
+def test_cfchecker_finds_no_error_and_no_warning_in_the_netcdf_export(cf_store, tmp_path):
+    """The export of a store from a CF source, and of one whose source named no coordinates,
+    units or times (a golden store from .npy files): CF-valid, by cfchecker. Where the source
+    named no units the data variables have none, which cfchecker notes as information only."""
+    from cvr.cli import main
+
+    for name, store, info in (("cf", cf_store["store"], 0), ("npy", Path(__file__).parent / "golden" /
+                                                             "latent_v9.zarr", 2)):  # fmt: skip
+        out = tmp_path / f"{name}.nc"
+        assert main(["decode", str(store), "--out", str(out)]) == 0
+        checker = cf_checker()
+        checker.checker(str(out))
+        counts = checker.get_total_counts()
+        messages = [m for m in checker.all_messages if m.startswith(("FATAL", "ERROR", "WARN", "INFO"))]
+        assert (counts["FATAL"], counts["ERROR"], counts["WARN"], counts["INFO"]) == (0, 0, 0, info), (name, messages)
+
+
 @pytest.mark.xdist_group("cf_store")
 def test_a_store_without_a_network_reads_without_torch_or_snakemake(cf_store):
     """xarray's engine, cvr.open_dataset, decode and info on an SZ3-only store import neither."""
