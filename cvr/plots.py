@@ -25,6 +25,12 @@ def _figure(figsize: tuple[float, float]):
     return Figure(figsize=figsize)
 
 
+def timesteps_of(steps) -> str:
+    """``timestep 3`` or ``timesteps 0, 5, 9``: the timesteps a figure is of, in words."""
+    steps = list(steps)
+    return f"timestep{'s' if len(steps) != 1 else ''} {', '.join(map(str, steps))}"
+
+
 def read_training_log(path: str | Path) -> list[dict]:
     with open(path, newline="") as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
@@ -115,7 +121,7 @@ def plot_curve(result: dict, path: Path) -> None:
     ax.set_xscale("log", base=2)
     ax.set_xlabel("compression ratio (raw float32 bytes / bytes)")
     ax.set_ylabel("mean PSNR (dB), MAX = 1")
-    ax.set_title(f"Rate-distortion on timesteps {', '.join(map(str, result['timesteps']))}")
+    ax.set_title(f"Rate-distortion on {timesteps_of(result['timesteps'])}")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()

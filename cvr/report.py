@@ -20,6 +20,7 @@ from cvr import __version__, layout
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.outputs import HTML_GENERATOR, atomic_path, read_json
+from cvr.plots import timesteps_of
 
 log = logging.getLogger("cvr")
 
@@ -108,8 +109,8 @@ def _quality_tables(summary: dict) -> list[str]:
 
 def _curve_table(curve: dict) -> list[str]:
     ratios = curve["ratios"]
-    parts = [f"<h3>Rate-distortion: mean PSNR (dB) at each ratio, timesteps "
-             f"{', '.join(map(str, curve['timesteps']))}</h3><table><tr><th>method</th>"]  # fmt: skip
+    parts = [f"<h3>Rate-distortion: mean PSNR (dB) at each ratio, {timesteps_of(curve['timesteps'])}</h3>"
+             "<table><tr><th>method</th>"]  # fmt: skip
     parts.extend(f"<th>{r:g}:1</th>" for r in ratios)
     parts.append("</tr>")
     for method in dict.fromkeys(p["method"] for p in curve["points"]):
@@ -125,6 +126,12 @@ def _curve_table(curve: dict) -> list[str]:
         parts.append(f"<tr><th>{html.escape(label)}</th>{cells}</tr>")
     parts.append("</table>")
     return parts
+
+
+def _with_units(store) -> list[str]:
+    """Each variable's name, with its units where the source gave them: ``theta (K)``."""
+    meta = (store.metadata or {}).get("variables", {})
+    return [f"{v} ({meta[v]['units']})" if meta.get(v, {}).get("units") else v for v in store.variables]
 
 
 def _choice(attrs: dict) -> list[str]:
@@ -304,7 +311,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         "th{background:#f3f3f3}img{max-width:100%}figure{margin:1em 0}"
         "figcaption{color:#555;font-size:90%}</style></head><body>",
         f"<h1>cvr report: {html.escape(Path(dataset_dir).name)}</h1>",
-        f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(attrs['variables']))}) "
+        f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(_with_units(store)))}) "
         f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
         f"codec <code>{html.escape(store.codec_line())}</code>; cvr {__version__}.</p>",
         *_choice(attrs),

@@ -10,7 +10,8 @@ pipeline reads, saved and loaded from the page.
 
 Endpoints: ``/`` the page, ``/info`` the store's variables, timesteps and the starting
 transfer function, ``/frame?t=&k=&az=&el=&zoom=&size=&quick=&refine=`` a PNG (headers
-``X-Stride``: the slices decoded so far, every n-th; ``X-Complete``: 1 once all are),
+``X-Stride``: the slices decoded so far, every n-th; ``X-Complete``: 1 once all are;
+``X-Legend``: the colour bar's [low, high, title] as percent-escaped JSON),
 ``POST /tf`` a transfer function to render with from now on.
 """
 
@@ -23,14 +24,14 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
-from urllib.parse import parse_qs, urlparse
+from urllib.parse import parse_qs, quote, urlparse
 
 import numpy as np
-from PIL import Image
 
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
-from cvr.raycast import render, to_uint8
+from cvr.raycast import render
+from cvr.render import legend_text, with_legend
 from cvr.transfer_function import TransferFunction, load_transfer_function, variable_window, windowed
 
 log = logging.getLogger("cvr")
@@ -100,8 +101,10 @@ class Session:
             self.volumes[key] = (stride, windowed(vol, window))
         return self.volumes[key]
 
-    def frame(self, q: dict) -> tuple[bytes, int, float]:
-        """PNG bytes of the frame a query asks for, the stride it shows, and the seconds it took."""
+    def frame(self, q: dict) -> tuple[bytes, int, float, tuple[float, float, str]]:
+        """PNG bytes of the frame a query asks for (with the previews' colour bar: the window's
+        ends in the data's units, the variable and its units), the stride it shows, the seconds
+        it took, and the colour bar's (low, high, title)."""
         start = time.perf_counter()
         t, k = _integer(q, "t", 0), _integer(q, "k", 0)
         size = int(_number(q, "size", 384, 16, 1024))
@@ -110,13 +113,16 @@ class Session:
         quick = q.get("quick", "0") == "1"
         with self.lock:
             stride, vol = self.volume(t, k, q.get("refine", "0") == "1")
+            k = self.store.variable_index(k)
+            legend = legend_text(self.store, k, self.windows[k])
             image = render(vol, self.tf, spacing=self.spacing, azimuth=azimuth, elevation=elevation, zoom=zoom,
                            size=(size // 2, size // 2) if quick else (size, size), step=1.0 if quick else 0.5,
                            shading=self.config["render"]["shading"] and not quick,
                            background=self.config["render"]["background"])  # fmt: skip
+            picture = with_legend(image, self.tf, legend)
         buf = io.BytesIO()
-        Image.fromarray(to_uint8(image)).save(buf, format="PNG", compress_level=1)
-        return buf.getvalue(), stride, time.perf_counter() - start
+        picture.save(buf, format="PNG", compress_level=1)
+        return buf.getvalue(), stride, time.perf_counter() - start, legend
 
     def set_tf(self, data: dict) -> None:
         tf = TransferFunction.from_dict(data, "the page's transfer function")
@@ -177,9 +183,10 @@ class _Handler(BaseHTTPRequestHandler):
             elif url.path == "/info":
                 self._send(200, json.dumps(self.session.info()).encode(), "application/json")
             elif url.path == "/frame":
-                png, stride, seconds = self.session.frame(q)
+                png, stride, seconds, legend = self.session.frame(q)
                 self._send(200, png, "image/png", {"X-Stride": str(stride), "X-Complete": str(int(stride == 1)),
-                                                   "X-Seconds": f"{seconds:.4f}"})  # fmt: skip
+                                                   "X-Seconds": f"{seconds:.4f}",
+                                                   "X-Legend": quote(json.dumps(legend))})  # fmt: skip
             else:
                 self._send(404, b"not found", "text/plain")
         except Exception as e:  # any request answers, and the server stays up

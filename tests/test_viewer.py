@@ -30,13 +30,22 @@ def get(url):
         return r.read(), dict(r.headers)
 
 
-def test_frames_come_coarse_first_then_refined_to_every_slice(server):
+def test_frames_come_coarse_first_then_refined_to_every_slice(server, pipeline):
     info = json.loads(get(f"{server}/info")[0])
     assert len(info["timesteps"]) == 3 and len(info["variables"]) == 2
     strides = [get(f"{server}/frame?t=1&k=0&size=64&refine=1")[1]["X-Stride"] for _ in range(5)]
     assert strides == ["8", "4", "2", "1", "1"]
     png, headers = get(f"{server}/frame?t=1&k=0&size=64")
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and headers["X-Complete"] == "1"
+    # the colour bar's ends in the data's units: within the variable's range, low under high
+    from urllib.parse import unquote
+
+    from cvr.formats.latent import LatentStore
+
+    low, high, title = json.loads(unquote(get(f"{server}/frame?t=1&k=1&size=128")[1]["X-Legend"]))
+    store = LatentStore(pipeline["dir"] / "latent.zarr", device="cpu")
+    vmin, vmax = float(store.vmin[1]), float(store.vmin[1] + store.span[1])
+    assert vmin - 1e-6 <= low < high <= vmax + 1e-6 and title.startswith(info["variables"][1])
     req = urllib.request.Request(f"{server}/tf", data=b'{"points": []}', method="POST")
     with pytest.raises(urllib.error.HTTPError) as err:
         urllib.request.urlopen(req)
@@ -55,6 +64,11 @@ def test_the_page_in_headless_chromium(server, tmp_path):
             page.wait_for_function("document.getElementById('frame').dataset.complete === '1'", timeout=60000)
             frames = int(page.get_attribute("#frame", "data-frames"))
             assert frames == 4  # every 8th slice, 4th, 2nd, all
+            # under the transfer function: its axis's ends in the data's units, and the variable
+            variable = page.evaluate("info.variables[0]")
+            assert page.text_content("#legend-title").startswith(variable)
+            low, high = (float(page.text_content(f"#legend-{end}")) for end in ("low", "high"))
+            assert low < high
             first = page.locator("#frame").screenshot()
             page.screenshot(path=str(tmp_path / "page.png"))
 

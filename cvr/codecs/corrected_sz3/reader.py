@@ -178,13 +178,13 @@ class CorrectedSZ3Store(LatentStore):
                  "stream": "bytes shared equally among all streams, each at its own bound",
                  "bound": "every value within the error bound"}[codec["allocation"]["kind"]]  # fmt: skip
         counts = codec.get("streams_by_base") or {}
-        coded = ", ".join(f"{bases.LABELS[b]} {n}" for b, n in counts.items() if n and b in bases.LABELS)
+        coded = ", ".join(f"{n} with {bases.LABELS[b]}" for b, n in counts.items() if n and b in bases.LABELS)
         timed = codec.get("temporal") or {}
         predicted = (f"; {timed['predicted_streams']} of {timed['streams']} streams coded from the timesteps "
                      f"before them (a keyframe every {timed['keyframe_every']})") if timed.get("predicted_streams") \
             else ""  # fmt: skip
         return (f"{codec['label']}: {spent}; slabs of {codec['slab']} z-slices"
-                + (f"; streams coded with {coded}" if coded else "") + predicted)
+                + (f"; streams coded: {coded}" if coded else "") + predicted)
 
     def _prefetcher(self) -> ThreadPoolExecutor:
         """The reader's own thread that SZ3-decodes the next timestep's slab while the network
