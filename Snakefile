@@ -15,6 +15,12 @@ configfile: "config/config.yaml"
 report: "workflow/report/workflow.rst"
 
 
+# With --software-deployment-method conda apptainer, each job's conda environment
+# (workflow/envs/cvr.yaml) is built and run inside this image: a pinned conda-forge base, the
+# same on every node. Without apptainer among the methods, Snakemake ignores it.
+container: "docker://condaforge/miniforge3:24.7.1-2"
+
+
 try:  # one sentence naming the file and key, as the cvr command gives
     cvr_validate(config, " + ".join(str(f) for f in workflow.configfiles) or "config")
 except CvrError as e:
