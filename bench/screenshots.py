@@ -12,7 +12,7 @@ saves a full-page screenshot of each. The checks, on the text the pages show:
 - the viewer: the transfer function's axis named with the variable and its units, and its ends
   in the data's units (within the variable's range);
 - the images themselves carry a colour bar titled with the variable and its units (drawn by
-  cvr.render.with_legend: the title is checked against cvr.render.legend_text).
+  cvr.legend.with_legend: the title is checked against cvr.legend.legend_text).
 
     .venv/bin/python bench/screenshots.py            # about 3 minutes on 2 cores
     .venv/bin/python bench/screenshots.py --reuse    # the screenshots again, from the last run
@@ -96,7 +96,7 @@ def screenshots(results: Path) -> dict:
 
     from cvr import config as cvr_config
     from cvr.formats.latent import LatentStore
-    from cvr.render import legend_text
+    from cvr.legend import legend_text
     from cvr.transfer_function import variable_window
     from cvr.viewer import serve
 

@@ -22,17 +22,18 @@ import time
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageDraw
+from PIL import ImageDraw
 
 from cvr.codecs import WaveletCodec
 from cvr.codecs.wavelet import PAPER_WAVELETS
 from cvr.formats.latent import LatentStore
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.legend import legend_text, with_legend
 from cvr.outputs import PNG_METADATA, atomic_path, claim, png_info, read_json
 from cvr.progress import progress
 from cvr.quality import error_metrics
-from cvr.raycast import render, to_uint8
+from cvr.raycast import render
 from cvr.transfer_function import (
     TransferFunction,
     fitted_window,
@@ -59,42 +60,6 @@ def _render(volume: np.ndarray, tf: TransferFunction, config: dict, spacing, siz
         size=image_size(r, size), step=r["step"], background=r["background"], projection=r["projection"],
         fov=r["fov"], shading=r["shading"], device=device,
     )  # fmt: skip
-
-
-def legend_text(store: LatentStore, k: int, window: tuple[float, float]) -> tuple[float, float, str]:
-    """The colour bar's left and right values in the data's units, and its title (name and units)."""
-    lo, hi = (float(store.vmin[k]) + w * float(store.span[k]) for w in window)
-    units = store.metadata.get("variables", {}).get(store.variables[k], {}).get("units")
-    title = f"{store.variables[k]} ({units})" if units else store.variables[k]
-    return lo, hi, title
-
-
-#: the least image height (pixels) that gets a colour bar: below it the bar would cover the volume
-LEGEND_MIN_HEIGHT = 96
-
-
-def with_legend(image: np.ndarray, tf: TransferFunction, legend: tuple[float, float, str] | None) -> Image.Image:
-    """The (H, W, 3) image with a colour bar over its bottom rows (the volume fits the frame's
-    bounding sphere, so they are the background's; the image keeps its size): the transfer
-    function's colours from the window's low end to its high, each end's value in the data's
-    units, and the variable with its units. Images under :data:`LEGEND_MIN_HEIGHT` get none."""
-    picture = Image.fromarray(to_uint8(image))
-    w, h = picture.size
-    if legend is None or h < LEGEND_MIN_HEIGHT:
-        return picture
-    bar, band = 6, 20
-    draw = ImageDraw.Draw(picture)
-    draw.rectangle((0, h - band, w, h), fill=(255, 255, 255))
-    rgb, _ = tf(np.linspace(0.0, 1.0, max(2, w - 8)))
-    picture.paste(Image.fromarray(to_uint8(np.repeat(rgb[None], bar, axis=0))), (4, h - band + 1))
-    low, high, title = f"{legend[0]:.4g}", f"{legend[1]:.4g}", legend[2]
-    y = h - band + bar + 2
-    draw.text((4, y), low, fill=(0, 0, 0))
-    draw.text((max(4, w - 4 - int(draw.textlength(high))), y), high, fill=(0, 0, 0))
-    middle = int(draw.textlength(title))
-    if middle < w - 16 - draw.textlength(low) - draw.textlength(high):
-        draw.text(((w - middle) // 2, y), title, fill=(0, 0, 0))
-    return picture
 
 
 def _save_png(image: np.ndarray, path: Path, tf: TransferFunction, legend: tuple[float, float, str]) -> None:

@@ -30,8 +30,8 @@ import numpy as np
 
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
+from cvr.legend import legend_text, with_legend
 from cvr.raycast import render
-from cvr.render import legend_text, with_legend
 from cvr.transfer_function import TransferFunction, load_transfer_function, variable_window, windowed
 
 log = logging.getLogger("cvr")

@@ -117,7 +117,7 @@ def test_a_store_codes_each_stream_with_its_nearest_base_and_records_which(mixed
     # the smooth variable's streams in SPERR, the sharp one's in SZ3
     assert (which[:, 0] == "sperr").all() and (which[:, 1] == "sz3").all()
     assert store.attrs["codec"]["streams_by_base"] == {"sz3": 2, "sperr": 2, "zfp": 0}
-    assert "SPERR 2" in store.codec_line() and "SPERR" in store.label
+    assert "2 with SPERR" in store.codec_line() and "SPERR" in store.label
     decoded = np.stack([store.decode_timestep(t) for t in range(data.shape[0])])
     alone = np.stack([stores["sz3"][0].decode_timestep(t) for t in range(data.shape[0])])
     # at no more bytes, nearer the data than SZ3 alone on the smooth variable and as near on the sharp one

@@ -171,8 +171,12 @@ def cf_checker():
     """cfchecker's checker with the tables shipped in tests/cf/ (no network), or a skip that says
     why: its units library, cfunits, loads the UDUNITS-2 C library (Debian: libudunits2-0,
     which .ci/run installs where it can)."""
+    import warnings
+
     try:
-        from cfchecker.cfchecks import CFChecker
+        with warnings.catch_warnings():  # cfchecker 4.1's patterns hold invalid escapes: a warning when first compiled
+            warnings.simplefilter("ignore", (SyntaxWarning, DeprecationWarning))
+            from cfchecker.cfchecks import CFChecker
     except (ImportError, OSError) as e:
         pytest.skip(f"cfchecker cannot run here ({e}); it needs the udunits2 library (Debian: libudunits2-0)")
     tables = Path(__file__).parent / "cf"

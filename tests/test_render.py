@@ -167,7 +167,7 @@ def test_a_sparse_fields_structures_span_the_fitted_transfer_function():
 
 
 def test_an_image_of_96_pixels_or_more_carries_its_colour_bar():
-    from cvr.render import with_legend
+    from cvr.legend import with_legend
 
     tf = TransferFunction.load("viridis")
     image = np.ones((128, 160, 3), np.float32)
