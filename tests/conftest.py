@@ -84,16 +84,18 @@ def tiny_config(results: Path, **overrides) -> dict:
     return cvr_config.load(cfg)
 
 
-def sz3_store(settings: dict, target_ratio: float) -> Path:
+def sz3_store(settings: dict, target_ratio: float | None = None, bound: float | None = None) -> Path:
     """``settings`` (a config dict for cvr.config.load: dataset, results, input, ...) ingested,
     normalised and encoded into an SZ3-only store (no network, no model: seconds) at
-    ``target_ratio``; its latent.zarr."""
+    ``target_ratio``, or within ``bound`` of each variable's range (no search of the bytes:
+    faster); its latent.zarr."""
     from cvr.encode import encode
     from cvr.ingest import ingest
     from cvr.normalise import normalise
 
-    encode_settings = {"codec": "corrected-sz3", "target_ratio": target_ratio, "correction": {"enabled": False},
-                       "sz3_search": False, "bases": ["sz3"]}  # fmt: skip
+    target = {"target_ratio": target_ratio} if bound is None else {"max_abs_error": bound, "error_bound": "relative"}
+    encode_settings = {"codec": "corrected-sz3", **target, "correction": {"enabled": False}, "sz3_search": False,
+                       "bases": ["sz3"]}  # fmt: skip
     cfg = cvr_config.load({**settings, "synthetic": {"enabled": False}, "encode": encode_settings})
     d = cvr_config.dataset_dir(cfg)
     ingest(cfg, d / "raw.zarr")

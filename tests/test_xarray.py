@@ -64,7 +64,8 @@ def test_a_selection_reads_and_decodes_only_what_it_needs(pipeline, monkeypatch)
 
 @pytest.fixture(scope="module")
 def long_store(tmp_path_factory):
-    """A store of 96 timesteps of a drifting smooth field, SZ3-coded (no model needed)."""
+    """A store of 96 timesteps of a drifting smooth field, SZ3-coded within 2e-3 of its range (no
+    model needed)."""
     root = tmp_path_factory.mktemp("long")
     rng = np.random.default_rng(0)
     z, y, x = np.meshgrid(*[np.linspace(0, 2 * np.pi, n) for n in (16, 24, 32)], indexing="ij")
@@ -73,7 +74,7 @@ def long_store(tmp_path_factory):
         np.save(root / f"s{t:02d}.npy", field.astype(np.float32)[None])
     return sz3_store({"dataset": "long", "results": str(root), "dask": {"workers": 2},
                       "input": {"glob": str(root / "s*.npy"), "format": "npy", "axis_order": "vzyx"}},
-                     target_ratio=20)  # fmt: skip
+                     bound=2e-3)  # fmt: skip
 
 
 @pytest.mark.xdist_group("long_store")  # with pytest -n: the store is built on one worker, once
