@@ -1,8 +1,6 @@
 """`cvr decode` to NetCDF and VTK, read back by xarray and VTK's own reader; `cvr info`."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -60,11 +58,14 @@ def test_an_extension_and_a_format_that_disagree_are_refused(golden, tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-def test_info_describes_a_store_in_text_and_json(golden):
-    run = [sys.executable, "-m", "cvr", "info", str(golden)]
-    text = subprocess.run(run, capture_output=True, text=True, check=True).stdout
+def test_info_describes_a_store_in_text_and_json(golden, capsys):
+    from cvr.cli import main
+
+    assert main(["info", str(golden)]) == 0
+    text = capsys.readouterr().out
     assert "corrected-sz3" in text and "C3S, CSH" in text and "verified" in text
-    d = json.loads(subprocess.run([*run, "--json"], capture_output=True, text=True, check=True).stdout)
+    assert main(["info", str(golden), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
     store = LatentStore(golden, device="cpu")
     assert d["codec"] == "corrected-sz3" and d["variables"] == store.variables
     assert d["bytes"]["ratio_with_weights"] == pytest.approx(store.bytes["ratio_with_decoder"])
