@@ -136,6 +136,15 @@ def test_info_names_units_and_times(cf_store):
 
 
 @pytest.mark.xdist_group("cf_store")
+def test_the_viewer_shows_the_sources_times(cf_store):
+    from cvr.viewer import Session
+
+    info = Session(cf_store["store"], cvr_config.load({})).info()
+    assert info["times"] == ["2024-07-01T06:00:00", "2024-07-01T06:30:00", "2024-07-01T07:00:00"]
+    assert info["timesteps"] == ["0", "1", "2"]
+
+
+@pytest.mark.xdist_group("cf_store")
 def test_the_netcdf_and_paraview_exports_keep_them(cf_store, tmp_path):
     source, store = cf_store["source"], cf_store["store"]
     run = {"capture_output": True, "text": True, "check": True}
