@@ -74,6 +74,7 @@ class Session:
         self.tf = load_transfer_function(config)
         self.spacing = self.store.attrs["spacing"]
         self.lock = threading.Lock()
+        self.closed = False  # set by the server's close: no frame is rendered after it
         self.passes: dict[tuple[int, int], object] = {}  # (t, k) -> its progressive generator
         self.volumes: dict[tuple[int, int], tuple[int, np.ndarray]] = {}  # (t, k) -> (stride, volume)
         self.windows: dict[int, tuple[float, float]] = {}  # k -> render.window's span (variable_window)
@@ -124,6 +125,8 @@ class Session:
         zoom = _number(q, "zoom", 1, 0.05, 50)
         quick = q.get("quick", "0") == "1"
         with self.lock:
+            if self.closed:
+                raise CvrError("the viewer is closing.")
             stride, vol = self.volume(t, k, q.get("refine", "0") == "1")
             k = self.store.variable_index(k)
             legend = legend_text(self.store, k, self.windows[k])
@@ -250,6 +253,15 @@ def _handler(session: Session, port_of):
 
 
 class _Server(ThreadingHTTPServer):
+    session: Session
+
+    def server_close(self):
+        """Closed once the frame being rendered is done (a request thread is a daemon: one cut off
+        inside torch at the interpreter's exit aborts the process), and none after it."""
+        super().server_close()
+        with self.session.lock:
+            self.session.closed = True
+
     def handle_error(self, request, client_address):
         """A client that disconnects mid-answer is the client's business: a debug line, no traceback."""
         import sys
@@ -272,7 +284,8 @@ def serve(latent_path, config: dict, port: int = 8765, host: str = "127.0.0.1") 
         holder.append(server)
     except OSError as e:
         raise CvrError(f"port {port}: cannot listen there ({e.strerror}); choose another with --port.") from None
-    server.daemon_threads = True
+    server.daemon_threads = True  # idle connections do not hold the exit; server_close waits for a frame's render
+    server.session = session
     return server
 
 
