@@ -12,10 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 from cvr.formats.latent import LatentStore
-from cvr.metadata import grid
+from cvr.metadata import grid, times_text
 
 
 def describe(path) -> dict:
@@ -48,29 +46,11 @@ def describe(path) -> dict:
         "source_files": provenance.get("source_files", []),
         "reader": provenance.get("reader"),
         "units": {name: store.metadata.get("variables", {}).get(name, {}).get("units") for name in store.variables},
-        "times": _times(store.metadata.get("time")),
+        "times": times_text(store.metadata.get("time")),
         "coords": {axis: {"origin": g["origin"], "spacing": g["spacing"], "units": g["attrs"].get("units")}
                    for axis, g in grid(store.metadata, (z, y, x), a.get("spacing", [1.0] * 3)).items()},
         "attrs": store.metadata.get("global", {}),
     }  # fmt: skip
-
-
-def _times(time: dict | None) -> list | None:
-    """The source's times as ISO 8601 text where their CF units are dates, else as numbers."""
-    if not time:
-        return None
-    units, calendar = time["attrs"].get("units"), time["attrs"].get("calendar", "standard")
-    if units and " since " in units:
-        try:
-            from xarray.coding.times import decode_cf_datetime
-
-            dates = decode_cf_datetime(np.asarray(time["values"]), units, calendar)
-            if dates.dtype.kind == "M":
-                return [str(v) for v in np.datetime_as_string(dates, unit="s")]
-            return [v.isoformat() for v in dates]  # cftime's dates, of a calendar NumPy has not
-        except Exception:  # units xarray cannot decode: the numbers, with their units
-            pass
-    return [f"{v} {units}" if units else v for v in time["values"]]
 
 
 def _axis(axis: str, c: dict) -> str:

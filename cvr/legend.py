@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
+from cvr.metadata import with_units
 from cvr.raycast import to_uint8
 from cvr.transfer_function import TransferFunction
 
@@ -15,9 +16,7 @@ def legend_text(store, k: int, window: tuple[float, float]) -> tuple[float, floa
     """The colour bar's left and right values in the data's units, and its title (name and units), of
     variable ``k`` of ``store`` (a :class:`cvr.formats.latent.LatentStore`) at ``window``."""
     lo, hi = (float(store.vmin[k]) + w * float(store.span[k]) for w in window)
-    units = store.metadata.get("variables", {}).get(store.variables[k], {}).get("units")
-    title = f"{store.variables[k]} ({units})" if units else store.variables[k]
-    return lo, hi, title
+    return lo, hi, with_units(store.metadata, store.variables[k])
 
 
 #: the least image height (pixels) that gets a colour bar: below it the bar would cover the volume

@@ -170,6 +170,31 @@ def with_config(meta: dict, inp: dict, p) -> dict:
     return meta
 
 
+def with_units(meta: dict | None, name: str) -> str:
+    """A variable's name with its units where the source gave them: ``theta (K)``, else ``theta``."""
+    units = ((meta or {}).get("variables", {}).get(name) or {}).get("units")
+    return f"{name} ({units})" if units else name
+
+
+def times_text(time: dict | None) -> list | None:
+    """The source's times (a store's ``metadata["time"]``) as ISO 8601 text where their CF units
+    are dates, else as numbers (with their units); None where the source had none."""
+    if not time:
+        return None
+    units, calendar = time["attrs"].get("units"), time["attrs"].get("calendar", "standard")
+    if units and " since " in units:
+        try:
+            from xarray.coding.times import decode_cf_datetime
+
+            dates = decode_cf_datetime(np.asarray(time["values"]), units, calendar)
+            if dates.dtype.kind == "M":
+                return [str(v) for v in np.datetime_as_string(dates, unit="s")]
+            return [v.isoformat() for v in dates]  # cftime's dates, of a calendar NumPy has not
+        except Exception:  # units xarray cannot decode: the numbers, with their units
+            pass
+    return [f"{v} {units}" if units else v for v in time["values"]]
+
+
 def grid(meta: dict | None, shape, spacing) -> dict:
     """Each of z, y and x: its coordinate values (float64), attrs, and the origin and spacing
     where the values are evenly spaced (what VTK's ImageData needs), else None for them."""

@@ -19,6 +19,7 @@ from pathlib import Path
 from cvr import __version__, layout
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
+from cvr.metadata import with_units
 from cvr.outputs import HTML_GENERATOR, atomic_path, read_json
 from cvr.plots import timesteps_of
 
@@ -126,12 +127,6 @@ def _curve_table(curve: dict) -> list[str]:
         parts.append(f"<tr><th>{html.escape(label)}</th>{cells}</tr>")
     parts.append("</table>")
     return parts
-
-
-def _with_units(store) -> list[str]:
-    """Each variable's name, with its units where the source gave them: ``theta (K)``."""
-    meta = (store.metadata or {}).get("variables", {})
-    return [f"{v} ({meta[v]['units']})" if meta.get(v, {}).get("units") else v for v in store.variables]
 
 
 def _choice(attrs: dict) -> list[str]:
@@ -303,6 +298,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     b = attrs["bytes"]
     training = attrs.get("training") or _training_summary(where["model"])
     t, k, z, y, x = attrs["shape"]
+    named = [with_units(store.metadata, v) for v in store.variables]
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'>{HTML_GENERATOR}",
         f"<title>cvr report: {html.escape(Path(dataset_dir).name)}</title>",
@@ -311,7 +307,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         "th{background:#f3f3f3}img{max-width:100%}figure{margin:1em 0}"
         "figcaption{color:#555;font-size:90%}</style></head><body>",
         f"<h1>cvr report: {html.escape(Path(dataset_dir).name)}</h1>",
-        f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(_with_units(store)))}) "
+        f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(named))}) "
         f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
         f"codec <code>{html.escape(store.codec_line())}</code>; cvr {__version__}.</p>",
         *_choice(attrs),

@@ -31,6 +31,7 @@ import numpy as np
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
 from cvr.legend import legend_text, with_legend
+from cvr.metadata import times_text
 from cvr.raycast import render
 from cvr.transfer_function import TransferFunction, load_transfer_function, variable_window, windowed
 
@@ -81,21 +82,10 @@ class Session:
 
     def info(self) -> dict:
         r = self.config["render"]
-        return {"variables": self.store.variables, "timesteps": self.store.timesteps, "times": self.times(),
+        return {"variables": self.store.variables, "timesteps": self.store.timesteps,
+                "times": times_text(self.store.metadata.get("time")),
                 "shape": list(self.store.shape[2:]), "transfer_function": self.tf.to_dict(),
                 "azimuth": r["azimuth"], "elevation": r["elevation"]}  # fmt: skip
-
-    def times(self) -> list[str] | None:
-        """The source's times as the page shows them (``2024-07-01T06:30:00``, as `cvr info`), or
-        None where the store has none (the page then shows the timestep's label alone)."""
-        meta = (self.store.metadata or {}).get("time")
-        if not meta:
-            return None
-        from xarray import Variable
-        from xarray.conventions import decode_cf_variable
-
-        decoded = decode_cf_variable("time", Variable(("time",), np.asarray(meta["values"]), dict(meta["attrs"])))
-        return [str(v)[:19] for v in decoded.values]
 
     def volume(self, t: int, k: int, refine: bool) -> tuple[int, np.ndarray]:
         """The volume of (t, k) decoded so far; ``refine`` decodes one more pass first."""
