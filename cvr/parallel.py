@@ -9,7 +9,6 @@ the worker machine's cores.
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -19,19 +18,9 @@ import dask
 import numpy as np
 from dask.callbacks import Callback
 
+from cvr.cores import available_cores
 from cvr.errors import CvrError
 from cvr.progress import progress
-
-
-def available_cores() -> int:
-    for var in ("SLURM_CPUS_PER_TASK", "CVR_CORES"):
-        if os.environ.get(var, "").isdigit():
-            return max(1, int(os.environ[var]))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
 
 ADDRESS_PREFIXES = ("tcp://", "tls://", "inproc://", "ucx://", "ws://", "wss://")
 

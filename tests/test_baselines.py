@@ -160,6 +160,61 @@ def test_sperr_fills_its_budget_and_its_point_wise_mode_keeps_the_bound():
         assert back.shape == vol.shape and back.dtype == np.float32
         # a wavelet coder: the sharp ball rings
         assert 10 * np.log10(1 / np.mean((back - vol) ** 2)) > {8: 45, 64: 20}[ratio]
+    # SPERR keeps the bound in float64, then rounds its values to float32 (half a unit in the last
+    # place more, at most); cvr's stores check every stream against the bound itself (cvr.codecs.bases)
+    rounding = float(np.spacing(np.float32(np.abs(vol).max()))) / 2
     for bound in (1e-2, 1e-4):
         back = sperr_decompress(sperr_compress(vol, absolute=bound), vol.shape)
-        assert np.abs(back - vol).max() <= bound * (1 + 1e-6)
+        assert np.abs(back.astype(np.float64) - vol).max() <= bound + rounding
+
+
+def _sperr_stream(volume: np.ndarray, swap: bool, **mode) -> bytes:
+    """The filter's chunk of ``volume``, with or without its rank order swap (cvr's before it swapped)."""
+    import io
+
+    import h5py
+    import hdf5plugin
+
+    with h5py.File(io.BytesIO(), "w") as f:
+        dset = f.create_dataset("v", data=volume, chunks=volume.shape, **hdf5plugin.Sperr(**mode, swap=swap))
+        return bytes(dset.id.read_direct_chunk((0,) * volume.ndim)[1])
+
+
+def test_sperr_codes_a_volume_that_is_not_a_cube_as_well_in_any_axis_order():
+    """SPERR's first dimension is its fastest: without the filter's swap, a 16 x 48 x 64 volume
+    was coded scrambled (22.3 to 27.2 dB here by axis order, against 33.7 to 34.1)."""
+    from cvr.codecs.sperr import sperr_compress, sperr_decompress
+    from tests.test_bases import smooth
+
+    field = smooth(shape=(16, 48, 64))
+    psnrs = []
+    for order in [(0, 1, 2), (2, 1, 0), (1, 2, 0)]:
+        vol = np.ascontiguousarray(field.transpose(order))
+        back = sperr_decompress(sperr_compress(vol, rate=0.5), vol.shape)
+        psnrs.append(10 * np.log10(1 / np.mean((back.astype(np.float64) - vol) ** 2)))
+    assert max(psnrs) - min(psnrs) < 1.0 and min(psnrs) > 30, psnrs
+
+
+def test_sperr_streams_decode_as_hdf5_reads_them_with_and_without_the_swap():
+    """cvr decodes SPERR's stream with SPERR's C function (no HDF5 file, no lock); the values are
+    the filter's own, for streams coded in either axis order, and a stream of another shape is refused."""
+    import io
+
+    import h5py
+    import hdf5plugin
+
+    from cvr.codecs import sperr
+
+    rng = np.random.default_rng(3)
+    vol = np.cumsum(np.cumsum(rng.normal(size=(6, 20, 36)), 0), 2).astype(np.float32)
+    for swap in (False, True):
+        stream = _sperr_stream(vol, swap, rate=3.0)
+        with h5py.File(io.BytesIO(), "w") as f:
+            dset = f.create_dataset("v", shape=vol.shape, dtype="float32", chunks=vol.shape,
+                                    **hdf5plugin.Sperr(rate=1.0, swap=swap))  # fmt: skip
+            dset.id.write_direct_chunk((0, 0, 0), stream)
+            hdf5 = dset[...]
+        assert sperr._api() is not None
+        assert np.array_equal(sperr.sperr_decompress(stream, vol.shape), hdf5)
+        with pytest.raises(ValueError, match="shape"):
+            sperr.sperr_decompress(stream, (6, 36, 21))

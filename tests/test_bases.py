@@ -178,18 +178,24 @@ def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3
     assert codec["allocation"]["bases"] == kept["allocation"]["bases"]
 
 
-def test_where_the_nearest_bases_are_sz3_for_every_stream_the_correction_is_trained_once(pipeline, tmp_path):
+def test_where_the_nearest_bases_are_sz3_for_every_stream_the_correction_is_trained_once(tmp_path):
     """The second try (the correction on the nearest bases' streams) would train on the very
     streams the first did: it is not run (on the default run's data it cost a second 2 minutes)."""
-    from cvr.config import load
-
-    d = pipeline["dir"]
-    never_pays = {"steps": 8, "precision": "fp32", "min_gain_db": 100}  # so a second try is due
-    cfg = load({**pipeline["config"], "encode": {"codec": "corrected-sz3", "target_ratio": 12,
-                                                  "correction": never_pays}})  # fmt: skip
+    folder = tmp_path / "input"
+    folder.mkdir()
+    for t in range(2):  # sheets and lines alone: SZ3 nearest on every stream
+        np.save(folder / f"step{t:03d}.npy", sharp(seed=t)[None])
+    never_pays = {"steps": 8, "crop": 16, "precision": "fp32", "min_gain_db": 100}  # so a second try is due
+    cfg = tiny_config(tmp_path, synthetic={"enabled": False},
+                      input={"format": "npy", "glob": str(folder / "step*.npy"), "axis_order": "vzyx"},
+                      encode={"codec": "corrected-sz3", "target_ratio": 12, "sz3_search": False,
+                              "correction": never_pays})  # fmt: skip
+    d = cvr_config.dataset_dir(cfg)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
     encode(cfg, d / "raw.zarr", d / "stats.json", None, tmp_path / "c.zarr")
     plan = zarr.open_group(tmp_path / "c.zarr", mode="r").attrs["codec"]["plan"]
-    assert list(plan["sample_streams_by_base"]) == ["sz3"]  # the smooth tiny data: SZ3 nearest on every stream
+    assert list(plan["sample_streams_by_base"]) == ["sz3"]
     assert [t["allocation"]["bases"] for t in plan["tried_corrections"]] == [["sz3"]]
     assert plan["tried_corrections"][0]["training"]["minutes"] == cfg["encode"]["correction"]["minutes"]
 
@@ -210,3 +216,32 @@ def test_every_reader_path_decodes_a_store_of_several_bases(mixed, tmp_path):
     picked = [0, 13, 31]
     unit = (whole[1, 0, picked] - store.vmin[0]) / store.span[0]
     assert np.allclose(store.decode_slices(1, 0, picked), unit, atol=1e-6)
+
+
+def test_sperr_streams_decode_side_by_side_in_order_and_a_bad_one_is_named():
+    """SPERR's decoder runs outside Python's lock: a reader decodes several of its streams at
+    once, on the decoding threads; the values come back in order, and an error is the stream's."""
+    import threading
+
+    volumes = [smooth(shape=(8, 16, 24), seed=i) for i in range(4)] + [sharp(shape=(8, 16, 24))]
+    which = ["sperr"] * 4 + ["sz3"]
+    streams = [bases.at_bound(b, v, 1e-3) for b, v in zip(which, volumes, strict=True)]
+    threads = []
+
+    def one(base, stream):
+        threads.append((base, threading.current_thread().name))
+        return bases.decode(base, stream, (8, 16, 24))
+
+    got = bases.decode_each(one, list(zip(which, streams, strict=True)), which)
+    for values, volume in zip(got, volumes, strict=True):
+        assert np.abs(values.astype(np.float64) - volume).max() <= 1e-3
+    several = bases._pool()._max_workers > 1
+    assert all(name.startswith("cvr-decode") == (several and base == "sperr") for base, name in threads)
+
+    def fails(base, stream):
+        if stream is streams[2]:
+            raise CvrError("array sz3/t0_v2_s0 does not decode as SPERR")
+        return bases.decode(base, stream, (8, 16, 24))
+
+    with pytest.raises(CvrError, match="t0_v2_s0"):
+        bases.decode_each(fails, list(zip(which, streams, strict=True)), which)

@@ -17,7 +17,9 @@ bound is given, the stream's own largest error, measured when it is coded.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -47,6 +49,37 @@ def decode(base: str, stream, shape: Sequence[int]) -> np.ndarray:
             raise ValueError(f"a ZFP stream of shape {values.shape} where {shape} was expected")
         return values
     raise CvrError(f"unknown base codec {base!r}; cvr knows {', '.join(BASES)}.")
+
+
+#: the bases whose decoder runs outside Python's lock (SPERR's C function: cvr.codecs.sperr), so
+#: that several of their streams decode at once; pysz and zfpy hold it while they decode
+PARALLEL = ("sperr",)
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool() -> ThreadPoolExecutor:
+    """One pool of decoding threads for the process, a thread a core (shared by every store
+    and every caller's thread, so that no more streams decode at once than there are cores)."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            from cvr.cores import available_cores
+
+            _POOL = ThreadPoolExecutor(max_workers=available_cores(), thread_name_prefix="cvr-decode")
+        return _POOL
+
+
+def decode_each(decode_one: Callable[..., np.ndarray], items: Sequence[tuple], which: Sequence[str]) -> list:
+    """``decode_one(*item)`` for each item, whose base is ``which[i]``: where two or more are of a
+    base in :data:`PARALLEL` and the machine has several cores, those side by side on the
+    decoding threads (the rest here, meanwhile), in order; an item's exception is raised."""
+    fast = [i for i, base in enumerate(which) if base in PARALLEL]
+    if len(fast) < 2 or _pool()._max_workers < 2:
+        return [decode_one(*item) for item in items]
+    futures = {i: _pool().submit(decode_one, *items[i]) for i in fast}
+    done = {i: decode_one(*item) for i, item in enumerate(items) if i not in futures}
+    return [futures[i].result() if i in futures else done[i] for i in range(len(items))]
 
 
 def _max_error(decoded: np.ndarray, volume: np.ndarray) -> float:

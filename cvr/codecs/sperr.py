@@ -11,12 +11,28 @@ The knob matched to a byte budget is SPERR's rate (bits per voxel): its embedded
 stops at the bit budget it is given, so the stream's size is near ``rate x voxels / 8``
 plus a header; the rate is lowered by the overshoot until the stream fits.
 
+The filter is given ``swap=True``: SPERR's first dimension is its fastest-varying one, and
+without the swap the filter hands it HDF5's dimensions slowest first, so that a volume that is
+not a cube is coded as a scrambled one (the rows of X values cut into lengths of Z): on a
+turbulence field at 1 bit a voxel, 26.7 dB for a 16 x 64 x 64 slab against 32.7 with the swap,
+22.9 against 30.8 at 8 x 64 x 32 (cubes are the same either way). Streams coded before, without
+it, still decode: the values come back in the order they went in either way.
+
+Decoding calls SPERR's own C function (``sperr_decomp_3d``), which the filter's library
+exports, where the chunk holds SPERR's stream alone (its first byte, the filter's missing-value
+mode, 0: cvr's volumes never carry NaN into a base): the same function the filter calls, on the
+same bytes, so the same values, without an HDF5 file around each stream, and outside HDF5's and
+Python's locks, so several streams decode at once on several cores (:func:`decode_many`).
+Anything else, or a library without the function, is read through HDF5 as the chunk was written.
+
 The blob: a 13-byte header (tag and shape) and SPERR's chunk.
 """
 
 from __future__ import annotations
 
+import ctypes
 import io
+import os
 import struct
 import threading
 import time
@@ -40,6 +56,64 @@ def _filters():
     return require("hdf5plugin", "SPERR")
 
 
+#: SPERR's C functions in the filter's library, None before they are looked up, False where
+#: they cannot be (then every stream is read through HDF5)
+_API = None
+_API_LOCK = threading.Lock()
+#: the bytes before SPERR's own stream in a chunk with no missing values: the filter's mode byte
+_MODE_BYTES = 1
+#: SPERR's header (version, flags, three uint32 dimensions) comes first in its stream
+_MIN_STREAM = 14
+
+
+def _api():
+    """(sperr_parse_header, sperr_decomp_3d, free) from hdf5plugin's SPERR library, or None."""
+    global _API
+    with _API_LOCK:
+        if _API is None:
+            _API = False
+            try:
+                if os.name != "posix":  # SPERR's buffer is freed with the C library's free
+                    raise OSError
+                lib = ctypes.CDLL(_filters().get_config().registered_filters["sperr"])
+                size_p, ptr = ctypes.POINTER(ctypes.c_size_t), ctypes.c_void_p
+                parse, decomp, free = lib.sperr_parse_header, lib.sperr_decomp_3d, ctypes.CDLL(None).free
+                parse.argtypes = [ptr, size_p, size_p, size_p, ctypes.POINTER(ctypes.c_int)]
+                parse.restype = None
+                decomp.argtypes = [ptr, ctypes.c_size_t, ctypes.c_int, ctypes.c_size_t, size_p, size_p, size_p,
+                                   ctypes.POINTER(ptr)]  # fmt: skip
+                decomp.restype = ctypes.c_int
+                free.argtypes, free.restype = [ptr], None
+                _API = (parse, decomp, free)
+            except (OSError, AttributeError, KeyError):
+                pass
+        return _API or None
+
+
+def _decompress_c(api, chunk: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """SPERR's stream (``chunk`` past the filter's mode byte) decoded by SPERR's C function,
+    its dimensions checked against ``shape`` before any memory is given to it."""
+    parse, decomp, free = api
+    src = chunk.ctypes.data + _MODE_BYTES
+    n = chunk.size - _MODE_BYTES
+    dims = [ctypes.c_size_t() for _ in range(3)]
+    is_float = ctypes.c_int()
+    parse(src, *map(ctypes.byref, dims), ctypes.byref(is_float))
+    x, y, z = (d.value for d in dims)
+    if tuple(shape) not in ((z, y, x), (x, y, z)):  # the second: coded without the swap, as before
+        raise ValueError(f"a SPERR stream of shape {(z, y, x)} where {tuple(shape)} was expected")
+    out = ctypes.c_void_p()
+    if decomp(src, n, 1, 1, *map(ctypes.byref, dims), ctypes.byref(out)) != 0 or not out.value:
+        if out.value:
+            free(out)
+        raise ValueError("SPERR could not decode the stream")
+    try:
+        values = np.ctypeslib.as_array(ctypes.cast(out, ctypes.POINTER(ctypes.c_float)), shape=(x * y * z,))
+        return values.reshape(shape).copy()
+    finally:
+        free(out)
+
+
 def sperr_compress(volume: np.ndarray, **mode) -> bytes:
     """SPERR's stream of a (Z, Y, X) volume in one of its modes: ``rate`` (bits per voxel),
     ``peak_signal_to_noise_ratio`` or ``absolute`` (the point-wise error bound)."""
@@ -48,17 +122,23 @@ def sperr_compress(volume: np.ndarray, **mode) -> bytes:
 
     vol = np.ascontiguousarray(volume, dtype=np.float32)
     with _LOCK, h5py.File(io.BytesIO(), "w") as f:
-        dset = f.create_dataset("v", data=vol, chunks=vol.shape, **hdf5plugin.Sperr(**mode))
+        dset = f.create_dataset("v", data=vol, chunks=vol.shape, **hdf5plugin.Sperr(**mode, swap=True))
         _, stream = dset.id.read_direct_chunk((0,) * vol.ndim)
     return bytes(stream)
 
 
 def sperr_decompress(stream, shape: Sequence[int]) -> np.ndarray:
-    """The (Z, Y, X) float32 volume back from SPERR's stream."""
+    """The (Z, Y, X) float32 volume back from SPERR's stream (the filter's chunk)."""
+    shape = tuple(int(s) for s in shape)
+    chunk = np.frombuffer(stream, dtype=np.uint8)
+    # a volume with a dimension of 1 is coded by the filter as a 2D stream: read through HDF5
+    plain = len(shape) == 3 and min(shape) > 1 and chunk.size >= _MODE_BYTES + _MIN_STREAM and chunk[0] == 0
+    api = _api() if plain else None
+    if api is not None:
+        return _decompress_c(api, chunk, shape)
     hdf5plugin = _filters()
     import h5py
 
-    shape = tuple(int(s) for s in shape)
     with _LOCK, h5py.File(io.BytesIO(), "w") as f:  # the declared mode is not used: the stream names its own
         dset = f.create_dataset("v", shape=shape, dtype="float32", chunks=shape, **hdf5plugin.Sperr(rate=1.0))
         dset.id.write_direct_chunk((0,) * len(shape), bytes(stream))

@@ -292,8 +292,9 @@ class CorrectedSZ3Store(LatentStore):
         names = [sz3_array_name(t, k, s) for k, s in streams]
         blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed)
         which = self.stream_bases(t)
-        return [self._sz3_values(name, blob, which[k][s], s) for name, blob, (k, s) in zip(names, blobs, streams,
-                                                                                          strict=True)]  # fmt: skip
+        base_of = [which[k][s] for k, s in streams]
+        items = [(name, blob, base, s) for name, blob, base, (_, s) in zip(names, blobs, base_of, streams, strict=True)]
+        return bases.decode_each(self._sz3_values, items, base_of)
 
     def _predicted(self, t: int, streams: list[tuple[int, int]], pred: np.ndarray, coef: np.ndarray) -> list:
         """:meth:`_decoded` with each stream's prediction from the timesteps before it added (at
@@ -306,11 +307,18 @@ class CorrectedSZ3Store(LatentStore):
                     kept.move_to_end(t)
                     out[i] = kept[t]
         missing = [i for i, v in enumerate(out) if v is None]
+        orders = {i: int(pred[t, streams[i][0], streams[i][1]]) for i in missing}
+        before: dict = {}  # (stream, j): its values at t - j, each timestep's read side by side
+        for j in (1, 2):  # check_predictions: the timesteps before are in this one's group
+            need = [streams[i] for i in missing if orders[i] >= j]
+            if need:
+                before.update(((st, j), v) for st, v in zip(need, self._predicted(t - j, need, pred, coef),
+                                                            strict=True))  # fmt: skip
         for i, values in zip(missing, self._decoded(t, [streams[i] for i in missing]), strict=True):
             k, s = streams[i]
-            order = int(pred[t, k, s])
-            if order:  # check_predictions: the timesteps before are in this one's group
-                history = [self._predicted(t - j, [(k, s)], pred, coef)[0] for j in range(1, order + 1)]
+            order = orders[i]
+            if order:
+                history = [before[(k, s), j] for j in range(1, order + 1)]
                 guess = temporal.predict(history, coef[t, k, s])
                 guess += values  # as the encoder added them up
                 values = guess
@@ -388,7 +396,15 @@ class CorrectedSZ3Store(LatentStore):
 
     def decode_timestep(self, t: int, units: str = "original") -> np.ndarray:
         t = self.timestep_index(t)
-        if self.net is None or units != "original":
+        if self.net is None:  # every stream of the timestep read at once (SPERR's side by side)
+            streams = [(k, s) for k in range(self.shape[1]) for s in range(len(self.slabs))]
+            out = np.empty(self.shape[1:], dtype=np.float32)
+            for (k, s), values in zip(streams, self._sz3_many(t, streams), strict=True):
+                out[k, self.slabs[s][0] : self.slabs[s][1]] = values
+            for k in range(self.shape[1]):
+                out[k] = self._in_units(t, k, out[k], units)
+            return out
+        if units != "original":
             return np.stack([self.decode_volume(t, k, units) for k in range(self.shape[1])])
         out = np.empty(self.shape[1:], dtype=np.float32)  # every variable of a slab comes from one pass
         for s, (a, b) in enumerate(self.slabs):
