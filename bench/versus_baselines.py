@@ -9,6 +9,7 @@ the store's, all timesteps, on this machine's torch threads; SZ3's is pysz's.
 
     .venv/bin/python bench/versus_baselines.py                    # every kind, 8..256:1, and the size sweep
     .venv/bin/python bench/versus_baselines.py --kinds flame --ratios 32 --no-sweep
+    .venv/bin/python bench/versus_baselines.py --crop 40 64 56 --name versus_baselines_box   # not cubes
 
 Prints one table a kind and writes docs/benchmarks/versus_baselines.{md,json}.
 """
@@ -241,6 +242,8 @@ def main() -> None:
     p.add_argument("--bounds", nargs="*", type=float, default=[1e-2, 1e-3, 1e-4],
                    help="error bounds (fractions of each variable's range) for error-bounded mode")
     p.add_argument("--name", default="versus_baselines", help="the docs/benchmarks/ page to write")
+    p.add_argument("--crop", nargs=3, type=int, default=None, metavar=("Z", "Y", "X"),
+                   help="each kind's volumes cut to their first Z x Y x X voxels (a grid that is not a cube)")
     p.add_argument("--tables-from", type=Path, default=None,
                    help="print the tables and verdicts again from a run's bench/out/<name>.json, measuring nothing")
     args = p.parse_args()
@@ -254,6 +257,8 @@ def main() -> None:
     for kind in args.kinds:
         start = time.perf_counter()
         data, names = KINDS[kind]()
+        if args.crop:
+            data = np.ascontiguousarray(data[:, :, : args.crop[0], : args.crop[1], : args.crop[2]])
         cfg, d = dataset(kind, data, names, args)
         rows = [one_ratio(cfg, d, r, data) for r in args.ratios]
         eb = [bounded(cfg, d, data, e) for e in args.bounds]
