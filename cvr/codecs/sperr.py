@@ -13,16 +13,17 @@ plus a header; the rate is lowered by the overshoot until the stream fits.
 
 The filter is given ``swap=True``: SPERR's first dimension is its fastest-varying one, and
 without the swap the filter hands it HDF5's dimensions slowest first, so that a volume that is
-not a cube is coded as a scrambled one (the rows of X values cut into lengths of Z): on a
-turbulence field at 1 bit a voxel, 26.7 dB for a 16 x 64 x 64 slab against 32.7 with the swap,
-22.9 against 30.8 at 8 x 64 x 32 (cubes are the same either way). Streams coded before, without
-it, still decode: the values come back in the order they went in either way.
+not a cube is coded as a scrambled one (the rows of X values cut into lengths of Z): at 1 bit
+a voxel, a 16 x 64 x 64 box of the hydration kind 20.2 dB against 29.0 with the swap, of the
+power-law kind 27.7 against 51.1 (``bench/sperr_axes.py``; cubes are the same either way).
+Streams coded before, without it, still decode: the values come back in the order they went in.
 
 Decoding calls SPERR's own C function (``sperr_decomp_3d``), which the filter's library
 exports, where the chunk holds SPERR's stream alone (its first byte, the filter's missing-value
 mode, 0: cvr's volumes never carry NaN into a base): the same function the filter calls, on the
 same bytes, so the same values, without an HDF5 file around each stream, and outside HDF5's and
-Python's locks, so several streams decode at once on several cores (:func:`decode_many`).
+Python's locks, so several streams decode at once on several cores
+(:func:`cvr.codecs.bases.decode_each`).
 Anything else, or a library without the function, is read through HDF5 as the chunk was written.
 
 The blob: a 13-byte header (tag and shape) and SPERR's chunk.
