@@ -59,7 +59,7 @@ def psnr(decoded: np.ndarray, volume: np.ndarray) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--kinds", nargs="+", default=["powerlaw", "hydration", "turbulence", "flame", "nbody"],
+    p.add_argument("--kinds", nargs="+", default=["powerlaw", "hydration", "flame"],
                    choices=list(KINDS))  # fmt: skip
     p.add_argument("--rates", nargs="+", type=float, default=[0.5, 1.0, 2.0])
     args = p.parse_args()
