@@ -245,3 +245,23 @@ def test_sperr_streams_decode_side_by_side_in_order_and_a_bad_one_is_named():
 
     with pytest.raises(CvrError, match="t0_v2_s0"):
         bases.decode_each(fails, list(zip(which, streams, strict=True)), which)
+
+
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded:DeprecationWarning")  # Python 3.12 on
+def test_a_forked_child_decodes_on_threads_of_its_own():
+    """The decoding threads are the parent's: a child forked after they started (Dask's or
+    multiprocessing's fork) makes its own, rather than waiting on threads it does not have."""
+    import multiprocessing
+
+    volumes = [smooth(shape=(8, 16, 24), seed=i) for i in range(3)]
+    streams = [bases.at_bound("sperr", v, 1e-3) for v in volumes]
+    items = [("sperr", s) for s in streams]
+
+    def decode(base, stream):
+        return bases.decode(base, stream, (8, 16, 24))
+
+    parent = bases.decode_each(decode, items, ["sperr"] * 3)  # the pool exists from here on
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        child = pool.apply_async(bases.decode_each, (bases.decode, [(b, s, (8, 16, 24)) for b, s in items],
+                                                     ["sperr"] * 3)).get(timeout=60)  # fmt: skip
+    assert all(np.array_equal(a, b) for a, b in zip(parent, child, strict=True))
