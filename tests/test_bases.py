@@ -255,13 +255,8 @@ def test_a_forked_child_decodes_on_threads_of_its_own():
 
     volumes = [smooth(shape=(8, 16, 24), seed=i) for i in range(3)]
     streams = [bases.at_bound("sperr", v, 1e-3) for v in volumes]
-    items = [("sperr", s) for s in streams]
-
-    def decode(base, stream):
-        return bases.decode(base, stream, (8, 16, 24))
-
-    parent = bases.decode_each(decode, items, ["sperr"] * 3)  # the pool exists from here on
+    items = [("sperr", s, (8, 16, 24)) for s in streams]
+    parent = bases.decode_each(bases.decode, items, ["sperr"] * 3)  # the pool exists from here on
     with multiprocessing.get_context("fork").Pool(1) as pool:
-        child = pool.apply_async(bases.decode_each, (bases.decode, [(b, s, (8, 16, 24)) for b, s in items],
-                                                     ["sperr"] * 3)).get(timeout=60)  # fmt: skip
+        child = pool.apply_async(bases.decode_each, (bases.decode, items, ["sperr"] * 3)).get(timeout=60)
     assert all(np.array_equal(a, b) for a, b in zip(parent, child, strict=True))

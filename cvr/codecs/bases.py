@@ -86,9 +86,10 @@ def decode_each(decode_one: Callable[..., np.ndarray], items: Sequence[tuple], w
     base in :data:`PARALLEL` and the machine has several cores, those side by side on the
     decoding threads (the rest here, meanwhile), in order; an item's exception is raised."""
     fast = [i for i, base in enumerate(which) if base in PARALLEL]
-    if len(fast) < 2 or _pool()._max_workers < 2:
+    pool = _pool() if len(fast) > 1 else None
+    if pool is None or pool._max_workers < 2:
         return [decode_one(*item) for item in items]
-    futures = {i: _pool().submit(decode_one, *items[i]) for i in fast}
+    futures = {i: pool.submit(decode_one, *items[i]) for i in fast}
     done = {i: decode_one(*item) for i, item in enumerate(items) if i not in futures}
     return [futures[i].result() if i in futures else done[i] for i in range(len(items))]
 

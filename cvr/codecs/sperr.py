@@ -70,6 +70,8 @@ _MIN_STREAM = 14
 def _api():
     """(sperr_parse_header, sperr_decomp_3d, free) from hdf5plugin's SPERR library, or None."""
     global _API
+    if _API is not None:  # looked up once: every stream after the first reads it here
+        return _API or None
     with _API_LOCK:
         if _API is None:
             _API = False
