@@ -25,6 +25,17 @@ class _Bar(tqdm):
         unit = kwargs.get("unit", "it")
         return re.sub(rf"([\d?]){re.escape(unit)}/s\b", rf"\1 {unit}/s", text).replace(f"s/{unit}", f" s/{unit}")
 
+    def close(self) -> None:
+        # A bar whose __init__ was cut short (SIGTERM or Ctrl-C arrives while tqdm makes it)
+        # has no position yet; tqdm's close, which __del__ calls, would print a traceback for it
+        # as "Exception ignored" after cvr's one-sentence error.
+        if "pos" not in self.__dict__:
+            self.disable = True
+            with self.get_lock():
+                self._instances.discard(self)
+            return
+        super().close()
+
 
 class _Lines:
     """A stream for tqdm that turns its in-place redraws into whole lines."""

@@ -51,3 +51,34 @@ def test_a_command_s_log_ends_with_its_wall_time_and_peak_memory(tmp_path, capsy
     found = re.search(r"info finished in ([0-9.]+) s; peak memory \(RSS\) ([0-9]+) MB", last)
     assert found and 0 <= float(found.group(1)) < 600 and 20 < int(found.group(2)) < 64_000
     assert "peak memory" not in capsys.readouterr().err  # the log file's, not the terminal's
+
+
+def test_a_bar_interrupted_while_tqdm_makes_it_leaves_no_traceback(monkeypatch):
+    """SIGTERM (cvr raises it as an exception in the main thread) can arrive inside tqdm's
+    __init__, after it set ``disable`` and before ``pos``: the half-made bar's __del__ then
+    printed "Exception ignored ... AttributeError" after cvr's one-sentence error (seen in CI)."""
+    import gc
+    import sys
+
+    from tqdm import std
+
+    def interrupted(*_):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(std.tqdm, "_get_free_pos", classmethod(interrupted))
+    ignored = []
+    monkeypatch.setattr(sys, "unraisablehook", ignored.append)
+    for stream in (io.StringIO(), _Terminal()):
+        try:
+            progress(range(10), desc="decode", file=stream)
+        except KeyboardInterrupt:
+            pass
+        else:
+            raise AssertionError("the patched tqdm did not interrupt its __init__")
+        gc.collect()
+    assert not ignored, [str(u.exc_value) for u in ignored]
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
