@@ -429,6 +429,13 @@ def _terminated(signum, frame):
     raise Terminated
 
 
+def _cut_short(unraisable) -> None:
+    """After a signal: an object the signal cut short while it was being made (a library's,
+    whose __del__ then fails) would print "Exception ignored ..." with a traceback after the
+    one-sentence error; it goes to the log at debug level instead."""
+    log.debug("while exiting: %s in %r", unraisable.exc_value, unraisable.object)
+
+
 def _not_asyncio(record: logging.LogRecord) -> bool:
     """False for asyncio's own records: zarr gathers reads as asyncio tasks, and where one fails
     (a damaged store, which cvr names in one sentence) the others' errors, never awaited, are
@@ -479,9 +486,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except Terminated:
         log.error("error: terminated (SIGTERM); nothing was written under the output's name.")
+        sys.unraisablehook = _cut_short
         return 143
     except KeyboardInterrupt:
         log.error("interrupted")
+        sys.unraisablehook = _cut_short
         return 130
     return 0
 
