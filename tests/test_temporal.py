@@ -199,3 +199,32 @@ def test_the_smoothing_is_a_box_mean_with_its_edges_repeated():
     box = sum(padded[i:i + 2, j:j + 3, k:k + 4] for i in range(3) for j in range(3) for k in range(3)) / 27
     assert np.allclose(temporal.smooth(v), box, atol=1e-5)
     assert temporal.smooth(v).dtype == np.float32 and temporal.smooth(v[:1]).shape == (1, 3, 4)
+
+
+@pytest.mark.parametrize("keyframe_every", [1, 4])
+def test_at_a_ratio_under_one_bound_for_all_time_keeps_the_plans_bytes(dense, tmp_path, keyframe_every):
+    """Where the plan spends a target ratio's bytes as one bound for all streams (a dataset its
+    sample covers whole), a predicted stream is given its own stream's bytes and kept where it
+    is nearer the data: time raised the ratio past the target (the hydration dataset at 32:1
+    came out 37.4:1, 0.5 dB below the store without time) instead of the quality."""
+    import json
+
+    data, cfg, d = dense
+    c = cvr_config.load({**cfg, "encode": {**cfg["encode"], "target_ratio": 16,
+                                           "temporal": {"keyframe_every": keyframe_every}}})  # fmt: skip
+    plan_path = tmp_path / "plan.json"
+    encode_plan(c, d / "raw.zarr", d / "stats.json", None, plan_path)
+    plan = json.loads(plan_path.read_text())
+    spans = data.max(axis=(0, 2, 3, 4)) - data.min(axis=(0, 2, 3, 4))
+    plan["body"]["allocation"] = {"kind": "one", "bound": [float(3e-3 * s) for s in spans], "bases": ["sz3"]}
+    plan_path.write_text(json.dumps(plan))
+    out = encode_block(c, d / "raw.zarr", d / "stats.json", None, plan_path, 0, tmp_path / "block.zarr")
+    group = zarr.open_group(out, mode="r")
+    written = group.attrs["block"]["written"]["temporal"]
+    total = [sum(v[key] for v in written) for key in ("bytes", "bytes_without_time")]
+    sse = [sum(v[key] for v in written) for key in ("sse", "sse_without_time")]
+    if keyframe_every == 1:
+        assert total[0] == total[1] and sse[0] == sse[1]
+        return
+    assert total[1] * 0.97 <= total[0] <= total[1], total
+    assert sse[0] < 0.7 * sse[1], sse

@@ -12,7 +12,8 @@ not accumulate, and B the 3x3x3 box mean (:func:`smooth`): x(t-1) carries its ow
 error, and the fit weighs the smoothed copy against it (on the time-dense turbulence at 32:1,
 +0.7 dB over the fit without it). The coefficients are the least-squares fit of the stream to
 its history (16 bytes a stream, stored). Each stream is coded both ways and keeps the better (the fewer bytes
-within the bound, or the nearer the data at the same bytes): where time does not pay, a
+within the bound or at a target PSNR's bound; at a target ratio the nearer the data at the same
+bytes, a stream under one bound for all given the bytes of its stream on its own): where time does not pay, a
 stream is coded on its own, as before format 9. The second coding is tried only where a probe
 says it may pay (:func:`promising`: SZ3's residual stream smaller than its stream of the values
 at the stream's bound), which keeps encoding sparse dumps about as fast as without time.

@@ -180,10 +180,22 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             base, blob, e = bases.nearest_at_budget(values, budget, use, self.search)
             return base, blob, e * span, bases.decode(base, blob, values.shape)
 
+        # at a target ratio, a predicted stream is given the bytes its stream on its own takes and
+        # kept where it is nearer the data: the bytes the plan sized stay the store's. (Under one
+        # bound for all, fewer bytes at the bound had left the store short of its target: the
+        # hydration dataset at 32:1 came out 37.4:1 at 32.70 dB, 32.0:1 at 33.19 dB without time.)
+        equal_bytes = kind == "stream" or plan["mode"] == "target_ratio"
+
+        def code_residual(values: np.ndarray, v: int, budget: float, own: int) -> tuple:
+            if equal_bytes and kind != "stream":
+                base, blob, e = bases.nearest_at_budget(values, own - temporal.COEF_BYTES, use, self.search)
+                return base, blob, e * float(self.span[v]), bases.decode(base, blob, values.shape)
+            return code(values, v, budget - temporal.COEF_BYTES)
+
         def better(new: tuple, old: tuple, target: np.ndarray, v: int) -> bool:
             """Whether the predicted stream ``new`` beats ``old`` (each: bytes, decoded values,
             squared error)."""
-            if kind == "stream":  # at the same bytes: the nearer the data
+            if equal_bytes:  # at the same bytes: the nearer the data
                 return new[2] < old[2]
             # under a bound: every value within it, checked as the reader adds them up
             if kind == "bound" and float(np.max(np.abs(new[1].astype(np.float64) - target))) > alloc["bound"][v]:
@@ -220,7 +232,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                             guess = temporal.predict(past, c)
                             probe = bounds[v, s] / (1.0 if kind == "bound" else float(self.span[v]))
                         if past and temporal.promising(target, guess, probe):
-                            p_base, p_blob, p_bound, residual = code(target - guess, v, budget - temporal.COEF_BYTES)
+                            p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own[0])
                             guess += residual  # what the reader adds up
                             new = (len(p_blob) + temporal.COEF_BYTES, guess, bases.sse(guess, target))
                             if better(new, own, target, v):
