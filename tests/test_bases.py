@@ -8,6 +8,7 @@ import zarr
 from cvr import config as cvr_config
 from cvr.codecs import bases
 from cvr.codecs.corrected_sz3 import CorrectedSZ3Store
+from cvr.codecs.corrected_sz3 import plan as plan_module
 from cvr.encode import encode
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
@@ -101,15 +102,37 @@ def mixed(tmp_path_factory):
     ingest(cfg, d / "raw.zarr")
     normalise(cfg, d / "raw.zarr", d / "stats.json")
     stores = {}
-    for name, which in (("every", ["sz3", "sperr", "zfp"]), ("sz3", ["sz3"])):
-        c = cvr_config.load({**cfg, "encode": {**cfg["encode"], "bases": which}})
-        accounting = encode(c, d / "raw.zarr", d / "stats.json", None, root / f"{name}.zarr")
-        stores[name] = (LatentStore(root / f"{name}.zarr", device="cpu"), accounting)
-    return data, stores
+    with pytest.MonkeyPatch.context() as patch:  # every stream its share of the bytes (see test_bytes_...)
+        patch.setattr(plan_module, "FILL_SHORT", 1.0)
+        for name, which in (("every", ["sz3", "sperr", "zfp"]), ("sz3", ["sz3"])):
+            c = cvr_config.load({**cfg, "encode": {**cfg["encode"], "bases": which}})
+            accounting = encode(c, d / "raw.zarr", d / "stats.json", None, root / f"{name}.zarr")
+            stores[name] = (LatentStore(root / f"{name}.zarr", device="cpu"), accounting)
+    return data, stores, cfg
+
+
+def test_bytes_a_variable_cannot_use_go_to_the_others(mixed, tmp_path):
+    """The sharp variable's SZ3 streams take a fraction of their share of the bytes at 16:1; the
+    plan gives what they leave to the smooth variable's streams, so the store spends the bytes
+    asked for and comes nearer the data (with every stream its own share, it fell short)."""
+    data, stores, cfg = mixed
+    shared, shared_bytes = stores["every"]
+    encode(cfg, cvr_config.dataset_dir(cfg) / "raw.zarr", cvr_config.dataset_dir(cfg) / "stats.json", None,
+           tmp_path / "filled.zarr")  # fmt: skip
+    filled = LatentStore(tmp_path / "filled.zarr", device="cpu")
+    target = data.nbytes / 16
+    got = filled.attrs["bytes"]["total_bytes"]
+    assert shared_bytes["total_bytes"] < 0.95 * target, shared_bytes
+    assert 0.95 * target <= got <= 1.01 * target, (got, target)
+    scale = filled.attrs["codec"]["allocation"]["variable_scale"]
+    assert scale[0] > 1.0 and scale[1] == 1.0
+    a, b = (np.stack([s.decode_timestep(t) for t in range(data.shape[0])]) for s in (filled, shared))
+    assert _sse(a[:, 0], data[:, 0]) < 0.9 * _sse(b[:, 0], data[:, 0])
+    assert _sse(a[:, 1], data[:, 1]) <= _sse(b[:, 1], data[:, 1]) * (1 + 1e-6) + 1e-9
 
 
 def test_a_store_codes_each_stream_with_its_nearest_base_and_records_which(mixed):
-    data, stores = mixed
+    data, stores, _ = mixed
     store, accounting = stores["every"]
     assert isinstance(store, CorrectedSZ3Store) and store.attrs["format_version"] >= 8
     assert store.bases == ["sz3", "sperr", "zfp"]
@@ -150,7 +173,9 @@ def test_a_stream_base_rewritten_is_refused(mixed, tmp_path):
         store.decode_timestep(0)
 
 
-def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3_does_not_lead(mixed, tmp_path):
+def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3_does_not_lead(mixed, tmp_path,
+                                                                                                monkeypatch):
+    monkeypatch.setattr(plan_module, "FILL_SHORT", 1.0)  # the smooth variable's streams in SPERR, as in `mixed`
     store = mixed[1]["every"][0]
     d = store.path.parent
     cfg = tiny_config(d, synthetic={"enabled": False},

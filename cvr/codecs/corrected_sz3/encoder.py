@@ -190,7 +190,9 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             if equal_bytes and kind != "stream":
                 base, blob, e = bases.nearest_at_budget(values, own - temporal.COEF_BYTES, use, self.search)
                 return base, blob, e * float(self.span[v]), bases.decode(base, blob, values.shape)
-            return code(values, v, budget - temporal.COEF_BYTES)
+            # within the stream's bytes on its own where it did not use its budget (a field coded as it
+            # is in a fraction of it), whose rest the plan gave to other streams
+            return code(values, v, (min(budget, own) if equal_bytes else budget) - temporal.COEF_BYTES)
 
         def better(new: tuple, old: tuple, target: np.ndarray, v: int) -> bool:
             """Whether the predicted stream ``new`` beats ``old`` (each: bytes, decoded values,
@@ -222,7 +224,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         to_unit(volume[v], self.vmin[v], self.span[v])  # fmt: skip
                     for s, (a, b) in enumerate(self.slabs):
                         target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
-                        budget = alloc.get("bytes_per_voxel", 0.0) * target.size
+                        budget = alloc.get("bytes_per_voxel", 0.0) * target.size * \
+                            alloc.get("variable_scale", [1.0] * k)[v]  # fmt: skip
                         base, blob, bounds[v, s], values = code(target, v, budget)
                         own = (len(blob), values, bases.sse(values, target))
                         err = own[2]

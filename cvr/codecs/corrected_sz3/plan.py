@@ -23,6 +23,15 @@ PREFER_MARGIN_DB = 0.05
 #: SZ3's bounds searched, as fractions of a variable's range (the SZ3 baseline searches up to 1.0 too)
 LO, HI = 1e-7, 1.0
 
+#: the store's bytes besides the streams (cvr.codecs.corrected_sz3.encoder's per-timestep arrays):
+#: each array's chunk a timestep, and each stream's share of them and its own CRC-32C (measured)
+OVERHEAD_PER_TIMESTEP, OVERHEAD_PER_STREAM = 60.0, 31.0
+
+#: where some variables' streams leave this fraction of the budget or more unspent, the others get it
+FILL_SHORT = 0.03
+#: tries at giving it to them (each half the last) before every stream keeps its own share
+FILL_TRIES = 3
+
 
 def nearer(corrected_values: np.ndarray, plain: np.ndarray, original: np.ndarray) -> bool:
     """Whether the correction brings a stream nearer the original than SZ3's own values (squared error)."""
@@ -54,6 +63,10 @@ class Planner:
                  self.n, "x".join(map(str, self.originals[0].shape[1:])), len(self.sampled), codec.shape[0],
                  100 * self.fraction)  # fmt: skip
         self.raw_bytes = 4 * float(np.prod(codec.shape))
+        # what the store holds besides the streams, a timestep's arrays of each stream's bound,
+        # base, prediction and flags (zstd and CRC-32C each) and each stream's CRC-32C: 2.6 %
+        # of a 64:1 store of 200 timesteps of 2 x 32^3, 0.1 % of 10 of 4 x 64^3
+        self.overhead = float(codec.shape[0]) * (OVERHEAD_PER_TIMESTEP + OVERHEAD_PER_STREAM * k * len(codec.slabs))
         # SZ3 codes values in [0, 1], as the SZ3 baseline is given them; an error bound, the values themselves
         self.space = "original" if mode == "error_bound" else "unit"
         self.vmin, self.span = codec.vmin, codec.span
@@ -99,8 +112,9 @@ class Planner:
         return [self.stream(i, v, alloc[i][v]) for i in range(self.n) for v in range(self.k)]
 
     def nbytes(self, alloc: list[np.ndarray]) -> float:
-        """Estimated bytes of the whole dataset's streams, per-block per-variable bounds."""
-        return sum(len(blob) for _, blob in self.streams_of(alloc)) / self.fraction
+        """Estimated bytes of the whole dataset's store (its streams and what it holds with
+        them), per-block per-variable bounds."""
+        return sum(len(blob) for _, blob in self.streams_of(alloc)) / self.fraction + self.overhead
 
     def decoded(self, alloc: list[np.ndarray]) -> list[np.ndarray]:
         """As the store's reader decodes: each stream's base, then from [0, 1] to original units where coded so."""
@@ -142,12 +156,12 @@ class Planner:
             if k > 1:
                 shared = [corrected.bisect_bound(
                     lambda e, v=v: sum(len(self.stream(i, v, e * self.span_of(v))[1]) for i in range(self.n)),
-                    budget / k, LO, HI) * self.span_of(v) for v in range(k)]  # fmt: skip
+                    (budget - self.overhead) / k, LO, HI) * self.span_of(v) for v in range(k)]  # fmt: skip
                 found.append({"kind": "shared", "bound": np.array(shared)})
-        density = budget / float(np.prod(self.codec.shape))  # bytes a voxel
-        per_stream = [np.array([self.fitted(i, v, density * self.originals[i][v].size, use) for v in range(k)])
-                      for i in range(self.n)]  # fmt: skip
-        found.append({"kind": "stream", "bytes_per_voxel": density, "blocks": per_stream})
+        density = max(0.0, budget - self.overhead) / float(np.prod(self.codec.shape))  # stream bytes a voxel
+        scale, per_stream = self._filled(density, use)
+        found.append({"kind": "stream", "bytes_per_voxel": density, "blocks": per_stream,
+                      **({"variable_scale": scale} if any(f != 1.0 for f in scale) else {})})  # fmt: skip
         for f in found:
             f["sample"] = f["blocks"] if f["kind"] == "stream" else self.uniform(f["bound"])
             f["psnr"] = self.mean_psnr(self.decoded(f["sample"]))
@@ -162,6 +176,43 @@ class Planner:
         return {**best, "bases": list(use) if best["kind"] == "stream" else ["sz3"],
                 "compared": {f["kind"]: float(f["psnr"]) for f in found}}
 
+    def _per_stream(self, density: float, use: tuple[str, ...], scale: list[float]) -> list[np.ndarray]:
+        return [np.array([self.fitted(i, v, density * scale[v] * self.originals[i][v].size, use)
+                          for v in range(self.k)]) for i in range(self.n)]  # fmt: skip
+
+    def _filled(self, density: float, use: tuple[str, ...]) -> tuple[list[float], list[np.ndarray]]:
+        """Each variable's factor on the bytes a voxel its streams are given, and the sample's
+        streams' bounds. All 1 (the same bytes a voxel for every stream), except where the
+        streams of some variables cannot use their share (a field SZ3 codes as it is in a
+        fraction of it: a step between two values, a mostly empty one) and leave
+        :data:`FILL_SHORT` of the budget or more unspent: the other variables' streams are then
+        given what those leave (200 timesteps of a smooth field and a sharp one at 64:1 had
+        come out 74:1), halved until the sample's streams stay within the budget."""
+        k, ones = self.k, [1.0] * self.k
+        blocks = self._per_stream(density, use, ones)
+        used = np.zeros(k)
+        for i in range(self.n):
+            for v in range(k):
+                used[v] += len(self.stream(i, v, blocks[i][v])[1])
+        share = np.array([density * sum(o[v].size for o in self.originals) for v in range(k)])
+        short = used < (1.0 - FILL_SHORT) * share
+        left = float(np.sum(share[short] - used[short]))
+        if short.all() or not short.any() or left < FILL_SHORT * float(np.sum(share)):
+            return ones, blocks
+        extra = left / float(np.sum(share[~short]))
+        for _ in range(FILL_TRIES):
+            scale = [1.0 + extra if not short[v] else 1.0 for v in range(k)]
+            raised = self._per_stream(density, use, scale)
+            spent = sum(len(self.stream(i, v, raised[i][v])[1]) for i in range(self.n) for v in range(k))
+            if spent <= float(np.sum(share)):
+                log.info("encode: %s's streams leave %.0f %% of their bytes unused; the other variables' "
+                         "streams get them (%.2f times their share)",
+                         ", ".join(str(self.codec.raw.attrs["variables"][v]) for v in range(k) if short[v]),
+                         100 * left / float(np.sum(share[short])), 1.0 + extra)  # fmt: skip
+                return scale, raised
+            extra /= 2.0
+        return ones, blocks
+
     @staticmethod
     def described(alloc: dict) -> dict:
         out = {"kind": alloc["kind"], **({"compared": alloc["compared"]} if "compared" in alloc else {})}
@@ -169,6 +220,8 @@ class Planner:
             out["bases"] = list(alloc["bases"])
         if alloc["kind"] == "stream":
             out["bytes_per_voxel"] = float(alloc["bytes_per_voxel"])
+            if "variable_scale" in alloc:
+                out["variable_scale"] = [float(f) for f in alloc["variable_scale"]]
         else:
             out["bound"] = [float(b) for b in alloc["bound"]]
         return out
