@@ -173,7 +173,7 @@ def test_a_stream_base_rewritten_is_refused(mixed, tmp_path):
         store.decode_timestep(0)
 
 
-def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3_does_not_lead(mixed, tmp_path,
+def test_the_correction_is_tried_on_sz3_and_on_the_nearest_bases_and_the_better_kept(mixed, tmp_path,
                                                                                                 monkeypatch):
     monkeypatch.setattr(plan_module, "FILL_SHORT", 1.0)  # the smooth variable's streams in SPERR, as in `mixed`
     store = mixed[1]["every"][0]
@@ -188,11 +188,8 @@ def test_the_correction_is_tried_on_sz3_first_and_on_the_nearest_bases_where_sz3
     plan = zarr.open_group(tmp_path / "corrected.zarr", mode="r").attrs["codec"]["plan"]
     tried = plan["tried_corrections"]
     assert tried[0]["allocation"]["bases"] == ["sz3"]
-    if len(tried) == 2:  # SZ3 with the correction did not beat the nearest bases alone
-        assert tried[0]["sample_psnr"] <= plan["sample_psnr_alone"]
-        assert tried[1]["allocation"]["bases"] == ["sz3", "sperr", "zfp"]
-    else:
-        assert tried[0]["sample_psnr"] > plan["sample_psnr_alone"]
+    # the nearest bases are not SZ3 on every stream: the correction is tried on them too, whatever SZ3's gave
+    assert len(tried) == 2 and tried[1]["allocation"]["bases"] == ["sz3", "sperr", "zfp"]
     # the nearest bases are not all SZ3 here: the two tries share correction.minutes
     assert set(plan["sample_streams_by_base"]) != {"sz3"}
     assert [t["training"]["minutes"] for t in tried] == [cfg["encode"]["correction"]["minutes"] / 2] * len(tried)

@@ -263,8 +263,8 @@ class Planner:
     def plan(self) -> dict:
         """The bases' bytes and bounds, and the correction (see CorrectedSZ3Codec.plan_for).
 
-        The correction is tried first on SZ3's streams, then, only where that does not beat the
-        nearest bases alone, on the nearest bases' streams; the better that pays is kept."""
+        The correction is tried on SZ3's streams and on the nearest bases' streams (once where
+        those are SZ3's); the better that pays is kept."""
         cfg, codec = self.codec.settings, self.codec
         net_config = {"variables": self.k, "channels": cfg["channels"], "layers": cfg["layers"]}
         weights = corrected.weight_bytes(net_config)
@@ -290,9 +290,10 @@ class Planner:
         only_sz3 = set(out["sample_streams_by_base"]) == {"sz3"}
         share = 1.0 if only_sz3 else 1.0 / max(1, len(tries))
         best, tried, seen = None, [], []
+        # both tries, the better that pays kept: stopping at SZ3's where it beat the nearest bases
+        # alone lost 2.2 dB on make run's data (29.23 against 31.46 dB), the nearest bases with the
+        # correction being the better there
         for find in tries:
-            if best is not None and best["sample_psnr"] > psnr0:
-                break  # the correction on SZ3 beats the nearest bases alone
             with_net = find()
             streams = self.streams_of(with_net["sample"])
             if streams in seen:  # the nearest bases chose SZ3 for every stream: the same training again
