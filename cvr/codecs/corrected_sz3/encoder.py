@@ -167,18 +167,21 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         kind = alloc["kind"]
         every = int(self.config["encode"]["temporal"]["keyframe_every"])
 
+        def nearest(values: np.ndarray, v: int, budget: float) -> tuple[str, bytes, float, np.ndarray]:
+            """The stream of ``values`` nearest them within ``budget`` bytes among the bases ``use``."""
+            base, blob, e = bases.nearest_at_budget(values, budget, use, self.search)
+            return base, blob, e * float(self.span[v]), bases.decode(base, blob, values.shape)
+
         def code(values: np.ndarray, v: int, budget: float) -> tuple[str, bytes, float, np.ndarray]:
             """The stream of ``values`` (a slab of variable v, or its residual, in the store's
             space), its base, its bound in original units and its decoded values."""
             if kind == "bound":  # error-bounded: only the bound matters, so the smallest stream
                 base, blob = bases.smallest_at_bound(values, alloc["bound"][v], use)
                 return base, blob, alloc["bound"][v], bases.decode(base, blob, values.shape)
-            span = float(self.span[v])
             if kind != "stream":
-                blob = sz3_compress(values, alloc["bound"][v] / span)
+                blob = sz3_compress(values, alloc["bound"][v] / float(self.span[v]))
                 return "sz3", blob, alloc["bound"][v], bases.decode("sz3", blob, values.shape)
-            base, blob, e = bases.nearest_at_budget(values, budget, use, self.search)
-            return base, blob, e * span, bases.decode(base, blob, values.shape)
+            return nearest(values, v, budget)
 
         # at a target ratio, a predicted stream is given the bytes its stream on its own takes and
         # kept where it is nearer the data: the bytes the plan sized stay the store's. (Under one
@@ -187,12 +190,11 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         equal_bytes = kind == "stream" or plan["mode"] == "target_ratio"
 
         def code_residual(values: np.ndarray, v: int, budget: float, own: int) -> tuple:
-            if equal_bytes and kind != "stream":
-                base, blob, e = bases.nearest_at_budget(values, own - temporal.COEF_BYTES, use, self.search)
-                return base, blob, e * float(self.span[v]), bases.decode(base, blob, values.shape)
-            # within the stream's bytes on its own where it did not use its budget (a field coded as it
-            # is in a fraction of it), whose rest the plan gave to other streams
-            return code(values, v, (min(budget, own) if equal_bytes else budget) - temporal.COEF_BYTES)
+            if not equal_bytes:  # at the stream's bound, as it is coded on its own
+                return code(values, v, budget)
+            # within the bytes of the stream on its own; below its budget where it did not use it (a
+            # field coded as it is in a fraction of it), whose rest the plan gave to other streams
+            return nearest(values, v, (min(budget, own) if kind == "stream" else own) - temporal.COEF_BYTES)
 
         def better(new: tuple, old: tuple, target: np.ndarray, v: int) -> bool:
             """Whether the predicted stream ``new`` beats ``old`` (each: bytes, decoded values,
@@ -206,6 +208,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
         net = self._correction_net(plan)
         k, nslabs = self.shape[1], len(self.slabs)
+        scale = alloc.get("variable_scale", [1.0] * k)  # each variable's factor on its streams' bytes
 
         def encode_group(steps: list[int]) -> dict:
             history: dict = {}  # (v, s): the decoded values of the last two timesteps, newest first
@@ -224,8 +227,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         to_unit(volume[v], self.vmin[v], self.span[v])  # fmt: skip
                     for s, (a, b) in enumerate(self.slabs):
                         target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
-                        budget = alloc.get("bytes_per_voxel", 0.0) * target.size * \
-                            alloc.get("variable_scale", [1.0] * k)[v]  # fmt: skip
+                        budget = alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
                         base, blob, bounds[v, s], values = code(target, v, budget)
                         own = (len(blob), values, bases.sse(values, target))
                         err = own[2]

@@ -190,10 +190,7 @@ class Planner:
         come out 74:1), halved until the sample's streams stay within the budget."""
         k, ones = self.k, [1.0] * self.k
         blocks = self._per_stream(density, use, ones)
-        used = np.zeros(k)
-        for i in range(self.n):
-            for v in range(k):
-                used[v] += len(self.stream(i, v, blocks[i][v])[1])
+        used = np.array([len(blob) for _, blob in self.streams_of(blocks)], dtype=np.float64).reshape(self.n, k).sum(0)
         share = np.array([density * sum(o[v].size for o in self.originals) for v in range(k)])
         short = used < (1.0 - FILL_SHORT) * share
         left = float(np.sum(share[short] - used[short]))
@@ -203,7 +200,7 @@ class Planner:
         for _ in range(FILL_TRIES):
             scale = [1.0 + extra if not short[v] else 1.0 for v in range(k)]
             raised = self._per_stream(density, use, scale)
-            spent = sum(len(self.stream(i, v, raised[i][v])[1]) for i in range(self.n) for v in range(k))
+            spent = sum(len(blob) for _, blob in self.streams_of(raised))
             if spent <= float(np.sum(share)):
                 log.info("encode: %s's streams leave %.0f %% of their bytes unused; the other variables' "
                          "streams get them (%.2f times their share)",
