@@ -89,8 +89,14 @@ def choose(config: dict, raw_path, stats_path, model_path) -> tuple[Plan, StoreC
     return Plan(codecs[i].name, bodies[i], choice), codecs[i]
 
 
-def _codec_of(config: dict, raw_path, stats_path, model_path, plan: Plan) -> StoreCodec:
-    return get_codec(plan.codec, "encode plan")(with_default_target(config), raw_path, stats_path, model_path)
+def _codec_of(config: dict, raw_path, stats_path, model_path, plan: Plan, plan_path) -> StoreCodec:
+    """The encoder of the codec a plan read from ``plan_path`` names, the plan checked against it."""
+    codec = get_codec(plan.codec, "encode plan")(with_default_target(config), raw_path, stats_path, model_path)
+    wrong = codec.check_plan(plan.body)
+    if wrong:
+        raise CvrError(f"{plan_path}: the encode plan does not fit this dataset: {wrong}; write it again "
+                       f"with `cvr encode --plan-only`.")  # fmt: skip
+    return codec
 
 
 @writes_stores
@@ -120,7 +126,7 @@ def encode_block(config: dict, raw_path, stats_path, model_path, plan_path, bloc
     inputs = [raw_path, stats_path, model_path, plan_path]
     out = claim(out, "latent-block", inputs)
     plan = _read_plan(plan_path)
-    codec = _codec_of(config, raw_path, stats_path, model_path, plan)
+    codec = _codec_of(config, raw_path, stats_path, model_path, plan, plan_path)
     steps = block_timesteps(codec.shape[0], config["blocks"], block)
     with atomic_path(out, "latent-block", inputs) as tmp:
         start = time.perf_counter()
@@ -151,7 +157,7 @@ def encode_gather(config: dict, raw_path, stats_path, model_path, plan_path, blo
     inputs = [raw_path, stats_path, model_path, plan_path, *block_paths]
     out = claim(out, "latent", inputs)
     plan = _read_plan(plan_path)
-    codec = _codec_of(config, raw_path, stats_path, model_path, plan)
+    codec = _codec_of(config, raw_path, stats_path, model_path, plan, plan_path)
     infos = [open_group(p).attrs["block"] for p in block_paths]
     covered = sorted(t for info in infos for t in range(*info["timesteps"]))
     if covered != list(range(codec.shape[0])):

@@ -228,3 +228,23 @@ def test_at_a_ratio_under_one_bound_for_all_time_keeps_the_plans_bytes(dense, tm
         return
     assert total[1] * 0.97 <= total[0] <= total[1], total
     assert sse[0] < 0.7 * sse[1], sse
+
+
+@pytest.mark.parametrize("edit", [{"variable_scale": [1.5]}, {"variable_scale": ["x", 1.0]},
+                                  {"variable_scale": [1.0, -1.0]}, {"bytes_per_voxel": "0.25"}])
+def test_a_plan_whose_allocation_the_writer_cannot_use_is_refused_in_one_sentence(dense, tmp_path, edit):
+    """A plan file (``encode --plan``) with allocation numbers the writer multiplies by, edited
+    wrong: refused naming the file, before anything is written (it was a TypeError)."""
+    import json
+
+    _, cfg, d = dense
+    c = cvr_config.load({**cfg, "encode": {**cfg["encode"], "target_ratio": 16}})
+    plan_path = tmp_path / "plan.json"
+    encode_plan(c, d / "raw.zarr", d / "stats.json", None, plan_path)
+    plan = json.loads(plan_path.read_text())
+    assert plan["body"]["allocation"]["kind"] == "stream"
+    plan["body"]["allocation"].update(edit)
+    plan_path.write_text(json.dumps(plan))
+    with pytest.raises(CvrError, match=rf"^{plan_path}: the encode plan does not fit this dataset: its allocation's"):
+        encode_block(c, d / "raw.zarr", d / "stats.json", None, plan_path, 0, tmp_path / "block.zarr")
+    assert not (tmp_path / "block.zarr").exists()

@@ -120,6 +120,11 @@ class StoreCodec(abc.ABC):
     def create(self, path: Path, body: Any, written: dict) -> zarr.Group:
         """The store's arrays at ``path``, empty, as :meth:`write` makes them (for the gather)."""
 
+    def check_plan(self, body: Any) -> str | None:
+        """What is wrong with a plan read from a file (``encode --plan``) for this dataset, as
+        the end of a sentence, or None."""
+        return None
+
     def merge(self, written: list[dict]) -> dict:
         """What the blocks wrote (their :meth:`write` answers, in order), as one would have."""
         return written[0] if written else {}

@@ -8,6 +8,7 @@ See docs/codec.md.
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -151,6 +152,23 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
     def write(self, path: Path, plan: dict, timesteps) -> dict:
         return self._write_streams(self.create(path), plan, timesteps)
+
+    def check_plan(self, body) -> str | None:
+        """The allocation's bytes a voxel and each variable's factor on them, which the writer
+        multiplies: finite numbers, one factor a variable."""
+        alloc = body.get("allocation") if isinstance(body, dict) else None
+        if not isinstance(alloc, dict):
+            return "its body has no allocation"
+
+        def number(x) -> bool:
+            return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
+
+        if alloc.get("kind") == "stream" and not number(alloc.get("bytes_per_voxel")):
+            return "its allocation's bytes_per_voxel is not a number of 0 or more"
+        scale = alloc.get("variable_scale", [1.0] * self.shape[1])
+        if not (isinstance(scale, list) and len(scale) == self.shape[1] and all(number(f) and f > 0 for f in scale)):
+            return f"its allocation's variable_scale is not {self.shape[1]} positive numbers, one a variable"
+        return None
 
     def merge(self, written: list[dict]) -> dict:
         """The blocks' figures summed: exact values, and what time saved per variable."""
