@@ -28,6 +28,7 @@ import zarr
 from zarr.codecs import Crc32cCodec
 
 from cvr import storage
+from cvr.codecs import zarr_codec  # noqa: F401 (registers the streams' codecs with zarr)
 from cvr.errors import CvrError, StoreError, StoreNotFoundError
 from cvr.outputs import atomic_path
 
@@ -341,16 +342,38 @@ def read_every_chunk(array: zarr.Array, where: str, sealed: dict | None = None) 
     return read(array, (0,) * array.ndim, ..., where)
 
 
+def write_stream(group: zarr.Group, name: str, stream: bytes, base: str, shape: tuple[int, ...],
+                 scale: float = 1.0, offset: float = 0.0, attrs: dict | None = None,
+                 dimension_names: tuple[str, ...] = ("z", "y", "x")) -> None:  # fmt: skip
+    """Array ``name`` of ``group``: one base codec's ``stream`` of float32 values of ``shape``,
+    stored as it is and a CRC-32C after it, its metadata naming the codec that decodes it
+    (:mod:`cvr.codecs.zarr_codec`, ``scale`` and ``offset`` to the data's units) so that a
+    plain Zarr reader decodes it; cvr's reader reads the stream with ``read_whole(payload=True)``."""
+    import google_crc32c
+
+    from cvr.codecs.zarr_codec import codec_for
+
+    array = group.create_array(name, shape=shape, chunks=shape, dtype="float32", fill_value=np.nan,
+                               serializer=codec_for(base, scale, offset), compressors=[Crc32cCodec()],
+                               dimension_names=dimension_names, attributes=attrs or {},
+                               config=ARRAY_CONFIG)  # fmt: skip
+    data = bytes(stream)
+    storage.put(storage.store_of(array), _chunk_key(array, (0,) * len(shape)),
+                data + np.uint32(google_crc32c.value(data)).tobytes())
+
+
 def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | None = None,
-               sealed: dict | None = None) -> list[np.ndarray]:  # fmt: skip
+               sealed: dict | None = None, payload: bool = False) -> list[np.ndarray]:  # fmt: skip
     """Every one-chunk array ``names`` of ``group`` read whole, side by side in zarr's event
     loop (one round trip, not two a name), each refused as :func:`read` refuses: missing,
     its chunk missing, or corrupt. ``handles``, where given, keeps the arrays opened (their
-    metadata parsed) from one call to the next; then a uint8 array coded as cvr writes
-    streams (bytes and a CRC-32C) in a store on the local disk is read from its file
+    metadata parsed) from one call to the next; then an array coded as cvr writes streams
+    (one codec to bytes and a CRC-32C) in a store on the local disk is read from its file
     directly, its checksum verified as zarr verifies it: zarr's per-chunk machinery costs
     a millisecond, 50 times the read of a small file. With ``sealed`` (:func:`sealed_chunks`)
-    each chunk must be the one written there."""
+    each chunk must be the one written there. With ``payload``, what each holds is its chunk's
+    bytes before the CRC-32C, as uint8 (a stream as coded, whatever codec the array names:
+    :func:`write_stream`), not the values zarr decodes."""
     import asyncio
 
     async def one(name: str):
@@ -373,6 +396,9 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
             except CvrError as e:
                 return name, e
         try:
+            if payload and isinstance(array.metadata.codecs[-1], Crc32cCodec) and len(array.metadata.codecs) == 2:
+                data = data if sealed is not None else await storage.get(storage.store_of(array), key)
+                return name, _payload(array, data)
             return name, await array.getitem(...)
         except Exception as e:
             return name, e
@@ -383,7 +409,7 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
     found: dict[str, object] = {}
     if handles is not None:
         for name in names:
-            direct = _read_stream_file(handles.get(name), sealed, where)
+            direct = _read_stream_file(handles.get(name), sealed, where, payload)
             if direct is not None:
                 found[name] = direct
     todo = [n for n in names if n not in found]
@@ -410,32 +436,44 @@ def _value_or_refusal(name: str, value, where: str) -> np.ndarray:
     return np.asarray(value)
 
 
-def _read_stream_file(array, sealed: dict | None = None, where: str = "") -> object | None:
+def _read_stream_file(array, sealed: dict | None = None, where: str = "", payload: bool = False) -> object | None:
     """The values of a one-chunk uint8 ``array`` of codecs (bytes, crc32c) in a LocalStore, read
-    from its file (or the exception zarr's read would meet); None where it is not such an array."""
+    from its file (or the exception zarr's read would meet); with ``payload`` also those of an
+    array of a base codec's stream (:func:`write_stream`), its stream; None where it is not such
+    an array."""
     if array is None:
         return None
-    path = storage.chunk_file(array, _chunk_key(array, (0,)))
-    if path is None:
+    key = _chunk_key(array, (0,) * array.ndim)
+    path = storage.chunk_file(array, key)
+    if path is None or (array.dtype != np.uint8 and not payload):
         return None
-    import google_crc32c
-
     try:
         data = path.read_bytes()
     except OSError as e:  # FileNotFoundError among them: named missing by the caller
         return e
     if sealed is not None:
         try:
-            _check_chunk(array.path, _chunk_key(array, (0,)), (0,), data, sealed, where)
+            _check_chunk(array.path, key, (0,), data, sealed, where)
         except CvrError as e:
             return e
+    try:
+        return _payload(array, data)
+    except ValueError as e:
+        return e
+
+
+def _payload(array, data: bytes) -> np.ndarray:
+    """A chunk's bytes before its CRC-32C, checked against it, as uint8: a uint8 array's values
+    (as many as it holds), or the stream of a base codec's array. ValueError where they differ."""
+    import google_crc32c
+
     if len(data) < 4:
-        return ValueError(f"the chunk is {len(data)} bytes, shorter than its checksum")
+        raise ValueError(f"the chunk is {len(data)} bytes, shorter than its checksum")
     if np.uint32(google_crc32c.value(data[:-4])).tobytes() != data[-4:]:
-        return ValueError("Stored and computed checksum do not match.")
+        raise ValueError("Stored and computed checksum do not match.")
     values = np.frombuffer(data, dtype=np.uint8, count=len(data) - 4)
-    if values.size != array.shape[0]:
-        return ValueError(f"the chunk holds {values.size} bytes, the array {array.shape[0]}")
+    if array.dtype == np.uint8 and values.size != array.shape[0]:
+        raise ValueError(f"the chunk holds {values.size} bytes, the array {array.shape[0]}")
     return values
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import zarr
 from zarr.core.sync import sync
 
-__all__ = ["chunk_file", "exists", "get", "get_many", "list_keys", "member", "run", "settle", "store_of"]
+__all__ = ["chunk_file", "exists", "get", "get_many", "list_keys", "member", "put", "run", "settle", "store_of"]
 
 
 def run(coroutine):
@@ -56,6 +56,13 @@ async def get(store, key: str) -> bytes | None:
     return None if buf is None else buf.to_bytes()
 
 
+def put(store, key: str, data: bytes) -> None:
+    """Store ``data`` under ``key`` as it is (a chunk whose codecs' output the caller made)."""
+    from zarr.core.buffer import default_buffer_prototype
+
+    run(store.set(key, default_buffer_prototype().buffer.from_bytes(data)))
+
+
 async def exists(store, key: str) -> bool:
     return await store.exists(key)
 
@@ -84,17 +91,21 @@ async def member(group: zarr.Group, name: str):
 
 
 def chunk_file(array, key: str) -> Path | None:
-    """The file of chunk ``key`` where ``array`` lies in a store on the local disk, with the
-    codecs cvr writes streams with (bytes, then a CRC-32C) and one chunk; else None.
+    """The file of chunk ``key`` where ``array`` lies in a store on the local disk, of one
+    chunk, with the codecs cvr writes streams with (one codec to bytes, then a CRC-32C: bytes
+    of a uint8 array, or from format 10 a base codec's, cvr.codecs.zarr_codec); else None.
     ``array`` must be an array (its chunk key is the caller's)."""
     from zarr.codecs import BytesCodec, Crc32cCodec
     from zarr.storage import LocalStore
 
-    if array.metadata.zarr_format != 3 or array.dtype != np.uint8 or array.ndim != 1:
+    from cvr.codecs.zarr_codec import base_of
+
+    if array.metadata.zarr_format != 3:
         return None
     store = store_of(array)
     codecs = array.metadata.codecs
-    if not (isinstance(store, LocalStore) and len(codecs) == 2 and isinstance(codecs[0], BytesCodec)
+    plain = array.dtype == np.uint8 and array.ndim == 1 and isinstance(codecs[0], BytesCodec)
+    if not (isinstance(store, LocalStore) and len(codecs) == 2 and (plain or base_of(array) is not None)
             and isinstance(codecs[1], Crc32cCodec) and tuple(array.chunks) == tuple(array.shape)):  # fmt: skip
         return None
     return Path(store.root) / key

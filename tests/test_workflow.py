@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+import zarr
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ["ingest", "normalise", "train", "encode", "metrics", "curve", "render", "comparison", "animation",
@@ -48,6 +49,12 @@ def test_the_installed_wheel_works_from_another_folder(installed, tmp_path):
     config = subprocess.run([str(installed), "-c", "from cvr import config; print(config.load(None)['render']"
                              "['transfer_function'])"], **run)  # fmt: skip
     assert config.stdout.strip() == "hydration", config.stderr
+    # the wheel registers its streams' Zarr codecs: zarr alone decodes a stream of a format-10 store
+    stream = ROOT / "tests" / "golden" / "latent_v10.zarr" / "sz3" / "t0_v0_s0"
+    plain = subprocess.run([str(installed), "-c", "import sys, zarr; print(zarr.open_array(sys.argv[1])[...].mean())",
+                            str(stream)], **run)  # fmt: skip
+    want = zarr.open_array(stream)[...].mean()
+    assert plain.returncode == 0 and abs(float(plain.stdout) - want) <= 1e-6 * abs(want), plain.stderr
 
 
 @pytest.fixture(scope="module")

@@ -33,7 +33,7 @@ from cvr.integrity import (
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 9
+FORMAT_VERSION = 10
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
@@ -43,8 +43,10 @@ FORMAT_VERSION = 9
 # 7: sealed at version 2 (every codec's configuration and every chunk's SHA-256: a chunk
 # moved, swapped or rewritten is refused), which a store of format 7 on must carry; 8: a
 # corrected store codes each stream with its own base codec, SZ3, SPERR or ZFP (``BASE_ARRAY``);
-# 9: a corrected store's stream may be coded from the timesteps before it (cvr.codecs.temporal)
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9)
+# 9: a corrected store's stream may be coded from the timesteps before it (cvr.codecs.temporal);
+# 10: each stream is a float32 array of its slab whose codec (cvr.codecs.zarr_codec) names its
+# base, so that a plain Zarr reader decodes it (before: the stream's bytes as a uint8 array)
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10)
 
 #: the first format whose stores are sealed (4), and whose seal binds every chunk (7)
 SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7

@@ -12,6 +12,8 @@ default bases: two of its streams are SZ3's, two SPERR's. Format 9's (a stream c
 timesteps before it, arrays stream_pred and stream_coef) is the same config over three
 timesteps, the second and third the first drifted a little (scaled, shifted, a fraction of
 the next timestep's change mixed in), so that they have streams predicted from the ones before.
+Format 10's (each stream a float32 array whose Zarr codec names its base, cvr.codecs.zarr_codec)
+is format 9's config again.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.

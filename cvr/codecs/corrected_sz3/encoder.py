@@ -25,7 +25,7 @@ from cvr.device import resolve_precision
 from cvr.errors import CvrError
 from cvr.formats.latent import store_attrs
 from cvr.formats.stats import from_unit, to_unit
-from cvr.integrity import ARRAY_CONFIG, with_checksum
+from cvr.integrity import ARRAY_CONFIG, with_checksum, write_stream
 from cvr.parallel import map_timesteps
 
 log = logging.getLogger("cvr")
@@ -226,6 +226,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
         net = self._correction_net(plan)
         k, nslabs = self.shape[1], len(self.slabs)
+        unit = plan["space"] == "unit"  # the streams code (x - min)/span: the reader scales them back
+        names = list(self.raw.attrs["variables"])
         scale = alloc.get("variable_scale", [1.0] * k)  # each variable's factor on its streams' bytes
 
         def encode_group(steps: list[int]) -> dict:
@@ -268,10 +270,15 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         history[v, s] = [values, *past][:2]
                         coded[v, a:b] = values
                         which[v, s] = self.bases.index(base)
-                        stream = np.frombuffer(blob, dtype=np.uint8)
-                        sz3.create_array(sz3_array_name(i, v, s).split("/", 1)[1], shape=stream.shape,
-                                         dtype="uint8", chunks=stream.shape, compressors=with_checksum(),
-                                         config=ARRAY_CONFIG)[...] = stream  # fmt: skip
+                        # a plain Zarr reader decodes it through cvr's codec of its base, to the
+                        # data's units where it holds values (cvr.codecs.zarr_codec)
+                        write_stream(sz3, sz3_array_name(i, v, s).split("/", 1)[1], blob, base, target.shape,
+                                     *((float(np.float32(self.span[v])), 0.0 if pred[v, s] else
+                                        float(np.float32(self.vmin[v]))) if unit else (1.0, 0.0)),
+                                     attrs={"timestep": i, "variable": names[v], "z": [a, b],
+                                            "holds": "residual" if pred[v, s] else "values"},
+                                     # a dimension a slab: slabs differ in length, and xarray opens the group
+                                     dimension_names=(f"z_slab{s}", "y", "x"))  # fmt: skip
                 group["sz3_bound"][i] = bounds
                 group[BASE_ARRAY][i] = which
                 group[temporal.PRED_ARRAY][i] = pred

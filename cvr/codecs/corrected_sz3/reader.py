@@ -133,6 +133,7 @@ class CorrectedSZ3Store(LatentStore):
         self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
         self._history_lock = threading.Lock()
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
+        self._checked: set = set()  # the streams' arrays whose metadata was checked (format 10 on)
         self.net = None
         if self.correction is None:
             return
@@ -290,9 +291,13 @@ class CorrectedSZ3Store(LatentStore):
     def _decoded(self, t: int, streams: list[tuple[int, int]]) -> list[np.ndarray]:
         """The base codecs' values of ``streams`` of timestep t as stored, in the store's space."""
         names = [sz3_array_name(t, k, s) for k, s in streams]
-        blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed)
+        blobs = read_whole(self.group, names, str(self.path), self._handles, self.sealed, payload=True)
         which = self.stream_bases(t)
         base_of = [which[k][s] for k, s in streams]
+        if self.attrs["format_version"] >= 10:
+            for name, base, (_, s) in zip(names, base_of, streams, strict=True):
+                if name not in self._checked:
+                    self._check_stream_array(name, base, s)
         items = [(name, blob, base, s) for name, blob, base, (_, s) in zip(names, blobs, base_of, streams, strict=True)]
         return bases.decode_each(self._sz3_values, items, base_of)
 
@@ -330,6 +335,21 @@ class CorrectedSZ3Store(LatentStore):
                 while len(kept) > self.HISTORY_PER_STREAM:
                     kept.popitem(last=False)
         return out
+
+    def _check_stream_array(self, name: str, base: str, s: int) -> None:
+        """A stream's array (format 10 on) is what a plain Zarr reader decodes as cvr does: float32
+        of its slab's shape, its codec the base ``stream_base`` names (cvr.codecs.zarr_codec)."""
+        from cvr.codecs.zarr_codec import base_of
+
+        array = self._handles[name]
+        a, b = self.slabs[s]
+        shape = (b - a, *self.shape[3:])
+        named = base_of(array)
+        if array.dtype != np.float32 or tuple(array.shape) != shape or named != base:
+            raise StoreError(f"{self.path}: array {name} is {array.dtype} of shape {tuple(array.shape)} coded "
+                             f"{named or 'by no stream codec'}, where stream_base and the slab say {base} of "
+                             f"float32 {shape}; the store is damaged.")  # fmt: skip
+        self._checked.add(name)
 
     def _sz3_values(self, name: str, stream: np.ndarray, base: str, s: int) -> np.ndarray:
         a, b = self.slabs[s]
