@@ -10,6 +10,14 @@
   series in ParaView.
 
 Both stream: one decoded timestep in memory at a time.
+
+The VTK files are written here, not by a library, for want of one that fits: meshio writes
+no ImageData; pyevtk (1.7) packs every value as an argument of one ``struct.pack`` call (a
+128^3 volume took 3.0 s and 101 MB at peak, against 0.01 s and 34 MB here, measured by hand
+on this project's 2-core machine: a 1000^3 timestep would take tens of minutes and tens of
+GB); vtk's own writer needs the 100 MB ``vtk`` package. What is written is checked by vtk's
+reader in the tests (tests/test_export.py, tests/test_metadata.py: names, values, origin,
+spacing and times).
 """
 
 from __future__ import annotations

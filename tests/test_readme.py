@@ -1,6 +1,8 @@
 """The README's commands as written: every `cvr ...` line of its shell blocks parses with cvr's
-own parser, every repository file it names exists, and the user-data example runs its first
-step (the flame written where config/examples/npy.yaml looks, smaller) and is planned by ingest."""
+own parser, every repository file it names exists, the commands that read a store or a shipped
+file run on a small store where config/config.yaml puts it, and the user-data example runs its
+first step (the flame written where config/examples/npy.yaml looks, smaller) and is planned by
+ingest. The stages by hand are the commands the DAG's rules run (tests/test_workflow.py)."""
 
 import re
 import shlex
@@ -64,3 +66,45 @@ def test_the_user_data_example_writes_what_its_config_reads(tmp_path):
     example["input"]["glob"] = str(tmp_path / example["input"]["glob"])
     p = plan(cvr_config.load(example))
     assert p.t == 2 and p.shape == (16, 16, 16) and p.names[:2] == ["density", "pressure"]
+
+
+def test_the_readmes_commands_on_a_store_run_as_written(tmp_path, monkeypatch):
+    """Every README command that reads a store (decode, verify, pack, render --image) or a file
+    the repository ships (tf), run as written from a folder holding config/ and a small store
+    where config/config.yaml puts it (6 timesteps of its 4 variables, 16x20x24, SZ3 alone with
+    the config's time): each exits 0 and writes what it names."""
+    import shutil
+
+    import numpy as np
+    import yaml
+
+    from cvr import synth
+    from cvr.cli import main
+    from cvr.encode import encode
+    from cvr.ingest import ingest
+    from cvr.normalise import normalise
+
+    shutil.copytree(ROOT / "config", tmp_path / "config")
+    settings = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    for key, value in {"results": str(tmp_path / "results"), "dask": {"workers": 1},
+                       "synthetic": {"shape": [16, 20, 24], "variables": 4, "timesteps": 6},
+                       "encode": {"codec": "corrected-sz3", "target_ratio": 16, "correction": {"enabled": False},
+                                  "sz3_search": False}}.items():  # fmt: skip
+        settings[key] = {**settings.get(key, {}), **value} if isinstance(value, dict) else value
+    cfg = cvr_config.load(settings)
+    d = cvr_config.dataset_dir(cfg)
+    synth.write(cfg, d / "input")
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", d / "latent.zarr")
+    assert d == tmp_path / "results" / "synthetic"
+    monkeypatch.chdir(tmp_path)
+    commands = [shlex.split(line) for line in shell_lines()
+                if line.startswith(("cvr decode", "cvr verify", "cvr pack", "cvr tf", "cvr render"))
+                and ("--image" in line or not line.startswith("cvr render"))]  # fmt: skip
+    assert len(commands) == 6, commands
+    for words in commands:
+        assert main(words[1:]) == 0, " ".join(words)
+    assert np.load(tmp_path / "t3.npy").shape == (4, 16, 20, 24)
+    for out in ["all.zarr/zarr.json", "latent.zip", "c3s.png", "my_tf.json", "my_tf.png"]:
+        assert (tmp_path / out).is_file() and (tmp_path / out).stat().st_size > 0, out
