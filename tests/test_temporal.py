@@ -1,4 +1,4 @@
-"""Time in the default codec (format 9): streams coded from the timesteps before them, keyframes
+"""Time in the default codec (format 9 on): streams coded from the timesteps before them, keyframes
 that bound random access, blocks that each start at one, and a store whose predictions are
 damaged refused."""
 
@@ -103,6 +103,25 @@ def test_at_a_ratio_time_brings_the_store_nearer_the_data_at_the_same_bytes(dens
     assert "from the timesteps before" in timed.codec_line()
 
 
+def test_a_keyframe_that_time_pays_on_takes_twice_its_share_and_its_chain_the_rest(dense):
+    """At equal bytes per stream, a group's keyframe whose next timestep the probe finds nearer
+    the data predicted from it is coded at KEY_WEIGHT times its share, the rest of its group at
+    (n - KEY_WEIGHT) / (n - 1) of theirs (keyframe_every 4: 2 and 2/3), the store's bytes the
+    same (test above)."""
+    timed = _store(dense, "ratio_timed")
+    pred = timed.predictions()[0]
+    size = np.array([[(timed.path / "sz3" / f"t{t}_v{v}_s0" / "c" / "0" / "0" / "0").stat().st_size
+                      for v in range(2)] for t in range(T)])  # fmt: skip
+    weighted = 0
+    for v in range(2):
+        for key in range(0, T, 4):
+            if pred[key + 1 : key + 4, v, 0].all():  # a chain time paid on
+                others = size[key + 1 : key + 4, v].mean()
+                assert 2.0 < size[key, v] / others < 4.0, (v, key, size[key : key + 4, v])
+                weighted += 1
+    assert weighted >= 3, pred[..., 0]
+
+
 def test_decoding_one_timestep_decodes_only_its_group(dense, monkeypatch):
     """keyframe_every 4: timestep 7 needs timesteps 4 to 6 at most, and gives what decoding every
     timestep in order gives."""
@@ -179,18 +198,48 @@ def test_the_check_of_predictions_names_what_is_wrong():
     assert temporal.check_predictions(pred, coef, 4) is None
     coef[3, 0, 0, 0] = np.nan
     assert "non-finite" in temporal.check_predictions(pred, coef, 4)
+    coef[3, 0, 0, 0] = 0
     assert temporal.groups(range(3, 13), 4) == [[3], [4, 5, 6, 7], [8, 9, 10, 11], [12]]
+    # from format 10 a prediction reaches up to four timesteps back; format 9's two
+    pred[:] = 0
+    pred[1], pred[2], pred[3] = 1, 2, 3
+    assert temporal.check_predictions(pred, coef, 4) is None
+    assert "other than 0 to 2" in temporal.check_predictions(pred, coef, 4, temporal.max_order_of(9))
+    pred[4] = 4
+    assert temporal.check_predictions(pred, coef, 5) is None  # timestep 4 from 0 to 3: depth 4
+    assert "more than 3 timesteps" in temporal.check_predictions(pred, coef, 4)
+    pred[4] = 5
+    assert "other than 0 to 4" in temporal.check_predictions(pred, coef, 8)
 
 
 def test_the_prediction_is_the_fit_the_encoder_made():
     rng = np.random.default_rng(1)
-    a, b = rng.normal(size=(2, 4, 5, 6)).astype(np.float32)
-    target = (0.7 * a + 0.2 * b + 0.5 * temporal.smooth(a) + 0.1).astype(np.float32)
+    a, b = rng.normal(size=(2, 6, 7, 8)).astype(np.float32)
+    moved = np.concatenate([a[:, 1:], a[:, -1:]], axis=1)  # a one voxel on along y, the edge repeated
+    twice = temporal.smooth(temporal.smooth(b))
+    target = (0.7 * a + 0.3 * moved + 0.5 * temporal.smooth(a) + 0.2 * b - 0.4 * twice + 0.1).astype(np.float32)
     coef = temporal.fit([a, b], target)
-    assert np.allclose(coef, [0.7, 0.2, 0.5, 0.1], atol=1e-5)
+    want = dict.fromkeys(temporal.TERMS, 0.0) | {"x1": 0.7, "x1[y+1]": 0.3, "B x1": 0.5, "x2": 0.2, "B2 x2": -0.4,
+                                                  "1": 0.1}  # fmt: skip
+    assert np.allclose(coef, list(want.values()), atol=1e-4)
     assert np.abs(temporal.predict([a, b], coef) - target).max() < 1e-5
-    one = temporal.fit([a], target)
-    assert one[1] == 0 and np.isfinite(one).all()
+    one = temporal.fit([a], target)  # from t-1 alone: x(t-2)'s terms 0
+    assert not one[temporal.TERMS.index("x2"):-1].any() and np.isfinite(one).all()
+    # a constant slab: every term the same, the smallest coefficients that fit
+    flat = np.ones((4, 5, 6), dtype=np.float32)
+    assert np.allclose(temporal.predict([flat, flat], temporal.fit([flat, flat], 2 * flat)), 2.0)
+
+
+def test_format_9s_prediction_is_still_computed_as_it_was():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(2, 4, 5, 6)).astype(np.float32)
+    c = np.array([0.7, 0.2, 0.5, 0.1], dtype=np.float32)
+    want = a * c[0]
+    want += b * c[1]
+    want += temporal.smooth(a) * c[2]
+    want += c[3]
+    assert np.array_equal(temporal.predict([a, b], c), want)
+    assert temporal.coefs_of(9) == 4 and temporal.coefs_of(10) == temporal.COEFS
 
 
 def test_the_smoothing_is_a_box_mean_with_its_edges_repeated():

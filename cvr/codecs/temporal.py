@@ -34,11 +34,45 @@ import numpy as np
 #: array (T, K, slabs) uint8: 0 a stream coded on its own, 1 its residual against a prediction
 #: from timestep t-1, 2 from t-1 and t-2
 PRED_ARRAY = "stream_pred"
-#: array (T, K, slabs, 4) float32: each predicted stream's coefficients c1, c2, c3, c0
+#: array (T, K, slabs, COEFS) float32: each predicted stream's coefficients (:data:`TERMS`)
 COEF_ARRAY = "stream_coef"
-#: the coefficients a predicted stream has, and their bytes (float32)
-COEFS = 4
+#: the terms of the prediction from format 10, each times its coefficient, summed in this
+#: order: x(t-1) and its six neighbours along z, y, x (a shift by one voxel, the edge
+#: repeated: a motion of less than a voxel), x(t-1) smoothed once, twice and three times
+#: (:func:`smooth`: the coding error of x(t-1) filtered at three scales), x(t-2) and it smoothed
+#: once and twice, x(t-3), x(t-4) (each skipped, its coefficient zero, where the prediction does
+#: not reach back to it), and a constant
+TERMS = ("x1", "x1[z-1]", "x1[z+1]", "x1[y-1]", "x1[y+1]", "x1[x-1]", "x1[x+1]", "B x1", "B2 x1", "B3 x1",
+         "x2", "B x2", "B2 x2", "x3", "x4", "1")  # fmt: skip
+#: the farthest timestep a prediction reaches back to (array stream_pred's largest value): format
+#: 9's from t-1 and t-2; from format 10 up to t-4, x(t-3) and x(t-4) a higher-order extrapolation
+#: in time (on the time-dense turbulence within 1e-3 of the range, 8 timesteps of one variable,
+#: 6.5 % fewer bytes than from t-1 and t-2 alone: measured by hand)
+MAX_ORDER, MAX_ORDER_FORMAT_9 = 4, 2
+#: the coefficients a predicted stream has, and their bytes (float32); format 9's had 4: c1, c2,
+#: c3, c0 of c1 x(t-1) + c2 x(t-2) + c3 B(x(t-1)) + c0
+COEFS, COEFS_FORMAT_9 = len(TERMS), 4
 COEF_BYTES = 4 * COEFS
+#: at equal bytes per stream, the keyframe of a chain (a slab of a variable over a group of at
+#: least KEY_GROUP timesteps) gets KEY_WEIGHT times its share where the probe says time pays on
+#: it (the next timestep predicted from it nearer the data than KEY_PROBE times its squared error
+#: on its own, both at their share): every timestep after it is predicted from it. The chain's
+#: other streams share the rest. On the time-dense turbulence at 32:1, one variable, 16
+#: timesteps, a keyframe every 8: weights 1, 1.5, 2 and 3 gave 34.93, 35.06, 35.11 and 35.13 dB
+#: (measured by hand)
+KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
+#: the neighbours' shifts (z, y, x) of TERMS[1:7]
+_SHIFTS = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1))
+
+
+def coefs_of(format_version: int) -> int:
+    """How many coefficients a predicted stream of a store of ``format_version`` has."""
+    return COEFS_FORMAT_9 if format_version <= 9 else COEFS
+
+
+def max_order_of(format_version: int) -> int:
+    """How many timesteps back a prediction of a store of ``format_version`` may reach."""
+    return MAX_ORDER_FORMAT_9 if format_version <= 9 else MAX_ORDER
 
 
 def groups(timesteps: Sequence[int], every: int) -> list[list[int]]:
@@ -70,33 +104,102 @@ def smooth(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def _shifted(values: np.ndarray, shift: tuple[int, int, int]) -> np.ndarray:
+    """``values`` (Z, Y, X) moved by ``shift`` voxels, the edge repeated: out[i] = values[i + shift]."""
+    out = values
+    for axis, d in enumerate(shift):
+        n = out.shape[axis]
+        if d == 0 or n == 1:
+            continue
+        cut = [slice(None)] * out.ndim
+        edge = [slice(None)] * out.ndim
+        if d > 0:  # out[i] = values[i + 1], the last one repeated
+            cut[axis], edge[axis] = slice(1, n), slice(n - 1, n)
+            out = np.concatenate([out[tuple(cut)], out[tuple(edge)]], axis=axis)
+        else:  # out[i] = values[i - 1], the first one repeated
+            cut[axis], edge[axis] = slice(0, n - 1), slice(0, 1)
+            out = np.concatenate([out[tuple(edge)], out[tuple(cut)]], axis=axis)
+    return out
+
+
+def _terms(history: Sequence[np.ndarray]):
+    """Each term of :data:`TERMS` but the constant, float32, in order (None for x(t-2)'s where
+    the history is t-1 alone), made one at a time."""
+    x1 = np.asarray(history[0], dtype=np.float32)
+    yield x1
+    for shift in _SHIFTS:
+        yield _shifted(x1, shift)
+    b = smooth(x1)
+    yield b
+    b = smooth(b)
+    yield b
+    yield smooth(b)
+    if len(history) > 1:
+        x2 = np.asarray(history[1], dtype=np.float32)
+        yield x2
+        b = smooth(x2)
+        yield b
+        yield smooth(b)
+    else:
+        yield from (None, None, None)
+    for j in (2, 3):
+        yield np.asarray(history[j], dtype=np.float32) if len(history) > j else None
+
+
 def fit(history: Sequence[np.ndarray], values: np.ndarray) -> np.ndarray:
-    """The float32 coefficients (c1, c2, c3, c0) of the least-squares prediction of ``values``
-    from ``history`` (the decoded values at t-1, then t-2 where there is one)."""
-    two = len(history) > 1
-    columns = [history[0], *([history[1]] if two else []), smooth(history[0])]
-    a = np.stack([c.reshape(-1).astype(np.float64) for c in columns] + [np.ones(values.size)], axis=1)
-    coef, *_ = np.linalg.lstsq(a, values.reshape(-1).astype(np.float64), rcond=None)
+    """The float32 coefficients (:data:`TERMS`) of the least-squares prediction of ``values``
+    from ``history`` (the decoded values at t-1, then t-2 where there is one): the normal
+    equations summed in float64 a part of the slab at a time, so that a large slab needs no
+    (voxels x terms) matrix; solved by SVD (a term that repeats another, as on a constant
+    slab, gets the smallest coefficients that fit)."""
+    every = list(_terms(history))
+    kept = [j for j, t in enumerate(every) if t is not None]
+    terms = [every[j] for j in kept]
+    used = len(terms) + 1
+    y = np.asarray(values, dtype=np.float32).reshape(-1)
+    flat = [t.reshape(-1) for t in terms]
+    gram, rhs = np.zeros((used, used)), np.zeros(used)
+    step = 1 << 18
+    for a in range(0, y.size, step):
+        part = np.empty((min(step, y.size - a), used))
+        for j, f in enumerate(flat):
+            part[:, j] = f[a : a + step]
+        part[:, -1] = 1.0
+        gram += part.T @ part
+        rhs += part.T @ y[a : a + step].astype(np.float64)
+    scale = np.sqrt(np.maximum(np.diag(gram), 1e-300))  # columns of unit norm: a better-conditioned solve
+    coef, *_ = np.linalg.lstsq(gram / np.outer(scale, scale), rhs / scale, rcond=1e-12)
+    coef = coef / scale
     out = np.zeros(COEFS, dtype=np.float32)
     if not np.isfinite(coef).all():
         out[0] = 1.0
         return out
-    out[0] = coef[0]
-    if two:
-        out[1] = coef[1]
-    out[2], out[3] = coef[-2], coef[-1]
+    out[kept] = coef[:-1]  # the terms the history has no timestep for stay 0
+    out[-1] = coef[-1]
     return out
 
 
 def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
-    """The prediction ``c1 x(t-1) [+ c2 x(t-2)] + c3 B(x(t-1)) + c0``, float32, as encoder and
-    reader compute it."""
+    """The prediction from ``history`` with ``coef``, float32, as encoder and reader compute it:
+    each term times its coefficient, added in the order of :data:`TERMS` (format 9's four
+    coefficients: ``c1 x(t-1) [+ c2 x(t-2)] + c3 B(x(t-1)) + c0``)."""
     c = np.asarray(coef, dtype=np.float32)
-    out = history[0].astype(np.float32) * c[0]
-    if len(history) > 1:
-        out += history[1].astype(np.float32) * c[1]
-    out += smooth(history[0]) * c[2]
-    out += c[3]
+    if c.size == COEFS_FORMAT_9:
+        out = history[0].astype(np.float32) * c[0]
+        if len(history) > 1:
+            out += history[1].astype(np.float32) * c[1]
+        out += smooth(history[0]) * c[2]
+        out += c[3]
+        return out
+    out = None
+    for term, w in zip(_terms(history), c[:-1], strict=True):
+        if term is None:
+            continue
+        if out is None:
+            out = term * w
+        else:
+            out += term * w
+    out += c[-1]
     return out
 
 
@@ -112,20 +215,21 @@ def promising(values: np.ndarray, guess: np.ndarray, bound: float) -> bool:
     return len(sz3_compress(values - guess, bound)) < len(sz3_compress(values, bound))
 
 
-def check_predictions(pred: np.ndarray, coef: np.ndarray, every: int) -> str | None:
+def check_predictions(pred: np.ndarray, coef: np.ndarray, every: int, max_order: int = MAX_ORDER) -> str | None:
     """What is wrong with a store's prediction arrays (a sentence's end), or None: values 0 to
-    2, no prediction from before timestep 0, no stream whose decoding needs more than
-    ``every - 1`` timesteps before it (its depth: the farthest timestep its prediction, and
-    theirs, reach back to), and finite coefficients."""
+    ``max_order`` (the store's format's: :func:`max_order_of`), no prediction from before
+    timestep 0, no stream whose decoding needs more than ``every - 1`` timesteps before it (its
+    depth: the farthest timestep its prediction, and theirs, reach back to), and finite
+    coefficients."""
     if pred.size == 0:
         return None
-    if not np.isin(pred, (0, 1, 2)).all():
-        return "holds values other than 0, 1 and 2"
+    if not np.isin(pred, range(max_order + 1)).all():
+        return f"holds values other than 0 to {max_order}"
     depth = np.zeros(pred.shape, dtype=np.int64)
     for t in range(pred.shape[0]):
         if (pred[t] > t).any():
             return f"predicts a stream of timestep {t} from before timestep 0"
-        for j in (1, 2):
+        for j in range(1, max_order + 1):
             uses = pred[t] >= j
             if uses.any():
                 depth[t][uses] = np.maximum(depth[t][uses], j + depth[t - j][uses])

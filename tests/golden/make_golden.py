@@ -12,8 +12,9 @@ default bases: two of its streams are SZ3's, two SPERR's. Format 9's (a stream c
 timesteps before it, arrays stream_pred and stream_coef) is the same config over three
 timesteps, the second and third the first drifted a little (scaled, shifted, a fraction of
 the next timestep's change mixed in), so that they have streams predicted from the ones before.
-Format 10's (each stream a float32 array whose Zarr codec names its base, cvr.codecs.zarr_codec)
-is format 9's config again.
+Format 10's (each stream a float32 array whose Zarr codec names its base, cvr.codecs.zarr_codec;
+predictions of 16 terms from up to four timesteps before) is format 9's config over five
+timesteps, drifted the same way, so that it has streams predicted from three and four before.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
@@ -50,8 +51,8 @@ def main(codec: str = "corrected-sz3") -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = cvr_config.load({
             "dataset": "golden", "results": tmp,
-            "synthetic": {"shape": [8, 16, 24], "variables": 2, "timesteps": 3 if FORMAT_VERSION >= 9 else 2,
-                          "seed": 1},
+            "synthetic": {"shape": [8, 16, 24], "variables": 2,
+                          "timesteps": 5 if FORMAT_VERSION >= 10 else 3 if FORMAT_VERSION >= 9 else 2, "seed": 1},
             "train": {"batch_size": 4, "max_steps": 20, "eval_every": 10, "precision": "fp32", "device": "cpu"},
             # format 5's new codec, its correction kept (whatever it gains) and judged in fp32, so
             # that every CPU decodes the same values
@@ -62,7 +63,7 @@ def main(codec: str = "corrected-sz3") -> None:
         synth.write(cfg, d / "input")
         first = np.load(d / "input" / "t0000.npy")
         if FORMAT_VERSION >= 9:  # time-dense: each timestep a small drift of the one before
-            for t in (1, 2):
+            for t in range(1, cfg["synthetic"]["timesteps"]):
                 step = np.load(d / "input" / f"t{t:04d}.npy")
                 np.save(d / "input" / f"t{t:04d}.npy", ((1 + 0.02 * t) * first + 0.05 * t * (step - first)
                                                         + 0.01 * t).astype(np.float32))  # fmt: skip

@@ -106,7 +106,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         group.create_array(BASE_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
-        # each stream coded on its own (0) or from the timesteps before it (1, 2), and the prediction's
+        # each stream coded on its own (0) or from the timesteps before it (1 to 4), and the prediction's
         # coefficients (cvr.codecs.temporal)
         group.create_array(temporal.PRED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
@@ -230,10 +230,38 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         names = list(self.raw.attrs["variables"])
         scale = alloc.get("variable_scale", [1.0] * k)  # each variable's factor on its streams' bytes
 
+        def target_of(i: int, v: int, s: int) -> np.ndarray:
+            """Slab s of variable v at timestep i as it is coded: in the store's space."""
+            a, b = self.slabs[s]
+            values = np.asarray(self.data[i, v, a:b], dtype=np.float32)
+            if kind != "bound" and plan["space"] == "unit":
+                values = to_unit(values, self.vmin[v], self.span[v])
+            return np.ascontiguousarray(values, dtype=np.float32)
+
+        def predicted(target: np.ndarray, past: list, v: int, budget: float, own: int, probe: float):
+            """``target`` coded as its residual against its prediction from ``past``: (bytes with
+            the coefficients, the reader's values, squared error, base, stream, bound, coefficients),
+            or None where the probe says it cannot pay."""
+            c = temporal.fit(past, target)
+            guess = temporal.predict(past, c)
+            if not temporal.promising(target, guess, probe):
+                return None
+            p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own)
+            guess += residual  # what the reader adds up
+            return (len(p_blob) + temporal.COEF_BYTES, guess, bases.sse(guess, target), p_base, p_blob, p_bound, c)
+
+        # at equal bytes per stream, the keyframe of a chain (a slab of a variable over a group of
+        # timesteps) that time pays on gets KEY_WEIGHT times its share and the chain's other streams
+        # the rest: every timestep after it is predicted from it, so its bytes count more than once
+        weigh = kind == "stream" and every > 1
+
         def encode_group(steps: list[int]) -> dict:
-            history: dict = {}  # (v, s): the decoded values of the last two timesteps, newest first
+            history: dict = {}  # (v, s): the decoded values of the last MAX_ORDER timesteps, newest first
+            n = len(steps)
+            share = np.ones((k, nslabs))  # each chain's factor on its streams' budgets after the keyframe
+            ahead: dict = {}  # (v, s): the stream on its own at its share of the group's second timestep
             saved = [{"bytes": 0, "bytes_without_time": 0, "sse": 0.0, "sse_without_time": 0.0} for _ in range(k)]
-            for i in steps:
+            for idx, i in enumerate(steps):
                 volume = np.asarray(self.data[i], dtype=np.float32)
                 if self.mask is not None:
                     group["mask"][i] = np.asarray(self.mask[i])
@@ -248,26 +276,45 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                     for s, (a, b) in enumerate(self.slabs):
                         target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
                         budget = alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
-                        base, blob, bounds[v, s], values = code(target, v, budget)
+                        # the stream on its own at its share: what it is without time
+                        alone = ahead.pop((v, s), None) if idx == 1 else None
+                        base, blob, bounds[v, s], values = alone or code(target, v, budget)
                         own = (len(blob), values, bases.sse(values, target))
+                        reference = own  # the store without time: every stream on its own at its share
                         err = own[2]
                         past = history.get((v, s), [])
-                        if past:
-                            c = temporal.fit(past, target)
-                            guess = temporal.predict(past, c)
+                        if idx == 0 and weigh and n >= temporal.KEY_GROUP:
+                            # the probe: the next timestep predicted from this stream, both at their share
+                            following = target_of(steps[1], v, s)
+                            ahead[v, s] = nxt = code(following, v, budget)
+                            trial = predicted(following, [values], v, budget, len(nxt[1]),
+                                              bounds[v, s] / float(self.span[v]))  # fmt: skip
+                            if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
+                                share[v, s] = (n - temporal.KEY_WEIGHT) / (n - 1)
+                                base, blob, bounds[v, s], values = code(target, v, temporal.KEY_WEIGHT * budget)
+                                err = bases.sse(values, target)
+                        elif past and share[v, s] == 1:
                             probe = bounds[v, s] / (1.0 if kind == "bound" else float(self.span[v]))
-                        if past and temporal.promising(target, guess, probe):
-                            p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own[0])
-                            guess += residual  # what the reader adds up
-                            new = (len(p_blob) + temporal.COEF_BYTES, guess, bases.sse(guess, target))
-                            if better(new, own, target, v):
-                                base, blob, bounds[v, s], values, err = p_base, p_blob, p_bound, guess, new[2]
-                                pred[v, s], coef[v, s] = len(past), c
+                            new = predicted(target, past, v, budget, own[0], probe)
+                            if new is not None and better(new, own, target, v):
+                                (_, values, err, base, blob, bounds[v, s], c), pred[v, s] = new, len(past)
+                                coef[v, s] = c
+                        elif past:  # a chain whose keyframe took more: the stream has less than its share
+                            less = budget * share[v, s]
+                            new = predicted(target, past, v, less, int(less), bounds[v, s] / float(self.span[v]))
+                            if new is None or new[2] > reference[2]:
+                                # time does not pay here: the stream on its own within the bytes left to it
+                                base, blob, bounds[v, s], values = code(target, v, less)
+                                own = (len(blob), values, bases.sse(values, target))
+                                err = own[2]
+                            if new is not None and (new[2] <= reference[2] or better(new, own, target, v)):
+                                (_, values, err, base, blob, bounds[v, s], c), pred[v, s] = new, len(past)
+                                coef[v, s] = c
                         saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES if pred[v, s] else 0)
-                        saved[v]["bytes_without_time"] += own[0]
+                        saved[v]["bytes_without_time"] += reference[0]
                         saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
-                        saved[v]["sse_without_time"] += own[2]
-                        history[v, s] = [values, *past][:2]
+                        saved[v]["sse_without_time"] += reference[2]
+                        history[v, s] = [values, *past][: temporal.MAX_ORDER]
                         coded[v, a:b] = values
                         which[v, s] = self.bases.index(base)
                         # a plain Zarr reader decodes it through cvr's codec of its base, to the

@@ -56,8 +56,8 @@ class CorrectedSZ3Store(LatentStore):
               "correction/")
     #: the decoded streams kept for the predictions of the timesteps after them (format 9 on): at
     #: most this many timesteps of each (variable, slab), the ones used last (a pass over time
-    #: needs two; two threads at other timesteps, two more)
-    HISTORY_PER_STREAM = 4
+    #: needs four, temporal.MAX_ORDER; two threads at other timesteps, two more)
+    HISTORY_PER_STREAM = 6
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
@@ -128,7 +128,8 @@ class CorrectedSZ3Store(LatentStore):
         if self.attrs["format_version"] >= 9:
             n = len(self.slabs)
             self._check_shapes({temporal.PRED_ARRAY: ((t, k, n), np.dtype("uint8")),
-                                temporal.COEF_ARRAY: ((t, k, n, temporal.COEFS), np.dtype("float32"))})  # fmt: skip
+                                temporal.COEF_ARRAY: ((t, k, n, temporal.coefs_of(self.attrs["format_version"])),
+                                                      np.dtype("float32"))})  # fmt: skip
             self._pred_array, self._coef_array = self.group[temporal.PRED_ARRAY], self.group[temporal.COEF_ARRAY]
         self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
         self._history_lock = threading.Lock()
@@ -265,7 +266,8 @@ class CorrectedSZ3Store(LatentStore):
         if self._pred is None:  # small, read once
             pred = read_every_chunk(self._pred_array, str(self.path), self.sealed)
             coef = read_every_chunk(self._coef_array, str(self.path), self.sealed)
-            wrong = temporal.check_predictions(pred, coef, self.keyframe_every)
+            wrong = temporal.check_predictions(pred, coef, self.keyframe_every,
+                                               temporal.max_order_of(self.attrs["format_version"]))  # fmt: skip
             if wrong:
                 raise StoreError(f"{self.path}: array {temporal.PRED_ARRAY} {wrong}; the store is damaged.")
             self._pred, self._coef = pred, coef
@@ -314,7 +316,7 @@ class CorrectedSZ3Store(LatentStore):
         missing = [i for i, v in enumerate(out) if v is None]
         orders = {i: int(pred[t, streams[i][0], streams[i][1]]) for i in missing}
         before: dict = {}  # (stream, j): its values at t - j, each timestep's read side by side
-        for j in (1, 2):  # check_predictions: the timesteps before are in this one's group
+        for j in range(1, temporal.MAX_ORDER + 1):  # check_predictions: the timesteps before are in this group
             need = [streams[i] for i in missing if orders[i] >= j]
             if need:
                 before.update(((st, j), v) for st, v in zip(need, self._predicted(t - j, need, pred, coef),
