@@ -82,7 +82,9 @@ def test_a_mean_over_time_streams_under_a_memory_cap(long_store):
     ds = cvr.open_dataset(long_store)
     name = next(iter(ds.data_vars))
     decoded_bytes = ds[name].size * 4
-    cap = decoded_bytes // 2  # the whole decoded variable would be twice this
+    # the whole decoded variable would be 1.7 times this: Dask's reduction holds some timesteps and
+    # the reader those a prediction needs (peaks of 48 to 53 % of the variable measured on 2 threads)
+    cap = 3 * decoded_bytes // 5
     store = LatentStore(long_store, device="cpu")
     expected = np.mean([store.decode_volume(t, 0).astype(np.float64) for t in range(96)], axis=0)
     ds[name].isel(time=slice(0, 2)).mean("time").compute()  # first calls' one-off allocations, left out

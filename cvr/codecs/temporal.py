@@ -100,7 +100,10 @@ def smooth(values: np.ndarray) -> np.ndarray:
             return tuple(slice(a, b) if i == axis else slice(None) for i in range(ndim))
 
         padded = np.concatenate([out[cut(0, 1)], out, out[cut(n - 1, n)]], axis=axis)
-        out = ((padded[cut(0, n)] + padded[cut(1, n + 1)]) + padded[cut(2, n + 2)]) * third
+        out = padded[cut(0, n)] + padded[cut(1, n + 1)]  # ((a + b) + c) x third, in place: one temporary
+        out += padded[cut(2, n + 2)]
+        out *= third
+        del padded
     return out
 
 

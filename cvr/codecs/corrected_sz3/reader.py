@@ -57,7 +57,7 @@ class CorrectedSZ3Store(LatentStore):
     #: the decoded streams kept for the predictions of the timesteps after them (format 9 on): at
     #: most this many timesteps of each (variable, slab), the ones used last (a pass over time
     #: needs four, temporal.MAX_ORDER; two threads at other timesteps, two more)
-    HISTORY_PER_STREAM = 6
+    HISTORY_PER_STREAM = 4
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
