@@ -19,16 +19,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 from zarr.abc.codec import ArrayBytesCodec
-from zarr.core.common import parse_named_configuration
 from zarr.registry import register_codec
 
-if TYPE_CHECKING:
-    from zarr.core.array_spec import ArraySpec
-    from zarr.core.buffer import Buffer, NDBuffer
+# zarr's public API only (cvr.storage holds the rest): a chunk's Buffer and NDBuffer and its
+# ArraySpec are what zarr's codec API hands a codec; they are used here by their methods alone
 
 #: the codec's name in an array's metadata for each base codec cvr.codecs.bases knows
 NAMES = {"sz3": "cvr.sz3", "sperr": "cvr.sperr", "zfp": "cvr.zfp"}
@@ -56,8 +54,13 @@ class _StreamCodec(ArrayBytesCodec):
 
     @classmethod
     def from_dict(cls, data: dict):
-        _, configuration = parse_named_configuration(data, NAMES[cls.base], require_configuration=False)
-        return cls(**(configuration or {}))
+        name = NAMES[cls.base]
+        if not isinstance(data, dict) or data.get("name") != name:
+            raise ValueError(f"codec {name}: metadata {data!r} does not name it")
+        configuration = data.get("configuration") or {}
+        if not isinstance(configuration, dict) or set(configuration) - {"scale", "offset"}:
+            raise ValueError(f"codec {name}: configuration {configuration!r} is not scale and offset")
+        return cls(**configuration)
 
     def to_dict(self) -> dict:
         return {"name": NAMES[self.base], "configuration": {"scale": self.scale, "offset": self.offset}}
@@ -66,7 +69,7 @@ class _StreamCodec(ArrayBytesCodec):
         if dtype.to_native_dtype() != np.dtype("float32"):
             raise ValueError(f"codec {NAMES[self.base]} decodes to float32, not {dtype.to_native_dtype()}")
 
-    def _decode_sync(self, chunk_bytes: Buffer, chunk_spec: ArraySpec) -> NDBuffer:
+    def _decode_sync(self, chunk_bytes, chunk_spec):
         from cvr.codecs import bases
 
         values = bases.decode(self.base, chunk_bytes.as_numpy_array().view(np.uint8), chunk_spec.shape)
@@ -76,13 +79,13 @@ class _StreamCodec(ArrayBytesCodec):
             values += np.float32(self.offset)
         return chunk_spec.prototype.nd_buffer.from_numpy_array(values)
 
-    async def _decode_single(self, chunk_bytes: Buffer, chunk_spec: ArraySpec) -> NDBuffer:
+    async def _decode_single(self, chunk_bytes, chunk_spec):
         return self._decode_sync(chunk_bytes, chunk_spec)
 
-    async def _encode_single(self, chunk_array: NDBuffer, chunk_spec: ArraySpec) -> Buffer | None:
+    async def _encode_single(self, chunk_array, chunk_spec):
         raise NotImplementedError(f"codec {NAMES[self.base]} decodes cvr's streams; they are written by cvr encode")
 
-    def compute_encoded_size(self, input_byte_length: int, chunk_spec: ArraySpec) -> int:
+    def compute_encoded_size(self, input_byte_length: int, chunk_spec) -> int:
         raise NotImplementedError(f"codec {NAMES[self.base]} codes to a size its stream decides")
 
 
