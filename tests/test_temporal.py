@@ -230,6 +230,19 @@ def test_the_prediction_is_the_fit_the_encoder_made():
     assert np.allclose(temporal.predict([flat, flat], temporal.fit([flat, flat], 2 * flat)), 2.0)
 
 
+def test_the_writer_fits_all_the_terms_and_format_9s_alone_and_keeps_the_cheaper():
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(size=(2, 6, 7, 8)).astype(np.float32)
+    simple = temporal.fit([a, b], (0.6 * a + 0.3 * b).astype(np.float32), only=temporal.SIMPLE)
+    assert all(c == 0 for name, c in zip(temporal.TERMS, simple, strict=True) if name not in temporal.SIMPLE)
+    moved = np.concatenate([a[:, 1:], a[:, -1:]], axis=1)  # needs a term format 9 had not
+    target = (0.5 * a + 0.5 * moved).astype(np.float32)
+    c, guess = temporal.fitted([a, b], target, 0.0)
+    assert c[temporal.TERMS.index("x1[y+1]")] > 0.4 and np.abs(guess - target).max() < 1e-4
+    c, _ = temporal.fitted([a, b], target, 1e-3)  # by SZ3's stream of the residual at the bound
+    assert c[temporal.TERMS.index("x1[y+1]")] > 0.4
+
+
 def test_format_9s_prediction_is_still_computed_as_it_was():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(2, 4, 5, 6)).astype(np.float32)

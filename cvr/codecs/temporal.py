@@ -61,6 +61,12 @@ COEF_BYTES = 4 * COEFS
 #: timesteps, a keyframe every 8: weights 1, 1.5, 2 and 3 gave 34.93, 35.06, 35.11 and 35.13 dB
 #: (measured by hand)
 KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
+#: the fit's cut-off: directions of the terms whose singular value is below RCOND times the
+#: largest get no weight. The terms of a smooth field are nearly collinear, and an exact fit
+#: gives coefficients of opposite signs in the thousands whose float32 sum's rounding is noise
+#: the residual must code (on the power-law kind at 8:1, 75.03 dB against 76.84 with format 9's
+#: four terms, measured with bench/versus_baselines.py)
+RCOND = 1e-5
 #: the neighbours' shifts (z, y, x) of TERMS[1:7]
 _SHIFTS = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1))
 
@@ -149,30 +155,38 @@ def _terms(history: Sequence[np.ndarray]):
         yield np.asarray(history[j], dtype=np.float32) if len(history) > j else None
 
 
-def fit(history: Sequence[np.ndarray], values: np.ndarray) -> np.ndarray:
+#: the terms of format 9's prediction, a fit of its own the writer tries beside all of them: at
+#: a high rate a smooth field's residual from the smoothed terms is harder for the base to code
+#: than its residual from these (the power-law kind at 8:1: 74.46 dB predicted from all the
+#: terms of t-1 and t-2, 76.84 with these alone)
+SIMPLE = ("x1", "x2", "B x1", "1")
+
+
+def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] | None = None) -> np.ndarray:
     """The float32 coefficients (:data:`TERMS`) of the least-squares prediction of ``values``
-    from ``history`` (the decoded values at t-1, then t-2 where there is one): the normal
-    equations summed in float64 a part of the slab at a time, so that a large slab needs no
-    (voxels x terms) matrix; solved by SVD (a term that repeats another, as on a constant
-    slab, gets the smallest coefficients that fit)."""
+    from ``history`` (the decoded values at t-1, then t-2 and on where there are): a QR
+    factorisation a part of the slab at a time (each part's R stacked and factorised again, as
+    accurate as one QR of the whole, and no (voxels x terms) matrix for a large slab), solved by
+    SVD (a term that repeats another, as on a constant slab, gets the smallest coefficients
+    that fit). The normal equations lose half the digits: near-collinear terms of a smooth field
+    at a high rate (75 dB) gave worse predictions than format 9's four terms."""
     every = list(_terms(history))
-    kept = [j for j, t in enumerate(every) if t is not None]
-    terms = [every[j] for j in kept]
-    used = len(terms) + 1
+    kept = [j for j, t in enumerate(every) if t is not None and (only is None or TERMS[j] in only)]
+    flat = [every[j].reshape(-1) for j in kept]
+    used = len(flat) + 1
     y = np.asarray(values, dtype=np.float32).reshape(-1)
-    flat = [t.reshape(-1) for t in terms]
-    gram, rhs = np.zeros((used, used)), np.zeros(used)
-    step = 1 << 18
+    stacked = np.zeros((0, used + 1))
+    step = 1 << 17
     for a in range(0, y.size, step):
-        part = np.empty((min(step, y.size - a), used))
+        part = np.empty((min(step, y.size - a), used + 1))
         for j, f in enumerate(flat):
             part[:, j] = f[a : a + step]
-        part[:, -1] = 1.0
-        gram += part.T @ part
-        rhs += part.T @ y[a : a + step].astype(np.float64)
-    scale = np.sqrt(np.maximum(np.diag(gram), 1e-300))  # columns of unit norm: a better-conditioned solve
-    coef, *_ = np.linalg.lstsq(gram / np.outer(scale, scale), rhs / scale, rcond=1e-12)
-    coef = coef / scale
+        part[:, used - 1] = 1.0
+        part[:, used] = y[a : a + step]
+        stacked = np.linalg.qr(np.vstack([stacked, part]), mode="r")
+    r = np.zeros((used + 1, used + 1))
+    r[: stacked.shape[0]] = stacked[: used + 1]
+    coef, *_ = np.linalg.lstsq(r[:used, :used], r[:used, used], rcond=RCOND)
     out = np.zeros(COEFS, dtype=np.float32)
     if not np.isfinite(coef).all():
         out[0] = 1.0
@@ -204,6 +218,25 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
             out += term * w
     out += c[-1]
     return out
+
+
+def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """The coefficients and prediction of ``values`` from ``history``: of all the terms, or of
+    :data:`SIMPLE`'s alone where SZ3's stream of its residual at ``bound`` is smaller (the
+    smaller squared error where there is no bound)."""
+    best = None
+    for only in (None, SIMPLE):
+        c = fit(history, values, only)
+        guess = predict(history, c)
+        if bound > 0:
+            from cvr.codecs.sz3 import sz3_compress
+
+            cost = float(len(sz3_compress(values - guess, bound)))
+        else:
+            cost = float(np.sum((values.astype(np.float64) - guess) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, c, guess)
+    return best[1], best[2]
 
 
 def promising(values: np.ndarray, guess: np.ndarray, bound: float) -> bool:

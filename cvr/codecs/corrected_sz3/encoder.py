@@ -242,8 +242,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             """``target`` coded as its residual against its prediction from ``past``: (bytes with
             the coefficients, the reader's values, squared error, base, stream, bound, coefficients),
             or None where the probe says it cannot pay."""
-            c = temporal.fit(past, target)
-            guess = temporal.predict(past, c)
+            c, guess = temporal.fitted(past, target, probe)
             if not temporal.promising(target, guess, probe):
                 return None
             p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own)
