@@ -62,10 +62,8 @@ COEF_BYTES = 4 * COEFS
 #: (measured by hand)
 KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
 #: the fit's cut-off: directions of the terms whose singular value is below RCOND times the
-#: largest get no weight. The terms of a smooth field are nearly collinear, and an exact fit
-#: gives coefficients of opposite signs in the thousands whose float32 sum's rounding is noise
-#: the residual must code (on the power-law kind at 8:1, 75.03 dB against 76.84 with format 9's
-#: four terms, measured with bench/versus_baselines.py)
+#: largest get no weight (the terms of a smooth field are nearly collinear: a guard against
+#: coefficients of opposite signs so large that the float32 sum's rounding becomes noise)
 RCOND = 1e-5
 #: the neighbours' shifts (z, y, x) of TERMS[1:7]
 _SHIFTS = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1))
