@@ -41,18 +41,6 @@ def psnr(decoded: np.ndarray, data: np.ndarray) -> float:
     return float(-10 * np.log10(np.mean((decoded.astype(np.float64) - data) ** 2)))
 
 
-def format_9_fit(history: list, target: np.ndarray) -> np.ndarray:
-    """Format 9's four coefficients: x(t-1), x(t-2), B x(t-1), 1 (least squares)."""
-    cols = [history[0], *([history[1]] if len(history) > 1 else []), temporal.smooth(history[0])]
-    a = np.stack([c.reshape(-1).astype(np.float64) for c in cols] + [np.ones(target.size)], axis=1)
-    c, *_ = np.linalg.lstsq(a, target.reshape(-1).astype(np.float64), rcond=None)
-    out = np.zeros(4, dtype=np.float32)
-    out[0], out[2], out[3] = c[0], c[-2], c[-1]
-    if len(history) > 1:
-        out[1] = c[1]
-    return out
-
-
 def chain(u: np.ndarray, terms: str, budget: float | None = None, bound: float | None = None,
           key_weight: float = 1.0, true_history: bool = False, every: int = 8,
           reach: int = temporal.MAX_ORDER):  # fmt: skip
@@ -68,7 +56,7 @@ def chain(u: np.ndarray, terms: str, budget: float | None = None, bound: float |
         share = key_weight if first else (n - key_weight) / (n - 1)
         if not first:
             past = [u[t - j] for j in range(1, len(hist) + 1)] if true_history else hist
-            c = format_9_fit(past, x) if terms == "format 9" else temporal.fit(past, x)
+            c = temporal.fit(past, x, only=temporal.SIMPLE if terms == "format 9" else None)
             guess = temporal.predict(past, c)
             x_coded = x - guess
         else:

@@ -237,10 +237,13 @@ def test_the_writer_fits_all_the_terms_and_format_9s_alone_and_keeps_the_cheaper
     assert all(c == 0 for name, c in zip(temporal.TERMS, simple, strict=True) if name not in temporal.SIMPLE)
     moved = np.concatenate([a[:, 1:], a[:, -1:]], axis=1)  # needs a term format 9 had not
     target = (0.5 * a + 0.5 * moved).astype(np.float32)
-    c, guess = temporal.fitted([a, b], target, 0.0)
-    assert c[temporal.TERMS.index("x1[y+1]")] > 0.4 and np.abs(guess - target).max() < 1e-4
-    c, _ = temporal.fitted([a, b], target, 1e-3)  # by SZ3's stream of the residual at the bound
+    c, guess, size = temporal.fitted([a, b], target, 0.0)
+    assert c[temporal.TERMS.index("x1[y+1]")] > 0.4 and np.abs(guess - target).max() < 1e-4 and size is None
+    c, guess, size = temporal.fitted([a, b], target, 1e-3)  # by SZ3's stream of the residual at the bound
     assert c[temporal.TERMS.index("x1[y+1]")] > 0.4
+    from cvr.codecs.sz3 import sz3_compress
+
+    assert size == len(sz3_compress(target - guess, 1e-3))  # what promising would compress again
 
 
 def test_format_9s_prediction_is_still_computed_as_it_was():

@@ -218,10 +218,11 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
     return out
 
 
-def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float) -> tuple:
     """The coefficients and prediction of ``values`` from ``history``: of all the terms, or of
     :data:`SIMPLE`'s alone where SZ3's stream of its residual at ``bound`` is smaller (the
-    smaller squared error where there is no bound)."""
+    smaller squared error where there is no bound); and that stream's bytes (None without a
+    bound), for :func:`promising`."""
     best = None
     for only in (None, SIMPLE):
         c = fit(history, values, only)
@@ -234,19 +235,22 @@ def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float) -> t
             cost = float(np.sum((values.astype(np.float64) - guess) ** 2))
         if best is None or cost < best[0]:
             best = (cost, c, guess)
-    return best[1], best[2]
+    return best[1], best[2], (int(best[0]) if bound > 0 else None)
 
 
-def promising(values: np.ndarray, guess: np.ndarray, bound: float) -> bool:
+def promising(values: np.ndarray, guess: np.ndarray, bound: float, residual_bytes: int | None = None) -> bool:
     """Whether coding ``values`` as their residual against ``guess`` may pay: SZ3's stream of the
     residual at ``bound`` (the stream's own) is smaller than its stream of the values at the same
     bound. Two SZ3 calls, so that a stream where time does not pay (sparse dumps: most of them)
-    is not coded a second time with every base and SZ3's stream search."""
+    is not coded a second time with every base and SZ3's stream search. ``residual_bytes``: the
+    residual's stream's bytes where :func:`fitted` has them already."""
     if not bound > 0:
         return True
     from cvr.codecs.sz3 import sz3_compress
 
-    return len(sz3_compress(values - guess, bound)) < len(sz3_compress(values, bound))
+    if residual_bytes is None:
+        residual_bytes = len(sz3_compress(values - guess, bound))
+    return residual_bytes < len(sz3_compress(values, bound))
 
 
 def check_predictions(pred: np.ndarray, coef: np.ndarray, every: int, max_order: int = MAX_ORDER) -> str | None:

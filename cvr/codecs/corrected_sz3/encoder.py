@@ -226,7 +226,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
         net = self._correction_net(plan)
         k, nslabs = self.shape[1], len(self.slabs)
-        unit = plan["space"] == "unit"  # the streams code (x - min)/span: the reader scales them back
+        unit = plan["space"] == "unit"  # the streams code (x - min)/span (never under a bound): the reader scales back
         names = list(self.raw.attrs["variables"])
         scale = alloc.get("variable_scale", [1.0] * k)  # each variable's factor on its streams' bytes
 
@@ -234,16 +234,15 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             """Slab s of variable v at timestep i as it is coded: in the store's space."""
             a, b = self.slabs[s]
             values = np.asarray(self.data[i, v, a:b], dtype=np.float32)
-            if kind != "bound" and plan["space"] == "unit":
-                values = to_unit(values, self.vmin[v], self.span[v])
-            return np.ascontiguousarray(values, dtype=np.float32)
+            return np.ascontiguousarray(to_unit(values, self.vmin[v], self.span[v]) if unit else values,
+                                        dtype=np.float32)  # fmt: skip
 
         def predicted(target: np.ndarray, past: list, v: int, budget: float, own: int, probe: float):
             """``target`` coded as its residual against its prediction from ``past``: (bytes with
             the coefficients, the reader's values, squared error, base, stream, bound, coefficients),
             or None where the probe says it cannot pay."""
-            c, guess = temporal.fitted(past, target, probe)
-            if not temporal.promising(target, guess, probe):
+            c, guess, residual_bytes = temporal.fitted(past, target, probe)
+            if not temporal.promising(target, guess, probe, residual_bytes):
                 return None
             p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own)
             guess += residual  # what the reader adds up
@@ -270,8 +269,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 coef = np.zeros((k, nslabs, temporal.COEFS), dtype=np.float32)
                 coded = np.empty(volume.shape, dtype=np.float32)
                 for v in range(k):
-                    target_all = volume[v] if kind == "bound" or plan["space"] != "unit" else \
-                        to_unit(volume[v], self.vmin[v], self.span[v])  # fmt: skip
+                    target_all = to_unit(volume[v], self.vmin[v], self.span[v]) if unit else volume[v]
                     for s, (a, b) in enumerate(self.slabs):
                         target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
                         budget = alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
@@ -292,21 +290,21 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                 share[v, s] = (n - temporal.KEY_WEIGHT) / (n - 1)
                                 base, blob, bounds[v, s], values = code(target, v, temporal.KEY_WEIGHT * budget)
                                 err = bases.sse(values, target)
-                        elif past and share[v, s] == 1:
+                        elif past:
                             probe = bounds[v, s] / (1.0 if kind == "bound" else float(self.span[v]))
-                            new = predicted(target, past, v, budget, own[0], probe)
-                            if new is not None and better(new, own, target, v):
-                                (_, values, err, base, blob, bounds[v, s], c), pred[v, s] = new, len(past)
-                                coef[v, s] = c
-                        elif past:  # a chain whose keyframe took more: the stream has less than its share
-                            less = budget * share[v, s]
-                            new = predicted(target, past, v, less, int(less), bounds[v, s] / float(self.span[v]))
-                            if new is None or new[2] > reference[2]:
-                                # time does not pay here: the stream on its own within the bytes left to it
-                                base, blob, bounds[v, s], values = code(target, v, less)
-                                own = (len(blob), values, bases.sse(values, target))
-                                err = own[2]
-                            if new is not None and (new[2] <= reference[2] or better(new, own, target, v)):
+                            if share[v, s] == 1:
+                                new = predicted(target, past, v, budget, own[0], probe)
+                                take = new is not None and better(new, own, target, v)
+                            else:  # a chain whose keyframe took more: the stream has less than its share
+                                less = budget * share[v, s]
+                                new = predicted(target, past, v, less, int(less), probe)
+                                if new is None or new[2] > reference[2]:
+                                    # time does not pay here: the stream on its own within the bytes left to it
+                                    base, blob, bounds[v, s], values = code(target, v, less)
+                                    own = (len(blob), values, bases.sse(values, target))
+                                    err = own[2]
+                                take = new is not None and (new[2] <= reference[2] or better(new, own, target, v))
+                            if take:
                                 (_, values, err, base, blob, bounds[v, s], c), pred[v, s] = new, len(past)
                                 coef[v, s] = c
                         saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES if pred[v, s] else 0)
@@ -318,10 +316,10 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         which[v, s] = self.bases.index(base)
                         # a plain Zarr reader decodes it through cvr's codec of its base, to the
                         # data's units where it holds values (cvr.codecs.zarr_codec)
+                        scale_to, offset = (float(np.float32(self.span[v])), 0.0 if pred[v, s] else
+                                            float(np.float32(self.vmin[v]))) if unit else (1.0, 0.0)  # fmt: skip
                         write_stream(sz3, sz3_array_name(i, v, s).split("/", 1)[1], blob, base, target.shape,
-                                     *((float(np.float32(self.span[v])), 0.0 if pred[v, s] else
-                                        float(np.float32(self.vmin[v]))) if unit else (1.0, 0.0)),
-                                     attrs={"timestep": i, "variable": names[v], "z": [a, b],
+                                     scale_to, offset, attrs={"timestep": i, "variable": names[v], "z": [a, b],
                                             "holds": "residual" if pred[v, s] else "values"},
                                      # a dimension a slab: slabs differ in length, and xarray opens the group
                                      dimension_names=(f"z_slab{s}", "y", "x"))  # fmt: skip
