@@ -46,8 +46,8 @@ TERMS = ("x1", "x1[z-1]", "x1[z+1]", "x1[y-1]", "x1[y+1]", "x1[x-1]", "x1[x+1]",
          "x2", "B x2", "B2 x2", "x3", "x4", "1")  # fmt: skip
 #: the farthest timestep a prediction reaches back to (array stream_pred's largest value): format
 #: 9's from t-1 and t-2; from format 10 up to t-4, x(t-3) and x(t-4) a higher-order extrapolation
-#: in time (on the time-dense turbulence within 1e-3 of the range, 8 timesteps of one variable,
-#: 6.5 % fewer bytes than from t-1 and t-2 alone: measured by hand)
+#: in time (on the time-dense turbulence within 1e-3 of the range, 6.5 % fewer bytes than from
+#: t-1 and t-2 alone: bench/temporal_terms.py, docs/benchmarks/temporal_terms.md)
 MAX_ORDER, MAX_ORDER_FORMAT_9 = 4, 2
 #: the coefficients a predicted stream has, and their bytes (float32); format 9's had 4: c1, c2,
 #: c3, c0 of c1 x(t-1) + c2 x(t-2) + c3 B(x(t-1)) + c0
@@ -57,9 +57,8 @@ COEF_BYTES = 4 * COEFS
 #: least KEY_GROUP timesteps) gets KEY_WEIGHT times its share where the probe says time pays on
 #: it (the next timestep predicted from it nearer the data than KEY_PROBE times its squared error
 #: on its own, both at their share): every timestep after it is predicted from it. The chain's
-#: other streams share the rest. On the time-dense turbulence at 32:1, one variable, 16
-#: timesteps, a keyframe every 8: weights 1, 1.5, 2 and 3 gave 34.93, 35.06, 35.11 and 35.13 dB
-#: (measured by hand)
+#: other streams share the rest. On the time-dense turbulence at 32:1, twice the share gains
+#: 0.14 to 0.25 dB over equal shares, 1.5 times less, 3 times hardly more (bench/temporal_terms.py)
 KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
 #: the fit's cut-off: directions of the terms whose singular value is below RCOND times the
 #: largest get no weight (the terms of a smooth field are nearly collinear: a guard against
