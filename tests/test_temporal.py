@@ -258,6 +258,56 @@ def test_format_9s_prediction_is_still_computed_as_it_was():
     assert temporal.coefs_of(9) == 4 and temporal.coefs_of(10) == temporal.COEFS
 
 
+def _format_10_prediction(history, c):
+    """Format 10's prediction as its spec writes it: each axis padded by its edge and summed
+    ((a + b) + c) x third, every term times its coefficient added in TERMS' order, 0 or not."""
+    def smooth(v):
+        out = v
+        for axis in range(3):
+            if out.shape[axis] == 1:
+                continue
+            p = np.concatenate([np.take(out, [0], axis), out, np.take(out, [-1], axis)], axis=axis)
+            n = out.shape[axis]
+            out = (np.take(p, range(n), axis) + np.take(p, range(1, n + 1), axis)) + np.take(p, range(2, n + 2), axis)
+            out = out * np.float32(1.0 / 3.0)
+        return out
+
+    def moved(v, axis, d):
+        idx = np.clip(np.arange(v.shape[axis]) + d, 0, v.shape[axis] - 1)
+        return np.take(v, idx, axis)
+
+    x1 = history[0]
+    b1 = smooth(x1)
+    b2 = smooth(b1)
+    terms = [x1, *(moved(x1, a, d) for a in range(3) for d in (-1, 1)), b1, b2, smooth(b2)]
+    if len(history) > 1:
+        terms += [history[1], smooth(history[1]), smooth(smooth(history[1]))]
+    else:
+        terms += [None] * 3
+    terms += [history[j] if len(history) > j else None for j in (2, 3)]
+    out = None
+    for term, w in zip(terms, c[:-1], strict=True):
+        if term is not None:
+            out = term * w if out is None else out + term * w
+    return out + c[-1]
+
+
+@pytest.mark.parametrize("shape", [(6, 7, 8), (1, 5, 9), (2, 1, 3)])
+def test_the_prediction_has_format_10s_bits_whichever_terms_are_zero(shape):
+    """The reader skips a term whose coefficient is 0 and smooths with no padded copy: the same
+    bits as the spec's sum of every term (the encoder's residual was taken from those)."""
+    rng = np.random.default_rng(3)
+    history = list(rng.normal(size=(4, *shape)).astype(np.float32))
+    for order in (1, 2, 4):
+        for zeros in (0.0, 0.5, 1.0):
+            c = rng.normal(size=temporal.COEFS).astype(np.float32)
+            c[:-1][rng.random(temporal.COEFS - 1) < zeros] = 0
+            got, want = temporal.predict(history[:order], c), _format_10_prediction(history[:order], c)
+            assert got.dtype == np.float32 and np.array_equal(got, want)
+    simple = temporal.fit(history[:2], history[2], only=temporal.SIMPLE)
+    assert np.array_equal(temporal.predict(history[:2], simple), _format_10_prediction(history[:2], simple))
+
+
 def test_the_smoothing_is_a_box_mean_with_its_edges_repeated():
     v = np.arange(2 * 3 * 4, dtype=np.float32).reshape(2, 3, 4)
     padded = np.pad(v.astype(np.float64), 1, mode="edge")

@@ -91,22 +91,33 @@ def groups(timesteps: Sequence[int], every: int) -> list[list[int]]:
 
 def smooth(values: np.ndarray) -> np.ndarray:
     """The 3x3x3 box mean of a (Z, Y, X) float32 slab, its edges repeated: one axis at a time, in
-    float32, the same bits on every machine (numpy's elementwise sums, in a fixed order)."""
+    float32, the same bits on every machine (numpy's elementwise sums, in a fixed order): along
+    each axis ``((v[i-1] + v[i]) + v[i+1]) x third``, v[-1] = v[0] and v[n] = v[n-1] (format
+    10's bits), written into two buffers in turn, the edges apart, with no padded copy."""
     out = np.asarray(values, dtype=np.float32)
     third, ndim = np.float32(1.0 / 3.0), out.ndim
+    buffers: list[np.ndarray] = []
     for axis in range(ndim):
         n = out.shape[axis]
         if n == 1:
             continue
+        if len(buffers) < 2:
+            buffers.append(np.empty_like(out))
+        res = buffers[0] if buffers[0] is not out else buffers[-1]
 
         def cut(a: int, b: int, axis: int = axis) -> tuple:
             return tuple(slice(a, b) if i == axis else slice(None) for i in range(ndim))
 
-        padded = np.concatenate([out[cut(0, 1)], out, out[cut(n - 1, n)]], axis=axis)
-        out = padded[cut(0, n)] + padded[cut(1, n + 1)]  # ((a + b) + c) x third, in place: one temporary
-        out += padded[cut(2, n + 2)]
-        out *= third
-        del padded
+        inner = res[cut(1, n - 1)]
+        np.add(out[cut(0, n - 2)], out[cut(1, n - 1)], out=inner)
+        inner += out[cut(2, n)]
+        first, last = res[cut(0, 1)], res[cut(n - 1, n)]
+        np.add(out[cut(0, 1)], out[cut(0, 1)], out=first)
+        first += out[cut(1, 2)]
+        np.add(out[cut(n - 2, n - 1)], out[cut(n - 1, n)], out=last)
+        last += out[cut(n - 1, n)]
+        res *= third
+        out = res
     return out
 
 
@@ -128,28 +139,33 @@ def _shifted(values: np.ndarray, shift: tuple[int, int, int]) -> np.ndarray:
     return out
 
 
-def _terms(history: Sequence[np.ndarray]):
+def _terms(history: Sequence[np.ndarray], needed: Sequence[bool] | None = None):
     """Each term of :data:`TERMS` but the constant, float32, in order (None for x(t-2)'s where
-    the history is t-1 alone), made one at a time."""
+    the history is t-1 alone, and for a term not ``needed``: a smoothed copy is made only where
+    it or one smoothed further is needed), made one at a time."""
+
+    def want(*names: str) -> bool:
+        return needed is None or any(needed[TERMS.index(n)] for n in names)
+
     x1 = np.asarray(history[0], dtype=np.float32)
-    yield x1
-    for shift in _SHIFTS:
-        yield _shifted(x1, shift)
-    b = smooth(x1)
-    yield b
-    b = smooth(b)
-    yield b
-    yield smooth(b)
+    yield x1 if want("x1") else None
+    for name, shift in zip(TERMS[1:7], _SHIFTS, strict=True):
+        yield _shifted(x1, shift) if want(name) else None
+    b = smooth(x1) if want("B x1", "B2 x1", "B3 x1") else None
+    yield b if want("B x1") else None
+    b = smooth(b) if want("B2 x1", "B3 x1") else None
+    yield b if want("B2 x1") else None
+    yield smooth(b) if want("B3 x1") else None
     if len(history) > 1:
         x2 = np.asarray(history[1], dtype=np.float32)
-        yield x2
-        b = smooth(x2)
-        yield b
-        yield smooth(b)
+        yield x2 if want("x2") else None
+        b = smooth(x2) if want("B x2", "B2 x2") else None
+        yield b if want("B x2") else None
+        yield smooth(b) if want("B2 x2") else None
     else:
         yield from (None, None, None)
-    for j in (2, 3):
-        yield np.asarray(history[j], dtype=np.float32) if len(history) > j else None
+    for j, name in ((2, "x3"), (3, "x4")):
+        yield np.asarray(history[j], dtype=np.float32) if len(history) > j and want(name) else None
 
 
 #: the terms of format 9's prediction, a fit of its own the writer tries beside all of them: at
@@ -167,8 +183,8 @@ def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] |
     SVD (a term that repeats another, as on a constant slab, gets the smallest coefficients
     that fit). The normal equations lose half the digits: near-collinear terms of a smooth field
     at a high rate (75 dB) gave worse predictions than format 9's four terms."""
-    every = list(_terms(history))
-    kept = [j for j, t in enumerate(every) if t is not None and (only is None or TERMS[j] in only)]
+    every = list(_terms(history, None if only is None else [name in only for name in TERMS[:-1]]))
+    kept = [j for j, t in enumerate(every) if t is not None]
     flat = [every[j].reshape(-1) for j in kept]
     used = len(flat) + 1
     y = np.asarray(values, dtype=np.float32).reshape(-1)
@@ -205,14 +221,19 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
         out += smooth(history[0]) * c[2]
         out += c[3]
         return out
-    out = None
-    for term, w in zip(_terms(history), c[:-1], strict=True):
+    # a term whose coefficient is 0 adds nothing (x + 0 t = x for finite t): not made at all
+    needed = c[:-1] != 0
+    out = scratch = None
+    for term, w in zip(_terms(history, needed), c[:-1], strict=True):
         if term is None:
             continue
         if out is None:
             out = term * w
         else:
-            out += term * w
+            scratch = np.multiply(term, w, out=scratch)
+            out += scratch
+    if out is None:  # every coefficient of the history 0: the constant alone
+        out = np.zeros(np.shape(history[0]), dtype=np.float32)
     out += c[-1]
     return out
 
