@@ -282,3 +282,29 @@ def test_a_forked_child_decodes_on_threads_of_its_own():
     with multiprocessing.get_context("fork").Pool(1) as pool:
         child = pool.apply_async(bases.decode_each, (bases.decode, items, ["sperr"] * 3)).get(timeout=60)
     assert all(np.array_equal(a, b) for a, b in zip(parent, child, strict=True))
+
+
+def test_work_side_by_side_comes_back_in_order_and_an_error_is_raised():
+    """The predictions of a timestep's streams run side by side on the decoding threads (where
+    there are two cores): in the order given, and a failing item's exception raised."""
+    import threading
+
+    names = []
+
+    def square(i, v):
+        names.append(threading.current_thread().name)
+        return v * v
+
+    items = [(i, np.full(4, float(i))) for i in range(5)]
+    got = bases.side_by_side(square, items)
+    assert [float(g[0]) for g in got] == [0.0, 1.0, 4.0, 9.0, 16.0]
+    assert (bases._pool()._max_workers > 1) == any(n.startswith("cvr-decode") for n in names)
+    assert bases.side_by_side(square, items[:1])[0][0] == 0.0 and bases.side_by_side(square, []) == []
+
+    def fails(i, v):
+        if i == 3:
+            raise CvrError("stream 3")
+        return v
+
+    with pytest.raises(CvrError, match="stream 3"):
+        bases.side_by_side(fails, items)

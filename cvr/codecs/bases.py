@@ -94,6 +94,18 @@ def decode_each(decode_one: Callable[..., np.ndarray], items: Sequence[tuple], w
     return [futures[i].result() if i in futures else done[i] for i in range(len(items))]
 
 
+def side_by_side(work: Callable[..., np.ndarray], items: Sequence[tuple]) -> list:
+    """``work(*item)`` for each item, in order, on the decoding threads side by side where there
+    are two or more items and cores (numpy's array arithmetic runs outside Python's lock: the
+    predictions of a timestep's streams, :mod:`cvr.codecs.temporal`); an item's exception is raised."""
+    pool = _pool() if len(items) > 1 else None
+    if pool is None or pool._max_workers < 2:
+        return [work(*item) for item in items]
+    futures = [pool.submit(work, *item) for item in items[1:]]
+    first = work(*items[0])
+    return [first, *(f.result() for f in futures)]
+
+
 def _max_error(decoded: np.ndarray, volume: np.ndarray) -> float:
     return float(np.max(np.abs(decoded.astype(np.float64) - volume))) if volume.size else 0.0
 

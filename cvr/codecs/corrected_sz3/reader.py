@@ -321,15 +321,20 @@ class CorrectedSZ3Store(LatentStore):
             if need:
                 before.update(((st, j), v) for st, v in zip(need, self._predicted(t - j, need, pred, coef),
                                                             strict=True))  # fmt: skip
-        for i, values in zip(missing, self._decoded(t, [streams[i] for i in missing]), strict=True):
+
+        def added(i: int, values: np.ndarray) -> np.ndarray:
             k, s = streams[i]
-            order = orders[i]
-            if order:
-                history = [before[(k, s), j] for j in range(1, order + 1)]
-                guess = temporal.predict(history, coef[t, k, s])
-                guess += values  # as the encoder added them up
-                values = guess
-            out[i] = values
+            history = [before[(k, s), j] for j in range(1, orders[i] + 1)]
+            guess = temporal.predict(history, coef[t, k, s])
+            guess += values  # as the encoder added them up
+            return guess
+
+        values_of = dict(zip(missing, self._decoded(t, [streams[i] for i in missing]), strict=True))
+        timed = [i for i in missing if orders[i]]  # their predictions side by side on the decoding threads
+        values_of.update(zip(timed, bases.side_by_side(added, [(i, values_of[i]) for i in timed]), strict=True))
+        for i in missing:
+            k, s = streams[i]
+            out[i] = values = values_of[i]
             with self._history_lock:
                 kept = self._history.setdefault((k, s), OrderedDict())
                 kept[t] = values

@@ -1,0 +1,102 @@
+"""The learned correction's size against its PSNR and its decode speed: what the default is chosen by.
+
+The correction network (encode.correction: ``channels`` wide, ``layers`` 3x3x3 convolutions)
+is most of a corrected store's decode time on a CPU (bench/decode_speed.py). For each size
+this bench encodes each kind at each target ratio with ``encode.codec: corrected-sz3`` (the
+plan keeps the correction only where it pays on the sample, as always) and prints the store's
+mean PSNR (every (timestep, variable), each variable in [0, 1] over the run, as `cvr metrics`),
+whether the correction was kept, its weights' bytes, and the store's decode speed (every
+timestep of a freshly opened store, this machine's torch threads, fp32 unless bf16 is on)
+beside SZ3's decompression of the same volumes at the store's first bound in the same run
+(bench/versus_baselines.py's two measures).
+
+    .venv/bin/python bench/correction_size.py
+    .venv/bin/python bench/correction_size.py --kinds hydration --ratios 32 --sizes 8x3 4x2
+
+Prints a table a kind and writes docs/benchmarks/correction_size.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+import numpy as np
+import torch
+import versus_baselines
+from common import OUT, write_json
+from kinds import KINDS
+from versus_baselines import dataset, decode_speed, sz3_decode_speed
+
+from cvr import config as cvr_config
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
+from cvr.formats.stats import load_stats, ranges, to_unit
+from cvr.quality import error_metrics
+
+
+def one(cfg: dict, d, ratio: float, size: tuple[int, int], data: np.ndarray) -> dict:
+    channels, layers = size
+    enc = {**cfg["encode"], "target_ratio": ratio,
+           "correction": {**cfg["encode"]["correction"], "channels": channels, "layers": layers}}  # fmt: skip
+    run = cvr_config.load({**cfg, "encode": enc})
+    out = d / f"size_{channels}x{layers}_{ratio:g}.zarr"
+    start = time.perf_counter()
+    encode(run, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
+    seconds = time.perf_counter() - start
+    vmin, span = ranges(load_stats(d / "stats.json"))
+    store = LatentStore(out, device="cpu")
+    psnrs = []
+    for t in range(data.shape[0]):
+        decoded = store.decode_timestep(t)
+        for k in range(data.shape[1]):
+            truth = to_unit(data[t, k], vmin[k], span[k])
+            psnrs.append(error_metrics(truth, to_unit(decoded[k], vmin[k], span[k]))["psnr"])
+    fresh = LatentStore(out, device="cpu")
+    first_bound = float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])
+    return {"target_ratio": ratio, "channels": channels, "layers": layers, "ratio": store.bytes["ratio_with_decoder"],
+            "psnr": float(np.mean(psnrs)), "kept": store.joint, "weights_bytes": int(store.bytes["decoder_bytes"]),
+            "encode_s": seconds, "decode_mvox_s": decode_speed(fresh, data.size),
+            "sz3_decode_mvox_s": sz3_decode_speed(data, first_bound)}  # fmt: skip
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--kinds", nargs="+", default=["hydration"], choices=list(KINDS))
+    p.add_argument("--ratios", nargs="+", type=float, default=[8, 32, 128])
+    p.add_argument("--sizes", nargs="+", default=["8x3", "4x3", "8x2", "4x2"], help="channels x layers")
+    p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
+    args = p.parse_args()
+    versus_baselines.WORK = OUT / "correction_size"  # its datasets and stores, apart from that bench's
+    args.wavelets = ["db2"]  # versus_baselines.dataset's config wants them; no baseline is scored here
+    logging.basicConfig(level=logging.WARNING)
+    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
+    print(f"the correction's size (channels x layers) against the store's PSNR and decode speed; "
+          f"{torch.get_num_threads()} torch threads, encode.codec corrected-sz3, {args.steps} training steps")
+    results: dict = {"kinds": {}, "torch_threads": torch.get_num_threads()}
+    for kind in args.kinds:
+        data, names = KINDS[kind]()
+        cfg, d = dataset(kind, data, names, args)
+        rows = []
+        print(f"\n## {kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))}\n")
+        print("| target | size | kept | ratio | PSNR (dB) | vs 8x3 (dB) | weights (bytes) | decode Mvox/s | SZ3 Mvox/s "
+              "| cvr / SZ3 | encode s |")
+        print("| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        for ratio in args.ratios:
+            first = None
+            for size in sizes:
+                r = one(cfg, d, ratio, size, data)
+                first = first or r
+                rows.append(r)
+                print(f"| {ratio:g}:1 | {r['channels']}x{r['layers']} | {'yes' if r['kept'] else 'no'} "
+                      f"| {r['ratio']:.1f} | {r['psnr']:.2f} | {r['psnr'] - first['psnr']:+.2f} "
+                      f"| {r['weights_bytes']} | {r['decode_mvox_s']:.1f} | {r['sz3_decode_mvox_s']:.0f} "
+                      f"| {100 * r['decode_mvox_s'] / r['sz3_decode_mvox_s']:.0f} % | {r['encode_s']:.0f} |",
+                      flush=True)  # fmt: skip
+        results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows}
+    write_json("correction_size", results)
+
+
+if __name__ == "__main__":
+    main()
