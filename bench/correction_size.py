@@ -8,7 +8,7 @@ mean PSNR (every (timestep, variable), each variable in [0, 1] over the run, as 
 whether the correction was kept, its weights' bytes, and the store's decode speed (every
 timestep of a freshly opened store, this machine's torch threads, fp32 unless bf16 is on)
 beside SZ3's decompression of the same volumes at the store's first bound in the same run
-(bench/versus_baselines.py's two measures).
+(bench/versus_baselines.py's two measures, each the best of three passes).
 
     .venv/bin/python bench/correction_size.py
     .venv/bin/python bench/correction_size.py --kinds hydration --ratios 32 --sizes 8x3 4x2
@@ -53,11 +53,10 @@ def one(cfg: dict, d, ratio: float, size: tuple[int, int], data: np.ndarray) -> 
         for k in range(data.shape[1]):
             truth = to_unit(data[t, k], vmin[k], span[k])
             psnrs.append(error_metrics(truth, to_unit(decoded[k], vmin[k], span[k]))["psnr"])
-    fresh = LatentStore(out, device="cpu")
     first_bound = float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])
     return {"target_ratio": ratio, "channels": channels, "layers": layers, "ratio": store.bytes["ratio_with_decoder"],
             "psnr": float(np.mean(psnrs)), "kept": store.joint, "weights_bytes": int(store.bytes["decoder_bytes"]),
-            "encode_s": seconds, "decode_mvox_s": decode_speed(fresh, data.size),
+            "encode_s": seconds, "decode_mvox_s": decode_speed(out, data.size),
             "sz3_decode_mvox_s": sz3_decode_speed(data, first_bound)}  # fmt: skip
 
 

@@ -5,7 +5,8 @@ flame) the data go through the README's user-data path (one .npy a timestep, ing
 normalise) and are encoded with ``encode.codec: corrected-sz3`` at each target ratio; then
 `cvr metrics` scores the store and every baseline at the store's bytes per volume (every
 byte needed to decode counted: SZ3's streams, the correction's weights). Decode speed is
-the store's, all timesteps, on this machine's torch threads; SZ3's is pysz's.
+the store's, all timesteps of a freshly opened store, on this machine's torch threads; SZ3's
+is pysz's; each the best of three passes.
 
     .venv/bin/python bench/versus_baselines.py                    # every kind, 8..256:1, and the size sweep
     .venv/bin/python bench/versus_baselines.py --kinds flame --ratios 32 --no-sweep
@@ -61,22 +62,37 @@ def dataset(kind: str, data: np.ndarray, names: list[str], args) -> tuple[dict, 
     return cfg, d
 
 
-def decode_speed(store: LatentStore, voxels: int) -> float:
-    start = time.perf_counter()
-    for t in range(store.shape[0]):
-        store._recent.clear()
-        store.decode_timestep(t)
-    return voxels / (time.perf_counter() - start) / 1e6
+#: decode speeds are the best of this many passes (the machine's other work moves a single pass by
+#: up to 2x: SZ3's speed on the same volumes read 109 and 246 Mvox/s in two rows of one run)
+SPEED_REPEATS = 3
 
 
-def sz3_decode_speed(data: np.ndarray, relative: float) -> float:
+def decode_speed(path: Path, voxels: int, repeats: int = SPEED_REPEATS) -> float:
+    """Mvox/s of decoding every timestep, in order, of a freshly opened store (the best of ``repeats``)."""
+    best = math.inf
+    for _ in range(repeats):
+        store = LatentStore(path, device="cpu")
+        start = time.perf_counter()
+        for t in range(store.shape[0]):
+            store._recent.clear()
+            store.decode_timestep(t)
+        best = min(best, time.perf_counter() - start)
+    return voxels / best / 1e6
+
+
+def sz3_decode_speed(data: np.ndarray, relative: float, repeats: int = SPEED_REPEATS) -> float:
+    """Mvox/s of pysz decompressing every volume, coded at ``relative`` of each variable's range
+    (the best of ``repeats``)."""
     spans = data.max(axis=(0, 2, 3, 4)) - data.min(axis=(0, 2, 3, 4))
     streams = [(sz3_compress(data[t, k], relative * spans[k]), data.shape[2:])
                for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
-    start = time.perf_counter()
-    for s, shape in streams:
-        sz3_decompress(s, shape)
-    return data.size / (time.perf_counter() - start) / 1e6
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for s, shape in streams:
+            sz3_decompress(s, shape)
+        best = min(best, time.perf_counter() - start)
+    return data.size / best / 1e6
 
 
 def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
@@ -104,7 +120,7 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
             "sample_psnr_alone", plan["sample_psnr_sz3"])),
         "streams_by_base": store.attrs["codec"].get("streams_by_base"),
         "weights_share": store.bytes["decoder_bytes"] / store.bytes["total_bytes"],
-        "encode_s": seconds, "decode_mvox_s": decode_speed(store, data.size),
+        "encode_s": seconds, "decode_mvox_s": decode_speed(out, data.size),
         "sz3_decode_mvox_s": sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])),
     }  # fmt: skip
     for part in (row, row["sz3"], row["zfp"], row["sperr"], row["wavelet"]):  # a lossless stream: PSNR None in JSON
