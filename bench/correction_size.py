@@ -24,7 +24,6 @@ import time
 
 import numpy as np
 import torch
-import versus_baselines
 from common import OUT, write_json
 from kinds import KINDS
 from versus_baselines import dataset, decode_speed, sz3_decode_speed
@@ -67,7 +66,6 @@ def main() -> None:
     p.add_argument("--sizes", nargs="+", default=["8x3", "4x3", "8x2", "4x2"], help="channels x layers")
     p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
     args = p.parse_args()
-    versus_baselines.WORK = OUT / "correction_size"  # its datasets and stores, apart from that bench's
     args.wavelets = ["db2"]  # versus_baselines.dataset's config wants them; no baseline is scored here
     logging.basicConfig(level=logging.WARNING)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
@@ -76,11 +74,11 @@ def main() -> None:
     results: dict = {"kinds": {}, "torch_threads": torch.get_num_threads()}
     for kind in args.kinds:
         data, names = KINDS[kind]()
-        cfg, d = dataset(kind, data, names, args)
+        cfg, d = dataset(kind, data, names, args, OUT / "correction_size")  # apart from that bench's stores
         rows = []
         print(f"\n## {kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))}\n")
-        print("| target | size | kept | ratio | PSNR (dB) | vs 8x3 (dB) | weights (bytes) | decode Mvox/s | SZ3 Mvox/s "
-              "| cvr / SZ3 | encode s |")
+        print(f"| target | size | kept | ratio | PSNR (dB) | vs {args.sizes[0]} (dB) | weights (bytes) | decode Mvox/s "
+              "| SZ3 Mvox/s | cvr / SZ3 | encode s |")
         print("| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for ratio in args.ratios:
             first = None

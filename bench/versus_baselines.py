@@ -43,13 +43,13 @@ from cvr.normalise import normalise
 WORK = OUT / "versus_baselines"
 
 
-def dataset(kind: str, data: np.ndarray, names: list[str], args) -> tuple[dict, object]:
-    """The kind's files written and ingested as a user's would be; its config."""
-    folder = WORK / "input" / kind
+def dataset(kind: str, data: np.ndarray, names: list[str], args, work: Path = WORK) -> tuple[dict, object]:
+    """The kind's files written and ingested as a user's would be, under ``work``; its config."""
+    folder = work / "input" / kind
     if folder.exists():
         shutil.rmtree(folder)
     write_npy(data, folder)
-    cfg = npy_config(WORK, kind, folder, names)
+    cfg = npy_config(work, kind, folder, names)
     cfg["metrics"].update({"wavelets": args.wavelets, "paper_wavelet_rows": False})
     cfg["encode"].update({"codec": "corrected-sz3", "max_psnr_loss": 0.1})
     cfg["encode"]["correction"] = {"steps": args.steps}
