@@ -7,8 +7,9 @@ plan keeps the correction only where it pays on the sample, as always) and print
 mean PSNR (every (timestep, variable), each variable in [0, 1] over the run, as `cvr metrics`),
 whether the correction was kept, its weights' bytes, and the store's decode speed (every
 timestep of a freshly opened store, this machine's torch threads, fp32 unless bf16 is on)
-beside SZ3's decompression of the same volumes at the store's first bound in the same run
-(bench/versus_baselines.py's two measures, each the best of three passes).
+beside SZ3's decompression of the same volumes at the store's first bound in the same run, on
+one core and on as many as cvr's decoder has (bench/versus_baselines.py's measures, each the
+best of three passes); cvr's share is of SZ3's on the same cores.
 
     .venv/bin/python bench/correction_size.py
     .venv/bin/python bench/correction_size.py --kinds hydration --ratios 32 --sizes 8x3 4x2
@@ -35,12 +36,13 @@ from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.quality import error_metrics
 
 
-def one(cfg: dict, d, ratio: float, size: tuple[int, int], data: np.ndarray) -> dict:
-    channels, layers = size
-    enc = {**cfg["encode"], "target_ratio": ratio,
-           "correction": {**cfg["encode"]["correction"], "channels": channels, "layers": layers}}  # fmt: skip
+def one(cfg: dict, d, ratio: float, size: tuple[int, int] | None, data: np.ndarray) -> dict:
+    """The kind encoded at ``ratio`` with a correction of ``size`` (channels, layers) alone, or
+    where None the default's (channels x layers, then the smaller sizes tried: the plan's choice)."""
+    fixed = {} if size is None else {"channels": size[0], "layers": size[1], "smaller": []}
+    enc = {**cfg["encode"], "target_ratio": ratio, "correction": {**cfg["encode"]["correction"], **fixed}}
     run = cvr_config.load({**cfg, "encode": enc})
-    out = d / f"size_{channels}x{layers}_{ratio:g}.zarr"
+    out = d / f"size_{'default' if size is None else '{}x{}'.format(*size)}_{ratio:g}.zarr"
     start = time.perf_counter()
     encode(run, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
     seconds = time.perf_counter() - start
@@ -53,22 +55,31 @@ def one(cfg: dict, d, ratio: float, size: tuple[int, int], data: np.ndarray) -> 
             truth = to_unit(data[t, k], vmin[k], span[k])
             psnrs.append(error_metrics(truth, to_unit(decoded[k], vmin[k], span[k]))["psnr"])
     first_bound = float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])
-    return {"target_ratio": ratio, "channels": channels, "layers": layers, "ratio": store.bytes["ratio_with_decoder"],
+    sz3 = sz3_decode_speed(data, first_bound)
+    if size is not None:
+        network = {"channels": size[0], "layers": size[1]}
+    else:  # the network the plan kept, or (none kept) the default's main size
+        network = (store.attrs["codec"].get("correction") or {}).get("network") or run["encode"]["correction"]
+    return {"target_ratio": ratio, "size": "default" if size is None else "{}x{}".format(*size),
+            "channels": network["channels"], "layers": network["layers"], "ratio": store.bytes["ratio_with_decoder"],
             "psnr": float(np.mean(psnrs)), "kept": store.joint, "weights_bytes": int(store.bytes["decoder_bytes"]),
             "encode_s": seconds, "decode_mvox_s": decode_speed(out, data.size),
-            "sz3_decode_mvox_s": sz3_decode_speed(data, first_bound)}  # fmt: skip
+            "sz3_decode_mvox_s": sz3["one_core"], "sz3_decode_mvox_s_all_cores": sz3["all_cores"],
+            "sz3_decode_cores": sz3["cores"]}  # fmt: skip
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--kinds", nargs="+", default=["hydration"], choices=list(KINDS))
     p.add_argument("--ratios", nargs="+", type=float, default=[8, 32, 128])
-    p.add_argument("--sizes", nargs="+", default=["8x3", "4x3", "8x2", "4x2"], help="channels x layers")
+    p.add_argument("--sizes", nargs="+", default=["8x3", "16x3", "4x2", "default"],
+                   help="channels x layers, each alone; default: the default config's (8x3, then the smaller "
+                        "sizes tried on the sample, the plan's choice kept)")
     p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
     args = p.parse_args()
     args.wavelets = ["db2"]  # versus_baselines.dataset's config wants them; no baseline is scored here
     logging.basicConfig(level=logging.WARNING)
-    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
+    sizes = [None if s == "default" else tuple(int(v) for v in s.split("x")) for s in args.sizes]
     print(f"the correction's size (channels x layers) against the store's PSNR and decode speed; "
           f"{torch.get_num_threads()} torch threads, encode.codec corrected-sz3, {args.steps} training steps")
     results: dict = {"kinds": {}, "torch_threads": torch.get_num_threads()}
@@ -78,7 +89,7 @@ def main() -> None:
         rows = []
         print(f"\n## {kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))}\n")
         print(f"| target | size | kept | ratio | PSNR (dB) | vs {args.sizes[0]} (dB) | weights (bytes) | decode Mvox/s "
-              "| SZ3 Mvox/s | cvr / SZ3 | encode s |")
+              "| SZ3 Mvox/s (one core / cvr's cores) | cvr / SZ3 (same cores) | encode s |")
         print("| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for ratio in args.ratios:
             first = None
@@ -86,10 +97,12 @@ def main() -> None:
                 r = one(cfg, d, ratio, size, data)
                 first = first or r
                 rows.append(r)
-                print(f"| {ratio:g}:1 | {r['channels']}x{r['layers']} | {'yes' if r['kept'] else 'no'} "
+                label = f"{r['channels']}x{r['layers']}" + (" (the default's choice)" if size is None else "")
+                print(f"| {ratio:g}:1 | {label} | {'yes' if r['kept'] else 'no'} "
                       f"| {r['ratio']:.1f} | {r['psnr']:.2f} | {r['psnr'] - first['psnr']:+.2f} "
-                      f"| {r['weights_bytes']} | {r['decode_mvox_s']:.1f} | {r['sz3_decode_mvox_s']:.0f} "
-                      f"| {100 * r['decode_mvox_s'] / r['sz3_decode_mvox_s']:.0f} % | {r['encode_s']:.0f} |",
+                      f"| {r['weights_bytes']} | {r['decode_mvox_s']:.1f} | {r['sz3_decode_mvox_s']:.0f} / "
+                      f"{r['sz3_decode_mvox_s_all_cores']:.0f} "
+                      f"| {100 * r['decode_mvox_s'] / r['sz3_decode_mvox_s_all_cores']:.0f} % | {r['encode_s']:.0f} |",
                       flush=True)  # fmt: skip
         results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows}
     write_json("correction_size", results)

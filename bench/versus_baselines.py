@@ -6,7 +6,9 @@ normalise) and are encoded with ``encode.codec: corrected-sz3`` at each target r
 `cvr metrics` scores the store and every baseline at the store's bytes per volume (every
 byte needed to decode counted: SZ3's streams, the correction's weights). Decode speed is
 the store's, all timesteps of a freshly opened store, on this machine's torch threads; SZ3's
-is pysz's; each the best of three passes.
+is pysz's, on one core and on as many cores as cvr's decoder has (pysz holds Python's lock,
+so those are processes); each the best of three passes. cvr's share of SZ3's speed is against
+SZ3 on the same cores.
 
     .venv/bin/python bench/versus_baselines.py                    # every kind, 8..256:1, and the size sweep
     .venv/bin/python bench/versus_baselines.py --kinds flame --ratios 32 --no-sweep
@@ -80,9 +82,32 @@ def decode_speed(path: Path, voxels: int, repeats: int = SPEED_REPEATS) -> float
     return voxels / best / 1e6
 
 
-def sz3_decode_speed(data: np.ndarray, relative: float, repeats: int = SPEED_REPEATS) -> float:
+_STREAMS: list = []
+
+
+def _keep_streams(streams: list) -> None:
+    """A decoding process's streams, sent once (its pool's initializer)."""
+    _STREAMS[:] = streams
+
+
+def _decode_kept(part: tuple[int, int]) -> int:
+    """Decode the process's streams ``part`` (first, past the last): nothing sent back but a count."""
+    for s, shape in _STREAMS[part[0] : part[1]]:
+        sz3_decompress(s, shape)
+    return part[1] - part[0]
+
+
+def sz3_decode_speed(data: np.ndarray, relative: float, repeats: int = SPEED_REPEATS,
+                     cores: int | None = None) -> dict:  # fmt: skip
     """Mvox/s of pysz decompressing every volume, coded at ``relative`` of each variable's range
-    (the best of ``repeats``)."""
+    (the best of ``repeats``): on one core (``one_core``), and on ``cores`` (this machine's
+    torch threads: cvr's decoder's) at once (``cores``). pysz holds Python's lock while it
+    decodes, so several cores take several processes: each decodes its share of the streams it
+    was sent beforehand, nothing sent back, timed from the first share given to the last one done."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    cores = max(1, int(cores or torch.get_num_threads()))
     spans = data.max(axis=(0, 2, 3, 4)) - data.min(axis=(0, 2, 3, 4))
     streams = [(sz3_compress(data[t, k], relative * spans[k]), data.shape[2:])
                for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
@@ -92,7 +117,20 @@ def sz3_decode_speed(data: np.ndarray, relative: float, repeats: int = SPEED_REP
         for s, shape in streams:
             sz3_decompress(s, shape)
         best = min(best, time.perf_counter() - start)
-    return data.size / best / 1e6
+    out = {"one_core": data.size / best / 1e6, "cores": cores}
+    if cores == 1:
+        return {**out, "all_cores": out["one_core"]}
+    n = len(streams)
+    parts = [(n * j // cores, n * (j + 1) // cores) for j in range(cores)]
+    ctx = multiprocessing.get_context("spawn")  # not fork: this process runs torch's threads
+    with ProcessPoolExecutor(cores, mp_context=ctx, initializer=_keep_streams, initargs=(streams,)) as pool:
+        list(pool.map(_decode_kept, parts))  # every process started and warm
+        best = math.inf
+        for _ in range(repeats):
+            start = time.perf_counter()
+            list(pool.map(_decode_kept, parts))
+            best = min(best, time.perf_counter() - start)
+    return {**out, "all_cores": data.size / best / 1e6}
 
 
 def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
@@ -121,8 +159,10 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
         "streams_by_base": store.attrs["codec"].get("streams_by_base"),
         "weights_share": store.bytes["decoder_bytes"] / store.bytes["total_bytes"],
         "encode_s": seconds, "decode_mvox_s": decode_speed(out, data.size),
-        "sz3_decode_mvox_s": sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])),
     }  # fmt: skip
+    sz3_speed = sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0]))
+    row.update(sz3_decode_mvox_s=sz3_speed["one_core"], sz3_decode_mvox_s_all_cores=sz3_speed["all_cores"],
+               sz3_decode_cores=sz3_speed["cores"])
     for part in (row, row["sz3"], row["zfp"], row["sperr"], row["wavelet"]):  # a lossless stream: PSNR None in JSON
         for key in ("psnr", "mean_psnr"):
             if part is not None and key in part and part[key] is None:
@@ -232,7 +272,8 @@ def table(title: str, rows: list[dict]) -> None:
     print(f"\n## {title}\n")
     print("| target | cvr codec | cvr ratio | cvr PSNR | SZ3 ratio | SZ3 PSNR | cvr - SZ3 (dB) | SPERR PSNR | "
           "cvr - SPERR (dB) | ZFP PSNR | best wavelet PSNR | cvr - best baseline (dB) | cvr SSIM | SZ3 SSIM "
-          "| cvr max err | weights' share | decode Mvox/s (cvr / SZ3) |")
+          "| cvr max err | weights' share | decode Mvox/s (cvr / SZ3 one core / SZ3 on cvr's cores) | cvr / SZ3 "
+          "(same cores) |")
     print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
           "| ---: | ---: |")
     for r in rows:
@@ -245,7 +286,18 @@ def table(title: str, rows: list[dict]) -> None:
               + (f"| {r['delta_best_db']:+.2f} ({r['best_baseline']['name']}) " if "delta_best_db" in r else "| - ")
               + f"| {r['ssim']:.3f} "
               f"| {r['sz3']['mean_ssim']:.3f} | {r['max_error']:.3g} | {100 * r['weights_share']:.1f} % "
-              f"| {r['decode_mvox_s']:.0f} / {r['sz3_decode_mvox_s']:.0f} |", flush=True)  # fmt: skip
+              f"| {r['decode_mvox_s']:.0f} / {r['sz3_decode_mvox_s']:.0f} / {_all_cores(r)} | {_share(r)} |",
+              flush=True)  # fmt: skip
+
+
+def _all_cores(r: dict) -> str:
+    return f"{r['sz3_decode_mvox_s_all_cores']:.0f}" if "sz3_decode_mvox_s_all_cores" in r else "-"
+
+
+def _share(r: dict) -> str:
+    """cvr's decode speed as a share of SZ3's on the same cores (runs before that measure: of SZ3's on one)."""
+    sz3 = r.get("sz3_decode_mvox_s_all_cores", r["sz3_decode_mvox_s"])
+    return f"{100 * r['decode_mvox_s'] / sz3:.0f} %" + ("" if "sz3_decode_mvox_s_all_cores" in r else " (one core)")
 
 
 def main() -> None:
@@ -310,7 +362,8 @@ def fewer_bytes(row: dict, rows: list[dict]) -> float | None:
 def verdicts(results: dict) -> list[dict]:
     """Issue 28's measures, per kind: at or above the best baseline (SZ3, SPERR, ZFP, the
     wavelets) at every ratio, 1 dB above it at every ratio from 32:1; error-bounded ratios at
-    least the better of SZ3's and SPERR's (and 1.15 times it), every voxel within the bound.
+    least the better of SZ3's and SPERR's (and 1.15 times it), every voxel within the bound;
+    decoding at 20 % of SZ3's speed or more (SZ3 on as many cores as cvr's decoder).
     Issue 16's against SZ3 alone beside them."""
     out = []
     print()
@@ -334,6 +387,12 @@ def verdicts(results: dict) -> list[dict]:
                                    f"{100 * r['fewer_bytes_at_cvr_psnr']:.0f} %") for r in high)  # fmt: skip
             print(f"{kind}: at or above SZ3's PSNR at every ratio: {v['never_below_sz3']}; from 32:1 (dB above SZ3 "
                   f"/ fewer bytes than SZ3 needs for cvr's PSNR): {savings}")  # fmt: skip
+            if all("sz3_decode_mvox_s_all_cores" in r for r in rows):
+                v["decode_20_percent_of_sz3"] = all(r["decode_mvox_s"] >= 0.2 * r["sz3_decode_mvox_s_all_cores"]
+                                                    for r in rows)  # fmt: skip
+                print(f"{kind}: decodes at 20 % of SZ3's speed or more, SZ3 on the same {rows[0]['sz3_decode_cores']} "
+                      f"cores: {v['decode_20_percent_of_sz3']} ("
+                      + ", ".join(f"{r['target_ratio']:g}:1 {_share(r)}" for r in rows) + ")")
         if eb:
             v["bounded_ratio_at_least_the_better"] = all(r["ratio"] >= _better_bounded(r) for r in eb)
             v["bounded_1_15_times_the_better"] = all(r["ratio"] >= 1.15 * _better_bounded(r) for r in eb)

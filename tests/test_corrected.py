@@ -96,6 +96,40 @@ def test_the_correction_is_added_only_to_the_streams_it_brings_nearer_the_data(p
     assert not flags["barely"].all() and flags["kept"].any()
 
 
+@pytest.mark.parametrize("within_db", [100.0, 0.0])
+def test_a_smaller_network_as_good_on_the_sample_is_kept_instead(pipeline, tmp_path, within_db):
+    """After the correction of channels x layers is kept, the smaller sizes are tried on the same
+    bases, each with its own weights counted; the first within smaller_within_db of its sample
+    PSNR is kept (it decodes faster). With 100 dB of slack the smaller one is kept whatever it
+    gains; with none, only where it is at least as near the data on the sample."""
+    store, accounting = _encode(pipeline, tmp_path / "latent.zarr", target_ratio=8,
+                                correction={"min_gain_db": -100, "channels": 6, "layers": 3,
+                                            "smaller": [[8, 3], [3, 2]], "smaller_within_db": within_db})  # fmt: skip
+    plan = store.attrs["codec"]["plan"]
+    tried = plan["tried_corrections"]
+    sizes = [(t["network"]["channels"], t["network"]["layers"]) for t in tried]
+    # 8 x 3 is not smaller than 6 x 3: never tried; 3 x 2 tried last, on the bases the first kept was
+    assert (3, 2) in sizes and (8, 3) not in sizes and sizes[-1] == (3, 2) and set(sizes[:-1]) == {(6, 3)}
+    first = max((t for t in tried[:-1] if t["pays"]), key=lambda t: t["sample_psnr"])
+    assert tried[-1]["allocation"]["bases"] == first["allocation"]["bases"]
+    smaller_kept = within_db > 50 or tried[-1]["sample_psnr"] >= first["sample_psnr"]
+    kept = tried[-1] if smaller_kept else first
+    assert [t["kept"] for t in tried] == [t is kept for t in tried]
+    network = store.attrs["codec"]["correction"]["network"]
+    assert (network["channels"], network["layers"]) == ((3, 2) if smaller_kept else (6, 3))
+    assert plan["sample_psnr"] == kept["sample_psnr"]
+    # its own weights counted, and the store decodes with the network it holds
+    assert accounting["decoder_bytes"] == corrected.weight_bytes(network)
+    assert store.net is not None and store.decode_timestep(0).shape == _raw(pipeline).shape[1:]
+
+
+def test_no_smaller_network_is_tried_where_none_is_asked_for(pipeline, tmp_path):
+    store, _ = _encode(pipeline, tmp_path / "latent.zarr", target_ratio=8,
+                       correction={"min_gain_db": -100, "channels": 4, "layers": 2, "smaller": []})  # fmt: skip
+    tried = store.attrs["codec"]["plan"]["tried_corrections"]
+    assert {(t["network"]["channels"], t["network"]["layers"]) for t in tried} == {(4, 2)}
+
+
 def striping(volume: np.ndarray) -> float:
     """The mean jump between neighbouring z-slices over the mean in-plane jump: where each slice
     is coded on its own, the errors of neighbouring slices are independent and this grows."""

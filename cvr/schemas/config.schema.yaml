@@ -366,6 +366,24 @@ properties:
             type: number
             default: 0.02
             description: the sample PSNR the correction must add to be kept (a negative number keeps one that loses)
+          smaller:
+            type: array
+            default: [[4, 2]]
+            items:
+              type: array
+              items: {type: integer, minimum: 1}
+              minItems: 2
+              maxItems: 2
+            description: >
+              smaller networks ([channels, layers]) tried after the correction of channels x layers
+              is kept, on the same bases, each with its own weights counted; the smallest as good
+              on the sample (within smaller_within_db of its PSNR; at a target PSNR, no more bytes)
+              is kept instead: it decodes faster. []: channels x layers alone
+          smaller_within_db:
+            type: number
+            minimum: 0
+            default: 0.05
+            description: the sample PSNR a smaller network may lose against channels x layers and be kept
           sample_voxels: {type: integer, minimum: 1, default: 16777216, description: voxels of the sample it trains and is judged on}
           precision: {type: string, enum: [auto, fp32, bf16], default: auto, description: bf16 where the hardware has it fast}
       slab_voxels:

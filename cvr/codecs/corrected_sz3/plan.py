@@ -239,7 +239,7 @@ class Planner:
             # SZ3's errors are the ones the correction learns best (on the turbulence kind several dB
             # over SZ3's streams, hundredths over SPERR's): SZ3 with it first, then the nearest bases with it
             uses = list(dict.fromkeys([("sz3",), self.bases] if "sz3" in self.bases else [self.bases]))
-            return alone, [lambda use=use: self.allocate(budget - weights, use) for use in uses]
+            return alone, [lambda w=weights, use=use: self.allocate(budget - w, use) for use in uses]
         # target_psnr: SZ3's loosest bound that keeps it, then a looser one with the network
         rel0 = corrected.bisect_bound(
             lambda e: 0 if self.mean_psnr(self.decoded(self.uniform(self._bound(e)))) >= target else 1, 0.5, LO, HI)
@@ -248,7 +248,7 @@ class Planner:
         if not enabled:
             return alone, []
 
-        def looser() -> dict:
+        def looser(_weights: int = weights) -> dict:  # the bound is the same whatever the weights' bytes
             with_net = {"kind": "one", "bound": self._bound(rel0 * 1.5), "bases": ["sz3"]}
             with_net["sample"] = self.uniform(with_net["bound"])
             return with_net
@@ -286,7 +286,7 @@ class Planner:
         # second try doubled the encode's training, 2 minutes more of a 15-minute run)
         only_sz3 = set(out["sample_streams_by_base"]) == {"sz3"}
         share = 1.0 if only_sz3 else 1.0 / max(1, len(tries))
-        best, tried, seen = None, [], []
+        best, tried, seen, found = None, [], [], {}
         # both tries, the better that pays kept: stopping at SZ3's where it beat the nearest bases
         # alone lost 2.2 dB on make run's data (29.23 against 31.46 dB), the nearest bases with the
         # correction being the better there
@@ -299,8 +299,11 @@ class Planner:
                 continue
             seen.append(streams)
             tried.append(self._try_correction(with_net, net_config, weights, psnr0, bytes0, share))
+            found[id(tried[-1])] = find
             if tried[-1]["pays"] and (best is None or tried[-1]["sample_psnr"] > best["sample_psnr"]):
                 best = tried[-1]
+        if best is not None:
+            best = self._smaller(best, found[id(best)], psnr0, bytes0, share, tried)
         if tried:
             out["tried_corrections"] = [{**{k: v for k, v in t.items() if k != "correction"}, "kept": t is best}
                                         for t in tried]  # fmt: skip
@@ -311,12 +314,39 @@ class Planner:
                        correction=best["correction"])  # fmt: skip
         return out
 
+    def _smaller(self, best: dict, find, psnr0: float, bytes0: float, share: float, tried: list) -> dict:
+        """The correction of the smallest of ``correction.smaller`` (channels x layers, tried in
+        order on the bases ``best`` was kept on, each its own weights counted) that is as good as
+        ``best`` on the sample: at a target ratio within ``correction.smaller_within_db`` of its
+        PSNR, at a target PSNR no more bytes; ``best`` where none is. A smaller network decodes
+        faster: on the hydration kind at 8:1 a 4 x 2 network gives the PSNR of the 8 x 3 one and
+        decodes 1.4 times as fast (bench/correction_size.py), where at 128:1 it loses 1.65 dB."""
+        cfg = self.codec.settings
+        sizes = sorted({(int(c), int(n)) for c, n in cfg.get("smaller", [])}, key=lambda cn: cn[0] * cn[0] * cn[1])
+        main = best["correction"]["network"]
+        for channels, layers in sizes:
+            if channels * channels * layers >= main["channels"] ** 2 * main["layers"]:
+                continue  # not smaller than the one kept
+            net_config = {"variables": self.k, "channels": channels, "layers": layers}
+            weights = corrected.weight_bytes(net_config)
+            t = self._try_correction(find(weights), net_config, weights, psnr0, bytes0, share)
+            tried.append(t)
+            good = t["pays"] and (t["sample_psnr"] >= best["sample_psnr"] - float(cfg["smaller_within_db"])
+                                  if self.mode != "target_psnr" else t["estimated_bytes"] <= best["estimated_bytes"])
+            log.info("encode: the correction of %d x %d (%d bytes of weights) against %d x %d's: sample PSNR %.2f "
+                     "against %.2f dB; %s", channels, layers, weights, main["channels"], main["layers"],
+                     t["sample_psnr"], best["sample_psnr"], "kept: it decodes faster" if good else "not kept")
+            if good:
+                return t  # the sizes in order of their cost: the first as good is the smallest
+        return best
+
     def _try_correction(self, with_net: dict, net_config: dict, weights: int, psnr0: float, bytes0: float,
                         share: float = 1.0) -> dict:  # fmt: skip
         """The correction trained on the sample at ``with_net``'s bounds, for ``share`` of
         ``correction.minutes``: what it gives, and whether it pays."""
         cfg, codec, k = self.codec.settings, self.codec, self.k
-        cfg = {**cfg, "minutes": float(cfg["minutes"]) * share}
+        cfg = {**cfg, "minutes": float(cfg["minutes"]) * share, "channels": net_config["channels"],
+               "layers": net_config["layers"]}
         inputs = self.decoded(with_net["sample"])
         with progress(total=int(cfg["steps"]), desc="correction", unit="step") as bar:
             net, summary = corrected.train(inputs, self.originals, self.vmin.astype(np.float32),
@@ -340,7 +370,8 @@ class Planner:
         log.info("encode: %s with the correction (%d steps, %.0f s): sample PSNR %.2f dB, estimated ratio %.2f:1; "
                  "%s", used, summary["steps"], summary["seconds"], psnr1, raw_bytes / bytes1,
                  "it pays" if pays else "not kept: it does not pay for its weights")  # fmt: skip
-        return {"sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1, "estimated_bytes": bytes1,
+        return {"network": dict(net_config), "sample_psnr": psnr1, "estimated_ratio": raw_bytes / bytes1,
+                "estimated_bytes": bytes1,
                 "sample_streams_corrected": [helped, self.n * k], "allocation": self.described(with_net),
                 "sample_streams_by_base": self.bases_of(with_net["sample"]), "training": summary,
                 "pays": bool(pays),
