@@ -9,10 +9,11 @@ whether the correction was kept, its weights' bytes, and the store's decode spee
 timestep of a freshly opened store, this machine's torch threads, fp32 unless bf16 is on)
 beside SZ3's decompression of the same volumes at the store's first bound in the same run, on
 one core and on as many as cvr's decoder has (bench/versus_baselines.py's measures, each the
-best of three passes); cvr's share is of SZ3's on the same cores.
+best of three passes); cvr's share is of the faster of those two.
 
     .venv/bin/python bench/correction_size.py
     .venv/bin/python bench/correction_size.py --kinds hydration --ratios 32 --sizes 8x3 4x2
+    .venv/bin/python bench/correction_size.py --tables-from bench/out/correction_size.json   # reprint
 
 Prints a table a kind and writes docs/benchmarks/correction_size.{md,json}.
 """
@@ -20,14 +21,16 @@ Prints a table a kind and writes docs/benchmarks/correction_size.{md,json}.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
-from common import OUT, write_json
+from common import DOCS, OUT, write_json
 from kinds import KINDS
-from versus_baselines import dataset, decode_speed, sz3_decode_speed
+from versus_baselines import dataset, decode_speed, sz3_best, sz3_decode_speed
 
 from cvr import config as cvr_config
 from cvr.encode import encode
@@ -68,6 +71,47 @@ def one(cfg: dict, d, ratio: float, size: tuple[int, int] | None, data: np.ndarr
             "sz3_decode_cores": sz3["cores"]}  # fmt: skip
 
 
+def header(kind: str, shape, names, first: str) -> None:
+    print(f"\n## {kind}: {shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, shape[2:]))}\n")
+    print(f"| target | size | kept | ratio | PSNR (dB) | vs {first} (dB) | weights (bytes) | decode Mvox/s "
+          "| SZ3 Mvox/s (one core / cvr's cores) | cvr / SZ3 (the faster) | encode s |")
+    print("| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+
+
+def line(r: dict, first: dict) -> None:
+    label = f"{r['channels']}x{r['layers']}" + (" (the default's choice)" if r.get("size") == "default" else "")
+    cores = f" / {r['sz3_decode_mvox_s_all_cores']:.0f}" if "sz3_decode_mvox_s_all_cores" in r else ""
+    print(f"| {r['target_ratio']:g}:1 | {label} | {'yes' if r['kept'] else 'no'} "
+          f"| {r['ratio']:.1f} | {r['psnr']:.2f} | {r['psnr'] - first['psnr']:+.2f} "
+          f"| {r['weights_bytes']} | {r['decode_mvox_s']:.1f} | {r['sz3_decode_mvox_s']:.0f}{cores} "
+          f"| {100 * r['decode_mvox_s'] / sz3_best(r):.0f} % | {r['encode_s']:.0f} |", flush=True)  # fmt: skip
+
+
+def reprint(results: dict) -> None:
+    """The tables of a run again, from its JSON (how it was measured on top)."""
+    measured = DOCS / "correction_size.json"
+    if "measured_by" not in results and measured.exists():
+        meta = json.loads(measured.read_text())
+        if "--tables-from" not in meta.get("command", "--tables-from"):
+            results["measured_by"] = {key: meta[key] for key in ("command", "measured", "machine")}
+    if "measured_by" in results:
+        meta, m = results["measured_by"], results["measured_by"]["machine"]
+        print(f"Measured by `{meta['command']}` on {meta['measured']} ({m['cpu']}, {m['cores']} cores, torch "
+              f"{m['torch']}); the tables below are that run's, printed again from its JSON.")
+    print(f"the correction's size (channels x layers) against the store's PSNR and decode speed; "
+          f"{results['torch_threads']} torch threads, encode.codec corrected-sz3, {results.get('steps', 800)} "
+          "training steps")
+    for kind, res in results["kinds"].items():
+        rows = res["rows"]
+        header(kind, res["shape"], res["variables"], rows[0].get("size", f"{rows[0]['channels']}x{rows[0]['layers']}"))
+        first = None
+        for r in rows:
+            if first is None or r["target_ratio"] != first["target_ratio"]:
+                first = r
+            line(r, first)
+    write_json("correction_size", results)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--kinds", nargs="+", default=["hydration"], choices=list(KINDS))
@@ -76,34 +120,29 @@ def main() -> None:
                    help="channels x layers, each alone; default: the default config's (8x3, then the smaller "
                         "sizes tried on the sample, the plan's choice kept)")
     p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
+    p.add_argument("--tables-from", type=Path, default=None,
+                   help="print the tables again from a run's bench/out/correction_size.json, measuring nothing")
     args = p.parse_args()
+    if args.tables_from is not None:
+        return reprint(json.loads(args.tables_from.read_text()))
     args.wavelets = ["db2"]  # versus_baselines.dataset's config wants them; no baseline is scored here
     logging.basicConfig(level=logging.WARNING)
     sizes = [None if s == "default" else tuple(int(v) for v in s.split("x")) for s in args.sizes]
     print(f"the correction's size (channels x layers) against the store's PSNR and decode speed; "
           f"{torch.get_num_threads()} torch threads, encode.codec corrected-sz3, {args.steps} training steps")
-    results: dict = {"kinds": {}, "torch_threads": torch.get_num_threads()}
+    results: dict = {"kinds": {}, "torch_threads": torch.get_num_threads(), "steps": args.steps}
     for kind in args.kinds:
         data, names = KINDS[kind]()
         cfg, d = dataset(kind, data, names, args, OUT / "correction_size")  # apart from that bench's stores
         rows = []
-        print(f"\n## {kind}: {data.shape[0]} timesteps x {', '.join(names)} x {'x'.join(map(str, data.shape[2:]))}\n")
-        print(f"| target | size | kept | ratio | PSNR (dB) | vs {args.sizes[0]} (dB) | weights (bytes) | decode Mvox/s "
-              "| SZ3 Mvox/s (one core / cvr's cores) | cvr / SZ3 (same cores) | encode s |")
-        print("| ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        header(kind, data.shape, names, args.sizes[0])
         for ratio in args.ratios:
             first = None
             for size in sizes:
                 r = one(cfg, d, ratio, size, data)
                 first = first or r
                 rows.append(r)
-                label = f"{r['channels']}x{r['layers']}" + (" (the default's choice)" if size is None else "")
-                print(f"| {ratio:g}:1 | {label} | {'yes' if r['kept'] else 'no'} "
-                      f"| {r['ratio']:.1f} | {r['psnr']:.2f} | {r['psnr'] - first['psnr']:+.2f} "
-                      f"| {r['weights_bytes']} | {r['decode_mvox_s']:.1f} | {r['sz3_decode_mvox_s']:.0f} / "
-                      f"{r['sz3_decode_mvox_s_all_cores']:.0f} "
-                      f"| {100 * r['decode_mvox_s'] / r['sz3_decode_mvox_s_all_cores']:.0f} % | {r['encode_s']:.0f} |",
-                      flush=True)  # fmt: skip
+                line(r, first)
         results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows}
     write_json("correction_size", results)
 

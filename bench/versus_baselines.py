@@ -8,7 +8,7 @@ byte needed to decode counted: SZ3's streams, the correction's weights). Decode 
 the store's, all timesteps of a freshly opened store, on this machine's torch threads; SZ3's
 is pysz's, on one core and on as many cores as cvr's decoder has (pysz holds Python's lock,
 so those are processes); each the best of three passes. cvr's share of SZ3's speed is against
-SZ3 on the same cores.
+the faster of the two.
 
     .venv/bin/python bench/versus_baselines.py                    # every kind, 8..256:1, and the size sweep
     .venv/bin/python bench/versus_baselines.py --kinds flame --ratios 32 --no-sweep
@@ -294,10 +294,16 @@ def _all_cores(r: dict) -> str:
     return f"{r['sz3_decode_mvox_s_all_cores']:.0f}" if "sz3_decode_mvox_s_all_cores" in r else "-"
 
 
+def sz3_best(r: dict) -> float:
+    """SZ3's decode speed on cvr's cores: the faster of one process and one a core (on this
+    2-core machine two processes have measured slower than one)."""
+    return max(r["sz3_decode_mvox_s"], r.get("sz3_decode_mvox_s_all_cores", 0.0))
+
+
 def _share(r: dict) -> str:
     """cvr's decode speed as a share of SZ3's on the same cores (runs before that measure: of SZ3's on one)."""
-    sz3 = r.get("sz3_decode_mvox_s_all_cores", r["sz3_decode_mvox_s"])
-    return f"{100 * r['decode_mvox_s'] / sz3:.0f} %" + ("" if "sz3_decode_mvox_s_all_cores" in r else " (one core)")
+    return f"{100 * r['decode_mvox_s'] / sz3_best(r):.0f} %" + ("" if "sz3_decode_mvox_s_all_cores" in r else
+                                                                " (one core)")
 
 
 def main() -> None:
@@ -388,8 +394,7 @@ def verdicts(results: dict) -> list[dict]:
             print(f"{kind}: at or above SZ3's PSNR at every ratio: {v['never_below_sz3']}; from 32:1 (dB above SZ3 "
                   f"/ fewer bytes than SZ3 needs for cvr's PSNR): {savings}")  # fmt: skip
             if all("sz3_decode_mvox_s_all_cores" in r for r in rows):
-                v["decode_20_percent_of_sz3"] = all(r["decode_mvox_s"] >= 0.2 * r["sz3_decode_mvox_s_all_cores"]
-                                                    for r in rows)  # fmt: skip
+                v["decode_20_percent_of_sz3"] = all(r["decode_mvox_s"] >= 0.2 * sz3_best(r) for r in rows)
                 print(f"{kind}: decodes at 20 % of SZ3's speed or more, SZ3 on the same {rows[0]['sz3_decode_cores']} "
                       f"cores: {v['decode_20_percent_of_sz3']} ("
                       + ", ".join(f"{r['target_ratio']:g}:1 {_share(r)}" for r in rows) + ")")

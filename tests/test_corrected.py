@@ -112,6 +112,8 @@ def test_a_smaller_network_as_good_on_the_sample_is_kept_instead(pipeline, tmp_p
     assert (3, 2) in sizes and (8, 3) not in sizes and sizes[-1] == (3, 2) and set(sizes[:-1]) == {(6, 3)}
     first = max((t for t in tried[:-1] if t["pays"]), key=lambda t: t["sample_psnr"])
     assert tried[-1]["allocation"]["bases"] == first["allocation"]["bases"]
+    # half a try's training minutes (the safety net): a smaller network takes fewer seconds a step
+    assert tried[-1]["training"]["minutes"] == pytest.approx(0.5 * tried[0]["training"]["minutes"])
     smaller_kept = within_db > 50 or tried[-1]["sample_psnr"] >= first["sample_psnr"]
     kept = tried[-1] if smaller_kept else first
     assert [t["kept"] for t in tried] == [t is kept for t in tried]

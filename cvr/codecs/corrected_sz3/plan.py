@@ -20,6 +20,9 @@ log = logging.getLogger("cvr")
 #: shared by stream (SZ3's own way, as the baseline spends them) to be chosen over it
 PREFER_MARGIN_DB = 0.05
 
+#: the share of a try's training minutes (correction.minutes, a safety net) a smaller network is given
+SMALLER_SHARE = 0.5
+
 #: SZ3's bounds searched, as fractions of a variable's range (the SZ3 baseline searches up to 1.0 too)
 LO, HI = 1e-7, 1.0
 
@@ -261,7 +264,8 @@ class Planner:
         """The bases' bytes and bounds, and the correction (see CorrectedSZ3Codec.plan_for).
 
         The correction is tried on SZ3's streams and on the nearest bases' streams (once where
-        those are SZ3's); the better that pays is kept."""
+        those are SZ3's); the better that pays is kept, and then the smaller networks of
+        ``correction.smaller`` on its bases (:meth:`_smaller`)."""
         cfg, codec = self.codec.settings, self.codec
         net_config = {"variables": self.k, "channels": cfg["channels"], "layers": cfg["layers"]}
         weights = corrected.weight_bytes(net_config)
@@ -329,7 +333,8 @@ class Planner:
                 continue  # not smaller than the one kept
             net_config = {"variables": self.k, "channels": channels, "layers": layers}
             weights = corrected.weight_bytes(net_config)
-            t = self._try_correction(find(weights), net_config, weights, psnr0, bytes0, share)
+            # half a try's training time: a smaller network takes fewer seconds a step
+            t = self._try_correction(find(weights), net_config, weights, psnr0, bytes0, SMALLER_SHARE * share)
             tried.append(t)
             good = t["pays"] and (t["sample_psnr"] >= best["sample_psnr"] - float(cfg["smaller_within_db"])
                                   if self.mode != "target_psnr" else t["estimated_bytes"] <= best["estimated_bytes"])
