@@ -161,3 +161,17 @@ def write_json(name: str, data: dict) -> Path:
     )
     print(f"wrote {path}, {DOCS / (name + '.md')} and {DOCS / (name + '.json')}")
     return path
+
+
+def print_measured_by(name: str, results: dict) -> None:
+    """For a bench's tables printed again from its JSON: the run that measured them (from
+    docs/benchmarks/<name>.json where ``results`` does not say), printed on top."""
+    measured = DOCS / f"{name}.json"
+    if "measured_by" not in results and measured.exists():
+        meta = json.loads(measured.read_text())
+        if "--tables-from" not in meta.get("command", "--tables-from"):
+            results["measured_by"] = {key: meta[key] for key in ("command", "measured", "machine")}
+    if "measured_by" in results:
+        meta, m = results["measured_by"], results["measured_by"]["machine"]
+        print(f"Measured by `{meta['command']}` on {meta['measured']} ({m['cpu']}, {m['cores']} cores, torch "
+              f"{m['torch']}); the tables below are that run's, printed again from its JSON.")

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import DOCS, OUT, write_json
+from common import OUT, print_measured_by, write_json
 from kinds import KINDS
 from versus_baselines import dataset, decode_speed, sz3_best, sz3_decode_speed
 
@@ -89,15 +89,7 @@ def line(r: dict, first: dict) -> None:
 
 def reprint(results: dict) -> None:
     """The tables of a run again, from its JSON (how it was measured on top)."""
-    measured = DOCS / "correction_size.json"
-    if "measured_by" not in results and measured.exists():
-        meta = json.loads(measured.read_text())
-        if "--tables-from" not in meta.get("command", "--tables-from"):
-            results["measured_by"] = {key: meta[key] for key in ("command", "measured", "machine")}
-    if "measured_by" in results:
-        meta, m = results["measured_by"], results["measured_by"]["machine"]
-        print(f"Measured by `{meta['command']}` on {meta['measured']} ({m['cpu']}, {m['cores']} cores, torch "
-              f"{m['torch']}); the tables below are that run's, printed again from its JSON.")
+    print_measured_by("correction_size", results)
     print(f"the correction's size (channels x layers) against the store's PSNR and decode speed; "
           f"{results['torch_threads']} torch threads, encode.codec corrected-sz3, {results.get('steps', 800)} "
           "training steps")

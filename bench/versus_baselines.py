@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import DOCS, OUT, npy_config, write_json
+from common import OUT, npy_config, print_measured_by, write_json
 from kinds import KINDS, powerlaw, write_npy
 
 from cvr import config as cvr_config
@@ -240,15 +240,7 @@ def print_sweep(sweep: list[dict]) -> None:
 
 def reprint(results: dict, args) -> None:
     """The tables and verdicts of a run again, from its JSON (how it was measured on top)."""
-    measured = DOCS / f"{args.name}.json"
-    if "measured_by" not in results and measured.exists():
-        meta = json.loads(measured.read_text())
-        if "--tables-from" not in meta.get("command", "--tables-from"):
-            results["measured_by"] = {key: meta[key] for key in ("command", "measured", "machine")}
-    if "measured_by" in results:
-        meta, m = results["measured_by"], results["measured_by"]["machine"]
-        print(f"Measured by `{meta['command']}` on {meta['measured']} ({m['cpu']}, {m['cores']} cores, torch "
-              f"{m['torch']}); the tables below are that run's, printed again from its JSON.")
+    print_measured_by(args.name, results)
     print(f"cvr (encode.codec: corrected-sz3) against SZ3, SPERR, ZFP and the best wavelet at the store's bytes; mean "
           f"PSNR (dB, MAX = 1) over every (timestep, variable); {results['torch_threads']} torch threads.")
     separate = OUT / f"{args.name}_error_bound.json"
