@@ -68,7 +68,13 @@ def one(cfg: dict, d, ratio: float, size: tuple[int, int] | None, data: np.ndarr
             "psnr": float(np.mean(psnrs)), "kept": store.joint, "weights_bytes": int(store.bytes["decoder_bytes"]),
             "encode_s": seconds, "decode_mvox_s": decode_speed(out, data.size),
             "sz3_decode_mvox_s": sz3["one_core"], "sz3_decode_mvox_s_all_cores": sz3["all_cores"],
-            "sz3_decode_cores": sz3["cores"]}  # fmt: skip
+            "sz3_decode_cores": sz3["cores"],
+            # the plan's tries: a try stopped by correction.minutes (the safety net) before its steps
+            # is trained less than the others, and what it gives moves with the machine's other work
+            "tries": [{"network": f"{t['network']['channels']}x{t['network']['layers']}",
+                       "bases": t["allocation"].get("bases"), "steps": t["training"]["steps"],
+                       "stopped_by": t["training"]["stopped_by"], "sample_psnr": t["sample_psnr"], "kept": t["kept"]}
+                      for t in store.attrs["codec"]["plan"].get("tried_corrections", [])]}  # fmt: skip
 
 
 def header(kind: str, shape, names, first: str) -> None:
@@ -87,6 +93,16 @@ def line(r: dict, first: dict) -> None:
           f"| {100 * r['decode_mvox_s'] / sz3_best(r):.0f} % | {r['encode_s']:.0f} |", flush=True)  # fmt: skip
 
 
+def short(rows: list[dict]) -> None:
+    """The plan's tries that correction.minutes stopped before their steps (runs that recorded them)."""
+    for r in rows:
+        for t in r.get("tries", []):
+            if t["stopped_by"] != "steps":
+                print(f"{r['target_ratio']:g}:1, {r['size']}: the try of {t['network']} on "
+                      f"{'/'.join(t['bases'] or ['sz3'])} stopped at {t['steps']} steps (correction.minutes); "
+                      f"sample {t['sample_psnr']:.2f} dB, {'kept' if t['kept'] else 'not kept'}")
+
+
 def reprint(results: dict) -> None:
     """The tables of a run again, from its JSON (how it was measured on top)."""
     print_measured_by("correction_size", results)
@@ -101,6 +117,7 @@ def reprint(results: dict) -> None:
             if first is None or r["target_ratio"] != first["target_ratio"]:
                 first = r
             line(r, first)
+        short(rows)
     write_json("correction_size", results)
 
 
@@ -135,6 +152,7 @@ def main() -> None:
                 first = first or r
                 rows.append(r)
                 line(r, first)
+        short(rows)
         results["kinds"][kind] = {"shape": list(data.shape), "variables": names, "rows": rows}
     write_json("correction_size", results)
 
