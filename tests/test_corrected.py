@@ -122,6 +122,7 @@ def test_a_smaller_network_as_good_on_the_sample_is_kept_instead(pipeline, tmp_p
     assert plan["sample_psnr"] == kept["sample_psnr"]
     # its own weights counted, and the store decodes with the network it holds
     assert accounting["decoder_bytes"] == corrected.weight_bytes(network)
+    assert f"{network['channels']} channels x {network['layers']} layers" in store.codec_line()
     assert store.net is not None and store.decode_timestep(0).shape == _raw(pipeline).shape[1:]
 
 

@@ -185,8 +185,10 @@ class CorrectedSZ3Store(LatentStore):
         predicted = (f"; {timed['predicted_streams']} of {timed['streams']} streams coded from the timesteps "
                      f"before them (a keyframe every {timed['keyframe_every']})") if timed.get("predicted_streams") \
             else ""  # fmt: skip
+        net = (codec.get("correction") or {}).get("network")
+        learned = f"; the correction a network of {net['channels']} channels x {net['layers']} layers" if net else ""
         return (f"{codec['label']}: {spent}; slabs of {codec['slab']} z-slices"
-                + (f"; streams coded: {coded}" if coded else "") + predicted)
+                + (f"; streams coded: {coded}" if coded else "") + predicted + learned)
 
     def _prefetcher(self) -> ThreadPoolExecutor:
         """The reader's own thread that SZ3-decodes the next timestep's slab while the network
