@@ -324,7 +324,8 @@ class Planner:
         ``best`` on the sample: at a target ratio within ``correction.smaller_within_db`` of its
         PSNR, at a target PSNR no more bytes; ``best`` where none is. A smaller network decodes
         faster: on the hydration kind at 8:1 a 4 x 2 network gives the PSNR of the 8 x 3 one and
-        decodes 1.4 times as fast (bench/correction_size.py), where at 128:1 it loses 1.65 dB."""
+        the store decodes 1.7 times as fast; at 32:1 and 128:1 it is 0.8 and 1.7 dB behind on the
+        sample, and not kept (bench/correction_size.py)."""
         cfg = self.codec.settings
         sizes = sorted({(int(c), int(n)) for c, n in cfg.get("smaller", [])}, key=lambda cn: cn[0] * cn[0] * cn[1])
         main = best["correction"]["network"]
