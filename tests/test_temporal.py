@@ -55,7 +55,8 @@ def _bound(data):
 STORES = {"bound_alone": lambda data: {"max_abs_error": _bound(data), "temporal": {"keyframe_every": 1}},
           "bound_timed": lambda data: {"max_abs_error": _bound(data), "temporal": {"keyframe_every": 4}},
           "ratio_alone": lambda data: {"target_ratio": 16, "temporal": {"keyframe_every": 1}},
-          "ratio_timed": lambda data: {"target_ratio": 16, "temporal": {"keyframe_every": 4}}}
+          "ratio_timed": lambda data: {"target_ratio": 16, "temporal": {"keyframe_every": 4}},
+          "bound_one_chain": lambda data: {"max_abs_error": _bound(data), "temporal": {"keyframe_every": T}}}
 
 
 def _store(dense, name):
@@ -140,6 +141,33 @@ def test_decoding_one_timestep_decodes_only_its_group(dense, monkeypatch):
     assert set(seen) <= {4, 5, 6, 7} and 7 in seen
     pred = store.predictions()[0]
     assert not pred[[0, 4, 8]].any()  # the keyframes
+
+
+def test_the_last_timestep_of_a_long_chain_decodes_each_stream_before_it_once(dense, monkeypatch):
+    """One keyframe for all 12 timesteps: decoding the last from a fresh store decodes each
+    stream of its chain once, not again for each timestep after it (the reader's history kept
+    the least recently used and lost t - 1 first: the work grew exponentially with the chain,
+    75 s for the last of 16 timesteps of 64^3), and gives what a pass in order gives."""
+    store = _store(dense, "bound_one_chain")
+    pred = store.predictions()[0]
+    assert pred[1:].any() and pred.max() > 1  # predicted streams, some from two timesteps back or more
+    expected = _decoded(store)
+    fresh = LatentStore(store.path, device="cpu")
+    seen = []
+    real = CorrectedSZ3Store._decoded
+
+    def counting(self, t, streams):
+        seen.extend((t, *st) for st in streams)
+        return real(self, t, streams)
+
+    monkeypatch.setattr(CorrectedSZ3Store, "_decoded", counting)
+    assert np.array_equal(fresh.decode_timestep(T - 1), expected[T - 1])
+    assert len(seen) == len(set(seen))
+    # and a pass backwards, as a viewer stepping back: each timestep's streams decoded once more at most
+    seen.clear()
+    for t in range(T - 1, -1, -1):
+        assert np.array_equal(fresh.decode_timestep(t), expected[t])
+    assert len(seen) <= 2 * T * 2 * len(store.slabs)
 
 
 def test_each_block_starts_at_a_keyframe_and_the_gathered_store_decodes_as_one_encode(dense, tmp_path):

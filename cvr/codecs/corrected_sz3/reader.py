@@ -341,8 +341,13 @@ class CorrectedSZ3Store(LatentStore):
                 kept = self._history.setdefault((k, s), OrderedDict())
                 kept[t] = values
                 kept.move_to_end(t)
+                # the timestep farthest from this one goes: the next ones decoded (t + 1 in a pass,
+                # or the rest of a chain being decoded up to a timestep) need the MAX_ORDER before
+                # them. (The least recently used had gone: the prediction reads t - 1 first, so t - 1
+                # went first, and each timestep after it decoded its chain again, exponentially: the
+                # last of 16 timesteps a keyframe took 75 s where one took 0.04 s.)
                 while len(kept) > self.HISTORY_PER_STREAM:
-                    kept.popitem(last=False)
+                    del kept[max(kept, key=lambda u: abs(u - t))]
         return out
 
     def _check_stream_array(self, name: str, base: str, s: int) -> None:
