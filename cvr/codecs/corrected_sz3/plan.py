@@ -290,7 +290,7 @@ class Planner:
         # second try doubled the encode's training, 2 minutes more of a 15-minute run)
         only_sz3 = set(out["sample_streams_by_base"]) == {"sz3"}
         share = 1.0 if only_sz3 else 1.0 / max(1, len(tries))
-        best, tried, seen, found = None, [], [], {}
+        best, best_find, tried, seen = None, None, [], []
         # both tries, the better that pays kept: stopping at SZ3's where it beat the nearest bases
         # alone lost 2.2 dB on make run's data (29.23 against 31.46 dB), the nearest bases with the
         # correction being the better there
@@ -303,11 +303,10 @@ class Planner:
                 continue
             seen.append(streams)
             tried.append(self._try_correction(with_net, net_config, weights, psnr0, bytes0, share))
-            found[id(tried[-1])] = find
             if tried[-1]["pays"] and (best is None or tried[-1]["sample_psnr"] > best["sample_psnr"]):
-                best = tried[-1]
+                best, best_find = tried[-1], find
         if best is not None:
-            best = self._smaller(best, found[id(best)], psnr0, bytes0, share, tried)
+            best = self._smaller(best, best_find, psnr0, bytes0, share, tried)
         if tried:
             out["tried_corrections"] = [{**{k: v for k, v in t.items() if k != "correction"}, "kept": t is best}
                                         for t in tried]  # fmt: skip
