@@ -86,7 +86,9 @@ def turbulence(n=64, timesteps=6, seed=0, reynolds=400.0, turnovers=2.0, every=N
     t, i, steps = 0.0, 0, -1  # steps: solver steps since the first dump (time-dense), -1 before it
     while i < timesteps:
         u = np.fft.irfftn(u_hat, s=(n, n, n), axes=(1, 2, 3))
-        dt = min(0.4 * dx / max(np.abs(u).max(), 1e-6), (0.25 * t_end if steps < 0 else np.inf) - t, outputs[i] - t)
+        # time-dense: land on a quarter of the run, where the dumps every `every` steps begin
+        start = 0.25 * t_end if every is not None and steps < 0 else np.inf
+        dt = min(0.4 * dx / max(np.abs(u).max(), 1e-6), start - t, outputs[i] - t)
         half = u_hat + 0.5 * dt * rhs(u_hat)
         u_hat = u_hat + dt * rhs(half)
         t += dt
