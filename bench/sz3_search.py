@@ -7,8 +7,11 @@ the bisection's stream (the largest within budget, as cvr's SZ3 baseline gets it
 the stream with the highest PSNR within the same budget over each grid of factors of that
 bound and set of SZ3's predictors. It prints the mean and median PSNR gain over the
 bisection and the extra SZ3 calls a stream, per grid; cvr's default
-(`cvr.codecs.corrected.SEARCH_FACTORS` with every predictor) is marked, and the time of
-cvr's own search is set against the bisection's.
+(`cvr.codecs.corrected.SEARCH_FACTORS` with every predictor) is marked. Then cvr's own search
+(`corrected.fit_best`) with and without SZ3's interpolation at level-wise bounds
+(`cvr.codecs.sz3.LEVELWISE`, each bisected to a bound of its own), their PSNR gains over the
+bisection, how often a level-wise stream is the one kept, and their times against the
+bisection's.
 
     .venv/bin/python bench/sz3_search.py
     .venv/bin/python bench/sz3_search.py --ratios 32 128
@@ -57,7 +60,12 @@ def main() -> None:
     gains: dict[str, list[float]] = {g: [] for g in grids}
     start = time.perf_counter()
     streams = 0
-    seconds = {"bisection": 0.0, "search": 0.0}  # cvr's own fit_best, timed apart from the grids
+    # cvr's own fit_best, timed apart from the grids, without and with the level-wise predictors
+    seconds = {"bisection": 0.0, "search": 0.0, "search_without_levelwise": 0.0}
+    own_gains: dict[str, list[float]] = {"search": [], "search_without_levelwise": []}
+    kept_levelwise = 0
+    stream_ratios: list[float] = []
+    levelwise = dict(corrected.LEVELWISE)
     for kind in args.kinds:
         data = KINDS[kind]()[0]
         t = data.shape[0]
@@ -69,10 +77,21 @@ def main() -> None:
                 t0 = time.perf_counter()
                 blob, bound = corrected.fit(lambda e, u=unit: sz3.sz3_compress(u, e), budget)
                 t1 = time.perf_counter()
-                corrected.fit_best(unit, budget)
+                with_lw, _ = corrected.fit_best(unit, budget)
+                t2 = time.perf_counter()
+                corrected.LEVELWISE = {}
+                try:
+                    without_lw, _ = corrected.fit_best(unit, budget)
+                finally:
+                    corrected.LEVELWISE = levelwise
                 seconds["bisection"] += t1 - t0
-                seconds["search"] += time.perf_counter() - t1
+                seconds["search"] += t2 - t1
+                seconds["search_without_levelwise"] += time.perf_counter() - t2
                 base = psnr_of(blob, unit)
+                own_gains["search"].append(psnr_of(with_lw, unit) - base)
+                own_gains["search_without_levelwise"].append(psnr_of(without_lw, unit) - base)
+                kept_levelwise += with_lw != without_lw
+                stream_ratios.append(ratio)
                 seen: dict = {}
                 def at(a: str, f: float, seen=seen, unit=unit, bound=bound, budget=budget) -> float:
                     key = (a, round(float(f), 9))
@@ -104,11 +123,25 @@ def main() -> None:
         rows.append(row)
         print(f"| {g} | {row['calls']} | {row['mean_gain_db']:.2f} | {row['median_gain_db']:.2f} "
               f"| {100 * row['improved']:.0f} % |")
-    slower = seconds["search"] / seconds["bisection"]
-    print(f"\ncvr's search (encode.sz3_search: true) took {seconds['search']:.0f} s for the {streams} streams, "
-          f"{slower:.1f} times the bisection alone ({seconds['bisection']:.0f} s, what sz3_search: false does)")
+    print(f"\ncvr's search (encode.sz3_search: true), {streams} streams, its PSNR gain over the bisection:\n")
+    print("| search | mean gain | median gain | at 128:1 and above | seconds | x the bisection |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    high = np.array(stream_ratios) >= 128
+    own_rows = []
+    for key, label in (("search_without_levelwise", "SZ3's 3 predictors around the bisection's bound"),
+                       ("search", "and the 2 level-wise predictors, each around its own bound (cvr)")):
+        x = np.array(own_gains[key])
+        row = {"search": label, "mean_gain_db": float(x.mean()), "median_gain_db": float(np.median(x)),
+               "mean_gain_high_db": float(x[high].mean()) if high.any() else None,
+               "seconds": seconds[key], "over_bisection": seconds[key] / seconds["bisection"]}
+        own_rows.append(row)
+        hi = "" if row["mean_gain_high_db"] is None else f"{row['mean_gain_high_db']:.2f}"
+        print(f"| {label} | {row['mean_gain_db']:.2f} | {row['median_gain_db']:.2f} | {hi} "
+              f"| {row['seconds']:.0f} | {row['over_bisection']:.1f} |")
+    print(f"\na level-wise stream was kept for {kept_levelwise} of the {streams} streams; "
+          f"the bisection alone (sz3_search: false) took {seconds['bisection']:.0f} s")
     write_json("sz3_search", {"ratios": args.ratios, "kinds": args.kinds, "streams": streams, "rows": rows,
-                              "seconds": seconds, "search_over_bisection": slower})  # fmt: skip
+                              "seconds": seconds, "own_search": own_rows, "kept_levelwise": int(kept_levelwise)})
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import zarr
 
 from cvr.codecs import corrected
 from cvr.codecs.corrected_sz3 import CorrectedSZ3Store
-from cvr.codecs.sz3 import sz3_compress, sz3_decompress
+from cvr.codecs.sz3 import LEVELWISE, sz3_compress, sz3_decompress
 from cvr.config import load
 from cvr.encode import encode
 from cvr.errors import CvrError
@@ -331,6 +331,37 @@ def test_the_search_finds_a_nearer_stream_somewhere():
                 for b, _ in (corrected.fit_best(unit, budget, search=s) for s in (False, True))]  # fmt: skip
         gains.append(errs[0] / errs[1])
     assert max(gains) > 1.01
+
+
+@pytest.mark.parametrize("name", list(LEVELWISE))
+def test_a_levelwise_stream_keeps_the_bound_and_decodes_without_its_settings(name):
+    """SZ3's interpolation at level-wise bounds: its settings (read from the package's INI file)
+    take effect, so at the same bound it is nearer the data than SZ3's own interpolation; every
+    value stays within the bound; and the stream carries its settings, so the plain decoder reads it."""
+    unit = _field()
+    stream = sz3_compress(unit, 1e-3, name)
+    plain = sz3_compress(unit, 1e-3, "INTERP")
+    back = sz3_decompress(stream, unit.shape)
+    assert np.abs(back - unit).max() <= 1e-3
+    err = float(np.sum(np.square(back - unit, dtype=np.float64)))
+    assert err < 0.97 * float(np.sum(np.square(sz3_decompress(plain, unit.shape) - unit, dtype=np.float64)))
+
+
+def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer(monkeypatch):
+    """At 128:1 the level-wise predictors, each bisected to a bound of its own, give a stream
+    over 1 dB nearer the data than the best of SZ3's predictors around the bisection's bound
+    (3.4 dB when measured); it fits the budget and its bound holds."""
+    unit = _field()
+    budget = unit.size * 4 / 128
+    blob, bound = corrected.fit_best(unit, budget)
+    monkeypatch.setattr(corrected, "LEVELWISE", {})
+    without, _ = corrected.fit_best(unit, budget)
+    assert len(blob) <= budget
+    back = sz3_decompress(blob, unit.shape)
+    assert np.abs(back - unit).max() <= bound * (1 + 1e-6)
+    err = float(np.sum(np.square(back - unit, dtype=np.float64)))
+    err_without = float(np.sum(np.square(sz3_decompress(without, unit.shape) - unit, dtype=np.float64)))
+    assert 10 * np.log10(err_without / err) > 1.0
 
 
 def test_a_sample_of_part_of_the_dataset_spends_the_bytes_per_stream(pipeline, tmp_path):

@@ -27,7 +27,7 @@ from torch import nn
 
 from cvr.codecs.base import fit_budget
 from cvr.codecs.corrected_layout import LABEL, NAME, PLAIN_LABEL, slab_size, slabs  # noqa: F401 (re-exported)
-from cvr.codecs.sz3 import ALGORITHMS, sz3_compress, sz3_decompress
+from cvr.codecs.sz3 import ALGORITHMS, LEVELWISE, sz3_compress, sz3_decompress
 from cvr.models.fold import for_inference
 from cvr.optim import Adam
 
@@ -257,8 +257,10 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True) -> tuple[by
     So beside the stream :func:`fit` finds (the largest within budget, as the SZ3 baseline
     gets), streams at :data:`SEARCH_FACTORS` times its bound are tried with each of SZ3's
     predictors, and the one nearest the data that fits is kept; the bisection's own stream
-    is among them, so the result is never worse than it. Each stream names its predictor,
-    so all decode alike. ``search=False``: the bisection's stream alone."""
+    is among them, so the result is never worse than it. SZ3's interpolation with level-wise
+    bounds (:data:`cvr.codecs.sz3.LEVELWISE`) is bisected to a bound of its own first and
+    searched around it the same way. Each stream names its predictor and settings, so all
+    decode alike. ``search=False``: the bisection's stream alone."""
     blob, bound = fit(lambda e: sz3_compress(volume, e), budget)
     if not search or len(blob) > budget:
         return blob, bound
@@ -268,13 +270,18 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True) -> tuple[by
         return float(np.sum(np.square(d - volume, dtype=np.float64)))
 
     best = (sse(blob), blob, bound)
-    for algorithm in ALGORITHMS:
+    centres = [(algorithm, bound) for algorithm in ALGORITHMS]
+    for name in LEVELWISE:  # a bound of its own: at the same bound its streams are larger
+        own, own_bound = fit(lambda e, n=name: sz3_compress(volume, e, n), budget, bound / 4, min(1.0, bound * 64))
+        if len(own) <= budget:
+            centres.append((name, own_bound))
+    for algorithm, centre in centres:
         for factor in SEARCH_FACTORS:
-            stream = sz3_compress(volume, bound * factor, algorithm)
+            stream = sz3_compress(volume, centre * factor, algorithm)
             if len(stream) <= budget and stream != blob:
                 err = sse(stream)
                 if err < best[0]:
-                    best = (err, stream, bound * factor)
+                    best = (err, stream, centre * factor)
     return best[1], best[2]
 
 

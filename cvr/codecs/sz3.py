@@ -17,15 +17,35 @@ from cvr.codecs.base import Codec, match_budget, require
 _HEADER = struct.Struct("<B3I")
 
 
-#: SZ3's predictors, its default first
+#: SZ3's predictors at SZ3's own settings, its default first
 ALGORITHMS = ("INTERP_LORENZO", "INTERP", "LORENZO_REG")
+
+#: SZ3's interpolation with QoZ's level-wise error bounds (Liu et al., SC'22; SZ3's
+#: ``InterpolationAlpha``/``Beta``): a point ``l`` levels above the finest is quantised at
+#: bound / min(2^l, 8), so the coarse points the rest are interpolated from are nearer the
+#: data. At a byte budget its bound is looser than the others' (a stream is larger at the
+#: same bound), so :func:`cvr.codecs.corrected.fit_best` finds each one's bound of its own.
+#: ``bench/sz3_search.py``: up to 3 dB nearer the data than the best of :data:`ALGORITHMS`
+#: at 128:1 on the mostly empty flame. Each stream records its settings; any SZ3 decodes it.
+LEVELWISE = {"INTERP_CUBIC_LEVELS": "cubic.config", "INTERP_LINEAR_LEVELS": "linear.config"}
+
+
+def _settings(name: str) -> str:
+    """The path of a :data:`LEVELWISE` predictor's settings, an INI file SZ3 reads (``loadcfg``)."""
+    from importlib.resources import files
+
+    return str(files("cvr.codecs") / "sz3_levels" / LEVELWISE[name])
 
 
 def sz3_compress(volume: np.ndarray, abs_error: float, algorithm: str = ALGORITHMS[0]) -> bytes:
-    """SZ3's stream of a (Z, Y, X) float32 volume at an absolute error bound (cvr's one pysz call)."""
+    """SZ3's stream of a (Z, Y, X) float32 volume at an absolute error bound (cvr's one pysz
+    call), with one of :data:`ALGORITHMS` or :data:`LEVELWISE`."""
     pysz = require("pysz", "SZ3")
     vol = np.ascontiguousarray(volume, dtype=np.float32)
     conf = pysz.szConfig()
+    if algorithm in LEVELWISE:
+        conf.loadcfg(_settings(algorithm))
+        algorithm = "INTERP"
     conf.setDims(vol.shape)
     conf.errorBoundMode = pysz.szErrorBoundMode.ABS
     conf.absErrorBound = float(abs_error)

@@ -399,7 +399,8 @@ properties:
         description: >
           corrected-sz3 at a ratio: each stream is the one nearest the data within its bytes among
           SZ3's three predictors at 9 bounds, 0.85 to 1.2 times the bisection's (SZ3's size is not monotone in
-          its bound); false: the bisection's stream alone, as the SZ3 baseline
+          its bound), and SZ3's interpolation at level-wise bounds (cubic and linear) at 9 bounds around each
+          one's own; false: the bisection's stream alone, as the SZ3 baseline
       bases:
         type: array
         items: {enum: [sz3, sperr, zfp]}
