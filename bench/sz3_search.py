@@ -65,7 +65,7 @@ def main() -> None:
     own_gains: dict[str, list[float]] = {"search": [], "search_without_levelwise": []}
     kept_levelwise = 0
     stream_ratios: list[float] = []
-    levelwise = dict(corrected.LEVELWISE)
+    levelwise = tuple(corrected.LEVELWISE)
     for kind in args.kinds:
         data = KINDS[kind]()[0]
         t = data.shape[0]
@@ -79,7 +79,7 @@ def main() -> None:
                 t1 = time.perf_counter()
                 with_lw, _ = corrected.fit_best(unit, budget)
                 t2 = time.perf_counter()
-                corrected.LEVELWISE = {}
+                corrected.LEVELWISE = ()
                 try:
                     without_lw, _ = corrected.fit_best(unit, budget)
                 finally:

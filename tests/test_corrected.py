@@ -6,7 +6,7 @@ import zarr
 
 from cvr.codecs import corrected
 from cvr.codecs.corrected_sz3 import CorrectedSZ3Store
-from cvr.codecs.sz3 import LEVELWISE, sz3_compress, sz3_decompress
+from cvr.codecs.sz3 import AT_BOUND, LEVELWISE, sz3_compress, sz3_decompress, sz3_smallest
 from cvr.config import load
 from cvr.encode import encode
 from cvr.errors import CvrError
@@ -347,6 +347,19 @@ def test_a_levelwise_stream_keeps_the_bound_and_decodes_without_its_settings(nam
     assert err < 0.97 * float(np.sum(np.square(sz3_decompress(plain, unit.shape) - unit, dtype=np.float64)))
 
 
+@pytest.mark.parametrize("bound", [1e-2, 1e-4])
+def test_the_smallest_stream_at_a_bound_is_the_smallest_of_every_predictor(bound):
+    """Under an error bound SZ3's stream is the smallest of every predictor of AT_BOUND, each
+    with its settings in effect (on a volume large enough for SZ3's anchor grid, the one
+    without it codes another stream), and every value is within the bound."""
+    unit = _field((64, 64, 64))
+    streams = {a: sz3_compress(unit, bound, a) for a in AT_BOUND}
+    assert streams["INTERP_LORENZO_NO_ANCHORS"] != streams["INTERP_LORENZO"]
+    kept = sz3_smallest(unit, bound)
+    assert len(kept) == min(map(len, streams.values()))
+    assert np.abs(sz3_decompress(kept, unit.shape) - unit).max() <= bound
+
+
 def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer(monkeypatch):
     """At 128:1 the level-wise predictors, each bisected to a bound of its own, give a stream
     over 1 dB nearer the data than the best of SZ3's predictors around the bisection's bound
@@ -354,7 +367,7 @@ def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer(monkeypatch):
     unit = _field()
     budget = unit.size * 4 / 128
     blob, bound = corrected.fit_best(unit, budget)
-    monkeypatch.setattr(corrected, "LEVELWISE", {})
+    monkeypatch.setattr(corrected, "LEVELWISE", ())
     without, _ = corrected.fit_best(unit, budget)
     assert len(blob) <= budget
     back = sz3_decompress(blob, unit.shape)

@@ -26,26 +26,40 @@ ALGORITHMS = ("INTERP_LORENZO", "INTERP", "LORENZO_REG")
 #: data. At a byte budget its bound is looser than the others' (a stream is larger at the
 #: same bound), so :func:`cvr.codecs.corrected.fit_best` finds each one's bound of its own.
 #: ``bench/sz3_search.py``: up to 3 dB nearer the data than the best of :data:`ALGORITHMS`
-#: at 128:1 on the mostly empty flame. Each stream records its settings; any SZ3 decodes it.
-LEVELWISE = {"INTERP_CUBIC_LEVELS": "cubic.config", "INTERP_LINEAR_LEVELS": "linear.config"}
+#: at 128:1 on the mostly empty flame.
+LEVELWISE = ("INTERP_CUBIC_LEVELS", "INTERP_LINEAR_LEVELS")
+
+#: predictors of SZ3's with settings of cvr's choosing: the SZ3 algorithm each runs and the
+#: INI file of its settings (``cvr/codecs/sz3_settings/``, read by SZ3's ``loadcfg``). Each
+#: stream records its settings, so any SZ3 decodes it.
+SETTINGS = {
+    "INTERP_CUBIC_LEVELS": ("INTERP", "cubic.config"),
+    "INTERP_LINEAR_LEVELS": ("INTERP", "linear.config"),
+    "INTERP_LORENZO_NO_ANCHORS": ("INTERP_LORENZO", "no_anchors.config"),
+}
+
+#: the predictors :func:`sz3_smallest` tries under an error bound: the level-wise and the
+#: anchor-free ones gave streams up to 1.5 % smaller than the best of :data:`ALGORITHMS`
+#: and SPERR's (power-law at 1e-2; the mostly empty n-body 0.7 % at 1e-4)
+AT_BOUND = ALGORITHMS + tuple(SETTINGS)
 
 
 def _settings(name: str) -> str:
-    """The path of a :data:`LEVELWISE` predictor's settings, an INI file SZ3 reads (``loadcfg``)."""
+    """The path of a :data:`SETTINGS` predictor's INI file."""
     from importlib.resources import files
 
-    return str(files("cvr.codecs") / "sz3_levels" / LEVELWISE[name])
+    return str(files("cvr.codecs") / "sz3_settings" / SETTINGS[name][1])
 
 
 def sz3_compress(volume: np.ndarray, abs_error: float, algorithm: str = ALGORITHMS[0]) -> bytes:
     """SZ3's stream of a (Z, Y, X) float32 volume at an absolute error bound (cvr's one pysz
-    call), with one of :data:`ALGORITHMS` or :data:`LEVELWISE`."""
+    call), with one of :data:`ALGORITHMS` or :data:`SETTINGS`."""
     pysz = require("pysz", "SZ3")
     vol = np.ascontiguousarray(volume, dtype=np.float32)
     conf = pysz.szConfig()
-    if algorithm in LEVELWISE:
+    if algorithm in SETTINGS:
         conf.loadcfg(_settings(algorithm))
-        algorithm = "INTERP"
+        algorithm = SETTINGS[algorithm][0]
     conf.setDims(vol.shape)
     conf.errorBoundMode = pysz.szErrorBoundMode.ABS
     conf.absErrorBound = float(abs_error)
@@ -55,9 +69,9 @@ def sz3_compress(volume: np.ndarray, abs_error: float, algorithm: str = ALGORITH
 
 
 def sz3_smallest(volume: np.ndarray, abs_error: float) -> bytes:
-    """The smallest of SZ3's streams over its predictors, all at the same bound (its stream
-    names the predictor, so any decodes the same way)."""
-    return min((sz3_compress(volume, abs_error, a) for a in ALGORITHMS), key=len)
+    """The smallest of SZ3's streams over the predictors of :data:`AT_BOUND`, all at the same
+    bound (its stream names the predictor and its settings, so any decodes the same way)."""
+    return min((sz3_compress(volume, abs_error, a) for a in AT_BOUND), key=len)
 
 
 def sz3_decompress(stream, shape: Sequence[int]) -> np.ndarray:
