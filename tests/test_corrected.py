@@ -349,12 +349,13 @@ def test_a_levelwise_stream_keeps_the_bound_and_decodes_without_its_settings(nam
 
 @pytest.mark.parametrize("bound", [1e-2, 1e-4])
 def test_the_smallest_stream_at_a_bound_is_the_smallest_of_every_predictor(bound):
-    """Under an error bound SZ3's stream is the smallest of every predictor of AT_BOUND, each
-    with its settings in effect (on a volume large enough for SZ3's anchor grid, the one
-    without it codes another stream), and every value is within the bound."""
+    """Under an error bound SZ3's stream is the smallest of every predictor of AT_BOUND, the
+    level-wise ones among them, each with its settings in effect (none is another's stream),
+    and every value is within the bound."""
     unit = _field((64, 64, 64))
     streams = {a: sz3_compress(unit, bound, a) for a in AT_BOUND}
-    assert streams["INTERP_LORENZO_NO_ANCHORS"] != streams["INTERP_LORENZO"]
+    assert set(LEVELWISE) <= set(AT_BOUND)
+    assert len({streams[a] for a in ("INTERP", *LEVELWISE)}) == 1 + len(LEVELWISE)
     kept = sz3_smallest(unit, bound)
     assert len(kept) == min(map(len, streams.values()))
     assert np.abs(sz3_decompress(kept, unit.shape) - unit).max() <= bound

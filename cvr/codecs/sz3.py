@@ -35,13 +35,15 @@ LEVELWISE = ("INTERP_CUBIC_LEVELS", "INTERP_LINEAR_LEVELS")
 SETTINGS = {
     "INTERP_CUBIC_LEVELS": ("INTERP", "cubic.config"),
     "INTERP_LINEAR_LEVELS": ("INTERP", "linear.config"),
-    "INTERP_LORENZO_NO_ANCHORS": ("INTERP_LORENZO", "no_anchors.config"),
 }
 
-#: the predictors :func:`sz3_smallest` tries under an error bound: the level-wise and the
-#: anchor-free ones gave streams up to 1.5 % smaller than the best of :data:`ALGORITHMS`
-#: and SPERR's (power-law at 1e-2; the mostly empty n-body 0.7 % at 1e-4)
-AT_BOUND = ALGORITHMS + tuple(SETTINGS)
+#: the predictors :func:`sz3_smallest` tries under an error bound: the level-wise ones gave
+#: streams up to 1.4 % smaller than the best of :data:`ALGORITHMS` and SPERR's (power-law at
+#: 1e-2; the mostly empty n-body 0.5 % at 1e-4). SZ3's interpolation-and-Lorenzo without its
+#: anchor grid was tried too and left out: its streams were smaller still where it was kept,
+#: but the time-predicted store of the power-law kind at 1e-3 came out 2 % larger with it
+#: (its decoded values, the next timestep's prediction, are farther from the data)
+AT_BOUND = ALGORITHMS + LEVELWISE
 
 
 def _settings(name: str) -> str:
