@@ -49,6 +49,13 @@ def test_the_installed_wheel_works_from_another_folder(installed, tmp_path):
     config = subprocess.run([str(installed), "-c", "from cvr import config; print(config.load(None)['render']"
                              "['transfer_function'])"], **run)  # fmt: skip
     assert config.stdout.strip() == "hydration", config.stderr
+    # the wheel holds SZ3's settings files (package data), and SZ3 reads them from where it lies
+    settings = subprocess.run([str(installed), "-c", "import numpy as np; from cvr.codecs import sz3; "
+                               "v = np.random.default_rng(0).random((16, 16, 16), dtype=np.float32); "
+                               "print(len({sz3.sz3_compress(v, 1e-3, a) for a in ('INTERP', *sz3.LEVELWISE)}), "
+                               "sz3.__file__)"], **run)  # fmt: skip
+    assert settings.returncode == 0, settings.stderr
+    assert settings.stdout.split()[0] == "3" and "site-packages" in settings.stdout, settings.stdout
     # the wheel registers its streams' Zarr codecs: zarr alone decodes a stream of a format-10 store
     stream = ROOT / "tests" / "golden" / "latent_v10.zarr" / "sz3" / "t0_v0_s0"
     plain = subprocess.run([str(installed), "-c", "import sys, zarr; print(zarr.open_array(sys.argv[1])[...].mean())",
