@@ -65,7 +65,6 @@ def main() -> None:
     own_gains: dict[str, list[float]] = {"search": [], "search_without_levelwise": []}
     kept_levelwise = 0
     stream_ratios: list[float] = []
-    levelwise = tuple(corrected.LEVELWISE)
     for kind in args.kinds:
         data = KINDS[kind]()[0]
         t = data.shape[0]
@@ -79,11 +78,7 @@ def main() -> None:
                 t1 = time.perf_counter()
                 with_lw, _ = corrected.fit_best(unit, budget)
                 t2 = time.perf_counter()
-                corrected.LEVELWISE = ()
-                try:
-                    without_lw, _ = corrected.fit_best(unit, budget)
-                finally:
-                    corrected.LEVELWISE = levelwise
+                without_lw, _ = corrected.fit_best(unit, budget, levelwise=())
                 seconds["bisection"] += t1 - t0
                 seconds["search"] += t2 - t1
                 seconds["search_without_levelwise"] += time.perf_counter() - t2

@@ -361,15 +361,14 @@ def test_the_smallest_stream_at_a_bound_is_the_smallest_of_every_predictor(bound
     assert np.abs(sz3_decompress(kept, unit.shape) - unit).max() <= bound
 
 
-def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer(monkeypatch):
+def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer():
     """At 128:1 the level-wise predictors, each bisected to a bound of its own, give a stream
     over 1 dB nearer the data than the best of SZ3's predictors around the bisection's bound
     (3.4 dB when measured); it fits the budget and its bound holds."""
     unit = _field()
     budget = unit.size * 4 / 128
     blob, bound = corrected.fit_best(unit, budget)
-    monkeypatch.setattr(corrected, "LEVELWISE", ())
-    without, _ = corrected.fit_best(unit, budget)
+    without, _ = corrected.fit_best(unit, budget, levelwise=())
     assert len(blob) <= budget
     back = sz3_decompress(blob, unit.shape)
     assert np.abs(back - unit).max() <= bound * (1 + 1e-6)

@@ -248,7 +248,8 @@ def fit(encode: Callable[[float], bytes], budget: float, lo: float = 1e-12, hi: 
 SEARCH_FACTORS = tuple(float(f) for f in np.geomspace(0.85, 1.2, 9))
 
 
-def fit_best(volume: np.ndarray, budget: float, search: bool = True) -> tuple[bytes, float]:
+def fit_best(volume: np.ndarray, budget: float, search: bool = True,
+             levelwise: Sequence[str] = LEVELWISE) -> tuple[bytes, float]:  # fmt: skip
     """SZ3's stream of ``volume`` with the least squared error within ``budget`` bytes, and its bound.
 
     SZ3's size is not monotone in its bound, nor its error smooth: SZ3 tunes its predictor
@@ -258,8 +259,8 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True) -> tuple[by
     gets), streams at :data:`SEARCH_FACTORS` times its bound are tried with each of SZ3's
     predictors, and the one nearest the data that fits is kept; the bisection's own stream
     is among them, so the result is never worse than it. SZ3's interpolation with level-wise
-    bounds (:data:`cvr.codecs.sz3.LEVELWISE`) is bisected to a bound of its own first and
-    searched around it the same way. Each stream names its predictor and settings, so all
+    bounds (``levelwise``, by default :data:`cvr.codecs.sz3.LEVELWISE`) is bisected to a bound
+    of its own first and searched around it the same way. Each stream names its predictor and settings, so all
     decode alike. ``search=False``: the bisection's stream alone."""
     blob, bound = fit(lambda e: sz3_compress(volume, e), budget)
     if not search or len(blob) > budget:
@@ -271,7 +272,7 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True) -> tuple[by
 
     best = (sse(blob), blob, bound)
     centres = [(algorithm, bound) for algorithm in ALGORITHMS]
-    for name in LEVELWISE:  # a bound of its own: at the same bound its streams are larger
+    for name in levelwise:  # a bound of its own: at the same bound its streams are larger
         own, own_bound = fit(lambda e, n=name: sz3_compress(volume, e, n), budget, bound / 4, min(1.0, bound * 64))
         if len(own) <= budget:
             centres.append((name, own_bound))

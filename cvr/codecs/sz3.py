@@ -7,6 +7,7 @@ to decompress) and SZ3's own stream, which carries its configuration.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Sequence
 
@@ -20,15 +21,6 @@ _HEADER = struct.Struct("<B3I")
 #: SZ3's predictors at SZ3's own settings, its default first
 ALGORITHMS = ("INTERP_LORENZO", "INTERP", "LORENZO_REG")
 
-#: SZ3's interpolation with QoZ's level-wise error bounds (Liu et al., SC'22; SZ3's
-#: ``InterpolationAlpha``/``Beta``): a point ``l`` levels above the finest is quantised at
-#: bound / min(2^l, 8), so the coarse points the rest are interpolated from are nearer the
-#: data. At a byte budget its bound is looser than the others' (a stream is larger at the
-#: same bound), so :func:`cvr.codecs.corrected.fit_best` finds each one's bound of its own.
-#: ``bench/sz3_search.py``: up to 3 dB nearer the data than the best of :data:`ALGORITHMS`
-#: at 128:1 on the mostly empty flame.
-LEVELWISE = ("INTERP_CUBIC_LEVELS", "INTERP_LINEAR_LEVELS")
-
 #: predictors of SZ3's with settings of cvr's choosing: the SZ3 algorithm each runs and the
 #: INI file of its settings (``cvr/codecs/sz3_settings/``, read by SZ3's ``loadcfg``). Each
 #: stream records its settings, so any SZ3 decodes it.
@@ -36,6 +28,15 @@ SETTINGS = {
     "INTERP_CUBIC_LEVELS": ("INTERP", "cubic.config"),
     "INTERP_LINEAR_LEVELS": ("INTERP", "linear.config"),
 }
+
+#: SZ3's interpolation with QoZ's level-wise error bounds (Liu et al., SC'22; SZ3's
+#: ``InterpolationAlpha``/``Beta``), the predictors of :data:`SETTINGS`: a point ``l`` levels
+#: above the finest is quantised at bound / min(2^l, 8), so the coarse points the rest are
+#: interpolated from are nearer the data. At a byte budget its bound is looser than the
+#: others' (a stream is larger at the same bound), so :func:`cvr.codecs.corrected.fit_best`
+#: finds each one's bound of its own. ``bench/sz3_search.py``: up to 3 dB nearer the data
+#: than the best of :data:`ALGORITHMS` at 128:1 on the mostly empty flame.
+LEVELWISE = tuple(SETTINGS)
 
 #: the predictors :func:`sz3_smallest` tries under an error bound: the level-wise ones gave
 #: streams up to 1.4 % smaller than the best of :data:`ALGORITHMS` and SPERR's (power-law at
@@ -46,8 +47,9 @@ SETTINGS = {
 AT_BOUND = ALGORITHMS + LEVELWISE
 
 
+@functools.cache
 def _settings(name: str) -> str:
-    """The path of a :data:`SETTINGS` predictor's INI file."""
+    """The path of a :data:`SETTINGS` predictor's INI file (looked up once a process)."""
     from importlib.resources import files
 
     return str(files("cvr.codecs") / "sz3_settings" / SETTINGS[name][1])
