@@ -320,12 +320,17 @@ def _format_10_prediction(history, c):
     return out + c[-1]
 
 
-@pytest.mark.parametrize("shape", [(6, 7, 8), (1, 5, 9), (2, 1, 3)])
+@pytest.mark.parametrize("shape", [(6, 7, 8), (1, 5, 9), (2, 1, 3), (5, 6, 1), (9, 8, 7, "strided")])
 def test_the_prediction_has_format_10s_bits_whichever_terms_are_zero(shape):
-    """The reader skips a term whose coefficient is 0 and smooths with no padded copy: the same
-    bits as the spec's sum of every term (the encoder's residual was taken from those)."""
+    """The reader skips a term whose coefficient is 0, smooths and shifts over flat runs into
+    buffers it reuses, with no padded copy: the same bits as the spec's sum of every term (the
+    encoder's residual was taken from those), a history that is a strided view included."""
     rng = np.random.default_rng(3)
+    strided = shape[-1] == "strided"
+    shape = shape[:3]
     history = list(rng.normal(size=(4, *shape)).astype(np.float32))
+    if strided:  # every other x of a wider slab: not contiguous
+        history = [h[..., ::2] for h in rng.normal(size=(4, *shape[:2], 2 * shape[2])).astype(np.float32)]
     for order in (1, 2, 4):
         for zeros in (0.0, 0.5, 1.0):
             c = rng.normal(size=temporal.COEFS).astype(np.float32)
@@ -342,6 +347,11 @@ def test_the_smoothing_is_a_box_mean_with_its_edges_repeated():
     box = sum(padded[i:i + 2, j:j + 3, k:k + 4] for i in range(3) for j in range(3) for k in range(3)) / 27
     assert np.allclose(temporal.smooth(v), box, atol=1e-5)
     assert temporal.smooth(v).dtype == np.float32 and temporal.smooth(v[:1]).shape == (1, 3, 4)
+    buffers = [np.full_like(v, np.nan), np.full_like(v, np.nan)]  # written whole: none of the NaN left
+    into = temporal.smooth(v, buffers)
+    assert any(into is b for b in buffers) and np.array_equal(into, temporal.smooth(v))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        temporal.smooth(v, [np.empty((2, 3, 8), np.float32)[..., ::2], buffers[0]])
 
 
 @pytest.mark.parametrize("keyframe_every", [1, 4])
