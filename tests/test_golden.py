@@ -33,3 +33,11 @@ def test_a_golden_store_still_decodes_to_its_values(path):
     span = float(expected[finite].max() - expected[finite].min())
     assert np.abs(decoded[finite] - expected[finite]).max() <= 1e-5 * max(span, 1.0)
     assert verify(path)["arrays_without_checksum"] == 0
+
+
+def test_the_current_formats_golden_store_holds_what_the_format_added():
+    """Format 11's store has streams predicted from a moved history (its motions not all zero),
+    so that the golden test guards the moving of it."""
+    store = LatentStore(GOLDEN / "latent_v11.zarr", device="cpu")
+    pred, _, motion = store.predictions()
+    assert motion[pred > 0].any() and not motion[pred == 0].any()

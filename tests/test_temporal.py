@@ -265,9 +265,10 @@ def test_the_writer_fits_all_the_terms_and_format_9s_alone_and_keeps_the_cheaper
     assert all(c == 0 for name, c in zip(temporal.TERMS, simple, strict=True) if name not in temporal.SIMPLE)
     moved = np.concatenate([a[:, 1:], a[:, -1:]], axis=1)  # needs a term format 9 had not
     target = (0.5 * a + 0.5 * moved).astype(np.float32)
-    c, guess, size = temporal.fitted([a, b], target, 0.0)
+    c, motion, guess, size = temporal.fitted([a, b], target, 0.0)
     assert c[temporal.TERMS.index("x1[y+1]")] > 0.4 and np.abs(guess - target).max() < 1e-4 and size is None
-    c, guess, size = temporal.fitted([a, b], target, 1e-3)  # by SZ3's stream of the residual at the bound
+    assert motion == (0, 0, 0)  # half a voxel's drift of noise: no whole-voxel motion is nearer
+    c, motion, guess, size = temporal.fitted([a, b], target, 1e-3)  # by SZ3's stream of the residual at the bound
     assert c[temporal.TERMS.index("x1[y+1]")] > 0.4
     from cvr.codecs.sz3 import sz3_compress
 
@@ -401,3 +402,111 @@ def test_a_plan_whose_allocation_the_writer_cannot_use_is_refused_in_one_sentenc
     with pytest.raises(CvrError, match=rf"^{plan_path}: the encode plan does not fit this dataset: its allocation's"):
         encode_block(c, d / "raw.zarr", d / "stats.json", None, plan_path, 0, tmp_path / "block.zarr")
     assert not (tmp_path / "block.zarr").exists()
+
+
+def _smooth_field(shape, seed=0):
+    """A smooth random field (noise box-smoothed four times): its shifts are told apart."""
+    v = np.random.default_rng(seed).normal(size=shape).astype(np.float32)
+    for _ in range(4):
+        v = temporal.smooth(v)
+    return v / v.std()
+
+
+def test_the_history_moves_by_its_distance_in_time_times_the_motion():
+    """x(t-j) at voxel i - j m is put at i, its edges repeated: copies, the same bits."""
+    rng = np.random.default_rng(4)
+    history = list(rng.normal(size=(3, 6, 7, 8)).astype(np.float32))
+    m = (1, 0, -2)
+    out = temporal.moved(history, m)
+    for j, (h, o) in enumerate(zip(history, out, strict=True), start=1):
+        want = h
+        for axis, d in enumerate(m):
+            want = np.take(want, np.clip(np.arange(h.shape[axis]) - j * d, 0, h.shape[axis] - 1), axis=axis)
+        assert np.array_equal(o, want) and o.flags.c_contiguous
+    assert out[0][3, 2, 1] == history[0][2, 2, 3] and out[1][3, 2, 1] == history[1][1, 2, 5]
+    assert all(a is b for a, b in zip(temporal.moved(history, (0, 0, 0)), history, strict=True))
+
+
+def test_the_motion_of_a_travelling_field_is_found():
+    field = _smooth_field((20, 24, 28))
+    for m in [(1, 0, 0), (0, -2, 0), (1, 0, -3), (0, 0, 0)]:
+        past = field[4:-4, 4:-4, 4:-4]
+        now = np.roll(field, m, axis=(0, 1, 2))[4:-4, 4:-4, 4:-4]  # now[i] = field[i - m]
+        assert temporal.motion_of(past, now) == m
+    assert temporal.motion_of(field, field + 0.01) == (0, 0, 0)  # still: no motion
+
+
+def test_a_travelling_field_is_predicted_from_its_history_moved(monkeypatch):
+    """A front one voxel further along z each timestep: the prediction from the history moved is
+    nearer than the best without motion, and fitted keeps it (and the motion) at a bound too."""
+    field = _smooth_field((40, 24, 28), seed=1)
+    steps = [np.ascontiguousarray(field[12 - t : 32 - t]) for t in range(3)]  # steps[t][i] = field[i + 12 - t]
+    now, history = steps[2], [steps[1], steps[0]]  # t, then t-1 and t-2: now[i] = x(t-1)[i - 1]
+    c, motion, guess, size = temporal.fitted(history, now, 1e-3)
+    assert motion == (1, 0, 0)
+    assert np.array_equal(guess, temporal.predict(temporal.moved(history, motion), c))
+    monkeypatch.setattr(temporal, "MAX_MOTION", 0)
+    _, still, guess0, size0 = temporal.fitted(history, now, 1e-3)
+    assert still == (0, 0, 0) and size < size0
+    interior = (slice(4, -4),) * 3  # away from the repeated edge
+    assert np.mean((guess - now)[interior] ** 2) < 0.1 * np.mean((guess0 - now)[interior] ** 2)
+
+
+@pytest.fixture(scope="module")
+def travelling(tmp_path_factory):
+    """8 timesteps of a smooth field travelling one voxel along z a timestep, ingested: the
+    config of an SZ3 store without a network, within a bound."""
+    root = tmp_path_factory.mktemp("travelling")
+    field = _smooth_field((16 + 8, 16, 20), seed=2)
+    data = np.stack([field[8 - t : 24 - t][None] for t in range(8)]).astype(np.float32)  # (T, 1, 16, 16, 20)
+    folder = root / "input"
+    folder.mkdir()
+    for t in range(data.shape[0]):
+        np.save(folder / f"step{t:03d}.npy", data[t])
+    bound = 1e-3 * float(data.max() - data.min())
+    cfg = tiny_config(root, synthetic={"enabled": False},
+                      input={"format": "npy", "glob": str(folder / "step*.npy"), "axis_order": "vzyx"},
+                      encode={"codec": "corrected-sz3", "sz3_search": False, "bases": ["sz3"], "max_abs_error": bound,
+                              "correction": {"enabled": False}, "temporal": {"keyframe_every": 8}})  # fmt: skip
+    d = cvr_config.dataset_dir(cfg)
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    return data, cfg, d, bound
+
+
+def test_a_store_of_a_travelling_field_records_its_motion_and_decodes_within_the_bound(travelling, monkeypatch):
+    data, cfg, d, bound = travelling
+    encode(cfg, d / "raw.zarr", d / "stats.json", None, d / "moved.zarr")
+    store = LatentStore(d / "moved.zarr", device="cpu")
+    pred, _, motion = store.predictions()
+    assert pred[1:].all() and (motion[pred > 0] == (1, 0, 0)).all() and not motion[pred == 0].any()
+    decoded = np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
+    assert np.abs(decoded.astype(np.float64) - data).max() <= bound
+    monkeypatch.setattr(temporal, "MAX_MOTION", 0)  # the same store without motion: more bytes
+    encode(cfg, d / "raw.zarr", d / "stats.json", None, d / "still.zarr")
+    still = LatentStore(d / "still.zarr", device="cpu")
+    assert not still.predictions()[2].any()
+    assert store.bytes["total_bytes"] < still.bytes["total_bytes"]
+
+
+def test_a_motion_beyond_the_largest_is_refused_even_resealed(travelling, tmp_path):
+    """The seal refuses a rewritten chunk; rewritten and sealed again, the reader refuses a
+    motion larger than any the writer looks for (it would read the history from past its edge)."""
+    from cvr.integrity import consolidate, seal
+
+    _, cfg, d, _ = travelling
+    src = d / "moved.zarr"
+    if not src.exists():
+        encode(cfg, d / "raw.zarr", d / "stats.json", None, src)
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(src, copy)
+    array = zarr.open_array(copy / temporal.MOTION_ARRAY, mode="r+")
+    values = array[3]  # timestep 3's chunk alone rewritten (zarr drops a chunk it writes all zeros)
+    values[0, 0, 2] = temporal.MAX_MOTION + 1
+    array[3] = values
+    consolidate(copy)
+    seal(copy)
+    consolidate(copy)
+    with pytest.raises(CvrError, match=f"array {temporal.MOTION_ARRAY} holds a motion of more than "
+                                       f"{temporal.MAX_MOTION} voxels a timestep at timestep 3"):  # fmt: skip
+        LatentStore(copy, device="cpu").decode_timestep(5)

@@ -99,7 +99,7 @@ def test_a_plain_reader_is_told_what_a_predicted_stream_holds(tmp_path):
     from cvr.integrity import read_whole
 
     s = LatentStore(V10, device="cpu")
-    pred, _ = s.predictions()
+    pred = s.predictions()[0]
     group = zarr.open_group(V10, mode="r")
     for t, k in [(0, 0), (1, 0)]:
         name = f"sz3/t{t}_v{k}_s0"

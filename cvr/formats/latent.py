@@ -33,7 +33,7 @@ from cvr.integrity import (
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 10
+FORMAT_VERSION = 11
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
@@ -46,7 +46,9 @@ FORMAT_VERSION = 10
 # 9: a corrected store's stream may be coded from the timesteps before it (cvr.codecs.temporal);
 # 10: each stream is a float32 array of its slab whose codec (cvr.codecs.zarr_codec) names its
 # base, so that a plain Zarr reader decodes it (before: the stream's bytes as a uint8 array)
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10)
+# 11: a predicted stream may move its history first, whole voxels a timestep (array
+# stream_motion: a front that travels is predicted where it has gone)
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11)
 
 #: the first format whose stores are sealed (4), and whose seal binds every chunk (7)
 SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7

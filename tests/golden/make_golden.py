@@ -15,6 +15,9 @@ the next timestep's change mixed in), so that they have streams predicted from t
 Format 10's (each stream a float32 array whose Zarr codec names its base, cvr.codecs.zarr_codec;
 predictions of 16 terms from up to four timesteps before) is format 9's config over five
 timesteps, drifted the same way, so that it has streams predicted from three and four before.
+Format 11's (a predicted stream's history moved by its motion, array stream_motion) is format
+10's config, each timestep also moved one voxel along x from the one before, so that it has
+streams predicted from a moved history.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
@@ -65,8 +68,10 @@ def main(codec: str = "corrected-sz3") -> None:
         if FORMAT_VERSION >= 9:  # time-dense: each timestep a small drift of the one before
             for t in range(1, cfg["synthetic"]["timesteps"]):
                 step = np.load(d / "input" / f"t{t:04d}.npy")
-                np.save(d / "input" / f"t{t:04d}.npy", ((1 + 0.02 * t) * first + 0.05 * t * (step - first)
-                                                        + 0.01 * t).astype(np.float32))  # fmt: skip
+                drifted = (1 + 0.02 * t) * first + 0.05 * t * (step - first) + 0.01 * t
+                if FORMAT_VERSION >= 11:  # travelling: at voxel i what was at i - t along x, the edge repeated
+                    drifted = np.take(drifted, np.clip(np.arange(drifted.shape[-1]) - t, 0, drifted.shape[-1] - 1), -1)
+                np.save(d / "input" / f"t{t:04d}.npy", drifted.astype(np.float32))
         first[0, 0, 0, :3] = [np.nan, np.inf, -np.inf]
         np.save(d / "input" / "t0000.npy", first)
         cfg = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False}, "input": {

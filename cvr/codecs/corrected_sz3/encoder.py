@@ -89,7 +89,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                  self.span.astype(np.float32), bound, self.device, self.precision)  # fmt: skip
 
     def block_arrays(self, plan: dict, written: dict) -> list[str]:
-        return ["sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY]
+        return ["sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY,
+                temporal.MOTION_ARRAY]
 
     def create(self, path: Path, plan: dict | None = None, written: dict | None = None) -> zarr.Group:
         t, k = self.shape[:2]
@@ -116,6 +117,10 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                            dtype="float32", compressors=self.zstd,
                            dimension_names=("time", "variable", "slab", "coefficient"), fill_value=0.0,
                            config=ARRAY_CONFIG)  # fmt: skip
+        # each predicted stream's motion, whole voxels a timestep along z, y, x (its history moved by it)
+        group.create_array(temporal.MOTION_ARRAY, shape=(t, k, len(self.slabs), 3), chunks=(1, k, len(self.slabs), 3),
+                           dtype="int8", compressors=self.zstd, dimension_names=("time", "variable", "slab", "axis"),
+                           fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
         self.create_mask(group)
         return group
 
@@ -241,12 +246,13 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             """``target`` coded as its residual against its prediction from ``past``: (bytes with
             the coefficients, the reader's values, squared error, base, stream, bound, coefficients),
             or None where the probe says it cannot pay."""
-            c, guess, residual_bytes = temporal.fitted(past, target, probe)
+            c, motion, guess, residual_bytes = temporal.fitted(past, target, probe)
             if not temporal.promising(target, guess, probe, residual_bytes):
                 return None
             p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own)
             guess += residual  # what the reader adds up
-            return (len(p_blob) + temporal.COEF_BYTES, guess, bases.sse(guess, target), p_base, p_blob, p_bound, c)
+            return (len(p_blob) + temporal.COEF_BYTES, guess, bases.sse(guess, target), p_base, p_blob, p_bound,
+                    c, motion)  # fmt: skip
 
         # at equal bytes per stream, the keyframe of a chain (a slab of a variable over a group of
         # timesteps) that time pays on gets KEY_WEIGHT times its share and the chain's other streams
@@ -267,6 +273,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 which = np.zeros(bounds.shape, dtype=np.uint8)
                 pred = np.zeros(bounds.shape, dtype=np.uint8)
                 coef = np.zeros((k, nslabs, temporal.COEFS), dtype=np.float32)
+                motion = np.zeros((k, nslabs, 3), dtype=np.int8)
                 coded = np.empty(volume.shape, dtype=np.float32)
                 for v in range(k):
                     target_all = to_unit(volume[v], self.vmin[v], self.span[v]) if unit else volume[v]
@@ -305,8 +312,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                                     err = own[2]
                                 take = new is not None and (new[2] <= reference[2] or better(new, own, target, v))
                             if take:
-                                (_, values, err, base, blob, bounds[v, s], c), pred[v, s] = new, len(past)
-                                coef[v, s] = c
+                                (_, values, err, base, blob, bounds[v, s], c, m), pred[v, s] = new, len(past)
+                                coef[v, s], motion[v, s] = c, m
                         saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES if pred[v, s] else 0)
                         saved[v]["bytes_without_time"] += reference[0]
                         saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
@@ -327,6 +334,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 group[BASE_ARRAY][i] = which
                 group[temporal.PRED_ARRAY][i] = pred
                 group[temporal.COEF_ARRAY][i] = coef
+                group[temporal.MOTION_ARRAY][i] = motion
                 group[CORRECTED_ARRAY][i] = np.zeros(bounds.shape, dtype=np.uint8) if net is None else \
                     self._worth_correcting(net, volume, coded, bounds, plan["space"])  # fmt: skip
             return saved

@@ -53,7 +53,7 @@ class CorrectedSZ3Store(LatentStore):
     method = layout.NAME
     label = layout.LABEL
     ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY,
-              "correction/")
+              temporal.MOTION_ARRAY, "correction/")
     #: the decoded streams kept for the predictions of the timesteps after them (format 9 on): at
     #: most this many timesteps of each (variable, slab), the ones used last (a pass over time
     #: needs four, temporal.MAX_ORDER; two threads at other timesteps, two more)
@@ -131,6 +131,10 @@ class CorrectedSZ3Store(LatentStore):
                                 temporal.COEF_ARRAY: ((t, k, n, temporal.coefs_of(self.attrs["format_version"])),
                                                       np.dtype("float32"))})  # fmt: skip
             self._pred_array, self._coef_array = self.group[temporal.PRED_ARRAY], self.group[temporal.COEF_ARRAY]
+        self._motion_array = self._motion = None
+        if self.attrs["format_version"] >= 11:
+            self._check_shapes({temporal.MOTION_ARRAY: ((t, k, len(self.slabs), 3), np.dtype("int8"))})
+            self._motion_array = self.group[temporal.MOTION_ARRAY]
         self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
         self._history_lock = threading.Lock()
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
@@ -260,9 +264,10 @@ class CorrectedSZ3Store(LatentStore):
             self._bases = names[which]
         return self._bases[t]
 
-    def predictions(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(T, K, slabs) how each stream is predicted (0: not, 1: from t-1, 2: from t-1 and t-2) and
-        (T, K, slabs, 4) the coefficients (cvr.codecs.temporal); None before format 9."""
+    def predictions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(T, K, slabs) how each stream is predicted (0: not, 1: from t-1, 2: from t-1 and t-2, ...),
+        (T, K, slabs, 16) the coefficients (4 in format 9; cvr.codecs.temporal) and (T, K, slabs, 3)
+        each stream's motion (zeros before format 11); None before format 9."""
         if self._pred_array is None:
             return None
         if self._pred is None:  # small, read once
@@ -272,8 +277,17 @@ class CorrectedSZ3Store(LatentStore):
                                                temporal.max_order_of(self.attrs["format_version"]))  # fmt: skip
             if wrong:
                 raise StoreError(f"{self.path}: array {temporal.PRED_ARRAY} {wrong}; the store is damaged.")
-            self._pred, self._coef = pred, coef
-        return self._pred, self._coef
+            motion = np.zeros((*pred.shape, 3), dtype=np.int8)
+            if self._motion_array is not None:
+                motion = read_every_chunk(self._motion_array, str(self.path), self.sealed)
+                far = np.abs(motion.astype(np.int64)) > temporal.MAX_MOTION
+                if far.any():
+                    bad = int(np.flatnonzero(far.any(axis=(1, 2, 3)))[0])
+                    raise StoreError(f"{self.path}: array {temporal.MOTION_ARRAY} holds a motion of more than "
+                                     f"{temporal.MAX_MOTION} voxels a timestep at timestep {bad}; the store is "
+                                     "damaged.")  # fmt: skip
+            self._pred, self._coef, self._motion = pred, coef, motion
+        return self._pred, self._coef, self._motion
 
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
@@ -305,7 +319,8 @@ class CorrectedSZ3Store(LatentStore):
         items = [(name, blob, base, s) for name, blob, base, (_, s) in zip(names, blobs, base_of, streams, strict=True)]
         return bases.decode_each(self._sz3_values, items, base_of)
 
-    def _predicted(self, t: int, streams: list[tuple[int, int]], pred: np.ndarray, coef: np.ndarray) -> list:
+    def _predicted(self, t: int, streams: list[tuple[int, int]], pred: np.ndarray, coef: np.ndarray,
+                   motion: np.ndarray) -> list:  # fmt: skip
         """:meth:`_decoded` with each stream's prediction from the timesteps before it added (at
         most ``keyframe_every - 1`` of them decoded), the last ones kept for the next timestep's."""
         out: list = [None] * len(streams)
@@ -321,13 +336,13 @@ class CorrectedSZ3Store(LatentStore):
         for j in range(1, temporal.MAX_ORDER + 1):  # check_predictions: the timesteps before are in this group
             need = [streams[i] for i in missing if orders[i] >= j]
             if need:
-                before.update(((st, j), v) for st, v in zip(need, self._predicted(t - j, need, pred, coef),
+                before.update(((st, j), v) for st, v in zip(need, self._predicted(t - j, need, pred, coef, motion),
                                                             strict=True))  # fmt: skip
 
         def added(i: int, values: np.ndarray) -> np.ndarray:
             k, s = streams[i]
             history = [before[(k, s), j] for j in range(1, orders[i] + 1)]
-            guess = temporal.predict(history, coef[t, k, s])
+            guess = temporal.predict(temporal.moved(history, motion[t, k, s]), coef[t, k, s])
             guess += values  # as the encoder added them up
             return guess
 
