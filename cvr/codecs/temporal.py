@@ -53,7 +53,10 @@ MAX_ORDER, MAX_ORDER_FORMAT_9 = 4, 2
 #: the coefficients a predicted stream has, and their bytes (float32); format 9's had 4: c1, c2,
 #: c3, c0 of c1 x(t-1) + c2 x(t-2) + c3 B(x(t-1)) + c0
 COEFS, COEFS_FORMAT_9 = len(TERMS), 4
-COEF_BYTES = 4 * COEFS + 3  # and its motion (format 11 on: three int8)
+COEF_BYTES = 4 * COEFS
+#: the bytes of a predicted stream's motion where it is not zero (three int8; a zero motion, in
+#: a zstd chunk of the timestep's, costs next to nothing and is not counted)
+MOTION_BYTES = 3
 #: at equal bytes per stream, the keyframe of a chain (a slab of a variable over a group of at
 #: least KEY_GROUP timesteps) gets KEY_WEIGHT times its share where the probe says time pays on
 #: it (the next timestep predicted from it nearer the data than KEY_PROBE times its squared error

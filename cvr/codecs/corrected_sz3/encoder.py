@@ -212,12 +212,13 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         # hydration dataset at 32:1 came out 37.4:1 at 32.70 dB, 32.0:1 at 33.19 dB without time.)
         equal_bytes = kind == "stream" or plan["mode"] == "target_ratio"
 
-        def code_residual(values: np.ndarray, v: int, budget: float, own: int) -> tuple:
+        def code_residual(values: np.ndarray, v: int, budget: float, own: int, side: int) -> tuple:
             if not equal_bytes:  # at the stream's bound, as it is coded on its own
                 return code(values, v, budget)
-            # within the bytes of the stream on its own; below its budget where it did not use it (a
-            # field coded as it is in a fraction of it), whose rest the plan gave to other streams
-            return nearest(values, v, (min(budget, own) if kind == "stream" else own) - temporal.COEF_BYTES)
+            # within the bytes of the stream on its own (less ``side``, the prediction's coefficients
+            # and motion); below its budget where it did not use it (a field coded as it is in a
+            # fraction of it), whose rest the plan gave to other streams
+            return nearest(values, v, (min(budget, own) if kind == "stream" else own) - side)
 
         def better(new: tuple, old: tuple, target: np.ndarray, v: int) -> bool:
             """Whether the predicted stream ``new`` beats ``old`` (each: bytes, decoded values,
@@ -249,10 +250,10 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             c, motion, guess, residual_bytes = temporal.fitted(past, target, probe)
             if not temporal.promising(target, guess, probe, residual_bytes):
                 return None
-            p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own)
+            side = temporal.COEF_BYTES + (temporal.MOTION_BYTES if any(motion) else 0)
+            p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own, side)
             guess += residual  # what the reader adds up
-            return (len(p_blob) + temporal.COEF_BYTES, guess, bases.sse(guess, target), p_base, p_blob, p_bound,
-                    c, motion)  # fmt: skip
+            return (len(p_blob) + side, guess, bases.sse(guess, target), p_base, p_blob, p_bound, c, motion)
 
         # at equal bytes per stream, the keyframe of a chain (a slab of a variable over a group of
         # timesteps) that time pays on gets KEY_WEIGHT times its share and the chain's other streams
@@ -314,7 +315,9 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                             if take:
                                 (_, values, err, base, blob, bounds[v, s], c, m), pred[v, s] = new, len(past)
                                 coef[v, s], motion[v, s] = c, m
-                        saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES if pred[v, s] else 0)
+                        saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES + (temporal.MOTION_BYTES if
+                                                                                 motion[v, s].any() else 0)
+                                                          if pred[v, s] else 0)  # fmt: skip
                         saved[v]["bytes_without_time"] += reference[0]
                         saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
                         saved[v]["sse_without_time"] += reference[2]
