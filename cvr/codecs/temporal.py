@@ -90,6 +90,12 @@ def max_order_of(format_version: int) -> int:
     return MAX_ORDER_FORMAT_9 if format_version <= 9 else MAX_ORDER
 
 
+def side_bytes(motion: Sequence[int]) -> int:
+    """The bytes a predicted stream takes beside its residual's stream: its coefficients, and its
+    motion where that is not zero."""
+    return COEF_BYTES + (MOTION_BYTES if any(int(d) for d in motion) else 0)
+
+
 def groups(timesteps: Sequence[int], every: int) -> list[list[int]]:
     """``timesteps`` (contiguous) cut into groups that each start at a keyframe: at a multiple
     of ``every`` and at the first timestep given (a block's first starts a group of its own)."""
@@ -145,27 +151,10 @@ def smooth(values: np.ndarray, buffers: Sequence[np.ndarray] = ()) -> np.ndarray
     return out
 
 
-def _shifted(values: np.ndarray, shift: tuple[int, int, int]) -> np.ndarray:
-    """``values`` (Z, Y, X) moved by ``shift`` voxels, the edge repeated: out[i] = values[i + shift]."""
-    out = values
-    for axis, d in enumerate(shift):
-        n = out.shape[axis]
-        if d == 0 or n == 1:
-            continue
-        cut = [slice(None)] * out.ndim
-        edge = [slice(None)] * out.ndim
-        if d > 0:  # out[i] = values[i + 1], the last one repeated
-            cut[axis], edge[axis] = slice(1, n), slice(n - 1, n)
-            out = np.concatenate([out[tuple(cut)], out[tuple(edge)]], axis=axis)
-        else:  # out[i] = values[i - 1], the first one repeated
-            cut[axis], edge[axis] = slice(0, n - 1), slice(0, 1)
-            out = np.concatenate([out[tuple(edge)], out[tuple(cut)]], axis=axis)
-    return out
-
-
 def _shifted_times(values: np.ndarray, shift: tuple[int, int, int], w: np.float32, out: np.ndarray) -> np.ndarray:
-    """``_shifted(values, shift) * w`` written into ``out`` (of values' shape), with no shifted
-    copy: the same products, so the same bits. One nonzero shift, as :data:`_SHIFTS` has."""
+    """``values`` (Z, Y, X) moved by ``shift`` voxels, the edge repeated (out[i] = values[i + shift]),
+    times ``w``, written into ``out`` (of values' shape) with no shifted copy made. One nonzero
+    shift, as :data:`_SHIFTS` has."""
     axis = next((a for a, d in enumerate(shift) if d != 0 and values.shape[a] > 1), None)
     if axis is None:
         return np.multiply(values, w, out=out)
@@ -196,7 +185,7 @@ def _terms(history: Sequence[np.ndarray], needed: Sequence[bool] | None = None):
     x1 = np.asarray(history[0], dtype=np.float32)
     yield x1 if want("x1") else None
     for name, shift in zip(TERMS[1:7], _SHIFTS, strict=True):
-        yield _shifted(x1, shift) if want(name) else None
+        yield _shifted_times(x1, shift, np.float32(1.0), np.empty_like(x1)) if want(name) else None
     b = smooth(x1) if want("B x1", "B2 x1", "B3 x1") else None
     yield b if want("B x1") else None
     b = smooth(b) if want("B2 x1", "B3 x1") else None
@@ -270,8 +259,8 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
     # a term whose coefficient is 0 adds nothing (x + 0 t = x for finite t): not made at all.
     # Each term times its coefficient is written into one scratch buffer and added (the shifted
     # copies never made, the smoothed ones into three buffers in turn): five slabs of memory
-    # where one each had taken twenty (a 64^3 slab of all 16 terms predicted in 6.9 ms on this
-    # project's 2-core Xeon, 11.5 before).
+    # where one each had taken twenty (a 64^3 slab of all 16 terms predicted in 6.9 ms on a
+    # 2-core AMD EPYC, 11.5 before).
     needed = c[:-1] != 0
     shape = np.shape(history[0])
     out: np.ndarray | None = None
@@ -305,26 +294,24 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
             free.append(pool[-1])
         return smooth(values, free)
 
+    def add_smoothed(values: np.ndarray, first: int, last: int) -> None:
+        """Terms first..last: ``values`` smoothed once, twice, ..., each made while it or one
+        smoothed further is needed."""
+        for j in range(first, last + 1):
+            if not needed[j : last + 1].any():
+                return
+            values = smoothed(values)
+            add(values, j)
+
     x1 = np.asarray(history[0], dtype=np.float32)
     add(x1, 0)
     for j, shift in enumerate(_SHIFTS, start=1):
         add(x1, j, shift)
-    if needed[7:10].any():
-        b = smoothed(x1)
-        add(b, 7)
-        if needed[8:10].any():
-            b = smoothed(b)
-            add(b, 8)
-            if needed[9]:
-                add(smoothed(b), 9)
+    add_smoothed(x1, 7, 9)
     if len(history) > 1:
         x2 = np.asarray(history[1], dtype=np.float32)
         add(x2, 10)
-        if needed[11:13].any():
-            b = smoothed(x2)
-            add(b, 11)
-            if needed[12]:
-                add(smoothed(b), 12)
+        add_smoothed(x2, 11, 12)
     for j in (2, 3):
         if len(history) > j:
             add(np.asarray(history[j], dtype=np.float32), 11 + j)

@@ -250,7 +250,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             c, motion, guess, residual_bytes = temporal.fitted(past, target, probe)
             if not temporal.promising(target, guess, probe, residual_bytes):
                 return None
-            side = temporal.COEF_BYTES + (temporal.MOTION_BYTES if any(motion) else 0)
+            side = temporal.side_bytes(motion)
             p_base, p_blob, p_bound, residual = code_residual(target - guess, v, budget, own, side)
             guess += residual  # what the reader adds up
             return (len(p_blob) + side, guess, bases.sse(guess, target), p_base, p_blob, p_bound, c, motion)
@@ -315,9 +315,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                             if take:
                                 (_, values, err, base, blob, bounds[v, s], c, m), pred[v, s] = new, len(past)
                                 coef[v, s], motion[v, s] = c, m
-                        saved[v]["bytes"] += len(blob) + (temporal.COEF_BYTES + (temporal.MOTION_BYTES if
-                                                                                 motion[v, s].any() else 0)
-                                                          if pred[v, s] else 0)  # fmt: skip
+                        saved[v]["bytes"] += len(blob) + (temporal.side_bytes(motion[v, s]) if pred[v, s] else 0)
                         saved[v]["bytes_without_time"] += reference[0]
                         saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
                         saved[v]["sse_without_time"] += reference[2]
