@@ -37,7 +37,12 @@ def test_a_golden_store_still_decodes_to_its_values(path):
 
 def test_the_current_formats_golden_store_holds_what_the_format_added():
     """Format 11's store has streams predicted from a moved history (its motions not all zero),
-    so that the golden test guards the moving of it."""
+    format 12's streams predicted from timesteps after them (references with positive offsets),
+    so that the golden test guards the moving and the references."""
     store = LatentStore(GOLDEN / "latent_v11.zarr", device="cpu")
-    pred, _, motion = store.predictions()
+    pred, _, motion, refs = store.predictions()
     assert motion[pred > 0].any() and not motion[pred == 0].any()
+    assert (refs[pred > 0][:, 0] == -1).all()  # format 11's: from the timestep before
+    store = LatentStore(GOLDEN / "latent_v12.zarr", device="cpu")
+    pred, _, motion, refs = store.predictions()
+    assert (refs > 0).any() and motion[pred > 0].any()

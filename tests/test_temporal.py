@@ -478,7 +478,7 @@ def test_a_store_of_a_travelling_field_records_its_motion_and_decodes_within_the
     data, cfg, d, bound = travelling
     encode(cfg, d / "raw.zarr", d / "stats.json", None, d / "moved.zarr")
     store = LatentStore(d / "moved.zarr", device="cpu")
-    pred, _, motion = store.predictions()
+    pred, _, motion, _ = store.predictions()
     assert pred[1:].all() and (motion[pred > 0] == (1, 0, 0)).all() and not motion[pred == 0].any()
     decoded = np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
     assert np.abs(decoded.astype(np.float64) - data).max() <= bound
@@ -510,3 +510,96 @@ def test_a_motion_beyond_the_largest_is_refused_even_resealed(travelling, tmp_pa
     with pytest.raises(CvrError, match=f"array {temporal.MOTION_ARRAY} holds a motion of more than "
                                        f"{temporal.MAX_MOTION} voxels a timestep at timestep 3"):  # fmt: skip
         LatentStore(copy, device="cpu").decode_timestep(5)
+
+
+def test_a_group_is_coded_in_a_pyramid_each_timestep_from_the_nearest_coded_before_it():
+    """Format 12: the keyframe, the group's last, then halfway between, the earlier half first;
+    each timestep's references the four nearest coded before it, nearest first, the earlier of
+    two as near."""
+    assert temporal.coding_order(range(8)) == [0, 7, 3, 1, 2, 5, 4, 6]
+    assert temporal.coding_order([5]) == [5] and temporal.coding_order([4, 5]) == [4, 5]
+    for steps in (range(3, 15), range(16), range(2, 9)):
+        order = temporal.coding_order(steps)
+        assert sorted(order) == list(steps) and order[:2] == [steps[0], steps[-1]]
+    refs = temporal.references(temporal.coding_order(range(8)))
+    assert refs[0] == [] and refs[7] == [0] and refs[3] == [0, 7] and refs[2] == [1, 3, 0, 7]
+    assert refs[4] == [3, 5, 2, 1]  # 1 and 7 both three away: the earlier
+    assert temporal.implied_refs(np.array([0, 2, 4])).tolist() == [[0, 0, 0, 0], [-1, -2, 0, 0], [-1, -2, -3, -4]]
+
+
+def test_the_history_moves_by_each_references_own_distance_the_one_after_backwards():
+    rng = np.random.default_rng(5)
+    history = list(rng.normal(size=(2, 6, 7, 8)).astype(np.float32))
+    before, after = temporal.moved(history, (0, 1, 0), [2, -1])  # t-2 and t+1
+    assert np.array_equal(before[:, 2:], history[0][:, :-2]) and np.array_equal(after[:, :-1], history[1][:, 1:])
+
+
+def test_the_check_of_references_names_what_is_wrong():
+    order = temporal.coding_order(range(8))
+    pred = np.zeros((8, 1, 2), dtype=np.uint8)
+    refs = np.zeros((8, 1, 2, temporal.MAX_ORDER), dtype=np.int16)
+    for t, rs in temporal.references(order).items():
+        pred[t], refs[t, :, :, : len(rs)] = len(rs), [r - t for r in rs]
+    coef = np.zeros((8, 1, 2, temporal.COEFS), dtype=np.float32)
+    assert temporal.check_references(pred, refs, coef, 8) is None
+    assert "more than 6 other timesteps" in temporal.check_references(pred, refs, coef, 7)
+    bad = refs.copy()
+    bad[3, 0, 1, 1] = 0
+    assert "from timestep 3 (array stream_refs), its own" in temporal.check_references(pred, bad, coef, 8)
+    bad[3, 0, 1, 1] = 5
+    assert "slab 1) of timestep 3 from timestep 8" in temporal.check_references(pred, bad, coef, 8)
+    bad = refs.copy()
+    bad[0, 0, 0, 0], p = 7, pred.copy()
+    p[0, 0, 0] = 1  # the keyframe from the group's last, which is from the keyframe
+    assert "timesteps 0 and 7 each need the other" in temporal.check_references(p, bad, coef, 8)
+    p[0, 0, 0] = 5
+    assert "other than 0 to 4" in temporal.check_references(p, refs, coef, 8)
+    coef[2, 0, 0, 3] = np.inf
+    assert "non-finite" in temporal.check_references(pred, refs, coef, 8)
+
+
+def test_a_store_predicts_streams_from_either_side_and_one_timestep_decodes_only_what_it_refers_to(
+        dense, monkeypatch):  # fmt: skip
+    """keyframe_every 4: each group coded 0, 3, 1, 2 (of its own); timestep 1 from 0 and 3, so
+    decoding it decodes 0 and 3 and nothing of 2; the values those of a pass in order."""
+    store = _store(dense, "bound_timed")
+    pred, _, _, refs = store.predictions()
+    assert (refs[pred > 0] > 0).any()  # from a timestep after
+    expected = _decoded(store)
+    fresh = LatentStore(store.path, device="cpu")
+    seen = []
+    real = CorrectedSZ3Store._decoded
+
+    def counting(self, t, streams):
+        seen.append(t)
+        return real(self, t, streams)
+
+    monkeypatch.setattr(CorrectedSZ3Store, "_decoded", counting)
+    assert np.array_equal(fresh.decode_timestep(5), expected[5])
+    wants = {5} | {5 + int(o) for o in refs[5][pred[5] > 0].ravel() if o}
+    wants |= {r + int(o) for r in list(wants) for o in refs[r][pred[r] > 0].ravel() if o}
+    assert set(seen) <= wants and 6 not in seen
+
+
+def test_references_that_make_streams_need_each_other_are_refused_even_resealed(dense, tmp_path):
+    from cvr.integrity import consolidate, seal
+
+    src = _store(dense, "bound_timed").path
+    copy = tmp_path / "copy.zarr"
+    shutil.copytree(src, copy)
+    pred = zarr.open_array(copy / temporal.PRED_ARRAY, mode="r")[...]
+    array = zarr.open_array(copy / temporal.REFS_ARRAY, mode="r+")
+    t = int(np.flatnonzero((pred[:, :, 0] > 0).any(axis=1) & (np.arange(T) % 4 == 3))[0])  # a group's last
+    values = array[t - 3]  # its keyframe made to refer to it (a cycle: 3 after it refers back)
+    values[..., 0] = 3
+    array[t - 3] = values
+    p = zarr.open_array(copy / temporal.PRED_ARRAY, mode="r+")
+    keyed = p[t - 3]
+    keyed[...] = 1
+    p[t - 3] = keyed
+    consolidate(copy)
+    seal(copy)
+    consolidate(copy)
+    with pytest.raises(CvrError, match=f"array {temporal.PRED_ARRAY} makes the streams of timesteps .* each need "
+                                       "the other"):  # fmt: skip
+        LatentStore(copy, device="cpu").decode_timestep(t)

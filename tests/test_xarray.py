@@ -138,6 +138,7 @@ def test_a_corrupt_chunk_raises_the_sentence_cvr_decode_raises(long_store, tmp_p
     chunk.write_bytes(bytes(data))
     ds = cvr.open_dataset(copy)
     name = next(iter(ds.data_vars))
-    assert np.isfinite(ds[name].isel(time=6).values).all()  # the others decode
+    # the others decode (the keyframe, coded on its own: timesteps of 7's group may be predicted from it)
+    assert np.isfinite(ds[name].isel(time=0).values).all()
     with pytest.raises(CvrError, match=r"t7_v0_s0, chunk \(0,\) is corrupt"):
         ds[name].isel(time=7).load()

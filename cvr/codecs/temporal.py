@@ -18,6 +18,15 @@ stream is coded on its own, as before format 9. The second coding is tried only 
 says it may pay (:func:`promising`: SZ3's residual stream smaller than its stream of the values
 at the stream's bound), which keeps encoding sparse dumps about as fast as without time.
 
+**The timesteps either side** (format 12 on): a group of timesteps is coded in a pyramid
+(:func:`coding_order`): its keyframe, its last timestep, then each timestep halfway between two
+coded ones, so most streams are predicted from decoded timesteps on either side of them (a
+video coder's B-frames), from the nearest four coded before them (:func:`references`; array
+``stream_refs``). Interpolating in time beats extrapolating where a field moves: the
+time-dense flame within 1e-3 of the range, 1.55 times fewer bytes predicted from both sides
+against 1.15 from the timesteps before alone (``/tmp`` experiment of this format's change,
+same residual coder); on the time-dense turbulence the two are within 2 %.
+
 **Random access stays bounded**: every ``keyframe_every``-th timestep (and the first of each
 block of timesteps a cluster job codes) is a keyframe, coded on its own, so decoding any
 timestep decodes at most ``keyframe_every - 1`` others. Decoder and encoder compute the
@@ -32,9 +41,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-#: array (T, K, slabs) uint8: 0 a stream coded on its own, 1 its residual against a prediction
-#: from timestep t-1, 2 from t-1 and t-2
+#: array (T, K, slabs) uint8: 0 a stream coded on its own, else how many references its
+#: prediction is made from: before format 12, j is from t-1, ..., t-j; from format 12 the first j
+#: of the stream's references (:data:`REFS_ARRAY`)
 PRED_ARRAY = "stream_pred"
+#: array (T, K, slabs, MAX_ORDER) int16 (format 12 on): each predicted stream's references, the
+#: timesteps its prediction is made from, nearest first, as offsets from its own timestep (r - t:
+#: -1 the timestep before, 2 the one after next); the first stream_pred of them are used, the
+#: rest 0. The terms of :data:`TERMS` take them in this order (x1 the first reference, ...)
+REFS_ARRAY = "stream_refs"
+#: the first format whose predictions have references of their own (:data:`REFS_ARRAY`)
+REFS_FORMAT = 12
 #: array (T, K, slabs, COEFS) float32: each predicted stream's coefficients (:data:`TERMS`)
 COEF_ARRAY = "stream_coef"
 #: the terms of the prediction from format 10, each times its coefficient, summed in this
@@ -94,6 +111,44 @@ def side_bytes(motion: Sequence[int]) -> int:
     """The bytes a predicted stream takes beside its residual's stream: its coefficients, and its
     motion where that is not zero."""
     return COEF_BYTES + (MOTION_BYTES if any(int(d) for d in motion) else 0)
+
+
+def coding_order(steps: Sequence[int]) -> list[int]:
+    """A group's timesteps (contiguous) in the order they are coded (format 12 on): its first (the
+    keyframe), its last, then the timestep halfway between two coded ones (the earlier one where
+    two are), the earlier half first: a pyramid, as a video coder's B-frames, so that most
+    timesteps are predicted from timesteps on either side of them."""
+    steps = [int(t) for t in steps]
+    if len(steps) <= 2:
+        return steps
+    out = [steps[0], steps[-1]]
+    spans = [(0, len(steps) - 1)]
+    while spans:  # depth first, the earlier half first
+        a, b = spans.pop()
+        if b - a < 2:
+            continue
+        m = (a + b) // 2
+        out.append(steps[m])
+        spans += [(m, b), (a, m)]
+    return out
+
+
+def references(order: Sequence[int], most: int | None = None) -> dict[int, list[int]]:
+    """Each timestep's references in a group coded in ``order``: the ``most`` (:data:`MAX_ORDER`)
+    timesteps coded before it nearest to it, nearest first (of two as near, the earlier)."""
+    most = MAX_ORDER if most is None else int(most)
+    out: dict[int, list[int]] = {}
+    for i, t in enumerate(order):
+        out[int(t)] = sorted((int(r) for r in order[:i]), key=lambda r: (abs(t - r), r > t))[:most]
+    return out
+
+
+def implied_refs(pred: np.ndarray) -> np.ndarray:
+    """The references of a store before format 12 as :data:`REFS_ARRAY` holds them: a stream
+    predicted from j timesteps is from t-1, ..., t-j (offsets -1, ..., -j, the rest 0)."""
+    pred = np.asarray(pred)
+    offsets = -np.arange(1, MAX_ORDER + 1, dtype=np.int16)
+    return np.where(np.arange(MAX_ORDER) < pred[..., None], offsets, 0).astype(np.int16)
 
 
 def groups(timesteps: Sequence[int], every: int) -> list[list[int]]:
@@ -321,15 +376,19 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
     return out
 
 
-def moved(history: Sequence[np.ndarray], motion: Sequence[int]) -> list[np.ndarray]:
-    """The history (t-1, t-2, ...) each moved by its distance in time times ``motion`` (z, y, x
-    voxels a timestep), its edges repeated: x(t-j) at voxel i - j m is put at i (copies of
-    values, no arithmetic: the same bits on every machine). No motion: the history as it is."""
+def moved(history: Sequence[np.ndarray], motion: Sequence[int],
+          distances: Sequence[int] | None = None) -> list[np.ndarray]:  # fmt: skip
+    """The history each moved by its distance in time times ``motion`` (z, y, x voxels a
+    timestep), its edges repeated: the reference at distance j (t - r: 1 the timestep before, -1
+    the one after; 1, 2, ... by default, t-1, t-2, ... as before format 12) at voxel i - j m is
+    put at i (copies of values, no arithmetic: the same bits on every machine). No motion: the
+    history as it is."""
     m = [int(d) for d in motion]
     if not any(m):
         return list(history)
+    distances = range(1, len(history) + 1) if distances is None else [int(j) for j in distances]
     out = []
-    for j, values in enumerate(history, start=1):
+    for j, values in zip(distances, history, strict=True):
         v = np.asarray(values, dtype=np.float32)
         for axis, d in enumerate(m):
             if d:
@@ -354,42 +413,48 @@ def _moved_error(values: np.ndarray, past: np.ndarray, motion: Sequence[int]) ->
     return float(np.mean(np.square(diff, dtype=np.float64))) if diff.size else math.inf
 
 
-def motion_of(past: np.ndarray, values: np.ndarray, largest: int | None = None) -> tuple[int, int, int]:
-    """The motion (z, y, x whole voxels, each at most ``largest``, :data:`MAX_MOTION` by default)
-    that moves ``past`` (the decoded values at t-1) nearest ``values``: one axis at a time, z
-    then y then x, each the best shift given the others; (0, 0, 0) unless a motion is nearer by
-    more than a part in a thousand (a still field keeps its history as it is)."""
+def motion_of(past: np.ndarray, values: np.ndarray, largest: int | None = None,
+              distance: int = 1) -> tuple[int, int, int]:  # fmt: skip
+    """The motion (z, y, x whole voxels a timestep, each at most ``largest``, :data:`MAX_MOTION`
+    by default) that moves ``past`` (the decoded values ``distance`` timesteps before, by
+    ``distance`` times the motion) nearest ``values``: one axis at a time, z then y then x, each
+    the best shift given the others; (0, 0, 0) unless a motion is nearer by more than a part in a
+    thousand (a still field keeps its history as it is)."""
     largest = MAX_MOTION if largest is None else int(largest)
+    j = int(distance)
     values = np.asarray(values, dtype=np.float32)
     past = np.asarray(past, dtype=np.float32)
     m = [0, 0, 0]
     still = best = _moved_error(values, past, m)
     for axis in range(values.ndim):
         for d in range(-largest, largest + 1):
-            if d == m[axis] or values.shape[axis] <= 2 * abs(d):
+            if d == m[axis] or values.shape[axis] <= 2 * abs(j * d):
                 continue
             trial = list(m)
             trial[axis] = d
-            e = _moved_error(values, past, trial)
+            e = _moved_error(values, past, [j * q for q in trial])
             if e < best:
                 best, m = e, trial
     return tuple(m) if best < 0.999 * still else (0, 0, 0)
 
 
-def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float) -> tuple:
-    """The coefficients, motion and prediction of ``values`` from ``history``: of all the terms,
-    or of :data:`SIMPLE`'s alone, each from the history as it is and, where :func:`motion_of`
-    finds one, from it moved; the one whose SZ3 stream of the residual at ``bound`` is smallest
-    (the smaller squared error where there is no bound); and that stream's bytes (None without a
-    bound), for :func:`promising`."""
+def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
+           distances: Sequence[int] | None = None) -> tuple:  # fmt: skip
+    """The coefficients, motion and prediction of ``values`` from ``history`` (its references,
+    at ``distances`` timesteps: 1, 2, ... by default), of all the terms, or of :data:`SIMPLE`'s
+    alone, each from the history as it is and, where :func:`motion_of` finds one, from it moved;
+    the one whose SZ3 stream of the residual at ``bound`` is smallest (the smaller squared error
+    where there is no bound); and that stream's bytes (None without a bound), for
+    :func:`promising`."""
+    distances = list(range(1, len(history) + 1)) if distances is None else [int(j) for j in distances]
     motions = [(0, 0, 0)]
     if MAX_MOTION > 0 and np.ndim(values) == 3:
-        found = motion_of(history[0], values)
+        found = motion_of(history[0], values, distance=distances[0])
         if any(found):
             motions.append(found)
     best = None
     for m in motions:
-        past = moved(history, m)
+        past = moved(history, m, distances)
         for only in (None, SIMPLE):
             c = fit(past, values, only)
             guess = predict(past, c)
@@ -442,4 +507,66 @@ def check_predictions(pred: np.ndarray, coef: np.ndarray, every: int, max_order:
                     f"(codec.temporal.keyframe_every {every})")
     if not np.isfinite(coef[pred > 0]).all():
         return "has non-finite coefficients"
+    return None
+
+
+def check_references(pred: np.ndarray, refs: np.ndarray, coef: np.ndarray, every: int) -> str | None:
+    """What is wrong with a store's predictions of format 12 on (a sentence's end, after "array
+    stream_pred"), or None: values 0 to :data:`MAX_ORDER`, each reference a timestep of the store
+    other than the stream's own, no streams that need each other, no stream whose decoding needs
+    more than ``every - 1`` other timesteps (its references, theirs, and on), and finite
+    coefficients."""
+    if pred.size == 0:
+        return None
+    if not np.isin(pred, range(MAX_ORDER + 1)).all():
+        return f"holds values other than 0 to {MAX_ORDER}"
+    n = pred.shape[0]
+    used = np.arange(MAX_ORDER) < pred[..., None].astype(np.int64)  # (T, K, S, MAX_ORDER)
+    where = np.arange(n)[:, None, None, None] + refs.astype(np.int64)
+    bad = used & ((refs == 0) | (where < 0) | (where >= n))
+    if bad.any():
+        t, k, s, j = (int(a[0]) for a in np.nonzero(bad))
+        return (f"predicts stream (variable {k}, slab {s}) of timestep {t} from timestep {int(where[t, k, s, j])} "
+                f"(array {REFS_ARRAY}), {'its own' if refs[t, k, s, j] == 0 else 'not in the store'}")
+    # each (variable, slab) column of distinct references once: what a stream's decoding needs
+    columns: dict = {}
+    for k in range(pred.shape[1]):
+        for s in range(pred.shape[2]):
+            key = (pred[:, k, s].tobytes(), np.where(used[:, k, s], refs[:, k, s], 0).tobytes())
+            columns.setdefault(key, (k, s))
+    for k, s in columns.values():
+        wrong = _check_column([[int(t + refs[t, k, s, j]) for j in range(int(pred[t, k, s]))] for t in range(n)],
+                              every)  # fmt: skip
+        if wrong:
+            return wrong
+    if not np.isfinite(coef[pred > 0]).all():
+        return "has non-finite coefficients"
+    return None
+
+
+def _check_column(refs_of: list[list[int]], every: int) -> str | None:
+    """The check of :func:`check_references` over one (variable, slab) column: ``refs_of[t]`` the
+    timesteps stream t is predicted from. A walk depth first, without recursion (a damaged store
+    may chain every timestep), each stream's needs found once."""
+    needs: dict[int, set[int]] = {}
+    for start in range(len(refs_of)):
+        if start in needs:
+            continue
+        stack, path = [(start, iter(refs_of[start]))], {start}
+        while stack:
+            t, pending = stack[-1]
+            r = next(pending, None)
+            if r is None:
+                need = set(refs_of[t]).union(*(needs[q] for q in refs_of[t]))
+                if len(need) > max(0, every - 1):
+                    return (f"makes a stream of timestep {t} need more than {every - 1} other timesteps "
+                            f"(codec.temporal.keyframe_every {every})")  # fmt: skip
+                needs[t] = need
+                path.discard(t)
+                stack.pop()
+            elif r in path:
+                return f"makes the streams of timesteps {r} and {t} each need the other (array {REFS_ARRAY})"
+            elif r not in needs:
+                path.add(r)
+                stack.append((r, iter(refs_of[r])))
     return None

@@ -33,7 +33,7 @@ from cvr.integrity import (
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 11
+FORMAT_VERSION = 12
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
@@ -47,8 +47,10 @@ FORMAT_VERSION = 11
 # 10: each stream is a float32 array of its slab whose codec (cvr.codecs.zarr_codec) names its
 # base, so that a plain Zarr reader decodes it (before: the stream's bytes as a uint8 array)
 # 11: a predicted stream may move its history first, whole voxels a timestep (array
-# stream_motion: a front that travels is predicted where it has gone)
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11)
+# stream_motion: a front that travels is predicted where it has gone); 12: a group of timesteps
+# is coded in a pyramid, a stream predicted from the coded timesteps nearest it on either side
+# (array stream_refs: its references)
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12)
 
 #: the first format whose stores are sealed (4), and whose seal binds every chunk (7)
 SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7

@@ -17,7 +17,10 @@ predictions of 16 terms from up to four timesteps before) is format 9's config o
 timesteps, drifted the same way, so that it has streams predicted from three and four before.
 Format 11's (a predicted stream's history moved by its motion, array stream_motion) is format
 10's config, each timestep also moved one voxel along x from the one before, so that it has
-streams predicted from a moved history.
+streams predicted from a moved history. Format 12's (a group coded in a pyramid, each stream
+predicted from the coded timesteps nearest it on either side, array stream_refs) is format 11's
+config: its five timesteps are coded 0, 4, 2, 1, 3, so that it has streams predicted from
+timesteps after them.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.

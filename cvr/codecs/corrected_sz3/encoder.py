@@ -90,7 +90,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
     def block_arrays(self, plan: dict, written: dict) -> list[str]:
         return ["sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY,
-                temporal.MOTION_ARRAY]
+                temporal.MOTION_ARRAY, temporal.REFS_ARRAY]
 
     def create(self, path: Path, plan: dict | None = None, written: dict | None = None) -> zarr.Group:
         t, k = self.shape[:2]
@@ -107,8 +107,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         group.create_array(BASE_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
-        # each stream coded on its own (0) or from the timesteps before it (1 to 4), and the prediction's
-        # coefficients (cvr.codecs.temporal)
+        # each stream coded on its own (0) or from 1 to 4 other timesteps (its references), and the
+        # prediction's coefficients (cvr.codecs.temporal)
         group.create_array(temporal.PRED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
                            dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
@@ -121,6 +121,11 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         group.create_array(temporal.MOTION_ARRAY, shape=(t, k, len(self.slabs), 3), chunks=(1, k, len(self.slabs), 3),
                            dtype="int8", compressors=self.zstd, dimension_names=("time", "variable", "slab", "axis"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
+        # each predicted stream's references, nearest first, as offsets from its timestep (r - t)
+        group.create_array(temporal.REFS_ARRAY, shape=(t, k, len(self.slabs), temporal.MAX_ORDER),
+                           chunks=(1, k, len(self.slabs), temporal.MAX_ORDER), dtype="int16", compressors=self.zstd,
+                           dimension_names=("time", "variable", "slab", "reference"), fill_value=0,
+                           config=ARRAY_CONFIG)  # fmt: skip
         self.create_mask(group)
         return group
 
@@ -243,11 +248,13 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             return np.ascontiguousarray(to_unit(values, self.vmin[v], self.span[v]) if unit else values,
                                         dtype=np.float32)  # fmt: skip
 
-        def predicted(target: np.ndarray, past: list, v: int, budget: float, own: int, probe: float):
-            """``target`` coded as its residual against its prediction from ``past``: (bytes with
-            the coefficients, the reader's values, squared error, base, stream, bound, coefficients),
-            or None where the probe says it cannot pay."""
-            c, motion, guess, residual_bytes = temporal.fitted(past, target, probe)
+        def predicted(target: np.ndarray, past: list, distances: list, v: int, budget: float, own: int,
+                      probe: float):  # fmt: skip
+            """``target`` coded as its residual against its prediction from ``past`` (its references'
+            decoded values, ``distances`` timesteps away): (bytes with the coefficients, the reader's
+            values, squared error, base, stream, bound, coefficients, motion), or None where the
+            probe says it cannot pay."""
+            c, motion, guess, residual_bytes = temporal.fitted(past, target, probe, distances)
             if not temporal.promising(target, guess, probe, residual_bytes):
                 return None
             side = temporal.side_bytes(motion)
@@ -261,12 +268,16 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         weigh = kind == "stream" and every > 1
 
         def encode_group(steps: list[int]) -> dict:
-            history: dict = {}  # (v, s): the decoded values of the last MAX_ORDER timesteps, newest first
+            # coded in a pyramid (temporal.coding_order), each timestep from the nearest coded before it
+            order = temporal.coding_order(steps)
+            refs_of = temporal.references(order)
+            last_use = {r: max((j for j, u in enumerate(order) if r in refs_of[u]), default=-1) for r in order}
+            history: dict = {}  # (v, s): {timestep: decoded values} of the timesteps still to be referred to
             n = len(steps)
             share = np.ones((k, nslabs))  # each chain's factor on its streams' budgets after the keyframe
-            ahead: dict = {}  # (v, s): the stream on its own at its share of the group's second timestep
+            ahead: dict = {}  # (v, s): the stream on its own at its share of the timestep after the keyframe
             saved = [{"bytes": 0, "bytes_without_time": 0, "sse": 0.0, "sse_without_time": 0.0} for _ in range(k)]
-            for idx, i in enumerate(steps):
+            for idx, i in enumerate(order):
                 volume = np.asarray(self.data[i], dtype=np.float32)
                 if self.mask is not None:
                     group["mask"][i] = np.asarray(self.mask[i])
@@ -275,6 +286,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 pred = np.zeros(bounds.shape, dtype=np.uint8)
                 coef = np.zeros((k, nslabs, temporal.COEFS), dtype=np.float32)
                 motion = np.zeros((k, nslabs, 3), dtype=np.int8)
+                refs = np.zeros((k, nslabs, temporal.MAX_ORDER), dtype=np.int16)
+                distances = [i - r for r in refs_of[i]]
                 coded = np.empty(volume.shape, dtype=np.float32)
                 for v in range(k):
                     target_all = to_unit(volume[v], self.vmin[v], self.span[v]) if unit else volume[v]
@@ -282,17 +295,18 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
                         budget = alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
                         # the stream on its own at its share: what it is without time
-                        alone = ahead.pop((v, s), None) if idx == 1 else None
+                        alone = ahead.pop((v, s), None) if n > 1 and i == steps[1] else None
                         base, blob, bounds[v, s], values = alone or code(target, v, budget)
                         own = (len(blob), values, bases.sse(values, target))
                         reference = own  # the store without time: every stream on its own at its share
                         err = own[2]
-                        past = history.get((v, s), [])
+                        decoded = history.setdefault((v, s), {})
+                        past = [decoded[r] for r in refs_of[i]]
                         if idx == 0 and weigh and n >= temporal.KEY_GROUP:
                             # the probe: the next timestep predicted from this stream, both at their share
                             following = target_of(steps[1], v, s)
                             ahead[v, s] = nxt = code(following, v, budget)
-                            trial = predicted(following, [values], v, budget, len(nxt[1]),
+                            trial = predicted(following, [values], [steps[1] - i], v, budget, len(nxt[1]),
                                               bounds[v, s] / float(self.span[v]))  # fmt: skip
                             if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
                                 share[v, s] = (n - temporal.KEY_WEIGHT) / (n - 1)
@@ -301,11 +315,11 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                         elif past:
                             probe = bounds[v, s] / (1.0 if kind == "bound" else float(self.span[v]))
                             if share[v, s] == 1:
-                                new = predicted(target, past, v, budget, own[0], probe)
+                                new = predicted(target, past, distances, v, budget, own[0], probe)
                                 take = new is not None and better(new, own, target, v)
                             else:  # a chain whose keyframe took more: the stream has less than its share
                                 less = budget * share[v, s]
-                                new = predicted(target, past, v, less, int(less), probe)
+                                new = predicted(target, past, distances, v, less, int(less), probe)
                                 if new is None or new[2] > reference[2]:
                                     # time does not pay here: the stream on its own within the bytes left to it
                                     base, blob, bounds[v, s], values = code(target, v, less)
@@ -315,11 +329,14 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                             if take:
                                 (_, values, err, base, blob, bounds[v, s], c, m), pred[v, s] = new, len(past)
                                 coef[v, s], motion[v, s] = c, m
+                                refs[v, s, : len(past)] = [r - i for r in refs_of[i]]
                         saved[v]["bytes"] += len(blob) + (temporal.side_bytes(motion[v, s]) if pred[v, s] else 0)
                         saved[v]["bytes_without_time"] += reference[0]
                         saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
                         saved[v]["sse_without_time"] += reference[2]
-                        history[v, s] = [values, *past][: temporal.MAX_ORDER]
+                        decoded[i] = values
+                        for r in [r for r in decoded if last_use[r] <= idx]:  # no timestep after refers to it
+                            del decoded[r]
                         coded[v, a:b] = values
                         which[v, s] = self.bases.index(base)
                         # a plain Zarr reader decodes it through cvr's codec of its base, to the
@@ -336,6 +353,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 group[temporal.PRED_ARRAY][i] = pred
                 group[temporal.COEF_ARRAY][i] = coef
                 group[temporal.MOTION_ARRAY][i] = motion
+                group[temporal.REFS_ARRAY][i] = refs
                 group[CORRECTED_ARRAY][i] = np.zeros(bounds.shape, dtype=np.uint8) if net is None else \
                     self._worth_correcting(net, volume, coded, bounds, plan["space"])  # fmt: skip
             return saved

@@ -6,6 +6,7 @@ the registry, :mod:`cvr.codecs.abc`).
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
@@ -53,11 +54,14 @@ class CorrectedSZ3Store(LatentStore):
     method = layout.NAME
     label = layout.LABEL
     ARRAYS = ("sz3/", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY,
-              temporal.MOTION_ARRAY, "correction/")
-    #: the decoded streams kept for the predictions of the timesteps after them (format 9 on): at
-    #: most this many timesteps of each (variable, slab), the ones used last (a pass over time
-    #: needs four, temporal.MAX_ORDER; two threads at other timesteps, two more)
-    HISTORY_PER_STREAM = 4
+              temporal.MOTION_ARRAY, temporal.REFS_ARRAY, "correction/")
+    #: the decoded streams kept for the predictions of the timesteps after them (format 9 on): of
+    #: each (variable, slab) a group's worth of timesteps (keyframe_every) while they take at most
+    #: HISTORY_BYTES in all, and never fewer than HISTORY_PER_STREAM; the farthest from the last
+    #: decoded dropped first. A pass over time from t-1 to t-4 needs four (temporal.MAX_ORDER); a
+    #: group coded in a pyramid (format 12) refers across itself, and a pass backwards through 12
+    #: timesteps with six kept decoded three times the streams it did with the group kept
+    HISTORY_PER_STREAM, HISTORY_BYTES = 4, 1 << 30
 
     def __init__(self, path: str | Path, device: str = "auto", precision: str | None = None,
                  nonfinite: str = "restore"):  # fmt: skip
@@ -135,6 +139,10 @@ class CorrectedSZ3Store(LatentStore):
         if self.attrs["format_version"] >= 11:
             self._check_shapes({temporal.MOTION_ARRAY: ((t, k, len(self.slabs), 3), np.dtype("int8"))})
             self._motion_array = self.group[temporal.MOTION_ARRAY]
+        self._refs_array = self._refs = None
+        if self.attrs["format_version"] >= temporal.REFS_FORMAT:
+            self._check_shapes({temporal.REFS_ARRAY: ((t, k, len(self.slabs), temporal.MAX_ORDER), np.dtype("int16"))})
+            self._refs_array = self.group[temporal.REFS_ARRAY]
         self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
         self._history_lock = threading.Lock()
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
@@ -264,17 +272,24 @@ class CorrectedSZ3Store(LatentStore):
             self._bases = names[which]
         return self._bases[t]
 
-    def predictions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """(T, K, slabs) how each stream is predicted (0: not, 1: from t-1, 2: from t-1 and t-2, ...),
-        (T, K, slabs, 16) the coefficients (4 in format 9; cvr.codecs.temporal) and (T, K, slabs, 3)
-        each stream's motion (zeros before format 11); None before format 9."""
+    def predictions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """(T, K, slabs) how many references each stream is predicted from (0: coded on its own),
+        (T, K, slabs, 16) the coefficients (4 in format 9; cvr.codecs.temporal), (T, K, slabs, 3)
+        each stream's motion (zeros before format 11) and (T, K, slabs, 4) its references as
+        offsets from its timestep (before format 12 -1, -2, ...: the timesteps before it); None
+        before format 9."""
         if self._pred_array is None:
             return None
         if self._pred is None:  # small, read once
             pred = read_every_chunk(self._pred_array, str(self.path), self.sealed)
             coef = read_every_chunk(self._coef_array, str(self.path), self.sealed)
-            wrong = temporal.check_predictions(pred, coef, self.keyframe_every,
-                                               temporal.max_order_of(self.attrs["format_version"]))  # fmt: skip
+            if self._refs_array is None:
+                wrong = temporal.check_predictions(pred, coef, self.keyframe_every,
+                                                   temporal.max_order_of(self.attrs["format_version"]))  # fmt: skip
+                refs = temporal.implied_refs(pred)
+            else:
+                refs = read_every_chunk(self._refs_array, str(self.path), self.sealed)
+                wrong = temporal.check_references(pred, refs, coef, self.keyframe_every)
             if wrong:
                 raise StoreError(f"{self.path}: array {temporal.PRED_ARRAY} {wrong}; the store is damaged.")
             motion = np.zeros((*pred.shape, 3), dtype=np.int8)
@@ -286,8 +301,8 @@ class CorrectedSZ3Store(LatentStore):
                     raise StoreError(f"{self.path}: array {temporal.MOTION_ARRAY} holds a motion of more than "
                                      f"{temporal.MAX_MOTION} voxels a timestep at timestep {bad}; the store is "
                                      "damaged.")  # fmt: skip
-            self._pred, self._coef, self._motion = pred, coef, motion
-        return self._pred, self._coef, self._motion
+            self._pred, self._coef, self._motion, self._refs = pred, coef, motion, refs
+        return self._pred, self._coef, self._motion, self._refs
 
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
         """SZ3's (slab, Y, X) values of variable k, original units."""
@@ -320,9 +335,9 @@ class CorrectedSZ3Store(LatentStore):
         return bases.decode_each(self._sz3_values, items, base_of)
 
     def _predicted(self, t: int, streams: list[tuple[int, int]], pred: np.ndarray, coef: np.ndarray,
-                   motion: np.ndarray) -> list:  # fmt: skip
-        """:meth:`_decoded` with each stream's prediction from the timesteps before it added (at
-        most ``keyframe_every - 1`` of them decoded), the last ones kept for the next timestep's."""
+                   motion: np.ndarray, refs: np.ndarray) -> list:  # fmt: skip
+        """:meth:`_decoded` with each stream's prediction from its references added (at most
+        ``keyframe_every - 1`` other timesteps decoded), the last ones kept for the next timestep's."""
         out: list = [None] * len(streams)
         with self._history_lock:
             for i, (k, s) in enumerate(streams):
@@ -332,17 +347,24 @@ class CorrectedSZ3Store(LatentStore):
                     out[i] = kept[t]
         missing = [i for i, v in enumerate(out) if v is None]
         orders = {i: int(pred[t, streams[i][0], streams[i][1]]) for i in missing}
-        before: dict = {}  # (stream, j): its values at t - j, each timestep's read side by side
-        for j in range(1, temporal.MAX_ORDER + 1):  # check_predictions: the timesteps before are in this group
-            need = [streams[i] for i in missing if orders[i] >= j]
-            if need:
-                before.update(((st, j), v) for st, v in zip(need, self._predicted(t - j, need, pred, coef, motion),
-                                                            strict=True))  # fmt: skip
+        wanted: dict = {}  # timestep: the streams needed there, in the order their references name them
+        for j in range(temporal.MAX_ORDER):  # the checks: each reference another timestep of the group, no cycle
+            for i in missing:
+                if orders[i] > j:
+                    k, s = streams[i]
+                    need = wanted.setdefault(t + int(refs[t, k, s, j]), [])
+                    if (k, s) not in need:
+                        need.append((k, s))
+        before: dict = {}  # (stream, timestep): its values there, each timestep's read side by side
+        for r, need in wanted.items():
+            before.update(((st, r), v) for st, v in zip(need, self._predicted(r, need, pred, coef, motion, refs),
+                                                        strict=True))  # fmt: skip
 
         def added(i: int, values: np.ndarray) -> np.ndarray:
             k, s = streams[i]
-            history = [before[(k, s), j] for j in range(1, orders[i] + 1)]
-            guess = temporal.predict(temporal.moved(history, motion[t, k, s]), coef[t, k, s])
+            offsets = [int(o) for o in refs[t, k, s, : orders[i]]]
+            history = [before[(k, s), t + o] for o in offsets]
+            guess = temporal.predict(temporal.moved(history, motion[t, k, s], [-o for o in offsets]), coef[t, k, s])
             guess += values  # as the encoder added them up
             return guess
 
@@ -361,9 +383,14 @@ class CorrectedSZ3Store(LatentStore):
                 # them. (The least recently used had gone: the prediction reads t - 1 first, so t - 1
                 # went first, and each timestep after it decoded its chain again, exponentially: the
                 # last of 16 timesteps a keyframe took 75 s where one took 0.04 s.)
-                while len(kept) > self.HISTORY_PER_STREAM:
+                while len(kept) > self._history_kept():
                     del kept[max(kept, key=lambda u: abs(u - t))]
         return out
+
+    def _history_kept(self) -> int:
+        """How many timesteps of each (variable, slab) the reader keeps decoded (HISTORY_PER_STREAM)."""
+        timestep = 4 * math.prod(self.shape[1:])  # every stream of one timestep, float32
+        return max(self.HISTORY_PER_STREAM, min(self.keyframe_every, self.HISTORY_BYTES // max(1, timestep)))
 
     def _check_stream_array(self, name: str, base: str, s: int) -> None:
         """A stream's array (format 10 on) is what a plain Zarr reader decodes as cvr does: float32
