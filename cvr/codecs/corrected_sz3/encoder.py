@@ -267,18 +267,75 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         # the rest: every timestep after it is predicted from it, so its bytes count more than once
         weigh = kind == "stream" and every > 1
 
-        def encode_group(steps: list[int]) -> dict:
-            # coded in a pyramid (temporal.coding_order), each timestep from the nearest coded before it
-            order = temporal.coding_order(steps)
+        def code_chain(v: int, s: int, steps: list[int], order: list[int]) -> tuple[float, dict]:
+            """The chain of slab s of variable v over a group's ``steps`` coded in ``order``, each
+            stream from the nearest coded before it (temporal.references): its cost (at equal bytes
+            its squared error, else its bytes) and, per timestep, what is written."""
             refs_of = temporal.references(order)
             last_use = {r: max((j for j, u in enumerate(order) if r in refs_of[u]), default=-1) for r in order}
-            history: dict = {}  # (v, s): {timestep: decoded values} of the timesteps still to be referred to
-            n = len(steps)
-            share = np.ones((k, nslabs))  # each chain's factor on its streams' budgets after the keyframe
-            ahead: dict = {}  # (v, s): the stream on its own at its share of the timestep after the keyframe
-            saved = [{"bytes": 0, "bytes_without_time": 0, "sse": 0.0, "sse_without_time": 0.0} for _ in range(k)]
+            decoded: dict = {}  # timestep: decoded values, while a timestep coded after refers to it
+            n, share, ahead = len(steps), 1.0, None  # share: the streams' factor on their budgets after the keyframe
+            out: dict = {}
             for idx, i in enumerate(order):
-                volume = np.asarray(self.data[i], dtype=np.float32)
+                target = target_of(i, v, s)
+                budget = alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
+                # the stream on its own at its share: what it is without time
+                alone, ahead = (ahead, None) if n > 1 and i == steps[1] else (None, ahead)
+                base, blob, bound, values = alone or code(target, v, budget)
+                own = (len(blob), values, bases.sse(values, target))
+                reference = own  # the store without time: every stream on its own at its share
+                err, pred, c, m = own[2], 0, np.zeros(temporal.COEFS, dtype=np.float32), (0, 0, 0)
+                past = [decoded[r] for r in refs_of[i]]
+                if idx == 0 and weigh and n >= temporal.KEY_GROUP:
+                    # the probe: the next timestep predicted from this stream, both at their share
+                    following = target_of(steps[1], v, s)
+                    ahead = nxt = code(following, v, budget)
+                    trial = predicted(following, [values], [steps[1] - i], v, budget, len(nxt[1]),
+                                      bound / float(self.span[v]))  # fmt: skip
+                    if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
+                        share = (n - temporal.KEY_WEIGHT) / (n - 1)
+                        base, blob, bound, values = code(target, v, temporal.KEY_WEIGHT * budget)
+                        err = bases.sse(values, target)
+                elif past:
+                    distances = [i - r for r in refs_of[i]]
+                    probe = bound / (1.0 if kind == "bound" else float(self.span[v]))
+                    if share == 1:
+                        new = predicted(target, past, distances, v, budget, own[0], probe)
+                        take = new is not None and better(new, own, target, v)
+                    else:  # a chain whose keyframe took more: the stream has less than its share
+                        less = budget * share
+                        new = predicted(target, past, distances, v, less, int(less), probe)
+                        if new is None or new[2] > reference[2]:
+                            # time does not pay here: the stream on its own within the bytes left to it
+                            base, blob, bound, values = code(target, v, less)
+                            own = (len(blob), values, bases.sse(values, target))
+                            err = own[2]
+                        take = new is not None and (new[2] <= reference[2] or better(new, own, target, v))
+                    if take:
+                        (_, values, err, base, blob, bound, c, m), pred = new, len(past)
+                refs = np.zeros(temporal.MAX_ORDER, dtype=np.int16)
+                refs[:pred] = [r - i for r in refs_of[i]][:pred]
+                out[i] = {"base": base, "blob": blob, "bound": bound, "values": values, "pred": pred, "coef": c,
+                          "motion": m, "refs": refs, "err": err, "reference": reference[::2],
+                          "bytes": len(blob) + (temporal.side_bytes(m) if pred else 0)}  # fmt: skip
+                decoded[i] = values
+                for r in [r for r in decoded if last_use[r] <= idx]:  # no timestep after refers to it
+                    del decoded[r]
+            key = "err" if equal_bytes else "bytes"
+            return sum(float(o[key]) for o in out.values()), out
+
+        def encode_group(steps: list[int]) -> dict:
+            # each chain (a slab of a variable over the group) coded in time order (each stream from
+            # the timesteps before it) and in a pyramid (temporal.coding_order: from either side),
+            # the better kept: on the time-dense flame the pyramid, 2 dB nearer at 32:1; on the
+            # time-dense turbulence time order, 0.4 dB nearer (bench/temporal.py)
+            orders = [list(steps)]
+            if every > 1 and temporal.coding_order(steps) != list(steps):
+                orders.append(temporal.coding_order(steps))
+            chains = {(v, s): min((code_chain(v, s, steps, order) for order in orders), key=lambda c: c[0])[1]
+                      for v in range(k) for s in range(nslabs)}  # fmt: skip
+            saved = [{"bytes": 0, "bytes_without_time": 0, "sse": 0.0, "sse_without_time": 0.0} for _ in range(k)]
+            for i in steps:
                 if self.mask is not None:
                     group["mask"][i] = np.asarray(self.mask[i])
                 bounds = np.zeros((k, nslabs))
@@ -287,64 +344,26 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 coef = np.zeros((k, nslabs, temporal.COEFS), dtype=np.float32)
                 motion = np.zeros((k, nslabs, 3), dtype=np.int8)
                 refs = np.zeros((k, nslabs, temporal.MAX_ORDER), dtype=np.int16)
-                distances = [i - r for r in refs_of[i]]
-                coded = np.empty(volume.shape, dtype=np.float32)
+                coded = np.empty(self.shape[1:], dtype=np.float32)
                 for v in range(k):
-                    target_all = to_unit(volume[v], self.vmin[v], self.span[v]) if unit else volume[v]
                     for s, (a, b) in enumerate(self.slabs):
-                        target = np.ascontiguousarray(target_all[a:b], dtype=np.float32)
-                        budget = alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
-                        # the stream on its own at its share: what it is without time
-                        alone = ahead.pop((v, s), None) if n > 1 and i == steps[1] else None
-                        base, blob, bounds[v, s], values = alone or code(target, v, budget)
-                        own = (len(blob), values, bases.sse(values, target))
-                        reference = own  # the store without time: every stream on its own at its share
-                        err = own[2]
-                        decoded = history.setdefault((v, s), {})
-                        past = [decoded[r] for r in refs_of[i]]
-                        if idx == 0 and weigh and n >= temporal.KEY_GROUP:
-                            # the probe: the next timestep predicted from this stream, both at their share
-                            following = target_of(steps[1], v, s)
-                            ahead[v, s] = nxt = code(following, v, budget)
-                            trial = predicted(following, [values], [steps[1] - i], v, budget, len(nxt[1]),
-                                              bounds[v, s] / float(self.span[v]))  # fmt: skip
-                            if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
-                                share[v, s] = (n - temporal.KEY_WEIGHT) / (n - 1)
-                                base, blob, bounds[v, s], values = code(target, v, temporal.KEY_WEIGHT * budget)
-                                err = bases.sse(values, target)
-                        elif past:
-                            probe = bounds[v, s] / (1.0 if kind == "bound" else float(self.span[v]))
-                            if share[v, s] == 1:
-                                new = predicted(target, past, distances, v, budget, own[0], probe)
-                                take = new is not None and better(new, own, target, v)
-                            else:  # a chain whose keyframe took more: the stream has less than its share
-                                less = budget * share[v, s]
-                                new = predicted(target, past, distances, v, less, int(less), probe)
-                                if new is None or new[2] > reference[2]:
-                                    # time does not pay here: the stream on its own within the bytes left to it
-                                    base, blob, bounds[v, s], values = code(target, v, less)
-                                    own = (len(blob), values, bases.sse(values, target))
-                                    err = own[2]
-                                take = new is not None and (new[2] <= reference[2] or better(new, own, target, v))
-                            if take:
-                                (_, values, err, base, blob, bounds[v, s], c, m), pred[v, s] = new, len(past)
-                                coef[v, s], motion[v, s] = c, m
-                                refs[v, s, : len(past)] = [r - i for r in refs_of[i]]
-                        saved[v]["bytes"] += len(blob) + (temporal.side_bytes(motion[v, s]) if pred[v, s] else 0)
-                        saved[v]["bytes_without_time"] += reference[0]
-                        saved[v]["sse"] += err  # in the store's space: a ratio per variable is reported
-                        saved[v]["sse_without_time"] += reference[2]
-                        decoded[i] = values
-                        for r in [r for r in decoded if last_use[r] <= idx]:  # no timestep after refers to it
-                            del decoded[r]
-                        coded[v, a:b] = values
+                        o = chains[v, s].pop(i)
+                        bounds[v, s], pred[v, s], coef[v, s] = o["bound"], o["pred"], o["coef"]
+                        motion[v, s], refs[v, s] = o["motion"], o["refs"]
+                        saved[v]["bytes"] += o["bytes"]
+                        saved[v]["bytes_without_time"] += o["reference"][0]
+                        saved[v]["sse"] += o["err"]  # in the store's space: a ratio per variable is reported
+                        saved[v]["sse_without_time"] += o["reference"][1]
+                        coded[v, a:b] = o["values"]
+                        base, blob = o["base"], o["blob"]
                         which[v, s] = self.bases.index(base)
                         # a plain Zarr reader decodes it through cvr's codec of its base, to the
                         # data's units where it holds values (cvr.codecs.zarr_codec)
                         scale_to, offset = (float(np.float32(self.span[v])), 0.0 if pred[v, s] else
                                             float(np.float32(self.vmin[v]))) if unit else (1.0, 0.0)  # fmt: skip
-                        write_stream(sz3, sz3_array_name(i, v, s).split("/", 1)[1], blob, base, target.shape,
-                                     scale_to, offset, attrs={"timestep": i, "variable": names[v], "z": [a, b],
+                        write_stream(sz3, sz3_array_name(i, v, s).split("/", 1)[1], blob, base,
+                                     (b - a, *self.shape[3:]), scale_to, offset,
+                                     attrs={"timestep": i, "variable": names[v], "z": [a, b],
                                             "holds": "residual" if pred[v, s] else "values"},
                                      # a dimension a slab: slabs differ in length, and xarray opens the group
                                      dimension_names=(f"z_slab{s}", "y", "x"))  # fmt: skip
@@ -354,8 +373,11 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 group[temporal.COEF_ARRAY][i] = coef
                 group[temporal.MOTION_ARRAY][i] = motion
                 group[temporal.REFS_ARRAY][i] = refs
-                group[CORRECTED_ARRAY][i] = np.zeros(bounds.shape, dtype=np.uint8) if net is None else \
-                    self._worth_correcting(net, volume, coded, bounds, plan["space"])  # fmt: skip
+                if net is None:
+                    group[CORRECTED_ARRAY][i] = np.zeros(bounds.shape, dtype=np.uint8)
+                else:
+                    volume = np.asarray(self.data[i], dtype=np.float32)
+                    group[CORRECTED_ARRAY][i] = self._worth_correcting(net, volume, coded, bounds, plan["space"])
             return saved
 
         done = map_timesteps(encode_group, temporal.groups(list(timesteps), every), self.config, desc="encode",
