@@ -603,3 +603,25 @@ def test_references_that_make_streams_need_each_other_are_refused_even_resealed(
     with pytest.raises(CvrError, match=f"array {temporal.PRED_ARRAY} makes the streams of timesteps .* each need "
                                        "the other"):  # fmt: skip
         LatentStore(copy, device="cpu").decode_timestep(t)
+
+
+@pytest.mark.parametrize("name", ["bound_timed", "ratio_timed"])
+def test_each_chain_keeps_the_better_of_time_order_and_the_pyramid(dense, tmp_path, monkeypatch, name):
+    """Every chain is coded both ways and keeps the better, so the store is never worse than
+    time order alone: within the bound, no more stream bytes; at a ratio, no farther from the
+    data (the squared error summed over the streams, as the writer compares chains)."""
+    data, cfg, d = dense
+    both = _store(dense, name)  # before the pyramid is taken away below
+    c = cvr_config.load({**cfg, "encode": {**cfg["encode"], **STORES[name](data)}})
+    monkeypatch.setattr(temporal, "coding_order", lambda steps: [int(t) for t in steps])
+    encode(c, d / "raw.zarr", d / "stats.json", None, tmp_path / "in_order.zarr")
+    in_order = LatentStore(tmp_path / "in_order.zarr", device="cpu")
+    assert not (in_order.predictions()[3] > 0).any()
+    kept, alone = (s.attrs["codec"]["temporal"]["per_variable"] for s in (both, in_order))
+    if name == "bound_timed":
+        assert (both.predictions()[3] > 0).any()  # here the pyramid is kept on some chains
+        assert sum(v["bytes"] for v in kept.values()) <= sum(v["bytes"] for v in alone.values())
+    else:
+        sse = [float(np.sum((_decoded(s).astype(np.float64) - data) ** 2 / (data.max(axis=(0, 2, 3, 4)) -
+               data.min(axis=(0, 2, 3, 4)))[None, :, None, None, None] ** 2)) for s in (both, in_order)]  # fmt: skip
+        assert sse[0] <= sse[1] * (1 + 1e-9), sse

@@ -18,14 +18,14 @@ stream is coded on its own, as before format 9. The second coding is tried only 
 says it may pay (:func:`promising`: SZ3's residual stream smaller than its stream of the values
 at the stream's bound), which keeps encoding sparse dumps about as fast as without time.
 
-**The timesteps either side** (format 12 on): a group of timesteps is coded in a pyramid
-(:func:`coding_order`): its keyframe, its last timestep, then each timestep halfway between two
-coded ones, so most streams are predicted from decoded timesteps on either side of them (a
-video coder's B-frames), from the nearest four coded before them (:func:`references`; array
-``stream_refs``). Interpolating in time beats extrapolating where a field moves: the
-time-dense flame within 1e-3 of the range, 1.55 times fewer bytes predicted from both sides
-against 1.15 from the timesteps before alone (``/tmp`` experiment of this format's change,
-same residual coder); on the time-dense turbulence the two are within 2 %.
+**The timesteps either side** (format 12 on): the writer also codes a chain (a slab of a
+variable over a group of timesteps) in a pyramid (:func:`coding_order`): its keyframe, its last
+timestep, then each timestep halfway between two coded ones, so that most streams are predicted
+from decoded timesteps on either side of them (a video coder's B-frames), from the nearest four
+coded before them (:func:`references`; array ``stream_refs``), and keeps the better of the
+pyramid and time order. Interpolating in time beats extrapolating where a field moves: on the
+time-dense flame within 1e-3 of the range, 1.50 times the ratio without time (1.12 in time order
+alone, format 11); the time-dense turbulence keeps time order at a ratio (bench/temporal.py).
 
 **Random access stays bounded**: every ``keyframe_every``-th timestep (and the first of each
 block of timesteps a cluster job codes) is a keyframe, coded on its own, so decoding any
