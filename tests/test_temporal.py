@@ -123,11 +123,9 @@ def test_a_keyframe_that_time_pays_on_takes_twice_its_share_and_its_chain_the_re
     assert weighted >= 3, pred[..., 0]
 
 
-def test_decoding_one_timestep_decodes_only_its_group(dense, monkeypatch):
-    """keyframe_every 4: timestep 7 needs timesteps 4 to 6 at most, and gives what decoding every
-    timestep in order gives."""
-    store = _store(dense, "bound_timed")
-    expected = _decoded(store)
+def _decoding_one(store, t: int, monkeypatch) -> tuple[np.ndarray, list[int]]:
+    """Timestep t decoded from a freshly opened copy of ``store``, and the timesteps whose streams
+    that read."""
     fresh = LatentStore(store.path, device="cpu")
     seen = []
     real = CorrectedSZ3Store._decoded
@@ -137,7 +135,16 @@ def test_decoding_one_timestep_decodes_only_its_group(dense, monkeypatch):
         return real(self, t, streams)
 
     monkeypatch.setattr(CorrectedSZ3Store, "_decoded", counting)
-    assert np.array_equal(fresh.decode_timestep(7), expected[7])
+    return fresh.decode_timestep(t), seen
+
+
+def test_decoding_one_timestep_decodes_only_its_group(dense, monkeypatch):
+    """keyframe_every 4: timestep 7 needs timesteps 4 to 6 at most, and gives what decoding every
+    timestep in order gives."""
+    store = _store(dense, "bound_timed")
+    expected = _decoded(store)
+    values, seen = _decoding_one(store, 7, monkeypatch)
+    assert np.array_equal(values, expected[7])
     assert set(seen) <= {4, 5, 6, 7} and 7 in seen
     pred = store.predictions()[0]
     assert not pred[[0, 4, 8]].any()  # the keyframes
@@ -560,22 +567,15 @@ def test_the_check_of_references_names_what_is_wrong():
 
 def test_a_store_predicts_streams_from_either_side_and_one_timestep_decodes_only_what_it_refers_to(
         dense, monkeypatch):  # fmt: skip
-    """keyframe_every 4: each group coded 0, 3, 1, 2 (of its own); timestep 1 from 0 and 3, so
-    decoding it decodes 0 and 3 and nothing of 2; the values those of a pass in order."""
+    """keyframe_every 4: a chain of the group 4 to 7 coded 4, 7, 5, 6 (the pyramid) or in time
+    order; timestep 5 from 4, and 7 in the pyramid, so decoding it decodes what its references
+    (and theirs) name and nothing of 6; the values those of a pass in order."""
     store = _store(dense, "bound_timed")
     pred, _, _, refs = store.predictions()
     assert (refs[pred > 0] > 0).any()  # from a timestep after
     expected = _decoded(store)
-    fresh = LatentStore(store.path, device="cpu")
-    seen = []
-    real = CorrectedSZ3Store._decoded
-
-    def counting(self, t, streams):
-        seen.append(t)
-        return real(self, t, streams)
-
-    monkeypatch.setattr(CorrectedSZ3Store, "_decoded", counting)
-    assert np.array_equal(fresh.decode_timestep(5), expected[5])
+    values, seen = _decoding_one(store, 5, monkeypatch)
+    assert np.array_equal(values, expected[5])
     wants = {5} | {5 + int(o) for o in refs[5][pred[5] > 0].ravel() if o}
     wants |= {r + int(o) for r in list(wants) for o in refs[r][pred[r] > 0].ravel() if o}
     assert set(seen) <= wants and 6 not in seen
