@@ -283,9 +283,9 @@ def _time_table(attrs: dict) -> list[str]:
         how = "the PSNR gained at each stream's bytes, against the stream coded on its own"
     every = int(timed.get("keyframe_every", 1))
     return [f"<h2>Time</h2><p>{timed.get('predicted_streams', 0)} of {timed.get('streams', 0)} streams are coded "
-            f"from the timesteps before them (a keyframe every {every} timesteps, so decoding one timestep decodes "
-            f"at most {max(0, every - 1)} others); what that saved per variable ({how}):</p><table><tr>"
-            f"<th>variable</th>{head}</tr>{rows}</table>"]
+            f"from the timesteps before them or on either side (a keyframe every {every} timesteps, so decoding "
+            f"one timestep decodes at most {max(0, every - 1)} others); what that saved per variable ({how}):</p>"
+            f"<table><tr><th>variable</th>{head}</tr>{rows}</table>"]
 
 
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:

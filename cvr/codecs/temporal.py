@@ -1,4 +1,5 @@
-"""Time in a corrected store (format 9 on): a stream coded from the timesteps before it.
+"""Time in a corrected store (format 9 on): a stream coded from the timesteps before it (from
+format 12, or on either side of it).
 
 Consecutive dumps of a simulation share most of their structure, so a stream (a timestep's
 slab of one variable) may be coded as its *residual* against a prediction from the same

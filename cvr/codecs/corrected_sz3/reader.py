@@ -195,8 +195,8 @@ class CorrectedSZ3Store(LatentStore):
         coded = ", ".join(f"{n} with {bases.LABELS[b]}" for b, n in counts.items() if n and b in bases.LABELS)
         timed = codec.get("temporal") or {}
         predicted = (f"; {timed['predicted_streams']} of {timed['streams']} streams coded from the timesteps "
-                     f"before them (a keyframe every {timed['keyframe_every']})") if timed.get("predicted_streams") \
-            else ""  # fmt: skip
+                     f"before them or on either side (a keyframe every {timed['keyframe_every']})"
+                     if timed.get("predicted_streams") else "")  # fmt: skip
         net = (codec.get("correction") or {}).get("network")
         learned = f"; the correction a network of {net['channels']} channels x {net['layers']} layers" if net else ""
         return (f"{codec['label']}: {spent}; slabs of {codec['slab']} z-slices"
