@@ -342,6 +342,40 @@ def read_every_chunk(array: zarr.Array, where: str, sealed: dict | None = None) 
     return read(array, (0,) * array.ndim, ..., where)
 
 
+def read_tables(arrays: list[zarr.Array], where: str, sealed: dict | None = None) -> list[np.ndarray]:
+    """:func:`read_every_chunk` of each of ``arrays``, all their chunks fetched and checked in
+    one round trip and their values read in another (a store's small tables: seven of them
+    took 20 ms one by one, a tenth of a 64^3 timestep's decode)."""
+    import itertools
+
+    keyed = []
+    for array in arrays:
+        grid = [range(-(-s // c)) for s, c in zip(array.shape, array.chunks, strict=True)]
+        keyed += [(array, index, _chunk_key(array, index)) for index in itertools.product(*grid)]
+    found = storage.get_many(arrays[0].store, [k for _, _, k in keyed], direct=True) if keyed else []
+    out = {id(a): np.empty(a.shape, dtype=a.dtype) for a in arrays}
+    slow = set()  # the arrays zarr reads: codecs other than the tables', or a chunk that does not decode
+    for (array, index, key), data in zip(keyed, found, strict=True):
+        _check_chunk(array.path or "(root)", key, index, data, sealed, where)
+        if id(array) in slow:
+            continue
+        try:
+            values = storage.decode_table_chunk(array, data)
+        except Exception:  # damaged: zarr's read below names what is wrong
+            values = None
+        if values is None:
+            slow.add(id(array))
+            continue
+        at = tuple(slice(i * c, min(n, (i + 1) * c)) for i, c, n in zip(index, array.chunks, array.shape, strict=True))
+        out[id(array)][at] = values[tuple(slice(0, s.stop - s.start) for s in at)]
+    todo = [a for a in arrays if id(a) in slow]
+    for array, values in zip(todo, storage.read_arrays(todo) if todo else [], strict=True):
+        if isinstance(values, Exception):  # the chunks were all there: read one by one, the damage named
+            values = read(array, (0,) * array.ndim, ..., where)
+        out[id(array)] = np.asarray(values)
+    return [out[id(a)] for a in arrays]
+
+
 def write_stream(group: zarr.Group, name: str, stream: bytes, base: str, shape: tuple[int, ...],
                  scale: float = 1.0, offset: float = 0.0, attrs: dict | None = None,
                  dimension_names: tuple[str, ...] = ("z", "y", "x")) -> None:  # fmt: skip

@@ -12,7 +12,8 @@ import numpy as np
 import zarr
 from zarr.core.sync import sync
 
-__all__ = ["chunk_file", "exists", "get", "get_many", "list_keys", "member", "put", "run", "settle", "store_of"]
+__all__ = ["chunk_file", "decode_table_chunk", "exists", "get", "get_many", "list_keys", "member", "put", "read_arrays",
+           "run", "settle", "store_of"]  # fmt: skip
 
 
 def run(coroutine):
@@ -67,13 +68,66 @@ async def exists(store, key: str) -> bool:
     return await store.exists(key)
 
 
-def get_many(store, keys: list[str]) -> list[bytes | None]:
-    """The stored bytes of ``keys`` (None where absent), read side by side in zarr's event loop."""
+def get_many(store, keys: list[str], direct: bool = False) -> list[bytes | None]:
+    """The stored bytes of ``keys`` (None where absent), read side by side in zarr's event loop;
+    with ``direct``, in a store on the local disk, read from their files here (many small
+    files: zarr's loop reads each in a thread of its own, a third of a millisecond apiece)."""
+    from zarr.storage import LocalStore
+
+    if direct and isinstance(store, LocalStore):
+        root = Path(store.root)
+        out: list[bytes | None] = []
+        for key in keys:
+            try:
+                out.append((root / key).read_bytes())
+            except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+                out.append(None)
+        return out
 
     async def every():
         return await asyncio.gather(*(get(store, k) for k in keys))
 
     return run(every())
+
+
+def read_arrays(arrays: list) -> list:
+    """Every value of each of ``arrays`` (zarr arrays), read side by side in zarr's event loop
+    (one round trip for all); each an array, or the exception its read raised."""
+
+    async def whole(array):
+        try:
+            return await array._async_array.getitem(...)
+        except Exception as e:  # the caller names the array and the damage
+            return e
+
+    async def every():
+        return await asyncio.gather(*(whole(a) for a in arrays))
+
+    return run(every())
+
+
+def decode_table_chunk(array, data: bytes) -> np.ndarray | None:
+    """A chunk of ``array`` decoded from its stored ``data`` here, where its codecs are those
+    cvr writes its small tables with (bytes little-endian, zstd or none, CRC-32C; ValueError where the
+    checksum or the size is wrong), without zarr's per-chunk machinery (a millisecond a chunk);
+    None for any other codecs (then zarr reads it)."""
+    import google_crc32c
+    from numcodecs import Zstd
+    from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
+
+    codecs = array.metadata.codecs if array.metadata.zarr_format == 3 else ()
+    zstd = len(codecs) == 3 and isinstance(codecs[1], ZstdCodec)
+    if not ((zstd or len(codecs) == 2) and isinstance(codecs[0], BytesCodec) and isinstance(codecs[-1], Crc32cCodec)
+            and (codecs[0].endian is None or codecs[0].endian.value == "little")):  # fmt: skip
+        return None
+    if len(data) < 4 or np.uint32(google_crc32c.value(data[:-4])).tobytes() != data[-4:]:
+        raise ValueError("Stored and computed checksum do not match.")
+    chunk = tuple(int(c) for c in array.chunks)
+    raw = Zstd().decode(data[:-4]) if zstd else data[:-4]
+    dtype = np.dtype(array.dtype).newbyteorder("<")
+    if len(raw) != dtype.itemsize * int(np.prod(chunk)):
+        raise ValueError(f"the chunk holds {len(raw)} bytes, not {dtype.itemsize * int(np.prod(chunk))}")
+    return np.frombuffer(raw, dtype=dtype).reshape(chunk).astype(array.dtype, copy=False)
 
 
 def list_keys(store, prefix: str) -> list[str]:

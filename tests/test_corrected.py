@@ -225,36 +225,60 @@ def test_metrics_score_the_candidate_auto_did_not_keep(pipeline, tmp_path):
     assert not (tmp_path / "m3" / "candidates").exists()
 
 
+#: the tables' damage: (array, how), each table's chunks read from their files and decoded there
+#: (cvr.integrity.read_tables), zstd-coded or stored as they are (the small ones)
+TABLE_DAMAGE = {"bounds missing": ("sz3_bound", "missing"), "bounds flipped": ("sz3_bound", "flipped"),
+                "bases flipped": ("stream_base", "flipped"), "coefficients truncated": ("stream_coef", "truncated"),
+                "references flipped": ("stream_refs", "flipped")}  # fmt: skip
+
+
 @pytest.mark.xdist_group("kept")  # with pytest -n: the store is built on one worker, once
-@pytest.mark.parametrize("damage", ["flipped", "truncated", "missing", "bounds missing"])
+@pytest.mark.parametrize("damage", ["flipped", "truncated", "missing", *TABLE_DAMAGE])
 def test_a_damaged_stream_is_named(pipeline, kept, tmp_path, damage):
-    """Streams are read from their files directly (cvr.integrity.read_whole): each damage
-    refused by name, as zarr's own read refuses it."""
+    """Streams are read from their files directly (cvr.integrity.read_whole), and so are the
+    tables: each damage refused by name, as zarr's own read refuses it."""
     import shutil
 
     store, _ = kept
     copy = tmp_path / "copy.zarr"
     shutil.copytree(store.path, copy)
-    array = "sz3_bound" if damage == "bounds missing" else "sz3/t0_v0_s0"
+    array, how = TABLE_DAMAGE.get(damage, ("sz3/t0_v0_s0", damage))
     chunk = next(p for p in sorted((copy / array).rglob("*")) if p.is_file() and p.name != "zarr.json")
     data = bytearray(chunk.read_bytes())
-    if damage == "flipped":
+    if how == "flipped":
         data[len(data) // 2] ^= 0xFF
         chunk.write_bytes(bytes(data))
-    elif damage == "truncated":
+    elif how == "truncated":
         chunk.write_bytes(bytes(data[: len(data) // 2]))
     else:
         chunk.unlink()
-    message = {"flipped": "is corrupt", "truncated": "is corrupt", "missing": "is missing",
-               "bounds missing": "is missing"}[damage]  # fmt: skip
-    name = "sz3_bound" if damage == "bounds missing" else "t0_v0_s0"
+    message = {"flipped": "is corrupt", "truncated": "is corrupt", "missing": "is missing"}[how]
+    name = array.split("/")[-1]
     reader = LatentStore(copy, device="cpu")
     with pytest.raises(CvrError, match=rf"{name}.*{message}"):
         reader.decode_volume(0, 0)
     with pytest.raises(CvrError, match=rf"{name}.*{message}"):  # and again: nothing half-read was kept
         reader.decode_volume(0, 0)
-    if damage != "bounds missing":
+    if damage not in TABLE_DAMAGE:
         reader.decode_volume(1, 1)  # the rest decodes
+
+
+@pytest.mark.xdist_group("kept")
+def test_the_tables_read_at_once_are_what_zarr_reads(pipeline, kept):
+    """The small tables (bounds, flags, bases, predictions), read and decoded by cvr from their
+    chunk files, zstd-coded or stored as they are: the values zarr reads, chunk by chunk."""
+    import zarr
+
+    store, _ = kept
+    reader = LatentStore(store.path, device="cpu")
+    reader.check_tables()
+    codecs = set()
+    for name, values in reader._tables.items():
+        array = zarr.open_array(store.path / name, mode="r")
+        codecs.add(len(array.metadata.codecs))
+        np.testing.assert_array_equal(values, array[...])
+        assert values.dtype == array.dtype
+    assert codecs == {2, 3}  # a table stored as it is, and one zstd-coded
 
 
 def test_the_striping_measure_sees_slice_by_slice_errors(pipeline):

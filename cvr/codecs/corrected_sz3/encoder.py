@@ -30,6 +30,9 @@ from cvr.parallel import map_timesteps
 
 log = logging.getLogger("cvr")
 
+#: a table's chunk (a timestep's values) of at most this many bytes is stored without zstd (_table_codecs)
+TABLE_RAW_BYTES = 16
+
 
 def _summed(per: list[list[dict]]) -> list[dict]:
     """Per variable, the figures of several groups of timesteps (or blocks) summed key by key."""
@@ -92,25 +95,38 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         return ["sz3", "sz3_bound", CORRECTED_ARRAY, BASE_ARRAY, temporal.PRED_ARRAY, temporal.COEF_ARRAY,
                 temporal.MOTION_ARRAY, temporal.REFS_ARRAY]
 
+    def _table_codecs(self, dtype: str, per_stream: int = 1) -> list:
+        """The compressors of a table of a value or a few a stream, a chunk a timestep: zstd where
+        a chunk's values take more than TABLE_RAW_BYTES, else none (its CRC-32C alone). A zstd
+        frame costs about 11 bytes: a timestep's two uint8 stream bases took 15 bytes with it, 6
+        without, and the tables of the mostly empty nbody kind within 1e-4 of the range 0.75 % of
+        the store, leaving it behind SZ3's (116.34 against 116.43:1)."""
+        raw = np.dtype(dtype).itemsize * per_stream * self.shape[1] * len(self.slabs)
+        return self.zstd if raw > TABLE_RAW_BYTES else with_checksum()
+
     def create(self, path: Path, plan: dict | None = None, written: dict | None = None) -> zarr.Group:
         t, k = self.shape[:2]
         group = zarr.open_group(path, mode="w")
         group.create_group("sz3")
         group.create_array("sz3_bound", shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
-                           dtype="float64", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           dtype="float64", compressors=self._table_codecs("float64"),
+                           dimension_names=("time", "variable", "slab"),
                            config=ARRAY_CONFIG)  # fmt: skip
         # 1 where the correction is added to the stream (it brought that stream nearer the data), 0 where not
         group.create_array(CORRECTED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
-                           dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           dtype="uint8", compressors=self._table_codecs("uint8"),
+                           dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
         # each stream's base codec: an index into the attribute codec.bases
         group.create_array(BASE_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
-                           dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           dtype="uint8", compressors=self._table_codecs("uint8"),
+                           dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
         # each stream coded on its own (0) or from 1 to 4 other timesteps (its references), and the
         # prediction's coefficients (cvr.codecs.temporal)
         group.create_array(temporal.PRED_ARRAY, shape=(t, k, len(self.slabs)), chunks=(1, k, len(self.slabs)),
-                           dtype="uint8", compressors=self.zstd, dimension_names=("time", "variable", "slab"),
+                           dtype="uint8", compressors=self._table_codecs("uint8"),
+                           dimension_names=("time", "variable", "slab"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
         group.create_array(temporal.COEF_ARRAY, shape=(t, k, len(self.slabs), temporal.COEFS),
                            chunks=(1, k, len(self.slabs), temporal.COEFS),
@@ -119,11 +135,13 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                            config=ARRAY_CONFIG)  # fmt: skip
         # each predicted stream's motion, whole voxels a timestep along z, y, x (its history moved by it)
         group.create_array(temporal.MOTION_ARRAY, shape=(t, k, len(self.slabs), 3), chunks=(1, k, len(self.slabs), 3),
-                           dtype="int8", compressors=self.zstd, dimension_names=("time", "variable", "slab", "axis"),
+                           dtype="int8", compressors=self._table_codecs("int8", 3),
+                           dimension_names=("time", "variable", "slab", "axis"),
                            fill_value=0, config=ARRAY_CONFIG)  # fmt: skip
         # each predicted stream's references, nearest first, as offsets from its timestep (r - t)
         group.create_array(temporal.REFS_ARRAY, shape=(t, k, len(self.slabs), temporal.MAX_ORDER),
-                           chunks=(1, k, len(self.slabs), temporal.MAX_ORDER), dtype="int16", compressors=self.zstd,
+                           chunks=(1, k, len(self.slabs), temporal.MAX_ORDER), dtype="int16",
+                           compressors=self._table_codecs("int16", temporal.MAX_ORDER),
                            dimension_names=("time", "variable", "slab", "reference"), fill_value=0,
                            config=ARRAY_CONFIG)  # fmt: skip
         self.create_mask(group)
@@ -274,7 +292,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             refs_of = temporal.references(order)
             last_use = {r: max((j for j, u in enumerate(order) if r in refs_of[u]), default=-1) for r in order}
             decoded: dict = {}  # timestep: decoded values, while a timestep coded after refers to it
-            n, share, ahead = len(steps), 1.0, None  # share: the streams' factor on their budgets after the keyframe
+            n, ahead = len(steps), None
+            share = dict.fromkeys(order, 1.0)  # each stream's factor on its budget: the keyframe's weighed below
             out: dict = {}
             for idx, i in enumerate(order):
                 target = target_of(i, v, s)
@@ -293,17 +312,17 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                     trial = predicted(following, [values], [steps[1] - i], v, budget, len(nxt[1]),
                                       bound / float(self.span[v]))  # fmt: skip
                     if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
-                        share = (n - temporal.KEY_WEIGHT) / (n - 1)
-                        base, blob, bound, values = code(target, v, temporal.KEY_WEIGHT * budget)
+                        share = temporal.shares(order)
+                        base, blob, bound, values = code(target, v, share[i] * budget)
                         err = bases.sse(values, target)
                 elif past:
                     distances = [i - r for r in refs_of[i]]
                     probe = bound / (1.0 if kind == "bound" else float(self.span[v]))
-                    if share == 1:
+                    if share[i] == 1:
                         new = predicted(target, past, distances, v, budget, own[0], probe)
                         take = new is not None and better(new, own, target, v)
-                    else:  # a chain whose keyframe took more: the stream has less than its share
-                        less = budget * share
+                    else:  # a chain whose keyframe took more: the stream has more or less than its share
+                        less = budget * share[i]
                         new = predicted(target, past, distances, v, less, int(less), probe)
                         if new is None or new[2] > reference[2]:
                             # time does not pay here: the stream on its own within the bytes left to it

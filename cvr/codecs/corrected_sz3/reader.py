@@ -19,7 +19,7 @@ from cvr.codecs import corrected_layout as layout
 from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import LatentStore
 from cvr.formats.stats import to_unit
-from cvr.integrity import read, read_every_chunk, read_whole
+from cvr.integrity import read, read_tables, read_whole
 
 #: (T, K, slabs) uint8 of a corrected-SZ3 store (format 6 on): 1 where the correction is added
 #: to that stream, 0 where SZ3's values stand alone (format 5: added to every stream)
@@ -232,10 +232,21 @@ class CorrectedSZ3Store(LatentStore):
         self.stream_bases(0)
         self.predictions()
 
+    def _table(self, array) -> np.ndarray:
+        """All of one of the store's small tables (bounds, flags, bases, predictions), checked as
+        every chunk is: every table read at once on the first call, in one round trip."""
+        tables = getattr(self, "_tables", None)
+        if tables is None:
+            arrays = [a for a in (self._bound_array, self._flag_array, self._base_array, self._pred_array,
+                                  self._coef_array, self._refs_array, self._motion_array) if a is not None]  # fmt: skip
+            values = read_tables(arrays, str(self.path), self.sealed)
+            tables = self._tables = {a.path: v for a, v in zip(arrays, values, strict=True)}
+        return tables[array.path]
+
     def sz3_bounds(self, t: int) -> np.ndarray:
         """(K, slabs) SZ3's bound of each stream of timestep t, original units."""
         if self._bounds is None:  # (T, K, slabs) float64: small, read once
-            bounds = read_every_chunk(self._bound_array, str(self.path), self.sealed)
+            bounds = self._table(self._bound_array)
             if not (np.isfinite(bounds).all() and (bounds >= 0).all()):
                 bad = int(np.flatnonzero(~(np.isfinite(bounds) & (bounds >= 0)).all(axis=(1, 2)))[0])
                 raise StoreError(f"{self.path}: array sz3_bound holds values that are not bounds at timestep {bad}; "
@@ -249,7 +260,7 @@ class CorrectedSZ3Store(LatentStore):
             if self._flag_array is None:
                 flags = np.ones(self._bound_array.shape, dtype=np.uint8)
             else:
-                flags = read_every_chunk(self._flag_array, str(self.path), self.sealed)
+                flags = self._table(self._flag_array)
                 if not np.isin(flags, (0, 1)).all():
                     bad = int(np.flatnonzero(~np.isin(flags, (0, 1)).all(axis=(1, 2)))[0])
                     raise StoreError(f"{self.path}: array {CORRECTED_ARRAY} holds values other than 0 and 1 at "
@@ -263,7 +274,7 @@ class CorrectedSZ3Store(LatentStore):
             if self._base_array is None:
                 which = np.zeros(self._bound_array.shape, dtype=np.uint8)
             else:
-                which = read_every_chunk(self._base_array, str(self.path), self.sealed)
+                which = self._table(self._base_array)
                 if not (which < len(self.bases)).all():
                     bad = int(np.flatnonzero(~(which < len(self.bases)).all(axis=(1, 2)))[0])
                     raise StoreError(f"{self.path}: array {BASE_ARRAY} names a base codec that attribute codec.bases "
@@ -281,20 +292,20 @@ class CorrectedSZ3Store(LatentStore):
         if self._pred_array is None:
             return None
         if self._pred is None:  # small, read once
-            pred = read_every_chunk(self._pred_array, str(self.path), self.sealed)
-            coef = read_every_chunk(self._coef_array, str(self.path), self.sealed)
+            pred = self._table(self._pred_array)
+            coef = self._table(self._coef_array)
             if self._refs_array is None:
                 wrong = temporal.check_predictions(pred, coef, self.keyframe_every,
                                                    temporal.max_order_of(self.attrs["format_version"]))  # fmt: skip
                 refs = temporal.implied_refs(pred)
             else:
-                refs = read_every_chunk(self._refs_array, str(self.path), self.sealed)
+                refs = self._table(self._refs_array)
                 wrong = temporal.check_references(pred, refs, coef, self.keyframe_every)
             if wrong:
                 raise StoreError(f"{self.path}: array {temporal.PRED_ARRAY} {wrong}; the store is damaged.")
             motion = np.zeros((*pred.shape, 3), dtype=np.int8)
             if self._motion_array is not None:
-                motion = read_every_chunk(self._motion_array, str(self.path), self.sealed)
+                motion = self._table(self._motion_array)
                 far = np.abs(motion.astype(np.int64)) > temporal.MAX_MOTION
                 if far.any():
                     bad = int(np.flatnonzero(far.any(axis=(1, 2, 3)))[0])
