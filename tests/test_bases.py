@@ -242,7 +242,8 @@ def test_every_reader_path_decodes_a_store_of_several_bases(mixed, tmp_path):
 
 def test_sperr_streams_decode_side_by_side_in_order_and_a_bad_one_is_named():
     """SPERR's decoder runs outside Python's lock: a reader decodes several of its streams at
-    once, on the decoding threads; the values come back in order, and an error is the stream's."""
+    once, on the decoding threads and its own; the values come back in order, and an error is
+    the stream's."""
     import threading
 
     volumes = [smooth(shape=(8, 16, 24), seed=i) for i in range(4)] + [sharp(shape=(8, 16, 24))]
@@ -258,7 +259,10 @@ def test_sperr_streams_decode_side_by_side_in_order_and_a_bad_one_is_named():
     for values, volume in zip(got, volumes, strict=True):
         assert np.abs(values.astype(np.float64) - volume).max() <= 1e-3
     several = bases._pool()._max_workers > 1
-    assert all(name.startswith("cvr-decode") == (several and base == "sperr") for base, name in threads)
+    # SZ3's on the caller's thread (pysz holds Python's lock), SPERR's on the decoding threads and,
+    # once it is done with the rest, the caller's
+    assert not any(name.startswith("cvr-decode") for base, name in threads if base != "sperr")
+    assert any(name.startswith("cvr-decode") for base, name in threads if base == "sperr") == several
 
     def fails(base, stream):
         if stream is streams[2]:

@@ -16,6 +16,7 @@ bound is given, the stream's own largest error, measured when it is coded.
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 import threading
@@ -84,14 +85,42 @@ def _pool() -> ThreadPoolExecutor:
 def decode_each(decode_one: Callable[..., np.ndarray], items: Sequence[tuple], which: Sequence[str]) -> list:
     """``decode_one(*item)`` for each item, whose base is ``which[i]``: where two or more are of a
     base in :data:`PARALLEL` and the machine has several cores, those side by side on the
-    decoding threads (the rest here, meanwhile), in order; an item's exception is raised."""
+    decoding threads and this one (which first decodes the rest), each thread taking the next
+    not yet taken, in order; an item's exception is raised. (With this thread idle while the
+    decoding threads did them, three SPERR streams on two cores took two streams' time.)"""
     fast = [i for i, base in enumerate(which) if base in PARALLEL]
     pool = _pool() if len(fast) > 1 else None
     if pool is None or pool._max_workers < 2:
         return [decode_one(*item) for item in items]
-    futures = {i: pool.submit(decode_one, *items[i]) for i in fast}
-    done = {i: decode_one(*item) for i, item in enumerate(items) if i not in futures}
-    return [futures[i].result() if i in futures else done[i] for i in range(len(items))]
+    out: list = [None] * len(items)
+    queue = collections.deque(fast)
+
+    def one(i: int) -> None:
+        try:
+            out[i] = (decode_one(*items[i]), None)
+        except Exception as e:  # raised below, the first in the items' order
+            out[i] = (None, e)
+
+    def take() -> None:
+        while True:
+            try:
+                i = queue.popleft()
+            except IndexError:
+                return
+            one(i)
+
+    helpers = [pool.submit(take) for _ in range(min(pool._max_workers, len(fast) - 1))]
+    rest = set(fast)
+    for i in range(len(items)):
+        if i not in rest:
+            one(i)
+    take()
+    for h in helpers:
+        h.result()
+    for _, error in out:
+        if error is not None:
+            raise error
+    return [value for value, _ in out]
 
 
 def side_by_side(work: Callable[..., np.ndarray], items: Sequence[tuple]) -> list:
