@@ -519,6 +519,18 @@ def test_a_motion_beyond_the_largest_is_refused_even_resealed(travelling, tmp_pa
         LatentStore(copy, device="cpu").decode_timestep(5)
 
 
+def test_a_weighed_keyframe_takes_its_share_from_the_rest_of_its_chain():
+    """At equal bytes per stream the keyframe of a chain that time pays on gets KEY_WEIGHT times
+    its share; the chain's other streams split what is left, whatever order they are coded in."""
+    for order in ([0, 1, 2, 3, 4, 5, 6, 7], temporal.coding_order(range(8, 16)), [3, 4, 5]):
+        share = temporal.shares(order)
+        assert sorted(share) == sorted(order)
+        assert share[order[0]] == temporal.KEY_WEIGHT
+        assert sum(share.values()) == pytest.approx(len(order))
+        assert len({share[t] for t in order[1:]}) == 1 and share[order[1]] < 1
+    assert temporal.shares([5]) == {5: 1.0}
+
+
 def test_a_group_is_coded_in_a_pyramid_each_timestep_from_the_nearest_coded_before_it():
     """Format 12: the keyframe, the group's last, then halfway between, the earlier half first;
     each timestep's references the four nearest coded before it, nearest first, the earlier of

@@ -82,7 +82,6 @@ MOTION_BYTES = 3
 #: other streams share the rest. On the time-dense turbulence at 32:1, twice the share gains
 #: 0.14 to 0.25 dB over equal shares, 1.5 times less, 3 times hardly more (bench/temporal_terms.py)
 KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
-LAST_WEIGHT: float | None = None
 #: the fit's cut-off: directions of the terms whose singular value is below RCOND times the
 #: largest get no weight (the terms of a smooth field are nearly collinear: a guard against
 #: coefficients of opposite signs so large that the float32 sum's rounding becomes noise)
@@ -147,22 +146,16 @@ def references(order: Sequence[int], most: int | None = None) -> dict[int, list[
 
 def shares(order: Sequence[int]) -> dict[int, float]:
     """Each timestep's factor on its stream's budget in a chain coded in ``order`` whose keyframe
-    is weighed (:data:`KEY_WEIGHT`): the keyframe's, in a pyramid the group's last one's
-    (:data:`LAST_WEIGHT`: every timestep between them is predicted from it), the rest shared
-    equally by the others, so that the chain's bytes are its streams' shares."""
-    n = len(order)
+    is weighed: :data:`KEY_WEIGHT` the keyframe's, the rest shared equally by the others, so that
+    the chain's bytes are its streams' shares. (Weighing a pyramid's second, the group's last,
+    that every timestep between is predicted from, too: on the time-dense flame at 32:1 1.5 times
+    its share gained 0.22 dB, twice 0.04; left out.)"""
     out = dict.fromkeys((int(t) for t in order), 1.0)
-    if n < 2:
+    if len(order) < 2:
         return out
+    rest = (len(order) - KEY_WEIGHT) / (len(order) - 1)
+    out.update(dict.fromkeys((int(t) for t in order[1:]), rest))
     out[int(order[0])] = KEY_WEIGHT
-    heavy = 1
-    pyramid = n > 2 and int(order[1]) == max(int(t) for t in order) and int(order[1]) - int(order[0]) > 1
-    if LAST_WEIGHT is not None and pyramid:
-        out[int(order[1])] = LAST_WEIGHT
-        heavy = 2
-    rest = (n - sum(out[int(t)] for t in order[:heavy])) / (n - heavy)
-    for t in order[heavy:]:
-        out[int(t)] = rest
     return out
 
 
