@@ -13,6 +13,10 @@ steps, and two sparse ones), written and ingested as a user's files are, the def
   ">"), so "x fewer bytes" is how many times fewer bytes time needs at equal PSNR;
 - at each error bound (a fraction of each variable's range): both ratios, every voxel checked
   within the bound;
+- SZ3 over time: each variable's whole run coded by SZ3 as one 4D array (time a dimension, SZ3's
+  own way of using time): its mean PSNR at the store with time's bytes, and its ratio at each
+  bound (the smallest of its predictors' streams), the baseline a scientist could run on a time
+  series without cvr;
 - decoding: every timestep in order (Mvox/s), and one timestep from a freshly opened store
   (the viewer's first frame on a timestep switch: the last timestep, the farthest from its
   keyframe), both stores.
@@ -47,6 +51,7 @@ from common import OUT, npy_config, write_json
 from kinds import KINDS, TIME_DENSE, write_npy
 
 from cvr import config as cvr_config
+from cvr.codecs.sz3 import sz3_compress, sz3_decompress, sz3_smallest
 from cvr.encode import encode
 from cvr.formats.latent import LatentStore
 from cvr.ingest import ingest
@@ -110,6 +115,52 @@ def scores(store: LatentStore, data: np.ndarray) -> dict:
             "streams": (store.attrs["codec"].get("temporal") or {}).get("streams", 0)}  # fmt: skip
 
 
+def _spans(data: np.ndarray) -> np.ndarray:
+    return data.max(axis=(0, 2, 3, 4)).astype(np.float64) - data.min(axis=(0, 2, 3, 4))
+
+
+def sz3_over_time(data: np.ndarray, relative: float) -> dict:
+    """SZ3 of each variable's whole run as one 4D array (time its slowest dimension: SZ3's own
+    way of using time, what a scientist gets from SZ3 on a time series), the smallest of its
+    predictors' streams at ``relative`` of the variable's range: its ratio and worst error."""
+    spans, nbytes, worst = _spans(data), 0, 0.0
+    for k in range(data.shape[1]):
+        series = np.ascontiguousarray(data[:, k], dtype=np.float32)
+        stream = sz3_smallest(series, relative * spans[k])
+        nbytes += len(stream)
+        back = sz3_decompress(stream, series.shape)
+        worst = max(worst, float(np.abs(back.astype(np.float64) - series).max() / spans[k]))
+    return {"ratio": data.nbytes / nbytes, "worst": worst}
+
+
+def sz3_over_time_at(data: np.ndarray, nbytes: float) -> dict:
+    """SZ3 over time (:func:`sz3_over_time`, its first predictor) at ``nbytes`` in all: one bound
+    relative to each variable's range, bisected (log) to the largest stream within the bytes;
+    its ratio and mean PSNR over every (timestep, variable), as the stores' are measured."""
+    spans = _spans(data)
+
+    def coded(rel: float) -> list[bytes]:
+        return [sz3_compress(np.ascontiguousarray(data[:, k]), rel * spans[k]) for k in range(data.shape[1])]
+
+    lo, hi = 1e-9, 0.5  # the bound: lo within the bytes, hi over them (or the loosest)
+    for _ in range(40):
+        mid = math.sqrt(lo * hi)
+        if sum(len(s) for s in coded(mid)) <= nbytes:
+            hi = mid
+        else:
+            lo = mid
+        if hi / lo < 1.01:
+            break
+    streams = coded(hi)
+    psnr = []
+    for k, stream in enumerate(streams):
+        back = sz3_decompress(stream, data[:, k].shape).astype(np.float64)
+        for t in range(data.shape[0]):
+            mse = max(float(np.mean((back[t] - data[t, k]) ** 2)), 1e-300)
+            psnr.append(10 * math.log10(spans[k] ** 2 / mse))
+    return {"ratio": data.nbytes / sum(len(s) for s in streams), "psnr": float(np.mean(psnr))}
+
+
 def ratio_at(curve: list[tuple[float, float]], psnr: float) -> tuple[float, bool]:
     """The ratio at ``psnr`` on a curve of (ratio, PSNR) points, log-linear in the ratio between
     the two points around it (or the two nearest, extrapolated: then True)."""
@@ -155,12 +206,15 @@ def main() -> None:
             a, b = scores(timed, data), curve[ratio]
             equal, outside = ratio_at(points, a["psnr"])
             rows.append({"target": ratio, "time": a, "alone": b, "alone_ratio_at_psnr": equal,
-                         "extrapolated": outside, "fewer_bytes": a["ratio"] / equal, "encode_s": s_t})  # fmt: skip
+                         "extrapolated": outside, "fewer_bytes": a["ratio"] / equal, "encode_s": s_t,
+                         "sz3_over_time": sz3_over_time_at(data, a["bytes"])})  # fmt: skip
         for rel in args.bounds:
             timed, _ = store_of(cfg, d, f"time_b{rel:g}", every, max_abs_error=rel, error_bound="relative")
             alone, _ = store_of(cfg, d, f"alone_b{rel:g}", 1, max_abs_error=rel, error_bound="relative")
             a, b = scores(timed, data), scores(alone, data)
-            bounds.append({"bound": rel, "time": a, "alone": b, "gain": a["ratio"] / b["ratio"]})
+            over = sz3_over_time(data, rel)
+            bounds.append({"bound": rel, "time": a, "alone": b, "gain": a["ratio"] / b["ratio"], "sz3_over_time": over,
+                           "over_sz3_over_time": a["ratio"] / over["ratio"]})  # fmt: skip
         results[kind] = {"shape": list(data.shape), "rows": rows, "bounds": bounds,
                          "seconds": time.perf_counter() - start}  # fmt: skip
         t, k = data.shape[:2]
@@ -168,19 +222,21 @@ def main() -> None:
               f"({time.perf_counter() - start:.0f} s)\n")
         print("without time: " + ", ".join(f"{c['ratio']:.1f}:1 {c['psnr']:.2f} dB" for c in curve.values()))
         print("\n| target | ratio | PSNR with time | PSNR without | dB gained | ratio without time at the same PSNR "
-              "| x fewer bytes | streams predicted |")
-        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+              "| x fewer bytes | streams predicted | SZ3 over time (4D) at the same bytes: PSNR | dB ahead of it |")
+        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for r in rows:
-            a, b, mark = r["time"], r["alone"], "> " if r["extrapolated"] else ""
+            a, b, mark, o = r["time"], r["alone"], "> " if r["extrapolated"] else "", r["sz3_over_time"]
             print(f"| {r['target']:g}:1 | {a['ratio']:.1f} | {a['psnr']:.2f} | {b['psnr']:.2f} | "
                   f"{a['psnr'] - b['psnr']:+.2f} | {r['alone_ratio_at_psnr']:.1f} | {mark}{r['fewer_bytes']:.3f} | "
-                  f"{a['predicted']} of {a['streams']} |")
-        print("\n| bound | ratio with time | without | x ratio | worst with time | worst without |")
-        print("| ---: | ---: | ---: | ---: | ---: | ---: |")
+                  f"{a['predicted']} of {a['streams']} | {o['psnr']:.2f} ({o['ratio']:.1f}:1) | "
+                  f"{a['psnr'] - o['psnr']:+.2f} |")
+        print("\n| bound | ratio with time | without | x ratio | worst with time | worst without | SZ3 over time (4D) "
+              "ratio | x its ratio |")
+        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         for r in bounds:
-            a, b = r["time"], r["alone"]
+            a, b, o = r["time"], r["alone"], r["sz3_over_time"]
             print(f"| {r['bound']:g} | {a['ratio']:.2f} | {b['ratio']:.2f} | {r['gain']:.3f} | {a['worst']:.3g} | "
-                  f"{b['worst']:.3g} |")
+                  f"{b['worst']:.3g} | {o['ratio']:.2f} | {r['over_sz3_over_time']:.3f} |")
         first = rows[0] if rows else (bounds[0] if bounds else None)
         if first:
             a, b = first["time"], first["alone"]
@@ -203,6 +259,10 @@ def main() -> None:
                 all(b["gain"] >= 0.999 for b in res["bounds"])  # fmt: skip
             print(f"  {kind}: never worse than without time (within 0.1 dB at each ratio, no lower ratio at each "
                   f"bound): {never} (x fewer bytes {fewer}; x ratio {gains})")
+        ahead = ", ".join(f"{r['time']['psnr'] - r['sz3_over_time']['psnr']:+.2f}" for r in res["rows"])
+        times = ", ".join(f"{b['over_sz3_over_time']:.3f}" for b in res["bounds"])
+        print(f"  {kind}: against SZ3 over time (4D): dB ahead at each ratio {ahead}; x its ratio at each bound "
+              f"{times}")
         print(f"  {kind}: every voxel within the bound: "
               f"{all(b['time']['worst'] <= b['bound'] * (1 + 1e-6) for b in res['bounds'])}")
     write_json("temporal", {"keyframe_every": every, "correction": args.correction, "kinds": results})
