@@ -95,8 +95,13 @@ def store_of(cfg: dict, d: Path, name: str, every: int, **target) -> tuple[Laten
     return LatentStore(d / f"{name}.zarr", device="cpu"), time.perf_counter() - start
 
 
+def _spans(data: np.ndarray) -> np.ndarray:
+    """Each variable's range over every timestep (the PSNR's peak, the bounds' unit)."""
+    return data.max(axis=(0, 2, 3, 4)).astype(np.float64) - data.min(axis=(0, 2, 3, 4))
+
+
 def scores(store: LatentStore, data: np.ndarray) -> dict:
-    spans = data.max(axis=(0, 2, 3, 4)).astype(np.float64) - data.min(axis=(0, 2, 3, 4))
+    spans = _spans(data)
     start = time.perf_counter()
     decoded = np.stack([store.decode_timestep(t) for t in range(store.shape[0])])
     seconds = time.perf_counter() - start
@@ -113,10 +118,6 @@ def scores(store: LatentStore, data: np.ndarray) -> dict:
             "decode_mvox_s": data.size / seconds / 1e6, "last_timestep_s": one,
             "predicted": (store.attrs["codec"].get("temporal") or {}).get("predicted_streams", 0),
             "streams": (store.attrs["codec"].get("temporal") or {}).get("streams", 0)}  # fmt: skip
-
-
-def _spans(data: np.ndarray) -> np.ndarray:
-    return data.max(axis=(0, 2, 3, 4)).astype(np.float64) - data.min(axis=(0, 2, 3, 4))
 
 
 def sz3_over_time(data: np.ndarray, relative: float) -> dict:

@@ -330,22 +330,11 @@ def read(array: zarr.Array, chunk: tuple[int, ...], selection, where: str, seale
                          f"({_reason(e)}).") from None  # fmt: skip
 
 
-def read_every_chunk(array: zarr.Array, where: str, sealed: dict | None = None) -> np.ndarray:
-    """All of ``array``, refusing it as :func:`read` refuses a chunk if any chunk is missing or corrupt."""
-    import itertools
-
-    grid = [range(-(-s // c)) for s, c in zip(array.shape, array.chunks, strict=True)]
-    keys = [(index, _chunk_key(array, index)) for index in itertools.product(*grid)]
-    found = storage.get_many(array.store, [k for _, k in keys])
-    for (index, key), data in zip(keys, found, strict=True):
-        _check_chunk(array.path or "(root)", key, index, data, sealed, where)
-    return read(array, (0,) * array.ndim, ..., where)
-
-
 def read_tables(arrays: list[zarr.Array], where: str, sealed: dict | None = None) -> list[np.ndarray]:
-    """:func:`read_every_chunk` of each of ``arrays``, all their chunks fetched and checked in
-    one round trip and their values read in another (a store's small tables: seven of them
-    took 20 ms one by one, a tenth of a 64^3 timestep's decode)."""
+    """All of each of ``arrays`` (a store's small tables), refusing it as :func:`read` refuses a
+    chunk if any chunk is missing or corrupt: every chunk fetched and checked at once, and
+    decoded here where its codecs are cvr's tables' (else read by zarr). Seven tables read one
+    by one through zarr took 20 ms, a tenth of a 64^3 timestep's decode."""
     import itertools
 
     keyed = []

@@ -110,9 +110,9 @@ def decode_each(decode_one: Callable[..., np.ndarray], items: Sequence[tuple], w
             one(i)
 
     helpers = [pool.submit(take) for _ in range(min(pool._max_workers, len(fast) - 1))]
-    rest = set(fast)
+    parallel = set(fast)
     for i in range(len(items)):
-        if i not in rest:
+        if i not in parallel:
             one(i)
     take()
     for h in helpers:

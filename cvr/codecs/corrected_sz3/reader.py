@@ -143,6 +143,7 @@ class CorrectedSZ3Store(LatentStore):
         if self.attrs["format_version"] >= temporal.REFS_FORMAT:
             self._check_shapes({temporal.REFS_ARRAY: ((t, k, len(self.slabs), temporal.MAX_ORDER), np.dtype("int16"))})
             self._refs_array = self.group[temporal.REFS_ARRAY]
+        self._tables: dict | None = None  # the small tables as stored, read at once (_table)
         self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
         self._history_lock = threading.Lock()
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
@@ -235,7 +236,7 @@ class CorrectedSZ3Store(LatentStore):
     def _table(self, array) -> np.ndarray:
         """All of one of the store's small tables (bounds, flags, bases, predictions), checked as
         every chunk is: every table read at once on the first call, in one round trip."""
-        tables = getattr(self, "_tables", None)
+        tables = self._tables
         if tables is None:
             arrays = [a for a in (self._bound_array, self._flag_array, self._base_array, self._pred_array,
                                   self._coef_array, self._refs_array, self._motion_array) if a is not None]  # fmt: skip
