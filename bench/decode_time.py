@@ -1,0 +1,228 @@
+"""Where the default codec's decode time goes, and what the settings that decode faster cost.
+
+For each kind and ratio: the default config's store (encode.codec corrected-sz3) decoded
+timestep by timestep as versus_baselines.py times it, the time it spends in each part summed
+over the threads that run it (each base codec's streams, the predictions from the timesteps
+before, the learned correction, the rest); then the same data coded with settings a user can
+choose to decode faster (the correction off; time off; SZ3 alone, neither), each with its
+PSNR and decode speed. SZ3's own decode speed is measured on the same volumes at the same
+bytes (one relative bound for all, bisected), on one core and on cvr's cores in processes;
+a store's share is its speed over the faster of the two (issue 28 asks 20 % or more).
+
+    .venv/bin/python bench/decode_time.py
+    .venv/bin/python bench/decode_time.py --kinds hydration --ratios 32 128
+
+Prints tables and writes bench/out/decode_time.json and docs/benchmarks/decode_time.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import functools
+import logging
+import threading
+import time
+
+import numpy as np
+import torch
+from common import OUT, write_json
+from kinds import KINDS
+from versus_baselines import dataset, decode_speed, sz3_decode_speed
+
+from cvr import config as cvr_config
+from cvr.codecs import bases, corrected, temporal
+from cvr.codecs.base import fit_budget
+from cvr.codecs.sz3 import sz3_compress, sz3_decompress
+from cvr.encode import encode
+from cvr.formats.latent import LatentStore
+from cvr.formats.raw import open_raw
+from cvr.formats.stats import load_stats, ranges
+
+#: the settings tried beside the default, each a change to the config's ``encode``
+VARIANTS = {
+    "default": {},
+    "correction off": {"correction": {"enabled": False}},
+    "time off": {"temporal": {"keyframe_every": 1}},
+    "SZ3 alone, no correction": {"bases": ["sz3"], "correction": {"enabled": False}},
+}
+
+
+def merged(base: dict, change: dict) -> dict:
+    out = dict(base)
+    for key, value in change.items():
+        out[key] = merged(base.get(key, {}), value) if isinstance(value, dict) else value
+    return out
+
+
+def store_psnr(path, raw, span: np.ndarray) -> float:
+    """Mean PSNR (MAX = each variable's range) over every (timestep, variable), as versus_baselines scores it."""
+    store = LatentStore(path, device="cpu")
+    values = []
+    for t in range(store.shape[0]):
+        d = store.decode_timestep(t).astype(np.float64)
+        o = np.asarray(raw[t], dtype=np.float64)
+        for k in range(d.shape[0]):
+            mse = float(np.mean(((d[k] - o[k]) / span[k]) ** 2))
+            values.append(min(200.0, 10 * np.log10(1.0 / mse)) if mse > 0 else 200.0)
+    return float(np.mean(values))
+
+
+class Timers:
+    """Seconds spent in each part of decoding, summed over the threads that run it."""
+
+    PARTS = ("SZ3 streams", "SPERR streams", "ZFP streams", "predictions from time", "correction")
+
+    def __init__(self):
+        self.seconds = collections.Counter()
+        self.lock = threading.Lock()
+        self.saved = []
+
+    def wrap(self, module, name: str, part) -> None:
+        original = getattr(module, name)
+
+        @functools.wraps(original)
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                with self.lock:
+                    self.seconds[part(*args) if callable(part) else part] += time.perf_counter() - start
+
+        self.saved.append((module, name, original))
+        setattr(module, name, timed)
+
+    def __enter__(self):
+        labels = {"sz3": "SZ3 streams", "sperr": "SPERR streams", "zfp": "ZFP streams"}
+        self.wrap(bases, "decode", lambda base, *_: labels.get(base, f"{base} streams"))
+        self.wrap(temporal, "predict", "predictions from time")
+        self.wrap(corrected, "correct", "correction")
+        return self
+
+    def __exit__(self, *exc):
+        for module, name, original in reversed(self.saved):
+            setattr(module, name, original)
+
+
+def breakdown(path, repeats: int = 3) -> dict:
+    """The best of ``repeats`` passes over every timestep of a fresh store: its wall seconds and
+    the seconds of each part in that pass."""
+    best = None
+    for _ in range(repeats):
+        store = LatentStore(path, device="cpu")
+        with Timers() as timers:
+            start = time.perf_counter()
+            for t in range(store.shape[0]):
+                store._recent.clear()
+                store.decode_timestep(t)
+            wall = time.perf_counter() - start
+        if best is None or wall < best["wall_s"]:
+            best = {"wall_s": wall, "parts_s": dict(timers.seconds)}
+    return best
+
+
+def in_unit(data: np.ndarray) -> list[np.ndarray]:
+    """Every (timestep, variable) volume scaled to [0, 1] over the variable's range, as SZ3's baseline codes it."""
+    lo = data.min(axis=(0, 2, 3, 4))
+    spans = data.max(axis=(0, 2, 3, 4)) - lo
+    return [((data[t, k] - lo[k]) / spans[k]).astype(np.float32)
+            for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
+
+
+def sz3_psnr(data: np.ndarray, bound: float) -> float:
+    values = []
+    for u in in_unit(data):
+        back = sz3_decompress(sz3_compress(u, bound), u.shape)
+        values.append(10 * np.log10(1.0 / max(1e-20, float(np.mean((back - u) ** 2, dtype=np.float64)))))
+    return float(np.mean(values))
+
+
+def sz3_at_ratio(data: np.ndarray, ratio: float) -> float:
+    """The one relative bound (of each variable's range) at which SZ3 codes every volume in
+    ``raw bytes / ratio`` or just under."""
+    unit = in_unit(data)
+
+    def all_streams(e: float) -> bytes:
+        return b"".join(sz3_compress(u, e) for u in unit)
+
+    _, bound, _ = fit_budget(all_streams, 4.0 * data.size / ratio, 1e-7, 1.0, 30)
+    return float(bound)
+
+
+def one(cfg: dict, d, ratio: float, name: str, change: dict, data: np.ndarray, raw, span) -> dict:
+    cfg = cvr_config.load({**cfg, "encode": merged({**cfg["encode"], "target_ratio": ratio}, change)})
+    out = d / f"latent_{ratio:g}_{name.replace(' ', '_').replace(',', '')}.zarr"
+    start = time.perf_counter()
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
+    seconds = time.perf_counter() - start
+    store = LatentStore(out, device="cpu")
+    row = {"settings": name, "change": change, "target_ratio": ratio, "label": store.label,
+           "ratio": store.bytes["ratio_with_decoder"],
+           "psnr": store_psnr(out, raw, span), "decode_mvox_s": decode_speed(out, data.size), "encode_s": seconds,
+           "network": (store.correction or {}).get("network")}  # fmt: skip
+    if name == "default":
+        row["breakdown"] = breakdown(out)
+    return row
+
+
+def print_kind(kind: str, res: dict) -> None:
+    print(f"\n## {kind}: {res['shape'][0]} timesteps x {res['shape'][1]} variables x "
+          f"{'x'.join(map(str, res['shape'][2:]))}")
+    for ratio in res["ratios"]:
+        rows = [r for r in res["rows"] if r["target_ratio"] == ratio]
+        s = res["sz3_by_ratio"][f"{ratio:g}"]
+        fastest = max(s["one_core"], s["all_cores"])
+        print(f"\n{ratio:g}:1 - SZ3 at the same bytes (bound {s['bound']:.3g} of the range): {s['psnr']:.2f} dB, "
+              f"decodes {s['one_core']:.0f} Mvox/s on one core, {s['all_cores']:.0f} on {s['cores']} in processes\n")
+        print("| settings | store | ratio | PSNR (dB) | vs default (dB) | vs SZ3 (dB) | decode Mvox/s "
+              "| share of SZ3's |")
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+        first = rows[0]
+        for r in rows:
+            net = f", network {r['network']['channels']} x {r['network']['layers']}" if r["network"] else ""
+            print(f"| {r['settings']} | {r['label']}{net} | {r['ratio']:.1f} | {r['psnr']:.2f} | "
+                  f"{r['psnr'] - first['psnr']:+.2f} | {r['psnr'] - s['psnr']:+.2f} | {r['decode_mvox_s']:.1f} | "
+                  f"{100 * r['decode_mvox_s'] / fastest:.0f} % |")
+        b = first["breakdown"]
+        parts = ", ".join(f"{p} {1e3 * b['parts_s'][p]:.0f} ms" for p in Timers.PARTS if p in b["parts_s"])
+        inside = sum(b["parts_s"].values())
+        print(f"\nthe default store's pass over time: {1e3 * b['wall_s']:.0f} ms of wall time; summed over the "
+              f"threads that run them: {parts} ({1e3 * inside:.0f} ms in all, "
+              f"{inside / b['wall_s']:.2f} cores busy on them on average); SZ3 alone would take "
+              f"{1e3 * res['voxels'] / 1e6 / fastest:.0f} ms at its faster speed")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--kinds", nargs="+", default=["hydration", "powerlaw"], choices=list(KINDS))
+    p.add_argument("--ratios", nargs="+", type=float, default=[32])
+    p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    args = p.parse_args()
+    args.wavelets = ["db2"]  # versus_baselines.dataset's config wants them; no wavelet is scored here
+    logging.basicConfig(level=logging.WARNING)
+    variants = ["default"] + [v for v in args.variants if v != "default"]
+    print(f"where the default codec's decode time goes, and the settings that decode faster; "
+          f"{torch.get_num_threads()} torch threads, fp32, {args.steps} training steps")
+    results: dict = {"kinds": {}, "torch_threads": torch.get_num_threads(), "steps": args.steps}
+    for kind in args.kinds:
+        data, names = KINDS[kind]()
+        cfg, d = dataset(kind, data, names, args, OUT / "decode_time")
+        raw = open_raw(d / "raw.zarr")["data"]
+        span = np.asarray(ranges(load_stats(d / "stats.json"))[1], dtype=np.float64)
+        res = {"shape": list(data.shape), "variables": names, "voxels": int(data.size), "ratios": args.ratios,
+               "rows": [], "sz3_by_ratio": {}}  # fmt: skip
+        for ratio in args.ratios:
+            bound = sz3_at_ratio(data, ratio)
+            res["sz3_by_ratio"][f"{ratio:g}"] = {"bound": bound, "psnr": sz3_psnr(data, bound),
+                                                 **sz3_decode_speed(data, bound)}  # fmt: skip
+            for name in variants:
+                res["rows"].append(one(cfg, d, ratio, name, VARIANTS[name], data, raw, span))
+        results["kinds"][kind] = res
+        print_kind(kind, res)
+    write_json("decode_time", results)
+
+
+if __name__ == "__main__":
+    main()
