@@ -38,6 +38,7 @@ def test_a_golden_store_still_decodes_to_its_values(path):
 def test_the_current_formats_golden_store_holds_what_the_format_added():
     """Format 11's store has streams predicted from a moved history (its motions not all zero),
     format 12's streams predicted from timesteps after them (references with positive offsets),
+    format 13's streams predicted from the next group's keyframe,
     so that the golden test guards the moving and the references."""
     store = LatentStore(GOLDEN / "latent_v11.zarr", device="cpu")
     pred, _, motion, refs = store.predictions()
@@ -46,3 +47,9 @@ def test_the_current_formats_golden_store_holds_what_the_format_added():
     store = LatentStore(GOLDEN / "latent_v12.zarr", device="cpu")
     pred, _, motion, refs = store.predictions()
     assert (refs > 0).any() and motion[pred > 0].any()
+    # format 13's: a group open to the next group's keyframe (coded on its own)
+    store = LatentStore(GOLDEN / "latent_v13.zarr", device="cpu")
+    pred, _, _, refs = store.predictions()
+    assert store.keyframe_every == 4 and not pred[[0, 4, 8]].any()
+    used = np.arange(refs.shape[-1]) < pred[..., None]
+    assert any(((t + refs[t][used[t]]) == (t // 4 + 1) * 4).any() for t in range(8))

@@ -139,15 +139,22 @@ def _decoding_one(store, t: int, monkeypatch) -> tuple[np.ndarray, list[int]]:
 
 
 def test_decoding_one_timestep_decodes_only_its_group(dense, monkeypatch):
-    """keyframe_every 4: timestep 7 needs timesteps 4 to 6 at most, and gives what decoding every
-    timestep in order gives."""
+    """keyframe_every 4: timestep 7 needs timesteps 4 to 6 and the next group's keyframe 8 at most
+    (keyframe_every others: an open group, format 13), the last group's 11 only 8 to 10 (no
+    keyframe after it), and each gives what decoding every timestep in order gives."""
     store = _store(dense, "bound_timed")
     expected = _decoded(store)
     values, seen = _decoding_one(store, 7, monkeypatch)
     assert np.array_equal(values, expected[7])
-    assert set(seen) <= {4, 5, 6, 7} and 7 in seen
-    pred = store.predictions()[0]
+    assert set(seen) <= {4, 5, 6, 7, 8} and 7 in seen
+    values, seen = _decoding_one(store, 11, monkeypatch)
+    assert np.array_equal(values, expected[11])
+    assert set(seen) <= {8, 9, 10, 11} and 11 in seen
+    pred, _, _, refs = store.predictions()
     assert not pred[[0, 4, 8]].any()  # the keyframes
+    used = np.arange(temporal.MAX_ORDER) < pred[..., None]
+    # a stream of the first two groups refers to the next group's keyframe
+    assert any(((t + refs[t][used[t]]) == (t // 4 + 1) * 4).any() for t in range(8))
 
 
 def test_the_last_timestep_of_a_long_chain_decodes_each_stream_before_it_once(dense, monkeypatch):
@@ -577,11 +584,31 @@ def test_the_check_of_references_names_what_is_wrong():
     assert "non-finite" in temporal.check_references(pred, refs, coef, 8)
 
 
+def test_an_open_group_refers_to_the_next_keyframe_and_needs_at_most_keyframe_every_others():
+    """Format 13: the group 0 to 7 coded between its keyframe and the next one (8, coded on its
+    own), each timestep from the nearest coded before it; none needs more than 8 others (the
+    group's seven and the next keyframe), so a store of format 13 passes the check at a keyframe
+    every 8 and one of format 12's closed groups would not."""
+    order = temporal.open_coding_order(range(8), 8)
+    assert order[:3] == [0, 8, 4] and sorted(order) == list(range(9))
+    pred = np.zeros((9, 1, 1), dtype=np.uint8)
+    refs = np.zeros((9, 1, 1, temporal.MAX_ORDER), dtype=np.int16)
+    for t, rs in temporal.references(order).items():
+        if t not in (0, 8):  # the keyframes coded on their own
+            pred[t], refs[t, :, :, : len(rs)] = len(rs), [r - t for r in rs]
+    assert refs[4, 0, 0, :2].tolist() == [-4, 4]  # the middle from both keyframes
+    coef = np.zeros((9, 1, 1, temporal.COEFS), dtype=np.float32)
+    assert temporal.check_references(pred, refs, coef, 8, open_groups=True) is None
+    assert "more than 7 other timesteps" in temporal.check_references(pred, refs, coef, 8)
+    assert "more than 7 other timesteps" in temporal.check_references(pred, refs, coef, 7, open_groups=True)
+
+
 def test_a_store_predicts_streams_from_either_side_and_one_timestep_decodes_only_what_it_refers_to(
         dense, monkeypatch):  # fmt: skip
-    """keyframe_every 4: a chain of the group 4 to 7 coded 4, 7, 5, 6 (the pyramid) or in time
-    order; timestep 5 from 4, and 7 in the pyramid, so decoding it decodes what its references
-    (and theirs) name and nothing of 6; the values those of a pass in order."""
+    """keyframe_every 4: a chain of the group 4 to 7 coded in an open pyramid, 4, 8 (the next
+    group's keyframe, format 13), 6, 5, 7, or in time order; timestep 5 from 4 and 6 in the
+    pyramid, so decoding it decodes what its references (and theirs) name and nothing of 7; the
+    values those of a pass in order."""
     store = _store(dense, "bound_timed")
     pred, _, _, refs = store.predictions()
     assert (refs[pred > 0] > 0).any()  # from a timestep after
@@ -590,7 +617,7 @@ def test_a_store_predicts_streams_from_either_side_and_one_timestep_decodes_only
     assert np.array_equal(values, expected[5])
     wants = {5} | {5 + int(o) for o in refs[5][pred[5] > 0].ravel() if o}
     wants |= {r + int(o) for r in list(wants) for o in refs[r][pred[r] > 0].ravel() if o}
-    assert set(seen) <= wants and 6 not in seen
+    assert set(seen) <= wants and 7 not in seen
 
 
 def test_references_that_make_streams_need_each_other_are_refused_even_resealed(dense, tmp_path):

@@ -162,9 +162,9 @@ def test_blocks_scatter_encode_and_metrics_and_give_the_same_store(ci_dag, tmp_p
     assert "encode" not in counts
     d = ci_dag["results"] / "ci"
     settings = yaml.safe_load((ROOT / "config" / "ci.yaml").read_text())
-    # each block starts at a keyframe (timesteps 0-1 and 2): one encode with a keyframe every 2 has the same
-    settings["encode"] = {**settings.get("encode", {}), "temporal": {"keyframe_every": 2}}
-    cfg = cvr_config.load({**settings, "results": str(tmp_path)})
+    # each block starts a group (timesteps 0-1 and 2), closed at the block's end: one encode of the same
+    # blocks cuts and closes its groups there too
+    cfg = cvr_config.load({**settings, "results": str(tmp_path), "blocks": 2})
     encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", tmp_path / "one.zarr")
     a, b = (zarr.open_group(p, mode="r") for p in (d / "latent.zarr", tmp_path / "one.zarr"))
     # consolidated metadata: Snakemake's .snakemake_timestamp in the folder is never listed (nor warned of)

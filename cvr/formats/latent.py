@@ -33,7 +33,7 @@ from cvr.integrity import (
 
 log = logging.getLogger("cvr")
 
-FORMAT_VERSION = 12
+FORMAT_VERSION = 13
 
 
 # 1: float32 latents only; 2: no checksums; 3: a CRC-32C on every chunk; 4: the metadata sealed
@@ -49,8 +49,9 @@ FORMAT_VERSION = 12
 # 11: a predicted stream may move its history first, whole voxels a timestep (array
 # stream_motion: a front that travels is predicted where it has gone); 12: a group of timesteps
 # is coded in a pyramid, a stream predicted from the coded timesteps nearest it on either side
-# (array stream_refs: its references)
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12)
+# (array stream_refs: its references); 13: a group may also refer to the next group's keyframe
+# (an open group, its timesteps coded between two keyframes: cvr.codecs.temporal.open_coding_order)
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13)
 
 #: the first format whose stores are sealed (4), and whose seal binds every chunk (7)
 SEALED_FROM, CHUNKS_SEALED_FROM = 4, 7

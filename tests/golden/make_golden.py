@@ -20,7 +20,10 @@ Format 11's (a predicted stream's history moved by its motion, array stream_moti
 streams predicted from a moved history. Format 12's (a group coded in a pyramid, each stream
 predicted from the coded timesteps nearest it on either side, array stream_refs) is format 11's
 config: its five timesteps are coded 0, 4, 2, 1, 3, so that it has streams predicted from
-timesteps after them.
+timesteps after them. Format 13's (a group open to the next group's keyframe) is format 12's config over nine
+timesteps with a keyframe every 4: the groups 0 to 3 and 4 to 7 may be coded in a pyramid
+between their keyframe and the next (0, 4, 2, 1, 3: 4 coded on its own by its group), and the
+second is, so that it has streams predicted from the next group's keyframe.
 
 A later cvr must decode this store to these values: the golden test guards the format.
 Do not regenerate an existing version's fixture; a new format version adds its own.
@@ -57,13 +60,15 @@ def main(codec: str = "corrected-sz3") -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = cvr_config.load({
             "dataset": "golden", "results": tmp,
-            "synthetic": {"shape": [8, 16, 24], "variables": 2,
-                          "timesteps": 5 if FORMAT_VERSION >= 10 else 3 if FORMAT_VERSION >= 9 else 2, "seed": 1},
+            "synthetic": {"shape": [8, 16, 24], "variables": 2, "seed": 1,
+                          "timesteps": (9 if FORMAT_VERSION >= 13 else 5 if FORMAT_VERSION >= 10 else
+                                        3 if FORMAT_VERSION >= 9 else 2)},
             "train": {"batch_size": 4, "max_steps": 20, "eval_every": 10, "precision": "fp32", "device": "cpu"},
             # format 5's new codec, its correction kept (whatever it gains) and judged in fp32, so
             # that every CPU decodes the same values
             "encode": {"codec": codec, "target_ratio": 6, "correction": {
-                "channels": 4, "layers": 2, "steps": 200, "min_gain_db": -100, "precision": "fp32"}},
+                "channels": 4, "layers": 2, "steps": 200, "min_gain_db": -100, "precision": "fp32"},
+                **({"temporal": {"keyframe_every": 4}} if FORMAT_VERSION >= 13 else {})},
         })  # fmt: skip
         d = cvr_config.dataset_dir(cfg)
         synth.write(cfg, d / "input")

@@ -26,7 +26,7 @@ from cvr.errors import CvrError
 from cvr.formats.latent import store_attrs
 from cvr.formats.stats import from_unit, to_unit
 from cvr.integrity import ARRAY_CONFIG, with_checksum, write_stream
-from cvr.parallel import map_timesteps
+from cvr.parallel import block_timesteps, map_timesteps
 
 log = logging.getLogger("cvr")
 
@@ -285,37 +285,73 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         # the rest: every timestep after it is predicted from it, so its bytes count more than once
         weigh = kind == "stream" and every > 1
 
-        def code_chain(v: int, s: int, steps: list[int], order: list[int]) -> tuple[float, dict]:
+        def budget_of(v: int, target: np.ndarray) -> float:
+            return alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
+
+        def keyframe(v: int, s: int, steps: list[int], memo: dict | None = None) -> tuple:
+            """The stream of slab s of variable v at a group's keyframe ``steps[0]`` as that group
+            codes it (the same bytes wherever it is coded: an open group before it codes it again
+            for its values): (base, stream, bound, values), the stream on its own at its share
+            (bytes, values, squared error), whether it is weighed, and the probe's stream of the
+            next timestep (base, stream, bound, values) or None. ``memo``: kept by keyframe, for
+            the chain's other orders."""
+            i, n = steps[0], len(steps)
+            if memo is not None and i in memo:
+                return memo[i]
+            target = target_of(i, v, s)
+            budget = budget_of(v, target)
+            coded = code(target, v, budget)
+            own = (len(coded[1]), coded[3], bases.sse(coded[3], target))
+            weighed, ahead = False, None
+            if weigh and n >= temporal.KEY_GROUP:
+                # the probe: the next timestep predicted from this stream, both at their share
+                following = target_of(steps[1], v, s)
+                ahead = nxt = code(following, v, budget)
+                trial = predicted(following, [coded[3]], [steps[1] - i], v, budget, len(nxt[1]),
+                                  coded[2] / float(self.span[v]))  # fmt: skip
+                if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
+                    weighed = True
+                    coded = code(target, v, temporal.KEY_WEIGHT * budget)
+            if memo is not None:
+                memo[i] = (coded, own, weighed, ahead)
+            return coded, own, weighed, ahead
+
+        def code_chain(v: int, s: int, steps: list[int], order: list[int],
+                       after: list[int] | None = None, memo: dict | None = None) -> tuple[float, dict]:  # fmt: skip
             """The chain of slab s of variable v over a group's ``steps`` coded in ``order``, each
             stream from the nearest coded before it (temporal.references): its cost (at equal bytes
-            its squared error, else its bytes) and, per timestep, what is written."""
+            its squared error, else its bytes) and, per timestep, what is written. ``after``: the
+            next group's steps where ``order`` refers to its keyframe (an open group, format 13),
+            whose stream that group writes. ``memo``: the keyframes coded, shared by a chain's orders."""
             refs_of = temporal.references(order)
             last_use = {r: max((j for j, u in enumerate(order) if r in refs_of[u]), default=-1) for r in order}
             decoded: dict = {}  # timestep: decoded values, while a timestep coded after refers to it
             n, ahead = len(steps), None
-            share = dict.fromkeys(order, 1.0)  # each stream's factor on its budget: the keyframe's weighed below
+            written = [t for t in order if after is None or t != after[0]]
+            share = dict.fromkeys(written, 1.0)  # each stream's factor on its budget: the keyframe's weighed below
             out: dict = {}
             for idx, i in enumerate(order):
+                if after is not None and i == after[0]:  # the next group's keyframe: its values alone
+                    decoded[i] = keyframe(v, s, after, memo)[0][3]
+                    continue
                 target = target_of(i, v, s)
-                budget = alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
-                # the stream on its own at its share: what it is without time
-                alone, ahead = (ahead, None) if n > 1 and i == steps[1] else (None, ahead)
-                base, blob, bound, values = alone or code(target, v, budget)
-                own = (len(blob), values, bases.sse(values, target))
-                reference = own  # the store without time: every stream on its own at its share
-                err, pred, c, m = own[2], 0, np.zeros(temporal.COEFS, dtype=np.float32), (0, 0, 0)
-                past = [decoded[r] for r in refs_of[i]]
-                if idx == 0 and weigh and n >= temporal.KEY_GROUP:
-                    # the probe: the next timestep predicted from this stream, both at their share
-                    following = target_of(steps[1], v, s)
-                    ahead = nxt = code(following, v, budget)
-                    trial = predicted(following, [values], [steps[1] - i], v, budget, len(nxt[1]),
-                                      bound / float(self.span[v]))  # fmt: skip
-                    if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
-                        share = temporal.shares(order)
-                        base, blob, bound, values = code(target, v, share[i] * budget)
-                        err = bases.sse(values, target)
-                elif past:
+                budget = budget_of(v, target)
+                pred, c, m = 0, np.zeros(temporal.COEFS, dtype=np.float32), (0, 0, 0)
+                if idx == 0:
+                    (base, blob, bound, values), own, weighed, ahead = keyframe(v, s, steps, memo)
+                    reference, err = own, bases.sse(values, target)
+                    if weighed:
+                        share = temporal.shares(written)
+                    past = []
+                else:
+                    # the stream on its own at its share: what it is without time
+                    alone, ahead = (ahead, None) if n > 1 and i == steps[1] else (None, ahead)
+                    base, blob, bound, values = alone or code(target, v, budget)
+                    own = (len(blob), values, bases.sse(values, target))
+                    reference = own  # the store without time: every stream on its own at its share
+                    err = own[2]
+                    past = [decoded[r] for r in refs_of[i]]
+                if past:
                     distances = [i - r for r in refs_of[i]]
                     probe = bound / (1.0 if kind == "bound" else float(self.span[v]))
                     if share[i] == 1:
@@ -343,16 +379,35 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             key = "err" if equal_bytes else "bytes"
             return sum(float(o[key]) for o in out.values()), out
 
+        # the groups, cut at each block's first timestep (``blocks``: each block a SLURM job), and
+        # each group whose next group's keyframe is in its block open (format 13): its pyramid
+        # between the two keyframes. A block's last group stays closed, so that each block codes
+        # on its own, and one encode of every timestep writes what the blocks' jobs write
+        wanted, cut, following = set(timesteps), [], {}
+        blocks = max(1, int(self.config.get("blocks", 1)))
+        for b in range(min(blocks, self.shape[0])):
+            part = temporal.groups([t for t in block_timesteps(self.shape[0], blocks, b) if t in wanted], every)
+            following.update({g[0]: part[j + 1] for j, g in enumerate(part[:-1])})
+            cut += part
+
         def encode_group(steps: list[int]) -> dict:
             # each chain (a slab of a variable over the group) coded in time order (each stream from
-            # the timesteps before it) and in a pyramid (temporal.coding_order: from either side),
-            # the better kept: on the time-dense flame the pyramid, 2 dB nearer at 32:1; on the
+            # the timesteps before it) and in a pyramid (from either side: between this keyframe and
+            # the next where the group is open, temporal.open_coding_order, else temporal.coding_order),
+            # the better kept: on the time-dense flame the pyramid, 2 dB nearer at 32:1 (closed); on the
             # time-dense turbulence time order, 0.4 dB nearer (bench/temporal.py)
-            orders = [list(steps)]
-            if every > 1 and temporal.coding_order(steps) != list(steps):
-                orders.append(temporal.coding_order(steps))
-            chains = {(v, s): min((code_chain(v, s, steps, order) for order in orders), key=lambda c: c[0])[1]
-                      for v in range(k) for s in range(nslabs)}  # fmt: skip
+            after = following.get(steps[0]) if every > 1 and len(steps) > 1 else None
+            orders = [(list(steps), None)]
+            if after is not None:
+                orders.append((temporal.open_coding_order(steps, after[0]), after))
+            elif every > 1 and temporal.coding_order(steps) != list(steps):
+                orders.append((temporal.coding_order(steps), None))
+
+            def best_chain(v: int, s: int) -> dict:
+                memo: dict = {}
+                return min((code_chain(v, s, steps, order, nxt, memo) for order, nxt in orders), key=lambda c: c[0])[1]
+
+            chains = {(v, s): best_chain(v, s) for v in range(k) for s in range(nslabs)}
             saved = [{"bytes": 0, "bytes_without_time": 0, "sse": 0.0, "sse_without_time": 0.0} for _ in range(k)]
             for i in steps:
                 if self.mask is not None:
@@ -399,7 +454,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                     group[CORRECTED_ARRAY][i] = self._worth_correcting(net, volume, coded, bounds, plan["space"])
             return saved
 
-        done = map_timesteps(encode_group, temporal.groups(list(timesteps), every), self.config, desc="encode",
+        done = map_timesteps(encode_group, cut, self.config, desc="encode",
                              unit="group")  # fmt: skip
         return {"exact_values": 0, "temporal": _summed(done) if done else []}
 

@@ -301,7 +301,8 @@ class CorrectedSZ3Store(LatentStore):
                 refs = temporal.implied_refs(pred)
             else:
                 refs = self._table(self._refs_array)
-                wrong = temporal.check_references(pred, refs, coef, self.keyframe_every)
+                wrong = temporal.check_references(pred, refs, coef, self.keyframe_every,
+                                                  self.attrs["format_version"] >= temporal.OPEN_FORMAT)  # fmt: skip
             if wrong:
                 raise StoreError(f"{self.path}: array {temporal.PRED_ARRAY} {wrong}; the store is damaged.")
             motion = np.zeros((*pred.shape, 3), dtype=np.int8)
@@ -402,7 +403,8 @@ class CorrectedSZ3Store(LatentStore):
     def _history_kept(self) -> int:
         """How many timesteps of each (variable, slab) the reader keeps decoded (HISTORY_PER_STREAM)."""
         timestep = 4 * math.prod(self.shape[1:])  # every stream of one timestep, float32
-        return max(self.HISTORY_PER_STREAM, min(self.keyframe_every, self.HISTORY_BYTES // max(1, timestep)))
+        # a group and the next group's keyframe (format 13's open groups)
+        return max(self.HISTORY_PER_STREAM, min(self.keyframe_every + 1, self.HISTORY_BYTES // max(1, timestep)))
 
     def _check_stream_array(self, name: str, base: str, s: int) -> None:
         """A stream's array (format 10 on) is what a plain Zarr reader decodes as cvr does: float32
