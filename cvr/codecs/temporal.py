@@ -30,7 +30,10 @@ alone, format 11); the time-dense turbulence keeps time order at a ratio (bench/
 
 **Random access stays bounded**: every ``keyframe_every``-th timestep (and the first of each
 block of timesteps a cluster job codes) is a keyframe, coded on its own, so decoding any
-timestep decodes at most ``keyframe_every - 1`` others. Decoder and encoder compute the
+timestep decodes at most ``keyframe_every - 1`` others; ``keyframe_every`` from format 13,
+whose groups may be open: coded in a pyramid between their keyframe and the next group's
+(:func:`open_coding_order`), the group's last timestep no longer predicted from its keyframe
+alone across the whole group. Decoder and encoder compute the
 prediction with the one function here (:func:`predict`), in float32, in the same order, so
 both get the same bits.
 """

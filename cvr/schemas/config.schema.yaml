@@ -340,7 +340,8 @@ properties:
             default: 8
             description: >
               every this many timesteps (and at the first of each block) a keyframe, coded on its
-              own: decoding one timestep decodes at most this many minus one others. 1: no time
+              own: decoding one timestep decodes at most this many others (its group's, and the next
+              group's keyframe that a group may be predicted from). 1: no time
               (every stream coded on its own, as before format 9)
       correction:
         type: object

@@ -350,7 +350,8 @@ class CorrectedSZ3Store(LatentStore):
     def _predicted(self, t: int, streams: list[tuple[int, int]], pred: np.ndarray, coef: np.ndarray,
                    motion: np.ndarray, refs: np.ndarray) -> list:  # fmt: skip
         """:meth:`_decoded` with each stream's prediction from its references added (at most
-        ``keyframe_every - 1`` other timesteps decoded), the last ones kept for the next timestep's."""
+        ``keyframe_every`` other timesteps decoded: a group's and the next group's keyframe), the
+        last ones kept for the next timestep's."""
         out: list = [None] * len(streams)
         with self._history_lock:
             for i, (k, s) in enumerate(streams):
