@@ -20,13 +20,15 @@ from __future__ import annotations
 import argparse
 import collections
 import functools
+import json
 import logging
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
-from common import OUT, write_json
+from common import OUT, print_measured_by, write_json
 from kinds import KINDS
 from versus_baselines import dataset, decode_speed, sz3_decode_speed
 
@@ -166,7 +168,7 @@ def one(cfg: dict, d, ratio: float, name: str, change: dict, data: np.ndarray, r
     return row
 
 
-def print_kind(kind: str, res: dict) -> None:
+def print_kind(kind: str, res: dict, threads: int) -> None:
     print(f"\n## {kind}: {res['shape'][0]} timesteps x {res['shape'][1]} variables x "
           f"{'x'.join(map(str, res['shape'][2:]))}")
     for ratio in res["ratios"]:
@@ -186,11 +188,10 @@ def print_kind(kind: str, res: dict) -> None:
                   f"{100 * r['decode_mvox_s'] / fastest:.0f} % |")
         b = first["breakdown"]
         parts = ", ".join(f"{p} {1e3 * b['parts_s'][p]:.0f} ms" for p in Timers.PARTS if p in b["parts_s"])
-        inside = sum(b["parts_s"].values())
-        print(f"\nthe default store's pass over time: {1e3 * b['wall_s']:.0f} ms of wall time; summed over the "
-              f"threads that run them: {parts} ({1e3 * inside:.0f} ms in all, "
-              f"{inside / b['wall_s']:.2f} cores busy on them on average); SZ3 alone would take "
-              f"{1e3 * res['voxels'] / 1e6 / fastest:.0f} ms at its faster speed")
+        print(f"\nthe default store's pass over time: {1e3 * b['wall_s']:.0f} ms of wall time, SZ3's "
+              f"{1e3 * res['voxels'] / 1e6 / fastest:.0f} ms at its faster speed; the time of each part's calls, "
+              f"summed (SPERR's side by side on the decoding threads, the correction's one at a time, each "
+              f"on torch's {threads} threads): {parts}")
 
 
 def main() -> None:
@@ -199,7 +200,16 @@ def main() -> None:
     p.add_argument("--ratios", nargs="+", type=float, default=[32])
     p.add_argument("--steps", type=int, default=800, help="the correction's training steps (the default config's)")
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--tables-from", type=Path, default=None,
+                   help="print the tables again from a run's bench/out/decode_time.json, measuring nothing")
     args = p.parse_args()
+    if args.tables_from is not None:
+        results = json.loads(args.tables_from.read_text())
+        print_measured_by("decode_time", results)
+        for kind, res in results["kinds"].items():
+            print_kind(kind, res, results["torch_threads"])
+        write_json("decode_time", results)
+        return
     args.wavelets = ["db2"]  # versus_baselines.dataset's config wants them; no wavelet is scored here
     logging.basicConfig(level=logging.WARNING)
     variants = ["default"] + [v for v in args.variants if v != "default"]
@@ -220,7 +230,7 @@ def main() -> None:
             for name in variants:
                 res["rows"].append(one(cfg, d, ratio, name, VARIANTS[name], data, raw, span))
         results["kinds"][kind] = res
-        print_kind(kind, res)
+        print_kind(kind, res, torch.get_num_threads())
     write_json("decode_time", results)
 
 

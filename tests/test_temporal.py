@@ -664,3 +664,29 @@ def test_each_chain_keeps_the_better_of_time_order_and_the_pyramid(dense, tmp_pa
         sse = [float(np.sum((_decoded(s).astype(np.float64) - data) ** 2 / (data.max(axis=(0, 2, 3, 4)) -
                data.min(axis=(0, 2, 3, 4)))[None, :, None, None, None] ** 2)) for s in (both, in_order)]  # fmt: skip
         assert sse[0] <= sse[1] * (1 + 1e-9), sse
+
+
+def test_an_open_groups_reference_unlike_the_keyframe_written_stops_the_encode(dense, tmp_path, monkeypatch):
+    """An open group's streams are predicted from the next group's keyframe as its own chain codes
+    it again; were that stream to come out otherwise than the one the keyframe's group writes (a
+    base codec that is not deterministic), the store would decode to other values: the encode
+    stops with one sentence naming the keyframe, and writes nothing."""
+    import collections
+
+    from cvr.codecs import bases
+
+    data, cfg, d = dense
+    c = cvr_config.load({**cfg, "encode": {**cfg["encode"], **STORES["bound_timed"](data)}})
+    real, calls = bases.smallest_at_bound, collections.Counter()
+
+    def drifting(volume, bound, *args):  # each volume's second coding at another bound
+        key = hash(np.ascontiguousarray(volume).tobytes())
+        calls[key] += 1
+        return real(volume, bound * (0.5 if calls[key] == 2 else 1.0), *args)
+
+    monkeypatch.setattr(bases, "smallest_at_bound", drifting)
+    out = tmp_path / "latent.zarr"
+    with pytest.raises(CvrError, match=r"the keyframe of variable \d, slab 0 at timestep [48] came out differently "
+                                       r"when coded again for the group before it .* nothing is written"):  # fmt: skip
+        encode(c, d / "raw.zarr", d / "stats.json", None, out)
+    assert not out.exists()

@@ -7,6 +7,7 @@ See docs/codec.md.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 from pathlib import Path
@@ -403,11 +404,20 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             elif every > 1 and temporal.coding_order(steps) != list(steps):
                 orders.append((temporal.coding_order(steps), None))
 
-            def best_chain(v: int, s: int) -> dict:
+            def best_chain(v: int, s: int) -> tuple[dict, str | None]:
+                """The chain's better order's streams, and the digest of the next group's keyframe's
+                stream where that order refers to it."""
                 memo: dict = {}
-                return min((code_chain(v, s, steps, order, nxt, memo) for order, nxt in orders), key=lambda c: c[0])[1]
+                (_, out), nxt = min(((code_chain(v, s, steps, order, nxt, memo), nxt) for order, nxt in orders),
+                                    key=lambda c: c[0][0])  # fmt: skip
+                return out, None if nxt is None else hashlib.sha256(memo[nxt[0]][0][1]).hexdigest()
 
-            chains = {(v, s): best_chain(v, s) for v in range(k) for s in range(nslabs)}
+            best = {(v, s): best_chain(v, s) for v in range(k) for s in range(nslabs)}
+            chains = {key: out for key, (out, _) in best.items()}
+            # what an open group's streams were predicted from, and what this group's keyframe is:
+            # checked against each other once every group is coded (below)
+            uses = {key: digest for key, (_, digest) in best.items() if digest is not None}
+            keyframes = {key: hashlib.sha256(out[steps[0]]["blob"]).hexdigest() for key, out in chains.items()}
             saved = [{"bytes": 0, "bytes_without_time": 0, "sse": 0.0, "sse_without_time": 0.0} for _ in range(k)]
             for i in steps:
                 if self.mask is not None:
@@ -452,11 +462,23 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 else:
                     volume = np.asarray(self.data[i], dtype=np.float32)
                     group[CORRECTED_ARRAY][i] = self._worth_correcting(net, volume, coded, bounds, plan["space"])
-            return saved
+            return {"saved": saved, "first": steps[0], "next": after[0] if after else None, "uses": uses,
+                    "keyframes": keyframes}  # fmt: skip
 
         done = map_timesteps(encode_group, cut, self.config, desc="encode",
                              unit="group")  # fmt: skip
-        return {"exact_values": 0, "temporal": _summed(done) if done else []}
+        # an open group's streams are predicted from the next group's keyframe as this job coded it
+        # again: the stream that group wrote must be that one, or the reader would add the
+        # prediction to other values (the encoder is deterministic; this is the guard that says so)
+        keyframes = {d["first"]: d["keyframes"] for d in done}
+        for d in done:
+            for (v, s), digest in d["uses"].items():
+                if keyframes[d["next"]][v, s] != digest:
+                    raise CvrError(f"{self.raw_path}: the keyframe of variable {v}, slab {s} at timestep {d['next']} "
+                                   f"came out differently when coded again for the group before it (timesteps "
+                                   f"{d['first']} on), so that group's streams would decode to other values; "
+                                   "nothing is written.")  # fmt: skip
+        return {"exact_values": 0, "temporal": _summed([d["saved"] for d in done]) if done else []}
 
     def _streams_by_base(self, path: Path) -> dict[str, int]:
         """How many of the store's streams each base codes."""
