@@ -40,6 +40,7 @@ from cvr.encode import encode
 from cvr.formats.latent import LatentStore
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges
+from cvr.quality import psnr
 
 #: the settings tried beside the default, each a change to the config's ``encode``
 VARIANTS = {
@@ -57,6 +58,10 @@ def merged(base: dict, change: dict) -> dict:
     return out
 
 
+#: a volume's PSNR counted at most this in a mean (a lossless one would make it infinite), as the plan counts it
+PSNR_CAP = 200.0
+
+
 def store_psnr(path, raw, span: np.ndarray) -> float:
     """Mean PSNR (MAX = each variable's range) over every (timestep, variable), as versus_baselines scores it."""
     store = LatentStore(path, device="cpu")
@@ -64,9 +69,7 @@ def store_psnr(path, raw, span: np.ndarray) -> float:
     for t in range(store.shape[0]):
         d = store.decode_timestep(t).astype(np.float64)
         o = np.asarray(raw[t], dtype=np.float64)
-        for k in range(d.shape[0]):
-            mse = float(np.mean(((d[k] - o[k]) / span[k]) ** 2))
-            values.append(min(200.0, 10 * np.log10(1.0 / mse)) if mse > 0 else 200.0)
+        values += [min(PSNR_CAP, psnr(float(np.mean(((d[k] - o[k]) / span[k]) ** 2)))) for k in range(d.shape[0])]
     return float(np.mean(values))
 
 
@@ -132,23 +135,21 @@ def in_unit(data: np.ndarray) -> list[np.ndarray]:
             for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
 
 
-def sz3_psnr(data: np.ndarray, bound: float) -> float:
-    values = []
-    for u in in_unit(data):
-        back = sz3_decompress(sz3_compress(u, bound), u.shape)
-        values.append(10 * np.log10(1.0 / max(1e-20, float(np.mean((back - u) ** 2, dtype=np.float64)))))
+def sz3_psnr(unit: list[np.ndarray], bound: float) -> float:
+    """SZ3's mean PSNR over the volumes ``unit`` (:func:`in_unit`), each coded at ``bound``."""
+    values = [min(PSNR_CAP, psnr(float(np.mean((sz3_decompress(sz3_compress(u, bound), u.shape) - u) ** 2,
+                                                dtype=np.float64)))) for u in unit]  # fmt: skip
     return float(np.mean(values))
 
 
-def sz3_at_ratio(data: np.ndarray, ratio: float) -> float:
-    """The one relative bound (of each variable's range) at which SZ3 codes every volume in
-    ``raw bytes / ratio`` or just under."""
-    unit = in_unit(data)
+def sz3_at_ratio(unit: list[np.ndarray], ratio: float) -> float:
+    """The one relative bound (of each variable's range) at which SZ3 codes every volume of
+    ``unit`` (:func:`in_unit`) in ``raw bytes / ratio`` or just under."""
 
     def all_streams(e: float) -> bytes:
         return b"".join(sz3_compress(u, e) for u in unit)
 
-    _, bound, _ = fit_budget(all_streams, 4.0 * data.size / ratio, 1e-7, 1.0, 30)
+    _, bound, _ = fit_budget(all_streams, 4.0 * sum(u.size for u in unit) / ratio, 1e-7, 1.0, 30)
     return float(bound)
 
 
@@ -223,9 +224,10 @@ def main() -> None:
         span = np.asarray(ranges(load_stats(d / "stats.json"))[1], dtype=np.float64)
         res = {"shape": list(data.shape), "variables": names, "voxels": int(data.size), "ratios": args.ratios,
                "rows": [], "sz3_by_ratio": {}}  # fmt: skip
+        unit = in_unit(data)
         for ratio in args.ratios:
-            bound = sz3_at_ratio(data, ratio)
-            res["sz3_by_ratio"][f"{ratio:g}"] = {"bound": bound, "psnr": sz3_psnr(data, bound),
+            bound = sz3_at_ratio(unit, ratio)
+            res["sz3_by_ratio"][f"{ratio:g}"] = {"bound": bound, "psnr": sz3_psnr(unit, bound),
                                                  **sz3_decode_speed(data, bound)}  # fmt: skip
             for name in variants:
                 res["rows"].append(one(cfg, d, ratio, name, VARIANTS[name], data, raw, span))

@@ -289,7 +289,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         def budget_of(v: int, target: np.ndarray) -> float:
             return alloc.get("bytes_per_voxel", 0.0) * scale[v] * target.size
 
-        def keyframe(v: int, s: int, steps: list[int], memo: dict | None = None) -> tuple:
+        def keyframe(v: int, s: int, steps: list[int], memo: dict) -> tuple:
             """The stream of slab s of variable v at a group's keyframe ``steps[0]`` as that group
             codes it (the same bytes wherever it is coded: an open group before it codes it again
             for its values): (base, stream, bound, values), the stream on its own at its share
@@ -297,7 +297,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             next timestep (base, stream, bound, values) or None. ``memo``: kept by keyframe, for
             the chain's other orders."""
             i, n = steps[0], len(steps)
-            if memo is not None and i in memo:
+            if i in memo:
                 return memo[i]
             target = target_of(i, v, s)
             budget = budget_of(v, target)
@@ -313,12 +313,11 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
                     weighed = True
                     coded = code(target, v, temporal.KEY_WEIGHT * budget)
-            if memo is not None:
-                memo[i] = (coded, own, weighed, ahead)
-            return coded, own, weighed, ahead
+            memo[i] = (coded, own, weighed, ahead)
+            return memo[i]
 
         def code_chain(v: int, s: int, steps: list[int], order: list[int],
-                       after: list[int] | None = None, memo: dict | None = None) -> tuple[float, dict]:  # fmt: skip
+                       after: list[int] | None, memo: dict) -> tuple[float, dict]:  # fmt: skip
             """The chain of slab s of variable v over a group's ``steps`` coded in ``order``, each
             stream from the nearest coded before it (temporal.references): its cost (at equal bytes
             its squared error, else its bytes) and, per timestep, what is written. ``after``: the
