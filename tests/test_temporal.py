@@ -528,14 +528,26 @@ def test_a_motion_beyond_the_largest_is_refused_even_resealed(travelling, tmp_pa
 
 def test_a_weighed_keyframe_takes_its_share_from_the_rest_of_its_chain():
     """At equal bytes per stream the keyframe of a chain that time pays on gets KEY_WEIGHT times
-    its share; the chain's other streams split what is left, whatever order they are coded in."""
-    for order in ([0, 1, 2, 3, 4, 5, 6, 7], temporal.coding_order(range(8, 16)), [3, 4, 5]):
-        share = temporal.shares(order)
-        assert sorted(share) == sorted(order)
+    its share; the chain's other streams split what is left: equally in time order, in a pyramid
+    LEVEL_WEIGHT times more a level nearer the keyframe (an open one's next keyframe, written by
+    its own group, gets none)."""
+    closed, opened = temporal.coding_order(range(8, 16)), temporal.open_coding_order(range(8), 8)
+    for order, after in (([0, 1, 2, 3, 4, 5, 6, 7], None), (closed, None), ([3, 4, 5], None), (opened, 8)):
+        share = temporal.shares(order, after)
+        written = [t for t in order if t != after]
+        assert sorted(share) == sorted(written)
         assert share[order[0]] == temporal.KEY_WEIGHT
-        assert sum(share.values()) == pytest.approx(len(order))
-        assert len({share[t] for t in order[1:]}) == 1 and share[order[1]] < 1
-    assert temporal.shares([5]) == {5: 1.0}
+        assert sum(share.values()) == pytest.approx(len(written))
+        assert max(share[t] for t in written[1:]) < temporal.KEY_WEIGHT and share[written[-1]] < 1
+    assert len({temporal.shares(list(range(8)))[t] for t in range(1, 8)}) == 1
+    assert temporal.levels(closed) == {8: 0, 15: 1, 11: 2, 9: 3, 13: 3, 10: 4, 12: 4, 14: 4}
+    assert temporal.levels(opened, 8) == {0: 0, 8: 0, 4: 1, 2: 2, 6: 2, 1: 3, 3: 3, 5: 3, 7: 3}
+    share = temporal.shares(closed)
+    assert share[15] / share[11] == pytest.approx(temporal.LEVEL_WEIGHT)
+    assert share[11] / share[9] == pytest.approx(temporal.LEVEL_WEIGHT) and share[9] == share[13]
+    share = temporal.shares(opened, 8)
+    assert share[4] / share[2] == pytest.approx(temporal.LEVEL_WEIGHT) and share[1] == share[7]
+    assert temporal.shares([5]) == {5: 1.0} and temporal.shares([0, 4], 4) == {0: 1.0}
 
 
 def test_a_group_is_coded_in_a_pyramid_each_timestep_from_the_nearest_coded_before_it():

@@ -89,6 +89,11 @@ MOTION_BYTES = 3
 #: other streams share the rest. On the time-dense turbulence at 32:1, twice the share gains
 #: 0.14 to 0.25 dB over equal shares, 1.5 times less, 3 times hardly more (bench/temporal_terms.py)
 KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
+#: in a pyramid whose keyframe is weighed, each level (:func:`levels`) nearer the keyframe gets
+#: LEVEL_WEIGHT times the share of the level below it (:func:`shares`): the time-dense flame at
+#: 32:1 96.57 dB with equal shares, 97.79 at 1.2, 98.90 at 1.5, 98.68 at 2, 95.66 at 3; at 128:1
+#: 64.76 with equal shares, 66.93 at 1.5
+LEVEL_WEIGHT = 1.5
 #: the fit's cut-off: directions of the terms whose singular value is below RCOND times the
 #: largest get no weight (the terms of a smooth field are nearly collinear: a guard against
 #: coefficients of opposite signs so large that the float32 sum's rounding becomes noise)
@@ -162,18 +167,41 @@ def references(order: Sequence[int], most: int | None = None) -> dict[int, list[
     return out
 
 
-def shares(order: Sequence[int]) -> dict[int, float]:
-    """Each timestep's factor on its stream's budget in a chain coded in ``order`` whose keyframe
-    is weighed: :data:`KEY_WEIGHT` the keyframe's, the rest shared equally by the others, so that
-    the chain's bytes are its streams' shares. (Weighing a pyramid's second, the group's last,
-    that every timestep between is predicted from, too: on the time-dense flame at 32:1 1.5 times
-    its share gained 0.22 dB, twice 0.04; left out.)"""
-    out = dict.fromkeys((int(t) for t in order), 1.0)
-    if len(order) < 2:
+def levels(order: Sequence[int], after: int | None = None) -> dict[int, int]:
+    """Each timestep's level in a chain coded in ``order``: 0 the keyframe (and the next group's,
+    ``after``, where the chain is open), else one more than the deeper of the two timesteps coded
+    before it nearest it on either side (one side at a group's end): in a pyramid its depth (the
+    group 0 to 7 closed: 0; 7 1; 3 2; 1 and 5 3; 2, 4 and 6 4), in time order t minus the keyframe."""
+    out: dict[int, int] = {}
+    for i, t in enumerate(int(t) for t in order):
+        if i == 0 or t == after:
+            out[t] = 0
+            continue
+        before = [int(r) for r in order[:i] if r < t]
+        later = [int(r) for r in order[:i] if r > t]
+        out[t] = 1 + max(out[r] for r in ([max(before)] if before else []) + ([min(later)] if later else []))
+    return out
+
+
+def shares(order: Sequence[int], after: int | None = None) -> dict[int, float]:
+    """Each written timestep's factor on its stream's budget in a chain coded in ``order`` whose
+    keyframe is weighed, so that the chain's bytes are its streams' shares: :data:`KEY_WEIGHT` the
+    keyframe's; in time order the rest shared equally by the others, in a pyramid (``after``: the
+    next group's keyframe, in ``order`` but written by its own group) the rest shared in proportion
+    to :data:`LEVEL_WEIGHT` to the minus its level (:func:`levels`), the timesteps more others are
+    predicted from the larger shares, as a video coder's quantizer steps up a level of its B-frames."""
+    written = [int(t) for t in order if after is None or int(t) != after]
+    out = dict.fromkeys(written, 1.0)
+    if len(written) < 2:
         return out
-    rest = (len(order) - KEY_WEIGHT) / (len(order) - 1)
-    out.update(dict.fromkeys((int(t) for t in order[1:]), rest))
-    out[int(order[0])] = KEY_WEIGHT
+    if [int(t) for t in order] == sorted(int(t) for t in order):  # time order
+        weight = dict.fromkeys(written[1:], 1.0)
+    else:
+        level = levels(order, after)
+        weight = {t: LEVEL_WEIGHT ** -(level[t] - 1) for t in written[1:]}
+    rest = (len(written) - KEY_WEIGHT) / sum(weight.values())
+    out.update({t: rest * w for t, w in weight.items()})
+    out[written[0]] = KEY_WEIGHT
     return out
 
 

@@ -341,7 +341,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                     (base, blob, bound, values), own, weighed, ahead = keyframe(v, s, steps, memo)
                     reference, err = own, bases.sse(values, target)
                     if weighed:
-                        share = temporal.shares(written)
+                        share = temporal.shares(order, None if after is None else after[0])
                     past = []
                 else:
                     # the stream on its own at its share: what it is without time
