@@ -4,7 +4,9 @@ For each kind and ratio: the default config's store (encode.codec corrected-sz3)
 timestep by timestep as versus_baselines.py times it, the time it spends in each part summed
 over the threads that run it (each base codec's streams, the predictions from the timesteps
 before, the learned correction, the rest); then the same data coded with settings a user can
-choose to decode faster (the correction off; time off; SZ3 alone, neither), each with its
+choose to decode faster (the correction off; time off; SZ3 alone, neither) and the correction kept
+whatever its decode speed (``correction.min_decode_share: 0``: the default keeps it only where the
+store decodes at 20 % of SZ3's speed or more on the sample), each with its
 PSNR and decode speed. SZ3's own decode speed is measured on the same volumes at the same
 bytes (one relative bound for all, bisected), on one core and on cvr's cores in processes;
 a store's share is its speed over the faster of the two (issue 28 asks 20 % or more).
@@ -45,6 +47,8 @@ from cvr.quality import psnr
 #: the settings tried beside the default, each a change to the config's ``encode``
 VARIANTS = {
     "default": {},
+    # the correction wherever it pays, whatever its decode speed (correction.min_decode_share 0)
+    "correction kept at any speed": {"correction": {"min_decode_share": 0}},
     "correction off": {"correction": {"enabled": False}},
     "time off": {"temporal": {"keyframe_every": 1}},
     "SZ3 alone, no correction": {"bases": ["sz3"], "correction": {"enabled": False}},
@@ -163,7 +167,8 @@ def one(cfg: dict, d, ratio: float, name: str, change: dict, data: np.ndarray, r
     row = {"settings": name, "change": change, "target_ratio": ratio, "label": store.label,
            "ratio": store.bytes["ratio_with_decoder"],
            "psnr": store_psnr(out, raw, span), "decode_mvox_s": decode_speed(out, data.size), "encode_s": seconds,
-           "network": (store.correction or {}).get("network")}  # fmt: skip
+           "network": (store.correction or {}).get("network"),
+           "decode_estimate": store.attrs["codec"].get("plan", {}).get("decode_estimate")}  # fmt: skip
     if name == "default":
         row["breakdown"] = breakdown(out)
     return row
@@ -187,6 +192,14 @@ def print_kind(kind: str, res: dict, threads: int) -> None:
             print(f"| {r['settings']} | {r['label']}{net} | {r['ratio']:.1f} | {r['psnr']:.2f} | "
                   f"{r['psnr'] - first['psnr']:+.2f} | {r['psnr'] - s['psnr']:+.2f} | {r['decode_mvox_s']:.1f} | "
                   f"{100 * r['decode_mvox_s'] / fastest:.0f} % |")
+        est = first.get("decode_estimate")
+        if est:
+            net = est.get("not_kept")
+            print(f"\nthe default's plan, estimated on the sample: the bases alone decode at "
+                  f"{100 * est['share_without_correction']:.0f} % of SZ3's speed, "
+                  + (f"with the correction of {net['channels']} x {net['layers']} below "
+                     f"correction.min_decode_share's {100 * est['min_share']:.0f} %: not kept" if net else
+                     f"with the correction kept {100 * est['share_with_correction']:.0f} %"))
         b = first["breakdown"]
         parts = ", ".join(f"{p} {1e3 * b['parts_s'][p]:.0f} ms" for p in Timers.PARTS if p in b["parts_s"])
         print(f"\nthe default store's pass over time: {1e3 * b['wall_s']:.0f} ms of wall time, SZ3's "

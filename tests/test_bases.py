@@ -182,6 +182,7 @@ def test_the_correction_is_tried_on_sz3_and_on_the_nearest_bases_and_the_better_
                       input={"format": "npy", "glob": str(d / "input" / "step*.npy"), "axis_order": "vzyx"},
                       encode={"codec": "corrected-sz3", "target_ratio": 16, "sz3_search": False,
                               "correction": {"steps": 8, "crop": 16, "channels": 4, "layers": 2, "min_gain_db": -100,
+                                             "min_decode_share": 0,
                                              "precision": "fp32"}})  # fmt: skip
     data_dir = cvr_config.dataset_dir(cfg)
     encode(cfg, data_dir / "raw.zarr", data_dir / "stats.json", None, tmp_path / "corrected.zarr")

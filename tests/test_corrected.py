@@ -17,7 +17,8 @@ from tests.conftest import skip_without_bf16
 
 def _encode(pipeline, out, **keys):
     d = pipeline["dir"]
-    correction = {"steps": 60, "precision": "fp32", **keys.pop("correction", {})}
+    # the correction kept wherever it pays (its decode speed: test_a_correction_that_would_decode_too_slowly_...)
+    correction = {"steps": 60, "precision": "fp32", "min_decode_share": 0, **keys.pop("correction", {})}
     cfg = load({**pipeline["config"], "encode": {"codec": "corrected-sz3", "correction": correction, **keys}})
     accounting = encode(cfg, d / "raw.zarr", d / "stats.json", d / "model" / "model.pt", out)
     return LatentStore(out, device="cpu"), accounting
@@ -124,6 +125,35 @@ def test_a_smaller_network_as_good_on_the_sample_is_kept_instead(pipeline, tmp_p
     assert accounting["decoder_bytes"] == corrected.weight_bytes(network)
     assert f"{network['channels']} channels x {network['layers']} layers" in store.codec_line()
     assert store.net is not None and store.decode_timestep(0).shape == _raw(pipeline).shape[1:]
+
+
+@pytest.mark.parametrize("floor", [1e-9, 100.0])
+def test_a_correction_that_would_decode_too_slowly_is_not_kept(pipeline, tmp_path, floor):
+    """correction.min_decode_share: the plan estimates on the sample how fast the store would
+    decode with the correction, as a share of SZ3's speed at the same bytes; where below the
+    share (100: never, no store is 100 times as fast as SZ3) neither the network nor a smaller
+    one is kept, and the store is the bases alone; a share any store meets keeps it as before."""
+    store, accounting = _encode(pipeline, tmp_path / "latent.zarr", target_ratio=8,
+                                correction={"min_gain_db": -100, "channels": 4, "layers": 2, "smaller": [[2, 2]],
+                                            "min_decode_share": floor})  # fmt: skip
+    plan = store.attrs["codec"]["plan"]
+    estimate = plan["decode_estimate"]
+    assert estimate["min_share"] == floor and estimate["sz3_seconds"] > 0
+    assert 0 < estimate["share_without_correction"] < 100
+    tried = plan["tried_corrections"]
+    assert all(t["pays"] and 0 < t["decode_share"] < 100 for t in tried)
+    if floor < 1:
+        assert store.net is not None and accounting["decoder_bytes"] > 0 and any(t["kept"] for t in tried)
+        assert estimate["share_with_correction"] == next(t for t in tried if t["kept"])["decode_share"]
+    else:  # every try slower than the share: the bases alone, no weights
+        assert store.net is None and accounting["decoder_bytes"] == 0 and not any(t["kept"] for t in tried)
+        slow = estimate["not_kept"]  # the one the plan would have kept: 4 x 2, or 2 x 2 where as good
+        assert estimate["share_with_correction"] is None and slow in [t["network"] for t in tried]
+        assert plan["sample_psnr"] == plan["sample_psnr_alone"]
+        assert "learned correction" not in store.codec_line()
+        assert (f"the correction ({slow['channels']} x {slow['layers']}) not kept: with it the store would decode "
+                "below 10000 % of SZ3's") in store.codec_line()
+    assert store.decode_timestep(0).shape == _raw(pipeline).shape[1:]
 
 
 def test_no_smaller_network_is_tried_where_none_is_asked_for(pipeline, tmp_path):

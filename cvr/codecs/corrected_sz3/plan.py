@@ -5,6 +5,8 @@ kept where it pays (:class:`Planner`)."""
 from __future__ import annotations
 
 import logging
+import math
+import time
 from collections import Counter
 
 import numpy as np
@@ -29,6 +31,9 @@ LO, HI = 1e-7, 1.0
 #: the store's bytes besides the streams (cvr.codecs.corrected_sz3.encoder's per-timestep arrays):
 #: each array's chunk a timestep, and each stream's share of them and its own CRC-32C (measured)
 OVERHEAD_PER_TIMESTEP, OVERHEAD_PER_STREAM = 60.0, 31.0
+
+#: the timings of the plan's decode estimate (:meth:`Planner.decode_seconds`) are the least of this many
+TIMING_REPEATS = 3
 
 #: where some variables' streams leave this fraction of the budget or more unspent, the others get it
 FILL_SHORT = 0.03
@@ -77,6 +82,7 @@ class Planner:
         self.bases = tuple(codec.bases)
         self.cache: dict[tuple, tuple[str, bytes]] = {}  # (base, stream) by (piece, variable, bound)
         self.fits: dict[tuple, dict] = {}  # each base's stream by (piece, variable, budget)
+        self.sz3_seconds: float | None = None  # SZ3 alone's decode of the sample, where the plan estimates it
 
     # the base codecs' streams of the sample
 
@@ -133,6 +139,23 @@ class Planner:
         values = [psnr(float(np.mean(((d[v].astype(np.float64) - o[v]) / float(self.span[v])) ** 2)))
                   for d, o in zip(volumes, self.originals, strict=True) for v in range(self.k)]  # fmt: skip
         return float(np.mean(np.minimum(values, 200.0)))
+
+    def decode_seconds(self, alloc: list[np.ndarray], one_at_a_time: bool = False) -> float:
+        """Seconds to decode the sample's streams under ``alloc`` (the least of :data:`TIMING_REPEATS`):
+        as the store's reader decodes them (:func:`cvr.codecs.bases.decode_each`: SPERR's side by
+        side on the decoding threads), or ``one_at_a_time`` on this thread (SZ3 as a scientist runs it)."""
+        items = [(*self.stream(i, v, alloc[i][v]), self.originals[i].shape[1:])
+                 for i in range(self.n) for v in range(self.k)]  # fmt: skip
+        best = math.inf
+        for _ in range(TIMING_REPEATS):
+            start = time.perf_counter()
+            if one_at_a_time:
+                for item in items:
+                    bases.decode(*item)
+            else:
+                bases.decode_each(bases.decode, items, [base for base, *_ in items])
+            best = min(best, time.perf_counter() - start)
+        return best
 
     def uniform(self, bound: np.ndarray) -> list[np.ndarray]:
         return [np.asarray(bound, dtype=np.float64)] * self.n
@@ -282,9 +305,17 @@ class Planner:
                    sample_streams_by_base=self.bases_of(alone["sample"]))  # fmt: skip
         log.info("encode: the base codecs alone: sample PSNR %.2f dB, estimated ratio %.2f:1", psnr0,
                  self.raw_bytes / bytes0)  # fmt: skip
+        sz3_alone = alone
         if self.mode == "target_ratio" and "sz3" in self.bases and self.bases != ("sz3",):
             # SZ3 alone, for the record: its streams are cached from the bases' search
-            out["sample_psnr_sz3"] = self.allocate(self.raw_bytes / self.target, ("sz3",))["psnr"]
+            sz3_alone = self.allocate(self.raw_bytes / self.target, ("sz3",))
+            out["sample_psnr_sz3"] = sz3_alone["psnr"]
+        floor = float(cfg.get("min_decode_share", 0.0))
+        if tries and floor > 0:  # the decode estimate's yardstick: SZ3 alone's streams, one at a time
+            self.sz3_seconds = self.decode_seconds(sz3_alone["sample"], one_at_a_time=True)
+            out["decode_estimate"] = {"min_share": floor, "sz3_seconds": self.sz3_seconds,
+                                      "share_without_correction": self.sz3_seconds / max(
+                                          self.decode_seconds(alone["sample"]), 1e-9)}  # fmt: skip
         # one budget of training time for the plan: where the nearest bases are SZ3 on every stream the
         # try on SZ3's streams is the only one, else the two share it (on the default run's data the
         # second try doubled the encode's training, 2 minutes more of a 15-minute run)
@@ -307,6 +338,8 @@ class Planner:
                 best, best_find = tried[-1], find
         if best is not None:
             best = self._smaller(best, best_find, psnr0, bytes0, share, tried)
+        if best is not None and floor > 0:
+            best = self._fast_enough(best, tried, floor, out["decode_estimate"])
         if tried:
             out["tried_corrections"] = [{**{k: v for k, v in t.items() if k != "correction"}, "kept": t is best}
                                         for t in tried]  # fmt: skip
@@ -345,6 +378,26 @@ class Planner:
                 return t  # the sizes in order of their cost: the first as good is the smallest
         return best
 
+    @staticmethod
+    def _fast_enough(best: dict, tried: list, floor: float, estimate: dict) -> dict | None:
+        """``best``, or where its store would decode below ``floor`` of SZ3's speed (estimated on the
+        sample), the try that pays with the highest sample PSNR among those fast enough (a smaller
+        network of ``correction.smaller``), or None: no correction. ``estimate``: the plan's record."""
+        estimate["share_with_correction"] = best["decode_share"]
+        if best["decode_share"] >= floor:
+            return best
+        fast = [t for t in tried if t["pays"] and t["decode_share"] >= floor]
+        chosen = max(fast, key=lambda t: t["sample_psnr"]) if fast else None
+        estimate["share_with_correction"] = None if chosen is None else chosen["decode_share"]
+        estimate["not_kept"] = best["network"]
+        log.info("encode: with the correction of %d x %d the store would decode at %.0f %% of SZ3's speed (estimated "
+                 "on the sample), below correction.min_decode_share's %.0f %%: %s", best["network"]["channels"],
+                 best["network"]["layers"], 100 * best["decode_share"], 100 * floor,
+                 "the bases alone, without the correction" if chosen is None else
+                 f"the correction of {chosen['network']['channels']} x {chosen['network']['layers']} instead "
+                 f"({100 * chosen['decode_share']:.0f} %)")  # fmt: skip
+        return chosen
+
     def _try_correction(self, with_net: dict, net_config: dict, weights: int, psnr0: float, bytes0: float,
                         share: float = 1.0) -> dict:  # fmt: skip
         """The correction trained on the sample at ``with_net``'s bounds, for ``share`` of
@@ -366,6 +419,18 @@ class Planner:
             fixed.append(np.stack([c[v] if better[v] else d[v] for v in range(k)]))
             helped += sum(better)
         psnr1 = self.mean_psnr(fixed)
+        share_of_sz3 = None
+        if self.sz3_seconds is not None:
+            # the store's decode estimated on the sample: its bases' streams as the reader decodes
+            # them, then the correction as it runs it (timed again: the first run made torch's kernels)
+            seconds, inference = math.inf, net.for_inference()
+            vmin, span = self.vmin.astype(np.float32), self.span.astype(np.float32)
+            for _ in range(TIMING_REPEATS - 1):
+                start = time.perf_counter()
+                for d, b in zip(inputs, with_net["sample"], strict=True):
+                    corrected.correct(inference, d, vmin, span, b, codec.device, codec.precision)
+                seconds = min(seconds, time.perf_counter() - start)
+            share_of_sz3 = self.sz3_seconds / max(self.decode_seconds(with_net["sample"]) + seconds, 1e-9)
         log.info("encode: the correction brings %d of the sample's %d streams nearer the data", helped, self.n * k)
         bytes1 = self.nbytes(with_net["sample"]) + weights
         raw_bytes = self.raw_bytes
@@ -379,7 +444,7 @@ class Planner:
                 "estimated_bytes": bytes1,
                 "sample_streams_corrected": [helped, self.n * k], "allocation": self.described(with_net),
                 "sample_streams_by_base": self.bases_of(with_net["sample"]), "training": summary,
-                "pays": bool(pays),
+                "pays": bool(pays), "decode_share": share_of_sz3,
                 "correction": {"network": net_config, "training": summary,
                                "weights": {n: w.detach().cpu().float().numpy().tolist()
                                            for n, w in net.state_dict().items()}}}  # fmt: skip

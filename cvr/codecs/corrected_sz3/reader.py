@@ -200,6 +200,12 @@ class CorrectedSZ3Store(LatentStore):
                      if timed.get("predicted_streams") else "")  # fmt: skip
         net = (codec.get("correction") or {}).get("network")
         learned = f"; the correction a network of {net['channels']} channels x {net['layers']} layers" if net else ""
+        estimate = (codec.get("plan") or {}).get("decode_estimate") or {}
+        slow = estimate.get("not_kept")
+        if slow and not net:  # the plan dropped the correction for the decode's speed
+            learned = (f"; the correction ({slow['channels']} x {slow['layers']}) not kept: with it the store would "
+                       f"decode below {100 * estimate['min_share']:.0f} % of SZ3's speed "
+                       "(correction.min_decode_share, estimated on the sample)")  # fmt: skip
         return (f"{codec['label']}: {spent}; slabs of {codec['slab']} z-slices"
                 + (f"; streams coded: {coded}" if coded else "") + predicted + learned)
 
