@@ -528,9 +528,9 @@ def test_a_motion_beyond_the_largest_is_refused_even_resealed(travelling, tmp_pa
 
 def test_a_weighed_keyframe_takes_its_share_from_the_rest_of_its_chain():
     """At equal bytes per stream the keyframe of a chain that time pays on gets KEY_WEIGHT times
-    its share; the chain's other streams split what is left, LEVEL_WEIGHT times more a level
-    nearer the keyframe (in time order each timestep a level below the one before; an open
-    pyramid's next keyframe, written by its own group, gets none)."""
+    its share; the chain's other streams split what is left: equally in time order, in a pyramid
+    LEVEL_WEIGHT times more a level nearer the keyframe (an open one's next keyframe, written by
+    its own group, gets none)."""
     closed, opened = temporal.coding_order(range(8, 16)), temporal.open_coding_order(range(8), 8)
     for order, after in (([0, 1, 2, 3, 4, 5, 6, 7], None), (closed, None), ([3, 4, 5], None), (opened, 8)):
         share = temporal.shares(order, after)
@@ -539,8 +539,8 @@ def test_a_weighed_keyframe_takes_its_share_from_the_rest_of_its_chain():
         assert share[order[0]] == temporal.KEY_WEIGHT
         assert sum(share.values()) == pytest.approx(len(written))
         assert share[written[-1]] == min(share.values()) < 1
-    share = temporal.shares(list(range(3, 8)))
-    assert all(share[t] / share[t + 1] == pytest.approx(temporal.LEVEL_WEIGHT) for t in range(4, 7))
+    assert len({temporal.shares(list(range(8)))[t] for t in range(1, 8)}) == 1
+    assert temporal.levels(range(3, 8)) == {3: 0, 4: 1, 5: 2, 6: 3, 7: 4}
     assert temporal.levels(closed) == {8: 0, 15: 1, 11: 2, 9: 3, 13: 3, 10: 4, 12: 4, 14: 4}
     assert temporal.levels(opened, 8) == {0: 0, 8: 0, 4: 1, 2: 2, 6: 2, 1: 3, 3: 3, 5: 3, 7: 3}
     share = temporal.shares(closed)

@@ -89,10 +89,11 @@ MOTION_BYTES = 3
 #: other streams share the rest. On the time-dense turbulence at 32:1, twice the share gains
 #: 0.14 to 0.25 dB over equal shares, 1.5 times less, 3 times hardly more (bench/temporal_terms.py)
 KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
-#: in a chain whose keyframe is weighed, each level (:func:`levels`) nearer the keyframe gets
+#: in a pyramid whose keyframe is weighed, each level (:func:`levels`) nearer the keyframe gets
 #: LEVEL_WEIGHT times the share of the level below it (:func:`shares`): the time-dense flame at
-#: 32:1 96.57 dB with equal shares, 97.79 at 1.2, 98.90 at 1.5, 98.68 at 2, 95.66 at 3 (98.37 at
-#: 1.5 with time order's shares equal); at 128:1 64.76 with equal shares, 66.93 at 1.5
+#: 32:1 96.57 dB with equal shares, 97.79 at 1.2, 98.90 at 1.5, 98.68 at 2, 95.66 at 3, each
+#: with time order's shares by level too (98.37 at 1.5 with them equal, as now: :func:`shares`);
+#: at 128:1 64.76 with equal shares, 66.93 at 1.5
 LEVEL_WEIGHT = 1.5
 #: the fit's cut-off: directions of the terms whose singular value is below RCOND times the
 #: largest get no weight (the terms of a smooth field are nearly collinear: a guard against
@@ -186,17 +187,22 @@ def levels(order: Sequence[int], after: int | None = None) -> dict[int, int]:
 def shares(order: Sequence[int], after: int | None = None) -> dict[int, float]:
     """Each written timestep's factor on its stream's budget in a chain coded in ``order`` whose
     keyframe is weighed, so that the chain's bytes are its streams' shares: :data:`KEY_WEIGHT` the
-    keyframe's, the rest shared by the others in proportion to :data:`LEVEL_WEIGHT` to the minus
-    their level (:func:`levels`; ``after``: the next group's keyframe, in ``order`` but written by
-    its own group): the timesteps more others are predicted from, directly or not, the larger
-    shares, as a video coder's quantizer steps up a level of its B-frames (in time order each
-    timestep a level below the one before it)."""
+    keyframe's; in time order the rest shared equally by the others, in a pyramid (``after``: the
+    next group's keyframe, in ``order`` but written by its own group) the rest shared in proportion
+    to :data:`LEVEL_WEIGHT` to the minus its level (:func:`levels`), the timesteps more others are
+    predicted from the larger shares, as a video coder's quantizer steps up a level of its B-frames.
+    (Time order's by level too, each timestep a level below the one before it: on the time-dense
+    flame at 32:1 98.90 dB against 98.37, the turbulence 33.76 against 33.75, one encode each by
+    hand; not measured by the bench, left out.)"""
     written = [int(t) for t in order if after is None or int(t) != after]
     out = dict.fromkeys(written, 1.0)
     if len(written) < 2:
         return out
-    level = levels(order, after)
-    weight = {t: LEVEL_WEIGHT ** -(level[t] - 1) for t in written[1:]}
+    if [int(t) for t in order] == sorted(int(t) for t in order):  # time order
+        weight = dict.fromkeys(written[1:], 1.0)
+    else:
+        level = levels(order, after)
+        weight = {t: LEVEL_WEIGHT ** -(level[t] - 1) for t in written[1:]}
     rest = (len(written) - KEY_WEIGHT) / sum(weight.values())
     out.update({t: rest * w for t, w in weight.items()})
     out[written[0]] = KEY_WEIGHT

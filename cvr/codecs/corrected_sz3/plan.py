@@ -11,7 +11,7 @@ from collections import Counter
 
 import numpy as np
 
-from cvr.codecs import bases, corrected, sz3
+from cvr.codecs import bases, corrected, sz3, temporal
 from cvr.formats.stats import from_unit, to_unit
 from cvr.progress import progress
 from cvr.quality import psnr
@@ -83,6 +83,7 @@ class Planner:
         self.cache: dict[tuple, tuple[str, bytes]] = {}  # (base, stream) by (piece, variable, bound)
         self.fits: dict[tuple, dict] = {}  # each base's stream by (piece, variable, budget)
         self.sz3_seconds: float | None = None  # SZ3 alone's decode of the sample, where the plan estimates it
+        self.predictions_seconds = 0.0  # and what the predictions from time may add to the store's (at most)
 
     # the base codecs' streams of the sample
 
@@ -156,6 +157,30 @@ class Planner:
                 bases.decode_each(bases.decode, items, [base for base, *_ in items])
             best = min(best, time.perf_counter() - start)
         return best
+
+    def prediction_seconds(self) -> float:
+        """Seconds the predictions from time may add to the sample's decode, at most: every stream
+        after a keyframe predicted from :data:`cvr.codecs.temporal.MAX_ORDER` references with every
+        term (the writer predicts a stream only where that pays, after the plan), run side by side
+        on the decoding threads as the reader runs them (the least of :data:`TIMING_REPEATS`)."""
+        t, every = self.codec.shape[0], int(self.codec.config["encode"]["temporal"]["keyframe_every"])
+        if every <= 1 or t <= 1:
+            return 0.0
+        predicted = 1.0 - len(range(0, t, every)) / t
+        coef = np.full(temporal.COEFS, 0.1, dtype=np.float32)
+        items = [(np.ascontiguousarray(u[v], dtype=np.float32),) for u in self.units for v in range(self.k)]
+
+        def work(values: np.ndarray) -> np.ndarray:
+            guess = temporal.predict([values] * temporal.MAX_ORDER, coef)
+            guess += values  # as the reader adds the residual
+            return guess
+
+        best = math.inf
+        for _ in range(TIMING_REPEATS):
+            start = time.perf_counter()
+            bases.side_by_side(work, items)
+            best = min(best, time.perf_counter() - start)
+        return predicted * best
 
     def uniform(self, bound: np.ndarray) -> list[np.ndarray]:
         return [np.asarray(bound, dtype=np.float64)] * self.n
@@ -313,9 +338,11 @@ class Planner:
         floor = float(cfg.get("min_decode_share", 0.0))
         if tries and floor > 0:  # the decode estimate's yardstick: SZ3 alone's streams, one at a time
             self.sz3_seconds = self.decode_seconds(sz3_alone["sample"], one_at_a_time=True)
+            self.predictions_seconds = self.prediction_seconds()
             out["decode_estimate"] = {"min_share": floor, "sz3_seconds": self.sz3_seconds,
+                                      "predictions_seconds": self.predictions_seconds,
                                       "share_without_correction": self.sz3_seconds / max(
-                                          self.decode_seconds(alone["sample"]), 1e-9)}  # fmt: skip
+                                          self.decode_seconds(alone["sample"]) + self.predictions_seconds, 1e-9)}
         # one budget of training time for the plan: where the nearest bases are SZ3 on every stream the
         # try on SZ3's streams is the only one, else the two share it (on the default run's data the
         # second try doubled the encode's training, 2 minutes more of a 15-minute run)
@@ -430,7 +457,8 @@ class Planner:
                 for d, b in zip(inputs, with_net["sample"], strict=True):
                     corrected.correct(inference, d, vmin, span, b, codec.device, codec.precision)
                 seconds = min(seconds, time.perf_counter() - start)
-            share_of_sz3 = self.sz3_seconds / max(self.decode_seconds(with_net["sample"]) + seconds, 1e-9)
+            share_of_sz3 = self.sz3_seconds / max(self.decode_seconds(with_net["sample"]) + self.predictions_seconds
+                                                  + seconds, 1e-9)  # fmt: skip
         log.info("encode: the correction brings %d of the sample's %d streams nearer the data", helped, self.n * k)
         bytes1 = self.nbytes(with_net["sample"]) + weights
         raw_bytes = self.raw_bytes
