@@ -336,8 +336,16 @@ class Planner:
             sz3_alone = self.allocate(self.raw_bytes / self.target, ("sz3",))
             out["sample_psnr_sz3"] = sz3_alone["psnr"]
         floor = float(cfg.get("min_decode_share", 0.0))
-        if tries and floor > 0:  # the decode estimate's yardstick: SZ3 alone's streams, one at a time
-            self.sz3_seconds = self.decode_seconds(sz3_alone["sample"], one_at_a_time=True)
+        if tries and floor > 0:
+            # the decode estimate's yardstick: SZ3 as a scientist runs it, its default predictor at one
+            # bound (a fraction of each variable's range) for the same bytes, one stream at a time (the
+            # plan's SZ3 streams, each its predictor searched, decoded a third slower on the hydration kind)
+            yardstick = sz3_alone["sample"]
+            if self.mode == "target_ratio":
+                rel = corrected.bisect_bound(lambda e: self.nbytes(self.uniform(self._bound(e))),
+                                             self.raw_bytes / self.target, LO, HI)  # fmt: skip
+                yardstick = self.uniform(self._bound(rel))
+            self.sz3_seconds = self.decode_seconds(yardstick, one_at_a_time=True)
             self.predictions_seconds = self.prediction_seconds()
             out["decode_estimate"] = {"min_share": floor, "sz3_seconds": self.sz3_seconds,
                                       "predictions_seconds": self.predictions_seconds,
