@@ -194,12 +194,13 @@ def print_kind(kind: str, res: dict, threads: int) -> None:
                   f"{100 * r['decode_mvox_s'] / fastest:.0f} % |")
         est = first.get("decode_estimate")
         if est:
-            net = est.get("not_kept")
+            net, kept = est.get("not_kept"), est.get("share_with_correction")
             print(f"\nthe default's plan, estimated on the sample: the bases alone decode at "
                   f"{100 * est['share_without_correction']:.0f} % of SZ3's speed, "
                   + (f"with the correction of {net['channels']} x {net['layers']} below "
                      f"correction.min_decode_share's {100 * est['min_share']:.0f} %: not kept" if net else
-                     f"with the correction kept {100 * est['share_with_correction']:.0f} %"))
+                     f"with the correction kept {100 * kept:.0f} %" if kept is not None else
+                     "no correction paid for its weights"))
         b = first["breakdown"]
         parts = ", ".join(f"{p} {1e3 * b['parts_s'][p]:.0f} ms" for p in Timers.PARTS if p in b["parts_s"])
         print(f"\nthe default store's pass over time: {1e3 * b['wall_s']:.0f} ms of wall time, SZ3's "
@@ -246,7 +247,7 @@ def main() -> None:
                 res["rows"].append(one(cfg, d, ratio, name, VARIANTS[name], data, raw, span))
         results["kinds"][kind] = res
         print_kind(kind, res, torch.get_num_threads())
-    write_json("decode_time", results)
+        write_json("decode_time", results)  # each kind as it is done: a later kind's failure loses nothing
 
 
 if __name__ == "__main__":
