@@ -392,8 +392,8 @@ properties:
             description: >
               the least decode speed a store with the correction may have, as a share of SZ3's at the
               same bytes, both estimated on the sample on this machine (the bases' streams decoded as
-              the reader does, the correction run as it runs it; the predictions from time not
-              counted): a correction that would decode slower is not kept, a smaller one of `smaller`
+              the reader does, the predictions from time at most, the correction run as the reader
+              runs it): a correction that would decode slower is not kept, a smaller one of `smaller`
               that is fast enough instead where one pays. 0: the correction wherever it pays
           sample_voxels: {type: integer, minimum: 1, default: 16777216, description: voxels of the sample it trains and is judged on}
           precision: {type: string, enum: [auto, fp32, bf16], default: auto, description: bf16 where the hardware has it fast}

@@ -141,20 +141,16 @@ class Planner:
                   for d, o in zip(volumes, self.originals, strict=True) for v in range(self.k)]  # fmt: skip
         return float(np.mean(np.minimum(values, 200.0)))
 
-    def decode_seconds(self, alloc: list[np.ndarray], one_at_a_time: bool = False) -> float:
-        """Seconds to decode the sample's streams under ``alloc`` (the least of :data:`TIMING_REPEATS`):
+    def decode_seconds(self, alloc: list[np.ndarray]) -> float:
+        """Seconds to decode the sample's streams under ``alloc`` (the least of :data:`TIMING_REPEATS`)
         as the store's reader decodes them (:func:`cvr.codecs.bases.decode_each`: SPERR's side by
-        side on the decoding threads), or ``one_at_a_time`` on this thread (SZ3 as a scientist runs it)."""
+        side on the decoding threads, SZ3's one at a time on this one, as a scientist runs SZ3)."""
         items = [(*self.stream(i, v, alloc[i][v]), self.originals[i].shape[1:])
                  for i in range(self.n) for v in range(self.k)]  # fmt: skip
         best = math.inf
         for _ in range(TIMING_REPEATS):
             start = time.perf_counter()
-            if one_at_a_time:
-                for item in items:
-                    bases.decode(*item)
-            else:
-                bases.decode_each(bases.decode, items, [base for base, *_ in items])
+            bases.decode_each(bases.decode, items, [base for base, *_ in items])
             best = min(best, time.perf_counter() - start)
         return best
 
@@ -338,14 +334,15 @@ class Planner:
         floor = float(cfg.get("min_decode_share", 0.0))
         if tries and floor > 0:
             # the decode estimate's yardstick: SZ3 as a scientist runs it, its default predictor at one
-            # bound (a fraction of each variable's range) for the same bytes, one stream at a time (the
-            # plan's SZ3 streams, each its predictor searched, decoded a third slower on the hydration kind)
+            # bound (a fraction of each variable's range) for the same bytes, one stream at a time (with
+            # the plan's SZ3 streams, each its predictor searched, as the yardstick, the estimate had kept
+            # a 4 x 2 correction on the hydration kind at 32:1 at 25 % where the store decoded at 16 %)
             yardstick = sz3_alone["sample"]
             if self.mode == "target_ratio":
                 rel = corrected.bisect_bound(lambda e: self.nbytes(self.uniform(self._bound(e))),
                                              self.raw_bytes / self.target, LO, HI)  # fmt: skip
                 yardstick = self.uniform(self._bound(rel))
-            self.sz3_seconds = self.decode_seconds(yardstick, one_at_a_time=True)
+            self.sz3_seconds = self.decode_seconds(yardstick)  # SZ3's streams: one at a time
             self.predictions_seconds = self.prediction_seconds()
             out["decode_estimate"] = {"min_share": floor, "sz3_seconds": self.sz3_seconds,
                                       "predictions_seconds": self.predictions_seconds,
