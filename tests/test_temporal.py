@@ -356,6 +356,28 @@ def test_the_prediction_has_format_10s_bits_whichever_terms_are_zero(shape):
     assert np.array_equal(temporal.predict(history[:2], simple), _format_10_prediction(history[:2], simple))
 
 
+def test_predictions_keep_no_memory_of_each_other_on_any_thread():
+    """The prediction's scratch buffers are each thread's, kept between calls: a result is the
+    caller's own (the reader adds the residual to it in place and keeps it as history), and
+    threads predicting side by side, slabs of two shapes in turn, get the spec's bits."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(5)
+    cases = []
+    for shape in ((6, 7, 8), (3, 9, 5)) * 4:
+        history = list(rng.normal(size=(4, *shape)).astype(np.float32))
+        c = rng.normal(size=temporal.COEFS).astype(np.float32)
+        cases.append((history, c, _format_10_prediction(history, c)))
+    first = temporal.predict(cases[0][0], cases[0][1])
+    first += 1.0  # as the reader adds a residual
+    again = temporal.predict(cases[0][0], cases[0][1])
+    assert np.array_equal(again, cases[0][2]) and not np.shares_memory(first, again)
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda case: temporal.predict(case[0], case[1]), cases * 8))
+    assert all(np.array_equal(g, case[2]) for g, case in zip(got, cases * 8, strict=True))
+    assert len({id(g) for g in got}) == len(got)
+
+
 def test_the_smoothing_is_a_box_mean_with_its_edges_repeated():
     v = np.arange(2 * 3 * 4, dtype=np.float32).reshape(2, 3, 4)
     padded = np.pad(v.astype(np.float64), 1, mode="edge")
