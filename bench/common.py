@@ -10,6 +10,7 @@ typed by hand. ``make bench-docs`` runs every bench.
 from __future__ import annotations
 
 import json
+import shlex
 import shutil
 import sys
 import time
@@ -149,7 +150,8 @@ def write_json(name: str, data: dict) -> Path:
     path.write_text(json.dumps(data, indent=2) + "\n")
     when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     where = machine()
-    command = "python bench/" + Path(sys.argv[0]).name + "".join(f" {a}" for a in sys.argv[1:])
+    # quoted as a shell needs it (a variant's name has spaces), so the command runs as written
+    command = shlex.join(["python", "bench/" + Path(sys.argv[0]).name, *sys.argv[1:]])
     (DOCS / f"{name}.json").write_text(json.dumps({"command": command, "measured": when, "machine": where,
                                                    "data": data}, indent=2) + "\n")  # fmt: skip
     on = f"{where['cpu']}, {where['cores']} cores, bf16 on the CPU: {where['cpu_bf16']}" + (
