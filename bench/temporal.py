@@ -26,12 +26,13 @@ both stores and takes most of the encode time; what is measured is what time add
 
     .venv/bin/python bench/temporal.py
     .venv/bin/python bench/temporal.py --kinds turbulence_dense --ratios 32 --bounds 1e-2
+    .venv/bin/python bench/temporal.py --kinds turbulence powerlaw flame nbody --name temporal_sparse
     .venv/bin/python bench/temporal.py --kinds turbulence_dense --ratios 32 --bounds 1e-3 --sweep 2 4 8 16
 
 ``--sweep`` measures the keyframe interval's trade instead (what chose the default): the gain
 at the first ratio and bound against the seconds to decode one timestep of a fresh store.
 
-Writes bench/out/temporal.json and docs/benchmarks/temporal.md.
+Writes bench/out/temporal.json and docs/benchmarks/temporal.md (``--name``: that page instead).
 """
 
 from __future__ import annotations
@@ -182,6 +183,8 @@ def main() -> None:
     p.add_argument("--keyframe-every", type=int, default=None, help="default: the config's")
     p.add_argument("--correction", action="store_true", help="the learned correction on, in both stores")
     p.add_argument("--reuse", action="store_true", help="keep the stores a run before wrote (same code)")
+    p.add_argument("--name", default="temporal", help="the docs/benchmarks/ page to write (temporal_sparse: the "
+                   "sparse dumps, where time must never cost more than 0.1 dB)")
     p.add_argument("--sweep", nargs="+", type=int, default=None, metavar="N",
                    help="instead: each keyframe interval N on the first kind, at the first ratio and bound")
     args = p.parse_args()
@@ -266,7 +269,7 @@ def main() -> None:
               f"{times}")
         print(f"  {kind}: every voxel within the bound: "
               f"{all(b['time']['worst'] <= b['bound'] * (1 + 1e-6) for b in res['bounds'])}")
-    write_json("temporal", {"keyframe_every": every, "correction": args.correction, "kinds": results})
+    write_json(args.name, {"keyframe_every": every, "correction": args.correction, "kinds": results})
 
 
 def random_access(store: LatentStore) -> float:
