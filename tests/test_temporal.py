@@ -123,6 +123,46 @@ def test_a_keyframe_that_time_pays_on_takes_twice_its_share_and_its_chain_the_re
     assert weighted >= 3, pred[..., 0]
 
 
+def test_a_chain_that_the_weighed_keyframe_leaves_worse_off_is_coded_without_time(tmp_path):
+    """Where the probe weighs a keyframe (its next timestep is predicted well) but the rest of the
+    chain gains less from time than the keyframe's bytes cost it, the chain is coded without time:
+    every variable at least as near the data as in the store without time, at the same bytes.
+    (Format 12's golden store, before: its second variable 2.9 dB farther than without time.) The
+    data are the golden stores' five timesteps, each a drift of the first."""
+    from cvr import synth
+
+    cfg = cvr_config.load({"dataset": "golden", "results": str(tmp_path),
+                           "synthetic": {"shape": [8, 16, 24], "variables": 2, "seed": 1, "timesteps": 5},
+                           "encode": {"codec": "corrected-sz3", "target_ratio": 6, "correction": {"enabled": False}}})
+    d = cvr_config.dataset_dir(cfg)
+    synth.write(cfg, d / "input")
+    first = np.load(d / "input" / "t0000.npy")
+    for t in range(1, 5):
+        step = np.load(d / "input" / f"t{t:04d}.npy")
+        drifted = (1 + 0.02 * t) * first + 0.05 * t * (step - first) + 0.01 * t
+        drifted = np.take(drifted, np.clip(np.arange(drifted.shape[-1]) - t, 0, drifted.shape[-1] - 1), -1)
+        np.save(d / "input" / f"t{t:04d}.npy", drifted.astype(np.float32))
+    cfg = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False}, "input": {
+        **cfg["input"], "format": "npy", "glob": str(d / "input" / "t*.npy"), "axis_order": "vzyx"}})  # fmt: skip
+    ingest(cfg, d / "raw.zarr")
+    normalise(cfg, d / "raw.zarr", d / "stats.json")
+    data = np.stack([np.load(d / "input" / f"t{t:04d}.npy") for t in range(5)]).astype(np.float64)
+    stores = {}
+    for every in (8, 1):
+        c = cvr_config.load({**cfg, "encode": {**cfg["encode"], "temporal": {"keyframe_every": every}}})
+        encode(c, d / "raw.zarr", d / "stats.json", None, tmp_path / f"every{every}.zarr")
+        stores[every] = LatentStore(tmp_path / f"every{every}.zarr", device="cpu")
+    timed, alone = (_psnr(_decoded(stores[e]), data) for e in (8, 1))
+    assert (timed >= alone - 1e-6).all(), (timed, alone)
+    assert (timed > alone + 1.0).any(), (timed, alone)  # time still pays on the other variable
+    pred = stores[8].predictions()[0]
+    assert pred.any() and not pred.all(), pred[..., 0]
+    b = [stores[e].attrs["bytes"]["total_bytes"] for e in (8, 1)]
+    assert abs(b[0] - b[1]) <= 0.02 * b[1], b
+    reported = stores[8].attrs["codec"]["temporal"]["per_variable"]
+    assert all(v["db_gained"] >= 0 for v in reported.values()), reported
+
+
 def _decoding_one(store, t: int, monkeypatch) -> tuple[np.ndarray, list[int]]:
     """Timestep t decoded from a freshly opened copy of ``store``, and the timesteps whose streams
     that read."""

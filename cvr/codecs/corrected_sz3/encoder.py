@@ -293,15 +293,16 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             """The stream of slab s of variable v at a group's keyframe ``steps[0]`` as that group
             codes it (the same bytes wherever it is coded: an open group before it codes it again
             for its values): (base, stream, bound, values), the stream on its own at its share
-            (bytes, values, squared error), whether it is weighed, and the probe's stream of the
-            next timestep (base, stream, bound, values) or None. ``memo``: kept by keyframe, for
-            the chain's other orders."""
+            (bytes, values, squared error), whether it is weighed, the probe's stream of the
+            next timestep (base, stream, bound, values) or None, and the stream at its share
+            (base, stream, bound, values: the first where it is not weighed). ``memo``: kept by
+            keyframe, for the chain's other orders."""
             i, n = steps[0], len(steps)
             if i in memo:
                 return memo[i]
             target = target_of(i, v, s)
             budget = budget_of(v, target)
-            coded = code(target, v, budget)
+            coded = single = code(target, v, budget)
             own = (len(coded[1]), coded[3], bases.sse(coded[3], target))
             weighed, ahead = False, None
             if weigh and n >= temporal.KEY_GROUP:
@@ -313,16 +314,18 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 if trial is not None and trial[2] < temporal.KEY_PROBE * bases.sse(nxt[3], following):
                     weighed = True
                     coded = code(target, v, temporal.KEY_WEIGHT * budget)
-            memo[i] = (coded, own, weighed, ahead)
+            memo[i] = (coded, own, weighed, ahead, single)
             return memo[i]
 
         def code_chain(v: int, s: int, steps: list[int], order: list[int],
                        after: list[int] | None, memo: dict) -> tuple[float, dict]:  # fmt: skip
             """The chain of slab s of variable v over a group's ``steps`` coded in ``order``, each
             stream from the nearest coded before it (temporal.references): its cost (at equal bytes
-            its squared error, else its bytes) and, per timestep, what is written. ``after``: the
-            next group's steps where ``order`` refers to its keyframe (an open group, format 13),
-            whose stream that group writes. ``memo``: the keyframes coded, shared by a chain's orders."""
+            its squared error, else its bytes) and, per timestep, what is written; and where its
+            keyframe is weighed, the same of the chain without time (every stream on its own at its
+            share, as the store without time codes it), else None and None. ``after``: the next
+            group's steps where ``order`` refers to its keyframe (an open group, format 13), whose
+            stream that group writes. ``memo``: the keyframes coded, shared by a chain's orders."""
             refs_of = temporal.references(order)
             last_use = {r: max((j for j, u in enumerate(order) if r in refs_of[u]), default=-1) for r in order}
             decoded: dict = {}  # timestep: decoded values, while a timestep coded after refers to it
@@ -330,6 +333,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             written = [t for t in order if after is None or t != after[0]]
             share = dict.fromkeys(written, 1.0)  # each stream's factor on its budget: the keyframe's weighed below
             out: dict = {}
+            plain: dict = {}  # the chain without time, where the keyframe is weighed
+            weighed = False
             for idx, i in enumerate(order):
                 if after is not None and i == after[0]:  # the next group's keyframe: its values alone
                     decoded[i] = keyframe(v, s, after, memo)[0][3]
@@ -338,7 +343,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 budget = budget_of(v, target)
                 pred, c, m = 0, np.zeros(temporal.COEFS, dtype=np.float32), (0, 0, 0)
                 if idx == 0:
-                    (base, blob, bound, values), own, weighed, ahead = keyframe(v, s, steps, memo)
+                    (base, blob, bound, values), own, weighed, ahead, single = keyframe(v, s, steps, memo)
                     reference, err = own, bases.sse(values, target)
                     if weighed:
                         share = temporal.shares(order, None if after is None else after[0])
@@ -346,7 +351,7 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 else:
                     # the stream on its own at its share: what it is without time
                     alone, ahead = (ahead, None) if n > 1 and i == steps[1] else (None, ahead)
-                    base, blob, bound, values = alone or code(target, v, budget)
+                    base, blob, bound, values = single = alone or code(target, v, budget)
                     own = (len(blob), values, bases.sse(values, target))
                     reference = own  # the store without time: every stream on its own at its share
                     err = own[2]
@@ -373,11 +378,18 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
                 out[i] = {"base": base, "blob": blob, "bound": bound, "values": values, "pred": pred, "coef": c,
                           "motion": m, "refs": refs, "err": err, "reference": reference[::2],
                           "bytes": len(blob) + (temporal.side_bytes(m) if pred else 0)}  # fmt: skip
+                if weighed:
+                    plain[i] = {**out[i], "base": single[0], "blob": single[1], "bound": single[2],
+                                "values": single[3], "pred": 0, "coef": np.zeros(temporal.COEFS, dtype=np.float32),
+                                "motion": (0, 0, 0), "refs": np.zeros(temporal.MAX_ORDER, dtype=np.int16),
+                                "err": reference[2], "bytes": reference[0]}  # fmt: skip
                 decoded[i] = values
                 for r in [r for r in decoded if last_use[r] <= idx]:  # no timestep after refers to it
                     del decoded[r]
             key = "err" if equal_bytes else "bytes"
-            return sum(float(o[key]) for o in out.values()), out
+            if not weighed:
+                return sum(float(o[key]) for o in out.values()), out, None, None
+            return sum(float(o[key]) for o in out.values()), out, sum(float(o[key]) for o in plain.values()), plain
 
         # the groups, cut at each block's first timestep (``blocks``: each block a SLURM job), and
         # each group whose next group's keyframe is in its block open (format 13): its pyramid
@@ -389,6 +401,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
             part = temporal.groups([t for t in block_timesteps(self.shape[0], blocks, b) if t in wanted], every)
             following.update({g[0]: part[j + 1] for j, g in enumerate(part[:-1])})
             cut += part
+        # the keyframes a group before may be predicted from: coded as the probe decides, always
+        referred = {g[0] for g in following.values()}
 
         def encode_group(steps: list[int]) -> dict:
             # each chain (a slab of a variable over the group) coded in time order (each stream from
@@ -405,10 +419,16 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
 
             def best_chain(v: int, s: int) -> tuple[dict, str | None]:
                 """The chain's better order's streams, and the digest of the next group's keyframe's
-                stream where that order refers to it."""
+                stream where that order refers to it. Where the keyframe was weighed and the chain
+                came out farther from the data than without time (the bytes the keyframe took cost the
+                other streams more than time gave them back), the chain without time, unless a group
+                before may be predicted from this keyframe as weighed (``referred``)."""
                 memo: dict = {}
-                (_, out), nxt = min(((code_chain(v, s, steps, order, nxt, memo), nxt) for order, nxt in orders),
-                                    key=lambda c: c[0][0])  # fmt: skip
+                (cost, out, plain_cost, plain), nxt = min(
+                    ((code_chain(v, s, steps, order, nxt, memo), nxt) for order, nxt in orders),
+                    key=lambda c: c[0][0])  # fmt: skip
+                if plain is not None and steps[0] not in referred and plain_cost < cost:
+                    return plain, None
                 return out, None if nxt is None else hashlib.sha256(memo[nxt[0]][0][1]).hexdigest()
 
             best = {(v, s): best_chain(v, s) for v in range(k) for s in range(nslabs)}
