@@ -10,7 +10,11 @@ steps, and two sparse ones), written and ingested as a user's files are, the def
   PSNR the store with time reaches: the store without time is encoded at each target ratio and
   at half of it, and its ratio at that PSNR interpolated on that curve, log-linearly in the
   ratio (extrapolated from its two nearest points where the PSNR is above the curve, marked
-  ">"), so "x fewer bytes" is how many times fewer bytes time needs at equal PSNR;
+  ">"), so "x fewer bytes" is how many times fewer bytes time needs at equal PSNR; on a
+  time-dense kind also anchored the other way: the store with time is encoded at twice each
+  target ratio too, and the ratio it needs for the PSNR the store without time reaches at the
+  target is interpolated on that curve (the issue's "at most 2/3 of the bytes of the same codec
+  without time at 32:1"), both printed, neither preferred;
 - at each error bound (a fraction of each variable's range): both ratios, every voxel checked
   within the bound;
 - SZ3 over time: each variable's whole run coded by SZ3 as one 4D array (time a dimension, SZ3's
@@ -205,13 +209,25 @@ def main() -> None:
         for ratio in sorted({r for t in args.ratios for r in (t, t / 2)}):
             curve[ratio] = scores(store_of(cfg, d, f"alone_{ratio:g}", 1, target_ratio=ratio)[0], data)
         points = [(c["ratio"], c["psnr"]) for c in curve.values()]
+        timed_curve = {}  # the store with time at each target ratio and, on a time-dense kind, twice it
         for ratio in args.ratios:
             timed, s_t = store_of(cfg, d, f"time_{ratio:g}", every, target_ratio=ratio)
             a, b = scores(timed, data), curve[ratio]
+            timed_curve[ratio] = a
             equal, outside = ratio_at(points, a["psnr"])
             rows.append({"target": ratio, "time": a, "alone": b, "alone_ratio_at_psnr": equal,
                          "extrapolated": outside, "fewer_bytes": a["ratio"] / equal, "encode_s": s_t,
                          "sz3_over_time": sz3_over_time_at(data, a["bytes"])})  # fmt: skip
+        if kind in TIME_DENSE:  # the other anchor: the store without time's PSNR, on the curve with time
+            for ratio in args.ratios:
+                if 2 * ratio not in timed_curve:
+                    timed_curve[2 * ratio] = scores(store_of(cfg, d, f"time_{2 * ratio:g}", every,
+                                                             target_ratio=2 * ratio)[0], data)  # fmt: skip
+            timed_points = [(c["ratio"], c["psnr"]) for c in timed_curve.values()]
+            for r in rows:
+                equal, outside = ratio_at(timed_points, r["alone"]["psnr"])
+                r.update({"time_ratio_at_alone_psnr": equal, "extrapolated_at_alone": outside,
+                          "fewer_bytes_at_alone": equal / r["alone"]["ratio"]})  # fmt: skip
         for rel in args.bounds:
             timed, _ = store_of(cfg, d, f"time_b{rel:g}", every, max_abs_error=rel, error_bound="relative")
             alone, _ = store_of(cfg, d, f"alone_b{rel:g}", 1, max_abs_error=rel, error_bound="relative")
@@ -225,6 +241,9 @@ def main() -> None:
         print(f"## {kind}: {t} timesteps x {k} variables x {'x'.join(map(str, data.shape[2:]))} "
               f"({time.perf_counter() - start:.0f} s)\n")
         print("without time: " + ", ".join(f"{c['ratio']:.1f}:1 {c['psnr']:.2f} dB" for c in curve.values()))
+        if kind in TIME_DENSE:
+            print("with time: " + ", ".join(f"{c['ratio']:.1f}:1 {c['psnr']:.2f} dB"
+                                            for _, c in sorted(timed_curve.items())))  # fmt: skip
         print("\n| target | ratio | PSNR with time | PSNR without | dB gained | ratio without time at the same PSNR "
               "| x fewer bytes | streams predicted | SZ3 over time (4D) at the same bytes: PSNR | dB ahead of it |")
         print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
@@ -234,6 +253,15 @@ def main() -> None:
                   f"{a['psnr'] - b['psnr']:+.2f} | {r['alone_ratio_at_psnr']:.1f} | {mark}{r['fewer_bytes']:.3f} | "
                   f"{a['predicted']} of {a['streams']} | {o['psnr']:.2f} ({o['ratio']:.1f}:1) | "
                   f"{a['psnr'] - o['psnr']:+.2f} |")
+        if kind in TIME_DENSE:
+            print("\nanchored at the store without time instead: the ratio the store with time needs for its PSNR, "
+                  "on the curve with time (\">\": extrapolated)\n")
+            print("| without time | its PSNR | ratio with time at that PSNR | x fewer bytes |")
+            print("| ---: | ---: | ---: | ---: |")
+            for r in rows:
+                mark = "> " if r["extrapolated_at_alone"] else ""
+                print(f"| {r['alone']['ratio']:.1f}:1 | {r['alone']['psnr']:.2f} | {r['time_ratio_at_alone_psnr']:.1f} "
+                      f"| {mark}{r['fewer_bytes_at_alone']:.3f} |")
         print("\n| bound | ratio with time | without | x ratio | worst with time | worst without | SZ3 over time (4D) "
               "ratio | x its ratio |")
         print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
@@ -255,9 +283,12 @@ def main() -> None:
         fewer = ", ".join(f"{r['fewer_bytes']:.2f}" for r in high)
         gains = ", ".join(f"{b['gain']:.3f}" for b in res["bounds"])
         if kind in TIME_DENSE:
-            print(f"  {kind} (time-dense): at least 1.5x fewer bytes at equal PSNR at every ratio from 32:1: "
-                  f"{all(r['fewer_bytes'] >= 1.5 for r in high)} ({fewer}); at least 1.25x the ratio at every "
-                  f"bound: {all(b['gain'] >= 1.25 for b in res['bounds'])} ({gains})")  # fmt: skip
+            at_alone = ", ".join(f"{r['fewer_bytes_at_alone']:.2f}" for r in high)
+            print(f"  {kind} (time-dense): at least 1.5x fewer bytes at equal PSNR at every ratio from 32:1, anchored "
+                  f"at the store with time: {all(r['fewer_bytes'] >= 1.5 for r in high)} ({fewer}); anchored at the "
+                  f"store without time: {all(r['fewer_bytes_at_alone'] >= 1.5 for r in high)} ({at_alone}); at least "
+                  f"1.25x the ratio at every bound: {all(b['gain'] >= 1.25 for b in res['bounds'])} "
+                  f"({gains})")  # fmt: skip
         else:
             never = all(r["time"]["psnr"] >= r["alone"]["psnr"] - 0.1 for r in res["rows"]) and \
                 all(b["gain"] >= 0.999 for b in res["bounds"])  # fmt: skip
