@@ -368,7 +368,7 @@ def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] |
 
 #: each thread's scratch buffers for :func:`predict` (a few slabs of float32, of the last shape it
 #: predicted): fresh memory costs numpy more than the sums written into it (its pages faulted in
-#: anew), a third of a 64^3 slab's prediction of all the terms (3.9 ms a stream, 2.7 with them kept)
+#: anew): a 64^3 slab's prediction of all the terms 3.9 ms with them new, 2.2 kept (timed by hand)
 _SCRATCH = threading.local()
 #: how many scratch slabs :func:`predict` uses: one for a term, three for the smoothed copies
 _SCRATCH_SLABS = 4
