@@ -397,9 +397,9 @@ def test_the_prediction_has_format_10s_bits_whichever_terms_are_zero(shape):
 
 
 def test_predictions_keep_no_memory_of_each_other_on_any_thread():
-    """The prediction's scratch buffers are each thread's, kept between calls: a result is the
-    caller's own (the reader adds the residual to it in place and keeps it as history), and
-    threads predicting side by side, slabs of two shapes in turn, get the spec's bits."""
+    """A prediction's result is the caller's own (the reader adds the residual to it in place and
+    keeps it as history), and threads predicting side by side, slabs of two shapes in turn, get
+    the spec's bits: nothing is carried from one call to the next."""
     from concurrent.futures import ThreadPoolExecutor
 
     rng = np.random.default_rng(5)

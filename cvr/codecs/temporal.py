@@ -41,7 +41,6 @@ both get the same bits.
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Sequence
 
 import numpy as np
@@ -366,23 +365,6 @@ def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] |
     return out
 
 
-#: each thread's scratch buffers for :func:`predict` (a few slabs of float32, of the last shape it
-#: predicted): fresh memory costs numpy more than the sums written into it (its pages faulted in
-#: anew): a 64^3 slab's prediction of all the terms 3.9 ms with them new, 2.2 kept (timed by hand)
-_SCRATCH = threading.local()
-#: how many scratch slabs :func:`predict` uses: one for a term, three for the smoothed copies
-_SCRATCH_SLABS = 4
-
-
-def _scratch(shape: tuple) -> list[np.ndarray]:
-    """This thread's :data:`_SCRATCH_SLABS` float32 buffers of ``shape``, made on its first call for
-    that shape (those of another shape let go), never handed out by :func:`predict`."""
-    kept = getattr(_SCRATCH, "buffers", None)
-    if kept is None or kept[0].shape != tuple(shape):
-        kept = _SCRATCH.buffers = [np.empty(shape, dtype=np.float32) for _ in range(_SCRATCH_SLABS)]
-    return kept
-
-
 def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
     """The prediction from ``history`` with ``coef``, float32, as encoder and reader compute it:
     each term times its coefficient, added in the order of :data:`TERMS` (format 9's four
@@ -399,24 +381,25 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
     # Each term times its coefficient is written into one scratch buffer and added (the shifted
     # copies never made, the smoothed ones into three buffers in turn): five slabs of memory
     # where one each had taken twenty (a 64^3 slab of all 16 terms predicted in 6.9 ms on a
-    # 2-core AMD EPYC, 11.5 before). The scratch and smoothing buffers are the thread's own, kept
-    # from one call to the next (:func:`_scratch`); the result alone is new memory.
+    # 2-core AMD EPYC, 11.5 before).
     needed = c[:-1] != 0
     shape = np.shape(history[0])
     out: np.ndarray | None = None
     scratch: np.ndarray | None = None
-    spare = iter(_scratch(shape))  # the scratch and the smoothed copies (at most four)
     pool: list[np.ndarray] = []
+
+    def buffer() -> np.ndarray:
+        return np.empty(shape, dtype=np.float32)
 
     def add(term: np.ndarray | None, j: int, shift: tuple | None = None) -> None:
         nonlocal out, scratch
         if term is None or not needed[j]:
             return
         if out is None:
-            out = np.empty(shape, dtype=np.float32)  # the result: new memory, the caller's
+            out = buffer()
             target = out
         else:
-            scratch = next(spare) if scratch is None else scratch
+            scratch = buffer() if scratch is None else scratch
             target = scratch
         if shift is None:
             np.multiply(term, c[j], out=target)
@@ -428,7 +411,7 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
     def smoothed(values: np.ndarray) -> np.ndarray:
         free = [b for b in pool if b is not values][:2]
         while len(free) < 2:
-            pool.append(next(spare))
+            pool.append(buffer())
             free.append(pool[-1])
         return smooth(values, free)
 
