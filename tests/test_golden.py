@@ -53,3 +53,18 @@ def test_the_current_formats_golden_store_holds_what_the_format_added():
     assert store.keyframe_every == 4 and not pred[[0, 4, 8]].any()
     used = np.arange(refs.shape[-1]) < pred[..., None]
     assert any(((t + refs[t][used[t]]) == (t // 4 + 1) * 4).any() for t in range(8))
+
+
+@pytest.mark.parametrize("path", STORES, ids=lambda p: p.name)
+def test_a_store_is_opened_once_to_choose_its_reader_and_read_it(path, monkeypatch):
+    """LatentStore(path) opens the folder's Zarr group once: the group read to choose the codec's
+    reader is the one that reader checks and reads (each opening parses every array's metadata
+    copied into the root zarr.json)."""
+    import cvr.formats.latent as latent
+
+    opened = []
+    real = latent.open_group
+    monkeypatch.setattr(latent, "open_group", lambda *a, **k: opened.append(a[0]) or real(*a, **k))
+    store = LatentStore(path, device="cpu")
+    assert opened == [path] and store.group is not None and getattr(store, "_opened", None) is None
+    assert store.decode_timestep(0).shape == tuple(store.shape[1:])

@@ -188,17 +188,19 @@ def _reader_of_codec(name: str) -> type:
     return reader_of(name)
 
 
-def _reader_of(path) -> type:
-    """The reader class of the store's codec, through the registry (:mod:`cvr.codecs.abc`); the
-    container's own where the store cannot say (its reader then says what is wrong, in one sentence)."""
+def _reader_of(path) -> tuple[type, object]:
+    """The reader class of the store's codec, through the registry (:mod:`cvr.codecs.abc`), and
+    the group opened to read it (None where it would not open); the container's own class where
+    the store cannot say (its reader then says what is wrong, in one sentence)."""
     from cvr.codecs.abc import reader_of
 
     try:
-        name = _codec_of(open_group(Path(path), check=False).attrs.asdict())
+        group = open_group(Path(path), check=False)
+        name = _codec_of(group.attrs.asdict())
     except Exception:  # whatever is wrong with it, __init__ says in one sentence
-        return LatentStore
+        return LatentStore, None
     reader = reader_of(name) if isinstance(name, str) else None
-    return reader if reader is not None else LatentStore
+    return (reader if reader is not None else LatentStore), group
 
 
 AUTOENCODER_CODEC = "autoencoder"
@@ -219,9 +221,15 @@ class LatentStore:
     ARRAYS: tuple[str, ...] = ()
 
     def __new__(cls, path: str | Path | None = None, *args, **kwargs):
+        group = None
         if cls is LatentStore and path is not None:  # (None: unpickled, on a Dask worker)
-            cls = _reader_of(path)
-        return super().__new__(cls)
+            cls, group = _reader_of(path)
+        store = super().__new__(cls)
+        # the group opened to choose the class, which _open takes rather than open it again (a
+        # store's root metadata, every array's copied into it, read and parsed once: 4 ms of a
+        # 25 ms open of a six-timestep store on a 2-core AMD EPYC)
+        store._opened = (Path(path), group) if group is not None else None
+        return store
 
     def _open(self, path, nonfinite: str) -> dict:
         """The checks every store's reader makes first: there, cvr's, a version it reads, sealed."""
@@ -231,7 +239,10 @@ class LatentStore:
         self.restore = nonfinite == "restore"
         if not self.path.exists():
             raise StoreNotFoundError(f"{self.path}: latent store not found; run `cvr encode` first.")
-        self.group = open_group(self.path, check=False)  # the version first: a newer format is named as such
+        opened, self._opened = getattr(self, "_opened", None), None
+        # the version first: a newer format is named as such
+        self.group = opened[1] if opened is not None and opened[0] == self.path else open_group(self.path,
+                                                                                                 check=False)
         attrs = self.group.attrs.asdict()
         if attrs.get("format") != "cvr-latent":
             raise StoreError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")

@@ -19,7 +19,7 @@ from cvr.codecs import corrected_layout as layout
 from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import LatentStore
 from cvr.formats.stats import to_unit
-from cvr.integrity import read, read_tables, read_whole
+from cvr.integrity import read_tables, read_whole
 
 #: (T, K, slabs) uint8 of a corrected-SZ3 store (format 6 on): 1 where the correction is added
 #: to that stream, 0 where SZ3's values stand alone (format 5: added to every stream)
@@ -161,17 +161,19 @@ class CorrectedSZ3Store(LatentStore):
         if "correction" not in self.group:
             raise StoreError(f"{self.path}: the correction's weights (group correction) are missing; the store is "
                              "damaged.")  # fmt: skip
-        weights = self.group["correction"]
-        state = {}
-        for name, tensor in net.state_dict().items():
+        weights = dict(self.group["correction"].arrays())  # their metadata in one call, their chunks in one
+        wanted = net.state_dict()
+        for name, tensor in wanted.items():
             if name not in weights or tuple(weights[name].shape) != tuple(tensor.shape):
                 raise StoreError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
                                  "is damaged.")  # fmt: skip
-            values = read(weights[name], (0,) * weights[name].ndim, ..., str(self.path), self.sealed).astype(np.float32)
+        state = {}
+        for name, values in zip(wanted, read_tables([weights[n] for n in wanted], str(self.path), self.sealed),
+                                strict=True):  # fmt: skip
             if not np.isfinite(values).all():
                 raise StoreError(f"{self.path}: correction weight {name} holds non-finite values; the store is "
                                  "damaged.")
-            state[name] = torch.from_numpy(values)
+            state[name] = torch.from_numpy(values.astype(np.float32))
         net.load_state_dict(state)
         self.net = net.to(self.device).eval()
         self.inference_net = self.net.for_inference()  # its leaky ReLUs fused, as the encoder judged it
