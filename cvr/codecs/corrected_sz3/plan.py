@@ -32,7 +32,7 @@ LO, HI = 1e-7, 1.0
 #: each array's chunk a timestep, and each stream's share of them and its own CRC-32C (measured)
 OVERHEAD_PER_TIMESTEP, OVERHEAD_PER_STREAM = 60.0, 31.0
 
-#: the timings of the plan's decode estimate (:meth:`Planner.decode_seconds`) are the least of this many
+#: the timings of the plan's decode estimate (:meth:`Planner.decode_share`) are the least of this many
 TIMING_REPEATS = 3
 
 #: where some variables' streams leave this fraction of the budget or more unspent, the others get it
@@ -82,8 +82,11 @@ class Planner:
         self.bases = tuple(codec.bases)
         self.cache: dict[tuple, tuple[str, bytes]] = {}  # (base, stream) by (piece, variable, bound)
         self.fits: dict[tuple, dict] = {}  # each base's stream by (piece, variable, budget)
-        self.sz3_seconds: float | None = None  # SZ3 alone's decode of the sample, where the plan estimates it
-        self.predictions_seconds = 0.0  # and what the predictions from time may add to the store's (at most)
+        # the decode estimate's (decode_share), where the plan makes one: SZ3's streams of the sample
+        # (base, stream, shape), the least time they took, and the pieces the predictions may reach
+        self._yardstick: list[tuple] | None = None
+        self.sz3_seconds: float | None = None
+        self._predicted_pieces = 0
 
     # the base codecs' streams of the sample
 
@@ -141,42 +144,57 @@ class Planner:
                   for d, o in zip(volumes, self.originals, strict=True) for v in range(self.k)]  # fmt: skip
         return float(np.mean(np.minimum(values, 200.0)))
 
-    def decode_seconds(self, alloc: list[np.ndarray]) -> float:
-        """Seconds to decode the sample's streams under ``alloc`` (the least of :data:`TIMING_REPEATS`)
-        as the store's reader decodes them (:func:`cvr.codecs.bases.decode_each`: SPERR's side by
-        side on the decoding threads, SZ3's one at a time on this one, as a scientist runs SZ3)."""
-        items = [(*self.stream(i, v, alloc[i][v]), self.originals[i].shape[1:])
-                 for i in range(self.n) for v in range(self.k)]  # fmt: skip
-        best = math.inf
+    def decode_share(self, alloc: list[np.ndarray], net=None) -> float:
+        """The store's decode speed under ``alloc`` (with the correction ``net``, a CorrectionNet,
+        where given) as a share of SZ3's, estimated on the sample: SZ3's yardstick streams
+        (:meth:`plan`) decoded one at a time, as a scientist runs SZ3, against the sample decoded
+        as the store's reader decodes a pass (:meth:`_store_pass`), the two timed in turn, the
+        least of :data:`TIMING_REPEATS` each. (Timed apart, the yardstick once before the
+        training and each try after it, each part warm in a loop of its own, the estimate had
+        kept an 8 x 3 correction on the hydration kind at 128:1 at 26 % where the store decoded
+        at 7 %: SZ3's yardstick read 37 ms where it takes 21 to 25, and the correction run piece
+        after piece, its kernels warm, half of its time in a pass.)"""
+        yardstick = self._yardstick
+        which = [base for base, *_ in yardstick]
+        sz3_best = store_best = math.inf
         for _ in range(TIMING_REPEATS):
+            inference = net.for_inference() if net is not None else None  # as a store opened anew makes it
             start = time.perf_counter()
-            bases.decode_each(bases.decode, items, [base for base, *_ in items])
-            best = min(best, time.perf_counter() - start)
-        return best
+            bases.decode_each(bases.decode, yardstick, which)
+            middle = time.perf_counter()
+            self._store_pass(alloc, inference)
+            sz3_best, store_best = min(sz3_best, middle - start), min(store_best, time.perf_counter() - middle)
+        self.sz3_seconds = sz3_best if self.sz3_seconds is None else min(self.sz3_seconds, sz3_best)
+        return sz3_best / max(store_best, 1e-9)
 
-    def prediction_seconds(self) -> float:
-        """Seconds the predictions from time may add to the sample's decode, at most: every stream
-        after a keyframe predicted from :data:`cvr.codecs.temporal.MAX_ORDER` references with every
-        term (the writer predicts a stream only where that pays, after the plan), run side by side
-        on the decoding threads as the reader runs them (the least of :data:`TIMING_REPEATS`)."""
-        t, every = self.codec.shape[0], int(self.codec.config["encode"]["temporal"]["keyframe_every"])
-        if every <= 1 or t <= 1:
-            return 0.0
-        predicted = 1.0 - len(range(0, t, every)) / t
+    def _store_pass(self, alloc: list[np.ndarray], inference=None) -> None:
+        """The sample decoded as the store's reader decodes a pass over its timesteps, piece by
+        piece: the piece's streams side by side (:func:`cvr.codecs.bases.decode_each`: SPERR's on
+        the decoding threads), then on the pieces a prediction from time may reach (all but a
+        keyframe's share of them) every stream predicted from :data:`cvr.codecs.temporal.MAX_ORDER`
+        references with every term, at most what the writer predicts (it decides per stream after
+        the plan), side by side on the decoding threads; then the correction (``inference``, on the
+        encoding machine's device and precision), else the values to original units."""
         coef = np.full(temporal.COEFS, 0.1, dtype=np.float32)
-        items = [(np.ascontiguousarray(u[v], dtype=np.float32),) for u in self.units for v in range(self.k)]
 
-        def work(values: np.ndarray) -> np.ndarray:
+        def predicted(values: np.ndarray) -> np.ndarray:
             guess = temporal.predict([values] * temporal.MAX_ORDER, coef)
             guess += values  # as the reader adds the residual
             return guess
 
-        best = math.inf
-        for _ in range(TIMING_REPEATS):
-            start = time.perf_counter()
-            bases.side_by_side(work, items)
-            best = min(best, time.perf_counter() - start)
-        return predicted * best
+        codec, unit = self.codec, self.space == "unit"
+        for i, o in enumerate(self.originals):
+            items = [(*self.stream(i, v, alloc[i][v]), o.shape[1:]) for v in range(self.k)]
+            values = bases.decode_each(bases.decode, items, [base for base, *_ in items])
+            if i < self._predicted_pieces:
+                values = bases.side_by_side(predicted, [(u,) for u in values])
+            if inference is not None:
+                corrected.correct(inference, np.stack(values), self.vmin, self.span, alloc[i], codec.device,
+                                  codec.precision, unit=unit)  # fmt: skip
+            elif unit:
+                for v, u in enumerate(values):
+                    u *= self.span[v]
+                    u += self.vmin[v]
 
     def uniform(self, bound: np.ndarray) -> list[np.ndarray]:
         return [np.asarray(bound, dtype=np.float64)] * self.n
@@ -342,12 +360,14 @@ class Planner:
                 rel = corrected.bisect_bound(lambda e: self.nbytes(self.uniform(self._bound(e))),
                                              self.raw_bytes / self.target, LO, HI)  # fmt: skip
                 yardstick = self.uniform(self._bound(rel))
-            self.sz3_seconds = self.decode_seconds(yardstick)  # SZ3's streams: one at a time
-            self.predictions_seconds = self.prediction_seconds()
-            out["decode_estimate"] = {"min_share": floor, "sz3_seconds": self.sz3_seconds,
-                                      "predictions_seconds": self.predictions_seconds,
-                                      "share_without_correction": self.sz3_seconds / max(
-                                          self.decode_seconds(alone["sample"]) + self.predictions_seconds, 1e-9)}
+            self._yardstick = [(*self.stream(i, v, yardstick[i][v]), self.originals[i].shape[1:])
+                               for i in range(self.n) for v in range(self.k)]  # fmt: skip
+            t, every = self.codec.shape[0], int(self.codec.config["encode"]["temporal"]["keyframe_every"])
+            if every > 1 and t > 1:  # the share of the pieces a prediction may reach: all but the keyframes'
+                self._predicted_pieces = round(self.n * (1.0 - len(range(0, t, every)) / t))
+            share = self.decode_share(alone["sample"])
+            out["decode_estimate"] = {"min_share": floor, "share_without_correction": share,
+                                      "predicted_pieces": self._predicted_pieces}
         # one budget of training time for the plan: where the nearest bases are SZ3 on every stream the
         # try on SZ3's streams is the only one, else the two share it (on the default run's data the
         # second try doubled the encode's training, 2 minutes more of a 15-minute run)
@@ -372,6 +392,8 @@ class Planner:
             best = self._smaller(best, best_find, psnr0, bytes0, share, tried)
         if best is not None and floor > 0:
             best = self._fast_enough(best, tried, floor, out["decode_estimate"])
+        if "decode_estimate" in out:  # SZ3's yardstick: the least time it took in any of the timings
+            out["decode_estimate"]["sz3_seconds"] = self.sz3_seconds
         if tried:
             out["tried_corrections"] = [{**{k: v for k, v in t.items() if k != "correction"}, "kept": t is best}
                                         for t in tried]  # fmt: skip
@@ -451,19 +473,8 @@ class Planner:
             fixed.append(np.stack([c[v] if better[v] else d[v] for v in range(k)]))
             helped += sum(better)
         psnr1 = self.mean_psnr(fixed)
-        share_of_sz3 = None
-        if self.sz3_seconds is not None:
-            # the store's decode estimated on the sample: its bases' streams as the reader decodes
-            # them, then the correction as it runs it (timed again: the first run made torch's kernels)
-            seconds, inference = math.inf, net.for_inference()
-            vmin, span = self.vmin.astype(np.float32), self.span.astype(np.float32)
-            for _ in range(TIMING_REPEATS - 1):
-                start = time.perf_counter()
-                for d, b in zip(inputs, with_net["sample"], strict=True):
-                    corrected.correct(inference, d, vmin, span, b, codec.device, codec.precision)
-                seconds = min(seconds, time.perf_counter() - start)
-            share_of_sz3 = self.sz3_seconds / max(self.decode_seconds(with_net["sample"]) + self.predictions_seconds
-                                                  + seconds, 1e-9)  # fmt: skip
+        # the store's decode estimated on the sample, the correction run as the reader runs it
+        share_of_sz3 = self.decode_share(with_net["sample"], net) if self._yardstick is not None else None
         log.info("encode: the correction brings %d of the sample's %d streams nearer the data", helped, self.n * k)
         bytes1 = self.nbytes(with_net["sample"]) + weights
         raw_bytes = self.raw_bytes
