@@ -431,6 +431,23 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
 
     found: dict[str, object] = {}
     if handles is not None:
+        # the arrays not yet opened, opened first in one round trip, so that their chunks too are
+        # read from their files here (through zarr's loop each file is read in a thread of its own:
+        # a third of a millisecond a stream, 8 ms of a fresh store's 100 ms pass over 24 streams)
+        new = [n for n in dict.fromkeys(names) if n not in handles]
+
+        async def opened(name: str):
+            try:
+                member = await storage.member(group, name)
+            except KeyError:  # named missing below, as before
+                return None
+            return member if isinstance(member, zarr.AsyncArray) else None  # a group: refused below, as before
+
+        async def open_all():
+            return await asyncio.gather(*(opened(n) for n in new))
+
+        if new:
+            handles.update((n, a) for n, a in zip(new, storage.run(open_all()), strict=True) if a is not None)
         for name in names:
             direct = _read_stream_file(handles.get(name), sealed, where, payload)
             if direct is not None:
