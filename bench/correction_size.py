@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from common import OUT, print_measured_by, write_json
 from kinds import KINDS
-from versus_baselines import dataset, decode_speed, sz3_best, sz3_decode_speed
+from versus_baselines import dataset, paired_decode_speeds, sz3_best
 
 from cvr import config as cvr_config
 from cvr.encode import encode
@@ -58,7 +58,7 @@ def one(cfg: dict, d, ratio: float, size: tuple[int, int] | None, data: np.ndarr
             truth = to_unit(data[t, k], vmin[k], span[k])
             psnrs.append(error_metrics(truth, to_unit(decoded[k], vmin[k], span[k]))["psnr"])
     first_bound = float(store.sz3_bounds(0)[0, 0]) / float(store.span[0])
-    sz3 = sz3_decode_speed(data, first_bound)
+    sz3 = paired_decode_speeds(out, data, first_bound)
     if size is not None:
         network = {"channels": size[0], "layers": size[1]}
     else:  # the network the plan kept, or (none kept) the default's main size
@@ -66,7 +66,7 @@ def one(cfg: dict, d, ratio: float, size: tuple[int, int] | None, data: np.ndarr
     return {"target_ratio": ratio, "size": "default" if size is None else "{}x{}".format(*size),
             "channels": network["channels"], "layers": network["layers"], "ratio": store.bytes["ratio_with_decoder"],
             "psnr": float(np.mean(psnrs)), "kept": store.joint, "weights_bytes": int(store.bytes["decoder_bytes"]),
-            "encode_s": seconds, "decode_mvox_s": decode_speed(out, data.size),
+            "encode_s": seconds, "decode_mvox_s": sz3["cvr"],
             "sz3_decode_mvox_s": sz3["one_core"], "sz3_decode_mvox_s_all_cores": sz3["all_cores"],
             "sz3_decode_cores": sz3["cores"],
             # the plan's tries: a try stopped by correction.minutes (the safety net) before its steps

@@ -69,17 +69,19 @@ def dataset(kind: str, data: np.ndarray, names: list[str], args, work: Path = WO
 SPEED_REPEATS = 3
 
 
+def _store_pass(path: Path) -> float:
+    """Seconds to decode every timestep, in order, of a freshly opened store (its opening not counted)."""
+    store = LatentStore(path, device="cpu")
+    start = time.perf_counter()
+    for t in range(store.shape[0]):
+        store._recent.clear()
+        store.decode_timestep(t)
+    return time.perf_counter() - start
+
+
 def decode_speed(path: Path, voxels: int, repeats: int = SPEED_REPEATS) -> float:
     """Mvox/s of decoding every timestep, in order, of a freshly opened store (the best of ``repeats``)."""
-    best = math.inf
-    for _ in range(repeats):
-        store = LatentStore(path, device="cpu")
-        start = time.perf_counter()
-        for t in range(store.shape[0]):
-            store._recent.clear()
-            store.decode_timestep(t)
-        best = min(best, time.perf_counter() - start)
-    return voxels / best / 1e6
+    return voxels / min(_store_pass(path) for _ in range(repeats)) / 1e6
 
 
 _STREAMS: list = []
@@ -97,29 +99,29 @@ def _decode_kept(part: tuple[int, int]) -> int:
     return part[1] - part[0]
 
 
-def sz3_decode_speed(data: np.ndarray, relative: float, repeats: int = SPEED_REPEATS,
-                     cores: int | None = None) -> dict:  # fmt: skip
-    """Mvox/s of pysz decompressing every volume, coded at ``relative`` of each variable's range
-    (the best of ``repeats``): on one core (``one_core``), and on ``cores`` (this machine's
-    torch threads: cvr's decoder's) at once (``cores``). pysz holds Python's lock while it
-    decodes, so several cores take several processes: each decodes its share of the streams it
-    was sent beforehand, nothing sent back, timed from the first share given to the last one done."""
+def _sz3_streams(data: np.ndarray, relative: float) -> list:
+    """pysz's stream of every volume, coded at ``relative`` of each variable's range."""
+    spans = data.max(axis=(0, 2, 3, 4)) - data.min(axis=(0, 2, 3, 4))
+    return [(sz3_compress(data[t, k], relative * spans[k]), data.shape[2:])
+            for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
+
+
+def _sz3_pass(streams: list) -> float:
+    """Seconds for pysz to decompress ``streams`` one after another on this core."""
+    start = time.perf_counter()
+    for s, shape in streams:
+        sz3_decompress(s, shape)
+    return time.perf_counter() - start
+
+
+def _sz3_all_cores(streams: list, voxels: int, cores: int, repeats: int) -> float:
+    """Mvox/s of pysz decompressing ``streams`` on ``cores`` at once (the best of ``repeats``). pysz
+    holds Python's lock while it decodes, so several cores take several processes: each decodes its
+    share of the streams it was sent beforehand, nothing sent back, timed from the first share given
+    to the last one done."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    cores = max(1, int(cores or torch.get_num_threads()))
-    spans = data.max(axis=(0, 2, 3, 4)) - data.min(axis=(0, 2, 3, 4))
-    streams = [(sz3_compress(data[t, k], relative * spans[k]), data.shape[2:])
-               for t in range(data.shape[0]) for k in range(data.shape[1])]  # fmt: skip
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for s, shape in streams:
-            sz3_decompress(s, shape)
-        best = min(best, time.perf_counter() - start)
-    out = {"one_core": data.size / best / 1e6, "cores": cores}
-    if cores == 1:
-        return {**out, "all_cores": out["one_core"]}
     n = len(streams)
     parts = [(n * j // cores, n * (j + 1) // cores) for j in range(cores)]
     ctx = multiprocessing.get_context("spawn")  # not fork: this process runs torch's threads
@@ -130,7 +132,43 @@ def sz3_decode_speed(data: np.ndarray, relative: float, repeats: int = SPEED_REP
             start = time.perf_counter()
             list(pool.map(_decode_kept, parts))
             best = min(best, time.perf_counter() - start)
-    return {**out, "all_cores": data.size / best / 1e6}
+    return voxels / best / 1e6
+
+
+def sz3_decode_speed(data: np.ndarray, relative: float, repeats: int = SPEED_REPEATS,
+                     cores: int | None = None) -> dict:  # fmt: skip
+    """Mvox/s of pysz decompressing every volume, coded at ``relative`` of each variable's range
+    (the best of ``repeats``): on one core (``one_core``), and on ``cores`` (this machine's
+    torch threads: cvr's decoder's) at once (``all_cores``)."""
+    cores = max(1, int(cores or torch.get_num_threads()))
+    streams = _sz3_streams(data, relative)
+    out = {"one_core": data.size / min(_sz3_pass(streams) for _ in range(repeats)) / 1e6, "cores": cores}
+    all_cores = out["one_core"] if cores == 1 else _sz3_all_cores(streams, data.size, cores, repeats)
+    return {**out, "all_cores": all_cores}
+
+
+#: the paired timing's passes of each: the store's and SZ3's in turn, so that the machine's drift
+#: over a run moves both alike (SZ3's one-core speed on the same power-law volumes at 128:1 read 213
+#: and 410 Mvox/s in two runs, timed apart from the store; paired, the best of 5 still read 235 and
+#: 353 in two pairings in one process: SZ3's pass there is 15 to 25 ms)
+PAIRED_REPEATS = 7
+
+
+def paired_decode_speeds(path: Path, data: np.ndarray, relative: float, repeats: int = PAIRED_REPEATS) -> dict:
+    """Mvox/s of the store ``path`` decoded anew (``cvr``, as `decode_speed`) and of SZ3 on the same
+    volumes at ``relative`` (``one_core``, ``all_cores``, as `sz3_decode_speed`), the store's pass and
+    SZ3's one-core pass timed in turn, the best of ``repeats`` each."""
+    cores = max(1, int(torch.get_num_threads()))
+    streams = _sz3_streams(data, relative)
+    _sz3_pass(streams)  # both warm before the first pair
+    _store_pass(path)
+    mine, theirs = math.inf, math.inf
+    for _ in range(repeats):
+        mine = min(mine, _store_pass(path))
+        theirs = min(theirs, _sz3_pass(streams))
+    one_core = data.size / theirs / 1e6
+    all_cores = one_core if cores == 1 else _sz3_all_cores(streams, data.size, cores, repeats)
+    return {"cvr": data.size / mine / 1e6, "one_core": one_core, "all_cores": all_cores, "cores": cores}
 
 
 def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
@@ -158,11 +196,11 @@ def one_ratio(cfg: dict, d, ratio: float, data: np.ndarray) -> dict:
             "sample_psnr_alone", plan["sample_psnr_sz3"])),
         "streams_by_base": store.attrs["codec"].get("streams_by_base"),
         "weights_share": store.bytes["decoder_bytes"] / store.bytes["total_bytes"],
-        "encode_s": seconds, "decode_mvox_s": decode_speed(out, data.size),
+        "encode_s": seconds,
     }  # fmt: skip
-    sz3_speed = sz3_decode_speed(data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0]))
-    row.update(sz3_decode_mvox_s=sz3_speed["one_core"], sz3_decode_mvox_s_all_cores=sz3_speed["all_cores"],
-               sz3_decode_cores=sz3_speed["cores"])
+    speeds = paired_decode_speeds(out, data, float(store.sz3_bounds(0)[0, 0]) / float(store.span[0]))
+    row.update(decode_mvox_s=speeds["cvr"], sz3_decode_mvox_s=speeds["one_core"],
+               sz3_decode_mvox_s_all_cores=speeds["all_cores"], sz3_decode_cores=speeds["cores"])
     for part in (row, row["sz3"], row["zfp"], row["sperr"], row["wavelet"]):  # a lossless stream: PSNR None in JSON
         for key in ("psnr", "mean_psnr"):
             if part is not None and key in part and part[key] is None:
