@@ -8,8 +8,10 @@ choose to decode faster (the correction off; time off; SZ3 alone, neither) and t
 whatever its decode speed (``correction.min_decode_share: 0``: the default keeps it only where the
 store decodes at 20 % of SZ3's speed or more on the sample), each with its
 PSNR and decode speed. SZ3's own decode speed is measured on the same volumes at the same
-bytes (one relative bound for all, bisected), on one core and on cvr's cores in processes;
-a store's share is its speed over the faster of the two (issue 28 asks 20 % or more).
+bytes (one relative bound for all, bisected), on one core and on cvr's cores in processes,
+once a ratio and again beside each store (its pass and SZ3's timed in turn, as in
+versus_baselines.py); a store's share is its speed over the faster of the two SZ3 speeds
+timed beside it (issue 28 asks 20 % or more).
 
     .venv/bin/python bench/decode_time.py
     .venv/bin/python bench/decode_time.py --kinds hydration --ratios 32 128
@@ -32,7 +34,7 @@ import numpy as np
 import torch
 from common import OUT, print_measured_by, write_json
 from kinds import KINDS
-from versus_baselines import dataset, decode_speed, sz3_decode_speed
+from versus_baselines import dataset, paired_decode_speeds, sz3_decode_speed
 
 from cvr import config as cvr_config
 from cvr.codecs import bases, corrected, temporal
@@ -157,16 +159,20 @@ def sz3_at_ratio(unit: list[np.ndarray], ratio: float) -> float:
     return float(bound)
 
 
-def one(cfg: dict, d, ratio: float, name: str, change: dict, data: np.ndarray, raw, span) -> dict:
+def one(cfg: dict, d, ratio: float, name: str, change: dict, data: np.ndarray, raw, span, bound: float) -> dict:
     cfg = cvr_config.load({**cfg, "encode": merged({**cfg["encode"], "target_ratio": ratio}, change)})
     out = d / f"latent_{ratio:g}_{name.replace(' ', '_').replace(',', '')}.zarr"
     start = time.perf_counter()
     encode(cfg, d / "raw.zarr", d / "stats.json", d / "no-model.pt", out)
     seconds = time.perf_counter() - start
     store = LatentStore(out, device="cpu")
+    # the store's pass and SZ3's at the same bytes timed in turn, so that the row's share is of an SZ3
+    # timed beside it: timed once a ratio, SZ3 had moved the shares of two stores of the same streams
+    speeds = paired_decode_speeds(out, data, bound)
     row = {"settings": name, "change": change, "target_ratio": ratio, "label": store.label,
            "ratio": store.bytes["ratio_with_decoder"],
-           "psnr": store_psnr(out, raw, span), "decode_mvox_s": decode_speed(out, data.size), "encode_s": seconds,
+           "psnr": store_psnr(out, raw, span), "decode_mvox_s": speeds["cvr"], "encode_s": seconds,
+           "sz3_beside": {k: speeds[k] for k in ("one_core", "all_cores")},
            "network": (store.correction or {}).get("network"),
            "decode_estimate": store.attrs["codec"].get("plan", {}).get("decode_estimate")}  # fmt: skip
     if name == "default":
@@ -184,14 +190,17 @@ def print_kind(kind: str, res: dict, threads: int) -> None:
         print(f"\n{ratio:g}:1 - SZ3 at the same bytes (bound {s['bound']:.3g} of the range): {s['psnr']:.2f} dB, "
               f"decodes {s['one_core']:.0f} Mvox/s on one core, {s['all_cores']:.0f} on {s['cores']} in processes\n")
         print("| settings | store | ratio | PSNR (dB) | vs default (dB) | vs SZ3 (dB) | decode Mvox/s "
-              "| share of SZ3's |")
-        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+              "| SZ3 timed beside it (one core / in processes) | share of SZ3's |")
+        print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         first = rows[0]
         for r in rows:
             net = f", network {r['network']['channels']} x {r['network']['layers']}" if r["network"] else ""
+            b = r.get("sz3_beside")  # a run before the paired timing: the ratio's SZ3 alone
+            row_fastest = max(b["one_core"], b["all_cores"]) if b else fastest
+            beside = f"{b['one_core']:.0f} / {b['all_cores']:.0f}" if b else "-"
             print(f"| {r['settings']} | {r['label']}{net} | {r['ratio']:.1f} | {r['psnr']:.2f} | "
                   f"{r['psnr'] - first['psnr']:+.2f} | {r['psnr'] - s['psnr']:+.2f} | {r['decode_mvox_s']:.1f} | "
-                  f"{100 * r['decode_mvox_s'] / fastest:.0f} % |")
+                  f"{beside} | {100 * r['decode_mvox_s'] / row_fastest:.0f} % |")
         est = first.get("decode_estimate")
         if est:
             net, kept = est.get("not_kept"), est.get("share_with_correction")
@@ -244,7 +253,7 @@ def main() -> None:
             res["sz3_by_ratio"][f"{ratio:g}"] = {"bound": bound, "psnr": sz3_psnr(unit, bound),
                                                  **sz3_decode_speed(data, bound)}  # fmt: skip
             for name in variants:
-                res["rows"].append(one(cfg, d, ratio, name, VARIANTS[name], data, raw, span))
+                res["rows"].append(one(cfg, d, ratio, name, VARIANTS[name], data, raw, span, bound))
         results["kinds"][kind] = res
         print_kind(kind, res, torch.get_num_threads())
         write_json("decode_time", results)  # each kind as it is done: a later kind's failure loses nothing
