@@ -399,13 +399,18 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
     :func:`write_stream`), not the values zarr decodes."""
     import asyncio
 
+    async def member(name: str):
+        try:
+            return await storage.member(group, name)
+        except KeyError:
+            return KeyError(name)
+
     async def one(name: str):
         array = handles.get(name) if handles is not None else None
         if array is None:
-            try:
-                array = await storage.member(group, name)
-            except KeyError:
-                return name, KeyError(name)
+            array = await member(name)
+            if isinstance(array, KeyError):
+                return name, array
             if handles is not None:
                 handles[name] = array
         key = _chunk_key(array, (0,) * array.ndim)
@@ -434,20 +439,15 @@ def read_whole(group: zarr.Group, names: list[str], where: str, handles: dict | 
         # the arrays not yet opened, opened first in one round trip, so that their chunks too are
         # read from their files here (through zarr's loop each file is read in a thread of its own:
         # a third of a millisecond a stream, 8 ms of a fresh store's 100 ms pass over 24 streams)
+        # (a name missing, or a group's, is left to one(), which names it as before)
         new = [n for n in dict.fromkeys(names) if n not in handles]
 
-        async def opened(name: str):
-            try:
-                member = await storage.member(group, name)
-            except KeyError:  # named missing below, as before
-                return None
-            return member if isinstance(member, zarr.AsyncArray) else None  # a group: refused below, as before
-
         async def open_all():
-            return await asyncio.gather(*(opened(n) for n in new))
+            return await asyncio.gather(*(member(n) for n in new))
 
         if new:
-            handles.update((n, a) for n, a in zip(new, storage.run(open_all()), strict=True) if a is not None)
+            handles.update((n, a) for n, a in zip(new, storage.run(open_all()), strict=True)
+                           if isinstance(a, zarr.AsyncArray))  # fmt: skip
         for name in names:
             direct = _read_stream_file(handles.get(name), sealed, where, payload)
             if direct is not None:

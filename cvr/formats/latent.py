@@ -27,6 +27,7 @@ from cvr.integrity import (
     check_seal,
     open_group,
     read,
+    read_tables,
     seal_version,
     sealed_chunks,
 )
@@ -240,9 +241,9 @@ class LatentStore:
         if not self.path.exists():
             raise StoreNotFoundError(f"{self.path}: latent store not found; run `cvr encode` first.")
         opened, self._opened = getattr(self, "_opened", None), None
-        # the version first: a newer format is named as such
-        self.group = opened[1] if opened is not None and opened[0] == self.path else open_group(self.path,
-                                                                                                 check=False)
+        same = opened is not None and opened[0] == self.path
+        self.group = opened[1] if same else open_group(self.path, check=False)  # the version first: a newer
+        # format is named as such
         attrs = self.group.attrs.asdict()
         if attrs.get("format") != "cvr-latent":
             raise StoreError(f"{self.path}: not a cvr latent store (no cvr-latent format attribute).")
@@ -341,6 +342,28 @@ class LatentStore:
     @property
     def bytes(self) -> dict:
         return self.attrs["bytes"]
+
+    def _read_weights(self, name: str, wanted: dict) -> dict[str, np.ndarray]:
+        """The float32 values of a network's weights in the store's group ``name`` (``decoder``,
+        ``correction``: the network's name too, in the sentence for what is wrong), each of
+        ``wanted`` (a state dict: each weight's name and a tensor of the shape the network needs),
+        their metadata read in one call and their chunks in one round trip (:func:`read_tables`)."""
+        if name not in self.group:
+            raise StoreError(f"{self.path}: the {name}'s weights (group {name}) are missing; the store is damaged.")
+        weights = dict(self.group[name].arrays())
+        for key, tensor in wanted.items():
+            if key not in weights:
+                raise StoreError(f"{self.path}: {name} weight {key} is missing; the store is damaged.")
+            if tuple(weights[key].shape) != tuple(tensor.shape):
+                raise StoreError(f"{self.path}: {name} weight {key} has shape {tuple(weights[key].shape)}, the "
+                                 f"{name} needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
+        out = {}
+        for key, values in zip(wanted, read_tables([weights[k] for k in wanted], str(self.path), self.sealed),
+                               strict=True):  # fmt: skip
+            if not np.isfinite(values).all():
+                raise StoreError(f"{self.path}: {name} weight {key} holds non-finite values; the store is damaged.")
+            out[key] = values.astype(np.float32)
+        return out
 
     def check_tables(self) -> None:
         """Read and check what decoding reads lazily of the whole store (a codec's reader says what)."""

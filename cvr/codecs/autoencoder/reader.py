@@ -18,7 +18,7 @@ from cvr.device import resolve_device, resolve_precision
 from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import AUTOENCODER_CODEC, AUTOENCODER_LABEL, LatentStore
 from cvr.formats.stats import to_unit, unit_to_original
-from cvr.integrity import read, read_tables
+from cvr.integrity import read
 from cvr.models import build_model
 from cvr.models.fold import for_inference
 from cvr.slices import group_of, groups, padding, predict_slices, predict_volume
@@ -93,23 +93,8 @@ class AutoencoderStore(LatentStore):
         self._check_shapes(wanted)
         self.latent = self.group["latent"]
         self.mask = self.group["mask"] if self.masked else None
-        if "decoder" not in self.group:
-            raise StoreError(f"{self.path}: the decoder's weights (group decoder) are missing; the store is damaged.")
-        weights = dict(self.group["decoder"].arrays())  # their metadata in one call, their chunks in one
-        wanted = model.decoder.state_dict()
-        for name, tensor in wanted.items():
-            if name not in weights:
-                raise StoreError(f"{self.path}: decoder weight {name} is missing; the store is damaged.")
-            if tuple(weights[name].shape) != tuple(tensor.shape):
-                raise StoreError(f"{self.path}: decoder weight {name} has shape {tuple(weights[name].shape)}, the "
-                                 f"model needs {tuple(tensor.shape)}; the store is damaged.")  # fmt: skip
-        state = {}
-        for name, values in zip(wanted, read_tables([weights[n] for n in wanted], str(self.path), self.sealed),
-                                strict=True):  # fmt: skip
-            if not np.isfinite(values).all():
-                raise StoreError(f"{self.path}: decoder weight {name} holds non-finite values; the store is damaged.")
-            state[name] = torch.from_numpy(values.astype(np.float32))
-        return state
+        weights = self._read_weights("decoder", model.decoder.state_dict())
+        return {name: torch.from_numpy(values) for name, values in weights.items()}
 
     def _precision(self):
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast == torch.bfloat16)

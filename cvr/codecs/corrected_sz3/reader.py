@@ -158,23 +158,8 @@ class CorrectedSZ3Store(LatentStore):
         net = corrected.CorrectionNet(**self.correction["network"])
         if net.variables != k:
             raise StoreError(f"{self.path}: the correction network codes {net.variables} variables, the shape {k}.")
-        if "correction" not in self.group:
-            raise StoreError(f"{self.path}: the correction's weights (group correction) are missing; the store is "
-                             "damaged.")  # fmt: skip
-        weights = dict(self.group["correction"].arrays())  # their metadata in one call, their chunks in one
-        wanted = net.state_dict()
-        for name, tensor in wanted.items():
-            if name not in weights or tuple(weights[name].shape) != tuple(tensor.shape):
-                raise StoreError(f"{self.path}: correction weight {name} is missing or of the wrong shape; the store "
-                                 "is damaged.")  # fmt: skip
-        state = {}
-        for name, values in zip(wanted, read_tables([weights[n] for n in wanted], str(self.path), self.sealed),
-                                strict=True):  # fmt: skip
-            if not np.isfinite(values).all():
-                raise StoreError(f"{self.path}: correction weight {name} holds non-finite values; the store is "
-                                 "damaged.")
-            state[name] = torch.from_numpy(values.astype(np.float32))
-        net.load_state_dict(state)
+        weights = self._read_weights("correction", net.state_dict())
+        net.load_state_dict({name: torch.from_numpy(values) for name, values in weights.items()})
         self.net = net.to(self.device).eval()
         self.inference_net = self.net.for_inference()  # its leaky ReLUs fused, as the encoder judged it
 
