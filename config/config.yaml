@@ -48,6 +48,6 @@ metrics:
 
 render:
   timesteps: [0, -1]
-  variables: [C3S]
+  variables: [0]              # names or indices (0: the first; C3S in the synthetic set): a user's data has its own names
   image_size: 384
   transfer_function: hydration   # a preset; or a file: config/transfer_function.json is the same as JSON to edit

@@ -171,3 +171,19 @@ def test_the_npy_example_runs_through_the_dag(tmp_path):
     decoded = np.load(out)
     assert np.array_equal(decoded[1], expected[1, 1])  # the constant variable comes back exactly
     assert raw.attrs["variables"] == ["density", "pressure"]
+    # the previews with config/config.yaml's render section under the example (not ci.yaml's): the
+    # default names no variable of the synthetic set (its C3S had stopped every user's DAG here)
+    from snakemake.utils import update_config
+
+    from cvr import config as cvr_config
+
+    merged = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    update_config(merged, cfg)
+    merged["render"]["image_size"] = 32
+    stage = dict(cvr_config.for_stage(cvr_config.load(merged), "render"))
+    previews = tmp_path / "previews"
+    proc = subprocess.run([sys.executable, "-m", "cvr", "render", "--no-comparison", "--config", json.dumps(stage),
+                           "--latent", str(d / "latent.zarr"), "--out", str(previews)],
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert {p.name for p in previews.glob("*.png")} >= {"t0000_density.png", "t0001_density.png"}
