@@ -38,7 +38,7 @@ from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.outputs import atomic_path, claim, claim_folder, read_json, write_csv, write_json
 from cvr.parallel import block_timesteps, map_timesteps, use_all_cores
 from cvr.plots import label_of, plot_curve, plot_psnr
-from cvr.quality import error_metrics, psnr
+from cvr.quality import error_metrics, mean_psnr, psnr
 
 log = logging.getLogger("cvr")
 
@@ -98,7 +98,7 @@ def _summarise(rows: list[dict], method: str, raw_bytes: int, labels: dict, voxe
         "ratio": raw_bytes / total,
         "bits_per_value": 8 * total / (raw_bytes / 4),
         "mean_mse": mean_mse,
-        "mean_psnr": float(np.mean(finite)) if finite else None,
+        "mean_psnr": mean_psnr(r["psnr"] for r in mine),
         "min_psnr": float(np.min(finite)) if finite else None,
         "psnr_of_mean_mse": None if mean_mse == 0 else psnr(mean_mse),
         "mean_psnr_range": _mean(r["psnr_range"] for r in mine),
@@ -109,7 +109,7 @@ def _summarise(rows: list[dict], method: str, raw_bytes: int, labels: dict, voxe
         "compress_mvox_s": voxels * len(seconds_c) / sum(seconds_c) / 1e6 if seconds_c else None,
         "decompress_mvox_s": voxels * len(seconds_d) / sum(seconds_d) / 1e6 if seconds_d else None,
         "mean_psnr_per_variable": {
-            var: _mean(r["psnr"] for r in mine if r["variable"] == var)
+            var: mean_psnr(r["psnr"] for r in mine if r["variable"] == var)
             for var in dict.fromkeys(r["variable"] for r in mine)
         },
     }
@@ -367,7 +367,7 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
             total = sum(r["bytes"] for r in mine)
             points.append({
                 "method": method, "label": labels.get(method, method), "target_ratio": target,
-                "ratio": raw_volume_bytes * len(mine) / total, "mean_psnr": _mean(r["psnr"] for r in mine),
+                "ratio": raw_volume_bytes * len(mine) / total, "mean_psnr": mean_psnr(r["psnr"] for r in mine),
                 "mean_ssim": _mean(r.get("ssim") for r in mine),
                 "max_abs_error": max(r["max_abs_error"] for r in mine),
             })  # fmt: skip

@@ -7,6 +7,22 @@ import math
 
 import numpy as np
 
+#: a volume's PSNR counts in a mean over volumes as at most this many dB, and an exact volume (MSE 0,
+#: PSNR infinite) as this: a mean that left exact volumes out scored a method that was exact on a
+#: variable by its other variables alone (a mostly empty variable coded exactly beside a noisy one:
+#: the store's mean 53.69 dB, the Haar wavelet's 112.37 with errors on both, the store nearer the
+#: data on each). The plan's sample PSNR counted them so already.
+PSNR_CEILING = 200.0
+
+
+def mean_psnr(values) -> float | None:
+    """The mean of per-volume PSNRs (dB), each at most :data:`PSNR_CEILING` (an exact volume's
+    infinite one counted as the ceiling); None where there are none, or every volume is exact."""
+    v = np.array([x for x in values if x is not None], dtype=np.float64)
+    if not v.size or np.isinf(v).all():
+        return None
+    return float(np.minimum(v, PSNR_CEILING).mean())
+
 
 def psnr(mse: float, peak: float = 1.0) -> float:
     """10 log10(peak^2 / MSE) in dB; infinite for an exact reconstruction."""

@@ -10,6 +10,7 @@ from PIL import Image
 from cvr.codecs import AUTOENCODER
 from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.metrics import compute_curve, compute_metrics
+from cvr.quality import PSNR_CEILING
 from cvr.render import comparison, previews
 from cvr.report import write_report
 
@@ -55,10 +56,15 @@ def test_metrics_render_and_report(pipeline):
     saved = json.loads((d / "metrics" / "summary.json").read_text())
     assert saved["best_wavelet"] in wavelets and saved["best_baseline"] in ["sz3", "sperr", "zfp", *wavelets]
     for m in saved["methods"]:
-        per_variable = [float(r["psnr"]) for r in rows if r["method"] == m["method"]]
-        if not all(map(math.isfinite, per_variable)):
-            continue  # lossless at this tiny size; the means leave infinities out
-        assert np.mean(list(m["mean_psnr_per_variable"].values())) == pytest.approx(np.mean(per_variable))
+        per_volume = [float(r["psnr"]) for r in rows if r["method"] == m["method"]]
+        if all(map(math.isinf, per_volume)):
+            assert m["mean_psnr"] is None  # exact everywhere
+            continue
+        # an exact volume counts at the ceiling, not left out (cvr.quality.mean_psnr)
+        assert m["mean_psnr"] == pytest.approx(np.mean(np.minimum(per_volume, PSNR_CEILING)))
+        means = list(m["mean_psnr_per_variable"].values())
+        if None not in means:  # as many volumes a variable: the mean of the variables' means
+            assert np.mean(means) == pytest.approx(m["mean_psnr"])
 
     written = previews(cfg, d / "latent.zarr", d / "previews")
     assert [p.name for p in written] == ["t0000_C3S.png", "t0002_C3S.png"]
@@ -88,3 +94,17 @@ def test_metrics_render_and_report(pipeline):
     # every figure's data, linked for re-plotting, relative to the report
     for data in ("metrics/metrics.csv", "metrics/summary.json", "metrics/rate_distortion.csv", "model/train_log.csv"):
         assert f"href='{data}'" in report and (d / data).is_file()
+
+
+def test_a_mean_psnr_counts_an_exact_volume_at_the_ceiling_not_leaving_it_out():
+    """A method exact on a variable (a mostly empty one) beside another's errors is scored on both:
+    left out, its mean was its noisy variable's alone, below a method with errors on both that it
+    is nearer the data than on each (the case that had ranked the Haar wavelet first)."""
+    from cvr.quality import mean_psnr
+
+    exact_and_noisy, haar = [math.inf, 53.7], [183.8, 41.0]
+    assert mean_psnr(exact_and_noisy) == pytest.approx((PSNR_CEILING + 53.7) / 2)
+    assert mean_psnr(exact_and_noisy) > mean_psnr(haar)
+    assert mean_psnr([250.0, 50.0]) == pytest.approx((PSNR_CEILING + 50.0) / 2)  # at most the ceiling
+    assert mean_psnr([math.inf, math.inf]) is None and mean_psnr([]) is None  # exact everywhere: no figure
+

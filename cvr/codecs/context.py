@@ -19,7 +19,7 @@ from cvr.formats.stats import load_stats, ranges
 from cvr.integrity import ARRAY_CONFIG, consolidate, seal, with_checksum
 from cvr.parallel import dask_workers, use_all_cores
 from cvr.progress import progress
-from cvr.quality import psnr
+from cvr.quality import mean_psnr, psnr
 
 log = logging.getLogger("cvr")
 
@@ -113,9 +113,9 @@ class EncodeContext:
             mse = float(np.mean((err / span) ** 2))
             psnrs.append(psnr(mse))
             worst = max(worst, float(err.max() / span))
-        finite = [p for p in psnrs if np.isfinite(p)]
+        mean = mean_psnr(psnrs)  # an exact volume counted at the ceiling, as the metrics count it
         log.info("encode: verified %d volumes decoded from the store: mean PSNR %.2f dB", len(pairs),
-                 np.mean(finite) if finite else float("inf"))  # fmt: skip
-        return {"mode": mode, "volumes": len(pairs), "mean_psnr": float(np.mean(finite)) if finite else None,
+                 float("inf") if mean is None else mean)  # fmt: skip
+        return {"mode": mode, "volumes": len(pairs), "mean_psnr": mean,
                 "max_abs_error_normalised": worst,
                 "note": "decoded from the written store, checksums read, against raw.zarr"}  # fmt: skip

@@ -14,7 +14,7 @@ import numpy as np
 from cvr.codecs import bases, corrected, sz3, temporal
 from cvr.formats.stats import from_unit, to_unit
 from cvr.progress import progress
-from cvr.quality import psnr
+from cvr.quality import PSNR_CEILING, psnr
 
 log = logging.getLogger("cvr")
 
@@ -142,7 +142,7 @@ class Planner:
     def mean_psnr(self, volumes: list[np.ndarray]) -> float:
         values = [psnr(float(np.mean(((d[v].astype(np.float64) - o[v]) / float(self.span[v])) ** 2)))
                   for d, o in zip(volumes, self.originals, strict=True) for v in range(self.k)]  # fmt: skip
-        return float(np.mean(np.minimum(values, 200.0)))
+        return float(np.mean(np.minimum(values, PSNR_CEILING)))
 
     def decode_share(self, alloc: list[np.ndarray], net=None) -> float:
         """The store's decode speed under ``alloc`` (with the correction ``net``, a CorrectionNet,
