@@ -138,7 +138,7 @@ def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir, ca
     rows too (:func:`candidate_rows`)."""
     claim_folder(out_dir, "metrics", [raw_path, stats_path, latent_path], METRICS_FILES)
     inp = _Inputs(config, raw_path, stats_path, latent_path)
-    rows = _metric_rows(config, inp, range(inp.t))
+    rows = _rebalanced(config, inp, _metric_rows(config, inp, range(inp.t)))
     more, labels = candidate_rows(config, inp, candidates)
     return _write_metrics(config, inp, rows + more, out_dir, labels)
 
@@ -232,8 +232,9 @@ def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths,
     covered = [t for part in parts for t in part["timesteps"]]
     if covered != list(range(inp.t)):
         raise CvrError(f"{out_dir}: the metrics blocks cover timesteps {covered}, not 0..{inp.t - 1} once each.")
+    rows = _rebalanced(config, inp, [r for part in parts for r in part["rows"]])
     more, labels = candidate_rows(config, inp, candidates)
-    return _write_metrics(config, inp, [r for part in parts for r in part["rows"]] + more, out_dir, labels)
+    return _write_metrics(config, inp, rows + more, out_dir, labels)
 
 
 def _store_row(store: LatentStore, method: str, nbytes: float, voxels: int, seconds: float, ref: np.ndarray,
@@ -275,6 +276,55 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     return [r for part in map_timesteps(one_timestep, list(timesteps), config, desc="metrics") for r in part]
 
 
+#: a baseline that left more than this share of the store's bytes unspent (volumes it codes in
+#: fewer: constant, or mostly empty) has them given to its volumes that filled their budget
+REBALANCE_UNSPENT = 0.05
+#: a volume within this share of its budget filled it (a stream's size steps: SZ3's bisection)
+REBALANCE_FILLED = 0.95
+
+
+def _rebalanced(config: dict, inp: _Inputs, rows: list[dict]) -> list[dict]:
+    """``rows`` with each baseline's unspent bytes given to its other volumes, so that it is
+    scored at the store's total bytes, as the store spends its bytes where the data needs them.
+
+    Every baseline is first given the same bytes a volume, the store's total over the volumes;
+    on a volume it codes in fewer (a constant or mostly empty one) the rest went unspent, and it
+    was scored at fewer bytes than the store. Here the bytes unspent over all volumes are shared
+    equally among the volumes that filled their budget, and those are coded again at the larger
+    budget (one round: a volume that now fills less leaves its rest unspent)."""
+    budget = int(inp.store.bytes["total_bytes"] // (inp.t * inp.k))  # as _metric_rows gave each volume
+    again: dict[int, list[tuple[str, int, int]]] = {}  # timestep: (method, variable, budget)
+    for method in [c.name for c in build_baselines(config["metrics"])]:
+        mine = [r for r in rows if r["method"] == method]
+        unspent = sum(max(0.0, budget - r["bytes"]) for r in mine)
+        filled = [r for r in mine if r["bytes"] >= REBALANCE_FILLED * budget]
+        if not mine or not filled or unspent <= REBALANCE_UNSPENT * budget * len(mine):
+            continue
+        more = int(budget + unspent / len(filled))
+        for r in filled:
+            again.setdefault(int(r["timestep"]), []).append((method, inp.names.index(r["variable"]), more))
+    if not again:
+        return rows
+    window = config["metrics"]["ssim_window"]
+
+    def one_timestep(i: int) -> dict:
+        by_name = {c.name: c for c in build_baselines(config["metrics"])}
+        volume, out = inp.data[i], {}
+        for method, v, more in again[i]:
+            row = score_codec(by_name[method], inp.unit(volume[v], v), more, inp.span[v], window)
+            row.update(timestep=i, variable=inp.names[v], ratio=inp.voxels * 4 / row["bytes"], budget=more)
+            out[method, inp.names[v]] = row
+        return out
+
+    steps = sorted(again)
+    done = {}
+    for i, part in zip(steps, map_timesteps(one_timestep, steps, config, desc="metrics, unspent bytes"), strict=True):
+        done.update({(i, *key): row for key, row in part.items()})
+    log.info("metrics: %s left bytes unspent on some volumes; coded again on %d volumes with them",
+             ", ".join(sorted({m for ms in again.values() for m, _, _ in ms})), len(done))  # fmt: skip
+    return [done.get((int(r["timestep"]), r["method"], r["variable"]), r) for r in rows]
+
+
 def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir, candidates: dict | None = None) -> dict:
     out_dir = Path(out_dir)
     mcfg = config["metrics"]
@@ -297,10 +347,17 @@ def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir, candid
             "excluded); autoencoder: the encode stage's wall time over all voxels",
             "candidates": "methods candidate-<codec>: a codec encode.codec auto tried and did not keep, "
             "encoded over the whole dataset with the same config, at its own bytes (not the store's)",
+            "budget": "each baseline is given the store's bytes over the volumes, the same a volume; the bytes it "
+            "leaves unspent on volumes it codes in fewer (constant, mostly empty) are given to its volumes that "
+            "filled theirs, coded again at that larger budget (unspent_bytes_given)",
         },
         "methods": [_summarise(rows, m, accounting["raw_bytes"], labels, voxels) for m in methods],
     }
     summary["store_method"] = inp.store.method
+    # the baselines whose bytes unspent on some volumes were given to their others (_rebalanced)
+    summary["unspent_bytes_given"] = {m: {"volumes": len(got), "budget": int(np.mean([r["budget"] for r in got]))}
+                                      for m in methods
+                                      if (got := [r for r in rows if r["method"] == m and "budget" in r])}  # fmt: skip
     summary["candidates"] = [m for m in methods if m.startswith(CANDIDATE)]
     real = [s for s in summary["methods"] if s["method"] != inp.store.method and not s["method"].endswith("-paper")
             and not s["method"].startswith(CANDIDATE)]  # fmt: skip

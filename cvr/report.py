@@ -81,6 +81,14 @@ def _quality_tables(summary: dict) -> list[str]:
                      + ", ".join(f"{html.escape(m['label'])} ({m['bytes']:,} B)" for m in short)
                      + " reached its finest setting (or no larger stream fit) with fewer, so its row is at its own "
                      "bytes, not the store's.</p>")  # fmt: skip
+    given = summary.get("unspent_bytes_given") or {}
+    if given:
+        label = {m["method"]: m["label"] for m in methods}
+        parts.append("<p>Bytes a method left unspent on volumes it codes in fewer (a constant or mostly empty "
+                     "one) were given to its volumes that filled theirs, so that it is scored at the store's total "
+                     "bytes, as the store spends its own where the data needs them: "
+                     + ", ".join(f"{html.escape(label.get(m, m))} ({g['volumes']} volumes at {g['budget']:,} B)"
+                                 for m, g in given.items()) + ".</p>")  # fmt: skip
     if summary.get("candidates"):
         parts.append("<p>Rows marked <i>candidate, not kept</i>: the codec encode tried and did not choose, "
                      "encoded over the whole dataset with the same config and scored on every volume; it is at "

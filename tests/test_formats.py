@@ -165,6 +165,13 @@ def test_the_npy_example_runs_through_the_dag(tmp_path):
     table = proc.stdout + proc.stderr
     assert all(re.search(rf"^{rule}\s+1$", table, re.M) for rule in ("ingest", "normalise", "train", "encode",
                                                                       "metrics")), table[-3000:]  # fmt: skip
+    # the constant variable's volumes cost every baseline next to nothing: the bytes they leave unspent are
+    # given to its other volumes (cvr.metrics._rebalanced), so each is scored at the store's bytes, not half
+    summary = json.loads(target.read_text())
+    spent = {m["method"]: m["bytes"] for m in summary["methods"]}
+    for base in ("sz3", "sperr", "zfp"):
+        assert spent[base] >= 0.9 * spent[summary["store_method"]], (base, spent)
+        assert base in summary["unspent_bytes_given"]
     out = tmp_path / "decoded.npy"
     subprocess.run([sys.executable, "-m", "cvr", "decode", str(d / "latent.zarr"), "--out", str(out),
                     "--timestep", "1"], check=True, capture_output=True)  # fmt: skip
