@@ -38,6 +38,7 @@ from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.outputs import atomic_path, claim, claim_folder, read_json, write_csv, write_json
 from cvr.parallel import block_timesteps, map_timesteps, use_all_cores
 from cvr.plots import label_of, plot_curve, plot_psnr
+from cvr.progress import progress
 from cvr.quality import error_metrics, mean_psnr, psnr
 
 log = logging.getLogger("cvr")
@@ -246,6 +247,19 @@ def _store_row(store: LatentStore, method: str, nbytes: float, voxels: int, seco
             "decompress_mvox_s": voxels / seconds / 1e6, **error_metrics(ref, rec, span, window)}  # fmt: skip
 
 
+def _decode_seconds(store: LatentStore, timesteps, device: str) -> dict[int, float]:
+    """Seconds to decode each of ``timesteps`` (every variable) of ``store``, in order, nothing
+    else running: as ``cvr decode`` reads a store. Timed inside the metrics' tasks, the store's
+    decode had shared the cores with the baselines' encodes in the other tasks (pysz holding
+    Python's lock for a volume at a time), and a store coded from the timesteps before read 1.8
+    Mvox/s there where it decodes at 11 in a pass (150 timesteps of 2 x 32^3)."""
+    store = LatentStore(store.path, device=device, nonfinite="fill")  # a fresh reader: nothing decoded yet
+    out = {}
+    for i in progress(list(timesteps), desc="metrics: the store's decode", unit="timestep"):
+        _, out[i] = timed(store.decode_timestep, i, "original")
+    return out
+
+
 def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     mcfg = config["metrics"]
     t, k, voxels = inp.t, inp.k, inp.voxels
@@ -253,19 +267,16 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     ae_bytes = accounting["total_bytes"] / (t * k)
     budget = int(accounting["total_bytes"] // (t * k))
     window = mcfg["ssim_window"]
+    decode_seconds = _decode_seconds(inp.store, timesteps, config["train"]["device"])
 
     def one_timestep(i: int) -> list[dict]:
         codecs = build_baselines(mcfg)  # per task: codecs keep no state, but do not share them
         rows = []
         volume = inp.data[i]
-        if inp.store.joint:  # one pass of the decoder gives every variable: its time shared among them
-            joint_decoded, joint_seconds = timed(inp.store.decode_timestep, i, "original")
+        decoded_all = inp.store.decode_timestep(i, "original")  # its time: decode_seconds, a variable's share
         for v in range(k):
             ref = inp.unit(volume[v], v)
-            if inp.store.joint:
-                decoded, seconds = joint_decoded[v], joint_seconds / k
-            else:
-                decoded, seconds = timed(inp.store.decode_volume, i, v, "original")
+            decoded, seconds = decoded_all[v], decode_seconds[i] / k
             rows.append(_store_row(inp.store, inp.store.method, ae_bytes, voxels, seconds, ref, inp.unit(decoded, v),
                                    inp.span[v], window))  # fmt: skip
             rows += [score_codec(c, ref, budget, inp.span[v], window) for c in codecs]
