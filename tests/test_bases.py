@@ -208,7 +208,8 @@ def test_where_the_nearest_bases_are_sz3_for_every_stream_the_correction_is_trai
     folder.mkdir()
     for t in range(2):  # sheets and lines alone: SZ3 nearest on every stream
         np.save(folder / f"step{t:03d}.npy", sharp(seed=t)[None])
-    never_pays = {"steps": 8, "crop": 16, "precision": "fp32", "min_gain_db": 100}  # so a second try is due
+    never_pays = {"steps": 8, "crop": 16, "precision": "fp32", "min_gain_db": 100,
+                  "min_decode_share": 0}  # so a second try is due, whatever the decode speed
     cfg = tiny_config(tmp_path, synthetic={"enabled": False},
                       input={"format": "npy", "glob": str(folder / "step*.npy"), "axis_order": "vzyx"},
                       encode={"codec": "corrected-sz3", "target_ratio": 12, "sz3_search": False,

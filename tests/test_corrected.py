@@ -132,23 +132,24 @@ def test_a_correction_that_would_decode_too_slowly_is_not_kept(pipeline, tmp_pat
     """correction.min_decode_share: the plan estimates on the sample how fast the store would
     decode with the correction, as a share of SZ3's speed at the same bytes; where below the
     share (100: never, no store is 100 times as fast as SZ3) neither the network nor a smaller
-    one is kept, and the store is the bases alone; a share any store meets keeps it as before."""
+    one is kept, and the store is the bases alone (none trained: the smallest, on a network made
+    anew, is estimated first); a share any store meets keeps it as before."""
     store, accounting = _encode(pipeline, tmp_path / "latent.zarr", target_ratio=8,
                                 correction={"min_gain_db": -100, "channels": 4, "layers": 2, "smaller": [[2, 2]],
                                             "min_decode_share": floor})  # fmt: skip
     plan = store.attrs["codec"]["plan"]
     estimate = plan["decode_estimate"]
     assert estimate["min_share"] == floor and estimate["sz3_seconds"] > 0
-    assert 0 < estimate["share_without_correction"] < 100
-    tried = plan["tried_corrections"]
+    assert 0 < estimate["share_without_correction"] < 100 and 0 < estimate["share_untrained"] < 100
+    tried = plan.get("tried_corrections", [])
     assert all(t["pays"] and 0 < t["decode_share"] < 100 for t in tried)
     if floor < 1:
         assert store.net is not None and accounting["decoder_bytes"] > 0 and any(t["kept"] for t in tried)
         assert estimate["share_with_correction"] == next(t for t in tried if t["kept"])["decode_share"]
-    else:  # every try slower than the share: the bases alone, no weights
-        assert store.net is None and accounting["decoder_bytes"] == 0 and not any(t["kept"] for t in tried)
-        slow = estimate["not_kept"]  # the one the plan would have kept: 4 x 2, or 2 x 2 where as good
-        assert estimate["share_with_correction"] is None and slow in [t["network"] for t in tried]
+    else:  # even the smallest slower than the share: the bases alone, no weights, no network trained
+        assert store.net is None and accounting["decoder_bytes"] == 0 and not tried
+        slow = estimate["not_kept"]  # the smallest the plan could have kept: 2 x 2
+        assert estimate["share_with_correction"] is None and (slow["channels"], slow["layers"]) == (2, 2)
         assert plan["sample_psnr"] == plan["sample_psnr_alone"]
         assert "learned correction" not in store.codec_line()
         assert (f"the correction ({slow['channels']} x {slow['layers']}) not kept: with it the store would decode "

@@ -368,6 +368,15 @@ class Planner:
             share = self.decode_share(alone["sample"])
             out["decode_estimate"] = {"min_share": floor, "share_without_correction": share,
                                       "predicted_pieces": self._predicted_pieces}
+            fastest, cheapest = self._fastest_correction(alone["sample"], net_config)
+            out["decode_estimate"]["share_untrained"] = fastest
+            if fastest < floor:  # no size of it can be kept: none trained (a try is a minute or two)
+                out["decode_estimate"].update(share_with_correction=None, not_kept=cheapest)
+                log.info("encode: with the correction (any of its sizes, estimated on the sample with a network "
+                         "made anew) the store would decode at %.0f %% of SZ3's speed at most, below "
+                         "correction.min_decode_share's %.0f %%: the bases alone, no correction trained",
+                         100 * fastest, 100 * floor)  # fmt: skip
+                tries = []
         # one budget of training time for the plan: where the nearest bases are SZ3 on every stream the
         # try on SZ3's streams is the only one, else the two share it (on the default run's data the
         # second try doubled the encode's training, 2 minutes more of a 15-minute run)
@@ -403,6 +412,19 @@ class Planner:
                        estimated_bytes=best["estimated_bytes"], estimated_ratio=best["estimated_ratio"],
                        correction=best["correction"])  # fmt: skip
         return out
+
+    def _fastest_correction(self, alloc: list[np.ndarray], net_config: dict) -> tuple[float, dict]:
+        """The decode share (:meth:`decode_share`) of the store with the cheapest correction the
+        plan could keep (``correction.channels`` x ``layers`` or the smallest of
+        ``correction.smaller``) on a network made anew, before any is trained: its cost is its
+        size's, whatever its weights. (On 150 timesteps of 2 x 32^3 the plan trained three networks,
+        3 minutes of a 7-minute encode, then kept none: each would decode at 6 % of SZ3's speed.)
+        Also that network's config."""
+        sizes = [(int(net_config["channels"]), int(net_config["layers"]))]
+        sizes += [(int(c), int(n)) for c, n in self.codec.settings.get("smaller", [])]
+        channels, layers = min(sizes, key=lambda cn: cn[0] * cn[0] * cn[1])
+        net = corrected.CorrectionNet(self.k, channels, layers).to(self.codec.device)
+        return self.decode_share(alloc, net), {"variables": self.k, "channels": channels, "layers": layers}
 
     def _smaller(self, best: dict, find, psnr0: float, bytes0: float, share: float, tried: list) -> dict:
         """The correction of the smallest of ``correction.smaller`` (channels x layers, tried in
