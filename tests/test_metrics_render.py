@@ -94,6 +94,13 @@ def test_metrics_render_and_report(pipeline):
     # every figure's data, linked for re-plotting, relative to the report
     for data in ("metrics/metrics.csv", "metrics/summary.json", "metrics/rate_distortion.csv", "model/train_log.csv"):
         assert f"href='{data}'" in report and (d / data).is_file()
+    # a baseline given the bytes it left unspent (cvr.metrics._rebalanced) is said so, by its label
+    from cvr.report import _quality_tables
+
+    given = {**saved, "unspent_bytes_given": {"sz3": {"volumes": 3, "budget": 1234}}}
+    text = "".join(_quality_tables(given))
+    assert "left unspent" in text and "SZ3 (3 volumes at 1,234 B)" in text
+    assert "left unspent" not in "".join(_quality_tables({**saved, "unspent_bytes_given": {}}))
 
 
 def test_a_mean_psnr_counts_an_exact_volume_at_the_ceiling_not_leaving_it_out():
