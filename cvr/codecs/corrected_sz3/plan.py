@@ -368,7 +368,9 @@ class Planner:
             share = self.decode_share(alone["sample"])
             out["decode_estimate"] = {"min_share": floor, "share_without_correction": share,
                                       "predicted_pieces": self._predicted_pieces}
-            fastest, cheapest = self._fastest_correction(alone["sample"], net_config)
+            # on the fastest streams a try may use: SZ3's alone where it is one (SPERR's decode slower)
+            fastest, cheapest = self._fastest_correction([alone["sample"], sz3_alone["sample"]],
+                                                         net_config)  # fmt: skip
             out["decode_estimate"]["share_untrained"] = fastest
             if fastest < floor:  # no size of it can be kept: none trained (a try is a minute or two)
                 out["decode_estimate"].update(share_with_correction=None, not_kept=cheapest)
@@ -413,18 +415,22 @@ class Planner:
                        correction=best["correction"])  # fmt: skip
         return out
 
-    def _fastest_correction(self, alloc: list[np.ndarray], net_config: dict) -> tuple[float, dict]:
+    def _fastest_correction(self, allocs: list[list[np.ndarray]], net_config: dict) -> tuple[float, dict]:
         """The decode share (:meth:`decode_share`) of the store with the cheapest correction the
         plan could keep (``correction.channels`` x ``layers`` or the smallest of
-        ``correction.smaller``) on a network made anew, before any is trained: its cost is its
-        size's, whatever its weights. (On 150 timesteps of 2 x 32^3 the plan trained three networks,
+        ``correction.smaller``) on a network made anew, before any is trained (its cost is its
+        size's, whatever its weights), on the fastest of ``allocs`` (the streams the tries may
+        use: SZ3's alone decode faster than the nearest bases' where those are SPERR's, and the
+        first try is on SZ3's). (On 150 timesteps of 2 x 32^3 the plan trained three networks,
         3 minutes of a 7-minute encode, then kept none: each would decode at 6 % of SZ3's speed.)
         Also that network's config."""
         sizes = [(int(net_config["channels"]), int(net_config["layers"]))]
         sizes += [(int(c), int(n)) for c, n in self.codec.settings.get("smaller", [])]
         channels, layers = min(sizes, key=lambda cn: cn[0] * cn[0] * cn[1])
         net = corrected.CorrectionNet(self.k, channels, layers).to(self.codec.device)
-        return self.decode_share(alloc, net), {"variables": self.k, "channels": channels, "layers": layers}
+        distinct = [a for i, a in enumerate(allocs) if not any(a is b for b in allocs[:i])]
+        share = max((self.decode_share(a, net) for a in distinct), default=0.0)
+        return share, {"variables": self.k, "channels": channels, "layers": layers}
 
     def _smaller(self, best: dict, find, psnr0: float, bytes0: float, share: float, tried: list) -> dict:
         """The correction of the smallest of ``correction.smaller`` (channels x layers, tried in
