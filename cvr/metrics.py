@@ -132,6 +132,11 @@ class _Inputs:
     def unit(self, volume: np.ndarray, v: int) -> np.ndarray:
         return to_unit(volume, self.vmin[v], self.span[v])
 
+    @property
+    def budget(self) -> int:
+        """The bytes each baseline is first given a volume: the store's total over the volumes."""
+        return int(self.store.bytes["total_bytes"] // (self.t * self.k))
+
 
 def compute_metrics(config: dict, raw_path, stats_path, latent_path, out_dir, candidates=()) -> dict:
     """Every timestep's metrics, then the table, the summary and the plot in ``out_dir``; with
@@ -265,7 +270,7 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     t, k, voxels = inp.t, inp.k, inp.voxels
     accounting = inp.store.bytes
     ae_bytes = accounting["total_bytes"] / (t * k)
-    budget = int(accounting["total_bytes"] // (t * k))
+    budget = inp.budget
     window = mcfg["ssim_window"]
     decode_seconds = _decode_seconds(inp.store, timesteps, config["train"]["device"])
 
@@ -303,7 +308,7 @@ def _rebalanced(config: dict, inp: _Inputs, rows: list[dict]) -> list[dict]:
     was scored at fewer bytes than the store. Here the bytes unspent over all volumes are shared
     equally among the volumes that filled their budget, and those are coded again at the larger
     budget (one round: a volume that now fills less leaves its rest unspent)."""
-    budget = int(inp.store.bytes["total_bytes"] // (inp.t * inp.k))  # as _metric_rows gave each volume
+    budget = inp.budget  # as _metric_rows gave each volume
     again: dict[int, list[tuple[str, int, int]]] = {}  # timestep: (method, variable, budget)
     for method in [c.name for c in build_baselines(config["metrics"])]:
         mine = [r for r in rows if r["method"] == method]
@@ -339,9 +344,9 @@ def _rebalanced(config: dict, inp: _Inputs, rows: list[dict]) -> list[dict]:
 def _write_metrics(config: dict, inp: _Inputs, rows: list[dict], out_dir, candidates: dict | None = None) -> dict:
     out_dir = Path(out_dir)
     mcfg = config["metrics"]
-    t, k, voxels = inp.t, inp.k, inp.voxels
+    voxels = inp.voxels
     accounting = inp.store.bytes
-    budget = int(accounting["total_bytes"] // (t * k))
+    budget = inp.budget
     labels = {inp.store.method: inp.store.label, **{c.name: c.label for c in build_baselines(mcfg)},
               **(candidates or {})}  # fmt: skip
     methods = list(dict.fromkeys(r["method"] for r in rows))
