@@ -26,6 +26,9 @@ import collections
 import functools
 import json
 import logging
+import os
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -133,6 +136,41 @@ def breakdown(path, repeats: int = 3) -> dict:
     return best
 
 
+ROOT = Path(__file__).resolve().parents[1]
+#: a pass over a store in a process of its own, its allocator as CVR_MALLOC leaves it: the best
+#: of ``repeats`` passes (a fresh store each), and the page faults and kernel time of that pass
+_PASS = """
+import json, resource, sys, time
+from cvr.formats.latent import LatentStore
+best = None
+for _ in range(int(sys.argv[2])):
+    store = LatentStore(sys.argv[1], device="cpu")
+    before, start = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+    for t in range(store.shape[0]):
+        store.decode_timestep(t)
+    wall, after = time.perf_counter() - start, resource.getrusage(resource.RUSAGE_SELF)
+    if best is None or wall < best["wall_s"]:
+        best = {"wall_s": wall, "page_faults": after.ru_minflt - before.ru_minflt,
+                "kernel_s": after.ru_stime - before.ru_stime}
+print(json.dumps(best))
+"""
+
+
+def allocator_passes(path, rounds: int = 3, repeats: int = 7) -> dict:
+    """The store's pass with cvr's allocator thresholds (:mod:`cvr.memory`) and with glibc's own
+    (``CVR_MALLOC=system``), each in fresh processes taken in turn ``rounds`` times: the best pass
+    of each."""
+    best: dict = {}
+    for _ in range(rounds):
+        for name, env in (("cvr", {}), ("system", {"CVR_MALLOC": "system"})):
+            out = subprocess.run([sys.executable, "-c", _PASS, str(path), str(repeats)], capture_output=True,
+                                 text=True, check=True, env={**os.environ, **env}, cwd=ROOT)  # fmt: skip
+            found = json.loads(out.stdout.splitlines()[-1])
+            if name not in best or found["wall_s"] < best[name]["wall_s"]:
+                best[name] = found
+    return best
+
+
 def in_unit(data: np.ndarray) -> list[np.ndarray]:
     """Every (timestep, variable) volume scaled to [0, 1] over the variable's range, as SZ3's baseline codes it."""
     lo = data.min(axis=(0, 2, 3, 4))
@@ -177,6 +215,7 @@ def one(cfg: dict, d, ratio: float, name: str, change: dict, data: np.ndarray, r
            "decode_estimate": store.attrs["codec"].get("plan", {}).get("decode_estimate")}  # fmt: skip
     if name == "default":
         row["breakdown"] = breakdown(out)
+        row["allocator"] = allocator_passes(out)
     return row
 
 
@@ -216,6 +255,14 @@ def print_kind(kind: str, res: dict, threads: int) -> None:
               f"{1e3 * res['voxels'] / 1e6 / fastest:.0f} ms at its faster speed; the time of each part's calls, "
               f"summed (SPERR's side by side on the decoding threads, the correction's one at a time, each "
               f"on torch's {threads} threads): {parts}")
+        a = first.get("allocator")
+        if a:
+            mvox = {name: res["voxels"] / 1e6 / a[name]["wall_s"] for name in a}
+            print(f"\nthe allocator (cvr.memory), the default store's pass in processes of its own: glibc's own "
+                  f"thresholds (CVR_MALLOC=system) {1e3 * a['system']['wall_s']:.0f} ms ({mvox['system']:.0f} Mvox/s), "
+                  f"{a['system']['page_faults']} page faults, {1e3 * a['system']['kernel_s']:.0f} ms in the kernel; "
+                  f"cvr's {1e3 * a['cvr']['wall_s']:.0f} ms ({mvox['cvr']:.0f} Mvox/s), {a['cvr']['page_faults']} "
+                  f"page faults, {1e3 * a['cvr']['kernel_s']:.0f} ms in the kernel")
 
 
 def main() -> None:

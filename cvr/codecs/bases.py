@@ -26,6 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from cvr.errors import CvrError
+from cvr.memory import keep_freed_memory
 
 #: every base a store may name, in the order the config's default lists them
 BASES = ("sz3", "sperr", "zfp")
@@ -34,6 +35,7 @@ LABELS = {"sz3": "SZ3", "sperr": "SPERR", "zfp": "ZFP"}
 
 def decode(base: str, stream, shape: Sequence[int]) -> np.ndarray:
     """The (Z, Y, X) float32 values of a stream of ``base``."""
+    keep_freed_memory()
     shape = tuple(int(s) for s in shape)
     if base == "sz3":
         from cvr.codecs.sz3 import sz3_decompress
@@ -145,6 +147,7 @@ def sse(decoded: np.ndarray, volume: np.ndarray) -> float:
 
 def _fit(base: str, vol: np.ndarray, budget: float, search: bool) -> tuple[bytes, float, np.ndarray] | None:
     """:func:`at_budget`'s stream and bound, with the stream's decoded values (decoded once)."""
+    keep_freed_memory()
     if base == "sz3":
         from cvr.codecs.corrected import fit_best
 
@@ -202,6 +205,7 @@ def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], s
 def at_bound(base: str, volume: np.ndarray, bound: float) -> bytes | None:
     """``base``'s stream of ``volume`` with every value within ``bound`` (checked on its decode
     where the base's own guarantee is not SZ3's), or None where it cannot."""
+    keep_freed_memory()
     vol = np.ascontiguousarray(volume, dtype=np.float32)
     if base == "sz3":
         from cvr.codecs.sz3 import sz3_smallest
