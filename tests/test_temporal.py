@@ -396,6 +396,44 @@ def test_the_prediction_has_format_10s_bits_whichever_terms_are_zero(shape):
     assert np.array_equal(temporal.predict(history[:2], simple), _format_10_prediction(history[:2], simple))
 
 
+@pytest.mark.parametrize("shape", [(8, 9, 10), (1, 6, 7)])
+def test_the_smoothed_copies_one_prediction_hands_back_give_the_next_the_same_bits(shape):
+    """In a pass over time, t's x(t-1) is t+1's x(t-2): the copies of it smoothed once and twice
+    that t's prediction keeps are taken by t+1's in place of smoothing it again, with the spec's
+    bits, whichever terms are zero; the copies kept are arrays of their own, left unchanged."""
+    rng = np.random.default_rng(11)
+    steps = list(rng.normal(size=(6, *shape)).astype(np.float32))
+    for zeros in (0.0, 0.5):
+        carried: tuple = ()
+        for t in range(4, 6):
+            history = [steps[t - j] for j in range(1, 5)]
+            c = rng.normal(size=temporal.COEFS).astype(np.float32)
+            c[:-1][rng.random(temporal.COEFS - 1) < zeros] = 0
+            keep: list = []
+            got = temporal.predict(history, c, [(), carried], keep)
+            assert np.array_equal(got, _format_10_prediction(history, c))
+            smoothed = [temporal.smooth(history[0])]
+            smoothed.append(temporal.smooth(smoothed[0]))
+            assert len(keep) <= temporal.KEPT_SMOOTHED
+            assert all(np.array_equal(k, want) for k, want in zip(keep, smoothed, strict=False))
+            snapshot = [k.copy() for k in keep]
+            got += 1.0  # as the reader adds a residual to it
+            assert all(np.array_equal(k, before) for k, before in zip(keep, snapshot, strict=True))
+            carried = tuple(keep)
+
+
+def test_a_pass_over_time_decodes_the_same_bits_with_the_smoothed_copies_kept_or_not(dense, monkeypatch):
+    """The reader keeps each stream's last smoothed copies for the next timestep's prediction:
+    a pass over a store coded from the timesteps before gives the bits of a pass that keeps none."""
+    store = _store(dense, "ratio_timed")
+    assert store.predictions()[0].any()
+    kept = _decoded(store)
+    assert store._smoothed  # the copies were kept
+    monkeypatch.setattr(temporal, "KEPT_SMOOTHED", 0)
+    fresh = LatentStore(store.path, device="cpu")
+    assert np.array_equal(_decoded(fresh), kept) and not fresh._smoothed
+
+
 def test_predictions_keep_no_memory_of_each_other_on_any_thread():
     """A prediction's result is the caller's own (the reader adds the residual to it in place and
     keeps it as history), and threads predicting side by side, slabs of two shapes in turn, get

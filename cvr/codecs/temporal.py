@@ -95,6 +95,9 @@ KEY_WEIGHT, KEY_PROBE, KEY_GROUP = 2.0, 0.75, 4
 #: with time order's shares by level too (98.37 at 1.5 with them equal, as now: :func:`shares`);
 #: at 128:1 64.76 with equal shares, 66.93 at 1.5
 LEVEL_WEIGHT = 1.5
+#: how many of x(t-1)'s smoothed copies :func:`predict` hands back to be kept (B x and B2 x: the
+#: next timestep's x(t-2) terms smooth it once and twice)
+KEPT_SMOOTHED = 2
 #: the fit's cut-off: directions of the terms whose singular value is below RCOND times the
 #: largest get no weight (the terms of a smooth field are nearly collinear: a guard against
 #: coefficients of opposite signs so large that the float32 sum's rounding becomes noise)
@@ -365,10 +368,19 @@ def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] |
     return out
 
 
-def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
+def predict(history: Sequence[np.ndarray], coef: np.ndarray, smoothed: Sequence[Sequence[np.ndarray]] = (),
+            keep: list | None = None) -> np.ndarray:  # fmt: skip
     """The prediction from ``history`` with ``coef``, float32, as encoder and reader compute it:
     each term times its coefficient, added in the order of :data:`TERMS` (format 9's four
-    coefficients: ``c1 x(t-1) [+ c2 x(t-2)] + c3 B(x(t-1)) + c0``)."""
+    coefficients: ``c1 x(t-1) [+ c2 x(t-2)] + c3 B(x(t-1)) + c0``).
+
+    ``smoothed``: for each entry of the history, the smoothed copies of it already made (B x, B2
+    x, ...: :func:`smooth` once, twice), taken where the terms need them instead of made again
+    (the same bits: the same function of the same values). ``keep``: a list, where given, that
+    x(t-1)'s first :data:`KEPT_SMOOTHED` smoothed copies are appended to as they are made or
+    taken (arrays of their own, not scratch), for a later prediction whose history holds the
+    same values: in a pass over time, t-1's B x(t-1) and B2 x(t-1) are t's B x(t-2) and B2 x(t-2),
+    two of a prediction's five smoothings."""
     c = np.asarray(coef, dtype=np.float32)
     if c.size == COEFS_FORMAT_9:
         out = history[0].astype(np.float32) * c[0]
@@ -408,31 +420,37 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray) -> np.ndarray:
         if target is scratch:
             out += scratch
 
-    def smoothed(values: np.ndarray) -> np.ndarray:
+    def smoothed_anew(values: np.ndarray, own: bool) -> np.ndarray:
+        if own:  # an array of its own (kept): two fresh buffers, the result one of them
+            return smooth(values, [buffer(), buffer()])
         free = [b for b in pool if b is not values][:2]
         while len(free) < 2:
             pool.append(buffer())
             free.append(pool[-1])
         return smooth(values, free)
 
-    def add_smoothed(values: np.ndarray, first: int, last: int) -> None:
-        """Terms first..last: ``values`` smoothed once, twice, ..., each made while it or one
-        smoothed further is needed."""
-        for j in range(first, last + 1):
+    def add_smoothed(values: np.ndarray, first: int, last: int, h: int) -> None:
+        """Terms first..last: history[h] ``values`` smoothed once, twice, ..., each made (or
+        taken from ``smoothed``) while it or one smoothed further is needed."""
+        made = smoothed[h] if h < len(smoothed) else ()
+        for level, j in enumerate(range(first, last + 1)):
             if not needed[j : last + 1].any():
                 return
-            values = smoothed(values)
+            kept = keep is not None and h == 0 and level < KEPT_SMOOTHED
+            values = made[level] if level < len(made) else smoothed_anew(values, kept)
+            if kept:
+                keep.append(values)
             add(values, j)
 
     x1 = np.asarray(history[0], dtype=np.float32)
     add(x1, 0)
     for j, shift in enumerate(_SHIFTS, start=1):
         add(x1, j, shift)
-    add_smoothed(x1, 7, 9)
+    add_smoothed(x1, 7, 9, 0)
     if len(history) > 1:
         x2 = np.asarray(history[1], dtype=np.float32)
         add(x2, 10)
-        add_smoothed(x2, 11, 12)
+        add_smoothed(x2, 11, 12, 1)
     for j in (2, 3):
         if len(history) > j:
             add(np.asarray(history[j], dtype=np.float32), 11 + j)

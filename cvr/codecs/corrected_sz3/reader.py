@@ -146,6 +146,9 @@ class CorrectedSZ3Store(LatentStore):
         self._tables: dict | None = None  # the small tables as stored, read at once (_table)
         self._history: dict = {}  # (k, s): {t: decoded stream}, least recently used first
         self._history_lock = threading.Lock()
+        # (k, s): (r, copies): the smoothed copies (B x, B2 x) of the stream's decoded values at
+        # timestep r that its last prediction made, for the next one's (temporal.predict)
+        self._smoothed: dict = {}
         self._handles: dict = {}  # the SZ3 streams' arrays, opened once
         self._checked: set = set()  # the streams' arrays whose metadata was checked (format 10 on)
         self.net = None
@@ -214,10 +217,11 @@ class CorrectedSZ3Store(LatentStore):
             pool.shutdown(wait=False, cancel_futures=True)
 
     def __getstate__(self) -> dict:  # a Dask worker's copy makes its own thread
-        return {k: v for k, v in self.__dict__.items() if k not in ("_pool", "_ahead", "_history", "_history_lock")}
+        skipped = ("_pool", "_ahead", "_history", "_history_lock", "_smoothed")
+        return {k: v for k, v in self.__dict__.items() if k not in skipped}
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state, _pool=None, _ahead=None, _history={}, _history_lock=threading.Lock())
+        self.__dict__.update(state, _pool=None, _ahead=None, _history={}, _history_lock=threading.Lock(), _smoothed={})
 
     def check_tables(self) -> None:
         """Read and check the bounds, the per-stream flags and bases, as decoding does on its first read."""
@@ -371,7 +375,18 @@ class CorrectedSZ3Store(LatentStore):
             k, s = streams[i]
             offsets = [int(o) for o in refs[t, k, s, : orders[i]]]
             history = [before[(k, s), t + o] for o in offsets]
-            guess = temporal.predict(temporal.moved(history, motion[t, k, s], [-o for o in offsets]), coef[t, k, s])
+            if motion[t, k, s].any():  # the history moved first: copies, their smoothings made here
+                guess = temporal.predict(temporal.moved(history, motion[t, k, s], [-o for o in offsets]),
+                                         coef[t, k, s])  # fmt: skip
+            else:  # the smoothed copies of a reference the last prediction of the stream made, taken
+                with self._history_lock:
+                    ref, copies = self._smoothed.get((k, s), (None, ()))
+                made = [copies if t + o == ref else () for o in offsets]
+                keep: list = []
+                guess = temporal.predict(history, coef[t, k, s], made, keep)
+                if keep:
+                    with self._history_lock:
+                        self._smoothed[k, s] = (t + offsets[0], tuple(keep))
             guess += values  # as the encoder added them up
             return guess
 
