@@ -18,7 +18,11 @@ measured not to pay (strict_bound.md). This bench measures two more ideas on the
   in a second model, its level too. The bytes are the indices' empirical entropy in each
   context, with no table cost ("ideal", a lower bound on any static coder of these contexts)
   and with 3 bytes for each symbol a context holds ("with tables"): against SZ3's smallest
-  stream at the same bound (cvr.codecs.sz3.sz3_smallest, its five predictors).
+  stream at the same bound (cvr.codecs.sz3.sz3_smallest).
+
+And what cvr's SZ3 streams under a bound already do beyond SZ3's five predictors: the
+smallest of them, then the other five orders of the axes SZ3's interpolation visits
+(cvr.codecs.sz3.DIRECTIONS) with that predictor ("axis orders: x five predictors").
 
     .venv/bin/python bench/bound_ideas.py
     .venv/bin/python bench/bound_ideas.py --kinds flame --bounds 1e-2
@@ -36,7 +40,7 @@ import numpy as np
 from common import write_json
 from kinds import KINDS
 
-from cvr.codecs.sz3 import sz3_decompress, sz3_smallest
+from cvr.codecs.sz3 import AT_BOUND, sz3_compress, sz3_decompress, sz3_smallest
 from cvr.codecs.temporal import smooth
 
 #: bytes a stream predicted from another variable carries: its three float32 coefficients
@@ -158,19 +162,19 @@ def main() -> None:
     start = time.perf_counter()
     results: dict = {"bounds": args.bounds, "kinds": {}}
     print("Under a point-wise bound (a fraction of each variable's range), bytes of the first, middle and last "
-          "timestep: SZ3's smallest stream (its five predictors) against two ideas; x SZ3 = SZ3's bytes / the "
-          "idea's (above 1: the idea is smaller)\n")  # fmt: skip
-    print("| kind | bound | SZ3 bytes | across variables: x SZ3 | streams from another variable | "
-          "context coder, one context: x SZ3 | variation contexts: ideal / with tables | "
-          "variation and level: ideal / with tables |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+          "timestep: SZ3's smallest stream (its five predictors, then its axis orders) against two ideas; x SZ3 = "
+          "SZ3's bytes / the idea's (above 1: the idea is smaller)\n")  # fmt: skip
+    print("| kind | bound | SZ3 bytes | axis orders: x five predictors | across variables: x SZ3 | "
+          "streams from another variable | context coder, one context: x SZ3 | "
+          "variation contexts: ideal / with tables | variation and level: ideal / with tables |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for kind in args.kinds:
         data, names = KINDS[kind]()
         data = scaled(np.asarray(data, dtype=np.float32))
         steps = sorted({0, data.shape[0] // 2, data.shape[0] - 1})
         rows = []
         for e in args.bounds:
-            sz3 = across = 0
+            sz3 = across = five = 0
             tally = {"one_context": 0.0, "variation": 0.0, "variation_tables": 0.0, "variation_level": 0.0,
                      "variation_level_tables": 0.0}  # fmt: skip
             predicted = 0
@@ -180,13 +184,16 @@ def main() -> None:
                 across += got["across"]
                 predicted += sum(j is not None for j in got["from"])
                 for k in range(data.shape[1]):
+                    five += min(len(sz3_compress(data[t, k], e, a)) for a in AT_BOUND)
                     coded = entropy_coded(data[t, k], e)
                     for key in tally:
                         tally[key] += coded[key]
-            row = {"bound": e, "sz3_bytes": sz3, "across_bytes": across, "streams_from_another": predicted,
+            row = {"bound": e, "sz3_bytes": sz3, "five_predictors_bytes": five, "across_bytes": across,
+                   "streams_from_another": predicted,
                    "streams": len(steps) * data.shape[1], **{f"{k}_bytes": v for k, v in tally.items()}}  # fmt: skip
             rows.append(row)
-            print(f"| {kind} | {e:g} | {sz3} | {sz3 / across:.3f} | {predicted} of {row['streams']} | "
+            print(f"| {kind} | {e:g} | {sz3} | {five / sz3:.3f} | {sz3 / across:.3f} | "
+                  f"{predicted} of {row['streams']} | "
                   f"{sz3 / tally['one_context']:.3f} | {sz3 / tally['variation']:.3f} / "
                   f"{sz3 / tally['variation_tables']:.3f} | {sz3 / tally['variation_level']:.3f} / "
                   f"{sz3 / tally['variation_level_tables']:.3f} |", flush=True)

@@ -6,7 +6,7 @@ import zarr
 
 from cvr.codecs import corrected
 from cvr.codecs.corrected_sz3 import CorrectedSZ3Store
-from cvr.codecs.sz3 import AT_BOUND, LEVELWISE, sz3_compress, sz3_decompress, sz3_smallest
+from cvr.codecs.sz3 import AT_BOUND, DIRECTIONS, LEVELWISE, sz3_compress, sz3_decompress, sz3_smallest
 from cvr.config import load
 from cvr.encode import encode
 from cvr.errors import CvrError
@@ -412,8 +412,36 @@ def test_the_smallest_stream_at_a_bound_is_the_smallest_of_every_predictor(bound
     assert set(LEVELWISE) <= set(AT_BOUND)
     assert len({streams[a] for a in ("INTERP", *LEVELWISE)}) == 1 + len(LEVELWISE)
     kept = sz3_smallest(unit, bound)
-    assert len(kept) == min(map(len, streams.values()))
+    assert len(kept) <= min(map(len, streams.values()))
     assert np.abs(sz3_decompress(kept, unit.shape) - unit).max() <= bound
+
+
+def _front(shape=(32, 32, 32), seed=0):
+    """A sharp front across x, rippled in y and z, with 1 % noise, in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, n) for n in shape), indexing="ij")
+    v = np.tanh(40 * (x - 0.5 - 0.1 * np.sin(6 * y) - 0.1 * np.cos(5 * z))) + 0.01 * rng.standard_normal(shape)
+    return ((v - v.min()) / (v.max() - v.min())).astype(np.float32)
+
+
+@pytest.mark.parametrize("bound", [1e-2, 1e-3])
+def test_under_a_bound_the_stream_interpolates_in_the_order_of_the_axes_that_is_smallest(bound):
+    """Across a front the order in which SZ3 interpolates the axes matters: some order other than
+    SZ3's own gives a stream over 5 % smaller (10 to 20 % when measured). Each order's stream
+    carries it, so the plain decoder reads every one within the bound, and under a bound cvr
+    keeps the smallest of them."""
+    unit = _front()
+    plain = sz3_compress(unit, bound, "INTERP")
+    ordered = [sz3_compress(unit, bound, "INTERP", d) for d in range(DIRECTIONS)]
+    assert ordered[0] == plain
+    for stream in ordered:
+        assert np.abs(sz3_decompress(stream, unit.shape) - unit).max() <= bound
+    assert min(map(len, ordered)) < 0.95 * len(plain)
+    kept = sz3_smallest(unit, bound)
+    assert len(kept) <= min(map(len, ordered))
+    assert np.abs(sz3_decompress(kept, unit.shape) - unit).max() <= bound
+    with pytest.raises(ValueError, match="does not interpolate"):
+        sz3_compress(unit, bound, "LORENZO_REG", 1)
 
 
 def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer():

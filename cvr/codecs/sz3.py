@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import struct
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -46,24 +47,58 @@ LEVELWISE = tuple(SETTINGS)
 #: (its decoded values, the next timestep's prediction, are farther from the data)
 AT_BOUND = ALGORITHMS + LEVELWISE
 
+#: the orders in which SZ3's interpolation visits a volume's three axes at each level (3! = 6,
+#: SZ3's ``InterpolationDirection``; 0 its default). Under a bound :func:`sz3_smallest` finds
+#: the order whose interpolation gives the smallest stream and codes each interpolating
+#: predictor in it too: where the data has a direction (a flame front, layers) the order matters: 3 to 4 % fewer
+#: bytes on the flame kind at 1e-2 to 1e-4 of the range, 1 % or none on the power-law kind,
+#: none on the hydration kind (``bench/bound_ideas.py``; 10 to 20 % across a sharp front,
+#: ``tests/test_corrected.py``). The stream records the order, so any SZ3 decodes it.
+DIRECTIONS = 6
+#: the predictors that interpolate, so that :data:`DIRECTIONS` applies to them
+INTERPOLATING = ("INTERP_LORENZO", "INTERP", *LEVELWISE)
+
 
 @functools.cache
-def _settings(name: str) -> str:
-    """The path of a :data:`SETTINGS` predictor's INI file (looked up once a process)."""
+def _settings(name: str, direction: int = 0) -> str:
+    """The path of the INI file of a :data:`SETTINGS` predictor, or of one of
+    :data:`ALGORITHMS` with a :data:`DIRECTIONS` order other than SZ3's own (written once a
+    process into a folder of its own, removed when the process ends)."""
     from importlib.resources import files
 
-    return str(files("cvr.codecs") / "sz3_settings" / SETTINGS[name][1])
+    own = str(files("cvr.codecs") / "sz3_settings" / SETTINGS[name][1]) if name in SETTINGS else None
+    if not direction:
+        return own
+    text = Path(own).read_text() if own else "[AlgoSettings]\n"
+    path = Path(_settings_folder()) / f"{name}-{direction}.config"
+    order = f"[AlgoSettings]\nInterpolationDirection = {int(direction)}\n"
+    path.write_text(text.replace("[AlgoSettings]\n", order, 1))
+    return str(path)
 
 
-def sz3_compress(volume: np.ndarray, abs_error: float, algorithm: str = ALGORITHMS[0]) -> bytes:
+@functools.cache
+def _settings_folder() -> str:
+    import atexit
+    import shutil
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix="cvr-sz3-")
+    atexit.register(shutil.rmtree, folder, True)
+    return folder
+
+
+def sz3_compress(volume: np.ndarray, abs_error: float, algorithm: str = ALGORITHMS[0], direction: int = 0) -> bytes:
     """SZ3's stream of a (Z, Y, X) float32 volume at an absolute error bound (cvr's one pysz
-    call), with one of :data:`ALGORITHMS` or :data:`SETTINGS`."""
+    call), with one of :data:`ALGORITHMS` or :data:`SETTINGS`, its interpolation in one of
+    the :data:`DIRECTIONS` orders."""
     pysz = require("pysz", "SZ3")
+    if direction and algorithm not in INTERPOLATING:
+        raise ValueError(f"SZ3's {algorithm} does not interpolate: it has no direction")
     vol = np.ascontiguousarray(volume, dtype=np.float32)
     conf = pysz.szConfig()
-    if algorithm in SETTINGS:
-        conf.loadcfg(_settings(algorithm))
-        algorithm = SETTINGS[algorithm][0]
+    if algorithm in SETTINGS or direction:
+        conf.loadcfg(_settings(algorithm, direction))
+        algorithm = SETTINGS[algorithm][0] if algorithm in SETTINGS else algorithm
     conf.setDims(vol.shape)
     conf.errorBoundMode = pysz.szErrorBoundMode.ABS
     conf.absErrorBound = float(abs_error)
@@ -74,8 +109,19 @@ def sz3_compress(volume: np.ndarray, abs_error: float, algorithm: str = ALGORITH
 
 def sz3_smallest(volume: np.ndarray, abs_error: float) -> bytes:
     """The smallest of SZ3's streams over the predictors of :data:`AT_BOUND`, all at the same
-    bound (its stream names the predictor and its settings, so any decodes the same way)."""
-    return min((sz3_compress(volume, abs_error, a) for a in AT_BOUND), key=len)
+    bound, and over the :data:`DIRECTIONS`: the order whose SZ3 interpolation gives the smallest
+    stream is tried with each predictor that interpolates (13 SZ3 calls where an order other
+    than SZ3's own wins, else 10). Its stream names the predictor, its settings and its order,
+    so any SZ3 decodes it the same way."""
+    streams = [sz3_compress(volume, abs_error, a) for a in AT_BOUND]
+    if min(np.shape(volume)) > 1:
+        ordered = [streams[AT_BOUND.index("INTERP")]]
+        ordered += [sz3_compress(volume, abs_error, "INTERP", d) for d in range(1, DIRECTIONS)]
+        order = min(range(DIRECTIONS), key=lambda d: len(ordered[d]))
+        if order:
+            streams.append(ordered[order])
+            streams += [sz3_compress(volume, abs_error, a, order) for a in INTERPOLATING if a != "INTERP"]
+    return min(streams, key=len)
 
 
 def sz3_decompress(stream, shape: Sequence[int]) -> np.ndarray:
