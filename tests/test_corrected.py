@@ -460,6 +460,23 @@ def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer():
     assert 10 * np.log10(err_without / err) > 1.0
 
 
+def test_at_a_budget_the_search_tries_the_order_of_the_axes_whose_stream_is_smallest():
+    """Across a front, at 64:1, the search in the order of the axes whose interpolation gives
+    the smallest stream finds a stream over 0.5 dB nearer the data than the search in SZ3's own
+    order alone (1.3 to 2.9 dB at 48 to 128:1 when measured); it fits the budget, its bound
+    holds, and the plain decoder reads it."""
+    unit = _front()
+    budget = unit.size * 4 / 64
+    blob, bound = corrected.fit_best(unit, budget)
+    without, _ = corrected.fit_best(unit, budget, orders=False)
+    assert len(blob) <= budget
+    back = sz3_decompress(blob, unit.shape)
+    assert np.abs(back - unit).max() <= bound * (1 + 1e-6)
+    err = float(np.sum(np.square(back - unit, dtype=np.float64)))
+    err_without = float(np.sum(np.square(sz3_decompress(without, unit.shape) - unit, dtype=np.float64)))
+    assert 10 * np.log10(err_without / err) > 0.5
+
+
 def test_a_sample_of_part_of_the_dataset_spends_the_bytes_per_stream(pipeline, tmp_path):
     """Where the sample is one timestep of several, a bound found on it would not say what the
     others take: the bytes are given per stream, and the store lands at the requested ratio."""

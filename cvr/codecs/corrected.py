@@ -27,7 +27,7 @@ from torch import nn
 
 from cvr.codecs.base import fit_budget
 from cvr.codecs.corrected_layout import LABEL, NAME, PLAIN_LABEL, slab_size, slabs  # noqa: F401 (re-exported)
-from cvr.codecs.sz3 import ALGORITHMS, LEVELWISE, sz3_compress, sz3_decompress
+from cvr.codecs.sz3 import ALGORITHMS, DIRECTIONS, INTERPOLATING, LEVELWISE, sz3_compress, sz3_decompress
 from cvr.models.fold import for_inference
 from cvr.optim import Adam
 
@@ -249,7 +249,7 @@ SEARCH_FACTORS = tuple(float(f) for f in np.geomspace(0.85, 1.2, 9))
 
 
 def fit_best(volume: np.ndarray, budget: float, search: bool = True,
-             levelwise: Sequence[str] = LEVELWISE) -> tuple[bytes, float]:  # fmt: skip
+             levelwise: Sequence[str] = LEVELWISE, orders: bool = True) -> tuple[bytes, float]:  # fmt: skip
     """SZ3's stream of ``volume`` with the least squared error within ``budget`` bytes, and its bound.
 
     SZ3's size is not monotone in its bound, nor its error smooth: SZ3 tunes its predictor
@@ -260,8 +260,12 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True,
     predictors, and the one nearest the data that fits is kept; the bisection's own stream
     is among them, so the result is never worse than it. SZ3's interpolation with level-wise
     bounds (``levelwise``, by default :data:`cvr.codecs.sz3.LEVELWISE`) is bisected to a bound
-    of its own first and searched around it the same way. Each stream names its predictor and settings, so all
-    decode alike. ``search=False``: the bisection's stream alone."""
+    of its own first and searched around it the same way. Then ``orders``: the order of the axes
+    (:data:`cvr.codecs.sz3.DIRECTIONS`) whose interpolation gives the smallest stream at the
+    best stream's bound, where it is not SZ3's own, is searched the same way with each
+    interpolating predictor (5 SZ3 calls more a stream, 36 more where an order pays). Each
+    stream names its predictor, settings and order, so all decode alike. ``search=False``:
+    the bisection's stream alone."""
     blob, bound = fit(lambda e: sz3_compress(volume, e), budget)
     if not search or len(blob) > budget:
         return blob, bound
@@ -276,13 +280,22 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True,
         own, own_bound = fit(lambda e, n=name: sz3_compress(volume, e, n), budget, bound / 4, min(1.0, bound * 64))
         if len(own) <= budget:
             centres.append((name, own_bound))
-    for algorithm, centre in centres:
-        for factor in SEARCH_FACTORS:
-            stream = sz3_compress(volume, centre * factor, algorithm)
-            if len(stream) <= budget and stream != blob:
-                err = sse(stream)
-                if err < best[0]:
-                    best = (err, stream, centre * factor)
+    def around(centres: list[tuple[str, float]], order: int = 0) -> None:
+        nonlocal best
+        for algorithm, centre in centres:
+            for factor in SEARCH_FACTORS:
+                stream = sz3_compress(volume, centre * factor, algorithm, order)
+                if len(stream) <= budget and stream != blob:
+                    err = sse(stream)
+                    if err < best[0]:
+                        best = (err, stream, centre * factor)
+
+    around(centres)
+    if orders and min(volume.shape) > 1:
+        sizes = [len(sz3_compress(volume, best[2], "INTERP", d)) for d in range(DIRECTIONS)]
+        order = min(range(DIRECTIONS), key=sizes.__getitem__)
+        if order:
+            around([(a, c) for a, c in centres if a in INTERPOLATING], order)
     return best[1], best[2]
 
 
