@@ -9,9 +9,10 @@ bound and set of SZ3's predictors. It prints the mean and median PSNR gain over 
 bisection and the extra SZ3 calls a stream, per grid; cvr's default
 (`cvr.codecs.corrected.SEARCH_FACTORS` with every predictor) is marked. Then cvr's own search
 (`corrected.fit_best`) with and without SZ3's interpolation at level-wise bounds
-(`cvr.codecs.sz3.LEVELWISE`, each bisected to a bound of its own), their PSNR gains over the
-bisection, how often a level-wise stream is the one kept, and their times against the
-bisection's.
+(`cvr.codecs.sz3.LEVELWISE`, each bisected to a bound of its own), and with the order of the
+axes whose interpolation gives the smallest stream searched too (`cvr.codecs.sz3.DIRECTIONS`),
+their PSNR gains over the bisection, how often a level-wise stream or another order is the
+one kept, and their times against the bisection's.
 
     .venv/bin/python bench/sz3_search.py
     .venv/bin/python bench/sz3_search.py --ratios 32 128
@@ -61,9 +62,9 @@ def main() -> None:
     start = time.perf_counter()
     streams = 0
     # cvr's own fit_best, timed apart from the grids, without and with the level-wise predictors
-    seconds = {"bisection": 0.0, "search": 0.0, "search_without_levelwise": 0.0}
-    own_gains: dict[str, list[float]] = {"search": [], "search_without_levelwise": []}
-    kept_levelwise = 0
+    seconds = {"bisection": 0.0, "search": 0.0, "search_without_orders": 0.0, "search_without_levelwise": 0.0}
+    own_gains: dict[str, list[float]] = {"search": [], "search_without_orders": [], "search_without_levelwise": []}
+    kept_levelwise = kept_order = 0
     stream_ratios: list[float] = []
     for kind in args.kinds:
         data = KINDS[kind]()[0]
@@ -76,16 +77,21 @@ def main() -> None:
                 t0 = time.perf_counter()
                 blob, bound = corrected.fit(lambda e, u=unit: sz3.sz3_compress(u, e), budget)
                 t1 = time.perf_counter()
-                with_lw, _ = corrected.fit_best(unit, budget)
+                ordered, _ = corrected.fit_best(unit, budget)
                 t2 = time.perf_counter()
-                without_lw, _ = corrected.fit_best(unit, budget, levelwise=())
+                with_lw, _ = corrected.fit_best(unit, budget, orders=False)
+                t3 = time.perf_counter()
+                without_lw, _ = corrected.fit_best(unit, budget, levelwise=(), orders=False)
                 seconds["bisection"] += t1 - t0
                 seconds["search"] += t2 - t1
-                seconds["search_without_levelwise"] += time.perf_counter() - t2
+                seconds["search_without_orders"] += t3 - t2
+                seconds["search_without_levelwise"] += time.perf_counter() - t3
                 base = psnr_of(blob, unit)
-                own_gains["search"].append(psnr_of(with_lw, unit) - base)
+                own_gains["search"].append(psnr_of(ordered, unit) - base)
+                own_gains["search_without_orders"].append(psnr_of(with_lw, unit) - base)
                 own_gains["search_without_levelwise"].append(psnr_of(without_lw, unit) - base)
                 kept_levelwise += with_lw != without_lw
+                kept_order += ordered != with_lw
                 stream_ratios.append(ratio)
                 seen: dict = {}
                 def at(a: str, f: float, seen=seen, unit=unit, bound=bound, budget=budget) -> float:
@@ -124,7 +130,8 @@ def main() -> None:
     high = np.array(stream_ratios) >= 128
     own_rows = []
     for key, label in (("search_without_levelwise", "SZ3's 3 predictors around the bisection's bound"),
-                       ("search", "and the 2 level-wise predictors, each around its own bound (cvr)")):
+                       ("search_without_orders", "and the 2 level-wise predictors, each around its own bound"),
+                       ("search", "and the axes' order whose interpolation is smallest (cvr)")):
         x = np.array(own_gains[key])
         row = {"search": label, "mean_gain_db": float(x.mean()), "median_gain_db": float(np.median(x)),
                "mean_gain_high_db": float(x[high].mean()) if high.any() else None,
@@ -133,10 +140,12 @@ def main() -> None:
         hi = "" if row["mean_gain_high_db"] is None else f"{row['mean_gain_high_db']:.2f}"
         print(f"| {label} | {row['mean_gain_db']:.2f} | {row['median_gain_db']:.2f} | {hi} "
               f"| {row['seconds']:.0f} | {row['over_bisection']:.1f} |")
-    print(f"\na level-wise stream was kept for {kept_levelwise} of the {streams} streams; "
+    print(f"\na level-wise stream was kept for {kept_levelwise} of the {streams} streams (in SZ3's order), "
+          f"a stream in another order for {kept_order}; "
           f"the bisection alone (sz3_search: false) took {seconds['bisection']:.0f} s")
     write_json("sz3_search", {"ratios": args.ratios, "kinds": args.kinds, "streams": streams, "rows": rows,
-                              "seconds": seconds, "own_search": own_rows, "kept_levelwise": int(kept_levelwise)})
+                              "seconds": seconds, "own_search": own_rows, "kept_levelwise": int(kept_levelwise),
+                              "kept_order": int(kept_order)})
 
 
 if __name__ == "__main__":
