@@ -448,16 +448,21 @@ def test_the_search_keeps_a_levelwise_stream_where_it_is_nearer():
     """At 128:1 the level-wise predictors, each bisected to a bound of its own, give a stream
     over 1 dB nearer the data than the best of SZ3's predictors around the bisection's bound
     (3.4 dB when measured); it fits the budget and its bound holds."""
-    unit = _field()
-    budget = unit.size * 4 / 128
+    assert _search_gain_db(_field(), 128, levelwise=()) > 1.0
+
+
+def _search_gain_db(unit: np.ndarray, ratio: float, **without) -> float:
+    """dB by which cvr's search at ``ratio`` is nearer the data than the search with ``without``
+    of fit_best's options, having checked that its stream fits and keeps its bound."""
+    budget = unit.size * 4 / ratio
     blob, bound = corrected.fit_best(unit, budget)
-    without, _ = corrected.fit_best(unit, budget, levelwise=())
+    other, _ = corrected.fit_best(unit, budget, **without)
     assert len(blob) <= budget
     back = sz3_decompress(blob, unit.shape)
     assert np.abs(back - unit).max() <= bound * (1 + 1e-6)
     err = float(np.sum(np.square(back - unit, dtype=np.float64)))
-    err_without = float(np.sum(np.square(sz3_decompress(without, unit.shape) - unit, dtype=np.float64)))
-    assert 10 * np.log10(err_without / err) > 1.0
+    err_other = float(np.sum(np.square(sz3_decompress(other, unit.shape) - unit, dtype=np.float64)))
+    return 10 * np.log10(err_other / err)
 
 
 def test_at_a_budget_the_search_tries_the_order_of_the_axes_whose_stream_is_smallest():
@@ -465,16 +470,7 @@ def test_at_a_budget_the_search_tries_the_order_of_the_axes_whose_stream_is_smal
     the smallest stream finds a stream over 0.5 dB nearer the data than the search in SZ3's own
     order alone (1.3 to 2.9 dB at 48 to 128:1 when measured); it fits the budget, its bound
     holds, and the plain decoder reads it."""
-    unit = _front()
-    budget = unit.size * 4 / 64
-    blob, bound = corrected.fit_best(unit, budget)
-    without, _ = corrected.fit_best(unit, budget, orders=False)
-    assert len(blob) <= budget
-    back = sz3_decompress(blob, unit.shape)
-    assert np.abs(back - unit).max() <= bound * (1 + 1e-6)
-    err = float(np.sum(np.square(back - unit, dtype=np.float64)))
-    err_without = float(np.sum(np.square(sz3_decompress(without, unit.shape) - unit, dtype=np.float64)))
-    assert 10 * np.log10(err_without / err) > 0.5
+    assert _search_gain_db(_front(), 64, orders=False) > 0.5
 
 
 def test_a_sample_of_part_of_the_dataset_spends_the_bytes_per_stream(pipeline, tmp_path):
