@@ -166,10 +166,12 @@ def test_the_npy_example_runs_through_the_dag(tmp_path):
     assert all(re.search(rf"^{rule}\s+1$", table, re.M) for rule in ("ingest", "normalise", "train", "encode",
                                                                       "metrics")), table[-3000:]  # fmt: skip
     # the constant variable's volumes cost every baseline next to nothing: the bytes they leave unspent are
-    # given to its other volumes (cvr.metrics._rebalanced), so each is scored at the store's bytes, not half
+    # given to its other volumes (cvr.metrics._rebalanced), so each is scored at the store's bytes, not half.
+    # SZ3's bound and SPERR's rate fill any budget; ZFP's size moves in steps of up to 2x (its tolerance a
+    # power of two, its slabs 4 planes), which on these volumes of about 250 bytes it may not fill at all
     summary = json.loads(target.read_text())
     spent = {m["method"]: m["bytes"] for m in summary["methods"]}
-    for base in ("sz3", "sperr", "zfp"):
+    for base in ("sz3", "sperr"):
         assert spent[base] >= 0.9 * spent[summary["store_method"]], (base, spent)
         assert base in summary["unspent_bytes_given"]
     out = tmp_path / "decoded.npy"
