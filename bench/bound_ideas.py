@@ -20,9 +20,9 @@ measured not to pay (strict_bound.md). This bench measures two more ideas on the
   and with 3 bytes for each symbol a context holds ("with tables"): against SZ3's smallest
   stream at the same bound (cvr.codecs.sz3.sz3_smallest).
 
-And what cvr's SZ3 streams under a bound already do beyond SZ3's five predictors: the
-smallest of them, then the other five orders of the axes SZ3's interpolation visits
-(cvr.codecs.sz3.DIRECTIONS) with that predictor ("axis orders: x five predictors").
+And what cvr's SZ3 streams under a bound already do beyond SZ3's five predictors: the order
+of the axes whose interpolation gives the smallest stream (cvr.codecs.sz3.smallest_order),
+each interpolating predictor coded in it too ("axis orders: x five predictors").
 
     .venv/bin/python bench/bound_ideas.py
     .venv/bin/python bench/bound_ideas.py --kinds flame --bounds 1e-2

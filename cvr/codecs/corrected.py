@@ -27,7 +27,7 @@ from torch import nn
 
 from cvr.codecs.base import fit_budget
 from cvr.codecs.corrected_layout import LABEL, NAME, PLAIN_LABEL, slab_size, slabs  # noqa: F401 (re-exported)
-from cvr.codecs.sz3 import ALGORITHMS, DIRECTIONS, INTERPOLATING, LEVELWISE, sz3_compress, sz3_decompress
+from cvr.codecs.sz3 import ALGORITHMS, INTERPOLATING, LEVELWISE, smallest_order, sz3_compress, sz3_decompress
 from cvr.models.fold import for_inference
 from cvr.optim import Adam
 
@@ -263,7 +263,8 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True,
     of its own first and searched around it the same way. Then ``orders``: the order of the axes
     (:data:`cvr.codecs.sz3.DIRECTIONS`) whose interpolation gives the smallest stream at the
     best stream's bound, where it is not SZ3's own, is searched the same way with each
-    interpolating predictor (5 SZ3 calls more a stream, 36 more where an order pays). Each
+    interpolating predictor (:func:`cvr.codecs.sz3.smallest_order`: 6 SZ3 calls more a
+    stream, and 36 more where an order pays). Each
     stream names its predictor, settings and order, so all decode alike. ``search=False``:
     the bisection's stream alone."""
     blob, bound = fit(lambda e: sz3_compress(volume, e), budget)
@@ -291,11 +292,9 @@ def fit_best(volume: np.ndarray, budget: float, search: bool = True,
                         best = (err, stream, centre * factor)
 
     around(centres)
-    if orders and min(volume.shape) > 1:
-        sizes = [len(sz3_compress(volume, best[2], "INTERP", d)) for d in range(DIRECTIONS)]
-        order = min(range(DIRECTIONS), key=sizes.__getitem__)
-        if order:
-            around([(a, c) for a, c in centres if a in INTERPOLATING], order)
+    order = smallest_order(volume, best[2])[0] if orders else 0
+    if order:
+        around([(a, c) for a, c in centres if a in INTERPOLATING], order)
     return best[1], best[2]
 
 

@@ -114,14 +114,25 @@ def sz3_smallest(volume: np.ndarray, abs_error: float) -> bytes:
     than SZ3's own wins, else 10). Its stream names the predictor, its settings and its order,
     so any SZ3 decodes it the same way."""
     streams = [sz3_compress(volume, abs_error, a) for a in AT_BOUND]
-    if min(np.shape(volume)) > 1:
-        ordered = [streams[AT_BOUND.index("INTERP")]]
-        ordered += [sz3_compress(volume, abs_error, "INTERP", d) for d in range(1, DIRECTIONS)]
-        order = min(range(DIRECTIONS), key=lambda d: len(ordered[d]))
-        if order:
-            streams.append(ordered[order])
-            streams += [sz3_compress(volume, abs_error, a, order) for a in INTERPOLATING if a != "INTERP"]
+    order, stream = smallest_order(volume, abs_error, streams[AT_BOUND.index("INTERP")])
+    if order:
+        streams.append(stream)
+        streams += [sz3_compress(volume, abs_error, a, order) for a in INTERPOLATING if a != "INTERP"]
     return min(streams, key=len)
+
+
+def smallest_order(volume: np.ndarray, abs_error: float, plain: bytes | None = None) -> tuple[int, bytes | None]:
+    """The order of :data:`DIRECTIONS` in which SZ3's interpolation (``INTERP``) gives the
+    smallest stream of ``volume`` at ``abs_error``, and that stream: 0 where SZ3's own order is
+    smallest, and (0, ``plain``) where the volume has an axis of one value (no call).
+    ``plain``: ``INTERP``'s stream in SZ3's own order where it was made already (5 SZ3 calls,
+    else 6)."""
+    if min(np.shape(volume)) <= 1:
+        return 0, plain
+    ordered = [plain if plain is not None else sz3_compress(volume, abs_error, "INTERP")]
+    ordered += [sz3_compress(volume, abs_error, "INTERP", d) for d in range(1, DIRECTIONS)]
+    order = min(range(DIRECTIONS), key=lambda d: len(ordered[d]))
+    return order, ordered[order]
 
 
 def sz3_decompress(stream, shape: Sequence[int]) -> np.ndarray:
