@@ -20,6 +20,7 @@ leaves the allocator as it is. (``bench/decode_time.py`` measures the pass both 
 from __future__ import annotations
 
 import ctypes
+import logging
 import os
 import platform
 import threading
@@ -38,7 +39,8 @@ _LOCK = threading.Lock()
 def keep_freed_memory() -> bool:
     """The allocator's thresholds raised, once per process (later calls return at once); True
     where they are, False where the allocator is not glibc's, ``CVR_MALLOC=system``, or glibc
-    refused a value."""
+    refused a value. Any other value of ``CVR_MALLOC``
+    is warned of, once, and cvr's thresholds set."""
     global _DONE
     if _DONE is not None:
         return _DONE
@@ -49,8 +51,12 @@ def keep_freed_memory() -> bool:
 
 
 def _raise_thresholds() -> bool:
-    if os.environ.get(ENV, "").strip().lower() == "system":
+    value = os.environ.get(ENV, "").strip().lower()
+    if value == "system":
         return False
+    if value:  # a tuning knob, not the data: said once, and cvr's thresholds set as without it
+        logging.getLogger(__name__).warning("%s is %r, which cvr does not know: it sets its own thresholds (%s=system "
+                                            "leaves glibc's).", ENV, os.environ[ENV], ENV)  # fmt: skip
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return False
     try:

@@ -56,3 +56,11 @@ def test_cvr_malloc_system_leaves_the_allocator_alone():
     kept, faults = _faults(True, CVR_MALLOC="system")
     assert kept == "False"
     assert faults > 10_000  # glibc's own thresholds: the freed buffers went back, and came again
+
+
+def test_an_unknown_cvr_malloc_is_said_once_and_cvr_sets_its_thresholds():
+    out = subprocess.run([sys.executable, "-c", "from cvr import memory; print(memory.keep_freed_memory(), "
+                          "memory.keep_freed_memory())"], capture_output=True, text=True, cwd=ROOT,
+                         env={**os.environ, "CVR_MALLOC": "sytem"}, stdin=subprocess.DEVNULL, check=True)  # fmt: skip
+    assert out.stdout.split() == ["True", "True"]
+    assert out.stderr.count("CVR_MALLOC is 'sytem', which cvr does not know") == 1
