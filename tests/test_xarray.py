@@ -2,6 +2,7 @@
 
 import tracemalloc
 
+import dask.array as da
 import numpy as np
 import pytest
 import xarray as xr
@@ -77,25 +78,44 @@ def long_store(tmp_path_factory):
                      bound=2e-3)  # fmt: skip
 
 
+def _peak_bytes(array: xr.DataArray) -> int:
+    """The most memory Python held while ``array``'s mean over time was computed on 2 threads."""
+    tracemalloc.start()
+    try:
+        array.mean("time").compute(scheduler="threads", num_workers=2)
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
 @pytest.mark.xdist_group("long_store")  # with pytest -n: the store is built on one worker, once
 def test_a_mean_over_time_streams_under_a_memory_cap(long_store):
+    from cvr.codecs import temporal
+
     ds = cvr.open_dataset(long_store)
     name = next(iter(ds.data_vars))
     decoded_bytes = ds[name].size * 4
-    # the whole decoded variable would be 1.7 times this: Dask's reduction holds some timesteps and
-    # the reader those a prediction needs (peaks of 48 to 53 % of the variable measured on 2 threads)
-    cap = 3 * decoded_bytes // 5
     store = LatentStore(long_store, device="cpu")
     expected = np.mean([store.decode_volume(t, 0).astype(np.float64) for t in range(96)], axis=0)
     ds[name].isel(time=slice(0, 2)).mean("time").compute()  # first calls' one-off allocations, left out
-    tracemalloc.start()
-    try:
-        mean = ds[name].mean("time").compute(scheduler="threads", num_workers=2)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    assert peak < cap, f"peak {peak} bytes against a cap of {cap} (the variable decoded is {decoded_bytes})"
+    mean = ds[name].mean("time").compute(scheduler="threads", num_workers=2)
     assert np.allclose(mean.values, expected, atol=1e-5)
+    # the peer: the same reduction over volumes made from nothing, with the same chunks. What Dask
+    # holds itself (its partial sums and counts: 42 to 47 % of the variable, 53 to 63 % with cvr's
+    # reader, measured on 2 threads) moves with the threads' timing; what cvr adds is its reader's:
+    # the decoded timesteps a prediction needs (a group and the next keyframe), x(t-1)'s smoothed
+    # copies, and a decode's working set on each thread (the base's decoded values and
+    # temporal.predict's five slabs)
+    peer = xr.DataArray(da.map_blocks(lambda b: np.full(b.shape, 0.5, np.float32), da.zeros_like(ds[name].data)),
+                        dims=ds[name].dims)  # fmt: skip
+    volume = decoded_bytes // ds.sizes["time"]
+    allowed = volume * (store._history_kept() + temporal.KEPT_SMOOTHED + 2 * 6)
+    peaks = [(_peak_bytes(ds[name]), _peak_bytes(peer)) for _ in range(3)]
+    cvr_peak, dask_peak = min(p for p, _ in peaks), min(q for _, q in peaks)  # the quietest of three runs each
+    assert cvr_peak - dask_peak < allowed, (
+        f"cvr's reader held {cvr_peak - dask_peak} bytes beside Dask's {dask_peak}, against {allowed} "
+        f"(the variable decoded is {decoded_bytes})")
+    assert cvr_peak < 3 * decoded_bytes // 4, "the whole variable was held"
 
 
 @pytest.mark.xdist_group("long_store")
