@@ -6,7 +6,9 @@ over the threads that run it (each base codec's streams, the predictions from th
 before, the learned correction, the rest); then the same data coded with settings a user can
 choose to decode faster (the correction off; time off; SZ3 alone, neither) and the correction kept
 whatever its decode speed (``correction.min_decode_share: 0``: the default keeps it only where the
-store decodes at 20 % of SZ3's speed or more on the sample), each with its
+store decodes at 20 % of SZ3's speed or more on the sample), or SPERR wherever it is the nearest
+base (the default keeps it only where it is well ahead where the bases alone would decode below
+that share), each with its
 PSNR and decode speed. SZ3's own decode speed is measured on the same volumes at the same
 bytes (one relative bound for all, bisected), on one core and on cvr's cores in processes,
 once a ratio and again beside each store (its pass and SZ3's timed in turn, as in
@@ -55,6 +57,8 @@ VARIANTS = {
     # the correction wherever it pays, whatever its decode speed (correction.min_decode_share 0)
     "correction kept at any speed": {"correction": {"min_decode_share": 0}},
     "correction off": {"correction": {"enabled": False}},
+    # the bases as before the plan held them to the floor too: SPERR wherever nearest, no correction
+    "SPERR wherever nearest, no correction": {"correction": {"enabled": False, "min_decode_share": 0}},
     "time off": {"temporal": {"keyframe_every": 1}},
     "SZ3 alone, no correction": {"bases": ["sz3"], "correction": {"enabled": False}},
 }
@@ -249,6 +253,14 @@ def print_kind(kind: str, res: dict, threads: int) -> None:
                      f"correction.min_decode_share's {100 * est['min_share']:.0f} %: not kept" if net else
                      f"with the correction kept {100 * kept:.0f} %" if kept is not None else
                      "no correction paid for its weights"))
+            fb = est.get("faster_bases")
+            if fb:
+                where = ("left out" if fb["margin_db"] is None else
+                         f"kept only where {fb['margin_db']:g} dB nearer the data than the faster bases")
+                print(f"(SPERR wherever nearest they would have decoded at {100 * fb['share_all_bases']:.0f} %, "
+                      f"below the floor: SPERR {where}, the sample's PSNR {fb['sample_psnr']:.2f} dB against "
+                      f"{fb['sample_psnr_all_bases']:.2f}, each base alone at most "
+                      f"{max(fb['sample_psnr_each_base_alone'].values()):.2f})")
         b = first["breakdown"]
         parts = ", ".join(f"{p} {1e3 * b['parts_s'][p]:.0f} ms" for p in Timers.PARTS if p in b["parts_s"])
         print(f"\nthe default store's pass over time: {1e3 * b['wall_s']:.0f} ms of wall time, SZ3's "

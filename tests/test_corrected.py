@@ -1,13 +1,16 @@
 """SZ3 with a learned correction (encode.codec: corrected-sz3, and auto's choice of it)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import zarr
 
 from cvr.codecs import corrected
 from cvr.codecs.corrected_sz3 import CorrectedSZ3Store
+from cvr.codecs.corrected_sz3 import plan as plan_module
 from cvr.codecs.sz3 import AT_BOUND, DIRECTIONS, LEVELWISE, sz3_compress, sz3_decompress, sz3_smallest
-from cvr.config import load
+from cvr.config import dataset_dir, load
 from cvr.encode import encode
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
@@ -155,6 +158,65 @@ def test_a_correction_that_would_decode_too_slowly_is_not_kept(pipeline, tmp_pat
         assert (f"the correction ({slow['channels']} x {slow['layers']}) not kept: with it the store would decode "
                 "below 10000 % of SZ3's") in store.codec_line()
     assert store.decode_timestep(0).shape == _raw(pipeline).shape[1:]
+
+
+def _three_kinds(root: Path) -> dict:
+    """The settings of a dataset of 2 timesteps of 40^3 written as a user's .npy files: a smooth
+    variable (SPERR far nearer the data at 32:1), a sparse one of thin sharp shells (SZ3 exact)
+    and a noisy one (SPERR 2.7 dB nearer)."""
+    rng = np.random.default_rng(1)
+    z, y, x = np.meshgrid(*[np.linspace(0, 1, 40)] * 3, indexing="ij")
+    r = np.sqrt((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2)
+    for t in range(2):
+        smooth = np.sin(2 * np.pi * (x + 0.1 * t)) * np.sin(3 * np.pi * y) * np.cos(2 * np.pi * z)
+        sparse = (np.abs(r - 0.3 - 0.02 * t) < 0.02) + (np.abs(x - 0.2) < 0.015) * (y > 0.5)
+        noisy = smooth + 0.05 * rng.normal(size=x.shape)
+        np.save(root / f"s{t}.npy", np.stack([smooth, sparse, noisy]).astype(np.float32))
+    return {"dataset": "three", "results": str(root), "dask": {"workers": 2}, "synthetic": {"enabled": False},
+            "input": {"glob": str(root / "s*.npy"), "format": "npy", "axis_order": "vzyx"}}  # fmt: skip
+
+
+def _bases_store(settings: dict, out: Path, floor: float) -> LatentStore:
+    """``settings``' dataset at 32:1 with SZ3 and SPERR as bases, no correction, no time, the
+    decode floor ``floor`` (correction.min_decode_share)."""
+    from cvr.ingest import ingest
+    from cvr.normalise import normalise
+
+    cfg = load({**settings, "encode": {"codec": "corrected-sz3", "target_ratio": 32, "bases": ["sz3", "sperr"],
+                                       "temporal": {"keyframe_every": 1},
+                                       "correction": {"enabled": False, "min_decode_share": floor}}})  # fmt: skip
+    d = dataset_dir(cfg)
+    if not (d / "stats.json").exists():
+        ingest(cfg, d / "raw.zarr")
+        normalise(cfg, d / "raw.zarr", d / "stats.json")
+    encode(cfg, d / "raw.zarr", d / "stats.json", d / "model.pt", out)
+    return LatentStore(out, device="cpu")
+
+
+def test_the_bases_alone_below_the_decode_floor_keep_sperr_only_where_well_ahead(tmp_path):
+    """correction.min_decode_share holds for the bases too: where the store of the nearest bases
+    would decode below the share, each stream is SPERR's (which decodes several times slower
+    than SZ3's) only where it is a margin of dB nearer the data, the margins tried in turn up to
+    leaving SPERR out, while the sample's PSNR stays at least each base's alone at the same
+    bytes. 100 (no store decodes so fast): every margin tried, SPERR left out; the plan records
+    it, the writer codes no SPERR stream, the codec line says so. 0: SPERR wherever nearest."""
+    settings = _three_kinds(tmp_path)
+    nearest = _bases_store(settings, tmp_path / "nearest.zarr", 0.0)
+    assert nearest.attrs["codec"]["streams_by_base"]["sperr"] == 4  # the smooth and the noisy variables'
+    assert "decode_estimate" not in nearest.attrs["codec"]["plan"]
+    store = _bases_store(settings, tmp_path / "fast.zarr", 100.0)
+    faster = store.attrs["codec"]["plan"]["decode_estimate"]["faster_bases"]
+    assert faster["margin_db"] is None and store.attrs["codec"]["allocation"]["bases"] == ["sz3"]
+    assert [t["margin_db"] for t in faster["tried"]] == [*plan_module.SLOWER_MARGINS_DB[:-1], None]
+    assert faster["share"] > faster["share_all_bases"]
+    assert faster["sample_psnr"] >= max(faster["sample_psnr_each_base_alone"].values())
+    assert faster["sample_psnr"] < faster["sample_psnr_all_bases"]
+    assert store.attrs["codec"]["streams_by_base"].get("sperr", 0) == 0
+    assert all(set(store.stream_bases(t)[k]) == {"sz3"} for t in range(2) for k in range(3))
+    assert "SPERR not used: with it wherever nearest the store would decode below 10000 %" in store.codec_line()
+    # the same budget, and every value decodes
+    assert store.bytes["ratio_with_decoder"] == pytest.approx(nearest.bytes["ratio_with_decoder"], rel=0.15)
+    assert np.isfinite(store.decode_timestep(1)).all()
 
 
 def test_no_smaller_network_is_tried_where_none_is_asked_for(pipeline, tmp_path):

@@ -31,6 +31,10 @@ from cvr.memory import keep_freed_memory
 #: every base a store may name, in the order the config's default lists them
 BASES = ("sz3", "sperr", "zfp")
 LABELS = {"sz3": "SZ3", "sperr": "SPERR", "zfp": "ZFP"}
+#: the bases that decode several times slower than SZ3 (SPERR: 10 to 50 Mvox/s on a 2-core AMD
+#: EPYC against SZ3's 110 to 270): the ones the plan leaves out of a variable's streams where the
+#: store would decode too slowly (cvr.codecs.corrected_sz3.plan, correction.min_decode_share)
+SLOWER = ("sperr",)
 
 
 def decode(base: str, stream, shape: Sequence[int]) -> np.ndarray:
@@ -178,13 +182,17 @@ def at_budget(base: str, volume: np.ndarray, budget: float, search: bool = True)
 
 
 def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], search: bool = True,
-                      memo: dict | None = None) -> tuple[str, bytes, float]:  # fmt: skip
+                      memo: dict | None = None, slower_margin_db: float = 0.0) -> tuple[str, bytes, float]:  # fmt: skip
     """Of ``bases``' streams of ``volume`` within ``budget`` bytes, the one nearest the data
     (squared error): its base, its stream and its bound. The first base's stream stands where
     none fits (its true size then shows in the store's bytes). ``memo``: each base's stream,
-    bound and error, kept for a later call on the same volume and budget."""
+    bound and error, kept for a later call on the same volume and budget. ``slower_margin_db``:
+    a base of :data:`SLOWER` (SPERR) is taken only where it is this many dB nearer the data
+    than the others (its squared error weighed up by it): the plan's trade of a little PSNR
+    for a faster decode (cvr.codecs.corrected_sz3.plan, correction.min_decode_share)."""
     vol = np.ascontiguousarray(volume, dtype=np.float32)
     memo = {} if memo is None else memo
+    weigh = 10.0 ** (float(slower_margin_db) / 10.0)
     best = None
     for base in bases:
         if base not in memo:
@@ -193,6 +201,8 @@ def nearest_at_budget(volume: np.ndarray, budget: float, bases: Sequence[str], s
         if memo[base] is None:
             continue
         stream, bound, err = memo[base]
+        if base in SLOWER:
+            err *= weigh
         if len(stream) > budget and best is not None:
             continue
         if best is None or (len(best[2]) > budget and len(stream) <= budget) or err < best[0]:

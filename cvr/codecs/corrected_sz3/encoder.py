@@ -197,6 +197,8 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
         scale = alloc.get("variable_scale", [1.0] * self.shape[1])
         if not (isinstance(scale, list) and len(scale) == self.shape[1] and all(number(f) and f > 0 for f in scale)):
             return f"its allocation's variable_scale is not {self.shape[1]} positive numbers, one a variable"
+        if "slower_margin_db" in alloc and not number(alloc["slower_margin_db"]):
+            return "its allocation's slower_margin_db is not a number of 0 or more"
         return None
 
     def merge(self, written: list[dict]) -> dict:
@@ -210,13 +212,15 @@ class CorrectedSZ3Codec(EncodeContext, StoreCodec):
     def _write_streams(self, group: zarr.Group, plan: dict, timesteps) -> dict:
         alloc = plan["allocation"]
         use = tuple(alloc.get("bases", self.bases))  # the plan's: SZ3 alone where the correction pays most on it
+        # SPERR's streams only where they are this many dB nearer the data: the plan's, to decode fast enough
+        margin = float(alloc.get("slower_margin_db", 0.0))
         sz3 = group["sz3"]
         kind = alloc["kind"]
         every = int(self.config["encode"]["temporal"]["keyframe_every"])
 
         def nearest(values: np.ndarray, v: int, budget: float) -> tuple[str, bytes, float, np.ndarray]:
             """The stream of ``values`` nearest them within ``budget`` bytes among the bases ``use``."""
-            base, blob, e = bases.nearest_at_budget(values, budget, use, self.search)
+            base, blob, e = bases.nearest_at_budget(values, budget, use, self.search, slower_margin_db=margin)
             return base, blob, e * float(self.span[v]), bases.decode(base, blob, values.shape)
 
         def code(values: np.ndarray, v: int, budget: float) -> tuple[str, bytes, float, np.ndarray]:

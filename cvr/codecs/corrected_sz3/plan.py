@@ -35,6 +35,11 @@ OVERHEAD_PER_TIMESTEP, OVERHEAD_PER_STREAM = 60.0, 31.0
 #: the timings of the plan's decode estimate (:meth:`Planner.decode_share`) are the least of this many
 TIMING_REPEATS = 3
 
+#: the margins (dB) tried, in order, by which SPERR's stream must be nearer the data than the faster
+#: bases' to be kept where the store of the nearest bases would decode too slowly (Planner._slower_margin):
+#: the last, infinite, leaves SPERR out
+SLOWER_MARGINS_DB = (0.25, 0.5, 1.0, 2.0, 4.0, math.inf)
+
 #: where some variables' streams leave this fraction of the budget or more unspent, the others get it
 FILL_SHORT = 0.03
 #: tries at giving it to them (each half the last) before every stream keeps its own share
@@ -107,11 +112,12 @@ class Planner:
                                ("sz3", sz3.sz3_compress(self.units[i][v], bound / self.span_of(v))))  # fmt: skip
         return self.cache[key]
 
-    def fitted(self, i: int, v: int, budget: float, use: tuple[str, ...]) -> float:
+    def fitted(self, i: int, v: int, budget: float, use: tuple[str, ...], margin: float = 0.0) -> float:
         """A stream's bound (original units) for the stream nearest the data within ``budget``
-        among the bases ``use`` (:func:`cvr.codecs.bases.nearest_at_budget`, as the writer codes)."""
+        among the bases ``use`` (:func:`cvr.codecs.bases.nearest_at_budget`, as the writer codes;
+        ``margin``: its slower_margin_db)."""
         memo = self.fits.setdefault((i, v, float(budget)), {})
-        base, blob, e = bases.nearest_at_budget(self.units[i][v], budget, use, self.codec.search, memo)
+        base, blob, e = bases.nearest_at_budget(self.units[i][v], budget, use, self.codec.search, memo, margin)
         bound = e * self.span_of(v)
         self.cache[self._key(i, v, bound)] = (base, blob)
         return bound
@@ -241,11 +247,15 @@ class Planner:
         return {**best, "bases": list(use) if best["kind"] == "stream" else ["sz3"],
                 "compared": {f["kind"]: float(f["psnr"]) for f in found}}
 
-    def _per_stream(self, density: float, use: tuple[str, ...], scale: list[float]) -> list[np.ndarray]:
-        return [np.array([self.fitted(i, v, density * scale[v] * self.originals[i][v].size, use)
+    def _per_stream(self, density: float, use: tuple[str, ...], scale: list[float],
+                    margin: float = 0.0) -> list[np.ndarray]:  # fmt: skip
+        """The sample's streams' bounds at ``density`` bytes a voxel times each variable's ``scale``,
+        each stream the nearest of the bases ``use`` (SPERR's by ``margin`` dB: :meth:`fitted`)."""
+        return [np.array([self.fitted(i, v, density * scale[v] * self.originals[i][v].size, use, margin)
                           for v in range(self.k)]) for i in range(self.n)]  # fmt: skip
 
-    def _filled(self, density: float, use: tuple[str, ...]) -> tuple[list[float], list[np.ndarray]]:
+    def _filled(self, density: float, use: tuple[str, ...], margin: float = 0.0) -> tuple[list[float],
+                                                                                          list[np.ndarray]]:
         """Each variable's factor on the bytes a voxel its streams are given, and the sample's
         streams' bounds. All 1 (the same bytes a voxel for every stream), except where the
         streams of some variables cannot use their share (a field SZ3 codes as it is in a
@@ -254,7 +264,7 @@ class Planner:
         given what those leave (200 timesteps of a smooth field and a sharp one at 64:1 had
         come out 74:1), halved until the sample's streams stay within the budget."""
         k, ones = self.k, [1.0] * self.k
-        blocks = self._per_stream(density, use, ones)
+        blocks = self._per_stream(density, use, ones, margin)
         used = np.array([len(blob) for _, blob in self.streams_of(blocks)], dtype=np.float64).reshape(self.n, k).sum(0)
         share = np.array([density * sum(o[v].size for o in self.originals) for v in range(k)])
         short = used < (1.0 - FILL_SHORT) * share
@@ -264,7 +274,7 @@ class Planner:
         extra = left / float(np.sum(share[~short]))
         for _ in range(FILL_TRIES):
             scale = [1.0 + extra if not short[v] else 1.0 for v in range(k)]
-            raised = self._per_stream(density, use, scale)
+            raised = self._per_stream(density, use, scale, margin)
             spent = sum(len(blob) for _, blob in self.streams_of(raised))
             if spent <= float(np.sum(share)):
                 log.info("encode: %s's streams leave %.0f %% of their bytes unused; the other variables' "
@@ -280,6 +290,8 @@ class Planner:
         out = {"kind": alloc["kind"], **({"compared": alloc["compared"]} if "compared" in alloc else {})}
         if "bases" in alloc:
             out["bases"] = list(alloc["bases"])
+        if "slower_margin_db" in alloc:
+            out["slower_margin_db"] = float(alloc["slower_margin_db"])
         if alloc["kind"] == "stream":
             out["bytes_per_voxel"] = float(alloc["bytes_per_voxel"])
             if "variable_scale" in alloc:
@@ -350,7 +362,8 @@ class Planner:
             sz3_alone = self.allocate(self.raw_bytes / self.target, ("sz3",))
             out["sample_psnr_sz3"] = sz3_alone["psnr"]
         floor = float(cfg.get("min_decode_share", 0.0))
-        if tries and floor > 0:
+        slower = alone["kind"] == "stream" and any(b in bases.SLOWER for b in out["sample_streams_by_base"])
+        if floor > 0 and (tries or slower):
             # the decode estimate's yardstick: SZ3 as a scientist runs it, its default predictor at one
             # bound (a fraction of each variable's range) for the same bytes, one stream at a time (with
             # the plan's SZ3 streams, each its predictor searched, as the yardstick, the estimate had kept
@@ -368,6 +381,17 @@ class Planner:
             share = self.decode_share(alone["sample"])
             out["decode_estimate"] = {"min_share": floor, "share_without_correction": share,
                                       "predicted_pieces": self._predicted_pieces}
+            if slower and share < floor:  # the bases alone too slow: SPERR only where it is well ahead
+                faster = self._slower_margin(alone, floor, share, float(sz3_alone["psnr"]))
+                if faster is not None:
+                    alone, record = faster
+                    out["decode_estimate"]["faster_bases"] = record
+                    out["decode_estimate"]["share_without_correction"] = record["share"]
+                    psnr0, bytes0 = alone["psnr"], self.nbytes(alone["sample"])
+                    out.update(allocation=self.described(alone), sample_psnr=psnr0, sample_psnr_alone=psnr0,
+                               estimated_bytes=bytes0, estimated_ratio=self.raw_bytes / bytes0,
+                               sample_streams_by_base=self.bases_of(alone["sample"]))  # fmt: skip
+        if tries and floor > 0:
             # on the fastest streams a try may use: SZ3's alone where it is one (SPERR's decode slower)
             fastest, cheapest = self._fastest_correction([alone["sample"], sz3_alone["sample"]],
                                                          net_config)  # fmt: skip
@@ -414,6 +438,75 @@ class Planner:
                        estimated_bytes=best["estimated_bytes"], estimated_ratio=best["estimated_ratio"],
                        correction=best["correction"])  # fmt: skip
         return out
+
+    def _slower_margin(self, alone: dict, floor: float, share: float, sz3_psnr: float) -> tuple[dict, dict] | None:
+        """Where the bases alone (``alone``, bytes per stream) would decode below ``floor`` of SZ3's
+        speed (``share``, estimated on the sample): the same bytes with each stream in SPERR (the
+        bases of :data:`cvr.codecs.bases.SLOWER`) only where it is :data:`SLOWER_MARGINS_DB` dB
+        nearer the data than the faster bases, the least margin that reaches ``floor``, while the
+        sample's PSNR stays at least each base's alone at the same bytes (``sz3_psnr`` SZ3's;
+        SPERR's found here): the speed is not bought below what a scientist gets from the best
+        of them. The allocation (``slower_margin_db``, which the writer weighs SPERR's streams
+        by; the faster bases alone where every margin was needed) and the record of what it
+        cost; None where no margin keeps the PSNR so, or none makes the store faster. (The bases
+        alone had kept SPERR on every stream it was the nearest on: the hydration kind at 128:1
+        decoded at 18 % of SZ3's speed, the correction held to 20 %.)"""
+        use = tuple(alone["bases"])
+        rest = tuple(b for b in use if b not in bases.SLOWER)
+        if not rest:
+            return None
+        density = float(alone["bytes_per_voxel"])
+        # the least the sample may be left at: each base alone at the same bytes (SPERR's streams cached)
+        singles = {"sz3": sz3_psnr, **{b: float(self.allocate(self.raw_bytes / self.target, (b,))["psnr"])
+                                       for b in use if b != "sz3"}}  # fmt: skip
+        least = max(singles.values())
+        found, tried = None, []  # found: (margin, scale, blocks, PSNR, share), the last margin that kept the PSNR
+        for margin in SLOWER_MARGINS_DB:
+            # the bytes spent again (_filled): SZ3 may not use a stream's share where SPERR did, and
+            # the other variables' streams are given what it leaves
+            scale, blocks = self._filled(density, rest) if margin == math.inf else self._filled(density, use, margin)
+            psnr_now = self.mean_psnr(self.decoded(blocks))
+            tried.append({"margin_db": None if margin == math.inf else margin, "sample_psnr": psnr_now})
+            if psnr_now < least:
+                break
+            found = (margin, scale, blocks, psnr_now, self.decode_share(blocks))
+            tried[-1]["share"] = found[4]
+            if found[4] >= floor:
+                break
+        slower_label = "/".join(bases.LABELS[b] for b in bases.SLOWER if b in use)
+        why = None
+        if found is None:
+            why = (f"with any margin the sample's PSNR would fall below {least:.2f} dB, the best base's alone at "
+                   "the same bytes")
+        elif found[4] <= share:  # no faster (a small slab's decode is the reader's own work)
+            why = f"the store would decode no faster with fewer of its streams ({100 * found[4]:.0f} %)"
+        if why is not None:
+            log.info("encode: the bases alone would decode at %.0f %% of SZ3's speed (estimated on the sample), below "
+                     "correction.min_decode_share's %.0f %%; %s kept wherever it is the nearest: %s", 100 * share,
+                     100 * floor, slower_label, why)  # fmt: skip
+            return None
+        margin, scale, blocks, psnr_now, share_now = found
+        counts = self.bases_of(blocks)
+        log.info("encode: the bases alone would decode at %.0f %% of SZ3's speed (estimated on the sample), below "
+                 "correction.min_decode_share's %.0f %%: %s %s (%d of the sample's %d streams), %.0f %% at a "
+                 "sample PSNR of %.2f dB (%.2f with it wherever nearest, %.2f the best base's alone)", 100 * share,
+                 100 * floor, slower_label, "left out" if margin == math.inf else
+                 f"only where it is {margin:g} dB nearer the data than {'/'.join(bases.LABELS[b] for b in rest)}",
+                 sum(counts.get(b, 0) for b in bases.SLOWER), self.n * self.k, 100 * share_now, psnr_now,
+                 alone["psnr"], least)  # fmt: skip
+        record = {"share_all_bases": share, "share": share_now, "sample_psnr_all_bases": float(alone["psnr"]),
+                  "sample_psnr": psnr_now, "sample_psnr_each_base_alone": singles,
+                  "margin_db": None if margin == math.inf else margin, "tried": tried,
+                  "sample_streams_by_base": counts}  # fmt: skip
+        out = {**alone, "blocks": blocks, "sample": blocks, "psnr": psnr_now}
+        out.pop("variable_scale", None)
+        if any(f != 1.0 for f in scale):
+            out["variable_scale"] = scale
+        if margin == math.inf:
+            out["bases"] = list(rest)
+        else:
+            out["slower_margin_db"] = margin
+        return out, record
 
     def _fastest_correction(self, allocs: list[list[np.ndarray]], net_config: dict) -> tuple[float, dict]:
         """The decode share (:meth:`decode_share`) of the store with the cheapest correction the

@@ -196,6 +196,14 @@ class CorrectedSZ3Store(LatentStore):
             learned = (f"; the correction ({slow['channels']} x {slow['layers']}) not kept: with it the store would "
                        f"decode below {100 * estimate['min_share']:.0f} % of SZ3's speed "
                        "(correction.min_decode_share, estimated on the sample)")  # fmt: skip
+        faster = estimate.get("faster_bases")
+        if faster:  # the plan kept SPERR on fewer streams for the decode's speed
+            slower = "/".join(bases.LABELS[b] for b in bases.SLOWER)
+            where = ("not used" if faster["margin_db"] is None else
+                     f"only where at least {faster['margin_db']:g} dB nearer the data than the faster bases")
+            coded += (f" ({slower} {where}: with it wherever nearest the store would decode below "
+                      f"{100 * estimate['min_share']:.0f} % of SZ3's speed, correction.min_decode_share, estimated "
+                      "on the sample)")  # fmt: skip
         return (f"{codec['label']}: {spent}; slabs of {codec['slab']} z-slices"
                 + (f"; streams coded: {coded}" if coded else "") + predicted + learned)
 
