@@ -151,6 +151,8 @@ def test_a_correction_that_would_decode_too_slowly_is_not_kept(pipeline, tmp_pat
         assert estimate["share_with_correction"] == next(t for t in tried if t["kept"])["decode_share"]
     else:  # even the smallest slower than the share: the bases alone, no weights, no network trained
         assert store.net is None and accounting["decoder_bytes"] == 0 and not tried
+        # the bases as they were: a sample this small times noise (plan.SLOWER_MIN_VOXELS)
+        assert "faster_bases" not in estimate and "slower_margin_db" not in store.attrs["codec"]["allocation"]
         slow = estimate["not_kept"]  # the smallest the plan could have kept: 2 x 2
         assert estimate["share_with_correction"] is None and (slow["channels"], slow["layers"]) == (2, 2)
         assert plan["sample_psnr"] == plan["sample_psnr_alone"]

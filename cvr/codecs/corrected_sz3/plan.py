@@ -39,6 +39,10 @@ TIMING_REPEATS = 3
 #: bases' to be kept where the store of the nearest bases would decode too slowly (Planner._slower_margin):
 #: the last, infinite, leaves SPERR out
 SLOWER_MARGINS_DB = (0.25, 0.5, 1.0, 2.0, 4.0, math.inf)
+#: the least voxels of the sample for that: below, a stream's decode is the reader's own work more
+#: than its base's and the estimate reads noise (3 x 2 x 16x24x32 voxels: 8 % of SZ3's speed with
+#: SPERR, 8 % without), so the choice of the bases would follow the timings' noise from run to run
+SLOWER_MIN_VOXELS = 1 << 18
 
 #: where some variables' streams leave this fraction of the budget or more unspent, the others get it
 FILL_SHORT = 0.03
@@ -362,7 +366,8 @@ class Planner:
             sz3_alone = self.allocate(self.raw_bytes / self.target, ("sz3",))
             out["sample_psnr_sz3"] = sz3_alone["psnr"]
         floor = float(cfg.get("min_decode_share", 0.0))
-        slower = alone["kind"] == "stream" and any(b in bases.SLOWER for b in out["sample_streams_by_base"])
+        slower = (alone["kind"] == "stream" and any(b in bases.SLOWER for b in out["sample_streams_by_base"])
+                  and sum(o.size for o in self.originals) >= SLOWER_MIN_VOXELS)  # fmt: skip
         if floor > 0 and (tries or slower):
             # the decode estimate's yardstick: SZ3 as a scientist runs it, its default predictor at one
             # bound (a fraction of each variable's range) for the same bytes, one stream at a time (with
