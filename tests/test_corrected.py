@@ -195,7 +195,7 @@ def _bases_store(settings: dict, out: Path, floor: float) -> LatentStore:
     return LatentStore(out, device="cpu")
 
 
-def test_the_bases_alone_below_the_decode_floor_keep_sperr_only_where_well_ahead(tmp_path):
+def test_the_bases_alone_below_the_decode_floor_keep_sperr_only_where_well_ahead(tmp_path, monkeypatch):
     """correction.min_decode_share holds for the bases too: where the store of the nearest bases
     would decode below the share, each stream is SPERR's (which decodes several times slower
     than SZ3's) only where it is a margin of dB nearer the data, the margins tried in turn up to
@@ -206,10 +206,16 @@ def test_the_bases_alone_below_the_decode_floor_keep_sperr_only_where_well_ahead
     nearest = _bases_store(settings, tmp_path / "nearest.zarr", 0.0)
     assert nearest.attrs["codec"]["streams_by_base"]["sperr"] == 4  # the smooth and the noisy variables'
     assert "decode_estimate" not in nearest.attrs["codec"]["plan"]
+    # a margin of 0 first: the nearest bases' streams again, not timed again (an estimate of the same
+    # store that reads the floor by its noise would keep it)
+    margins = (0.0, *plan_module.SLOWER_MARGINS_DB)
+    monkeypatch.setattr(plan_module, "SLOWER_MARGINS_DB", margins)
     store = _bases_store(settings, tmp_path / "fast.zarr", 100.0)
     faster = store.attrs["codec"]["plan"]["decode_estimate"]["faster_bases"]
     assert faster["margin_db"] is None and store.attrs["codec"]["allocation"]["bases"] == ["sz3"]
-    assert [t["margin_db"] for t in faster["tried"]] == [*plan_module.SLOWER_MARGINS_DB[:-1], None]
+    assert [t["margin_db"] for t in faster["tried"]] == [*margins[:-1], None]
+    assert faster["tried"][0] == {"margin_db": 0.0, "same_streams": True}
+    assert all("share" in t for t in faster["tried"][1:] if not t.get("same_streams"))
     assert faster["share"] > faster["share_all_bases"]
     assert faster["sample_psnr"] >= max(faster["sample_psnr_each_base_alone"].values())
     assert faster["sample_psnr"] < faster["sample_psnr_all_bases"]

@@ -466,12 +466,16 @@ class Planner:
                                        for b in use if b != "sz3"}}  # fmt: skip
         least = max(singles.values())
         found, tried = None, []  # found: (margin, scale, blocks, PSNR, share), the last margin that kept the PSNR
+        nearest = self.streams_of(alone["blocks"])
         for margin in SLOWER_MARGINS_DB:
             # the bytes spent again (_filled): SZ3 may not use a stream's share where SPERR did, and
             # the other variables' streams are given what it leaves
             scale, blocks = self._filled(density, rest) if margin == math.inf else self._filled(density, use, margin)
-            psnr_now = self.mean_psnr(self.decoded(blocks))
-            tried.append({"margin_db": None if margin == math.inf else margin, "sample_psnr": psnr_now})
+            tried.append({"margin_db": None if margin == math.inf else margin})
+            if self.streams_of(blocks) == nearest:  # SPERR that far ahead on every stream it had: the same
+                tried[-1]["same_streams"] = True  # store, whose estimate is not timed again (its noise)
+                continue
+            psnr_now = tried[-1]["sample_psnr"] = self.mean_psnr(self.decoded(blocks))
             if psnr_now < least:
                 break
             found = (margin, scale, blocks, psnr_now, self.decode_share(blocks))
