@@ -499,7 +499,8 @@ def test_at_a_ratio_under_one_bound_for_all_time_keeps_the_plans_bytes(dense, tm
 
 
 @pytest.mark.parametrize("edit", [{"variable_scale": [1.5]}, {"variable_scale": ["x", 1.0]},
-                                  {"variable_scale": [1.0, -1.0]}, {"bytes_per_voxel": "0.25"}])
+                                  {"variable_scale": [1.0, -1.0]}, {"bytes_per_voxel": "0.25"},
+                                  {"slower_margin_db": -1.0}, {"slower_margin_db": "1"}])
 def test_a_plan_whose_allocation_the_writer_cannot_use_is_refused_in_one_sentence(dense, tmp_path, edit):
     """A plan file (``encode --plan``) with allocation numbers the writer multiplies by, edited
     wrong: refused naming the file, before anything is written (it was a TypeError)."""
