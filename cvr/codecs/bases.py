@@ -32,8 +32,9 @@ from cvr.memory import keep_freed_memory
 BASES = ("sz3", "sperr", "zfp")
 LABELS = {"sz3": "SZ3", "sperr": "SPERR", "zfp": "ZFP"}
 #: the bases that decode several times slower than SZ3 (SPERR: 10 to 50 Mvox/s on a 2-core AMD
-#: EPYC against SZ3's 110 to 270): the ones the plan leaves out of a variable's streams where the
-#: store would decode too slowly (cvr.codecs.corrected_sz3.plan, correction.min_decode_share)
+#: EPYC against SZ3's 110 to 270): the ones a stream is coded with only by a margin of dB where
+#: the store would decode too slowly (nearest_at_budget's slower_margin_db, chosen by
+#: cvr.codecs.corrected_sz3.plan under correction.min_decode_share)
 SLOWER = ("sperr",)
 
 

@@ -394,10 +394,11 @@ properties:
               estimated on the sample on this machine (the bases' streams decoded as the reader does,
               the predictions from time at most, the correction run as the reader runs it): a
               correction that would decode slower is not kept, a smaller one of `smaller` that is
-              fast enough instead where one pays; where the bases alone are slower, SPERR is left out
-              of one variable's streams after another (at a target ratio, never below the sample PSNR
-              of each base alone at the same bytes). 0: the correction wherever it pays, each stream
-              the nearest base
+              fast enough instead where one pays; where the bases alone are slower (at a target ratio,
+              a sample of 2^18 voxels or more), a stream is SPERR's only where it is a margin of dB
+              nearer the data than SZ3's and ZFP's (0.25 to 4 dB, then SPERR left out), the least
+              that reaches it, never below the sample PSNR of each base alone at the same bytes. 0:
+              the correction wherever it pays, each stream the nearest base
           sample_voxels: {type: integer, minimum: 1, default: 16777216, description: voxels of the sample it trains and is judged on}
           precision: {type: string, enum: [auto, fp32, bf16], default: auto, description: bf16 where the hardware has it fast}
       slab_voxels:
