@@ -137,19 +137,37 @@ class Prefetcher:
         self.thread.join(timeout=5)
 
 
-def validation_slices(raw, stats, multiple, n, seed, joint=False) -> np.ndarray:
+def validation_slices(raw, stats, multiple, n, seed, joint=False, window: tuple[int, int] | None = None) -> np.ndarray:
     """A fixed random sample of (t, group, z) slices, (n, V, Yp, Xp), read one volume at a time
-    and only its slices kept (memory: one volume and the sample, whatever T is)."""
+    and only its slices kept (memory: one volume and the sample, whatever T is).
+
+    ``window``: (wy, wx), training's (:attr:`SliceSource.window`): where it is smaller than the
+    padded slice along an axis, each slice is cut to a window of it at a fixed random offset inside
+    the data, so that an evaluation costs the same whatever the slices' size (whole slices of 1024
+    x 1024 had made the default 128 of them 134 million voxels, minutes an evaluation)."""
     data = raw["data"]
-    t, k, z, _, _ = data.shape
+    t, k, z, y, x = data.shape
     gs = groups(k, joint)
     rng = np.random.default_rng([seed, 99])
     picks = rng.integers(0, [t, k, z], size=(n, 3))
     picks[:, 1] = [group_of(int(v), joint)[0] for v in picks[:, 1]]
+    padded = [-(-d // multiple) * multiple for d in (y, x)]
+    wy, wx = padded if window is None else (min(int(window[0]), padded[0]), min(int(window[1]), padded[1]))
+    # the windows' offsets, drawn after the picks (the picks are as before), within the data
+    oy = rng.integers(0, y - wy + 1, size=n) if wy < padded[0] else np.zeros(n, dtype=int)
+    ox = rng.integers(0, x - wx + 1, size=n) if wx < padded[1] else np.zeros(n, dtype=int)
     vmin, span = ranges(stats)
-    out = []
+    out: list = [None] * n
     for tt, gg in sorted({(int(a), int(b)) for a, b, _ in picks}):
         vol = load_group(data, tt, gs[gg], vmin, span, multiple)
-        out.extend(vol[zz].copy() for a, b, zz in picks if a == tt and b == gg)  # copies: the volume goes
+        for i, (a, b, zz) in enumerate(picks):
+            if a == tt and b == gg:  # copies: the volume goes
+                out[i] = vol[zz, :, oy[i] : oy[i] + wy, ox[i] : ox[i] + wx].copy()
         del vol
-    return np.stack(out)
+    return np.stack(_in_read_order(out, picks))
+
+
+def _in_read_order(slices: list, picks: np.ndarray) -> list:
+    """``slices`` (one a pick) in the order the sample always had: by (t, group), then as drawn."""
+    order = sorted(range(len(picks)), key=lambda i: (int(picks[i][0]), int(picks[i][1]), i))
+    return [slices[i] for i in order]

@@ -11,6 +11,17 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+#: the most voxels of slices a batch of the networks' passes holds (outside training): about
+#: 740 bytes of activations a voxel in float32 (jain2017, one variable), so about 1.5 GB. A fixed
+#: count of slices had made 32 slices of 1024 x 1024 a batch, about 25 GB of activations (training's
+#: validation on a 24 GiB machine held 15 GB when it was stopped)
+BATCH_VOXELS = 1 << 21
+
+
+def slices_per_batch(batch: int, y: int, x: int) -> int:
+    """``batch`` slices of y x x voxels, or fewer (at least one) to stay within :data:`BATCH_VOXELS`."""
+    return max(1, min(int(batch), BATCH_VOXELS // max(1, int(y) * int(x))))
+
 
 def padding(y: int, x: int, multiple: int) -> tuple[int, int]:
     """Voxels added after the last row and column so both are multiples of ``multiple``."""
@@ -51,8 +62,10 @@ def predict_slices(decoder, latents: np.ndarray, device, y: int, x: int) -> np.n
 
 def predict_volume(decoder, latents: np.ndarray, device, y: int, x: int, batch: int = 16,
                    channel: int | None = None) -> np.ndarray:  # fmt: skip
-    """(Z, C, h, w) latents to (Z, V, Y, X) in [0, 1], or (Z, Y, X) of one ``channel``."""
+    """(Z, C, h, w) latents to (Z, V, Y, X) in [0, 1], or (Z, Y, X) of one ``channel``, ``batch``
+    slices at a time (fewer where the slices are large: :func:`slices_per_batch`)."""
     out = None
+    batch = slices_per_batch(batch, y, x)
     for i in range(0, latents.shape[0], batch):
         rec = predict_slices(decoder, latents[i : i + batch], device, y, x)
         rec = rec if channel is None else rec[:, channel]

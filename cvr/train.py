@@ -43,6 +43,7 @@ from cvr.plots import plot_training
 from cvr.progress import progress
 from cvr.quality import psnr
 from cvr.slice_pool import Prefetcher, SliceSource, validation_slices
+from cvr.slices import slices_per_batch
 
 log = logging.getLogger("cvr")
 
@@ -61,8 +62,10 @@ def build_from_config(config: dict, n_variables: int):
 
 @torch.no_grad()
 def evaluate(model, slices: np.ndarray, crop: tuple[int, int], device, batch: int = 32) -> float:
-    """MSE of the reconstruction over the unpadded part of the slices, in fp32."""
+    """MSE of the reconstruction over the unpadded part of the slices, in fp32, ``batch`` slices
+    at a time (fewer where the slices are large: :func:`cvr.slices.slices_per_batch`)."""
     model.eval()
+    batch = slices_per_batch(batch, slices.shape[-2], slices.shape[-1])
     # the networks rewritten for inference (cvr.models.fold): the same function, as decoding computes it, faster
     encoder, decoder = for_inference(model.encoder), for_inference(model.decoder)
     total, count = 0.0, 0
@@ -136,9 +139,13 @@ class _Training:
                            f"of {config['model']['preset']}.")  # fmt: skip
         joint = config["model"]["joint"]
         self.source = SliceSource(raw, stats, self.model.downsample, cfg["cache_mb"], rng, joint, crop=crop_side)
-        self.val = validation_slices(raw, stats, self.model.downsample, cfg["validation_slices"], config["seed"], joint)
-        self.crop = (self.source.y, self.source.x)  # validation: whole slices, less their padding
+        # validation: windows of the slices as large as training's (whole slices where they are no
+        # larger), less their padding
+        self.val = validation_slices(raw, stats, self.model.downsample, cfg["validation_slices"], config["seed"], joint,
+                                     window=self.source.window)  # fmt: skip
+        self.crop = self.source.valid
         self.valid = self.source.valid  # training: the crops, or whole slices less their padding
+        self.cropped = self.valid != (self.source.y, self.source.x)
         self.max_steps, self.step_budget = cfg["max_steps"], "step budget"
         if cfg["max_epochs"] is not None:  # the budget in the data's own terms
             epoch_steps = max(1, math.ceil(cfg["max_epochs"] * self.source.epoch_steps(cfg["batch_size"])))
@@ -211,7 +218,7 @@ class _Training:
             "training %s on %s (%s autocast), %s of %d x %d slices of %d volumes, pool %d, batch %d, "
             "at most %d steps (%.2f epochs of the data) or %.1f minutes",
             self.config["model"]["preset"], self.device, str(self.amp_dtype).replace("torch.", ""),
-            f"{source.window[0]} x {source.window[1]} crops" if self.valid != self.crop else "whole", source.y,
+            f"{source.window[0]} x {source.window[1]} crops" if self.cropped else "whole", source.y,
             source.x, source.n_volumes, source.pool_size, cfg["batch_size"], self.max_steps,
             self.max_steps / source.epoch_steps(cfg["batch_size"]), cfg["max_minutes"],
         )  # fmt: skip
@@ -331,7 +338,7 @@ class _Training:
             "best_step": best["step"], "val_mse": best["val_mse"], "val_psnr": psnr(best["val_mse"]),
             "stop_reason": self.stop_reason, "device": str(self.device),
             "precision": str(self.amp_dtype).replace("torch.", ""), "batch_size": cfg["batch_size"],
-            "crop": list(source.window) if self.valid != self.crop else None,
+            "crop": list(source.window) if self.cropped else None,
             "epochs": round(self.step / source.epoch_steps(cfg["batch_size"]), 3), "processes": self.world,
             **still_falling(self.rows),
             **wall_time_cut(self.stop_reason, self.step, self.max_steps, self.elapsed, self.rows, cfg["max_minutes"]),

@@ -1,5 +1,6 @@
 import csv
 
+import numpy as np
 import pytest
 import torch
 
@@ -265,3 +266,52 @@ def test_the_report_reads_a_model_s_training_summary_without_torch(pipeline, tmp
         archive.writestr("evil/data.pkl", pickle.dumps({"summary": {"steps": 1}, "x": subprocess.Popen}))
     with pytest.raises(pickle.UnpicklingError, match=r"subprocess\.Popen is not part of a cvr model file"):
         read_summary(evil)
+
+
+def test_validation_on_large_slices_takes_windows_of_training_s_size_inside_the_data(tmp_path):
+    """Slices larger than train.crop are validated on windows of it, one inside each slice at a
+    fixed offset (whole slices of 1024 x 1024 had made an evaluation 134 million voxels, and a
+    batch of them 25 GB of activations); the picks and their order are those of whole slices."""
+    import zarr
+
+    from cvr.slice_pool import validation_slices
+
+    t, k, z, y, x = 2, 1, 4, 150, 100  # neither a multiple of the crop: windows inside the data
+    data = zarr.open_group(tmp_path / "raw.zarr", mode="w").create_array(
+        "data", shape=(t, k, z, y, x), chunks=(1, 1, z, y, x), dtype="float32")  # fmt: skip
+    data[:] = np.random.default_rng(1).random(data.shape, dtype=np.float32)
+    raw = zarr.open_group(tmp_path / "raw.zarr", mode="r")
+    stats = {"variables": [{"min": 0.0, "max": 1.0}]}
+    whole = validation_slices(raw, stats, 8, 6, 0)
+    windows = validation_slices(raw, stats, 8, 6, 0, window=(64, 64))
+    assert whole.shape == (6, 1, 152, 104) and windows.shape == (6, 1, 64, 64)
+    for w, s in zip(windows, whole, strict=True):  # each window lies in its own slice, never in the padding
+        inside = [(oy, ox) for oy in range(y - 64 + 1) for ox in range(x - 64 + 1)
+                  if np.array_equal(s[:, oy : oy + 64, ox : ox + 64], w)]  # fmt: skip
+        assert inside, "a validation window is not a window of its slice inside the data"
+    assert np.array_equal(validation_slices(raw, stats, 8, 6, 0, window=(64, 64)), windows)  # fixed
+    # a window no smaller than the slice: the whole slices, as before
+    assert np.array_equal(validation_slices(raw, stats, 8, 6, 0, window=(256, 256)), whole)
+
+
+def test_a_pass_of_the_networks_takes_fewer_slices_a_batch_where_they_are_large():
+    from cvr.slices import BATCH_VOXELS, slices_per_batch
+
+    assert slices_per_batch(32, 64, 64) == 32  # the default dataset's batches, as before
+    assert slices_per_batch(32, 1024, 1024) == BATCH_VOXELS // (1024 * 1024) == 2
+    assert slices_per_batch(32, 4096, 4096) == 1  # never none
+
+
+def test_training_on_slices_larger_than_its_crop_validates_on_windows(tmp_path):
+    """The evaluation's sample is windows of training's size, and the training runs."""
+    import zarr
+
+    from cvr.train import _Training
+
+    cfg, d = prepared(tmp_path, max_steps=2, eval_every=2, validation_slices=4, crop=16)
+    y, x = zarr.open_group(d / "raw.zarr", mode="r")["data"].shape[-2:]
+    assert min(y, x) > 16, "the tiny dataset's slices must be larger than the crop"
+    summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
+    assert summary["crop"] == [16, 16] and summary["steps"] == 2
+    run = _Training(cfg, d / "raw.zarr", d / "stats.json", d / "again")
+    assert run.val.shape[0] == 4 and run.val.shape[-2:] == (16, 16) and run.crop == (16, 16)

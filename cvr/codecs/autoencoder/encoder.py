@@ -35,7 +35,7 @@ from cvr.integrity import ARRAY_CONFIG, with_checksum
 from cvr.models.fold import for_inference
 from cvr.models.io import group_input, load_group, load_model
 from cvr.parallel import map_timesteps
-from cvr.slices import groups, padding, predict_volume
+from cvr.slices import groups, padding, predict_volume, slices_per_batch
 
 log = logging.getLogger("cvr")
 
@@ -46,8 +46,10 @@ def _named(dtype: np.dtype | None) -> dict:
 
 @torch.no_grad()
 def _encode_volume(model, volume: np.ndarray, batch: int, device) -> np.ndarray:
-    """(Z, V, Yp, Xp) in [0, 1] to (Z, C, h, w) float32."""
+    """(Z, V, Yp, Xp) in [0, 1] to (Z, C, h, w) float32, ``batch`` slices at a time (fewer where
+    the slices are large: :func:`cvr.slices.slices_per_batch`)."""
     out = []
+    batch = slices_per_batch(batch, volume.shape[-2], volume.shape[-1])
     for i in range(0, volume.shape[0], batch):
         x = torch.from_numpy(np.ascontiguousarray(volume[i : i + batch])).to(device)
         out.append(model.encode(x.contiguous(memory_format=torch.channels_last)).float().cpu())
