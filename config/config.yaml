@@ -26,6 +26,9 @@ train:
   max_steps: 4000            # about 3.5 minutes on 2 CPU cores with AMX (bf16); see bench/train_budget.py
   max_minutes: 3.5           # the net on CPUs without bf16 (fp32: 500 to 800 steps here, 310 in 4 minutes on
                              # an AVX2-only EPYC): make run within 15 minutes; the report says when it cut training
+  max_epochs: 100            # passes over the data: a small dataset stops here, not at the minutes (one
+                             # 32^3 volume: 200 steps, where 3.5 minutes ran 2,400 without a gain);
+                             # 10 x 4 x 64^3 (make run) needs 25 for the 4,000 steps
   eval_every: 250
   patience: 10               # evaluations without a new minimum of validation MSE
   precision: auto
