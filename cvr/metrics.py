@@ -414,24 +414,27 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
     window = mcfg["ssim_window"]
     raw_volume_bytes = inp.voxels * 4
 
-    def one_volume(tv: tuple[int, int]) -> list[dict]:
-        i, v = tv
-        codecs = build_baselines(mcfg, paper_rows=False)
+    def one_part(part: tuple[int, int, float | None]) -> list[dict]:
+        """Volume (i, v)'s rows at one ``target`` ratio (each baseline), or the store's (None)."""
+        i, v, target = part
         ref = inp.unit(np.asarray(inp.data[i, v]), v)
-        decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
-        ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
-        rows = [{"target_ratio": raw_volume_bytes / ae_bytes, "method": inp.store.method, "bytes": ae_bytes,
-                 **error_metrics(ref, decoded, inp.span[v], window)}]  # fmt: skip
-        for target in ratios:
+        if target is None:
+            decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
+            ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
+            rows = [{"target_ratio": raw_volume_bytes / ae_bytes, "method": inp.store.method, "bytes": ae_bytes,
+                     **error_metrics(ref, decoded, inp.span[v], window)}]  # fmt: skip
+        else:
             budget = int(raw_volume_bytes / target)
-            rows += [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window)} for c in codecs]
+            rows = [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window)}
+                    for c in build_baselines(mcfg, paper_rows=False)]  # fmt: skip
         for r in rows:
             r.update(timestep=i, variable=inp.names[v], ratio=raw_volume_bytes / r["bytes"])
         return rows
 
-    # a task a volume, not a timestep: three timesteps on two cores were two rounds of work
-    volumes = [(i, v) for i in steps for v in range(inp.k)]
-    rows = [r for part in map_timesteps(one_volume, volumes, config, desc="curve", unit="volume") for r in part]
+    # a task a volume and ratio: one timestep of one variable (16 x 1024 x 1024) had kept one core
+    # busy alone, where a task a timestep had made three timesteps on two cores two rounds of work
+    parts = [(i, v, target) for i in steps for v in range(inp.k) for target in [None, *ratios]]
+    rows = [r for part in map_timesteps(one_part, parts, config, desc="curve", unit="part") for r in part]
     labels = {inp.store.method: inp.store.label, **{c.name: c.label for c in build_baselines(mcfg, paper_rows=False)}}
     points = []
     for method in dict.fromkeys(r["method"] for r in rows):
