@@ -36,7 +36,7 @@ from cvr.formats.latent import LatentStore
 from cvr.formats.raw import open_raw
 from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.outputs import atomic_path, claim, claim_folder, read_json, write_csv, write_json
-from cvr.parallel import block_timesteps, map_timesteps, use_all_cores
+from cvr.parallel import block_timesteps, dask_workers, map_timesteps, use_all_cores
 from cvr.plots import label_of, plot_curve, plot_psnr
 from cvr.progress import progress
 from cvr.quality import error_metrics, mean_psnr, psnr
@@ -272,24 +272,43 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     ae_bytes = accounting["total_bytes"] / (t * k)
     budget = inp.budget
     window = mcfg["ssim_window"]
+    timesteps = list(timesteps)
     decode_seconds = _decode_seconds(inp.store, timesteps, config["train"]["device"])
+    n_codecs = len(build_baselines(mcfg))
+    # fewer timesteps than twice the workers: a task a baseline (and one for the store's rows), so
+    # that one timestep does not keep one core busy alone (16 x 1024 x 1024: 14 baselines in turn);
+    # else a task a timestep, its volume read once
+    split = len(timesteps) < 2 * dask_workers(config, len(timesteps) * (n_codecs + 1))
+    parts = [(i, j) for i in timesteps for j in ([None, *range(n_codecs)] if split else ["all"])]
 
-    def one_timestep(i: int) -> list[dict]:
+    def one_part(part: tuple) -> dict:
+        """Timestep i's rows of the store (j None), of baseline j, or of both ("all"): by (j, variable)."""
+        i, j = part
         codecs = build_baselines(mcfg)  # per task: codecs keep no state, but do not share them
-        rows = []
         volume = inp.data[i]
-        decoded_all = inp.store.decode_timestep(i, "original")  # its time: decode_seconds, a variable's share
+        store = j is None or j == "all"
+        mine = range(n_codecs) if j == "all" else [] if j is None else [j]
+        out = {}
+        if store:
+            decoded_all = inp.store.decode_timestep(i, "original")  # its time: decode_seconds, a variable's share
         for v in range(k):
             ref = inp.unit(volume[v], v)
-            decoded, seconds = decoded_all[v], decode_seconds[i] / k
-            rows.append(_store_row(inp.store, inp.store.method, ae_bytes, voxels, seconds, ref, inp.unit(decoded, v),
-                                   inp.span[v], window))  # fmt: skip
-            rows += [score_codec(c, ref, budget, inp.span[v], window) for c in codecs]
-            for r in rows[-(len(codecs) + 1) :]:
-                r.update(timestep=i, variable=inp.names[v], ratio=voxels * 4 / r["bytes"])
-        return rows
+            if store:
+                decoded, seconds = decoded_all[v], decode_seconds[i] / k
+                out[None, v] = _store_row(inp.store, inp.store.method, ae_bytes, voxels, seconds, ref,
+                                          inp.unit(decoded, v), inp.span[v], window)  # fmt: skip
+            for c in mine:
+                out[c, v] = score_codec(codecs[c], ref, budget, inp.span[v], window)
+        for (_, v), r in out.items():
+            r.update(timestep=i, variable=inp.names[v], ratio=voxels * 4 / r["bytes"])
+        return out
 
-    return [r for part in map_timesteps(one_timestep, list(timesteps), config, desc="metrics") for r in part]
+    done: dict = {}
+    for (i, _), got in zip(parts, map_timesteps(one_part, parts, config, desc="metrics",
+                                                unit="part" if split else "timestep"), strict=True):  # fmt: skip
+        done.update({(i, *key): row for key, row in got.items()})
+    # in the order of the table: a timestep, a variable, the store's row then each baseline's
+    return [done[i, j, v] for i in timesteps for v in range(k) for j in [None, *range(n_codecs)]]
 
 
 #: a baseline that left more than this share of the store's bytes unspent (volumes it codes in
