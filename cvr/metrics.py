@@ -257,7 +257,14 @@ def _decode_seconds(store: LatentStore, timesteps, device: str) -> dict[int, flo
     else running: as ``cvr decode`` reads a store. Timed inside the metrics' tasks, the store's
     decode had shared the cores with the baselines' encodes in the other tasks (pysz holding
     Python's lock for a volume at a time), and a store coded from the timesteps before read 1.8
-    Mvox/s there where it decodes at 11 in a pass (150 timesteps of 2 x 32^3)."""
+    Mvox/s there where it decodes at 11 in a pass (150 timesteps of 2 x 32^3). One timestep is
+    decoded first, untimed, by another reader: the process's first decode loads the base codecs'
+    libraries and starts the decoding threads: a store of 3 timesteps of 1 x 256 x 256 read 2.3
+    Mvox/s in a fresh process, 19.9 in a second pass (the baselines are timed after their first
+    calls too)."""
+    timesteps = list(timesteps)
+    if timesteps:  # what a process sets up once (libraries loaded, threads started) is not a timestep's
+        LatentStore(store.path, device=device, nonfinite="fill").decode_timestep(timesteps[0], "original")
     store = LatentStore(store.path, device=device, nonfinite="fill")  # a fresh reader: nothing decoded yet
     out = {}
     for i in progress(list(timesteps), desc="metrics: the store's decode", unit="timestep"):
