@@ -44,7 +44,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 # every bench, each writing its table to docs/benchmarks/ (hours on a 2-core CPU; see docs/benchmarks/README.md)
-BENCHES ?= commands baselines strict_bound bound_ideas decode_speed render error_bound presets precision fine_tune train_budget ingest scale second_field rate_distortion view versus_baselines sz3_search sperr_axes screenshots temporal temporal_terms view_time decode_time
+BENCHES ?= commands user_data baselines strict_bound bound_ideas decode_speed render error_bound presets precision fine_tune train_budget ingest scale second_field rate_distortion view versus_baselines sz3_search sperr_axes screenshots temporal temporal_terms view_time decode_time
 bench-docs: $(STAMP)
 	for b in $(BENCHES); do $(BIN)/python bench/$$b.py || exit 1; done
 
