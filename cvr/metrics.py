@@ -267,7 +267,7 @@ def _decode_seconds(store: LatentStore, timesteps, device: str) -> dict[int, flo
         LatentStore(store.path, device=device, nonfinite="fill").decode_timestep(timesteps[0], "original")
     store = LatentStore(store.path, device=device, nonfinite="fill")  # a fresh reader: nothing decoded yet
     out = {}
-    for i in progress(list(timesteps), desc="metrics: the store's decode", unit="timestep"):
+    for i in progress(timesteps, desc="metrics: the store's decode", unit="timestep"):
         _, out[i] = timed(store.decode_timestep, i, "original")
     return out
 
@@ -286,15 +286,16 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
     # that one timestep does not keep one core busy alone (16 x 1024 x 1024: 14 baselines in turn);
     # else a task a timestep, its volume read once
     split = len(timesteps) < 2 * dask_workers(config, len(timesteps) * (n_codecs + 1))
-    parts = [(i, j) for i in timesteps for j in ([None, *range(n_codecs)] if split else ["all"])]
+    every = tuple(range(n_codecs))
+    parts = [(i, *p) for i in timesteps for p in ([(True, ()), *((False, (j,)) for j in every)] if split
+                                                  else [(True, every)])]  # fmt: skip
 
     def one_part(part: tuple) -> dict:
-        """Timestep i's rows of the store (j None), of baseline j, or of both ("all"): by (j, variable)."""
-        i, j = part
+        """Timestep i's rows of the store (where ``store``) and of the baselines ``mine``, by
+        (baseline or None, variable)."""
+        i, store, mine = part
         codecs = build_baselines(mcfg)  # per task: codecs keep no state, but do not share them
         volume = inp.data[i]
-        store = j is None or j == "all"
-        mine = range(n_codecs) if j == "all" else [] if j is None else [j]
         out = {}
         if store:
             decoded_all = inp.store.decode_timestep(i, "original")  # its time: decode_seconds, a variable's share
@@ -311,7 +312,7 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
         return out
 
     done: dict = {}
-    for (i, _), got in zip(parts, map_timesteps(one_part, parts, config, desc="metrics",
+    for (i, *_), got in zip(parts, map_timesteps(one_part, parts, config, desc="metrics",
                                                 unit="part" if split else "timestep"), strict=True):  # fmt: skip
         done.update({(i, *key): row for key, row in got.items()})
     # in the order of the table: a timestep, a variable, the store's row then each baseline's

@@ -157,17 +157,10 @@ def validation_slices(raw, stats, multiple, n, seed, joint=False, window: tuple[
     oy = rng.integers(0, y - wy + 1, size=n) if wy < padded[0] else np.zeros(n, dtype=int)
     ox = rng.integers(0, x - wx + 1, size=n) if wx < padded[1] else np.zeros(n, dtype=int)
     vmin, span = ranges(stats)
-    out: list = [None] * n
+    out = []
     for tt, gg in sorted({(int(a), int(b)) for a, b, _ in picks}):
         vol = load_group(data, tt, gs[gg], vmin, span, multiple)
-        for i, (a, b, zz) in enumerate(picks):
-            if a == tt and b == gg:  # copies: the volume goes
-                out[i] = vol[zz, :, oy[i] : oy[i] + wy, ox[i] : ox[i] + wx].copy()
+        out.extend(vol[zz, :, oy[i] : oy[i] + wy, ox[i] : ox[i] + wx].copy()  # copies: the volume goes
+                   for i, (a, b, zz) in enumerate(picks) if a == tt and b == gg)  # fmt: skip
         del vol
-    return np.stack(_in_read_order(out, picks))
-
-
-def _in_read_order(slices: list, picks: np.ndarray) -> list:
-    """``slices`` (one a pick) in the order the sample always had: by (t, group), then as drawn."""
-    order = sorted(range(len(picks)), key=lambda i: (int(picks[i][0]), int(picks[i][1]), i))
-    return [slices[i] for i in order]
+    return np.stack(out)

@@ -143,8 +143,7 @@ class _Training:
         # larger), less their padding
         self.val = validation_slices(raw, stats, self.model.downsample, cfg["validation_slices"], config["seed"], joint,
                                      window=self.source.window)  # fmt: skip
-        self.crop = self.source.valid
-        self.valid = self.source.valid  # training: the crops, or whole slices less their padding
+        self.valid = self.source.valid  # training's and validation's: the crops, or whole slices less their padding
         self.cropped = self.valid != (self.source.y, self.source.x)
         self.max_steps, self.step_budget = cfg["max_steps"], "step budget"
         if cfg["max_epochs"] is not None:  # the budget in the data's own terms
@@ -234,7 +233,7 @@ class _Training:
 
     def record(self) -> bool:
         """Evaluate, log a row, keep the best weights; True when the MSE is a new minimum."""
-        mse = evaluate(self.model, self.val, self.crop, self.device)
+        mse = evaluate(self.model, self.val, self.valid, self.device)
         now = time.perf_counter()
         rate = (self.step - self.mark_step) * self.cfg["batch_size"] / max(now - self.mark, 1e-9)
         self.mark, self.mark_step = now, self.step

@@ -314,4 +314,4 @@ def test_training_on_slices_larger_than_its_crop_validates_on_windows(tmp_path):
     summary = train(cfg, d / "raw.zarr", d / "stats.json", d / "model")
     assert summary["crop"] == [16, 16] and summary["steps"] == 2
     run = _Training(cfg, d / "raw.zarr", d / "stats.json", d / "again")
-    assert run.val.shape[0] == 4 and run.val.shape[-2:] == (16, 16) and run.crop == (16, 16)
+    assert run.val.shape[0] == 4 and run.val.shape[-2:] == (16, 16) and run.valid == (16, 16)
