@@ -11,6 +11,7 @@ import copy
 import functools
 import json
 import math
+import re
 from importlib import resources
 from pathlib import Path
 
@@ -77,6 +78,30 @@ def _value_at(config, dotted: str):
     return value
 
 
+#: a number as YAML 1.2 writes it; YAML 1.1 (PyYAML's, Snakemake's) reads ``1e-3`` and ``1e35``,
+#: with no dot, as text
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _numbers_read_as_text(config: dict, errors: list) -> bool:
+    """Each value the schema wants a number at that the YAML reader gave as text of one (``1e-3``)
+    made that number, in place; whether any was."""
+    changed = False
+    for error in errors:
+        wanted = error.validator_value if isinstance(error.validator_value, list) else [error.validator_value]
+        text = error.instance
+        if error.validator != "type" or not isinstance(text, str) or not _NUMBER.match(text.strip()):
+            continue
+        value = float(text)
+        if "number" not in wanted and not ("integer" in wanted and value.is_integer()):
+            continue
+        *parents, last = list(error.absolute_path)
+        holder = _value_at(config, ".".join(map(str, parents))) if parents else config
+        holder[last] = int(value) if "number" not in wanted else value
+        changed = True
+    return changed
+
+
 def validate(config: dict, source: str = "config") -> dict:
     """Validate ``config`` in place, filling defaults; return it.
 
@@ -89,6 +114,8 @@ def validate(config: dict, source: str = "config") -> dict:
         raise CvrError(f"{source}: config key {bad} is {_value_at(config, bad)}, not a finite number.")
     validator = _Validator(_schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    while errors and _numbers_read_as_text(config, errors):  # then the rest are checked again
+        errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
         raise CvrError(f"{source}: {_describe(errors[0])}.")
     return config

@@ -43,6 +43,7 @@ def describe(path) -> dict:
         "error_bound": None if not eb else {"mode": eb["mode"], "max_abs_error": eb["max_abs_error"],
                                              "per_variable": eb["per_variable"]},
         "nonfinite_restored": bool(a.get("nonfinite")),
+        "missing_value": list((a.get("nonfinite") or {}).get("missing_value") or []),
         "source_files": provenance.get("source_files", []),
         "reader": provenance.get("reader"),
         "units": {name: store.metadata.get("variables", {}).get(name, {}).get("units") for name in store.variables},
@@ -102,7 +103,9 @@ def text(d: dict) -> str:
         e = d["error_bound"]
         lines.append(f"  bound      {e['mode']} {e['max_abs_error']:g}, every voxel checked")
     if d["nonfinite_restored"]:
-        lines.append("  nonfinite  NaN and Inf of the source come back where they were")
+        lines.append("  nonfinite  NaN and Inf of the source come back where they were" +
+                     (f"; its missing values ({', '.join(f'{v:g}' for v in d['missing_value'])}) as NaN"
+                      if d["missing_value"] else ""))  # fmt: skip
     if d["attrs"]:
         lines.append("  attrs      " + "; ".join(f"{k}: {v}" for k, v in list(d["attrs"].items())[:6])[:200])
     files = d["source_files"]

@@ -90,15 +90,76 @@ def _rounding(raw: np.ndarray, vol: np.ndarray) -> tuple[int, float]:
     return int(changed.sum()), err
 
 
+def missing_values(inp: dict) -> list[float]:
+    """``input.missing_value`` as a list (a number, a list of them, or none)."""
+    value = inp.get("missing_value")
+    if value is None:
+        return []
+    return [float(v) for v in (value if isinstance(value, list) else [value])]
+
+
+def _missing(raw: np.ndarray, values: list[float]) -> np.ndarray | None:
+    """Where ``raw`` holds one of ``values`` exactly, each compared in raw's own dtype (a float32
+    file's 1e35 is float32's nearest, not float64's); None where none is held."""
+    found = None
+    for value in values:
+        if np.issubdtype(raw.dtype, np.integer):
+            info = np.iinfo(raw.dtype)
+            if value != int(value) or not info.min <= value <= info.max:
+                continue  # no integer of the dtype is that value
+        elif not np.issubdtype(raw.dtype, np.floating):
+            continue
+        with np.errstate(over="ignore"):
+            target = raw.dtype.type(value)
+        if not np.isfinite(target):  # beyond the dtype's range: no value of the files is it
+            continue
+        hit = raw == target
+        if hit.any():
+            found = hit if found is None else found | hit
+    return found
+
+
+#: a value looks like a mark of missing data (ingest's warning, :func:`suspected_missing`) where at
+#: least this share of a volume's voxels (and SUSPECT_LEAST of them) hold it exactly, at one end of
+#: its range, and it lies farther from every other value than SUSPECT_GAP times their span
+SUSPECT_SHARE, SUSPECT_LEAST, SUSPECT_GAP = 1e-3, 8, 10.0
+
+
+def suspected_missing(vol: np.ndarray) -> tuple[float, int, float, float] | None:
+    """A value at either end of a float32 volume's range that looks like a mark of missing data, not
+    a value of the field (1e35 over land where the field spans -5000 .. 3000, -9999 beside values
+    of 0 .. 300): (the value, its voxels, the least and the largest of the other values), or None."""
+    finite = np.isfinite(vol)
+    v = vol.reshape(-1) if finite.all() else vol[finite]
+    if v.size < 2:
+        return None
+    hi, lo = float(v.max()), float(v.min())
+    for end in (hi, lo):
+        at = v == np.float32(end)
+        n = int(at.sum())
+        if n < max(SUSPECT_LEAST, SUSPECT_SHARE * v.size) or n == v.size:
+            continue
+        rest = v[~at]
+        least, largest = float(rest.min()), float(rest.max())
+        gap = end - largest if end == hi else least - end
+        if largest > least and gap > SUSPECT_GAP * (largest - least):
+            return end, n, least, largest
+    return None
+
+
 def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> tuple[np.ndarray, dict]:
-    """To float32, with the nonfinite policy applied; the counts of what was found."""
+    """To float32, with the nonfinite policy applied to NaN, Inf and the values ``input.missing_value``
+    names; the counts of what was found, and a value that looks like a mark of missing data."""
+    absent = _missing(raw, missing_values(inp))
     with np.errstate(over="ignore", invalid="ignore"):  # overflow is counted and refused below
         vol = raw.astype(np.float32, copy=False)
-    counts = {"nan": 0, "posinf": 0, "neginf": 0, "rounded": 0, "max_abs_rounding": 0.0}
+    counts = {"nan": 0, "posinf": 0, "neginf": 0, "rounded": 0, "max_abs_rounding": 0.0,
+              "missing": 0 if absent is None else int(absent.sum())}  # fmt: skip
     if raw.dtype != np.float32:
-        counts["rounded"], counts["max_abs_rounding"] = _rounding(raw, vol)
+        held = raw if absent is None else raw[~absent]  # a missing value's rounding is not the data's
+        counts["rounded"], counts["max_abs_rounding"] = _rounding(held, vol if absent is None else vol[~absent])
         if counts["rounded"]:
-            finite_raw = raw[np.isfinite(raw)] if np.issubdtype(raw.dtype, np.floating) else raw
+            finite_raw = held[np.isfinite(held)] if np.issubdtype(raw.dtype, np.floating) else held
             largest = float(np.max(np.abs(finite_raw.astype(np.float64)))) if finite_raw.size else 0.0
             if counts["max_abs_rounding"] > ROUNDING_TOLERANCE * largest:
                 raise CvrError(
@@ -107,17 +168,22 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
                     f"{largest:.3g} (float32's smallest normal number is {np.finfo(np.float32).tiny:.3g}); "
                     "rescale the data before ingest."
                 )
+    if absent is not None:  # missing, as NaN is, from here on (a copy: vol may be the file's own array)
+        vol = np.where(absent, np.float32(np.nan), vol)
     finite = np.isfinite(vol)
     if finite.all():
+        counts["suspect"] = suspected_missing(vol)
         return vol, counts
     nan, pos, neg = np.isnan(raw), np.isposinf(raw), np.isneginf(raw)
     counts.update(nan=int(nan.sum()), posinf=int(pos.sum()), neginf=int(neg.sum()))
-    overflow = int((~finite).sum()) - counts["nan"] - counts["posinf"] - counts["neginf"]
+    if absent is not None:
+        nan = nan | absent
+    overflow = int((~finite).sum()) - counts["nan"] - counts["missing"] - counts["posinf"] - counts["neginf"]
     if overflow:
         big = float(np.max(np.abs(raw[np.isfinite(raw)])))
         raise CvrError(f"{path}: variable {name} at timestep {label} has {overflow} values beyond the float32 "
                        f"range (largest magnitude {big:.6g}); rescale the data before ingest.")  # fmt: skip
-    if inp["nonfinite"] == "error":
+    if inp["nonfinite"] == "error" and counts["nan"] + counts["posinf"] + counts["neginf"]:
         raise CvrError(
             f"{path}: variable {name} at timestep {label} has {counts['nan']} NaN, {counts['posinf']} +Inf and "
             f"{counts['neginf']} -Inf values; clean the data or set input.nonfinite: fill."
@@ -128,6 +194,7 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
     mask[neg] = MASK_CODES["neginf"]
     vol = np.where(finite, vol, np.float32(inp["fill_value"]))
     counts["mask"] = mask
+    counts["suspect"] = suspected_missing(np.where(finite, vol, np.nan))
     return vol, counts
 
 
@@ -137,7 +204,7 @@ def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, 
     counts = np.concatenate([r["counts"] for r in results]).sum(axis=0)
     moved = np.concatenate([r["moved"] for r in results]).max(axis=0)
     hashes = {f: h for r in results for f, h in r["hashes"].items()}
-    fill = inp["nonfinite"] == "fill"
+    fill = inp["nonfinite"] == "fill" or bool(missing_values(inp))
     return {
         "cvr_output": "raw",
         "format": "cvr-raw",
@@ -160,9 +227,11 @@ def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, 
             **p.reader.provenance(),
         },
         "nonfinite_policy": inp["nonfinite"],
+        "missing_value": missing_values(inp),
+        "suspected_missing_value": _suspects(p.names, results),
         "fill_value": float(inp["fill_value"]) if fill else None,
         "nonfinite_and_rounded": {
-            n: {**dict(zip(("nan", "posinf", "neginf", "rounded"), map(int, counts[j]), strict=True)),
+            n: {**dict(zip(("nan", "posinf", "neginf", "rounded", "missing"), map(int, counts[j]), strict=True)),
                 "max_abs_rounding": float(moved[j])}
             for j, n in enumerate(p.names)
         },
@@ -180,7 +249,7 @@ def ingest(config: dict, out: str | Path) -> Path:
     out = claim(out, "raw", p.files)
     t, k, (z, y, x) = p.t, p.k, p.shape
     chunks, shards, block = _store_layout(config, t, k, p.shape)
-    fill = inp["nonfinite"] == "fill"
+    fill = inp["nonfinite"] == "fill" or bool(missing_values(inp))  # then a mask of what was not there
     for name, dtype in zip(p.names, p.dtypes, strict=True):
         if dtype.name != "float32":
             log.warning("variable %s is %s in the files; the store holds float32 (values rounded are counted "
@@ -207,11 +276,31 @@ def ingest(config: dict, out: str | Path) -> Path:
 
         write = _BlockWriter(p, inp, data, mask, block, first_use)
         results = map_timesteps(write, range(-(-t // block)), config, desc="ingest")
+        _warn_suspects(p.names, results)
         group.attrs.update(_raw_attrs(config, p, inp, results, chunks, shards, metadata))
         seal(tmp)
         consolidate(tmp)
     log.info("wrote %s: %d timesteps x %d variables x %s voxels", out, t, k, p.shape)
     return out
+
+
+def _suspects(names: list[str], results: list[dict]) -> dict:
+    """Per variable, the first value found that looks like a mark of missing data (in the
+    timesteps' order): raw.zarr's attrs ``suspected_missing_value``."""
+    out: dict = {}
+    for r in results:
+        for j, (value, voxels, least, largest, label, path) in sorted(r.get("suspects", {}).items()):
+            out.setdefault(names[j], {"value": value, "voxels": voxels, "timestep": label, "file": path,
+                                      "other_values": [least, largest]})  # fmt: skip
+    return out
+
+
+def _warn_suspects(names: list[str], results: list[dict]) -> None:
+    for name, s in _suspects(names, results).items():
+        log.warning("ingest: variable %s holds %g in %d voxels of timestep %s (%s), far beyond its other values "
+                    "(%g .. %g): if it marks missing data, set input.missing_value: %g and input.nonfinite: fill; "
+                    "as data it sets the range that every error bound and PSNR is measured against", name,
+                    s["value"], s["voxels"], s["timestep"], s["file"], *s["other_values"], s["value"])  # fmt: skip
 
 
 class _BlockWriter:
@@ -224,7 +313,8 @@ class _BlockWriter:
         """Timesteps [t0, t1) of every variable: whole chunks (or shards), one Zarr write."""
         p, k = self.p, self.p.k
         t0, t1 = b * self.block, min((b + 1) * self.block, p.t)
-        counts = np.zeros((t1 - t0, k, 4), np.int64)
+        counts = np.zeros((t1 - t0, k, 5), np.int64)
+        suspects: dict = {}  # variable: (value, voxels, least, largest, timestep, file), the first found
         moved = np.zeros((t1 - t0, k), np.float64)
         region = np.empty((t1 - t0, k, *p.shape), np.float32)
         region_mask = np.zeros(region.shape, np.uint8) if self.mask is not None else None
@@ -233,7 +323,9 @@ class _BlockWriter:
                 e = p.entries[i][j]
                 vol, c = _convert(read_volume(p, e), p.names[j], p.labels[i], e.path, self.inp)
                 region[i - t0, j] = vol
-                counts[i - t0, j] = [c["nan"], c["posinf"], c["neginf"], c["rounded"]]
+                counts[i - t0, j] = [c["nan"], c["posinf"], c["neginf"], c["rounded"], c["missing"]]
+                if c.get("suspect") is not None and j not in suspects:
+                    suspects[j] = (*c["suspect"], p.labels[i], str(e.path))
                 moved[i - t0, j] = c["max_abs_rounding"]
                 if "mask" in c:
                     region_mask[i - t0, j] = c["mask"]
@@ -241,4 +333,4 @@ class _BlockWriter:
         if self.mask is not None:
             self.mask[t0:t1] = region_mask
         hashes = {str(f): sha256(f) for f, blk in self.first_use.items() if blk == b}
-        return {"counts": counts, "moved": moved, "hashes": hashes}
+        return {"counts": counts, "moved": moved, "hashes": hashes, "suspects": suspects}

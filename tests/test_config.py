@@ -46,6 +46,24 @@ def test_a_bad_key_is_named_in_one_sentence(config, words):
     assert "\n" not in message
 
 
+def test_numbers_yaml_1_1_reads_as_text_are_numbers(tmp_path):
+    """PyYAML (and so Snakemake) reads 1e-3 and 1e35, with no dot, as text: where the schema wants a
+    number they are the number, in a list too; text that is no number is still refused by key."""
+    path = tmp_path / "overlay.yaml"
+    path.write_text("encode:\n  max_abs_error: 1e-3\ninput:\n  missing_value: [1e35, -9999]\n"
+                    "train:\n  max_steps: 2e3\n")  # fmt: skip
+    assert yaml.safe_load(path.read_text())["encode"]["max_abs_error"] == "1e-3"  # what the reader gives
+    cfg = cvr_config.load(path)
+    assert cfg["encode"]["max_abs_error"] == 0.001 and isinstance(cfg["encode"]["max_abs_error"], float)
+    assert cfg["input"]["missing_value"] == [1e35, -9999]
+    assert cfg["train"]["max_steps"] == 2000 and isinstance(cfg["train"]["max_steps"], int)
+    for bad, key in (({"encode": {"max_abs_error": "1e-3x"}}, "encode.max_abs_error"),
+                     ({"train": {"max_steps": "2.5"}}, "train.max_steps"),
+                     ({"input": {"missing_value": ["lots"]}}, "input.missing_value.0")):  # fmt: skip
+        with pytest.raises(CvrError, match=key.replace(".", r"\.")):
+            cvr_config.load(bad)
+
+
 def test_missing_and_broken_config_files(tmp_path):
     with pytest.raises(CvrError, match="not found"):
         cvr_config.load(tmp_path / "nope.yaml")

@@ -41,14 +41,17 @@ def write_npy(root: Path, inp: dict) -> np.ndarray:
 
 
 def write_raw(root: Path, inp: dict) -> np.ndarray:
+    """Isabel's layout, its land 1e35 (the example's input.missing_value): stored as missing,
+    input.fill_value (0) in raw.zarr there."""
     data = fields(3)
+    data[:, :, :4, :5, :6] = np.float32(1e35)
     folder = root / "data" / "hurricane"
     folder.mkdir(parents=True)
     for t in range(T):
         for v, name in enumerate(inp["variables"]):
             data[t, v].tofile(folder / f"{name}f{t + 1:02d}.bin.f32")
     inp["raw"]["shape"] = list(SHAPE)
-    return data
+    return np.where(data == np.float32(1e35), np.float32(0), data)
 
 
 def write_hdf5(root: Path, inp: dict) -> np.ndarray:
@@ -139,6 +142,8 @@ def test_the_example_config_ingests_its_format(tmp_path, name):
     assert np.array_equal(raw["data"][:], expected)
     assert raw.attrs["reader"]["format"] == name
     assert (d / "stats.json").is_file()
+    if name == "raw":  # the land, masked as NaN is
+        assert np.count_nonzero(raw["mask"][:]) == T * 3 * 4 * 5 * 6 and raw.attrs["suspected_missing_value"] == {}
 
 
 @pytest.mark.slow

@@ -310,10 +310,70 @@ def test_fill_policy_stores_the_fill_value_and_a_mask_that_normalise_counts(tmp_
     assert mask[0, 0, 0, 0, 0] == 1 and mask[1, 1, 2, 2, 2] == 3 and mask[1, 1, 2, 2, 3] == 2
     assert np.count_nonzero(mask) == 3
     assert group.attrs["nonfinite_and_rounded"]["var1"] == {"nan": 0, "posinf": 1, "neginf": 1, "rounded": 0,
-                                                               "max_abs_rounding": 0.0}
+                                                               "missing": 0, "max_abs_rounding": 0.0}
     stats = normalise(cfg, tmp_path / "raw.zarr", tmp_path / "stats.json")
     v0, v1 = stats["variables"]
     assert (v0["nan"], v0["inf"], v1["nan"], v1["inf"]) == (1, 0, 0, 2)
+
+
+def test_missing_values_are_stored_as_missing_under_the_default_policy(tmp_path):
+    """Hurricane Isabel's land is 1e35 in float32 raw files: with input.missing_value those voxels
+    are masked as NaN is (fill_value in their place) and counted, the rest bit-exact; an int16
+    file's -9999 likewise; a NaN not declared is still refused under nonfinite: error."""
+    data = volumes(t=2, k=2)
+    land = np.zeros(data.shape[2:], bool)
+    land[:2, :3] = True
+    data[:, 0][:, land] = np.float32(1e35)
+    data[1, 1, 4, 5, 6] = np.float32(1e35)
+    (tmp_path / "in").mkdir()
+    for i in range(2):
+        for k, name in enumerate(["P", "TC"]):
+            data[i, k].tofile(tmp_path / "in" / f"{name}f{i:02d}.bin")
+    keys = {"glob": str(tmp_path / "in" / "{variable}f*.bin"), "variables": ["P", "TC"],
+            "raw": {"dtype": "float32", "shape": [5, 6, 7]}, "missing_value": "1e35", "fill_value": 0.5}  # fmt: skip
+    group, values = stored(ingest(user_config(tmp_path, **keys), tmp_path / "raw.zarr"))
+    held = data != np.float32(1e35)
+    assert np.array_equal(values[held], data[held]) and np.all(values[~held] == np.float32(0.5))
+    mask = group["mask"][:]
+    assert np.array_equal(mask != 0, ~held) and set(np.unique(mask)) == {0, 1}
+    counts = group.attrs["nonfinite_and_rounded"]
+    assert (counts["P"]["missing"], counts["TC"]["missing"], counts["P"]["nan"]) == (2 * land.sum(), 1, 0)
+    assert group.attrs["missing_value"] == [1e35] and group.attrs["suspected_missing_value"] == {}
+
+    ints = RNG.integers(0, 300, size=(1, 1, 4, 5, 6)).astype(np.int16)
+    ints[0, 0, 0] = -9999
+    (tmp_path / "ints").mkdir()
+    np.save(tmp_path / "ints" / "t0.npy", ints[0, 0])
+    group, values = stored(ingest(user_config(tmp_path, glob=str(tmp_path / "ints" / "*.npy"),
+                                              missing_value=[-9999, 1e35]), tmp_path / "ints.zarr"))  # fmt: skip
+    assert np.array_equal(group["mask"][0, 0, 0], np.ones((5, 6), np.uint8))
+    assert np.array_equal(values[0, 0, 1:], ints[0, 0, 1:].astype(np.float32))
+
+    data[0, 1, 0, 0, 0] = np.nan
+    data[0, 1].tofile(tmp_path / "in" / "TCf00.bin")
+    with pytest.raises(CvrError, match=r"TCf00\.bin: variable TC at timestep Pf00 has 1 NaN"):
+        ingest(user_config(tmp_path, **keys), tmp_path / "again.zarr")
+    assert_no_store(tmp_path, "again.zarr")
+
+
+def test_a_value_that_looks_like_a_mark_of_missing_data_is_warned_of(tmp_path, caplog):
+    """1e35 in a share of the voxels, far beyond the rest, is named with the key that handles it
+    (and kept in raw.zarr's attrs); a mostly empty field, a two-valued one and a field whose
+    extremes repeat near the rest are not."""
+    data = volumes(t=1, k=4, shape=(6, 8, 10))
+    data[0, 0, :2] = np.float32(1e35)
+    data[0, 1] = np.where(data[0, 1] > 1.5, data[0, 1], 0)  # mostly zeros: its minimum repeats
+    data[0, 2] = (data[0, 2] > 0).astype(np.float32)  # two values
+    data[0, 3] = np.clip(data[0, 3], -1, 1)  # clipped at both ends
+    (tmp_path / "in").mkdir()
+    np.save(tmp_path / "in" / "t0.npy", data[0])
+    with caplog.at_level("WARNING", logger="cvr"):
+        group, _ = stored(ingest(user_config(tmp_path, glob=str(tmp_path / "in" / "*.npy")), tmp_path / "raw.zarr"))
+    found = group.attrs["suspected_missing_value"]
+    assert list(found) == ["var0"] and found["var0"]["value"] == float(np.float32(1e35))
+    assert found["var0"]["voxels"] == 2 * 8 * 10 and found["var0"]["file"].endswith("t0.npy")
+    assert "variable var0 holds 1e+35 in 160 voxels" in caplog.text
+    assert "input.missing_value: 1e+35" in caplog.text and "var1" not in caplog.text
 
 
 def test_values_beyond_float32_are_refused(tmp_path):

@@ -384,18 +384,19 @@ def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
     for i in range(3):
         vol = rng.random((2, 16, 24, 32)).astype(np.float32)
         vol[1, 3, 4, 5 + i] = [np.nan, np.inf, -np.inf][i]
+        vol[0, 0, 0, 0] = -9999.0 if i == 2 else vol[0, 0, 0, 0]  # a mark of missing data the config names
         np.save(src / f"t{i}.npy", vol)
     user = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False},
                             "input": {**cfg["input"], "glob": str(src / "t*.npy"), "format": "npy",
-                                      "axis_order": "vzyx", "nonfinite": "fill"}})  # fmt: skip
+                                      "axis_order": "vzyx", "nonfinite": "fill", "missing_value": -9999}})  # fmt: skip
     ingest(user, tmp_path / "raw.zarr")
     normalise(user, tmp_path / "raw.zarr", tmp_path / "stats.json")
     encode(user, tmp_path / "raw.zarr", tmp_path / "stats.json", d / "model" / "model.pt", tmp_path / "latent.zarr")
     store = LatentStore(tmp_path / "latent.zarr", device="cpu")
     decoded = np.stack([store.decode_timestep(t) for t in range(3)])
     assert np.isnan(decoded[0, 1, 3, 4, 5]) and np.isposinf(decoded[1, 1, 3, 4, 6])
-    assert np.isneginf(decoded[2, 1, 3, 4, 7])
-    assert np.isfinite(decoded).sum() == decoded.size - 3
+    assert np.isneginf(decoded[2, 1, 3, 4, 7]) and np.isnan(decoded[2, 0, 0, 0, 0])
+    assert np.isfinite(decoded).sum() == decoded.size - 4
     assert store.bytes["mask_bytes"] > 0
 
 

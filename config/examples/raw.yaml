@@ -13,3 +13,4 @@ input:
     shape: [100, 500, 500]              # as stored, slowest axis first
   axis_order: zyx                       # x varies fastest in the file
   spacing: [0.2, 0.1, 0.1]
+  missing_value: 1.0e35                 # Isabel's land: stored as missing, decoded as NaN

@@ -114,11 +114,23 @@ properties:
           error refuses NaN and Inf, naming the file, variable and counts; fill stores
           input.fill_value in their place and records where they were in a mask array
           (0 finite, 1 NaN, 2 +Inf, 3 -Inf)
+      missing_value:
+        type: [number, array]
+        items: {type: number}
+        default: []
+        description: >
+          the value (or values) that mark missing data in the files, as a land mask's 1e35 or a
+          solver's -9999: a voxel holding exactly one of them (compared in the files' dtype) is
+          stored as missing, whatever nonfinite says (fill_value in its place, 1 in the mask, as
+          NaN under nonfinite fill) and decoded as NaN, as NetCDF's _FillValue is. Without it,
+          ingest warns of a value that looks like one (held by many voxels of a volume, at one
+          end of its range and farther from its other values than ten times their span)
       fill_value:
         type: number
         default: 0.0
         description: >
-          the value stored for NaN and Inf under nonfinite fill; it is part of the data that is
+          the value stored for NaN and Inf under nonfinite fill, and for input.missing_value's
+          voxels; it is part of the data that is
           normalised and compressed, so choose one inside the variable's range
       spacing:
         type: array
