@@ -2,17 +2,21 @@
 overlay config naming one ``.npy`` a timestep, the DAG run under Snakemake with the default
 config, as a new user runs it (``snakemake --profile profiles/local --configfile ... --cores 2``).
 
-    .venv/bin/python bench/user_data.py [--kinds wide long empty flat thin f64 tiny] [--keep]
+    .venv/bin/python bench/user_data.py [--kinds wide long empty flat thin f64 tiny land land_undeclared] [--keep]
 
 The kinds, made here: ``wide`` one timestep of 8 x 1024 x 1024 (slices in the thousands of
 voxels), ``long`` 120 timesteps of 2 x 32^3 (a blob that drifts, a noisy wave), ``empty`` 4
 timesteps of 40 x 96 x 72 zeros but for thin, sharp filaments, ``flat`` 3 timesteps of one
 256 x 256 slice (2D output), ``thin`` 2 timesteps of 600 x 8 x 12 (slices smaller than the
 network's crop), ``f64`` 5 timesteps of 2 x 20 x 40 x 30 written as float64, one variable
-integer-valued, and ``tiny`` one 32^3 volume of noise. For each: the wall time of the run,
-each stage's wall time and peak memory (its log's last line), the store's ratio and mean PSNR
-against the best baseline's at the store's bytes (metrics/summary.json) and its decode speed
-against SZ3's in the same run.
+integer-valued, ``tiny`` one 32^3 volume of noise, and ``land`` 4 timesteps of 2 x 24 x 96 x 96
+(a temperature in kelvin and a wind) whose land is 1e35, as Hurricane Isabel's raw files mark it,
+run with ``input.missing_value: 1.0e35`` in the overlay (``land_undeclared``: the same files
+without it). For each: the wall time of the run, each stage's wall time and peak memory (its
+log's last line), the store's ratio and mean PSNR against the best baseline's at the store's
+bytes (metrics/summary.json), its decode speed against SZ3's in the same run, the variables
+ingest warned of as holding a value that looks like a mark of missing data, and for ``land``
+whether the store decodes NaN exactly where the files had 1e35.
 """
 
 from __future__ import annotations
@@ -81,13 +85,27 @@ def make(kind: str, folder: Path) -> tuple[int, ...]:
         return (len(vols), *vols[0].shape)
     elif kind == "tiny":
         vols = [rng.standard_normal((1, 32, 32, 32))]
+    elif kind in ("land", "land_undeclared"):  # as Hurricane Isabel's raw files mark land: 1e35
+        z, y, x = np.meshgrid(np.linspace(0, 1, 24), np.linspace(0, 1, 96), np.linspace(0, 1, 96), indexing="ij")
+        coast = 0.35 + 0.1 * np.sin(7 * y)
+        vols = []
+        for t in range(4):
+            kelvin = 300 - 40 * z + 3 * np.sin(9 * x + 0.4 * t) * np.cos(5 * y) + 0.2 * rng.standard_normal(x.shape)
+            wind = 20 * np.cos(6 * y - 0.3 * t) * (1 - z) + 0.5 * rng.standard_normal(x.shape)
+            both = np.stack([kelvin, wind])
+            both[:, (x < coast) & (z < 0.3)] = 1e35
+            vols.append(both)
     else:
         raise SystemExit(f"unknown kind {kind!r}")
     _save(folder, vols)
     return (len(vols), *vols[0].shape)
 
 
-KINDS = ("tiny", "thin", "f64", "flat", "empty", "long", "wide")
+KINDS = ("tiny", "thin", "f64", "flat", "empty", "long", "wide", "land", "land_undeclared")
+#: what a kind's overlay adds to the README's: the value its files mark missing data with
+DECLARED = {"land": "  missing_value: 1.0e35\n"}
+#: ingest's warning of a value that looks like a mark of missing data (cvr.ingest._warn_suspects)
+SUSPECT = re.compile(r"variable (\S+) holds (\S+) in (\d+) voxels")
 STAGE = re.compile(r"(\w+) finished in ([\d.]+) s; peak memory \(RSS\) (\d+) MB")
 
 
@@ -95,7 +113,7 @@ def run(kind: str, work: Path) -> dict:
     shape = make(kind, work / "data" / kind)
     overlay = work / f"{kind}.yaml"
     overlay.write_text(f"dataset: {kind}\nresults: {work / 'results'}\nsynthetic:\n  enabled: false\n"
-                       f"input:\n  glob: {work / 'data' / kind}/step_*.npy\n")  # fmt: skip
+                       f"input:\n  glob: {work / 'data' / kind}/step_*.npy\n{DECLARED.get(kind, '')}")  # fmt: skip
     snakemake = Path(sys.executable).parent / "snakemake"
     start = time.perf_counter()
     with open(work / f"{kind}.log", "w") as log:
@@ -104,6 +122,16 @@ def run(kind: str, work: Path) -> dict:
     seconds = time.perf_counter() - start
     out = {"shape": list(shape), "seconds": seconds, "status": rc, "stages": {}}
     d = work / "results" / kind
+    ingest_log = d / "logs" / "ingest.log"
+    out["warned_missing"] = sorted({m[0] for m in SUSPECT.findall(ingest_log.read_text())}) if ingest_log.exists() \
+        else []  # fmt: skip
+    if kind in DECLARED and (d / "latent.zarr").exists():  # the land decodes as NaN, and nothing else does
+        from cvr.formats.latent import LatentStore
+
+        store = LatentStore(d / "latent.zarr", device="cpu")
+        files = [np.load(work / "data" / kind / f"step_{t}.npy") for t in range(store.shape[0])]
+        out["nan_where_missing"] = all(np.array_equal(np.isnan(store.decode_timestep(t)), f == np.float32(1e35))
+                                       for t, f in enumerate(files))  # fmt: skip
     for path in sorted((d / "logs").glob("*.log")):
         found = STAGE.findall(path.read_text())
         if found:
@@ -129,8 +157,9 @@ def main() -> None:
     print("the README's user-data path (snakemake --profile profiles/local --configfile OVERLAY --cores 2), "
           "default config; stage times and peak memory from each stage's log\n")  # fmt: skip
     print("| kind | T x K x Z x Y x X | exit | wall (s) | train (s) | encode (s, MB) | metrics (s) | curve (s) | "
-          "store ratio | store PSNR | best baseline | its PSNR | dB ahead | decode Mvox/s (SZ3's) |")
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |")
+          "store ratio | store PSNR | best baseline | its PSNR | dB ahead | decode Mvox/s (SZ3's) | "
+          "warned of a mark of missing data |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | --- |")
     for kind in args.kinds:
         r = rows[kind] = run(kind, work)
         st = r["stages"]
@@ -148,8 +177,11 @@ def main() -> None:
                     f"{s['decompress_mvox_s']:.1f} ({r['sz3_decompress_mvox_s']:.0f}) |")  # fmt: skip
         else:
             tail = "- | - | - | - | - | - |"
+        warned = ", ".join(r["warned_missing"]) or "no"
+        if "nan_where_missing" in r:
+            warned += f" (declared; NaN exactly where missing: {r['nan_where_missing']})"
         print(f"| {kind} | {' x '.join(map(str, r['shape']))} | {r['status']} | {r['seconds']:.0f} | {sec('train')} | "
-              f"{enc} | {sec('metrics')} | {sec('curve')} | {tail}", flush=True)  # fmt: skip
+              f"{enc} | {sec('metrics')} | {sec('curve')} | {tail} {warned} |", flush=True)  # fmt: skip
     peak = max((v["peak_mb"] for r in rows.values() for v in r["stages"].values()), default=0)
     print(f"\nevery run exited 0: {all(r['status'] == 0 for r in rows.values())}; the largest peak memory of "
           f"any stage: {peak} MB")  # fmt: skip

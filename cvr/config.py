@@ -88,9 +88,10 @@ def _numbers_read_as_text(config: dict, errors: list) -> bool:
     made that number, in place; whether any was."""
     changed = False
     for error in errors:
-        wanted = error.validator_value if isinstance(error.validator_value, list) else [error.validator_value]
-        text = error.instance
-        if error.validator != "type" or not isinstance(text, str) or not _NUMBER.match(text.strip()):
+        wanted = error.schema.get("type", []) if isinstance(error.schema, dict) else []
+        wanted = wanted if isinstance(wanted, list) else [wanted]
+        text = error.instance  # refused as text: of the wrong type, or not the text the key takes ("auto")
+        if error.validator not in ("type", "pattern") or not isinstance(text, str) or not _NUMBER.match(text.strip()):
             continue
         value = float(text)
         if "number" not in wanted and not ("integer" in wanted and value.is_integer()):

@@ -44,6 +44,7 @@ def describe(path) -> dict:
                                              "per_variable": eb["per_variable"]},
         "nonfinite_restored": bool(a.get("nonfinite")),
         "missing_value": list((a.get("nonfinite") or {}).get("missing_value") or []),
+        "suspected_missing_value": (a.get("provenance") or {}).get("suspected_missing_value") or {},
         "source_files": provenance.get("source_files", []),
         "reader": provenance.get("reader"),
         "units": {name: store.metadata.get("variables", {}).get(name, {}).get("units") for name in store.variables},
@@ -106,6 +107,10 @@ def text(d: dict) -> str:
         lines.append("  nonfinite  NaN and Inf of the source come back where they were" +
                      (f"; its missing values ({', '.join(f'{v:g}' for v in d['missing_value'])}) as NaN"
                       if d["missing_value"] else ""))  # fmt: skip
+    for name, s in d["suspected_missing_value"].items():  # cvr.ingest.suspected_missing
+        lines.append(f"  check      {name} holds {s['value']:g} in {s['voxels']:,} voxels of timestep {s['timestep']}, "
+                     f"far beyond its other values ({s['other_values'][0]:g} .. {s['other_values'][1]:g}): a mark of "
+                     "missing data? (input.missing_value)")  # fmt: skip
     if d["attrs"]:
         lines.append("  attrs      " + "; ".join(f"{k}: {v}" for k, v in list(d["attrs"].items())[:6])[:200])
     files = d["source_files"]

@@ -147,6 +147,43 @@ def suspected_missing(vol: np.ndarray) -> tuple[float, int, float, float] | None
     return None
 
 
+def _halved(a: np.ndarray) -> np.ndarray:
+    """Sums of two neighbours along every axis longer than one (the last alone where it is odd)."""
+    for axis in range(a.ndim):
+        if a.shape[axis] > 1:
+            a = np.add.reduceat(a, np.arange(0, a.shape[axis], 2), axis=axis)
+    return a
+
+
+def filled(vol: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """``vol`` with each voxel not ``known`` given a value from the known ones around it
+    (``input.fill_value: auto``), float32: push-pull, the known voxels averaged over blocks of 2,
+    4, 8, ... until every block holds one, each hole then taking its smallest block's mean. The
+    filled values lie within the known ones' range and follow them, so that a land mask neither
+    widens the variable's range (and so every error bound and PSNR measured against it) nor
+    leaves an edge for the codecs to spend bytes on; they are decoded as NaN, not as data."""
+    if known.all():
+        return vol
+    if not known.any():  # nothing to follow: the volume's every voxel missing
+        return np.zeros(vol.shape, np.float32)
+    weight = known.astype(np.float64)
+    mean = np.where(known, vol, 0).astype(np.float64)
+    levels = []
+    while True:
+        levels.append((mean, weight > 0))
+        if weight.all():
+            break
+        total, weight = _halved(mean * weight), _halved(weight)
+        mean = np.divide(total, weight, out=np.zeros_like(total), where=weight > 0)
+    value = levels[-1][0]
+    for mean, held in reversed(levels[:-1]):
+        for axis in range(value.ndim):
+            if mean.shape[axis] > 1:
+                value = np.repeat(value, 2, axis=axis)
+        value = np.where(held, mean, value[tuple(slice(0, n) for n in mean.shape)])
+    return np.where(known, vol, value.astype(np.float32))
+
+
 def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> tuple[np.ndarray, dict]:
     """To float32, with the nonfinite policy applied to NaN, Inf and the values ``input.missing_value``
     names; the counts of what was found, and a value that looks like a mark of missing data."""
@@ -192,7 +229,7 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
     mask[nan] = MASK_CODES["nan"]
     mask[pos] = MASK_CODES["posinf"]
     mask[neg] = MASK_CODES["neginf"]
-    vol = np.where(finite, vol, np.float32(inp["fill_value"]))
+    vol = filled(vol, finite) if inp["fill_value"] == "auto" else np.where(finite, vol, np.float32(inp["fill_value"]))
     counts["mask"] = mask
     counts["suspect"] = suspected_missing(np.where(finite, vol, np.nan))
     return vol, counts
@@ -229,7 +266,7 @@ def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, 
         "nonfinite_policy": inp["nonfinite"],
         "missing_value": missing_values(inp),
         "suspected_missing_value": _suspects(p.names, results),
-        "fill_value": float(inp["fill_value"]) if fill else None,
+        "fill_value": None if not fill else "auto" if inp["fill_value"] == "auto" else float(inp["fill_value"]),
         "nonfinite_and_rounded": {
             n: {**dict(zip(("nan", "posinf", "neginf", "rounded", "missing"), map(int, counts[j]), strict=True)),
                 "max_abs_rounding": float(moved[j])}
@@ -298,7 +335,7 @@ def _suspects(names: list[str], results: list[dict]) -> dict:
 def _warn_suspects(names: list[str], results: list[dict]) -> None:
     for name, s in _suspects(names, results).items():
         log.warning("ingest: variable %s holds %g in %d voxels of timestep %s (%s), far beyond its other values "
-                    "(%g .. %g): if it marks missing data, set input.missing_value: %g and input.nonfinite: fill; "
+                    "(%g .. %g): if it marks missing data, set input.missing_value: %g; "
                     "as data it sets the range that every error bound and PSNR is measured against", name,
                     s["value"], s["voxels"], s["timestep"], s["file"], *s["other_values"], s["value"])  # fmt: skip
 

@@ -296,6 +296,22 @@ def _time_table(attrs: dict) -> list[str]:
             f"<table><tr><th>variable</th>{head}</tr>{rows}</table>"]
 
 
+def _suspected_missing(attrs: dict) -> list[str]:
+    """A warning, first thing, where ingest found a value that looks like a mark of missing data
+    that the config did not name (cvr.ingest.suspected_missing): the store's errors and PSNR are
+    then measured against a range it sets."""
+    found = (attrs.get("provenance") or {}).get("suspected_missing_value") or {}
+    items = [f"{html.escape(name)} holds {s['value']:g} in {s['voxels']:,} voxels of timestep "
+             f"{html.escape(str(s['timestep']))}, far beyond its other values ({s['other_values'][0]:g} .. "
+             f"{s['other_values'][1]:g})" for name, s in found.items()]  # fmt: skip
+    if not items:
+        return []
+    return [f"<p style='border:2px solid #c60;padding:6px'><b>Check the input:</b> {'; '.join(items)}. If such "
+            "a value marks missing data (land, masked cells), name it in <code>input.missing_value</code> and "
+            "run again: as data it sets the range that every error, bound and PSNR below is measured against, "
+            "and the variable's other values may come back as one.</p>"]
+
+
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     where = layout.under(dataset_dir)
     summary = read_json(where["summary"], "metrics summary")
@@ -318,6 +334,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         f"<p>{t} timesteps &times; {k} variables ({html.escape(', '.join(named))}) "
         f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
         f"codec <code>{html.escape(store.codec_line())}</code>; cvr {__version__}.</p>",
+        *_suspected_missing(attrs),
         *_choice(attrs),
         "<h2>Size</h2><table>",
         f"<tr><th>raw float32</th><td>{b['raw_bytes']:,} B</td></tr>",

@@ -41,8 +41,8 @@ def write_npy(root: Path, inp: dict) -> np.ndarray:
 
 
 def write_raw(root: Path, inp: dict) -> np.ndarray:
-    """Isabel's layout, its land 1e35 (the example's input.missing_value): stored as missing,
-    input.fill_value (0) in raw.zarr there."""
+    """Isabel's layout, its land 1e35 (the example's input.missing_value): stored as missing (NaN
+    in what is returned: raw.zarr holds input.fill_value's there)."""
     data = fields(3)
     data[:, :, :4, :5, :6] = np.float32(1e35)
     folder = root / "data" / "hurricane"
@@ -51,7 +51,7 @@ def write_raw(root: Path, inp: dict) -> np.ndarray:
         for v, name in enumerate(inp["variables"]):
             data[t, v].tofile(folder / f"{name}f{t + 1:02d}.bin.f32")
     inp["raw"]["shape"] = list(SHAPE)
-    return np.where(data == np.float32(1e35), np.float32(0), data)
+    return np.where(data == np.float32(1e35), np.float32(np.nan), data)
 
 
 def write_hdf5(root: Path, inp: dict) -> np.ndarray:
@@ -78,9 +78,7 @@ def write_netcdf(root: Path, inp: dict) -> np.ndarray:
     ds = xr.Dataset({name: (dims, data[:, v]) for v, name in enumerate(["theta", "qv", "prs"])},
                     coords={"time": np.arange(T) * 60.0})  # fmt: skip
     ds.to_netcdf(folder / "cm1out.nc")
-    out = data[:, :2].copy()
-    out[np.isnan(out)] = inp["fill_value"]
-    return out
+    return data[:, :2].copy()
 
 
 def write_zarr(root: Path, inp: dict) -> np.ndarray:
@@ -99,6 +97,16 @@ def test_every_example_has_a_writer_and_is_in_the_inputs_page():
     page = (ROOT / "docs" / "inputs.md").read_text()
     for name in EXAMPLES:
         assert f"](../config/examples/{name}.yaml)" in page, f"docs/inputs.md does not link config/examples/{name}.yaml"
+
+
+def assert_holds(values: np.ndarray, expected: np.ndarray) -> None:
+    """raw.zarr's ``values`` are ``expected`` exactly where it has a value; where it has NaN (missing),
+    input.fill_value: auto's, inside the range of the variable's known values in that volume."""
+    known = ~np.isnan(expected)
+    assert np.array_equal(values[known], expected[known])
+    for t, k in zip(*np.nonzero((~known).any(axis=(2, 3, 4))), strict=True):
+        held = expected[t, k][known[t, k]]
+        assert held.min() <= values[t, k][~known[t, k]].min() and values[t, k][~known[t, k]].max() <= held.max()
 
 
 def example(tmp_path: Path, name: str) -> tuple[dict, np.ndarray]:
@@ -139,7 +147,7 @@ def test_the_example_config_ingests_its_format(tmp_path, name):
     assert main(["ingest", "--config", text, "--out", str(d / "raw.zarr")]) == 0
     assert main(["normalise", "--config", text, "--raw", str(d / "raw.zarr"), "--out", str(d / "stats.json")]) == 0
     raw = zarr.open_group(d / "raw.zarr", mode="r")
-    assert np.array_equal(raw["data"][:], expected)
+    assert_holds(raw["data"][:], expected)
     assert raw.attrs["reader"]["format"] == name
     assert (d / "stats.json").is_file()
     if name == "raw":  # the land, masked as NaN is

@@ -356,6 +356,23 @@ def test_missing_values_are_stored_as_missing_under_the_default_policy(tmp_path)
     assert_no_store(tmp_path, "again.zarr")
 
 
+def test_the_automatic_fill_follows_the_known_values_and_stays_in_their_range():
+    """fill_value: auto on a ramp of 270 .. 296 (a temperature in kelvin) with a land block and
+    scattered holes: the known voxels untouched, every filled one inside the known range (0, the
+    old default, would have widened it tenfold) and near the ramp, the volume's shape any."""
+    from cvr.ingest import filled
+
+    z, y, x = np.meshgrid(np.arange(9), np.arange(13), np.arange(31), indexing="ij")
+    ramp = (270 + 0.8 * x + 0.1 * y).astype(np.float32)
+    known = ~((x < 10) & (z < 5)) & (RNG.random(ramp.shape) > 0.1)
+    out = filled(ramp, known)
+    assert out.dtype == np.float32 and np.array_equal(out[known], ramp[known])
+    assert ramp[known].min() <= out[~known].min() and out[~known].max() <= ramp[known].max()
+    assert np.abs(out - ramp)[~known].mean() < 3.0  # a plateau at the mean would be 7 off on average
+    assert np.array_equal(filled(ramp, np.ones(ramp.shape, bool)), ramp)
+    assert not filled(ramp, np.zeros(ramp.shape, bool)).any()
+
+
 def test_a_value_that_looks_like_a_mark_of_missing_data_is_warned_of(tmp_path, caplog):
     """1e35 in a share of the voxels, far beyond the rest, is named with the key that handles it
     (and kept in raw.zarr's attrs); a mostly empty field, a two-valued one and a field whose

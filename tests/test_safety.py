@@ -385,6 +385,8 @@ def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
         vol = rng.random((2, 16, 24, 32)).astype(np.float32)
         vol[1, 3, 4, 5 + i] = [np.nan, np.inf, -np.inf][i]
         vol[0, 0, 0, 0] = -9999.0 if i == 2 else vol[0, 0, 0, 0]  # a mark of missing data the config names
+        if i == 1:  # and one it does not: warned of, and kept in the store for the report and cvr info
+            vol[1, 0, :4, :4] = 1e30
         np.save(src / f"t{i}.npy", vol)
     user = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False},
                             "input": {**cfg["input"], "glob": str(src / "t*.npy"), "format": "npy",
@@ -398,6 +400,14 @@ def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
     assert np.isneginf(decoded[2, 1, 3, 4, 7]) and np.isnan(decoded[2, 0, 0, 0, 0])
     assert np.isfinite(decoded).sum() == decoded.size - 4
     assert store.bytes["mask_bytes"] > 0
+    from cvr.info import describe, text
+    from cvr.report import _suspected_missing
+
+    found = store.attrs["provenance"]["suspected_missing_value"]
+    assert list(found) == ["var1"] and found["var1"]["voxels"] == 16 and found["var1"]["timestep"] == "t1"
+    assert "var1 holds 1e+30 in 16 voxels" in text(describe(tmp_path / "latent.zarr"))
+    assert "input.missing_value" in _suspected_missing(store.attrs)[0]
+    assert _suspected_missing({"provenance": {}}) == []
 
 
 # --- 7: precision ---------------------------------------------------------------------------

@@ -145,6 +145,9 @@ def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, p
     bound held against raw.zarr, the one requested and the source's float32 rounding.
     """
     t, k, z, y, x = shape
+    provenance = {"source_files": raw_attrs.get("source_files", []), "reader": raw_attrs.get("reader")}
+    if raw_attrs.get("suspected_missing_value"):  # values ingest took for marks of missing data, not named
+        provenance["suspected_missing_value"] = raw_attrs["suspected_missing_value"]
     return {
         "cvr_output": "latent",
         "format": "cvr-latent",
@@ -157,7 +160,7 @@ def store_attrs(*, model: dict | None, training: dict, raw_attrs: dict, shape, p
         "timesteps": raw_attrs["timesteps"],
         "spacing": raw_attrs.get("spacing", [1.0, 1.0, 1.0]),
         "metadata": raw_attrs.get("metadata"),  # cvr.metadata: units, coordinates, times of the source
-        "provenance": {"source_files": raw_attrs.get("source_files", []), "reader": raw_attrs.get("reader")},
+        "provenance": provenance,
         "shape": [t, k, z, y, x],
         "padding": None if pad is None else {"y": [0, pad[0]], "x": [0, pad[1]]},
         "slice_axis": "z",

@@ -126,12 +126,16 @@ properties:
           ingest warns of a value that looks like one (held by many voxels of a volume, at one
           end of its range and farther from its other values than ten times their span)
       fill_value:
-        type: number
-        default: 0.0
+        type: [number, string]
+        pattern: "^auto$"
+        default: auto
         description: >
-          the value stored for NaN and Inf under nonfinite fill, and for input.missing_value's
-          voxels; it is part of the data that is
-          normalised and compressed, so choose one inside the variable's range
+          what raw.zarr holds where a voxel is missing (NaN and Inf under nonfinite fill, and
+          input.missing_value's voxels): auto, a value from the known voxels around it (their
+          means over growing blocks, so within the variable's range and following it), or a
+          number, the same everywhere; it is part of the data that is normalised and compressed
+          (a number outside a variable's range widens the range that error bounds and PSNR are
+          measured against), and decodes as NaN or Inf where those were
       spacing:
         type: array
         items: {type: number, exclusiveMinimum: 0}
