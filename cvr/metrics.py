@@ -55,8 +55,10 @@ FIELDS = ["timestep", "variable", "method", "bytes", "ratio", "bits_per_value", 
           "decompress_mvox_s"]  # fmt: skip
 
 
-def score_codec(codec, ref: np.ndarray, budget: int, span: float, ssim_window: int | None) -> dict:
-    """Compress ``ref`` to ``budget`` bytes, decompress, and measure everything.
+def score_codec(codec, ref: np.ndarray, budget: int, span: float, ssim_window: int | None,
+                known: np.ndarray | None = None) -> dict:  # fmt: skip
+    """Compress ``ref`` to ``budget`` bytes, decompress, and measure everything (the errors at the
+    ``known`` voxels alone where given: :func:`cvr.quality.error_metrics`).
 
     Compress throughput is of one encode at the knob that matched the bytes (what a user
     who knows the knob pays); ``match_seconds`` is the whole search.
@@ -74,7 +76,7 @@ def score_codec(codec, ref: np.ndarray, budget: int, span: float, ssim_window: i
         "compress_mvox_s": vox / t_compress / 1e6,
         "decompress_mvox_s": vox / t_decompress / 1e6,
         "match_seconds": t_match,
-        **error_metrics(ref, rec, span, ssim_window),
+        **error_metrics(ref, rec, span, ssim_window, known),
     }
 
 
@@ -127,10 +129,19 @@ class _Inputs:
         self.vmin, self.span = ranges(load_stats(stats_path, self.raw))
         self.store = LatentStore(latent_path, device=config["train"]["device"], nonfinite="fill")
         self.names = list(self.raw.attrs["variables"])
+        self.mask = self.raw.get("mask", None)
         use_all_cores()  # map_timesteps shares them out among its workers
 
     def unit(self, volume: np.ndarray, v: int) -> np.ndarray:
         return to_unit(volume, self.vmin[v], self.span[v])
+
+    def known(self, i: int, v: int) -> np.ndarray | None:
+        """Where volume (i, v) had a value in the source (raw.zarr's mask 0: not NaN, Inf or a
+        missing value); None where every voxel did (no mask, or none masked there)."""
+        if self.mask is None:
+            return None
+        known = np.asarray(self.mask[i, v]) == 0
+        return None if known.all() else known
 
     @property
     def budget(self) -> int:
@@ -209,7 +220,7 @@ def candidate_rows(config: dict, inp: _Inputs, stores) -> tuple[list, dict]:
             decoded, seconds = timed(store.decode_timestep, i, "original")
             return [{"timestep": i, "variable": inp.names[v], "ratio": inp.voxels * 4 / per_volume,
                      **_store_row(store, method, per_volume, inp.voxels, seconds / inp.k, inp.unit(volume[v], v),
-                                  inp.unit(decoded[v], v), inp.span[v], window)}
+                                  inp.unit(decoded[v], v), inp.span[v], window, inp.known(i, v))}
                     for v in range(inp.k)]  # fmt: skip
 
         rows += [r for part in map_timesteps(one_timestep, list(range(inp.t)), config, desc="candidate")
@@ -244,12 +255,12 @@ def metrics_gather(config: dict, raw_path, stats_path, latent_path, block_paths,
 
 
 def _store_row(store: LatentStore, method: str, nbytes: float, voxels: int, seconds: float, ref: np.ndarray,
-               rec: np.ndarray, span: float, window: int | None) -> dict:  # fmt: skip
+               rec: np.ndarray, span: float, window: int | None, known: np.ndarray | None = None) -> dict:  # fmt: skip
     """A store's row for one volume: its bytes a volume, the encode stage's throughput, the
     decode's (``seconds`` for this volume) and the errors of ``rec`` against ``ref``."""
     return {"method": method, "bytes": nbytes, "stored_bytes": nbytes, "bits_per_value": 8 * nbytes / voxels,
             "compress_mvox_s": store.attrs.get("timing", {}).get("encode_mvox_s"),
-            "decompress_mvox_s": voxels / seconds / 1e6, **error_metrics(ref, rec, span, window)}  # fmt: skip
+            "decompress_mvox_s": voxels / seconds / 1e6, **error_metrics(ref, rec, span, window, known)}  # fmt: skip
 
 
 def _decode_seconds(store: LatentStore, timesteps, device: str) -> dict[int, float]:
@@ -300,13 +311,13 @@ def _metric_rows(config: dict, inp: _Inputs, timesteps) -> list[dict]:
         if store:
             decoded_all = inp.store.decode_timestep(i, "original")  # its time: decode_seconds, a variable's share
         for v in range(k):
-            ref = inp.unit(volume[v], v)
+            ref, known = inp.unit(volume[v], v), inp.known(i, v)
             if store:
                 decoded, seconds = decoded_all[v], decode_seconds[i] / k
                 out[None, v] = _store_row(inp.store, inp.store.method, ae_bytes, voxels, seconds, ref,
-                                          inp.unit(decoded, v), inp.span[v], window)  # fmt: skip
+                                          inp.unit(decoded, v), inp.span[v], window, known)  # fmt: skip
             for c in mine:
-                out[c, v] = score_codec(codecs[c], ref, budget, inp.span[v], window)
+                out[c, v] = score_codec(codecs[c], ref, budget, inp.span[v], window, known)
         for (_, v), r in out.items():
             r.update(timestep=i, variable=inp.names[v], ratio=voxels * 4 / r["bytes"])
         return out
@@ -354,7 +365,7 @@ def _rebalanced(config: dict, inp: _Inputs, rows: list[dict]) -> list[dict]:
         by_name = {c.name: c for c in build_baselines(config["metrics"])}
         volume, out = inp.data[i], {}
         for method, v, more in again[i]:
-            row = score_codec(by_name[method], inp.unit(volume[v], v), more, inp.span[v], window)
+            row = score_codec(by_name[method], inp.unit(volume[v], v), more, inp.span[v], window, inp.known(i, v))
             row.update(timestep=i, variable=inp.names[v], ratio=inp.voxels * 4 / row["bytes"], budget=more)
             out[method, inp.names[v]] = row
         return out
@@ -444,15 +455,15 @@ def compute_curve(config: dict, raw_path, stats_path, latent_path, out_dir, summ
     def one_part(part: tuple[int, int, float | None]) -> list[dict]:
         """Volume (i, v)'s rows at one ``target`` ratio (each baseline), or the store's (None)."""
         i, v, target = part
-        ref = inp.unit(np.asarray(inp.data[i, v]), v)
+        ref, known = inp.unit(np.asarray(inp.data[i, v]), v), inp.known(i, v)
         if target is None:
             decoded = inp.unit(inp.store.decode_volume(i, v, "original"), v)
             ae_bytes = inp.store.bytes["total_bytes"] / (inp.t * inp.k)
             rows = [{"target_ratio": raw_volume_bytes / ae_bytes, "method": inp.store.method, "bytes": ae_bytes,
-                     **error_metrics(ref, decoded, inp.span[v], window)}]  # fmt: skip
+                     **error_metrics(ref, decoded, inp.span[v], window, known)}]  # fmt: skip
         else:
             budget = int(raw_volume_bytes / target)
-            rows = [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window)}
+            rows = [{"target_ratio": target, **score_codec(c, ref, budget, inp.span[v], window, known)}
                     for c in build_baselines(mcfg, paper_rows=False)]  # fmt: skip
         for r in rows:
             r.update(timestep=i, variable=inp.names[v], ratio=raw_volume_bytes / r["bytes"])

@@ -67,13 +67,18 @@ def _ssim_slices(reference: np.ndarray, reconstruction: np.ndarray, w: int, data
 
 
 def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float = 1.0,
-                  ssim_window: int | None = None) -> dict:  # fmt: skip
+                  ssim_window: int | None = None, known: np.ndarray | None = None) -> dict:  # fmt: skip
     """Errors of ``reconstruction`` against ``reference``, both normalised to [0, 1].
 
-    ``span`` (the variable's max - min) gives the largest error in original units.
+    ``span`` (the variable's max - min) gives the largest error in original units. ``known``:
+    where given, the voxels the source had a value at (raw.zarr's mask 0): the errors are of
+    those alone (a missing voxel's stored stand-in decodes as NaN, not as data; SSIM's windows
+    still run over every voxel); a volume with none known has no error.
     """
     ref = reference.astype(np.float64)
     diff = reconstruction.astype(np.float64) - ref
+    if known is not None and not known.all():
+        ref, diff = (ref[known], diff[known]) if known.any() else (np.zeros(1), np.zeros(1))
     mse = float(np.mean(diff**2))
     value_range = float(ref.max() - ref.min())
     max_abs = float(np.max(np.abs(diff)))

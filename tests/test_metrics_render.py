@@ -115,3 +115,23 @@ def test_a_mean_psnr_counts_an_exact_volume_at_the_ceiling_not_leaving_it_out():
     assert mean_psnr([250.0, 50.0]) == pytest.approx((PSNR_CEILING + 50.0) / 2)  # at most the ceiling
     assert mean_psnr([math.inf, math.inf]) is None and mean_psnr([]) is None  # exact everywhere: no figure
 
+
+
+def test_errors_are_of_the_voxels_the_source_had_a_value_at():
+    """A masked region (land) whose stand-in came back far off does not count, the known voxels'
+    errors are numpy's; no known voxel, no error; every voxel known is the plain figure."""
+    from cvr.quality import error_metrics
+
+    rng = np.random.default_rng(1)
+    ref = rng.random((4, 6, 8))
+    rec = ref + 0.01 * rng.standard_normal(ref.shape)
+    known = np.ones(ref.shape, bool)
+    known[:, :2] = False
+    rec[~known] = 5.0  # the land's stand-in, far off
+    got = error_metrics(ref, rec, 2.0, None, known)
+    diff = (rec - ref)[known]
+    assert got["mse"] == pytest.approx(np.mean(diff**2)) and got["max_abs_error"] == pytest.approx(np.abs(diff).max())
+    assert got["max_abs_error_original"] == pytest.approx(2 * np.abs(diff).max())
+    assert error_metrics(ref, rec)["max_abs_error"] > 3.9  # unmasked: the land counted
+    assert error_metrics(ref, rec, known=np.zeros(ref.shape, bool))["mse"] == 0.0
+    assert error_metrics(ref, rec, known=np.ones(ref.shape, bool)) == error_metrics(ref, rec)

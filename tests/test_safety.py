@@ -10,6 +10,7 @@ requests, 10 a misleading message; and a bounded fuzz loop over the golden store
 
 from __future__ import annotations
 
+import csv
 import http.client
 import json
 import os
@@ -408,6 +409,26 @@ def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
     assert "var1 holds 1e+30 in 16 voxels" in text(describe(tmp_path / "latent.zarr"))
     assert "input.missing_value" in _suspected_missing(store.attrs)[0]
     assert _suspected_missing({"provenance": {}}) == []
+    # the metrics score the voxels the source had a value at: the missing one of timestep 2 is left out
+    import zarr
+
+    from cvr.formats.stats import load_stats, ranges
+    from cvr.metrics import compute_metrics
+    from cvr.quality import error_metrics
+
+    scored = cvr_config.load({**user, "metrics": {"wavelets": ["db1"], "baselines": ["sz3"], "candidates": False,
+                                                  "paper_wavelet_rows": False}})  # fmt: skip
+    compute_metrics(scored, tmp_path / "raw.zarr", tmp_path / "stats.json", tmp_path / "latent.zarr", tmp_path / "m")
+    with open(tmp_path / "m" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    mine = next(r for r in rows if r["method"] == store.method and r["timestep"] == "2" and r["variable"] == "var0")
+    vmin, span = ranges(load_stats(tmp_path / "stats.json"))
+    ref = (zarr.open_group(tmp_path / "raw.zarr", mode="r")["data"][2, 0] - vmin[0]) / span[0]
+    filled = LatentStore(tmp_path / "latent.zarr", device="cpu", nonfinite="fill").decode_volume(2, 0, "unit")
+    known = np.ones(ref.shape, bool)
+    known[0, 0, 0] = False
+    assert float(mine["mse"]) == pytest.approx(error_metrics(ref, filled, known=known)["mse"], rel=1e-6)
+    assert float(mine["mse"]) != pytest.approx(error_metrics(ref, filled)["mse"], rel=1e-6)  # not every voxel's
 
 
 # --- 7: precision ---------------------------------------------------------------------------
