@@ -115,7 +115,7 @@ properties:
           input.fill_value in their place and records where they were in a mask array
           (0 finite, 1 NaN, 2 +Inf, 3 -Inf)
       missing_value:
-        type: [number, array]
+        type: [number, array, "null"]
         items: {type: number}
         default: []
         description: >
