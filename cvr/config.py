@@ -51,6 +51,9 @@ def _describe(error: jsonschema.ValidationError) -> str:
         return f"{where}: {error.message}"
     if error.validator == "type":
         return f"config key {where} must be of type {error.validator_value}, got {error.instance!r}"
+    word = re.fullmatch(r"\^(\w+)\$", str(error.validator_value)) if error.validator == "pattern" else None
+    if word and "number" in (error.schema.get("type") or []):  # a number, or one word (fill_value's auto)
+        return f"config key {where} must be a number or {word.group(1)}, got {error.instance!r}"
     return f"config key {where}: {error.message}"
 
 
@@ -94,6 +97,8 @@ def _numbers_read_as_text(config: dict, errors: list) -> bool:
         if error.validator not in ("type", "pattern") or not isinstance(text, str) or not _NUMBER.match(text.strip()):
             continue
         value = float(text)
+        if not math.isfinite(value):  # 1e400: left as text, refused as one
+            continue
         if "number" not in wanted and not ("integer" in wanted and value.is_integer()):
             continue
         *parents, last = list(error.absolute_path)

@@ -59,7 +59,9 @@ def test_numbers_yaml_1_1_reads_as_text_are_numbers(tmp_path):
     assert cfg["train"]["max_steps"] == 2000 and isinstance(cfg["train"]["max_steps"], int)
     for bad, key in (({"encode": {"max_abs_error": "1e-3x"}}, "encode.max_abs_error"),
                      ({"train": {"max_steps": "2.5"}}, "train.max_steps"),
-                     ({"input": {"missing_value": ["lots"]}}, "input.missing_value.0")):  # fmt: skip
+                     ({"input": {"missing_value": ["lots"]}}, "input.missing_value.0"),
+                     ({"encode": {"max_abs_error": "1e400"}}, "encode.max_abs_error"),
+                     ({"input": {"fill_value": "zero"}}, "input.fill_value must be a number or auto")):  # fmt: skip
         with pytest.raises(CvrError, match=key.replace(".", r"\.")):
             cvr_config.load(bad)
 
