@@ -429,6 +429,10 @@ def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
     known[0, 0, 0] = False
     assert float(mine["mse"]) == pytest.approx(error_metrics(ref, filled, known=known)["mse"], rel=1e-6)
     assert float(mine["mse"]) != pytest.approx(error_metrics(ref, filled)["mse"], rel=1e-6)  # not every voxel's
+    with open(tmp_path / "m" / "summary.json") as f:  # the encode's own check scores the same voxels
+        summary = json.load(f)
+    ours = next(m for m in summary["methods"] if m["method"] == store.method)
+    assert store.attrs["verified"]["mean_psnr"] == pytest.approx(ours["mean_psnr"], abs=1e-6)
 
 
 # --- 7: precision ---------------------------------------------------------------------------

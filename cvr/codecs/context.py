@@ -110,6 +110,9 @@ class EncodeContext:
                 raise CvrError(f"{path}: timestep {i}, variable {v} decodes {err.max():.3g} from the original, "
                                f"beyond the bound {float(self.bound[v]):.3g}; nothing was written.")  # fmt: skip
             span = float(self.span[v])
+            if self.mask is not None:  # the PSNR of the voxels the source had a value at, as the metrics'
+                known = np.asarray(self.mask[i, v]) == 0
+                err = err[known] if known.any() else np.zeros(1)
             mse = float(np.mean((err / span) ** 2))
             psnrs.append(psnr(mse))
             worst = max(worst, float(err.max() / span))
