@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from cvr.formats.latent import LatentStore
+from cvr.formats.raw import suspect_phrase
 from cvr.metadata import grid, times_text
 
 
@@ -108,9 +109,7 @@ def text(d: dict) -> str:
                      (f"; its missing values ({', '.join(f'{v:g}' for v in d['missing_value'])}) as NaN"
                       if d["missing_value"] else ""))  # fmt: skip
     for name, s in d["suspected_missing_value"].items():  # cvr.ingest.suspected_missing
-        lines.append(f"  check      {name} holds {s['value']:g} in {s['voxels']:,} voxels of timestep {s['timestep']}, "
-                     f"far beyond its other values ({s['other_values'][0]:g} .. {s['other_values'][1]:g}): a mark of "
-                     "missing data? (input.missing_value)")  # fmt: skip
+        lines.append(f"  check      {suspect_phrase(name, s)}: a mark of missing data? (input.missing_value)")
     if d["attrs"]:
         lines.append("  attrs      " + "; ".join(f"{k}: {v}" for k, v in list(d["attrs"].items())[:6])[:200])
     files = d["source_files"]

@@ -125,12 +125,12 @@ def _missing(raw: np.ndarray, values: list[float]) -> np.ndarray | None:
 SUSPECT_SHARE, SUSPECT_LEAST, SUSPECT_GAP = 1e-3, 8, 10.0
 
 
-def suspected_missing(vol: np.ndarray) -> tuple[float, int, float, float] | None:
-    """A value at either end of a float32 volume's range that looks like a mark of missing data, not
-    a value of the field (1e35 over land where the field spans -5000 .. 3000, -9999 beside values
-    of 0 .. 300): (the value, its voxels, the least and the largest of the other values), or None."""
-    finite = np.isfinite(vol)
-    v = vol.reshape(-1) if finite.all() else vol[finite]
+def suspected_missing(vol: np.ndarray, known: np.ndarray | None = None) -> tuple[float, int, float, float] | None:
+    """A value at either end of a float32 volume's range (of its ``known`` voxels where given, else
+    of every voxel: finite) that looks like a mark of missing data, not a value of the field (1e35
+    over land where the field spans -5000 .. 3000, -9999 beside values of 0 .. 300): (the value,
+    its voxels, the least and the largest of the other values), or None."""
+    v = vol.reshape(-1) if known is None else vol[known]
     if v.size < 2:
         return None
     hi, lo = float(v.max()), float(v.min())
@@ -231,7 +231,7 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
     mask[neg] = MASK_CODES["neginf"]
     vol = filled(vol, finite) if inp["fill_value"] == "auto" else np.where(finite, vol, np.float32(inp["fill_value"]))
     counts["mask"] = mask
-    counts["suspect"] = suspected_missing(np.where(finite, vol, np.nan))
+    counts["suspect"] = suspected_missing(vol, finite)
     return vol, counts
 
 
@@ -241,7 +241,7 @@ def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, 
     counts = np.concatenate([r["counts"] for r in results]).sum(axis=0)
     moved = np.concatenate([r["moved"] for r in results]).max(axis=0)
     hashes = {f: h for r in results for f, h in r["hashes"].items()}
-    fill = inp["nonfinite"] == "fill" or bool(missing_values(inp))
+    fill = _masked(inp)
     return {
         "cvr_output": "raw",
         "format": "cvr-raw",
@@ -286,7 +286,7 @@ def ingest(config: dict, out: str | Path) -> Path:
     out = claim(out, "raw", p.files)
     t, k, (z, y, x) = p.t, p.k, p.shape
     chunks, shards, block = _store_layout(config, t, k, p.shape)
-    fill = inp["nonfinite"] == "fill" or bool(missing_values(inp))  # then a mask of what was not there
+    fill = _masked(inp)
     for name, dtype in zip(p.names, p.dtypes, strict=True):
         if dtype.name != "float32":
             log.warning("variable %s is %s in the files; the store holds float32 (values rounded are counted "
@@ -313,12 +313,19 @@ def ingest(config: dict, out: str | Path) -> Path:
 
         write = _BlockWriter(p, inp, data, mask, block, first_use)
         results = map_timesteps(write, range(-(-t // block)), config, desc="ingest")
-        _warn_suspects(p.names, results)
-        group.attrs.update(_raw_attrs(config, p, inp, results, chunks, shards, metadata))
+        attrs = _raw_attrs(config, p, inp, results, chunks, shards, metadata)
+        _warn_suspects(attrs["suspected_missing_value"])
+        group.attrs.update(attrs)
         seal(tmp)
         consolidate(tmp)
     log.info("wrote %s: %d timesteps x %d variables x %s voxels", out, t, k, p.shape)
     return out
+
+
+def _masked(inp: dict) -> bool:
+    """Whether raw.zarr has a mask of the voxels the source had no value at: under nonfinite fill,
+    or where input.missing_value names marks of missing data (stored as missing whatever nonfinite says)."""
+    return inp["nonfinite"] == "fill" or bool(missing_values(inp))
 
 
 def _suspects(names: list[str], results: list[dict]) -> dict:
@@ -332,8 +339,9 @@ def _suspects(names: list[str], results: list[dict]) -> dict:
     return out
 
 
-def _warn_suspects(names: list[str], results: list[dict]) -> None:
-    for name, s in _suspects(names, results).items():
+def _warn_suspects(found: dict) -> None:
+    """Ingest's warning of each value :func:`_suspects` found, with the key that handles it."""
+    for name, s in found.items():
         log.warning("ingest: variable %s holds %g in %d voxels of timestep %s (%s), far beyond its other values "
                     "(%g .. %g): if it marks missing data, set input.missing_value: %g; "
                     "as data it sets the range that every error bound and PSNR is measured against", name,

@@ -33,7 +33,7 @@ from cvr.codecs.base import timed
 from cvr.config import for_stage
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
-from cvr.formats.raw import open_raw
+from cvr.formats.raw import known_at, open_raw
 from cvr.formats.stats import load_stats, ranges, to_unit
 from cvr.outputs import atomic_path, claim, claim_folder, read_json, write_csv, write_json
 from cvr.parallel import block_timesteps, dask_workers, map_timesteps, use_all_cores
@@ -136,12 +136,7 @@ class _Inputs:
         return to_unit(volume, self.vmin[v], self.span[v])
 
     def known(self, i: int, v: int) -> np.ndarray | None:
-        """Where volume (i, v) had a value in the source (raw.zarr's mask 0: not NaN, Inf or a
-        missing value); None where every voxel did (no mask, or none masked there)."""
-        if self.mask is None:
-            return None
-        known = np.asarray(self.mask[i, v]) == 0
-        return None if known.all() else known
+        return known_at(self.mask, i, v)
 
     @property
     def budget(self) -> int:

@@ -19,6 +19,7 @@ from pathlib import Path
 from cvr import __version__, layout
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
+from cvr.formats.raw import suspect_phrase
 from cvr.metadata import with_units
 from cvr.outputs import HTML_GENERATOR, atomic_path, read_json
 from cvr.plots import timesteps_of
@@ -301,9 +302,7 @@ def _suspected_missing(attrs: dict) -> list[str]:
     that the config did not name (cvr.ingest.suspected_missing): the store's errors and PSNR are
     then measured against a range it sets."""
     found = (attrs.get("provenance") or {}).get("suspected_missing_value") or {}
-    items = [f"{html.escape(name)} holds {s['value']:g} in {s['voxels']:,} voxels of timestep "
-             f"{html.escape(str(s['timestep']))}, far beyond its other values ({s['other_values'][0]:g} .. "
-             f"{s['other_values'][1]:g})" for name, s in found.items()]  # fmt: skip
+    items = [html.escape(suspect_phrase(name, s)) for name, s in found.items()]
     if not items:
         return []
     return [f"<p style='border:2px solid #c60;padding:6px'><b>Check the input:</b> {'; '.join(items)}. If such "

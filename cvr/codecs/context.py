@@ -14,7 +14,7 @@ from cvr import error_bound
 from cvr.device import resolve_device
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
-from cvr.formats.raw import open_raw
+from cvr.formats.raw import known_at, open_raw
 from cvr.formats.stats import load_stats, ranges
 from cvr.integrity import ARRAY_CONFIG, consolidate, seal, with_checksum
 from cvr.parallel import dask_workers, use_all_cores
@@ -110,8 +110,8 @@ class EncodeContext:
                 raise CvrError(f"{path}: timestep {i}, variable {v} decodes {err.max():.3g} from the original, "
                                f"beyond the bound {float(self.bound[v]):.3g}; nothing was written.")  # fmt: skip
             span = float(self.span[v])
-            if self.mask is not None:  # the PSNR of the voxels the source had a value at, as the metrics'
-                known = np.asarray(self.mask[i, v]) == 0
+            known = known_at(self.mask, i, v)  # the PSNR of the voxels the source had a value at, as the metrics'
+            if known is not None:
                 err = err[known] if known.any() else np.zeros(1)
             mse = float(np.mean((err / span) ** 2))
             psnrs.append(psnr(mse))

@@ -117,18 +117,17 @@ def _bound_attrs(bound: dict) -> dict:
 
 
 def _nonfinite_attrs(raw_attrs: dict) -> dict:
+    missing = list(raw_attrs.get("missing_value") or [])  # the source's marks of missing data: NaN's code
     out = {
         "mask": "mask",
         "codes": MASK_CODES,
         "fill_value": raw_attrs.get("fill_value"),
-        "note": "mask marks where the source had NaN or Inf; decoding puts them back there "
-        "(cvr decode --fill gives fill_value's decoded stand-in instead)",
-    }
-    if raw_attrs.get("missing_value"):  # the source's marks of missing data: NaN's code, decoded as NaN
-        out["missing_value"] = list(raw_attrs["missing_value"])
-        out["note"] = ("mask marks where the source had NaN or Inf, or a value of missing_value (marked as NaN); "
-                       "decoding puts NaN and Inf back there (cvr decode --fill gives fill_value's decoded "
-                       "stand-in instead)")  # fmt: skip
+        "note": "mask marks where the source had NaN or Inf" + (", or a value of missing_value (marked as NaN)"
+                                                                 if missing else "") +
+        "; decoding puts them back there (cvr decode --fill gives fill_value's decoded stand-in instead)",
+    }  # fmt: skip
+    if missing:
+        out["missing_value"] = missing
     return out
 
 

@@ -1,14 +1,15 @@
 """``raw.zarr``, written by ``cvr ingest``: its layout, its mask codes, and the one way to open it.
 
 A Zarr v3 group with one array ``data`` (T, K, Z, Y, X) float32, dimension names (time,
-variable, z, y, x), and under ``input.nonfinite: fill`` a ``mask`` of the same shape (uint8,
-:data:`MASK_CODES`). Format 2 seals its metadata (:func:`cvr.integrity.seal`).
+variable, z, y, x), and under ``input.nonfinite: fill`` (or with ``input.missing_value``) a
+``mask`` of the same shape (uint8, :data:`MASK_CODES`). Format 2 seals its metadata (:func:`cvr.integrity.seal`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import zarr
 
 from cvr import __version__
@@ -23,6 +24,22 @@ RAW_FORMAT_VERSION = 2  # 1: before it was recorded; 2: the metadata sealed (int
 
 #: codes of the ``mask`` array written under ``input.nonfinite: fill``
 MASK_CODES = {"finite": 0, "nan": 1, "posinf": 2, "neginf": 3}
+
+
+def known_at(mask, i: int, v: int) -> np.ndarray | None:
+    """Where volume (i, v) had a value in the source (``mask`` 0: not NaN, Inf or a missing value);
+    None where every voxel did (no mask, or none masked there)."""
+    if mask is None:
+        return None
+    known = np.asarray(mask[i, v]) == MASK_CODES["finite"]
+    return None if known.all() else known
+
+
+def suspect_phrase(name: str, s: dict) -> str:
+    """What the attrs' ``suspected_missing_value`` say of variable ``name``, in words (the report's
+    and ``cvr info``'s)."""
+    return (f"{name} holds {s['value']:g} in {s['voxels']:,} voxels of timestep {s['timestep']}, far beyond its "
+            f"other values ({s['other_values'][0]:g} .. {s['other_values'][1]:g})")
 
 
 def seal_of(group: zarr.Group) -> str:
