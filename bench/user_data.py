@@ -3,6 +3,7 @@ overlay config naming one ``.npy`` a timestep, the DAG run under Snakemake with 
 config, as a new user runs it (``snakemake --profile profiles/local --configfile ... --cores 2``).
 
     .venv/bin/python bench/user_data.py [--kinds wide long empty flat thin f64 tiny land land_undeclared] [--keep]
+    .venv/bin/python bench/user_data.py --kinds land_netcdf --name user_data_netcdf
 
 The kinds, made here: ``wide`` one timestep of 8 x 1024 x 1024 (slices in the thousands of
 voxels), ``long`` 120 timesteps of 2 x 32^3 (a blob that drifts, a noisy wave), ``empty`` 4
@@ -12,11 +13,13 @@ network's crop), ``f64`` 5 timesteps of 2 x 20 x 40 x 30 written as float64, one
 integer-valued, ``tiny`` one 32^3 volume of noise, and ``land`` 4 timesteps of 2 x 24 x 96 x 96
 (a temperature in kelvin and a wind) whose land is 1e35, as Hurricane Isabel's raw files mark it,
 run with ``input.missing_value: 1.0e35`` in the overlay (``land_undeclared``: the same files
-without it). For each: the wall time of the run, each stage's wall time and peak memory (its
+without it), and ``land_netcdf`` the same fields in one CF NetCDF file (time, z, y, x) whose
+``_FillValue`` is 1e35, run with nothing in the overlay but the file and its variables (the
+file declares its land itself). For each: the wall time of the run, each stage's wall time and peak memory (its
 log's last line), the store's ratio and mean PSNR against the best baseline's at the store's
 bytes (metrics/summary.json), its decode speed against SZ3's in the same run, the variables
 ingest warned of as holding a value that looks like a mark of missing data, and for ``land``
-whether the store decodes NaN exactly where the files had 1e35.
+and ``land_netcdf`` whether the store decodes NaN exactly where the files had 1e35.
 """
 
 from __future__ import annotations
@@ -85,7 +88,7 @@ def make(kind: str, folder: Path) -> tuple[int, ...]:
         return (len(vols), *vols[0].shape)
     elif kind == "tiny":
         vols = [rng.standard_normal((1, 32, 32, 32))]
-    elif kind in ("land", "land_undeclared"):  # as Hurricane Isabel's raw files mark land: 1e35
+    elif kind in ("land", "land_undeclared", "land_netcdf"):  # as Hurricane Isabel's raw files mark land: 1e35
         z, y, x = np.meshgrid(np.linspace(0, 1, 24), np.linspace(0, 1, 96), np.linspace(0, 1, 96), indexing="ij")
         coast = 0.35 + 0.1 * np.sin(7 * y)
         vols = []
@@ -95,15 +98,29 @@ def make(kind: str, folder: Path) -> tuple[int, ...]:
             both = np.stack([kelvin, wind])
             both[:, (x < coast) & (z < 0.3)] = 1e35
             vols.append(both)
+        if kind == "land_netcdf":  # CF: the land NaN in xarray, 1e35 in the file, its _FillValue
+            import xarray as xr
+
+            both = np.asarray(vols, dtype=np.float32)
+            both[both == np.float32(1e35)] = np.nan
+            dims = ("time", "z", "y", "x")
+            ds = xr.Dataset({name: (dims, both[:, v], {"units": unit}) for v, (name, unit) in
+                             enumerate((("temperature", "K"), ("wind", "m s-1")))})  # fmt: skip
+            folder.mkdir(parents=True, exist_ok=True)
+            ds.to_netcdf(folder / "run.nc", encoding={n: {"_FillValue": np.float32(1e35)} for n in ds.data_vars})
+            return both.shape
     else:
         raise SystemExit(f"unknown kind {kind!r}")
     _save(folder, vols)
     return (len(vols), *vols[0].shape)
 
 
-KINDS = ("tiny", "thin", "f64", "flat", "empty", "long", "wide", "land", "land_undeclared")
+KINDS = ("tiny", "thin", "f64", "flat", "empty", "long", "wide", "land", "land_undeclared", "land_netcdf")
 #: what a kind's overlay adds to the README's: the value its files mark missing data with
 DECLARED = {"land": "  missing_value: 1.0e35\n"}
+#: a kind whose files declare their own marks of missing data: its overlay's input section
+SELF_DECLARED = {"land_netcdf": "input:\n  files: [{folder}/run.nc]\n  variables: [temperature, wind]\n"
+                                "  axis_order: tzyx\n"}
 #: ingest's warning of a value that looks like a mark of missing data (cvr.ingest._warn_suspects)
 SUSPECT = re.compile(r"variable (\S+) holds (\S+) in (\d+) voxels")
 STAGE = re.compile(r"(\w+) finished in ([\d.]+) s; peak memory \(RSS\) (\d+) MB")
@@ -112,8 +129,10 @@ STAGE = re.compile(r"(\w+) finished in ([\d.]+) s; peak memory \(RSS\) (\d+) MB"
 def run(kind: str, work: Path) -> dict:
     shape = make(kind, work / "data" / kind)
     overlay = work / f"{kind}.yaml"
-    overlay.write_text(f"dataset: {kind}\nresults: {work / 'results'}\nsynthetic:\n  enabled: false\n"
-                       f"input:\n  glob: {work / 'data' / kind}/step_*.npy\n{DECLARED.get(kind, '')}")  # fmt: skip
+    folder = work / "data" / kind
+    section = SELF_DECLARED[kind].format(folder=folder) if kind in SELF_DECLARED else \
+        f"input:\n  glob: {folder}/step_*.npy\n{DECLARED.get(kind, '')}"  # fmt: skip
+    overlay.write_text(f"dataset: {kind}\nresults: {work / 'results'}\nsynthetic:\n  enabled: false\n{section}")
     snakemake = Path(sys.executable).parent / "snakemake"
     start = time.perf_counter()
     with open(work / f"{kind}.log", "w") as log:
@@ -125,11 +144,17 @@ def run(kind: str, work: Path) -> dict:
     ingest_log = d / "logs" / "ingest.log"
     out["warned_missing"] = sorted({m[0] for m in SUSPECT.findall(ingest_log.read_text())}) if ingest_log.exists() \
         else []  # fmt: skip
-    if kind in DECLARED and (d / "latent.zarr").exists():  # the land decodes as NaN, and nothing else does
-        from cvr.formats.latent import LatentStore
+    if (kind in DECLARED or kind in SELF_DECLARED) and (d / "latent.zarr").exists():  # the land decodes as NaN,
+        from cvr.formats.latent import LatentStore  # and nothing else does
 
         store = LatentStore(d / "latent.zarr", device="cpu")
-        files = [np.load(work / "data" / kind / f"step_{t}.npy") for t in range(store.shape[0])]
+        if kind in SELF_DECLARED:  # the file's values at its _FillValue, read as they are stored
+            import xarray as xr
+
+            with xr.open_dataset(folder / "run.nc", mask_and_scale=False) as ds:
+                files = [np.stack([ds[n].values[t] for n in ("temperature", "wind")]) for t in range(store.shape[0])]
+        else:
+            files = [np.load(folder / f"step_{t}.npy") for t in range(store.shape[0])]
         out["nan_where_missing"] = all(np.array_equal(np.isnan(store.decode_timestep(t)), f == np.float32(1e35))
                                        for t, f in enumerate(files))  # fmt: skip
     for path in sorted((d / "logs").glob("*.log")):
@@ -151,6 +176,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS)
     parser.add_argument("--keep", action="store_true", help="keep the data and the results")
+    parser.add_argument("--name", default="user_data", help="the docs/benchmarks page written")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="cvr-user-data-"))
     rows = {}
@@ -179,13 +205,14 @@ def main() -> None:
             tail = "- | - | - | - | - | - |"
         warned = ", ".join(r["warned_missing"]) or "no"
         if "nan_where_missing" in r:
-            warned += f" (declared; NaN exactly where missing: {r['nan_where_missing']})"
+            warned += (f" ({'the file declares it' if kind in SELF_DECLARED else 'declared'}; NaN exactly where "
+                       f"missing: {r['nan_where_missing']})")  # fmt: skip
         print(f"| {kind} | {' x '.join(map(str, r['shape']))} | {r['status']} | {r['seconds']:.0f} | {sec('train')} | "
               f"{enc} | {sec('metrics')} | {sec('curve')} | {tail} {warned} |", flush=True)  # fmt: skip
     peak = max((v["peak_mb"] for r in rows.values() for v in r["stages"].values()), default=0)
     print(f"\nevery run exited 0: {all(r['status'] == 0 for r in rows.values())}; the largest peak memory of "
           f"any stage: {peak} MB")  # fmt: skip
-    write_json("user_data", {"kinds": rows})
+    write_json(args.name, {"kinds": rows})
     if args.keep:
         print(f"kept {work}")
     else:

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 from cvr.formats.latent import LatentStore
-from cvr.formats.raw import suspect_phrase
+from cvr.formats.raw import declared_phrase, suspect_phrase
 from cvr.metadata import grid, times_text
 
 
@@ -45,6 +45,7 @@ def describe(path) -> dict:
                                              "per_variable": eb["per_variable"]},
         "nonfinite_restored": bool(a.get("nonfinite")),
         "missing_value": list((a.get("nonfinite") or {}).get("missing_value") or []),
+        "declared_missing": dict((a.get("nonfinite") or {}).get("declared_missing") or {}),
         "suspected_missing_value": (a.get("provenance") or {}).get("suspected_missing_value") or {},
         "source_files": provenance.get("source_files", []),
         "reader": provenance.get("reader"),
@@ -104,10 +105,13 @@ def text(d: dict) -> str:
     if d["error_bound"]:
         e = d["error_bound"]
         lines.append(f"  bound      {e['mode']} {e['max_abs_error']:g}, every voxel checked")
+    declared = "; ".join(f"{n}: {declared_phrase(m)}" for n, m in d["declared_missing"].items())
     if d["nonfinite_restored"]:
         lines.append("  nonfinite  NaN and Inf of the source come back where they were" +
                      (f"; its missing values ({', '.join(f'{v:g}' for v in d['missing_value'])}) as NaN"
-                      if d["missing_value"] else ""))  # fmt: skip
+                      if d["missing_value"] else "") +
+                     (f"; the voxels its files declare missing ({declared}) as NaN"
+                      if d["declared_missing"] else ""))  # fmt: skip
     for name, s in d["suspected_missing_value"].items():  # cvr.ingest.suspected_missing
         lines.append(f"  check      {suspect_phrase(name, s)}: a mark of missing data? (input.missing_value)")
     if d["attrs"]:

@@ -16,6 +16,7 @@ one chunk and peak memory is a few timesteps whatever T is.
 from __future__ import annotations
 
 import logging
+import math
 import re
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from zarr.codecs import BloscCodec
 
 from cvr import __version__
 from cvr.errors import CvrError
-from cvr.formats.raw import DIMENSIONS, MASK_CODES, RAW_FORMAT_VERSION
+from cvr.formats.raw import DIMENSIONS, MASK_CODES, RAW_FORMAT_VERSION, declared_phrase
 from cvr.inputs import _Planner, input_section, read_volume, spacing
 from cvr.integrity import ARRAY_CONFIG, consolidate, seal, sha256, with_checksum, writes_stores
 from cvr.metadata import gather
@@ -184,10 +185,20 @@ def filled(vol: np.ndarray, known: np.ndarray) -> np.ndarray:
     return np.where(known, vol, value.astype(np.float32))
 
 
-def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> tuple[np.ndarray, dict]:
+def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict,
+             marks: dict | None = None, marks_as_nan: bool = False) -> tuple[np.ndarray, dict]:  # fmt: skip
     """To float32, with the nonfinite policy applied to NaN, Inf and the values ``input.missing_value``
-    names; the counts of what was found, and a value that looks like a mark of missing data."""
-    absent = _missing(raw, missing_values(inp))
+    names; the counts of what was found, and a value that looks like a mark of missing data.
+
+    ``marks``: the marks of missing data the file declares for this array (its reader's
+    ``missing_marks``), stored as missing as ``input.missing_value``'s are; where the reader gave
+    them back as NaN (``marks_as_nan``), or a mark is NaN, every NaN of the array is missing."""
+    declared = [v for values in (marks or {}).values() for v in values]
+    absent = _missing(raw, missing_values(inp) + [v for v in declared if math.isfinite(v)])
+    if declared and (marks_as_nan or any(math.isnan(v) for v in declared)) and raw.dtype.kind == "f":
+        at_nan = np.isnan(raw)
+        if at_nan.any():
+            absent = at_nan if absent is None else absent | at_nan
     with np.errstate(over="ignore", invalid="ignore"):  # overflow is counted and refused below
         vol = raw.astype(np.float32, copy=False)
     counts = {"nan": 0, "posinf": 0, "neginf": 0, "rounded": 0, "max_abs_rounding": 0.0,
@@ -212,9 +223,12 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
         counts["suspect"] = suspected_missing(vol)
         return vol, counts
     nan, pos, neg = np.isnan(raw), np.isposinf(raw), np.isneginf(raw)
-    counts.update(nan=int(nan.sum()), posinf=int(pos.sum()), neginf=int(neg.sum()))
-    if absent is not None:
+    if absent is not None:  # a NaN the file declares missing is counted as missing, not as NaN
+        counts.update(nan=int((nan & ~absent).sum()))
         nan = nan | absent
+    else:
+        counts.update(nan=int(nan.sum()))
+    counts.update(posinf=int(pos.sum()), neginf=int(neg.sum()))
     overflow = int((~finite).sum()) - counts["nan"] - counts["missing"] - counts["posinf"] - counts["neginf"]
     if overflow:
         big = float(np.max(np.abs(raw[np.isfinite(raw)])))
@@ -236,12 +250,13 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict) -> t
 
 
 @writes_stores
-def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, metadata: dict) -> dict:
+def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, metadata: dict,
+               marks: dict | None = None) -> dict:  # fmt: skip
     """raw.zarr's root attrs: what was read from where, and what converting it to float32 did."""
     counts = np.concatenate([r["counts"] for r in results]).sum(axis=0)
     moved = np.concatenate([r["moved"] for r in results]).max(axis=0)
     hashes = {f: h for r in results for f, h in r["hashes"].items()}
-    fill = _masked(inp)
+    fill = _masked(inp, marks)
     return {
         "cvr_output": "raw",
         "format": "cvr-raw",
@@ -265,6 +280,7 @@ def _raw_attrs(config: dict, p, inp: dict, results: list[dict], chunks, shards, 
         },
         "nonfinite_policy": inp["nonfinite"],
         "missing_value": missing_values(inp),
+        "declared_missing": _declared_by_variable(p, marks or {}),
         "suspected_missing_value": _suspects(p.names, results),
         "fill_value": None if not fill else "auto" if inp["fill_value"] == "auto" else float(inp["fill_value"]),
         "nonfinite_and_rounded": {
@@ -286,7 +302,8 @@ def ingest(config: dict, out: str | Path) -> Path:
     out = claim(out, "raw", p.files)
     t, k, (z, y, x) = p.t, p.k, p.shape
     chunks, shards, block = _store_layout(config, t, k, p.shape)
-    fill = _masked(inp)
+    marks = declared_marks(p)
+    fill = _masked(inp, marks)
     for name, dtype in zip(p.names, p.dtypes, strict=True):
         if dtype.name != "float32":
             log.warning("variable %s is %s in the files; the store holds float32 (values rounded are counted "
@@ -311,9 +328,10 @@ def ingest(config: dict, out: str | Path) -> Path:
             mask = group.create_array("mask", shape=(t, k, z, y, x), chunks=chunks, dtype="uint8", fill_value=0,
                                       dimension_names=DIMENSIONS, **kwargs)  # fmt: skip
 
-        write = _BlockWriter(p, inp, data, mask, block, first_use)
+        write = _BlockWriter(p, inp, data, mask, block, first_use, marks)
         results = map_timesteps(write, range(-(-t // block)), config, desc="ingest")
-        attrs = _raw_attrs(config, p, inp, results, chunks, shards, metadata)
+        attrs = _raw_attrs(config, p, inp, results, chunks, shards, metadata, marks)
+        _log_declared(attrs)
         _warn_suspects(attrs["suspected_missing_value"])
         group.attrs.update(attrs)
         seal(tmp)
@@ -322,10 +340,43 @@ def ingest(config: dict, out: str | Path) -> Path:
     return out
 
 
-def _masked(inp: dict) -> bool:
+def _masked(inp: dict, marks: dict | None = None) -> bool:
     """Whether raw.zarr has a mask of the voxels the source had no value at: under nonfinite fill,
-    or where input.missing_value names marks of missing data (stored as missing whatever nonfinite says)."""
-    return inp["nonfinite"] == "fill" or bool(missing_values(inp))
+    or where input.missing_value or the files (``marks``: :func:`declared_marks`) name marks of
+    missing data (stored as missing whatever nonfinite says)."""
+    return inp["nonfinite"] == "fill" or bool(missing_values(inp)) or any((marks or {}).values())
+
+
+def declared_marks(p) -> dict:
+    """Every array ingest reads (by (path, key)): the marks of missing data its file declares
+    (the reader's ``missing_marks``: NetCDF's _FillValue and missing_value), read from the
+    headers once, before anything is written."""
+    out: dict = {}
+    for row in p.entries:
+        for e in row:
+            if (e.path, e.key) not in out:
+                out[e.path, e.key] = p.reader.missing_marks(e.path, e.key)
+    return out
+
+
+def _declared_by_variable(p, marks: dict) -> dict:
+    """raw.zarr's attrs ``declared_missing``: per variable whose files declare marks of missing
+    data, the first file's declaration ({attribute: [values]}, NaN as "NaN": JSON has none)."""
+    out: dict = {}
+    for row in p.entries:
+        for name, e in zip(p.names, row, strict=True):
+            found = marks.get((e.path, e.key)) or {}
+            if found and name not in out:
+                out[name] = {a: [v if math.isfinite(v) else "NaN" for v in values] for a, values in found.items()}
+    return out
+
+
+def _log_declared(attrs: dict) -> None:
+    """What ingest stored as missing because the files declare it so, per variable."""
+    counts = attrs["nonfinite_and_rounded"]
+    for name, found in attrs["declared_missing"].items():
+        log.info("ingest: variable %s: %d voxels stored as missing (the files' %s), decoded as NaN", name,
+                 counts[name]["missing"], declared_phrase(found))  # fmt: skip
 
 
 def _suspects(names: list[str], results: list[dict]) -> dict:
@@ -351,8 +402,9 @@ def _warn_suspects(found: dict) -> None:
 class _BlockWriter:
     """Writes block ``b`` of the timesteps (``block`` of them) of every variable into the arrays."""
 
-    def __init__(self, p, inp: dict, data, mask, block: int, first_use: dict):
+    def __init__(self, p, inp: dict, data, mask, block: int, first_use: dict, marks: dict | None = None):
         self.p, self.inp, self.data, self.mask, self.block, self.first_use = p, inp, data, mask, block, first_use
+        self.marks = marks or {}
 
     def __call__(self, b: int) -> dict:
         """Timesteps [t0, t1) of every variable: whole chunks (or shards), one Zarr write."""
@@ -366,7 +418,8 @@ class _BlockWriter:
         for i in range(t0, t1):
             for j in range(k):
                 e = p.entries[i][j]
-                vol, c = _convert(read_volume(p, e), p.names[j], p.labels[i], e.path, self.inp)
+                vol, c = _convert(read_volume(p, e), p.names[j], p.labels[i], e.path, self.inp,
+                                  self.marks.get((e.path, e.key)), p.reader.marks_read_as_nan)  # fmt: skip
                 region[i - t0, j] = vol
                 counts[i - t0, j] = [c["nan"], c["posinf"], c["neginf"], c["rounded"], c["missing"]]
                 if c.get("suspect") is not None and j not in suspects:

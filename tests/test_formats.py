@@ -71,13 +71,13 @@ def write_netcdf(root: Path, inp: dict) -> np.ndarray:
     import xarray as xr
 
     data = fields(3)
-    data[1, 0, 0, 0, :4] = np.nan  # missing values: filled and masked
+    data[1, 0, 0, 0, :4] = np.nan  # missing: in the file theta's _FillValue, stored as missing, masked
     folder = root / "data" / "supercell"
     folder.mkdir(parents=True)
     dims = ("time", "z", "y", "x")
     ds = xr.Dataset({name: (dims, data[:, v]) for v, name in enumerate(["theta", "qv", "prs"])},
                     coords={"time": np.arange(T) * 60.0})  # fmt: skip
-    ds.to_netcdf(folder / "cm1out.nc")
+    ds.to_netcdf(folder / "cm1out.nc", encoding={"theta": {"_FillValue": -9999.0}})
     return data[:, :2].copy()
 
 
@@ -152,6 +152,9 @@ def test_the_example_config_ingests_its_format(tmp_path, name):
     assert (d / "stats.json").is_file()
     if name == "raw":  # the land, masked as NaN is
         assert np.count_nonzero(raw["mask"][:]) == T * 3 * 4 * 5 * 6 and raw.attrs["suspected_missing_value"] == {}
+    if name == "netcdf":  # theta's _FillValue, missing under the default nonfinite: error
+        assert np.count_nonzero(raw["mask"][:]) == 4 and raw.attrs["nonfinite_policy"] == "error"
+        assert raw.attrs["declared_missing"] == {"theta": {"_FillValue": [-9999.0]}, "qv": {"_FillValue": ["NaN"]}}
 
 
 @pytest.mark.slow

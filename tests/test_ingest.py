@@ -356,6 +356,63 @@ def test_missing_values_are_stored_as_missing_under_the_default_policy(tmp_path)
     assert_no_store(tmp_path, "again.zarr")
 
 
+def test_the_files_own_marks_of_missing_data_are_stored_as_missing(tmp_path, caplog):
+    """A CF NetCDF file's land (theta's _FillValue -9999, an int16 packed variable's _FillValue and
+    missing_value), an HDF5 dataset's _FillValue attr and xarray's Zarr encoding of one: stored as
+    missing under the default config (nonfinite: error), counted as missing, not NaN, the known
+    voxels bit-exact, and named in raw.zarr's attrs; a NaN where none is declared is still refused."""
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("netCDF4")
+    h5py = pytest.importorskip("h5py")
+    data = volumes(t=2, k=2, shape=(4, 5, 6))
+    land = np.zeros((4, 5, 6), bool)
+    land[:, :2, :3] = True
+    theta = np.where(land, np.float32(-9999), data[:, 0])
+    packed = np.round(data[:, 1] * 100).astype(np.int16)
+    packed[:, land] = -32767
+    packed[1, 3, 4, 5] = -999
+    dims = ("time", "z", "y", "x")
+    ds = xr.Dataset({"theta": (dims, theta), "qv": (dims, packed, {"scale_factor": 0.01, "missing_value": -999})})
+    ds.theta.encoding["_FillValue"] = np.float32(-9999)
+    ds.qv.encoding.update(_FillValue=np.int16(-32767), dtype="int16")
+    ds.to_netcdf(tmp_path / "out.nc", engine="netcdf4")
+    cfg = user_config(tmp_path, files=[str(tmp_path / "out.nc")], variables=["theta", "qv"])
+    with caplog.at_level("INFO", logger="cvr"):
+        group, values = stored(ingest(cfg, tmp_path / "raw.zarr"))
+    mask = group["mask"][:]
+    assert np.array_equal(mask[:, 0] == 1, np.broadcast_to(land, theta.shape)) and set(np.unique(mask)) == {0, 1}
+    assert np.array_equal(values[:, 0][mask[:, 0] == 0], theta[mask[:, 0] == 0])
+    assert mask[1, 1, 3, 4, 5] == 1 and int((mask[:, 1] != 0).sum()) == 2 * land.sum() + 1
+    counts = group.attrs["nonfinite_and_rounded"]
+    assert (counts["theta"]["missing"], counts["theta"]["nan"], counts["qv"]["missing"]) == (2 * land.sum(), 0,
+                                                                                             2 * land.sum() + 1)
+    assert group.attrs["declared_missing"] == {"theta": {"_FillValue": [-9999.0]},
+                                               "qv": {"_FillValue": [-32767.0], "missing_value": [-999.0]}}
+    assert "variable theta: 48 voxels stored as missing (the files' _FillValue -9999)" in caplog.text
+
+    with h5py.File(tmp_path / "sim.h5", "w") as f:
+        f["rho"] = theta
+        f["rho"].attrs["_FillValue"] = np.float32(-9999)
+    cfg = user_config(tmp_path, files=[str(tmp_path / "sim.h5")], dataset="rho", axis_order="tzyx")
+    group, values = stored(ingest(cfg, tmp_path / "h5.zarr"))
+    assert np.array_equal(group["mask"][:, 0] == 1, np.broadcast_to(land, theta.shape))
+    assert group.attrs["declared_missing"] == {"rho": {"_FillValue": [-9999.0]}}
+
+    xr.Dataset({"rho": (dims, np.where(land, np.nan, theta))}).to_zarr(
+        tmp_path / "sim.zarr", encoding={"rho": {"_FillValue": -9999.0}}, consolidated=False)  # fmt: skip
+    cfg = user_config(tmp_path, files=[str(tmp_path / "sim.zarr")], dataset="rho", axis_order="tzyx")
+    group, values = stored(ingest(cfg, tmp_path / "zarr.zarr"))
+    assert np.array_equal(group["mask"][:, 0] == 1, np.broadcast_to(land, theta.shape))
+    assert group.attrs["declared_missing"] == {"rho": {"_FillValue": [-9999.0]}}
+
+    data[0, 0, 0, 0, 0] = np.nan  # no fill declared: a NaN is the data's, refused by name
+    xr.Dataset({"w": (dims, data[:, 0])}).to_netcdf(tmp_path / "nan.nc", engine="netcdf4",
+                                                    encoding={"w": {"_FillValue": None}})  # fmt: skip
+    with pytest.raises(CvrError, match=r"nan\.nc: variable w at timestep 0 has 1 NaN"):
+        ingest(user_config(tmp_path, files=[str(tmp_path / "nan.nc")]), tmp_path / "nan.zarr")
+    assert_no_store(tmp_path, "nan.zarr")
+
+
 def test_the_automatic_fill_follows_the_known_values_and_stays_in_their_range():
     """fill_value: auto on a ramp of 270 .. 296 (a temperature in kelvin) with a land block and
     scattered holes: the known voxels untouched, every filled one inside the known range (0, the

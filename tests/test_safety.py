@@ -435,6 +435,40 @@ def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
     assert store.attrs["verified"]["mean_psnr"] == pytest.approx(ours["mean_psnr"], abs=1e-6)
 
 
+
+def test_a_netcdf_files_own_fill_decodes_as_nan_under_the_default_config(pipeline, tmp_path):
+    """A CF NetCDF file whose land is its _FillValue, with nothing in the config about it (nonfinite:
+    error, no missing_value): ingested, encoded and decoded NaN exactly at the land, every other voxel
+    finite, and cvr info says so."""
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("netCDF4")
+    from cvr.encode import encode
+    from cvr.info import describe, text
+    from cvr.ingest import ingest
+    from cvr.normalise import normalise
+
+    cfg, d = pipeline["config"], pipeline["dir"]
+    rng = np.random.default_rng(1)
+    theta = (300 + rng.random((3, 16, 24, 32))).astype(np.float32)
+    land = np.zeros(theta.shape[1:], bool)
+    land[:, :6, :9] = True
+    theta[:, land] = np.nan
+    xr.Dataset({"theta": (("time", "z", "y", "x"), theta)}).to_netcdf(
+        tmp_path / "out.nc", encoding={"theta": {"_FillValue": np.float32(-9999)}})  # fmt: skip
+    user = cvr_config.load({**cfg, "synthetic": {**cfg["synthetic"], "enabled": False},
+                            "input": {**{k: v for k, v in cfg["input"].items() if k != "glob"},
+                                      "files": [str(tmp_path / "out.nc")], "format": "netcdf", "axis_order": "tzyx",
+                                      "nonfinite": "error"}})  # fmt: skip
+    ingest(user, tmp_path / "raw.zarr")
+    normalise(user, tmp_path / "raw.zarr", tmp_path / "stats.json")
+    encode(user, tmp_path / "raw.zarr", tmp_path / "stats.json", d / "model" / "model.pt", tmp_path / "latent.zarr")
+    store = LatentStore(tmp_path / "latent.zarr", device="cpu")
+    decoded = np.stack([store.decode_timestep(t)[0] for t in range(3)])
+    assert np.array_equal(np.isnan(decoded), np.broadcast_to(land, decoded.shape)) and not np.isinf(decoded).any()
+    assert "the voxels its files declare missing (theta: _FillValue -9999) as NaN" in text(
+        describe(tmp_path / "latent.zarr"))  # fmt: skip
+
+
 # --- 7: precision ---------------------------------------------------------------------------
 
 

@@ -118,16 +118,20 @@ def _bound_attrs(bound: dict) -> dict:
 
 def _nonfinite_attrs(raw_attrs: dict) -> dict:
     missing = list(raw_attrs.get("missing_value") or [])  # the source's marks of missing data: NaN's code
+    declared = dict(raw_attrs.get("declared_missing") or {})  # the files' own (NetCDF's _FillValue)
     out = {
         "mask": "mask",
         "codes": MASK_CODES,
         "fill_value": raw_attrs.get("fill_value"),
         "note": "mask marks where the source had NaN or Inf" + (", or a value of missing_value (marked as NaN)"
                                                                  if missing else "") +
+        (", or a mark of missing data its files declare (declared_missing, marked as NaN)" if declared else "") +
         "; decoding puts them back there (cvr decode --fill gives fill_value's decoded stand-in instead)",
     }  # fmt: skip
     if missing:
         out["missing_value"] = missing
+    if declared:
+        out["declared_missing"] = declared
     return out
 
 

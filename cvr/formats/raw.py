@@ -42,6 +42,13 @@ def suspect_phrase(name: str, s: dict) -> str:
             f"other values ({s['other_values'][0]:g} .. {s['other_values'][1]:g})")
 
 
+def declared_phrase(marks: dict) -> str:
+    """The marks of missing data a variable's files declare (the attrs' ``declared_missing``: {attribute:
+    [values]}), in words: "_FillValue -9999" (ingest's log and ``cvr info``)."""
+    return ", ".join(f"{a} " + " ".join(f"{v:g}" if isinstance(v, (int, float)) else str(v) for v in values)
+                     for a, values in marks.items())  # fmt: skip
+
+
 def seal_of(group: zarr.Group) -> str:
     """What identifies this raw store's contents: its seal's SHA-256 (format 1: its source files'
     SHA-256s, which it records too)."""

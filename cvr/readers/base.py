@@ -42,6 +42,38 @@ class Reader(abc.ABC):
         ``attrs``). A format that has none gives ``{}``."""
         return {}
 
+    #: whether :meth:`read` gives back the voxels that hold a mark of :meth:`missing_marks` as NaN
+    #: (xarray's decoding of NetCDF) rather than as the mark itself
+    marks_read_as_nan = False
+
+    def missing_marks(self, path: Path, key: str | None) -> dict[str, list[float]]:
+        """The values the file itself declares as marks of missing data for array ``key``, by
+        the attribute that names them (CF's ``_FillValue`` and ``missing_value``: ``{"_FillValue":
+        [-9999.0]}``): ingest stores the voxels that hold one as missing, as it does
+        ``input.missing_value``'s. A format that declares none gives ``{}``."""
+        return {}
+
     def provenance(self) -> dict:
         """The reader's own options that decide what was read, recorded in the store's attrs."""
         return {}
+
+
+#: the attributes by which CF (and so NetCDF, and HDF5 written by netCDF-4) names marks of missing data
+CF_MISSING_ATTRS = ("_FillValue", "missing_value")
+
+
+def cf_marks(attrs) -> dict[str, list[float]]:
+    """The marks of missing data that ``attrs`` (a mapping of an array's attributes, or of the
+    encoding xarray moved them to) declare: each of :data:`CF_MISSING_ATTRS` that holds numbers,
+    as floats (NaN kept: a float file's NaN fill); text or an empty value declares nothing."""
+    out: dict[str, list[float]] = {}
+    for name in CF_MISSING_ATTRS:
+        if name not in attrs:
+            continue
+        try:
+            values = np.asarray(attrs[name]).reshape(-1)
+        except (TypeError, ValueError):
+            continue
+        if values.size and values.dtype.kind in "iuf":
+            out[name] = [float(v) for v in values]
+    return out

@@ -8,7 +8,7 @@ import numpy as np
 
 from cvr.errors import CvrError
 from cvr.readers import register
-from cvr.readers.base import ArrayInfo, Index, Reader
+from cvr.readers.base import ArrayInfo, Index, Reader, cf_marks
 
 
 def _open(path: Path):
@@ -42,6 +42,12 @@ class Hdf5Reader(Reader):
         """The dataset's attrs and the root group's (HDF5 has no coordinates of its own)."""
         with _open(path) as f:
             return {"attrs": dict(f[key].attrs), "global": dict(f.attrs)}
+
+    def missing_marks(self, path: Path, key: str | None) -> dict[str, list[float]]:
+        """The dataset's ``_FillValue`` and ``missing_value`` attrs (CF's, as netCDF-4 writes them
+        into HDF5); h5py reads the marks themselves, which ingest then stores as missing."""
+        with _open(path) as f:
+            return cf_marks(f[key].attrs)
 
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
         with _open(path) as f:

@@ -1,7 +1,8 @@
 """NetCDF (3 and 4) through xarray: one data variable per cvr variable.
 
-Values are read as xarray decodes them: ``scale_factor``/``add_offset`` are applied and
-``_FillValue`` becomes NaN (which ``input.nonfinite`` then refuses or fills). Times are
+Values are read as xarray decodes them: ``scale_factor``/``add_offset`` are applied and a
+value of ``_FillValue`` or ``missing_value`` becomes NaN, which ingest stores as missing (the
+file declares it so: :meth:`NetcdfReader.missing_marks`), whatever ``input.nonfinite`` says. Times are
 not decoded: their numbers and CF ``units``/``calendar`` are kept as the file has them
 (``describe``), with each variable's attrs, the file's and its coordinates'. The netCDF C
 library is not thread-safe, so calls take a lock.
@@ -10,13 +11,14 @@ library is not thread-safe, so calls take a lock.
 from __future__ import annotations
 
 import threading
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from cvr.errors import CvrError
 from cvr.readers import register
-from cvr.readers.base import ArrayInfo, Index, Reader
+from cvr.readers.base import ArrayInfo, Index, Reader, cf_marks
 
 _ERRORS = (OSError, ValueError, RuntimeError, KeyError)
 
@@ -29,7 +31,9 @@ def _open(path: Path):
     if not (magic[:3] == b"CDF" or magic == b"\x89HDF\r\n\x1a\n"):
         raise CvrError(f"{path}: not a readable NetCDF file (no NetCDF-3 or NetCDF-4/HDF5 signature).")
     try:
-        return xr.open_dataset(path, decode_times=False, cache=False)
+        with warnings.catch_warnings():  # both become NaN, both missing to cvr (missing_marks): nothing to warn of
+            warnings.filterwarnings("ignore", message=".*has multiple fill values")
+            return xr.open_dataset(path, decode_times=False, cache=False)
     except _ERRORS as e:
         raise CvrError(f"{path}: not a readable NetCDF file ({str(e).splitlines()[0]}).") from None
 
@@ -57,6 +61,16 @@ class NetcdfReader(Reader):
                     coords[str(name)] = {"values": np.asarray(c.values).reshape(1), "attrs": dict(c.attrs)}
             return {"attrs": dict(var.attrs), "global": dict(ds.attrs), "dims": [str(d) for d in var.dims],
                     "coords": coords}  # fmt: skip
+
+    #: xarray decodes a value of _FillValue or missing_value to NaN
+    marks_read_as_nan = True
+
+    def missing_marks(self, path: Path, key: str | None) -> dict[str, list[float]]:
+        """The variable's ``_FillValue`` and ``missing_value`` (where xarray's decoding moved them:
+        its encoding), which :meth:`read` gives back as NaN."""
+        with self.lock, _open(path) as ds:
+            var = ds[key]
+            return cf_marks({**var.attrs, **var.encoding})
 
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
         with self.lock, _open(path) as ds:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import base64
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +11,7 @@ import zarr
 
 from cvr.errors import CvrError
 from cvr.readers import register
-from cvr.readers.base import ArrayInfo, Index, Reader
+from cvr.readers.base import ArrayInfo, Index, Reader, cf_marks
 
 _ERRORS = (FileNotFoundError, ValueError, KeyError, OSError, RuntimeError, TypeError)
 
@@ -47,6 +49,20 @@ class ZarrReader(Reader):
         if names and all(names):
             out["dims"] = [str(n) for n in names]
         return out
+
+    def missing_marks(self, path: Path, key: str | None) -> dict[str, list[float]]:
+        """The array's ``_FillValue`` and ``missing_value`` attrs (CF's, as xarray writes them into
+        Zarr: a float fill as the base64 of its little-endian float64), which zarr reads as they are."""
+        node = _open(path)
+        attrs = dict((node if key is None else node[key]).attrs.asdict())
+        fill = attrs.get("_FillValue")
+        if isinstance(fill, str):
+            try:
+                packed = base64.b64decode(fill, validate=True)
+                attrs["_FillValue"] = struct.unpack("<d", packed)[0] if len(packed) == 8 else None
+            except (ValueError, struct.error):
+                attrs.pop("_FillValue")
+        return cf_marks({k: v for k, v in attrs.items() if v is not None})
 
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
         node = _open(path)
