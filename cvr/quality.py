@@ -29,22 +29,37 @@ def psnr(mse: float, peak: float = 1.0) -> float:
     return math.inf if mse <= 0 else 10.0 * math.log10(peak**2 / mse)
 
 
-def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, data_range: float = 1.0) -> float:
+def ssim(reference: np.ndarray, reconstruction: np.ndarray, window: int = 7, data_range: float = 1.0,
+         known: np.ndarray | None = None) -> float:  # fmt: skip
     """Mean SSIM of the z-slices (Wang et al. 2004, as scikit-image: uniform window, sample covariance).
 
     Each (Y, X) slice is scored over every full ``window`` x ``window`` window and the
     slices' means are averaged. Slices smaller than the window use the largest odd window
-    that fits.
+    that fits. ``known``: where given, the voxels the source had a value at; the mean is then
+    over the windows whose centre is one of them (a land mask's stand-ins are not scored as
+    data; windows across a coast still see them), 1 where no window's is (nothing to score: no
+    error, as :func:`error_metrics` has none).
     """
     ref, rec = np.asarray(reference), np.asarray(reconstruction)
     if ref.ndim == 2:
         ref, rec = ref[None], rec[None]
+        known = None if known is None else np.asarray(known)[None]
     w = min(window, ref.shape[-2], ref.shape[-1])
     w -= 1 - w % 2
     # runs of slices, each slice scored on its own: the same means, in memory of a run, not the volume
     run = max(1, SSIM_RUN_VOXELS // max(1, ref.shape[-2] * ref.shape[-1]))
-    means = [_ssim_slices(ref[i : i + run], rec[i : i + run], w, data_range) for i in range(0, len(ref), run)]
-    return float(np.concatenate(means).mean())
+    if known is None or np.all(known):
+        means = [_ssim_slices(ref[i : i + run], rec[i : i + run], w, data_range).mean(axis=(-2, -1))
+                 for i in range(0, len(ref), run)]  # fmt: skip
+        return float(np.concatenate(means).mean())
+    h = w // 2  # a valid window's centre, from its corner
+    centres = np.asarray(known, dtype=bool)[:, h : ref.shape[-2] - h, h : ref.shape[-1] - h]
+    total, count = 0.0, int(centres.sum())
+    if not count:
+        return 1.0
+    for i in range(0, len(ref), run):
+        total += float(_ssim_slices(ref[i : i + run], rec[i : i + run], w, data_range)[centres[i : i + run]].sum())
+    return total / count
 
 
 #: voxels of the slices SSIM scores at once (its float64 temporaries: about ten of them)
@@ -52,7 +67,7 @@ SSIM_RUN_VOXELS = 1 << 20
 
 
 def _ssim_slices(reference: np.ndarray, reconstruction: np.ndarray, w: int, data_range: float) -> np.ndarray:
-    """The mean SSIM of each of the (n, Y, X) slices, window w."""
+    """The SSIM of every full window of each of the (n, Y, X) slices, window w: (n, Y - w + 1, X - w + 1)."""
     a = np.asarray(reference, dtype=np.float64)
     b = np.asarray(reconstruction, dtype=np.float64)
     n = w * w
@@ -62,8 +77,7 @@ def _ssim_slices(reference: np.ndarray, reconstruction: np.ndarray, w: int, data
     var_b = cov * (_box_sum(b * b, w) / n - mean_b**2)
     cov_ab = cov * (_box_sum(a * b, w) / n - mean_a * mean_b)
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
-    s = ((2 * mean_a * mean_b + c1) * (2 * cov_ab + c2)) / ((mean_a**2 + mean_b**2 + c1) * (var_a + var_b + c2))
-    return s.mean(axis=(-2, -1))
+    return ((2 * mean_a * mean_b + c1) * (2 * cov_ab + c2)) / ((mean_a**2 + mean_b**2 + c1) * (var_a + var_b + c2))
 
 
 def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float = 1.0,
@@ -72,8 +86,8 @@ def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float
 
     ``span`` (the variable's max - min) gives the largest error in original units. ``known``:
     where given, the voxels the source had a value at (raw.zarr's mask 0): the errors are of
-    those alone (a missing voxel's stored stand-in decodes as NaN, not as data; SSIM's windows
-    still run over every voxel); a volume with none known has no error.
+    those alone (a missing voxel's stored stand-in decodes as NaN, not as data; SSIM's mean is over
+    the windows centred on one, :func:`ssim`); a volume with none known has no error.
     """
     ref = reference.astype(np.float64)
     diff = reconstruction.astype(np.float64) - ref
@@ -92,7 +106,7 @@ def error_metrics(reference: np.ndarray, reconstruction: np.ndarray, span: float
         "max_abs_error_original": max_abs * float(span),
     }  # fmt: skip
     if ssim_window:
-        out["ssim"] = ssim(reference, reconstruction, ssim_window)
+        out["ssim"] = ssim(reference, reconstruction, ssim_window, known=known)
     return out
 
 

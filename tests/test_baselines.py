@@ -117,6 +117,40 @@ def test_ssim_matches_a_window_by_window_computation():
     assert ssim(a, a) == pytest.approx(1.0)
 
 
+
+def _windows_by_loops(a, b, w=7):
+    """Every window's SSIM of one 2D image, by its centre, the textbook way."""
+    h = w // 2
+    return {(i + h, j + h): _ssim_by_loops(a[i : i + w, j : j + w], b[i : i + w, j : j + w], w)
+            for i in range(a.shape[0] - w + 1) for j in range(a.shape[1] - w + 1)}  # fmt: skip
+
+
+def test_ssim_of_a_masked_volume_is_the_mean_over_the_windows_centred_on_known_voxels():
+    """A land block whose stand-ins decode badly: SSIM over the known voxels' windows alone (the
+    textbook mean of those windows, pooled over slices), not dragged down by the land's own, nor
+    by a run boundary; every voxel known is the unmasked SSIM; none known scores 1, no error."""
+    from cvr import quality
+
+    rng = np.random.default_rng(3)
+    a = rng.uniform(size=(3, 14, 16))
+    b = np.clip(a + rng.normal(0, 0.05, a.shape), 0, 1)
+    known = np.ones(a.shape, bool)
+    known[:, :8, :9] = False
+    b[~known] = rng.uniform(size=int((~known).sum()))  # the land's stand-ins, nothing like the data
+    found = [v for s in range(3) for (i, j), v in _windows_by_loops(a[s], b[s]).items() if known[s, i, j]]
+    assert ssim(a, b, known=known) == pytest.approx(np.mean(found), rel=1e-10)
+    assert ssim(a, b, known=known) > ssim(a, b) + 0.05
+    assert ssim(a, b, known=np.ones(a.shape, bool)) == ssim(a, b)
+    assert ssim(a, b, known=np.zeros(a.shape, bool)) == 1.0
+    old = quality.SSIM_RUN_VOXELS
+    try:
+        quality.SSIM_RUN_VOXELS = 14 * 16  # one slice a run
+        assert ssim(a, b, known=known) == pytest.approx(np.mean(found), rel=1e-10)
+    finally:
+        quality.SSIM_RUN_VOXELS = old
+    scored = quality.error_metrics(a, b, ssim_window=7, known=known)
+    assert scored["ssim"] == ssim(a, b, known=known)
+
 def test_ssim_in_runs_of_slices_is_the_whole_volume_s_and_holds_one_run_in_memory(monkeypatch):
     """SSIM scores runs of slices (bounded float64 temporaries: the 4 GB run's metrics peaked at
     4.7 GB when it scored whole 256^3 volumes at once), each slice on its own: the same value."""
