@@ -329,6 +329,30 @@ def test_the_writer_fits_all_the_terms_and_format_9s_alone_and_keeps_the_cheaper
     assert size == len(sz3_compress(target - guess, 1e-3))  # what promising would compress again
 
 
+
+def test_a_lean_prediction_leaves_out_the_terms_that_do_not_pay_for_their_passes():
+    """A field that is x(t-1), its smoothing and a little noise: the lean fit keeps what carries
+    it, leaves out most of the rest (fewer passes over the slab for the reader), and its squared
+    error stays within LEAN_ERROR of the fit of every term; the writer takes it where all the
+    terms would have won."""
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=(2, 12, 14, 16)).astype(np.float32)
+    target = (0.6 * a + 0.4 * temporal.smooth(a) + 0.05 * b + 0.01 * rng.normal(size=a.shape)).astype(np.float32)
+
+    def error(c):
+        return float(np.sum((temporal.predict([a, b], c) - target).astype(np.float64) ** 2))
+
+    full, lean, simple = temporal.fits([a, b], target)
+    assert np.array_equal(full, temporal.fit([a, b], target))
+    assert np.array_equal(lean, temporal.lean_fit([a, b], target))
+    assert error(full) <= error(lean) <= (1 + temporal.LEAN_ERROR) * error(full)
+    assert temporal.passes_of(lean) < temporal.passes_of(full) / 2
+    kept = {name for name, c in zip(temporal.TERMS, lean, strict=True) if c != 0}
+    assert {"x1", "B x1", "1"} <= kept and len(kept) < len(temporal.TERMS) // 2
+    assert all(c == 0 for name, c in zip(temporal.TERMS, simple, strict=True) if name not in temporal.SIMPLE)
+    c, _, guess, _ = temporal.fitted([a, b], target, 0.0)
+    assert temporal.passes_of(c) <= temporal.passes_of(lean) and np.allclose(guess, temporal.predict([a, b], c))
+
 def test_format_9s_prediction_is_still_computed_as_it_was():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(2, 4, 5, 6)).astype(np.float32)

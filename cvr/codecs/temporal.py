@@ -334,14 +334,12 @@ def _terms(history: Sequence[np.ndarray], needed: Sequence[bool] | None = None):
 SIMPLE = ("x1", "x2", "B x1", "1")
 
 
-def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] | None = None) -> np.ndarray:
-    """The float32 coefficients (:data:`TERMS`) of the least-squares prediction of ``values``
-    from ``history`` (the decoded values at t-1, then t-2 and on where there are): a QR
-    factorisation a part of the slab at a time (each part's R stacked and factorised again, as
-    accurate as one QR of the whole, and no (voxels x terms) matrix for a large slab), solved by
-    SVD (a term that repeats another, as on a constant slab, gets the smallest coefficients
-    that fit). The normal equations lose half the digits: near-collinear terms of a smooth field
-    at a high rate (75 dB) gave worse predictions than format 9's four terms."""
+def _factored(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] | None = None):
+    """The terms of ``history`` kept (indices into :data:`TERMS`, the constant last) and R of the QR
+    factorisation of [their values, 1, ``values``], a part of the slab at a time (each part's R
+    stacked and factorised again, as accurate as one QR of the whole, and no (voxels x terms)
+    matrix for a large slab): any subset of the terms is then fitted from R alone, exactly as from
+    the voxels (:func:`_solve`)."""
     every = list(_terms(history, None if only is None else [name in only for name in TERMS[:-1]]))
     kept = [j for j, t in enumerate(every) if t is not None]
     flat = [every[j].reshape(-1) for j in kept]
@@ -358,14 +356,109 @@ def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] |
         stacked = np.linalg.qr(np.vstack([stacked, part]), mode="r")
     r = np.zeros((used + 1, used + 1))
     r[: stacked.shape[0]] = stacked[: used + 1]
-    coef, *_ = np.linalg.lstsq(r[:used, :used], r[:used, used], rcond=RCOND)
+    return [*kept, COEFS - 1], r
+
+
+def _solve(r: np.ndarray, columns: Sequence[int]) -> tuple[np.ndarray, float]:
+    """The least-squares coefficients of R's ``columns`` (positions among the factored terms) and
+    the sum of squares the fit leaves, solved by SVD (a term that repeats another, as on a constant
+    slab, gets the smallest coefficients that fit)."""
+    a, b = r[:-1, list(columns)], r[:-1, -1]  # the last row: the part of the values no term reaches
+    coef, *_ = np.linalg.lstsq(a, b, rcond=RCOND)
+    return coef, float(np.sum((a @ coef - b) ** 2) + r[-1, -1] ** 2)
+
+
+def _coefs(terms: Sequence[int], columns: Sequence[int], coef: np.ndarray) -> np.ndarray:
+    """The float32 coefficients of :data:`TERMS`, ``coef`` at the factored ``terms``' ``columns``."""
     out = np.zeros(COEFS, dtype=np.float32)
     if not np.isfinite(coef).all():
         out[0] = 1.0
         return out
-    out[kept] = coef[:-1]  # the terms the history has no timestep for stay 0
-    out[-1] = coef[-1]
+    for c, j in zip(coef, columns, strict=True):
+        out[terms[j]] = c  # the terms the history has no timestep for, or left out, stay 0
     return out
+
+
+def fit(history: Sequence[np.ndarray], values: np.ndarray, only: Sequence[str] | None = None) -> np.ndarray:
+    """The float32 coefficients (:data:`TERMS`) of the least-squares prediction of ``values``
+    from ``history`` (the decoded values at t-1, then t-2 and on where there are): a QR
+    factorisation (:func:`_factored`), solved by SVD. The normal equations lose half the digits:
+    near-collinear terms of a smooth field at a high rate (75 dB) gave worse predictions than
+    format 9's four terms."""
+    terms, r = _factored(history, values, only)
+    columns = range(len(terms))
+    return _coefs(terms, columns, _solve(r, columns)[0])
+
+
+#: :func:`lean_fit`'s cost of each term a reader makes, in passes over the slab: a term's product and
+#: sum 2, each smoothing of a timestep 9 (three axes, three passes each: :func:`smooth`); a smoothed
+#: term needs every smoothing below it (B3 x1: three)
+TERM_PASSES, SMOOTH_PASSES = 2, 9
+_SMOOTHED = {"B x1": (0, 1), "B2 x1": (0, 2), "B3 x1": (0, 3), "B x2": (1, 1), "B2 x2": (1, 2)}
+#: the share of the squared error of the prediction from all the terms that :func:`lean_fit` may add
+#: by leaving terms out: 1 % (0.04 dB of the residual's energy); most streams' terms add less than
+#: 0.5 % each (bench/lean_terms.py, docs/benchmarks/lean_terms.md; 0 keeps every term that helps)
+LEAN_ERROR = 0.01
+
+
+def passes_of(coef: np.ndarray) -> int:
+    """What the prediction of coefficients ``coef`` (:data:`TERMS`) costs a reader, in passes over the slab."""
+    return _passes([n for n, c in zip(TERMS[:-1], np.asarray(coef)[:-1], strict=True) if c != 0])
+
+
+def _passes(names: Sequence[str]) -> int:
+    """What predicting from the terms ``names`` costs a reader, in passes over the slab (:data:`TERM_PASSES`)."""
+    deepest: dict[int, int] = {}
+    for n in names:
+        if n in _SMOOTHED:
+            h, level = _SMOOTHED[n]
+            deepest[h] = max(deepest.get(h, 0), level)
+    return TERM_PASSES * len(names) + SMOOTH_PASSES * sum(deepest.values())
+
+
+def fits(history: Sequence[np.ndarray], values: np.ndarray, more_error: float | None = None) -> list[np.ndarray]:
+    """The coefficients of three predictions of ``values`` from ``history``, solved from one
+    factorisation (:func:`_factored`): from all the terms (:func:`fit`'s), from fewer that a reader
+    makes faster (:func:`lean_fit`'s) and from the terms of :data:`SIMPLE` alone."""
+    terms, r = _factored(history, values)
+    columns = list(range(len(terms)))
+    everything = _solve(r, columns)
+    simple = [c for c in columns if TERMS[terms[c]] in SIMPLE]
+    return [_coefs(terms, columns, everything[0]), _lean(terms, r, everything, more_error),
+            _coefs(terms, simple, _solve(r, simple)[0])]  # fmt: skip
+
+
+def lean_fit(history: Sequence[np.ndarray], values: np.ndarray, more_error: float | None = None) -> np.ndarray:
+    """The coefficients of a prediction from fewer terms that a reader makes faster: from all the
+    terms, the one whose leaving out adds the least squared error for each pass over the slab it
+    saves (:func:`_passes`) is left out, and again, while the squared error stays within ``1 +
+    more_error`` (:data:`LEAN_ERROR` by default) times the prediction's from all of them (the
+    constant always kept). Each fit is
+    solved from the one factorisation (:func:`_factored`), exactly as from the voxels."""
+    terms, r = _factored(history, values)
+    columns = list(range(len(terms)))
+    return _lean(terms, r, _solve(r, columns), more_error)
+
+
+def _lean(terms: Sequence[int], r: np.ndarray, everything: tuple, more_error: float | None) -> np.ndarray:
+    """:func:`lean_fit` from the factorisation, given the fit of all the terms (``everything``)."""
+    names = [TERMS[j] for j in terms]
+    columns = list(range(len(terms)))
+    coef, full = everything
+    limit = full * (1.0 + (LEAN_ERROR if more_error is None else more_error)) + 1e-30
+    while len(columns) > 1:
+        best = None
+        for c in columns[:-1]:  # the constant (last) stays
+            rest = [d for d in columns if d != c]
+            saved = _passes([names[d] for d in columns[:-1]]) - _passes([names[d] for d in rest[:-1]])
+            found, error = _solve(r, rest)
+            score = (error - full) / max(saved, 1)
+            if error <= limit and (best is None or score < best[0]):
+                best = (score, rest, found)
+        if best is None:
+            break
+        _, columns, coef = best
+    return _coefs(terms, columns, coef)
 
 
 def predict(history: Sequence[np.ndarray], coef: np.ndarray, smoothed: Sequence[Sequence[np.ndarray]] = (),
@@ -525,11 +618,14 @@ def motion_of(past: np.ndarray, values: np.ndarray, largest: int | None = None,
 def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
            distances: Sequence[int] | None = None) -> tuple:  # fmt: skip
     """The coefficients, motion and prediction of ``values`` from ``history`` (its references,
-    at ``distances`` timesteps: 1, 2, ... by default), of all the terms, or of :data:`SIMPLE`'s
-    alone, each from the history as it is and, where :func:`motion_of` finds one, from it moved;
-    the one whose SZ3 stream of the residual at ``bound`` is smallest (the smaller squared error
-    where there is no bound); and that stream's bytes (None without a bound), for
-    :func:`promising`."""
+    at ``distances`` timesteps: 1, 2, ... by default), of all the terms or of the terms of
+    :data:`SIMPLE` alone, each from the history as it is and, where :func:`motion_of` finds one,
+    from it moved: the one whose SZ3 stream of the residual at ``bound`` is smallest (the smaller
+    squared error where there is no bound), and where that is of all the terms, of the fewer a
+    reader predicts faster within LEAN_ERROR of its squared error (:func:`lean_fit`); and that
+    stream's bytes (None without a bound), for :func:`promising`. SZ3's bytes at the probe's
+    bound are too noisy to choose between these two: at 128:1, a lean prediction's stream read
+    60 % more and 60 % less than all the terms' on streams of the same kind."""
     distances = list(range(1, len(history) + 1)) if distances is None else [int(j) for j in distances]
     motions = [(0, 0, 0)]
     if MAX_MOTION > 0 and np.ndim(values) == 3:
@@ -539,8 +635,8 @@ def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
     best = None
     for m in motions:
         past = moved(history, m, distances)
-        for only in (None, SIMPLE):
-            c = fit(past, values, only)
+        everything, lean, simple = fits(past, values)
+        for c in (everything, simple):
             guess = predict(past, c)
             if bound > 0:
                 from cvr.codecs.sz3 import sz3_compress
@@ -549,8 +645,15 @@ def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
             else:
                 cost = float(np.sum((values.astype(np.float64) - guess) ** 2))
             if best is None or cost < best[0]:
-                best = (cost, c, m, guess)
-    return best[1], best[2], best[3], (int(best[0]) if bound > 0 else None)
+                best = (cost, c, m, guess, past, lean if c is everything else None)
+    cost, c, m, guess, past, lean = best
+    if lean is not None and passes_of(lean) < passes_of(c):  # all the terms won: fewer, within LEAN_ERROR
+        c, guess = lean, predict(past, lean)
+        if bound > 0:
+            from cvr.codecs.sz3 import sz3_compress
+
+            cost = float(len(sz3_compress(values - guess, bound)))
+    return c, m, guess, (int(cost) if bound > 0 else None)
 
 
 def promising(values: np.ndarray, guess: np.ndarray, bound: float, residual_bytes: int | None = None) -> bool:
