@@ -194,7 +194,9 @@ def _convert(raw: np.ndarray, name: str, label: str, path: Path, inp: dict,
     ``missing_marks``), stored as missing as ``input.missing_value``'s are; where the reader gave
     them back as NaN (``marks_as_nan``), or a mark is NaN, every NaN of the array is missing."""
     declared = [v for values in (marks or {}).values() for v in values]
-    absent = _missing(raw, missing_values(inp) + [v for v in declared if math.isfinite(v)])
+    # read back as NaN, the marks are in the file's packed units, not the values': not compared
+    compared = [] if marks_as_nan else [v for v in declared if math.isfinite(v)]
+    absent = _missing(raw, missing_values(inp) + compared)
     if declared and (marks_as_nan or any(math.isnan(v) for v in declared)) and raw.dtype.kind == "f":
         at_nan = np.isnan(raw)
         if at_nan.any():

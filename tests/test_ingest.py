@@ -390,6 +390,16 @@ def test_the_files_own_marks_of_missing_data_are_stored_as_missing(tmp_path, cap
                                                "qv": {"_FillValue": [-32767.0], "missing_value": [-999.0]}}
     assert "variable theta: 48 voxels stored as missing (the files' _FillValue -9999)" in caplog.text
 
+    # packed: the fill is in the file's units; a value that decodes to the same number is data
+    packed = np.full((1, 4, 5, 6), 100, np.int16)
+    packed[0, 0, 0, 0], packed[0, 1, 1, 1] = -32767, -16383  # the fill, and -16383 - 16384 = -32767
+    w = xr.Dataset({"w": (dims, packed, {"scale_factor": 1.0, "add_offset": -16384.0})})
+    w.w.encoding.update(_FillValue=np.int16(-32767), dtype="int16")
+    w.to_netcdf(tmp_path / "packed.nc", engine="netcdf4")
+    group, values = stored(ingest(user_config(tmp_path, files=[str(tmp_path / "packed.nc")]), tmp_path / "p.zarr"))
+    assert int(group["mask"][:].sum()) == 1 and group["mask"][0, 0, 0, 0, 0] == 1
+    assert values[0, 0, 1, 1, 1] == -32767.0
+
     with h5py.File(tmp_path / "sim.h5", "w") as f:
         f["rho"] = theta
         f["rho"].attrs["_FillValue"] = np.float32(-9999)
