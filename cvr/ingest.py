@@ -377,6 +377,8 @@ def _log_declared(attrs: dict) -> None:
     """What ingest stored as missing because the files declare it so, per variable."""
     counts = attrs["nonfinite_and_rounded"]
     for name, found in attrs["declared_missing"].items():
+        if not counts[name]["missing"]:  # declared, none held (xarray gives every float variable a NaN fill)
+            continue
         log.info("ingest: variable %s: %d voxels stored as missing (the files' %s), decoded as NaN", name,
                  counts[name]["missing"], declared_phrase(found))  # fmt: skip
 

@@ -7,6 +7,7 @@ variable), and check shapes and dtypes of all of them, reading headers only.
 from __future__ import annotations
 
 import glob
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +17,8 @@ import numpy as np
 from cvr import layout, readers, synthetic
 from cvr.errors import CvrError
 from cvr.readers.base import ArrayInfo, Reader
+
+log = logging.getLogger("cvr")
 
 _NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 
@@ -159,6 +162,7 @@ class _Planner:
         self.fmt = fmt
         self.reader = readers.reader_class(fmt)(inp)
         self._arrays: dict[Path, dict[str | None, ArrayInfo]] = {}
+        self._left_out: set[tuple[str, ...]] = set()  # the arrays with fewer axes left out, logged once
 
     def arrays(self, path: Path) -> dict[str | None, ArrayInfo]:
         if path not in self._arrays:
@@ -193,7 +197,17 @@ class _Planner:
                 found.append((groups.get("variable", variable), groups.get("timestep"), key))
         if not found:
             raise CvrError(f"{path}: no array matches input.dataset {self.inp['dataset']!r}; it holds {_list(arrays)}.")
-        return found
+        # found by the template, none named: the volumes are the arrays with the most axes (a surface
+        # field of (time, y, x) beside (time, z, y, x) ones, as CMIP and WRF files hold, left out)
+        most = max(len(arrays[key][0]) for _, _, key in found)
+        if self.inp["variables"]:  # named: each is read as it is, or refused by name
+            return found
+        fewer = sorted(key for _, _, key in found if len(arrays[key][0]) < most)
+        if fewer and tuple(fewer) not in self._left_out:
+            self._left_out.add(tuple(fewer))
+            log.info("%s: %s left out (fewer axes than the %d of the volumes); input.variables names what "
+                     "to read", path, ", ".join(f"{k} ({len(arrays[k][0])} axes)" for k in fewer), most)  # fmt: skip
+        return [f for f in found if len(arrays[f[2]][0]) == most]
 
     def _axes(self, path: Path, key: str | None, named: bool) -> str:
         shape, _ = self.arrays(path)[key]

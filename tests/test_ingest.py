@@ -196,6 +196,27 @@ def test_netcdf_through_xarray_one_file_with_a_time_dimension(tmp_path):
     assert np.array_equal(values, data)
 
 
+def test_a_netcdf_file_with_surface_fields_gives_its_volumes_and_says_what_it_left_out(tmp_path, caplog):
+    """A CMIP-like file, (time, lev, lat, lon) volumes beside a (time, lat, lon) surface pressure and
+    (time, bnds) bounds, nothing named in the config: the volumes are read, the surface field is
+    named in the log as left out; named, it is still refused for its axes."""
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("netCDF4")
+    data = volumes(t=3, k=2)
+    dims = ("time", "lev", "lat", "lon")
+    ds = xr.Dataset({"ta": (dims, data[:, 0]), "ps": (("time", "lat", "lon"), data[:, 1, 0]),
+                     "ua": (dims, data[:, 1]), "time_bnds": (("time", "bnds"), np.zeros((3, 2)))})  # fmt: skip
+    ds.to_netcdf(tmp_path / "cmip.nc", engine="netcdf4")
+    with caplog.at_level("INFO", logger="cvr"):
+        group, values = stored(ingest(user_config(tmp_path, files=[str(tmp_path / "cmip.nc")]), tmp_path / "raw.zarr"))
+    assert group.attrs["variables"] == ["ta", "ua"] and np.array_equal(values, data)
+    assert "ps (3 axes) left out (fewer axes than the 4 of the volumes)" in caplog.text
+    assert "voxels stored as missing" not in caplog.text  # xarray's NaN fill, declared, none held
+    with pytest.raises(CvrError, match=r"cmip\.nc: array 'ps' has 3 axes, others 4"):
+        ingest(user_config(tmp_path, files=[str(tmp_path / "cmip.nc")], variables=["ta", "ps"]), tmp_path / "n.zarr")
+    assert_no_store(tmp_path, "n.zarr")
+
+
 def test_netcdf_timesteps_as_files(tmp_path):
     xr = pytest.importorskip("xarray")
     pytest.importorskip("netCDF4")
