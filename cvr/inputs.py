@@ -318,8 +318,10 @@ class _Planner:
                     raise CvrError(f"{e.path}: variable {name} at timestep {labels[i]} has (z, y, x) shape "
                                    f"{spatial}; every axis needs at least one voxel.")  # fmt: skip
                 if spatial != ref_shape:
+                    hint = "" if self.inp["variables"] or i else (  # a staggered grid's variable beside the rest
+                        f" (variable {names[0]}'s); name the variables of one grid in input.variables")
                     raise CvrError(f"{e.path}: variable {name} at timestep {labels[i]} has (z, y, x) shape {spatial}, "
-                                   f"but {first.path.name} has {ref_shape}.")  # fmt: skip
+                                   f"but {first.path.name} has {ref_shape}{hint}.")  # fmt: skip
                 if dtype != dtype0:
                     raise CvrError(f"{e.path}: variable {name} at timestep {labels[i]} has dtype {dtype}, "
                                    f"but {dtype0} in {ref.path.name}.")  # fmt: skip

@@ -497,7 +497,10 @@ def test_values_beyond_float32_are_refused(tmp_path):
 def _npy_steps(tmp_path, arrays):
     (tmp_path / "in").mkdir(exist_ok=True)
     for i, a in enumerate(arrays):
-        np.save(tmp_path / "in" / f"step{i}.npy", a)
+        if isinstance(a, dict):  # named arrays: one .npz
+            np.savez(tmp_path / "in" / f"step{i}.npz", **a)
+        else:
+            np.save(tmp_path / "in" / f"step{i}.npy", a)
     return {"glob": str(tmp_path / "in" / "*.npy")}
 
 
@@ -550,6 +553,11 @@ BAD = {
     "empty file": (_empty_file, r"step0\.npy: the file is empty"),
     "shapes differ": (lambda p: _npy_steps(p, [np.ones((2, 4, 4, 4)), np.ones((2, 4, 4, 5))]),
                       r"step1\.npy: variable var0 at timestep step1 has \(z, y, x\) shape \(4, 4, 5\)"),
+    "a variable on another grid": (lambda p: {**_npy_steps(p, [{"T": np.ones((4, 4, 4)), "U": np.ones((4, 4, 5))}]),
+                                              "glob": str(p / "in" / "*.npz")},
+                                   r"step0\.npz: variable U at timestep step0 has \(z, y, x\) shape \(4, 4, 5\), but "
+                                   r"step0\.npz has \(4, 4, 4\) \(variable T's\); name the variables of one grid in "
+                                   "input.variables"),
     "dtypes differ": (lambda p: _npy_steps(p, [np.ones((4, 4, 4), np.float32), np.ones((4, 4, 4))]),
                       r"step1\.npy: variable var0 at timestep step1 has dtype float64, but float32"),
     "too few axes": (lambda p: _npy_steps(p, [np.ones((4, 4))]), r"step0\.npy: the array has 2 axes"),
