@@ -333,6 +333,10 @@ def ingest(config: dict, out: str | Path) -> Path:
         write = _BlockWriter(p, inp, data, mask, block, first_use, marks)
         results = map_timesteps(write, range(-(-t // block)), config, desc="ingest")
         attrs = _raw_attrs(config, p, inp, results, chunks, shards, metadata, marks)
+        held = any(c["missing"] for c in attrs["nonfinite_and_rounded"].values())
+        if mask is not None and not _masked(inp) and not held:  # a mask for the files' declared marks alone,
+            del group["mask"]  # and none held (xarray gives every float variable a NaN fill): no mask
+            attrs["fill_value"] = None
         _log_declared(attrs)
         _warn_suspects(attrs["suspected_missing_value"])
         group.attrs.update(attrs)

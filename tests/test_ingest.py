@@ -212,6 +212,7 @@ def test_a_netcdf_file_with_surface_fields_gives_its_volumes_and_says_what_it_le
     assert group.attrs["variables"] == ["ta", "ua"] and np.array_equal(values, data)
     assert "ps (3 axes) left out (fewer axes than the 4 of the volumes)" in caplog.text
     assert "voxels stored as missing" not in caplog.text  # xarray's NaN fill, declared, none held
+    assert "mask" not in group and group.attrs["fill_value"] is None  # and so no mask of zeros
     with pytest.raises(CvrError, match=r"cmip\.nc: array 'ps' has 3 axes, others 4"):
         ingest(user_config(tmp_path, files=[str(tmp_path / "cmip.nc")], variables=["ta", "ps"]), tmp_path / "n.zarr")
     assert_no_store(tmp_path, "n.zarr")
