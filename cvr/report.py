@@ -19,7 +19,7 @@ from pathlib import Path
 from cvr import __version__, layout
 from cvr.errors import CvrError
 from cvr.formats.latent import LatentStore
-from cvr.formats.raw import suspect_phrase
+from cvr.formats.raw import declared_phrase, suspect_phrase
 from cvr.metadata import with_units
 from cvr.outputs import HTML_GENERATOR, atomic_path, read_json
 from cvr.plots import timesteps_of
@@ -311,6 +311,21 @@ def _suspected_missing(attrs: dict) -> list[str]:
             "and the variable's other values may come back as one.</p>"]
 
 
+def _missing_data(attrs: dict) -> list[str]:
+    """What the source marked as missing (input.missing_value, the files' own _FillValue), where it
+    did: those voxels decode as NaN, and the errors below are of the others."""
+    nonfinite = attrs.get("nonfinite") or {}
+    said = []
+    if nonfinite.get("missing_value"):
+        said.append("input.missing_value " + ", ".join(f"{v:g}" for v in nonfinite["missing_value"]))
+    said += [f"{name}: the files' {declared_phrase(marks)}" for name, marks in
+             (nonfinite.get("declared_missing") or {}).items()]  # fmt: skip
+    if not said:
+        return []
+    return [f"<p><b>Missing data</b> ({html.escape('; '.join(said))}): those voxels decode as NaN, and every "
+            "error, PSNR and SSIM below is of the voxels the source had a value at.</p>"]
+
+
 def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
     where = layout.under(dataset_dir)
     summary = read_json(where["summary"], "metrics summary")
@@ -334,6 +349,7 @@ def write_report(dataset_dir: str | Path, out: str | Path) -> Path:
         f"&times; {z}&times;{y}&times;{x} voxels (Z&times;Y&times;X); slices along z; "
         f"codec <code>{html.escape(store.codec_line())}</code>; cvr {__version__}.</p>",
         *_suspected_missing(attrs),
+        *_missing_data(attrs),
         *_choice(attrs),
         "<h2>Size</h2><table>",
         f"<tr><th>raw float32</th><td>{b['raw_bytes']:,} B</td></tr>",

@@ -408,6 +408,9 @@ def test_the_mask_travels_through_the_pipeline(pipeline, tmp_path):
     assert list(found) == ["var1"] and found["var1"]["voxels"] == 16 and found["var1"]["timestep"] == "t1"
     assert "var1 holds 1e+30 in 16 voxels" in text(describe(tmp_path / "latent.zarr"))
     assert "input.missing_value" in _suspected_missing(store.attrs)[0]
+    from cvr.report import _missing_data
+
+    assert "input.missing_value -9999" in _missing_data(store.attrs)[0]
     assert _suspected_missing({"provenance": {}}) == []
     # the metrics score the voxels the source had a value at: the missing one of timestep 2 is left out
     import zarr
@@ -467,6 +470,10 @@ def test_a_netcdf_files_own_fill_decodes_as_nan_under_the_default_config(pipelin
     assert np.array_equal(np.isnan(decoded), np.broadcast_to(land, decoded.shape)) and not np.isinf(decoded).any()
     assert "the voxels its files declare missing (theta: _FillValue -9999) as NaN" in text(
         describe(tmp_path / "latent.zarr"))  # fmt: skip
+    from cvr.report import _missing_data
+
+    assert "theta: the files&#x27; _FillValue -9999" in _missing_data(store.attrs)[0]
+    assert _missing_data({"nonfinite": {"mask": "mask"}}) == [] and _missing_data({}) == []
 
 
 # --- 7: precision ---------------------------------------------------------------------------
