@@ -436,6 +436,12 @@ def test_the_files_own_marks_of_missing_data_are_stored_as_missing(tmp_path, cap
     group, values = stored(ingest(cfg, tmp_path / "zarr.zarr"))
     assert np.array_equal(group["mask"][:, 0] == 1, np.broadcast_to(land, theta.shape))
     assert group.attrs["declared_missing"] == {"rho": {"_FillValue": [-9999.0]}}
+    with warnings.catch_warnings():  # xarray warns that Zarr v2 is not the newest format
+        warnings.simplefilter("ignore")
+        xr.Dataset({"rho": (dims, np.where(land, np.nan, theta))}).to_zarr(tmp_path / "v2.zarr", zarr_format=2)
+    cfg = user_config(tmp_path, files=[str(tmp_path / "v2.zarr")], dataset="rho", axis_order="tzyx")
+    group, values = stored(ingest(cfg, tmp_path / "zarr2.zarr"))  # v2: the array's own NaN fill
+    assert np.array_equal(group["mask"][:, 0] == 1, np.broadcast_to(land, theta.shape))
 
     data[0, 0, 0, 0, 0] = np.nan  # no fill declared: a NaN is the data's, refused by name
     xr.Dataset({"w": (dims, data[:, 0])}).to_netcdf(tmp_path / "nan.nc", engine="netcdf4",

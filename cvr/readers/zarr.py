@@ -52,10 +52,18 @@ class ZarrReader(Reader):
 
     def missing_marks(self, path: Path, key: str | None) -> dict[str, list[float]]:
         """The array's ``_FillValue`` and ``missing_value`` attrs (CF's, as xarray writes them into
-        Zarr: a float fill as the base64 of its little-endian float64), which zarr reads as they are."""
+        Zarr v3: a float fill as the base64 of its little-endian float64; into v2, the array's own
+        fill value where it is NaN), which zarr reads as they are."""
         node = _open(path)
-        attrs = dict((node if key is None else node[key]).attrs.asdict())
+        array = node if key is None else node[key]
+        attrs = dict(array.attrs.asdict())
         fill = attrs.get("_FillValue")
+        if fill is None and "_ARRAY_DIMENSIONS" in attrs and array.metadata.zarr_format == 2:
+            # xarray's Zarr v2: the array's own fill value is its _FillValue. Taken where it is NaN
+            # alone: a v2 array's fill of 0 is as often zarr's default as a mark of missing data
+            own = array.metadata.fill_value
+            if isinstance(own, (float, np.floating)) and np.isnan(own):
+                attrs["_FillValue"] = float("nan")
         if isinstance(fill, str):
             try:
                 packed = base64.b64decode(fill, validate=True)
