@@ -64,8 +64,11 @@ def _write_netcdf(path, store, steps, timestep, attrs) -> None:
     values = da.stack(decoded)  # (T, K, Z, Y, X), a timestep a chunk: decoded once for all its variables
     ds = store_dataset(store, {name: values[:, i] for i, name in enumerate(store.variables)}, steps)
     ds.attrs.update(attrs)
+    # where the store puts NaN back (the source's NaN and its marks of missing data), the file says
+    # so: NaN is the variables' _FillValue, and a reader (cvr ingest, xarray) takes them as missing
+    fill = np.float32(np.nan) if getattr(store, "mask", None) is not None and getattr(store, "restore", False) else None
     encoding = {name: {"zlib": True, "complevel": 1, "chunksizes": (1, z, y, x), "dtype": "float32",
-                       "_FillValue": None} for name in store.variables}  # fmt: skip
+                       "_FillValue": fill} for name in store.variables}  # fmt: skip
     for axis in "zyx":
         encoding[axis] = {"_FillValue": None}
         if "units" not in ds[axis].attrs:  # CF asks coordinates for units: an index times the spacing has none

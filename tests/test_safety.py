@@ -473,6 +473,18 @@ def test_a_netcdf_files_own_fill_decodes_as_nan_under_the_default_config(pipelin
     from cvr.report import _missing_data
 
     assert "theta: the files&#x27; _FillValue -9999" in _missing_data(store.attrs)[0]
+    import zarr
+
+    from cvr.cli import main  # decoded to NetCDF: NaN is declared its _FillValue, and ingested again as missing
+
+    assert main(["decode", str(tmp_path / "latent.zarr"), "--out", str(tmp_path / "back.nc")]) == 0
+    with xr.open_dataset(tmp_path / "back.nc") as back:
+        assert np.isnan(back.theta.encoding["_FillValue"])
+        assert np.array_equal(back.theta.isnull().values, np.broadcast_to(land, decoded.shape))
+    again = cvr_config.load({**user, "input": {**user["input"], "files": [str(tmp_path / "back.nc")]}})
+    ingest(again, tmp_path / "again.zarr")
+    assert np.array_equal(zarr.open_group(tmp_path / "again.zarr")["mask"][:, 0] == 1,
+                          np.broadcast_to(land, decoded.shape))  # fmt: skip
     assert _missing_data({"nonfinite": {"mask": "mask"}}) == [] and _missing_data({}) == []
 
 
