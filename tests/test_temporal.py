@@ -352,9 +352,6 @@ def test_a_lean_prediction_leaves_out_the_terms_that_do_not_pay_for_their_passes
     assert all(c == 0 for name, c in zip(temporal.TERMS, simple, strict=True) if name not in temporal.SIMPLE)
     c, _, guess, _ = temporal.fitted([a, b], target, 0.0)
     assert temporal.passes_of(c) <= temporal.passes_of(lean) and np.allclose(guess, temporal.predict([a, b], c))
-    exact = (0.6 * a + 0.3 * temporal.smooth(a) + 0.1 * b).astype(np.float32)  # format 9's terms alone
-    c, _, _, _ = temporal.fitted([a, b], exact, 0.0)
-    assert {name for name, v in zip(temporal.TERMS, c, strict=True) if v != 0} <= set(temporal.SIMPLE)
 
 def test_format_9s_prediction_is_still_computed_as_it_was():
     rng = np.random.default_rng(1)

@@ -622,9 +622,8 @@ def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
     :data:`SIMPLE` alone, each from the history as it is and, where :func:`motion_of` finds one,
     from it moved: the one whose SZ3 stream of the residual at ``bound`` is smallest (the smaller
     squared error where there is no bound), and where that is of all the terms, of the fewer a
-    reader predicts faster within LEAN_ERROR of its squared error (:func:`lean_fit`), or format
-    9's where its stream is no larger than theirs; and that stream's bytes (None without a bound),
-    for :func:`promising`. SZ3's bytes at the probe's
+    reader predicts faster within LEAN_ERROR of its squared error (:func:`lean_fit`); and that
+    stream's bytes (None without a bound), for :func:`promising`. SZ3's bytes at the probe's
     bound are too noisy to choose between these two: at 128:1, a lean prediction's stream read
     60 % more and 60 % less than all the terms' on streams of the same kind."""
     distances = list(range(1, len(history) + 1)) if distances is None else [int(j) for j in distances]
@@ -633,31 +632,27 @@ def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
         found = motion_of(history[0], values, distance=distances[0])
         if any(found):
             motions.append(found)
-    def scored(c: np.ndarray, m, past) -> tuple:
-        guess = predict(past, c)
+    best = None
+    for m in motions:
+        past = moved(history, m, distances)
+        everything, lean, simple = fits(past, values)
+        for c in (everything, simple):
+            guess = predict(past, c)
+            if bound > 0:
+                from cvr.codecs.sz3 import sz3_compress
+
+                cost = float(len(sz3_compress(values - guess, bound)))
+            else:
+                cost = float(np.sum((values.astype(np.float64) - guess) ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, c, m, guess, past, lean if c is everything else None)
+    cost, c, m, guess, past, lean = best
+    if lean is not None and passes_of(lean) < passes_of(c):  # all the terms won: fewer, within LEAN_ERROR
+        c, guess = lean, predict(past, lean)
         if bound > 0:
             from cvr.codecs.sz3 import sz3_compress
 
             cost = float(len(sz3_compress(values - guess, bound)))
-        else:
-            cost = float(np.sum((values.astype(np.float64) - guess) ** 2))
-        return cost, c, m, guess
-
-    best, simplest, lean = None, None, None
-    for m in motions:
-        past = moved(history, m, distances)
-        everything, fewer, simple = fits(past, values)
-        found = scored(everything, m, past), scored(simple, m, past)
-        if best is None or min(f[0] for f in found) < best[0]:
-            best = min(found, key=lambda f: f[0])
-            lean = (fewer, m, past) if best is found[0] else None
-        if simplest is None or found[1][0] < simplest[0]:
-            simplest = found[1]
-    if lean is not None and passes_of(lean[0]) < passes_of(best[1]):  # all the terms won: fewer, within
-        best = scored(*lean)  # LEAN_ERROR of their squared error, or format 9's where no larger
-        if simplest[0] <= best[0]:
-            best = simplest
-    cost, c, m, guess = best
     return c, m, guess, (int(cost) if bound > 0 else None)
 
 
