@@ -624,8 +624,8 @@ def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
     squared error where there is no bound), and where that is of all the terms, of the fewer a
     reader predicts faster within LEAN_ERROR of its squared error (:func:`lean_fit`); and that
     stream's bytes (None without a bound), for :func:`promising`. SZ3's bytes at the probe's
-    bound are too noisy to choose between these two: at 128:1, a lean prediction's stream read
-    60 % more and 60 % less than all the terms' on streams of the same kind."""
+    bound are too noisy to choose between these two: at 128:1 a lean prediction's stream is often
+    much larger or much smaller than all the terms', on streams of the same kind."""
     distances = list(range(1, len(history) + 1)) if distances is None else [int(j) for j in distances]
     motions = [(0, 0, 0)]
     if MAX_MOTION > 0 and np.ndim(values) == 3:
