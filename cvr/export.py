@@ -66,7 +66,7 @@ def _write_netcdf(path, store, steps, timestep, attrs) -> None:
     ds.attrs.update(attrs)
     # where the store puts NaN back (the source's NaN and its marks of missing data), the file says
     # so: NaN is the variables' _FillValue, and a reader (cvr ingest, xarray) takes them as missing
-    fill = np.float32(np.nan) if getattr(store, "mask", None) is not None and getattr(store, "restore", False) else None
+    fill = np.float32(np.nan) if store.masked and store.restore else None
     encoding = {name: {"zlib": True, "complevel": 1, "chunksizes": (1, z, y, x), "dtype": "float32",
                        "_FillValue": fill} for name in store.variables}  # fmt: skip
     for axis in "zyx":

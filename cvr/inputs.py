@@ -199,9 +199,9 @@ class _Planner:
             raise CvrError(f"{path}: no array matches input.dataset {self.inp['dataset']!r}; it holds {_list(arrays)}.")
         # found by the template, none named: the volumes are the arrays with the most axes (a surface
         # field of (time, y, x) beside (time, z, y, x) ones, as CMIP and WRF files hold, left out)
-        most = max(len(arrays[key][0]) for _, _, key in found)
         if self.inp["variables"]:  # named: each is read as it is, or refused by name
             return found
+        most = max(len(arrays[key][0]) for _, _, key in found)
         fewer = sorted(key for _, _, key in found if len(arrays[key][0]) < most)
         if fewer and tuple(fewer) not in self._left_out:
             self._left_out.add(tuple(fewer))

@@ -433,8 +433,8 @@ def lean_fit(history: Sequence[np.ndarray], values: np.ndarray, more_error: floa
     terms, the one whose leaving out adds the least squared error for each pass over the slab it
     saves (:func:`_passes`) is left out, and again, while the squared error stays within ``1 +
     more_error`` (:data:`LEAN_ERROR` by default) times the prediction's from all of them (the
-    constant always kept). Each fit is
-    solved from the one factorisation (:func:`_factored`), exactly as from the voxels."""
+    constant always kept). Each fit is solved from the one factorisation (:func:`_factored`),
+    exactly as from the voxels."""
     terms, r = _factored(history, values)
     columns = list(range(len(terms)))
     return _lean(terms, r, _solve(r, columns), more_error)
@@ -632,27 +632,26 @@ def fitted(history: Sequence[np.ndarray], values: np.ndarray, bound: float,
         found = motion_of(history[0], values, distance=distances[0])
         if any(found):
             motions.append(found)
+    def cost_of(guess: np.ndarray) -> float:
+        if bound > 0:
+            from cvr.codecs.sz3 import sz3_compress
+
+            return float(len(sz3_compress(values - guess, bound)))
+        return float(np.sum((values.astype(np.float64) - guess) ** 2))
+
     best = None
     for m in motions:
         past = moved(history, m, distances)
         everything, lean, simple = fits(past, values)
         for c in (everything, simple):
             guess = predict(past, c)
-            if bound > 0:
-                from cvr.codecs.sz3 import sz3_compress
-
-                cost = float(len(sz3_compress(values - guess, bound)))
-            else:
-                cost = float(np.sum((values.astype(np.float64) - guess) ** 2))
+            cost = cost_of(guess)
             if best is None or cost < best[0]:
                 best = (cost, c, m, guess, past, lean if c is everything else None)
     cost, c, m, guess, past, lean = best
     if lean is not None and passes_of(lean) < passes_of(c):  # all the terms won: fewer, within LEAN_ERROR
         c, guess = lean, predict(past, lean)
-        if bound > 0:
-            from cvr.codecs.sz3 import sz3_compress
-
-            cost = float(len(sz3_compress(values - guess, bound)))
+        cost = cost_of(guess) if bound > 0 else cost  # the stream's bytes, for promising
     return c, m, guess, (int(cost) if bound > 0 else None)
 
 

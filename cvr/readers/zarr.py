@@ -58,18 +58,18 @@ class ZarrReader(Reader):
         array = node if key is None else node[key]
         attrs = dict(array.attrs.asdict())
         fill = attrs.get("_FillValue")
-        if fill is None and "_ARRAY_DIMENSIONS" in attrs and array.metadata.zarr_format == 2:
-            # xarray's Zarr v2: the array's own fill value is its _FillValue. Taken where it is NaN
-            # alone: a v2 array's fill of 0 is as often zarr's default as a mark of missing data
-            own = array.metadata.fill_value
-            if isinstance(own, (float, np.floating)) and np.isnan(own):
-                attrs["_FillValue"] = float("nan")
-        if isinstance(fill, str):
+        if isinstance(fill, str):  # v3
             try:
                 packed = base64.b64decode(fill, validate=True)
                 attrs["_FillValue"] = struct.unpack("<d", packed)[0] if len(packed) == 8 else None
             except (ValueError, struct.error):
                 attrs.pop("_FillValue")
+        elif fill is None and "_ARRAY_DIMENSIONS" in attrs and array.metadata.zarr_format == 2:
+            # xarray's Zarr v2: the array's own fill value is its _FillValue. Taken where it is NaN
+            # alone: a v2 array's fill of 0 is as often zarr's default as a mark of missing data
+            own = array.metadata.fill_value
+            if isinstance(own, (float, np.floating)) and np.isnan(own):
+                attrs["_FillValue"] = float("nan")
         return cf_marks({k: v for k, v in attrs.items() if v is not None})
 
     def read(self, path: Path, key: str | None, index: Index) -> np.ndarray:
