@@ -163,6 +163,7 @@ class _Planner:
         self.reader = readers.reader_class(fmt)(inp)
         self._arrays: dict[Path, dict[str | None, ArrayInfo]] = {}
         self._left_out: set[tuple[str, ...]] = set()  # the arrays with fewer axes left out, logged once
+        self._held: dict[Path, list] = {}  # each file's variables the template found, before any is left out
 
     def arrays(self, path: Path) -> dict[str | None, ArrayInfo]:
         if path not in self._arrays:
@@ -197,10 +198,11 @@ class _Planner:
                 found.append((groups.get("variable", variable), groups.get("timestep"), key))
         if not found:
             raise CvrError(f"{path}: no array matches input.dataset {self.inp['dataset']!r}; it holds {_list(arrays)}.")
+        self._held[path] = [v for v, _, _ in found]
+        if self.inp["variables"]:  # named: those alone are read (each as it is, or refused by name);
+            return [f for f in found if f[0] in self.inp["variables"]] or found  # none here: all, to name them
         # found by the template, none named: the volumes are the arrays with the most axes (a surface
         # field of (time, y, x) beside (time, z, y, x) ones, as CMIP and WRF files hold, left out)
-        if self.inp["variables"]:  # named: each is read as it is, or refused by name
-            return found
         most = max(len(arrays[key][0]) for _, _, key in found)
         fewer = sorted(key for _, _, key in found if len(arrays[key][0]) < most)
         if fewer and tuple(fewer) not in self._left_out:
@@ -280,8 +282,9 @@ class _Planner:
             if missing:
                 files = list(dict.fromkeys(e.path for e in step.values()))
                 where = files[0] if len(files) == 1 else ", ".join(map(str, files))
+                held = self._held.get(files[0], list(step)) if len(files) == 1 else list(step)
                 raise CvrError(f"{where}: has no variable {missing[0]!r} (timestep {labels[i]}); it holds "
-                               f"{list(step)}.")  # fmt: skip
+                               f"{list(dict.fromkeys(held))}.")  # fmt: skip
         for old in inp["rename"]:
             if old not in wanted:
                 raise CvrError(f"config key input.rename: {old!r} is not one of the variables taken, {wanted}.")

@@ -199,7 +199,9 @@ def test_netcdf_through_xarray_one_file_with_a_time_dimension(tmp_path):
 def test_a_netcdf_file_with_surface_fields_gives_its_volumes_and_says_what_it_left_out(tmp_path, caplog):
     """A CMIP-like file, (time, lev, lat, lon) volumes beside a (time, lat, lon) surface pressure and
     (time, bnds) bounds, nothing named in the config: the volumes are read, the surface field is
-    named in the log as left out; named, it is still refused for its axes."""
+    named in the log as left out; named, it is still refused for its axes; the volumes named, they
+    are read (the surface field beside them was refused for its axes before); a name the file does
+    not hold is refused with every variable it does."""
     xr = pytest.importorskip("xarray")
     pytest.importorskip("netCDF4")
     data = volumes(t=3, k=2)
@@ -216,6 +218,11 @@ def test_a_netcdf_file_with_surface_fields_gives_its_volumes_and_says_what_it_le
     with pytest.raises(CvrError, match=r"cmip\.nc: array 'ps' has 3 axes, others 4"):
         ingest(user_config(tmp_path, files=[str(tmp_path / "cmip.nc")], variables=["ta", "ps"]), tmp_path / "n.zarr")
     assert_no_store(tmp_path, "n.zarr")
+    named = user_config(tmp_path, files=[str(tmp_path / "cmip.nc")], variables=["ua", "ta"])  # the volumes named
+    _, values = stored(ingest(named, tmp_path / "named.zarr"))
+    assert np.array_equal(values, data[:, ::-1])
+    with pytest.raises(CvrError, match=r"has no variable 'rho' \(timestep 0\); it holds \['ta', 'ps', 'ua'\]"):
+        ingest(user_config(tmp_path, files=[str(tmp_path / "cmip.nc")], variables=["ta", "rho"]), tmp_path / "r.zarr")
 
 
 def test_netcdf_timesteps_as_files(tmp_path):
