@@ -45,6 +45,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from cvr.codecs import kernels
+
 #: array (T, K, slabs) uint8: 0 a stream coded on its own, else how many references its
 #: prediction is made from: before format 12, j is from t-1, ..., t-j; from format 12 the first j
 #: of the stream's references (:data:`REFS_ARRAY`)
@@ -240,7 +242,21 @@ def smooth(values: np.ndarray, buffers: Sequence[np.ndarray] = ()) -> np.ndarray
     ``buffers``: two float32 arrays of the slab's shape, neither ``values``, to write into (the
     result is one of them; the values itself where every axis has one voxel); else two are made.
     A fresh megabyte costs numpy more than the sums written into it (its pages are faulted in
-    anew: a 64^3 slab smoothed in 2.1 ms into new buffers, 0.8 ms into ones it had)."""
+    anew: a 64^3 slab smoothed in 2.1 ms into new buffers, 0.8 ms into ones it had). The loop
+    compiled by Numba (:mod:`cvr.codecs.kernels`: the same bits, plane by plane) runs where there
+    is one; this code is the reference."""
+    out = np.ascontiguousarray(values, dtype=np.float32)
+    fast = kernels.compiled() if out.ndim == 3 else None
+    if fast is not None:
+        given = [b for b in buffers if b is not out][:1]
+        if given and (given[0].shape != out.shape or given[0].dtype != np.float32 or not given[0].flags.c_contiguous):
+            raise ValueError("smooth's buffers must be C-contiguous float32 arrays of the values' shape")
+        return fast[0](out, given[0] if given else np.empty_like(out))
+    return _smooth_numpy(out, buffers)
+
+
+def _smooth_numpy(values: np.ndarray, buffers: Sequence[np.ndarray] = ()) -> np.ndarray:
+    """:func:`smooth` in numpy's array arithmetic (the reference of the compiled loop)."""
     out = np.ascontiguousarray(values, dtype=np.float32)
     third, ndim = np.float32(1.0 / 3.0), out.ndim
     given = list(buffers)
@@ -482,6 +498,44 @@ def predict(history: Sequence[np.ndarray], coef: np.ndarray, smoothed: Sequence[
         out += smooth(history[0]) * c[2]
         out += c[3]
         return out
+    fast = kernels.compiled() if c.size == COEFS and np.ndim(history[0]) == 3 else None
+    if fast is not None:
+        return _predict_compiled(fast, history, c, smoothed, keep)
+    return _predict_numpy(history, c, smoothed, keep)
+
+
+def _smoothings(values: np.ndarray, needed: np.ndarray, made: Sequence[np.ndarray], keep: list | None) -> list:
+    """``values`` smoothed once, twice, ... (len(needed) levels; None from the first level that
+    neither it nor one further is ``needed``), each taken from ``made`` where it is there, the
+    first :data:`KEPT_SMOOTHED` appended to ``keep`` where it is given."""
+    out: list = []
+    for level in range(len(needed)):
+        if not needed[level:].any():
+            return out + [None] * (len(needed) - level)
+        values = made[level] if level < len(made) else smooth(values)
+        if keep is not None and level < KEPT_SMOOTHED:
+            keep.append(values)
+        out.append(values)
+    return out
+
+
+def _predict_compiled(fast, history: Sequence[np.ndarray], c: np.ndarray, smoothed, keep: list | None) -> np.ndarray:
+    """:func:`predict` by the compiled loop (:mod:`cvr.codecs.kernels`): the smoothed copies
+    made (or taken) first, then every term summed row by row, in the same order: the same bits."""
+    needed = c[:-1] != 0
+    needed[10:13] &= len(history) > 1  # x(t-2)'s terms and the others only where the history reaches them
+    needed[13] &= len(history) > 2
+    needed[14] &= len(history) > 3
+    x = [np.ascontiguousarray(h, dtype=np.float32) for h in history[:4]]
+    made = [smoothed[h] if h < len(smoothed) else () for h in range(2)]
+    ones = _smoothings(x[0], needed[7:10], made[0], keep)
+    twos = _smoothings(x[1], needed[11:13], made[1], None) if len(x) > 1 else [None, None]
+    terms = [x[0], *ones, x[1] if len(x) > 1 else None, *twos, *(x[j] if len(x) > j else None for j in (2, 3))]
+    return fast[1](*(x[0] if t is None else t for t in terms), c, needed, np.empty(x[0].shape, dtype=np.float32))
+
+
+def _predict_numpy(history: Sequence[np.ndarray], c: np.ndarray, smoothed, keep: list | None) -> np.ndarray:
+    """:func:`predict` in numpy's array arithmetic, term by term (the reference of the compiled loop)."""
     # a term whose coefficient is 0 adds nothing (x + 0 t = x for finite t): not made at all.
     # Each term times its coefficient is written into one scratch buffer and added (the shifted
     # copies never made, the smoothed ones into three buffers in turn): five slabs of memory
