@@ -506,8 +506,13 @@ class CorrectedSZ3Store(LatentStore):
         if self.net is None:  # every stream of the timestep read at once (SPERR's side by side)
             streams = [(k, s) for k in range(self.shape[1]) for s in range(len(self.slabs))]
             out = np.empty(self.shape[1:], dtype=np.float32)
-            for (k, s), values in zip(streams, self._sz3_many(t, streams), strict=True):
-                out[k, self.slabs[s][0] : self.slabs[s][1]] = values
+            for (k, s), values in zip(streams, self._sz3_many(t, streams, as_coded=True), strict=True):
+                into = out[k, self.slabs[s][0] : self.slabs[s][1]]
+                if self.space == "unit":  # min + span u, as _sz3_many computes it, written in place
+                    np.multiply(values, self.span[k], out=into)
+                    into += self.vmin[k]
+                else:
+                    into[...] = values
             for k in range(self.shape[1]):
                 out[k] = self._in_units(t, k, out[k], units)
             return out
