@@ -338,24 +338,28 @@ def read_tables(arrays: list[zarr.Array], where: str, sealed: dict | None = None
     import itertools
 
     keyed = []
+    facts = {}  # each array's name, chunk shape, shape and chunk decoder, looked up once
     for array in arrays:
-        grid = [range(-(-s // c)) for s, c in zip(array.shape, array.chunks, strict=True)]
+        chunks, shape = tuple(array.chunks), tuple(array.shape)
+        facts[id(array)] = (array.path or "(root)", chunks, shape, storage.table_decoder(array))
+        grid = [range(-(-s // c)) for s, c in zip(shape, chunks, strict=True)]
         keyed += [(array, index, _chunk_key(array, index)) for index in itertools.product(*grid)]
     found = storage.get_many(arrays[0].store, [k for _, _, k in keyed], direct=True) if keyed else []
     out = {id(a): np.empty(a.shape, dtype=a.dtype) for a in arrays}
     slow = set()  # the arrays zarr reads: codecs other than the tables', or a chunk that does not decode
     for (array, index, key), data in zip(keyed, found, strict=True):
-        _check_chunk(array.path or "(root)", key, index, data, sealed, where)
+        name, chunks, shape, decode = facts[id(array)]
+        _check_chunk(name, key, index, data, sealed, where)
         if id(array) in slow:
             continue
         try:
-            values = storage.decode_table_chunk(array, data)
+            values = None if decode is None else decode(data)
         except Exception:  # damaged: zarr's read below names what is wrong
             values = None
         if values is None:
             slow.add(id(array))
             continue
-        at = tuple(slice(i * c, min(n, (i + 1) * c)) for i, c, n in zip(index, array.chunks, array.shape, strict=True))
+        at = tuple(slice(i * c, min(n, (i + 1) * c)) for i, c, n in zip(index, chunks, shape, strict=True))
         out[id(array)][at] = values[tuple(slice(0, s.stop - s.start) for s in at)]
     todo = [a for a in arrays if id(a) in slow]
     for array, values in zip(todo, storage.read_arrays(todo) if todo else [], strict=True):

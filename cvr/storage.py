@@ -6,6 +6,7 @@ checks built on it, holds none of them)."""
 from __future__ import annotations
 
 import asyncio
+import math
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ import zarr
 from zarr.core.sync import sync
 
 __all__ = ["chunk_file", "decode_table_chunk", "exists", "get", "get_many", "list_keys", "member", "put", "read_arrays",
-           "run", "settle", "store_of"]  # fmt: skip
+           "run", "settle", "store_of", "table_decoder"]  # fmt: skip
 
 
 def run(coroutine):
@@ -106,11 +107,12 @@ def read_arrays(arrays: list) -> list:
     return run(every())
 
 
-def decode_table_chunk(array, data: bytes) -> np.ndarray | None:
-    """A chunk of ``array`` decoded from its stored ``data`` here, where its codecs are those
-    cvr writes its small tables with (bytes little-endian, zstd or none, CRC-32C; ValueError where the
-    checksum or the size is wrong), without zarr's per-chunk machinery (a millisecond a chunk);
-    None for any other codecs (then zarr reads it)."""
+def table_decoder(array):
+    """A function that decodes a chunk of ``array`` from its stored bytes here, where its codecs
+    are those cvr writes its small tables with (bytes little-endian, zstd or none, CRC-32C;
+    ValueError where the checksum or the size is wrong), without zarr's per-chunk machinery (a
+    millisecond a chunk); None for any other codecs (then zarr reads it). What every chunk of the
+    array shares is worked out once, here: a store's tables are a chunk a timestep each."""
     import google_crc32c
     from numcodecs import Zstd
     from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
@@ -120,14 +122,28 @@ def decode_table_chunk(array, data: bytes) -> np.ndarray | None:
     if not ((zstd or len(codecs) == 2) and isinstance(codecs[0], BytesCodec) and isinstance(codecs[-1], Crc32cCodec)
             and (codecs[0].endian is None or codecs[0].endian.value == "little")):  # fmt: skip
         return None
-    if len(data) < 4 or np.uint32(google_crc32c.value(data[:-4])).tobytes() != data[-4:]:
-        raise ValueError("Stored and computed checksum do not match.")
     chunk = tuple(int(c) for c in array.chunks)
-    raw = Zstd().decode(data[:-4]) if zstd else data[:-4]
-    dtype = np.dtype(array.dtype).newbyteorder("<")
-    if len(raw) != dtype.itemsize * int(np.prod(chunk)):
-        raise ValueError(f"the chunk holds {len(raw)} bytes, not {dtype.itemsize * int(np.prod(chunk))}")
-    return np.frombuffer(raw, dtype=dtype).reshape(chunk).astype(array.dtype, copy=False)
+    dtype, kept = np.dtype(array.dtype).newbyteorder("<"), np.dtype(array.dtype)
+    size = dtype.itemsize * math.prod(chunk)
+    unzip = Zstd().decode if zstd else bytes
+    crc = google_crc32c.value
+
+    def decode(data: bytes) -> np.ndarray:
+        if len(data) < 4 or crc(data[:-4]).to_bytes(4, "little") != data[-4:]:
+            raise ValueError("Stored and computed checksum do not match.")
+        raw = unzip(data[:-4])
+        if len(raw) != size:
+            raise ValueError(f"the chunk holds {len(raw)} bytes, not {size}")
+        return np.frombuffer(raw, dtype=dtype).reshape(chunk).astype(kept, copy=False)
+
+    return decode
+
+
+def decode_table_chunk(array, data: bytes) -> np.ndarray | None:
+    """A chunk of ``array`` decoded from its stored ``data`` by :func:`table_decoder`; None for
+    codecs other than the tables' (then zarr reads it)."""
+    decode = table_decoder(array)
+    return None if decode is None else decode(data)
 
 
 def list_keys(store, prefix: str) -> list[str]:
