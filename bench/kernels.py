@@ -11,7 +11,8 @@ Two parts:
 2. A store written as the README's user-data path writes it (bench/versus_baselines.py's
    dataset, the default codec at a target ratio) decoded every timestep, freshly opened, with
    the compiled loops and without, passes taken in turn, the best of several; the store's
-   values compared bit for bit.
+   values compared bit for bit; and the peak resident memory of a fresh process decoding it
+   each way (Numba and LLVM loaded, or not).
 
     .venv/bin/python bench/kernels.py
     .venv/bin/python bench/kernels.py --kinds powerlaw --ratio 128 --repeats 7
@@ -23,9 +24,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import subprocess
+import sys
 import time
 from contextlib import contextmanager
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -117,8 +122,31 @@ def part_two(kind: str, ratio: float, repeats: int) -> dict:
     return {"kind": kind, "ratio": ratio, "store_ratio": float(store.bytes["ratio_with_decoder"]),
             "streams": int(pred[0].size) if pred is not None else 0, "predicted_streams": predicted,
             "same_bits": same_bits(compiled, reference),
-            "pass_ms": {k: v * 1e3 for k, v in best.items()},
+            "pass_ms": {k: v * 1e3 for k, v in best.items()}, "memory": peak_memory(out),
             "decode_mvox_s": {k: voxels / v / 1e6 for k, v in best.items()}}  # fmt: skip
+
+
+_PEAK = """
+import resource, sys
+from pathlib import Path
+from cvr.formats.latent import LatentStore
+store = LatentStore(Path(sys.argv[1]), device="cpu")
+for t in range(store.shape[0]):
+    store.decode_timestep(t)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "numba" in sys.modules)
+"""
+
+
+def peak_memory(path: Path) -> dict:
+    """Peak resident memory (MB) of a fresh process that decodes every timestep of the store at
+    ``path``, with the compiled loops and without (``CVR_KERNELS=numpy``)."""
+    out = {}
+    for way, env in (("compiled", {}), ("numpy", {kernels.ENV: "numpy"})):
+        got = subprocess.run([sys.executable, "-c", _PEAK, str(path)], capture_output=True, text=True, check=True,
+                             env={**os.environ, **env})  # fmt: skip
+        mb, loaded = got.stdout.split()
+        out[way] = {"peak_mb": float(mb), "numba_loaded": loaded == "True"}
+    return out
 
 
 def main() -> None:
@@ -152,15 +180,16 @@ def main() -> None:
     print(f"\n2. a store of the default codec at {args.ratio:g}:1 decoded every timestep, freshly opened, on "
           f"{torch.get_num_threads()} threads, passes in turn, the best of {args.repeats} each\n")  # fmt: skip
     print("| kind | ratio | predicted streams | same bits | pass numpy (ms) | pass compiled (ms) | Mvox/s numpy | "
-          "Mvox/s compiled | x |")  # fmt: skip
-    print("| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+          "Mvox/s compiled | x | peak MB numpy | peak MB compiled |")  # fmt: skip
+    print("| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for kind in args.store_kinds:
         r = part_two(kind, args.ratio, args.repeats)
         results["stores"].append(r)
         ms, mv = r["pass_ms"], r["decode_mvox_s"]
         print(f"| {kind} | {r['store_ratio']:.1f} | {r['predicted_streams']} of {r['streams']} | {r['same_bits']} | "
               f"{ms['numpy']:.1f} | {ms['compiled']:.1f} | {mv['numpy']:.1f} | {mv['compiled']:.1f} | "
-              f"{ms['numpy'] / ms['compiled']:.2f} |", flush=True)  # fmt: skip
+              f"{ms['numpy'] / ms['compiled']:.2f} | {r['memory']['numpy']['peak_mb']:.0f} | "
+              f"{r['memory']['compiled']['peak_mb']:.0f} |", flush=True)  # fmt: skip
     same = all(r["same_bits"] for g in results["kinds"] for r in g["rows"]) and all(
         r["same_bits"] for r in results["stores"])
     print(f"\nthe compiled loops give numpy's bits everywhere: {same}")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cvr.codecs import bases, temporal
+from cvr.codecs import bases, kernels, temporal
 from cvr.codecs import corrected_layout as layout
 from cvr.errors import CvrError, StoreError
 from cvr.formats.latent import LatentStore
@@ -320,6 +320,8 @@ class CorrectedSZ3Store(LatentStore):
                                      f"{temporal.MAX_MOTION} voxels a timestep at timestep {bad}; the store is "
                                      "damaged.")  # fmt: skip
             self._pred, self._coef, self._motion, self._refs = pred, coef, motion, refs
+            if pred.any():  # the predictions' loops loaded (Numba's, from its cache) with the tables, not
+                kernels.compiled()  # by the first predicted timestep: a process's setup, not a timestep's decode
         return self._pred, self._coef, self._motion, self._refs
 
     def _sz3(self, t: int, k: int, s: int) -> np.ndarray:
