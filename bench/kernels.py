@@ -127,19 +127,21 @@ def part_two(kind: str, ratio: float, repeats: int) -> dict:
 
 
 _PEAK = """
-import resource, sys
+import sys
 from pathlib import Path
 from cvr.formats.latent import LatentStore
 store = LatentStore(Path(sys.argv[1]), device="cpu")
 for t in range(store.shape[0]):
     store.decode_timestep(t)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "numba" in sys.modules)
+peak = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(int(peak.split()[1]) / 1024, "numba" in sys.modules)
 """
 
 
 def peak_memory(path: Path) -> dict:
-    """Peak resident memory (MB) of a fresh process that decodes every timestep of the store at
-    ``path``, with the compiled loops and without (``CVR_KERNELS=numpy``)."""
+    """Peak resident memory (MB, the kernel's VmHWM: getrusage's maximum would carry over this
+    process's own from before the exec) of a fresh process that decodes every timestep of the
+    store at ``path``, with the compiled loops and without (``CVR_KERNELS=numpy``)."""
     out = {}
     for way, env in (("compiled", {}), ("numpy", {kernels.ENV: "numpy"})):
         got = subprocess.run([sys.executable, "-c", _PEAK, str(path)], capture_output=True, text=True, check=True,
