@@ -8,9 +8,10 @@ float32 operations in the same order, voxel by voxel (no fused multiply-add: Num
 ``fastmath`` lets LLVM contract nothing), so they give the same bits as the numpy code, which
 stays the reference (tests/test_kernels.py compares the two bit for bit on this machine); a
 box mean goes plane by plane (its two intermediate planes stay in the cache), a prediction row
-by row. On a 2-core AMD EPYC (AVX2), a 64^3 box mean 0.13 to 0.14 ms against numpy's 0.36 to
-0.41, a prediction of 15 terms 1.3 to 1.5 ms against 2.9 to 3.5 (``python bench/kernels.py``,
-docs/benchmarks/kernels.md).
+by row. On a 2-core AMD EPYC (AVX2), a 64^3 box mean 0.13 to 0.20 ms against numpy's 0.36 to
+0.53, a prediction of 15 terms 1.3 to 2.3 ms against 2.9 to 4.6, in two runs of
+``python bench/kernels.py`` (docs/benchmarks/kernels.md). Loading Numba and LLVM costs a
+decoding process about 100 MB of memory.
 
 Where Numba is not installed or cannot compile (``CVR_KERNELS=numpy`` forces this), the numpy
 code runs: the same values, slower.
