@@ -13,7 +13,7 @@ import numpy as np
 import zarr
 from zarr.core.sync import sync
 
-__all__ = ["chunk_file", "decode_table_chunk", "exists", "get", "get_many", "list_keys", "member", "put", "read_arrays",
+__all__ = ["chunk_file", "exists", "get", "get_many", "list_keys", "member", "put", "read_arrays",
            "run", "settle", "store_of", "table_decoder"]  # fmt: skip
 
 
@@ -137,13 +137,6 @@ def table_decoder(array):
         return np.frombuffer(raw, dtype=dtype).reshape(chunk).astype(kept, copy=False)
 
     return decode
-
-
-def decode_table_chunk(array, data: bytes) -> np.ndarray | None:
-    """A chunk of ``array`` decoded from its stored ``data`` by :func:`table_decoder`; None for
-    codecs other than the tables' (then zarr reads it)."""
-    decode = table_decoder(array)
-    return None if decode is None else decode(data)
 
 
 def list_keys(store, prefix: str) -> list[str]:

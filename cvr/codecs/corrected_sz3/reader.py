@@ -334,12 +334,16 @@ class CorrectedSZ3Store(LatentStore):
         found = self.predictions()
         kept = found is not None and found[0].any()  # then the values are also the history's
         coded = self._predicted(t, streams, *found) if kept else self._decoded(t, streams)
-        if self.space == "unit" and not as_coded:  # min + span u, in place (on a copy of the history's)
-            coded = [values.copy() for values in coded] if kept else coded
-            for (k, _), values in zip(streams, coded, strict=True):
-                values *= self.span[k]
-                values += self.vmin[k]
+        if self.space == "unit" and not as_coded:  # in place, or into arrays of their own where they are the history's
+            coded = [self._original(k, values, np.empty_like(values) if kept else values)
+                     for (k, _), values in zip(streams, coded, strict=True)]  # fmt: skip
         return coded
+
+    def _original(self, k: int, values: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Variable k's ``values`` in the unit space put in original units, min + span u, into ``out``."""
+        np.multiply(values, self.span[k], out=out)
+        out += self.vmin[k]
+        return out
 
     def _decoded(self, t: int, streams: list[tuple[int, int]]) -> list[np.ndarray]:
         """The base codecs' values of ``streams`` of timestep t as stored, in the store's space."""
@@ -510,9 +514,8 @@ class CorrectedSZ3Store(LatentStore):
             out = np.empty(self.shape[1:], dtype=np.float32)
             for (k, s), values in zip(streams, self._sz3_many(t, streams, as_coded=True), strict=True):
                 into = out[k, self.slabs[s][0] : self.slabs[s][1]]
-                if self.space == "unit":  # min + span u, as _sz3_many computes it, written in place
-                    np.multiply(values, self.span[k], out=into)
-                    into += self.vmin[k]
+                if self.space == "unit":  # written straight into the timestep's array
+                    self._original(k, values, into)
                 else:
                     into[...] = values
             for k in range(self.shape[1]):
