@@ -83,3 +83,13 @@ def test_without_the_loops_numpy_runs():
     c = np.zeros(16, np.float32)
     c[0], c[7] = 2, 1
     assert plain.stdout.strip() == temporal.predict(h, c).tobytes().hex()
+
+
+def test_an_unknown_setting_is_warned_of_and_the_loops_compile():
+    code = ("import logging\nlogging.basicConfig(level=logging.WARNING)\nfrom cvr.codecs import kernels\n"
+            "print(kernels.compiled() is not None)")  # fmt: skip
+    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**__import__("os").environ, kernels.ENV: "fast"})  # fmt: skip
+    assert got.returncode == 0, got.stderr
+    assert got.stdout.strip() == "True"
+    assert f"{kernels.ENV} is 'fast', which cvr does not know" in got.stderr

@@ -14,7 +14,7 @@ by row. On a 2-core AMD EPYC (AVX2), a 64^3 box mean 0.13 to 0.20 ms against num
 decoding process about 100 MB of memory.
 
 Where Numba is not installed or cannot compile (``CVR_KERNELS=numpy`` forces this), the numpy
-code runs: the same values, slower.
+code runs: the same values, slower. Any other value of ``CVR_KERNELS`` is warned of, once.
 """
 
 from __future__ import annotations
@@ -40,7 +40,11 @@ def compiled():
     with _LOCK:
         if _COMPILED is None:
             _COMPILED = False
-            if os.environ.get(ENV, "").strip().lower() != "numpy":
+            value = os.environ.get(ENV, "").strip().lower()
+            if value not in ("", "numpy"):  # a tuning knob, not the data: said once, and the loops compiled
+                log.warning("%s is %r, which cvr does not know: it compiles the predictions' loops (%s=numpy "
+                            "runs them in numpy).", ENV, os.environ[ENV], ENV)  # fmt: skip
+            if value != "numpy":
                 try:
                     _COMPILED = _build()
                 except Exception as e:  # no Numba, or one that cannot compile here: numpy's loops
